@@ -1,0 +1,280 @@
+//! Reading images as linear f32, faithfully.
+//!
+//! 8-bit values are divided by 255, 16-bit values by 65535 (16-bit data keeps
+//! its 16 bits of precision), float EXR values are kept as stored. Alpha is
+//! dropped. sRGB decoding to linear is off unless asked for.
+
+use crate::error::{Error, Result};
+use image::{DynamicImage, ImageReader};
+use ndarray::{Array2, Array3, ArrayView3};
+use std::path::Path;
+use std::sync::OnceLock;
+
+/// How to read an image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ReadOptions {
+    /// Decode sRGB-encoded values to linear light (IEC 61966-2-1).
+    pub srgb: bool,
+}
+
+/// A decoded image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DecodedImage {
+    /// `(h, w, c)`, c = 1 or 3, linear f32.
+    pub data: Array3<f32>,
+    /// Bits per sample in the file (8, 16 or 32 for float).
+    pub bits: u8,
+}
+
+/// The sRGB transfer function's inverse: encoded `v` in [0, 1] to linear.
+pub fn srgb_to_linear(v: f32) -> f32 {
+    if v <= 0.04045 {
+        v / 12.92
+    } else {
+        ((v + 0.055) / 1.055).powf(2.4)
+    }
+}
+
+/// Linear to sRGB-encoded.
+pub fn linear_to_srgb(v: f32) -> f32 {
+    if v <= 0.003_130_8 {
+        v * 12.92
+    } else {
+        1.055 * v.powf(1.0 / 2.4) - 0.055
+    }
+}
+
+fn lut8(srgb: bool) -> &'static [f32; 256] {
+    static LINEAR: OnceLock<[f32; 256]> = OnceLock::new();
+    static SRGB: OnceLock<[f32; 256]> = OnceLock::new();
+    let make = |s: bool| {
+        let mut t = [0.0f32; 256];
+        for (i, v) in t.iter_mut().enumerate() {
+            let x = i as f32 / 255.0;
+            *v = if s { srgb_to_linear(x) } else { x };
+        }
+        t
+    };
+    if srgb { SRGB.get_or_init(|| make(true)) } else { LINEAR.get_or_init(|| make(false)) }
+}
+
+fn lut16_srgb() -> &'static [f32] {
+    static T: OnceLock<Vec<f32>> = OnceLock::new();
+    T.get_or_init(|| (0..=65535u32).map(|i| srgb_to_linear(i as f32 / 65535.0)).collect())
+}
+
+/// Reads an image file (PNG, JPEG, PGM/PPM, TIFF, EXR, ...) as linear f32.
+///
+/// # Errors
+/// [`Error::Io`] if the file cannot be opened; [`Error::Format`] if it cannot
+/// be decoded (naming the file and the decoder's reason).
+pub fn read_image(path: &Path, opts: &ReadOptions) -> Result<DecodedImage> {
+    if is_exr(path)? {
+        let mut img = read_exr(path)?;
+        if opts.srgb {
+            img.data.mapv_inplace(srgb_to_linear);
+        }
+        return Ok(img);
+    }
+    let reader = ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?;
+    let img = reader
+        .decode()
+        .map_err(|e| Error::format(path, format!("cannot decode image: {e}")))?;
+    Ok(from_dynamic(img, opts.srgb))
+}
+
+fn is_exr(path: &Path) -> Result<bool> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut magic = [0u8; 4];
+    let n = f.read(&mut magic).map_err(|e| Error::io(path, e))?;
+    Ok(n == 4 && magic == [0x76, 0x2f, 0x31, 0x01])
+}
+
+fn from_dynamic(img: DynamicImage, srgb: bool) -> DecodedImage {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let eight = |raw: &[u8], c_in: usize, c_out: usize| {
+        let t = lut8(srgb);
+        Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| t[raw[(r * w + c) * c_in + ch] as usize])
+    };
+    let sixteen = |raw: &[u16], c_in: usize, c_out: usize| {
+        if srgb {
+            let t = lut16_srgb();
+            Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| t[raw[(r * w + c) * c_in + ch] as usize])
+        } else {
+            Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| raw[(r * w + c) * c_in + ch] as f32 / 65535.0)
+        }
+    };
+    let float = |raw: &[f32], c_in: usize| {
+        Array3::from_shape_fn((h, w, 3), |(r, c, ch)| {
+            let v = raw[(r * w + c) * c_in + ch];
+            if srgb { srgb_to_linear(v) } else { v }
+        })
+    };
+    let (data, bits) = match img {
+        DynamicImage::ImageLuma8(b) => (eight(b.as_raw(), 1, 1), 8),
+        DynamicImage::ImageLumaA8(b) => (eight(b.as_raw(), 2, 1), 8),
+        DynamicImage::ImageRgb8(b) => (eight(b.as_raw(), 3, 3), 8),
+        DynamicImage::ImageRgba8(b) => (eight(b.as_raw(), 4, 3), 8),
+        DynamicImage::ImageLuma16(b) => (sixteen(b.as_raw(), 1, 1), 16),
+        DynamicImage::ImageLumaA16(b) => (sixteen(b.as_raw(), 2, 1), 16),
+        DynamicImage::ImageRgb16(b) => (sixteen(b.as_raw(), 3, 3), 16),
+        DynamicImage::ImageRgba16(b) => (sixteen(b.as_raw(), 4, 3), 16),
+        DynamicImage::ImageRgb32F(b) => (float(b.as_raw(), 3), 32),
+        DynamicImage::ImageRgba32F(b) => (float(b.as_raw(), 4), 32),
+        other => {
+            // Future formats: go through 32-bit float RGB.
+            let b = other.to_rgb32f();
+            (float(b.as_raw(), 3), 32)
+        }
+    };
+    DecodedImage { data, bits }
+}
+
+/// Reads the first layer of an EXR file: R, G, B channels, or a single
+/// channel of any name (Y, Z, depth ...).
+fn read_exr(path: &Path) -> Result<DecodedImage> {
+    use exr::prelude::*;
+    let image = read_first_flat_layer_from_file(path)
+        .map_err(|e| crate::Error::format(path, format!("cannot decode EXR: {e}")))?;
+    let layer = &image.layer_data;
+    let (w, h) = (layer.size.width(), layer.size.height());
+    let channels = &layer.channel_data.list;
+    let find = |name: &str| channels.iter().find(|c| c.name.eq_case_insensitive(name));
+    let picked: Vec<&AnyChannel<FlatSamples>> = match (find("R"), find("G"), find("B")) {
+        (Some(r), Some(g), Some(b)) => vec![r, g, b],
+        _ if channels.len() == 1 => vec![&channels[0]],
+        _ => match find("Y").or_else(|| find("Z")) {
+            Some(c) => vec![c],
+            None => {
+                let names: Vec<String> = channels.iter().map(|c| c.name.to_string()).collect();
+                return Err(crate::Error::format(
+                    path,
+                    format!("EXR channels {names:?}: expected R, G, B or a single channel"),
+                ));
+            }
+        },
+    };
+    let c = picked.len();
+    let mut data = Array3::<f32>::zeros((h, w, c));
+    for (ch, chan) in picked.iter().enumerate() {
+        for (i, v) in chan.sample_data.values_as_f32().enumerate() {
+            data[[i / w, i % w, ch]] = v;
+        }
+    }
+    Ok(DecodedImage { data, bits: 32 })
+}
+
+/// Reads a mask: any image, a pixel is inside where any channel is > 0.
+///
+/// # Errors
+/// As [`read_image`].
+pub fn read_mask(path: &Path) -> Result<Array2<bool>> {
+    let img = read_image(path, &ReadOptions::default())?;
+    let (h, w, c) = img.data.dim();
+    Ok(Array2::from_shape_fn((h, w), |(r, col)| (0..c).any(|ch| img.data[[r, col, ch]] > 0.0)))
+}
+
+/// Reads a normal map: an EXR with the normals as stored, or an integer
+/// image encoding `(n + 1) / 2`. Pixels whose decoded length is not within
+/// 0.1 of 1 (e.g. a black background) are NaN; the rest are normalised.
+/// `directx` flips y (a y-down map).
+///
+/// # Errors
+/// As [`read_image`]; [`Error::Format`] for an image without 3 channels.
+pub fn read_normal_map(path: &Path, directx: bool) -> Result<Array3<f32>> {
+    let img = read_image(path, &ReadOptions::default())?;
+    if img.data.dim().2 != 3 {
+        return Err(Error::format(path, "a normal map needs 3 channels (RGB)"));
+    }
+    let encoded = img.bits != 32;
+    let mut n = img.data;
+    let (h, w, _) = n.dim();
+    for r in 0..h {
+        for c in 0..w {
+            let mut v = [n[[r, c, 0]], n[[r, c, 1]], n[[r, c, 2]]];
+            if encoded {
+                v = v.map(|x| 2.0 * x - 1.0);
+            }
+            if directx {
+                v[1] = -v[1];
+            }
+            let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+            let ok = len.is_finite() && (len - 1.0).abs() < 0.1;
+            for ch in 0..3 {
+                n[[r, c, ch]] = if ok { v[ch] / len } else { f32::NAN };
+            }
+        }
+    }
+    Ok(n)
+}
+
+/// True if every pixel of `(h, w, 3)` data has R = G = B.
+pub fn is_grey(data: ArrayView3<'_, f32>) -> bool {
+    data.dim().2 == 3
+        && data
+            .outer_iter()
+            .all(|row| row.outer_iter().all(|p| p[0] == p[1] && p[1] == p[2]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn srgb_round_trip() {
+        for i in 0..=100 {
+            let v = i as f32 / 100.0;
+            assert!((linear_to_srgb(srgb_to_linear(v)) - v).abs() < 1e-5);
+        }
+        assert!((srgb_to_linear(0.5) - 0.214_041).abs() < 1e-5);
+    }
+
+    #[test]
+    fn sixteen_bit_png_keeps_precision() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.png");
+        let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(3, 2, |x, y| image::Luma([1000 + x as u16 + 7 * y as u16]));
+        buf.save(&path).unwrap();
+        let img = read_image(&path, &ReadOptions::default()).unwrap();
+        assert_eq!(img.bits, 16);
+        assert_eq!(img.data.dim(), (2, 3, 1));
+        assert_eq!(img.data[[1, 2, 0]], 1009.0 / 65535.0);
+        let s = read_image(&path, &ReadOptions { srgb: true }).unwrap();
+        assert!((s.data[[1, 2, 0]] - srgb_to_linear(1009.0 / 65535.0)).abs() < 1e-7);
+    }
+
+    #[test]
+    fn rgba8_drops_alpha() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.png");
+        image::RgbaImage::from_pixel(2, 2, image::Rgba([255, 51, 0, 7])).save(&path).unwrap();
+        let img = read_image(&path, &ReadOptions::default()).unwrap();
+        assert_eq!(img.data.dim(), (2, 2, 3));
+        assert_eq!(img.data[[0, 0, 1]], 0.2);
+    }
+
+    #[test]
+    fn errors_name_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("missing.png");
+        let e = read_image(&missing, &ReadOptions::default()).unwrap_err();
+        assert!(matches!(e, Error::Io { .. }) && e.to_string().contains("missing.png"));
+        let bad = dir.path().join("bad.png");
+        std::fs::write(&bad, b"\x89PNG\r\n\x1a\nnot really").unwrap();
+        let e = read_image(&bad, &ReadOptions::default()).unwrap_err();
+        assert!(matches!(e, Error::Format { .. }) && e.to_string().contains("bad.png"), "{e}");
+    }
+
+    #[test]
+    fn grey_detection() {
+        let a = Array3::from_elem((2, 2, 3), 0.5f32);
+        assert!(is_grey(a.view()));
+        let mut b = a.clone();
+        b[[1, 1, 2]] = 0.4;
+        assert!(!is_grey(b.view()));
+    }
+}

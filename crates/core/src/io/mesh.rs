@@ -1,0 +1,222 @@
+//! Triangle meshes from depth maps, written as PLY or OBJ.
+//!
+//! One vertex per valid pixel at `(column * pitch, -row * pitch, depth)` (x
+//! right, y up, z towards the camera), two triangles per 2x2 cell whose four
+//! pixels are all valid, wound counter-clockwise seen from the camera.
+
+use crate::error::{Error, Result};
+use crate::io::write::atomic_write;
+use ndarray::{ArrayView2, ArrayView3};
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+/// A triangle mesh with per-vertex normals and colours.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Mesh {
+    /// Positions.
+    pub vertices: Vec<[f32; 3]>,
+    /// Unit normals, one per vertex.
+    pub normals: Vec<[f32; 3]>,
+    /// 8-bit RGB colours, one per vertex.
+    pub colours: Vec<[u8; 3]>,
+    /// Vertex indices, counter-clockwise from the front.
+    pub faces: Vec<[u32; 3]>,
+}
+
+/// Builds a mesh from `depth` (NaN = no vertex).
+///
+/// `normals` (`(h, w, 3)`) gives the vertex normals (else they come from the
+/// depth's central differences); `colours` (`(h, w, 1 or 3)`, in [0, 1])
+/// gives the vertex colours (else mid grey).
+///
+/// # Errors
+/// [`Error::Shape`] if the maps differ in size, [`Error::Empty`] if no depth
+/// is finite.
+pub fn mesh_from_depth(
+    depth: ArrayView2<'_, f32>,
+    normals: Option<ArrayView3<'_, f32>>,
+    colours: Option<ArrayView3<'_, f32>>,
+    pitch: f32,
+) -> Result<Mesh> {
+    let (h, w) = depth.dim();
+    if let Some(n) = &normals
+        && n.dim() != (h, w, 3)
+    {
+        return Err(Error::shape("normals", format!("({h}, {w}, 3)"), format!("{:?}", n.shape())));
+    }
+    if let Some(c) = &colours
+        && (c.dim().0, c.dim().1) != (h, w)
+    {
+        return Err(Error::shape("colours", format!("({h}, {w}, c)"), format!("{:?}", c.shape())));
+    }
+    let mut index = vec![u32::MAX; h * w];
+    let mut mesh = Mesh::default();
+    for r in 0..h {
+        for c in 0..w {
+            let z = depth[[r, c]];
+            if !z.is_finite() {
+                continue;
+            }
+            index[r * w + c] = mesh.vertices.len() as u32;
+            mesh.vertices.push([c as f32 * pitch, -(r as f32) * pitch, z]);
+            let mut n = normals
+                .as_ref()
+                .map(|n| [n[[r, c, 0]], n[[r, c, 1]], n[[r, c, 2]]])
+                .filter(|n| n.iter().all(|v| v.is_finite()))
+                .unwrap_or_else(|| depth_normal(&depth, r, c, pitch));
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            if len > 0.0 {
+                n = n.map(|v| v / len);
+            }
+            mesh.normals.push(n);
+            let col = colours.as_ref().map_or([0.5; 3], |img| {
+                let k = img.dim().2;
+                let at = |ch: usize| img[[r, c, if k == 3 { ch } else { 0 }]];
+                [at(0), at(1), at(2)]
+            });
+            mesh.colours.push(col.map(|v| if v.is_finite() { (v.clamp(0.0, 1.0) * 255.0).round() as u8 } else { 0 }));
+        }
+    }
+    if mesh.vertices.is_empty() {
+        return Err(Error::Empty("mesh: the depth map has no finite value".into()));
+    }
+    for r in 0..h.saturating_sub(1) {
+        for c in 0..w.saturating_sub(1) {
+            let (a, b) = (index[r * w + c], index[r * w + c + 1]);
+            let (d, e) = (index[(r + 1) * w + c], index[(r + 1) * w + c + 1]);
+            if a == u32::MAX || b == u32::MAX || d == u32::MAX || e == u32::MAX {
+                continue;
+            }
+            // a b / d e, y up: a -> d -> b and b -> d -> e are counter-clockwise.
+            mesh.faces.push([a, d, b]);
+            mesh.faces.push([b, d, e]);
+        }
+    }
+    Ok(mesh)
+}
+
+fn depth_normal(depth: &ArrayView2<'_, f32>, r: usize, c: usize, pitch: f32) -> [f32; 3] {
+    let (h, w) = depth.dim();
+    let z = |rr: usize, cc: usize| Some(depth[[rr, cc]]).filter(|v| v.is_finite());
+    let centre = depth[[r, c]];
+    let d = |m: Option<f32>, p: Option<f32>| match (m, p) {
+        (Some(a), Some(b)) => (b - a) / 2.0,
+        (None, Some(b)) => b - centre,
+        (Some(a), None) => centre - a,
+        (None, None) => 0.0,
+    };
+    let zx = d((c > 0).then(|| z(r, c - 1)).flatten(), (c + 1 < w).then(|| z(r, c + 1)).flatten()) / pitch;
+    let zy = d((r + 1 < h).then(|| z(r + 1, c)).flatten(), (r > 0).then(|| z(r - 1, c)).flatten()) / pitch;
+    [-zx, -zy, 1.0]
+}
+
+/// Writes a binary little-endian PLY with normals and colours.
+///
+/// # Errors
+/// [`Error::Io`] naming the file.
+pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<()> {
+    atomic_write(path, |tmp| {
+        let f = std::fs::File::create(tmp).map_err(|e| Error::io(path, e))?;
+        let mut o = BufWriter::new(f);
+        let io = |e| Error::io(path, e);
+        write!(
+            o,
+            "ply\nformat binary_little_endian 1.0\ncomment written by photoform\n\
+             element vertex {}\nproperty float x\nproperty float y\nproperty float z\n\
+             property float nx\nproperty float ny\nproperty float nz\n\
+             property uchar red\nproperty uchar green\nproperty uchar blue\n\
+             element face {}\nproperty list uchar int vertex_indices\nend_header\n",
+            mesh.vertices.len(),
+            mesh.faces.len()
+        )
+        .map_err(io)?;
+        for i in 0..mesh.vertices.len() {
+            for v in mesh.vertices[i].iter().chain(&mesh.normals[i]) {
+                o.write_all(&v.to_le_bytes()).map_err(io)?;
+            }
+            o.write_all(&mesh.colours[i]).map_err(io)?;
+        }
+        for f in &mesh.faces {
+            o.write_all(&[3u8]).map_err(io)?;
+            for &v in f {
+                o.write_all(&(v as i32).to_le_bytes()).map_err(io)?;
+            }
+        }
+        o.flush().map_err(io)
+    })
+}
+
+/// Writes a Wavefront OBJ with normals and (as the common `v x y z r g b`
+/// extension) vertex colours.
+///
+/// # Errors
+/// [`Error::Io`] naming the file.
+pub fn write_obj(path: &Path, mesh: &Mesh) -> Result<()> {
+    atomic_write(path, |tmp| {
+        let f = std::fs::File::create(tmp).map_err(|e| Error::io(path, e))?;
+        let mut o = BufWriter::new(f);
+        let io = |e| Error::io(path, e);
+        writeln!(o, "# written by photoform: {} vertices, {} faces", mesh.vertices.len(), mesh.faces.len()).map_err(io)?;
+        for (v, c) in mesh.vertices.iter().zip(&mesh.colours) {
+            writeln!(
+                o,
+                "v {} {} {} {:.4} {:.4} {:.4}",
+                v[0],
+                v[1],
+                v[2],
+                c[0] as f32 / 255.0,
+                c[1] as f32 / 255.0,
+                c[2] as f32 / 255.0
+            )
+            .map_err(io)?;
+        }
+        for n in &mesh.normals {
+            writeln!(o, "vn {} {} {}", n[0], n[1], n[2]).map_err(io)?;
+        }
+        for f in &mesh.faces {
+            let (a, b, c) = (f[0] + 1, f[1] + 1, f[2] + 1);
+            writeln!(o, "f {a}//{a} {b}//{b} {c}//{c}").map_err(io)?;
+        }
+        o.flush().map_err(io)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::Array2;
+
+    #[test]
+    fn faces_only_inside_and_facing_the_camera() {
+        let mut depth = Array2::from_elem((3, 3), 1.0f32);
+        depth[[2, 2]] = f32::NAN;
+        let m = mesh_from_depth(depth.view(), None, None, 1.0).unwrap();
+        assert_eq!(m.vertices.len(), 8);
+        assert_eq!(m.faces.len(), 6); // three full cells
+        for f in &m.faces {
+            let [a, b, c] = f.map(|i| m.vertices[i as usize]);
+            let cross_z = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+            assert!(cross_z > 0.0, "counter-clockwise seen from +z");
+        }
+        assert!(m.normals.iter().all(|n| (n[2] - 1.0).abs() < 1e-6));
+    }
+
+    #[test]
+    fn writes_ply_and_obj() {
+        let depth = Array2::from_shape_fn((4, 5), |(r, c)| (r + c) as f32 * 0.1);
+        let m = mesh_from_depth(depth.view(), None, None, 0.5).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.ply");
+        write_ply(&p, &m).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        let head = String::from_utf8_lossy(&bytes[..300]);
+        assert!(head.contains("element vertex 20") && head.contains("element face 24"));
+        let end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+        assert_eq!(bytes.len() - end, 20 * 27 + 24 * 13);
+        let o = dir.path().join("m.obj");
+        write_obj(&o, &m).unwrap();
+        let text = std::fs::read_to_string(&o).unwrap();
+        assert_eq!(text.lines().filter(|l| l.starts_with("f ")).count(), 24);
+        assert!(mesh_from_depth(Array2::from_elem((2, 2), f32::NAN).view(), None, None, 1.0).is_err());
+    }
+}

@@ -1,0 +1,227 @@
+//! Writers: PNG (8/16-bit), EXR (float), colour-mapped pictures.
+//!
+//! Every writer writes to a temporary file beside the target and renames it,
+//! so an interrupted run never leaves a half-written file.
+
+use crate::error::{Error, Result};
+use ndarray::{ArrayView2, ArrayView3};
+use std::path::{Path, PathBuf};
+
+/// Writes through a temporary file in the same folder, renamed on success.
+///
+/// # Errors
+/// [`Error::Io`] naming `path`, or whatever `write` returns.
+pub fn atomic_write(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    let tmp: PathBuf = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let result = write(&tmp).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+fn quantise(v: f32, top: f32) -> f32 {
+    if v.is_finite() { (v.clamp(0.0, 1.0) * top).round() } else { 0.0 }
+}
+
+/// Writes `(h, w, c)` data in [0, 1] (c = 1 or 3) as an 8- or 16-bit PNG;
+/// values are clipped, NaN becomes 0.
+///
+/// # Errors
+/// [`Error::Parameter`] for other channel counts or bit depths; [`Error::Io`].
+pub fn write_png(path: &Path, data: ArrayView3<'_, f32>, bits: u8) -> Result<()> {
+    let (h, w, c) = data.dim();
+    let (wu, hu) = (w as u32, h as u32);
+    let color = match (c, bits) {
+        (1, 8) => image::ExtendedColorType::L8,
+        (3, 8) => image::ExtendedColorType::Rgb8,
+        (1, 16) => image::ExtendedColorType::L16,
+        (3, 16) => image::ExtendedColorType::Rgb16,
+        _ => {
+            return Err(Error::parameter(
+                "png",
+                format!("cannot write {c} channels at {bits} bits; expected 1 or 3 channels, 8 or 16 bits"),
+            ));
+        }
+    };
+    let bytes: Vec<u8> = if bits == 8 {
+        data.iter().map(|&v| quantise(v, 255.0) as u8).collect()
+    } else {
+        data.iter()
+            .flat_map(|&v| (quantise(v, 65535.0) as u16).to_ne_bytes())
+            .collect()
+    };
+    atomic_write(path, |tmp| {
+        image::save_buffer_with_format(tmp, &bytes, wu, hu, color, image::ImageFormat::Png)
+            .map_err(|e| Error::format(path, format!("cannot write PNG: {e}")))
+    })
+}
+
+/// Writes RGB 8-bit pixels (row-major, `w * h * 3` bytes) as a PNG.
+///
+/// # Errors
+/// [`Error::Io`] / [`Error::Format`] naming the file.
+pub fn write_rgb8(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
+    atomic_write(path, |tmp| {
+        image::save_buffer_with_format(
+            tmp,
+            rgb,
+            width as u32,
+            height as u32,
+            image::ExtendedColorType::Rgb8,
+            image::ImageFormat::Png,
+        )
+        .map_err(|e| Error::format(path, format!("cannot write PNG: {e}")))
+    })
+}
+
+/// Writes `(h, w, c)` float data as an EXR: channels R, G, B for c = 3, or
+/// one channel named `single` for c = 1 (`Y` for grey, `Z` for depth).
+///
+/// # Errors
+/// [`Error::Parameter`] for other channel counts; [`Error::Io`] / [`Error::Format`].
+pub fn write_exr(path: &Path, data: ArrayView3<'_, f32>, single: &str) -> Result<()> {
+    use exr::prelude::*;
+    let (h, w, c) = data.dim();
+    let plane = |ch: usize| -> Vec<f32> {
+        let mut v = Vec::with_capacity(h * w);
+        for r in 0..h {
+            for col in 0..w {
+                v.push(data[[r, col, ch]]);
+            }
+        }
+        v
+    };
+    let list: Vec<AnyChannel<FlatSamples>> = match c {
+        1 => vec![AnyChannel::new(single, FlatSamples::F32(plane(0)))],
+        3 => vec![
+            AnyChannel::new("R", FlatSamples::F32(plane(0))),
+            AnyChannel::new("G", FlatSamples::F32(plane(1))),
+            AnyChannel::new("B", FlatSamples::F32(plane(2))),
+        ],
+        _ => {
+            return Err(crate::Error::parameter(
+                "exr",
+                format!("cannot write {c} channels; expected 1 or 3"),
+            ));
+        }
+    };
+    let layer = Layer::new(
+        (w, h),
+        LayerAttributes::default(),
+        Encoding::SMALL_LOSSLESS,
+        AnyChannels::sort(SmallVec::from_vec(list)),
+    );
+    let image = Image::from_layer(layer);
+    atomic_write(path, |tmp| {
+        image
+            .write()
+            .to_file(tmp)
+            .map_err(|e| crate::Error::format(path, format!("cannot write EXR: {e}")))
+    })
+}
+
+/// Writes a single-channel float map (depth) as an EXR channel `Z`.
+///
+/// # Errors
+/// As [`write_exr`].
+pub fn write_exr_depth(path: &Path, depth: ArrayView2<'_, f32>) -> Result<()> {
+    write_exr(path, depth.insert_axis(ndarray::Axis(2)), "Z")
+}
+
+/// Viridis, sampled at 9 points (matplotlib's colour map data, CC0).
+const VIRIDIS: [[f32; 3]; 9] = [
+    [0.267, 0.005, 0.329],
+    [0.283, 0.141, 0.458],
+    [0.254, 0.265, 0.530],
+    [0.207, 0.372, 0.553],
+    [0.164, 0.471, 0.558],
+    [0.128, 0.567, 0.551],
+    [0.135, 0.659, 0.518],
+    [0.267, 0.749, 0.441],
+    [0.993, 0.906, 0.144],
+];
+
+/// Maps `t` in [0, 1] to a viridis-like colour (piecewise linear).
+pub fn colourmap(t: f32) -> [u8; 3] {
+    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
+    let x = t * (VIRIDIS.len() - 1) as f32;
+    let i = (x.floor() as usize).min(VIRIDIS.len() - 2);
+    let f = x - i as f32;
+    let mut out = [0u8; 3];
+    for ch in 0..3 {
+        let v = VIRIDIS[i][ch] * (1.0 - f) + VIRIDIS[i + 1][ch] * f;
+        out[ch] = (v * 255.0).round() as u8;
+    }
+    out
+}
+
+/// Writes `values` through the colour map with `t = value / scale`;
+/// non-finite pixels are black.
+///
+/// # Errors
+/// As [`write_rgb8`].
+pub fn write_colourmapped(path: &Path, values: ArrayView2<'_, f32>, scale: f32) -> Result<()> {
+    let (h, w) = values.dim();
+    let mut rgb = Vec::with_capacity(h * w * 3);
+    for &v in values.iter() {
+        if v.is_finite() {
+            rgb.extend_from_slice(&colourmap(v / scale));
+        } else {
+            rgb.extend_from_slice(&[0, 0, 0]);
+        }
+    }
+    write_rgb8(path, w, h, &rgb)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::image::{ReadOptions, read_image};
+    use ndarray::{Array2, Array3};
+
+    #[test]
+    fn png16_and_exr_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = Array3::from_shape_fn((3, 4, 3), |(r, c, ch)| (r * 12 + c * 3 + ch) as f32 / 40.0);
+        let p = dir.path().join("a.png");
+        write_png(&p, data.view(), 16).unwrap();
+        let back = read_image(&p, &ReadOptions::default()).unwrap();
+        assert_eq!(back.bits, 16);
+        for (a, b) in data.iter().zip(back.data.iter()) {
+            assert!((a - b).abs() <= 0.5 / 65535.0 + 1e-7);
+        }
+        let e = dir.path().join("a.exr");
+        write_exr(&e, data.view(), "Y").unwrap();
+        assert_eq!(read_image(&e, &ReadOptions::default()).unwrap().data, data);
+        let depth = Array2::from_shape_fn((3, 4), |(r, c)| if r == c { f32::NAN } else { (r + c) as f32 * 1.5 });
+        let d = dir.path().join("d.exr");
+        write_exr_depth(&d, depth.view()).unwrap();
+        let back = read_image(&d, &ReadOptions::default()).unwrap().data;
+        assert_eq!(back.dim(), (3, 4, 1));
+        assert!(back[[1, 1, 0]].is_nan() && back[[1, 2, 0]] == 4.5);
+        // No temporary files are left behind.
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 3);
+    }
+
+    #[test]
+    fn colourmap_ends() {
+        assert_eq!(colourmap(0.0), [68, 1, 84]);
+        assert_eq!(colourmap(2.0), colourmap(1.0));
+        assert_eq!(colourmap(f32::NAN), colourmap(0.0));
+    }
+
+    #[test]
+    fn failed_write_leaves_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x.png");
+        let r = atomic_write(&p, |_| Err(Error::Empty("boom".into())));
+        assert!(r.is_err());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+}

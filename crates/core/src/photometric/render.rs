@@ -1,0 +1,496 @@
+//! A Lambertian renderer for synthetic scenes with known truth.
+//!
+//! `i_k = ρ e_k max(0, n · v_k)` (attached shadows), optionally zero where the
+//! surface itself blocks the light (cast shadows), optionally with Gaussian
+//! noise and 8- or 16-bit quantisation. Orthographic camera looking down -z,
+//! one unit of depth per pixel.
+
+use crate::error::{Error, Result};
+use crate::photometric::lights::Lights;
+use ndarray::{Array2, Array3, Array4};
+use rayon::prelude::*;
+
+/// The surface to render.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum Shape {
+    /// A sphere centred in the image; `radius` as a fraction of half the
+    /// smaller image side. Outside the disc is background (mask false).
+    Sphere {
+        /// Radius / (min(h, w) / 2), in (0, 1].
+        radius: f32,
+    },
+    /// A smooth surface of Gaussian bumps and dents on the full rectangle
+    /// (slopes up to ~1.3).
+    Bumps,
+    /// A height field `(h, w)` in pixel units (row 0 at the top); normals
+    /// from central differences.
+    HeightField(Array2<f32>),
+}
+
+impl Shape {
+    /// Parses `sphere` or `bumps`.
+    ///
+    /// # Errors
+    /// [`Error::Parameter`] for another name.
+    pub fn from_name(name: &str) -> Result<Self> {
+        match name {
+            "sphere" => Ok(Shape::Sphere { radius: 0.8 }),
+            "bumps" => Ok(Shape::Bumps),
+            _ => Err(Error::parameter(
+                "shape",
+                format!("unknown shape {name:?}; expected sphere or bumps"),
+            )),
+        }
+    }
+}
+
+/// Albedo of the rendered surface.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
+pub enum Albedo {
+    /// Grey, constant: one-channel images.
+    Constant(f32),
+    /// A grey checkerboard of `cell`-pixel squares alternating `a` and `b`.
+    Checker {
+        /// Square size in pixels.
+        cell: usize,
+        /// First value.
+        a: f32,
+        /// Second value.
+        b: f32,
+    },
+    /// Constant RGB: three-channel images.
+    Rgb([f32; 3]),
+    /// An RGB checkerboard.
+    RgbChecker {
+        /// Square size in pixels.
+        cell: usize,
+        /// First colour.
+        a: [f32; 3],
+        /// Second colour.
+        b: [f32; 3],
+    },
+}
+
+impl Albedo {
+    fn channels(&self) -> usize {
+        match self {
+            Albedo::Constant(_) | Albedo::Checker { .. } => 1,
+            Albedo::Rgb(_) | Albedo::RgbChecker { .. } => 3,
+        }
+    }
+
+    fn at(&self, r: usize, c: usize, ch: usize) -> f32 {
+        let odd = |cell: usize| ((r / cell.max(1)) + (c / cell.max(1))) % 2 == 1;
+        match *self {
+            Albedo::Constant(v) => v,
+            Albedo::Checker { cell, a, b } => {
+                if odd(cell) {
+                    b
+                } else {
+                    a
+                }
+            }
+            Albedo::Rgb(v) => v[ch],
+            Albedo::RgbChecker { cell, a, b } => {
+                if odd(cell) {
+                    b[ch]
+                } else {
+                    a[ch]
+                }
+            }
+        }
+    }
+}
+
+/// Options of [`render`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderOptions {
+    /// Image height in pixels.
+    pub height: usize,
+    /// Image width in pixels.
+    pub width: usize,
+    /// The surface.
+    pub shape: Shape,
+    /// The albedo.
+    pub albedo: Albedo,
+    /// Zero the pixels whose light the surface itself blocks.
+    pub cast_shadows: bool,
+    /// Standard deviation of additive Gaussian noise (0: none).
+    pub noise: f32,
+    /// Seed of the noise.
+    pub seed: u64,
+    /// Quantise to 8 or 16 bits (values clipped to [0, 1]); `None` keeps floats.
+    pub bits: Option<u8>,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        RenderOptions {
+            height: 128,
+            width: 128,
+            shape: Shape::Sphere { radius: 0.8 },
+            albedo: Albedo::Constant(0.8),
+            cast_shadows: false,
+            noise: 0.0,
+            seed: 1,
+            bits: None,
+        }
+    }
+}
+
+/// A rendered scene and its ground truth.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// `(n, h, w, c)` images.
+    pub images: Array4<f32>,
+    /// Unit normals `(h, w, 3)`, NaN outside the mask.
+    pub normals: Array3<f32>,
+    /// Height in pixels `(h, w)`, NaN outside the mask.
+    pub depth: Array2<f32>,
+    /// The object.
+    pub mask: Array2<bool>,
+    /// Albedo `(h, w, c)`.
+    pub albedo: Array3<f32>,
+    /// The lights used.
+    pub lights: Lights,
+}
+
+/// Renders `opts.shape` under `lights` (directions and optional intensities).
+///
+/// # Errors
+/// [`Error::Parameter`] for an empty size, a bad radius, a height field of
+/// another size, negative noise or bits other than 8 and 16.
+///
+/// # Examples
+/// ```
+/// use photoform::photometric::{render, Lights, RenderOptions};
+/// let lights = Lights::new(&[[0.0, 0.0, 1.0], [0.5, 0.0, 1.0], [0.0, 0.5, 1.0]]).unwrap();
+/// let scene = render(&lights, &RenderOptions { height: 32, width: 32, ..Default::default() }).unwrap();
+/// assert_eq!(scene.images.dim(), (3, 32, 32, 1));
+/// ```
+pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
+    let (h, w) = (opts.height, opts.width);
+    if h == 0 || w == 0 {
+        return Err(Error::parameter("size", format!("{h}x{w} is empty")));
+    }
+    if !(opts.noise >= 0.0 && opts.noise.is_finite()) {
+        return Err(Error::parameter("noise", format!("{} must be >= 0", opts.noise)));
+    }
+    if let Some(b) = opts.bits
+        && b != 8
+        && b != 16
+    {
+        return Err(Error::parameter("bits", format!("{b}; expected 8 or 16")));
+    }
+    let (depth, normals, mask) = geometry(&opts.shape, h, w)?;
+    let c = opts.albedo.channels();
+    let albedo = Array3::from_shape_fn((h, w, c), |(r, col, ch)| opts.albedo.at(r, col, ch));
+    let n = lights.len();
+    let ones = vec![[1.0f64; 3]; n];
+    let e = lights.intensities().unwrap_or(&ones);
+    let mut images = Array4::<f32>::zeros((n, h, w, c));
+    let zmax = depth.iter().filter(|v| v.is_finite()).cloned().fold(f32::MIN, f32::max);
+    images
+        .outer_iter_mut()
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(k, mut img)| {
+            let l = lights.directions()[k];
+            let lf = [l[0] as f32, l[1] as f32, l[2] as f32];
+            let mut rng = Rng::new(opts.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(k as u64));
+            for r in 0..h {
+                for col in 0..w {
+                    let shading = if mask[[r, col]] {
+                        let s = normals[[r, col, 0]] * lf[0] + normals[[r, col, 1]] * lf[1] + normals[[r, col, 2]] * lf[2];
+                        let lit = s > 0.0 && !(opts.cast_shadows && in_cast_shadow(&depth, zmax, &mask, r, col, lf));
+                        if lit { s } else { 0.0 }
+                    } else {
+                        0.0
+                    };
+                    for ch in 0..c {
+                        let mut v = albedo[[r, col, ch]] * e[k][ch] as f32 * shading;
+                        if opts.noise > 0.0 {
+                            v += opts.noise * rng.gaussian();
+                        }
+                        if let Some(bits) = opts.bits {
+                            let top = if bits == 8 { 255.0 } else { 65535.0 };
+                            v = (v.clamp(0.0, 1.0) * top).round() / top;
+                        }
+                        img[[r, col, ch]] = v;
+                    }
+                }
+            }
+        });
+    Ok(Scene {
+        images,
+        normals,
+        depth,
+        mask,
+        albedo,
+        lights: lights.clone(),
+    })
+}
+
+type Geometry = (Array2<f32>, Array3<f32>, Array2<bool>);
+
+fn geometry(shape: &Shape, h: usize, w: usize) -> Result<Geometry> {
+    let mut depth = Array2::from_elem((h, w), f32::NAN);
+    let mut normals = Array3::from_elem((h, w, 3), f32::NAN);
+    let mut mask = Array2::from_elem((h, w), false);
+    let (cx, cy) = ((w as f32 - 1.0) / 2.0, (h as f32 - 1.0) / 2.0);
+    match shape {
+        Shape::Sphere { radius } => {
+            if !(*radius > 0.0 && *radius <= 1.0) {
+                return Err(Error::parameter("radius", format!("{radius}; expected (0, 1]")));
+            }
+            let rad = radius * (h.min(w) as f32) / 2.0;
+            for r in 0..h {
+                for c in 0..w {
+                    let (x, y) = (c as f32 - cx, cy - r as f32);
+                    let d2 = rad * rad - x * x - y * y;
+                    if d2 > 0.0 {
+                        let z = d2.sqrt();
+                        depth[[r, c]] = z;
+                        normals[[r, c, 0]] = x / rad;
+                        normals[[r, c, 1]] = y / rad;
+                        normals[[r, c, 2]] = z / rad;
+                        mask[[r, c]] = true;
+                    }
+                }
+            }
+        }
+        Shape::Bumps => {
+            let s = h.min(w) as f32;
+            // (centre x, centre y) as fractions of (w, h), sigma as a fraction
+            // of the smaller side, amplitude in units of sigma.
+            const BUMPS: [(f32, f32, f32, f32); 5] = [
+                (0.30, 0.35, 0.12, 1.0),
+                (0.70, 0.30, 0.09, -0.8),
+                (0.55, 0.70, 0.15, 1.2),
+                (0.20, 0.75, 0.07, 0.9),
+                (0.80, 0.80, 0.08, -0.6),
+            ];
+            for r in 0..h {
+                for c in 0..w {
+                    let (x, y) = (c as f32, -(r as f32));
+                    let (mut z, mut zx, mut zy) = (0.0f32, 0.0f32, 0.0f32);
+                    for &(fx, fy, fs, fa) in &BUMPS {
+                        let (bx, by, sig) = (fx * (w as f32 - 1.0), -fy * (h as f32 - 1.0), fs * s);
+                        let amp = fa * sig;
+                        let (dx, dy) = (x - bx, y - by);
+                        let g = amp * (-(dx * dx + dy * dy) / (2.0 * sig * sig)).exp();
+                        z += g;
+                        zx += -g * dx / (sig * sig);
+                        zy += -g * dy / (sig * sig);
+                    }
+                    set_from_gradient(&mut normals, &mut depth, &mut mask, r, c, z, zx, zy);
+                }
+            }
+        }
+        Shape::HeightField(z) => {
+            if z.dim() != (h, w) {
+                return Err(Error::shape(
+                    "height field",
+                    format!("the render size ({h}, {w})"),
+                    format!("{:?}", z.shape()),
+                ));
+            }
+            for r in 0..h {
+                for c in 0..w {
+                    let v = z[[r, c]];
+                    if !v.is_finite() {
+                        continue;
+                    }
+                    let at = |rr: usize, cc: usize| Some(z[[rr, cc]]).filter(|v| v.is_finite());
+                    let zx = central(
+                        (c > 0).then(|| at(r, c - 1)).flatten(),
+                        v,
+                        (c + 1 < w).then(|| at(r, c + 1)).flatten(),
+                    );
+                    // y is up: the row above (r - 1) is the +y neighbour.
+                    let zy = central(
+                        (r + 1 < h).then(|| at(r + 1, c)).flatten(),
+                        v,
+                        (r > 0).then(|| at(r - 1, c)).flatten(),
+                    );
+                    set_from_gradient(&mut normals, &mut depth, &mut mask, r, c, v, zx, zy);
+                }
+            }
+        }
+    }
+    Ok((depth, normals, mask))
+}
+
+fn central(minus: Option<f32>, centre: f32, plus: Option<f32>) -> f32 {
+    match (minus, plus) {
+        (Some(a), Some(b)) => (b - a) / 2.0,
+        (None, Some(b)) => b - centre,
+        (Some(a), None) => centre - a,
+        (None, None) => 0.0,
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn set_from_gradient(
+    normals: &mut Array3<f32>,
+    depth: &mut Array2<f32>,
+    mask: &mut Array2<bool>,
+    r: usize,
+    c: usize,
+    z: f32,
+    zx: f32,
+    zy: f32,
+) {
+    let l = (zx * zx + zy * zy + 1.0).sqrt();
+    normals[[r, c, 0]] = -zx / l;
+    normals[[r, c, 1]] = -zy / l;
+    normals[[r, c, 2]] = 1.0 / l;
+    depth[[r, c]] = z;
+    mask[[r, c]] = true;
+}
+
+/// Marches from the surface point towards the light over the height field;
+/// true if the surface rises above the ray.
+fn in_cast_shadow(depth: &Array2<f32>, zmax: f32, mask: &Array2<bool>, r: usize, c: usize, l: [f32; 3]) -> bool {
+    let (h, w) = depth.dim();
+    let horiz = (l[0] * l[0] + l[1] * l[1]).sqrt();
+    if horiz < 1e-6 || l[2] <= 0.0 {
+        return false;
+    }
+    // Image-space step of one pixel along the light (y up means rows decrease).
+    let (dc, dr, dz) = (l[0] / horiz, -l[1] / horiz, l[2] / horiz);
+    let z0 = depth[[r, c]];
+    let mut t = 1.0f32;
+    loop {
+        let (fr, fc) = (r as f32 + dr * t, c as f32 + dc * t);
+        let ray = z0 + dz * t;
+        if ray > zmax || fr < 0.0 || fc < 0.0 || fr > (h - 1) as f32 || fc > (w - 1) as f32 {
+            return false;
+        }
+        let (rr, cc) = (fr.round() as usize, fc.round() as usize);
+        if mask[[rr, cc]] && bilinear(depth, fr, fc).is_some_and(|s| s > ray + 1e-3) {
+            return true;
+        }
+        t += 0.5;
+    }
+}
+
+fn bilinear(z: &Array2<f32>, r: f32, c: f32) -> Option<f32> {
+    let (h, w) = z.dim();
+    let (r0, c0) = (r.floor() as usize, c.floor() as usize);
+    let (r1, c1) = ((r0 + 1).min(h - 1), (c0 + 1).min(w - 1));
+    let (fr, fc) = (r - r0 as f32, c - c0 as f32);
+    let v = (1.0 - fr) * ((1.0 - fc) * z[[r0, c0]] + fc * z[[r0, c1]]) + fr * ((1.0 - fc) * z[[r1, c0]] + fc * z[[r1, c1]]);
+    v.is_finite().then_some(v)
+}
+
+/// A small deterministic generator (xorshift64*) for reproducible noise.
+struct Rng(u64);
+
+impl Rng {
+    fn new(seed: u64) -> Self {
+        Rng(seed | 1)
+    }
+    fn next_u64(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+    fn uniform(&mut self) -> f32 {
+        ((self.next_u64() >> 40) as f32 + 0.5) / (1u64 << 24) as f32
+    }
+    /// Box-Muller.
+    fn gaussian(&mut self) -> f32 {
+        let (u, v) = (self.uniform(), self.uniform());
+        (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
+    }
+}
+
+/// Lights on a cone around the viewing direction: `n` directions at
+/// `elevation_deg` above the image plane, evenly spread in azimuth, plus one
+/// from the camera direction when `with_frontal`.
+pub fn ring_lights(n: usize, elevation_deg: f64, with_frontal: bool) -> Result<Lights> {
+    let mut dirs = Vec::with_capacity(n + 1);
+    if with_frontal {
+        dirs.push([0.0, 0.0, 1.0]);
+    }
+    let e = elevation_deg.to_radians();
+    for k in 0..n {
+        let a = std::f64::consts::TAU * k as f64 / n as f64;
+        dirs.push([e.cos() * a.cos(), e.cos() * a.sin(), e.sin()]);
+    }
+    Lights::new(&dirs)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sphere_geometry_and_shading() {
+        let lights = ring_lights(6, 60.0, true).unwrap();
+        let s = render(&lights, &RenderOptions { height: 64, width: 64, ..Default::default() }).unwrap();
+        // Centre pixel faces the camera: frontal light gives the albedo.
+        let (r, c) = (32, 32);
+        assert!(s.mask[[r, c]]);
+        assert!(s.normals[[r, c, 2]] > 0.99);
+        assert!((s.images[[0, r, c, 0]] - 0.8 * s.normals[[r, c, 2]]).abs() < 1e-6);
+        // Corner is background.
+        assert!(!s.mask[[0, 0]] && s.images[[0, 0, 0, 0]] == 0.0 && s.depth[[0, 0]].is_nan());
+        // A pixel on the right has nx > 0 and one at the top ny > 0.
+        assert!(s.normals[[32, 55, 0]] > 0.5);
+        assert!(s.normals[[9, 32, 1]] > 0.5);
+    }
+
+    #[test]
+    fn quantisation_and_noise() {
+        let lights = ring_lights(4, 45.0, false).unwrap();
+        let opts = RenderOptions { height: 16, width: 16, bits: Some(8), noise: 0.01, ..Default::default() };
+        let s = render(&lights, &opts).unwrap();
+        for v in s.images.iter() {
+            let q = v * 255.0;
+            assert!((q - q.round()).abs() < 1e-3 && (0.0..=1.0).contains(v));
+        }
+        let s2 = render(&lights, &opts).unwrap();
+        assert_eq!(s.images, s2.images, "noise is seeded");
+    }
+
+    #[test]
+    fn cast_shadows_darken_behind_a_bump() {
+        let lights = Lights::new(&[[1.0, 0.0, 0.3], [0.0, 0.0, 1.0], [0.0, 1.0, 1.0]]).unwrap();
+        let base = RenderOptions { height: 64, width: 64, shape: Shape::Bumps, ..Default::default() };
+        let a = render(&lights, &base).unwrap();
+        let b = render(&lights, &RenderOptions { cast_shadows: true, ..base }).unwrap();
+        let lit = |s: &Scene| s.images.index_axis(ndarray::Axis(0), 0).iter().filter(|&&v| v > 0.0).count();
+        assert!(lit(&b) < lit(&a));
+        // The frontal light casts no shadow.
+        assert_eq!(a.images.index_axis(ndarray::Axis(0), 1), b.images.index_axis(ndarray::Axis(0), 1));
+    }
+
+    #[test]
+    fn height_field_normals_match_bumps() {
+        let lights = ring_lights(4, 45.0, false).unwrap();
+        let bumps = render(&lights, &RenderOptions { height: 96, width: 96, shape: Shape::Bumps, ..Default::default() }).unwrap();
+        let hf = render(
+            &lights,
+            &RenderOptions { height: 96, width: 96, shape: Shape::HeightField(bumps.depth.clone()), ..Default::default() },
+        )
+        .unwrap();
+        let (r, c) = (40, 30);
+        for a in 0..3 {
+            assert!((bumps.normals[[r, c, a]] - hf.normals[[r, c, a]]).abs() < 0.01);
+        }
+    }
+
+    #[test]
+    fn bad_options() {
+        let lights = ring_lights(4, 45.0, false).unwrap();
+        assert!(render(&lights, &RenderOptions { height: 0, ..Default::default() }).is_err());
+        assert!(render(&lights, &RenderOptions { bits: Some(12), ..Default::default() }).is_err());
+        assert!(render(&lights, &RenderOptions { shape: Shape::Sphere { radius: 2.0 }, ..Default::default() }).is_err());
+        assert!(Shape::from_name("cube").is_err());
+    }
+}
