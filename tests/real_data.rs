@@ -1,1 +1,205 @@
+//! Tests on the real, public data in `../shared/data` (see its README).
+//!
+//! The folder is found through `PHOTOFORM_DATA` (default `../shared/data`
+//! beside the project). When it is missing the tests fail if `CI` is set,
+//! and are skipped with a message otherwise.
 
+use assert_cmd::Command;
+use ndarray::Array3;
+use photoform::io::{LoadOptions, load_dataset, read_image, read_mat_variable, ReadOptions};
+use photoform::photometric::{Method, SolveOptions, angular_error, error_stats, solve};
+use std::path::{Path, PathBuf};
+
+fn data_dir() -> Option<PathBuf> {
+    let dir = std::env::var_os("PHOTOFORM_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
+    if dir.join("README.md").is_file() {
+        return Some(dir);
+    }
+    if std::env::var_os("CI").is_some() {
+        panic!("CI is set but the shared data folder {} is missing", dir.display());
+    }
+    eprintln!("skipping: shared data folder {} not found", dir.display());
+    None
+}
+
+fn ball(data: &Path) -> PathBuf {
+    data.join("diligent/ballPNG")
+}
+
+#[test]
+fn diligent_ball_least_squares_scores_the_published_figure() {
+    let Some(data) = data_dir() else { return };
+    let ds = load_dataset(&ball(&data), &LoadOptions::default()).unwrap();
+    assert_eq!(ds.images.dim(), (96, 512, 612, 3));
+    assert_eq!(ds.bits, 16);
+    let mask = ds.mask.clone().unwrap();
+    assert_eq!(mask.iter().filter(|&&m| m).count(), 15_791);
+    let gt = ds.normals_gt.clone().unwrap();
+    let out = solve(ds.images.view(), &ds.lights, Some(mask.view()), &SolveOptions::default()).unwrap();
+    let err = angular_error(out.normals.view(), gt.view(), Some(mask.view())).unwrap();
+    let stats = error_stats(err.iter()).unwrap();
+    assert_eq!(stats.count, 15_791);
+    assert!((4.0..=4.3).contains(&stats.mean), "mean {}", stats.mean);
+
+    // Skipping the intensity division costs a lot (README: 16.7).
+    let mut no_e = ds.clone();
+    no_e.lights = photoform::photometric::Lights::new(ds.lights.directions()).unwrap();
+    let out = solve(no_e.images.view(), &no_e.lights, Some(mask.view()), &SolveOptions::default()).unwrap();
+    let e2 = error_stats(angular_error(out.normals.view(), gt.view(), Some(mask.view())).unwrap().iter()).unwrap();
+    assert!((16.0..17.5).contains(&e2.mean), "without intensities {}", e2.mean);
+}
+
+#[test]
+fn diligent_official_l2_baseline_scores_4_10_with_our_metric() {
+    // Checks the MAT reader and the metric against the benchmark's own figure.
+    let Some(data) = data_dir() else { return };
+    let dir = ball(&data);
+    let l2 = read_mat_variable(&dir.join("Normal_L2_baseline.mat"), "Normal_L2").unwrap();
+    let gt = read_mat_variable(&dir.join("Normal_gt.mat"), "Normal_gt").unwrap();
+    assert_eq!(gt.dims, vec![512, 612, 3]);
+    let to3 = |m: &photoform::io::MatArray| Array3::from_shape_fn((512, 612, 3), |(r, c, k)| m.at(&[r, c, k]) as f32);
+    let mask = photoform::io::read_mask(&dir.join("mask.png")).unwrap();
+    let err = angular_error(to3(&l2).view(), to3(&gt).view(), Some(mask.view())).unwrap();
+    let stats = error_stats(err.iter()).unwrap();
+    assert!((stats.mean - 4.10).abs() < 0.01, "official L2 {}", stats.mean);
+}
+
+#[test]
+fn ball_images_decode_as_16_bit() {
+    let Some(data) = data_dir() else { return };
+    let img = read_image(&ball(&data).join("001.png"), &ReadOptions::default()).unwrap();
+    assert_eq!(img.bits, 16);
+    // Values that 8 bits could not hold exist.
+    let fine = img.data.iter().filter(|v| ((**v * 255.0) - (**v * 255.0).round()).abs() > 1e-3).count();
+    assert!(fine > 1000, "only {fine} values off the 8-bit grid");
+}
+
+/// The analytic normal of the exercise sphere at pixel (r, c), if inside `frac` of the radius.
+fn exercise_sphere_normal(r: usize, c: usize, frac: f64) -> Option<[f64; 3]> {
+    let (cx, cy, rad) = (255.5, 255.5, 199.0);
+    let (x, y) = ((c as f64 - cx) / rad, (cy - r as f64) / rad);
+    let d2 = x * x + y * y;
+    (d2 < frac * frac).then(|| [x, y, (1.0 - d2).sqrt()])
+}
+
+fn median_error_on_disc(normals: &Array3<f32>, frac: f64) -> f64 {
+    let mut errs = Vec::new();
+    for r in 0..512 {
+        for c in 0..512 {
+            if let Some(t) = exercise_sphere_normal(r, c, frac) {
+                let n = [normals[[r, c, 0]], normals[[r, c, 1]], normals[[r, c, 2]]].map(f64::from);
+                let d: f64 = (0..3).map(|k| n[k] * t[k]).sum();
+                errs.push(if d.is_finite() { d.clamp(-1.0, 1.0).acos().to_degrees() } else { 180.0 });
+            }
+        }
+    }
+    errs.sort_by(f64::total_cmp);
+    errs[errs.len() / 2]
+}
+
+#[test]
+fn sphere_gray25_srgb_threshold_matches_the_analytic_sphere() {
+    let Some(data) = data_dir() else { return };
+    let opts = LoadOptions { srgb: true, light_z: 1.25, ..Default::default() };
+    let ds = load_dataset(&data.join("cv1/SphereGray25"), &opts).unwrap();
+    assert_eq!(ds.images.dim(), (25, 512, 512, 1), "grey stored as RGB is read as grey");
+    let solve_opts = SolveOptions { method: Method::Threshold, ..Default::default() };
+    let out = solve(ds.images.view(), &ds.lights, None, &solve_opts).unwrap();
+    let med = median_error_on_disc(&out.normals, 0.7);
+    assert!(med < 1.5, "median {med}");
+
+    // The exercise's convention (values as stored, z = 0.5) is ~20 degrees off.
+    let ds = load_dataset(&data.join("cv1/SphereGray25"), &LoadOptions::default()).unwrap();
+    let out = solve(ds.images.view(), &ds.lights, None, &solve_opts).unwrap();
+    let med_raw = median_error_on_disc(&out.normals, 0.7);
+    assert!(med_raw > 10.0, "raw median {med_raw}");
+}
+
+#[test]
+fn exercise_and_yale_lights_follow_the_frame() {
+    let Some(data) = data_dir() else { return };
+    // Exercise: a positive X lights the image's right side.
+    let ds = load_dataset(&data.join("cv1/SphereGray5"), &LoadOptions::default()).unwrap();
+    let k = ds.names.iter().position(|n| n == "Sphere_1.0_1.0.png").unwrap();
+    let img = ds.images.index_axis(ndarray::Axis(0), k);
+    let half = |right: bool, top: bool| -> f32 {
+        let mut s = 0.0;
+        for r in 0..512 {
+            for c in 0..512 {
+                if (c >= 256) == right && (r < 256) == top {
+                    s += img[[r, c, 0]];
+                }
+            }
+        }
+        s
+    };
+    assert!(half(true, true) > 2.0 * half(false, false));
+    let d = ds.lights.directions()[k];
+    assert!(d[0] > 0.0 && d[1] > 0.0);
+    // The recovered sphere has nx > 0 on its right and ny > 0 at its top
+    // (smaller than the truth with the exercise's z = 0.5, but with the right signs).
+    let out = solve(ds.images.view(), &ds.lights, None, &SolveOptions::default()).unwrap();
+    assert!(out.normals[[256, 400, 0]] > 0.2 && out.normals[[120, 256, 1]] > 0.2);
+    assert!(out.normals[[256, 100, 0]] < -0.2 && out.normals[[400, 256, 1]] < -0.2);
+
+    // Yale B: a positive azimuth lights the image's left side.
+    let ds = load_dataset(&data.join("cv1/yaleB02"), &LoadOptions::default()).unwrap();
+    assert_eq!(ds.images.dim(), (64, 192, 168, 1));
+    let k = ds.names.iter().position(|n| n.contains("A+050E+00")).unwrap();
+    let img = ds.images.index_axis(ndarray::Axis(0), k);
+    let (mut left, mut right) = (0.0, 0.0);
+    for r in 0..192 {
+        for c in 0..168 {
+            if c < 84 {
+                left += img[[r, c, 0]];
+            } else {
+                right += img[[r, c, 0]];
+            }
+        }
+    }
+    assert!(left > 1.5 * right, "left {left} right {right}");
+    assert!(ds.lights.directions()[k][0] < -0.5);
+    // Ambient subtracted and clipped: no negative value.
+    assert!(ds.images.iter().all(|&v| v >= 0.0));
+}
+
+fn cli() -> Command {
+    Command::cargo_bin("photoform").unwrap()
+}
+
+#[test]
+fn exercise_sets_run_through_the_cli() {
+    let Some(data) = data_dir() else { return };
+    let out = tempfile::tempdir().unwrap();
+    let sets = ["cv1/SphereGray5", "cv1/SphereGray25", "cv1/MonkeyGray", "cv1/yaleB02", "diligent/ballPNG"];
+    let mut cmd = cli();
+    cmd.arg("ps").args(sets.iter().map(|s| data.join(s))).arg("-o").arg(out.path()).arg("--quiet");
+    cmd.assert().success();
+    for (set, images, min_solved) in [
+        ("SphereGray5", 5, 120_000),
+        ("SphereGray25", 25, 120_000),
+        ("MonkeyGray", 121, 90_000),
+        ("yaleB02", 64, 30_000),
+        ("ballPNG", 96, 15_791),
+    ] {
+        let dir = out.path().join(set);
+        for f in ["albedo.png", "normals.png", "normals.exr", "depth.exr", "mesh.ply", "integrability.png", "summary.json"] {
+            assert!(dir.join(f).is_file(), "{set}/{f} missing");
+        }
+        let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+        assert_eq!(s["images"], images, "{set}");
+        assert!(s["pixels_solved"].as_u64().unwrap() >= min_solved, "{set}: {}", s["pixels_solved"]);
+        assert!(s["timings_ms"]["total"].as_f64().unwrap() > 0.0);
+        assert!(s["integrability_outliers"].is_u64());
+    }
+    // The ball has ground truth, and the CLI's score is the library's.
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("ballPNG/summary.json")).unwrap()).unwrap();
+    let mean = s["angular_error_deg"]["mean"].as_f64().unwrap();
+    assert!((4.0..=4.3).contains(&mean), "{mean}");
+    // 16-bit outputs stay 16-bit.
+    let albedo = read_image(&out.path().join("ballPNG/albedo.png"), &ReadOptions::default()).unwrap();
+    assert_eq!(albedo.bits, 16);
+}

@@ -1,1 +1,440 @@
-//! cli
+//! The `photoform` command line: arguments, validated configuration, runs.
+//!
+//! `main.rs` only parses the arguments and maps the result to an exit code:
+//! 0 everything succeeded, 1 some inputs failed (each reported, the rest
+//! completed), 2 usage or fatal error.
+
+mod pipeline;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args as ClapArgs, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use photoform::integrate::Integration;
+use photoform::io::{Layout, LoadOptions, write_generic_dataset};
+use photoform::photometric::{
+    Albedo, ColourMode, DEFAULT_INTEGRABILITY_THRESHOLD, Lights, Method, RenderOptions, Shape, SolveOptions, render,
+    ring_lights,
+};
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+pub use pipeline::{PsConfig, Summary, process_dataset};
+
+/// photoform: image formation from the command line.
+#[derive(Debug, Parser)]
+#[command(name = "photoform", version, about, long_about = None)]
+pub struct Args {
+    /// Hide the progress bar.
+    #[arg(long, short, global = true)]
+    pub quiet: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long, short, global = true, value_name = "N")]
+    pub jobs: Option<usize>,
+    /// The command.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Sub-commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Photometric stereo on one or more datasets (batch).
+    Ps(PsArgs),
+    /// Render a synthetic dataset in the generic layout.
+    Render(RenderArgs),
+    /// Render a synthetic scene, run the whole pipeline and report the error against truth.
+    Demo(DemoArgs),
+}
+
+/// `photoform ps`.
+#[derive(Debug, ClapArgs)]
+pub struct PsArgs {
+    /// Dataset folders.
+    #[arg(required = true, value_name = "DATASET")]
+    pub datasets: Vec<PathBuf>,
+    /// Output folder; each dataset writes OUT/<name>/.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Solve method: least-squares, shadow-trick or threshold.
+    #[arg(long, short, default_value = "least-squares")]
+    pub method: String,
+    /// Path integration: column, row or average.
+    #[arg(long, default_value = "average")]
+    pub integrate: String,
+    /// Shadow threshold of `threshold` (observations <= this are dropped), in [0, 1] image units.
+    #[arg(long, default_value_t = 0.0)]
+    pub threshold: f32,
+    /// Saturation level of `threshold` (observations >= this are dropped), or `none`.
+    #[arg(long, default_value = "1.0")]
+    pub saturation: String,
+    /// Decode the images from sRGB to linear (default: values as stored).
+    #[arg(long)]
+    pub srgb: bool,
+    /// Dataset layout: auto, generic, diligent, exercise, yale.
+    #[arg(long, default_value = "auto")]
+    pub layout: String,
+    /// z of the exercise layout's light [X, Y, z].
+    #[arg(long, default_value_t = photoform::io::dataset::EXERCISE_LIGHT_Z)]
+    pub light_z: f64,
+    /// Colour images: grey (BT.601 weights) or per-channel albedo.
+    #[arg(long, default_value = "grey")]
+    pub colour: String,
+    /// Integrability threshold on the squared error.
+    #[arg(long, default_value_t = DEFAULT_INTEGRABILITY_THRESHOLD)]
+    pub integrability_threshold: f32,
+    /// Write and read normal maps y-down (DirectX) instead of y-up (OpenGL).
+    #[arg(long)]
+    pub directx: bool,
+    /// Yale B: keep the ambient image in (default: subtracted).
+    #[arg(long)]
+    pub keep_ambient: bool,
+}
+
+/// `photoform render`.
+#[derive(Debug, ClapArgs)]
+pub struct RenderArgs {
+    /// Output dataset folder (generic layout).
+    #[arg(long, short, value_name = "DIR")]
+    pub output: PathBuf,
+    /// Surface: sphere or bumps.
+    #[arg(long, default_value = "sphere")]
+    pub shape: String,
+    /// Image size WxH or a single number for a square.
+    #[arg(long, default_value = "256")]
+    pub size: String,
+    /// Number of lights on a ring around the view direction (plus one frontal light).
+    #[arg(long, default_value_t = 12)]
+    pub lights: usize,
+    /// Elevation of the ring lights above the image plane, degrees.
+    #[arg(long, default_value_t = 45.0)]
+    pub elevation: f64,
+    /// Albedo: a grey value, `r,g,b`, or `checker` (grey checkerboard).
+    #[arg(long, default_value = "0.8")]
+    pub albedo: String,
+    /// Zero the pixels the surface shadows itself.
+    #[arg(long)]
+    pub cast_shadows: bool,
+    /// Standard deviation of Gaussian noise.
+    #[arg(long, default_value_t = 0.0)]
+    pub noise: f32,
+    /// Bits per sample of the images: 8, 16 (PNG) or 32 (float EXR).
+    #[arg(long, default_value_t = 16)]
+    pub bits: u8,
+    /// Seed of the noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// `photoform demo`.
+#[derive(Debug, ClapArgs)]
+pub struct DemoArgs {
+    /// Output folder.
+    #[arg(long, short, default_value = "photoform-demo", value_name = "OUT")]
+    pub output: PathBuf,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    /// Everything succeeded.
+    Success,
+    /// Some inputs failed; the rest completed.
+    PartialFailure,
+}
+
+impl From<Status> for ExitCode {
+    fn from(s: Status) -> Self {
+        match s {
+            Status::Success => ExitCode::SUCCESS,
+            Status::PartialFailure => ExitCode::from(1),
+        }
+    }
+}
+
+/// Runs the parsed command.
+///
+/// # Errors
+/// Usage errors and fatal errors (exit 2). Failures of single datasets are
+/// reported on stderr and give [`Status::PartialFailure`].
+pub fn run(args: Args) -> Result<Status> {
+    if let Some(n) = args.jobs {
+        if n == 0 {
+            bail!("--jobs must be at least 1");
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("cannot start the worker threads")?;
+    }
+    match args.command {
+        Command::Ps(ps) => {
+            let cfg = PsConfig::from_args(&ps)?;
+            run_ps(&ps.datasets, &ps.output, &cfg, args.quiet)
+        }
+        Command::Render(r) => run_render(&r),
+        Command::Demo(d) => run_demo(&d.output, args.quiet),
+    }
+}
+
+fn progress(n: usize, quiet: bool) -> ProgressBar {
+    let bar = ProgressBar::new(n as u64);
+    if quiet || !std::io::stderr().is_terminal() {
+        bar.set_draw_target(ProgressDrawTarget::hidden());
+    }
+    if let Ok(style) = ProgressStyle::with_template("{bar:30} {pos}/{len} {msg} [{elapsed}]") {
+        bar.set_style(style);
+    }
+    bar
+}
+
+/// Prints a line to stdout; a closed pipe is not an error.
+fn say(line: &str) {
+    let mut out = std::io::stdout().lock();
+    let _ = writeln!(out, "{line}");
+}
+
+/// Unique output names: the folder name, with `-2`, `-3` ... for repeats.
+fn output_names(datasets: &[PathBuf]) -> Vec<String> {
+    let mut seen = std::collections::HashMap::<String, usize>::new();
+    datasets
+        .iter()
+        .map(|d| {
+            let base = d
+                .canonicalize()
+                .unwrap_or_else(|_| d.clone())
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "dataset".into());
+            let k = seen.entry(base.clone()).or_insert(0);
+            *k += 1;
+            if *k == 1 { base } else { format!("{base}-{k}") }
+        })
+        .collect()
+}
+
+/// Batch photometric stereo: each dataset is processed and written to
+/// `out/<name>/`, or reported and skipped.
+///
+/// # Errors
+/// Only fatal errors; dataset failures give [`Status::PartialFailure`].
+pub fn run_ps(datasets: &[PathBuf], out: &Path, cfg: &PsConfig, quiet: bool) -> Result<Status> {
+    let names = output_names(datasets);
+    let bar = progress(datasets.len(), quiet);
+    let mut failed = 0usize;
+    for (dataset, name) in datasets.iter().zip(&names) {
+        bar.set_message(name.clone());
+        match process_dataset(dataset, &out.join(name), cfg) {
+            Ok(s) => {
+                let err = s
+                    .angular_error_deg
+                    .map(|e| format!(", angular error mean {:.3} deg, median {:.3} deg", e.mean, e.median))
+                    .unwrap_or_default();
+                bar.suspend(|| {
+                    say(&format!(
+                        "{name}: {} images {}x{}, {} pixels solved ({}), {} integrability outliers{err} -> {}",
+                        s.images,
+                        s.width,
+                        s.height,
+                        s.pixels_solved,
+                        s.method,
+                        s.integrability_outliers,
+                        out.join(name).display()
+                    ))
+                });
+            }
+            Err(e) => {
+                failed += 1;
+                bar.suspend(|| eprintln!("photoform: error: {}: {e:#}", dataset.display()));
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(if failed == 0 { Status::Success } else { Status::PartialFailure })
+}
+
+fn parse_size(s: &str) -> Result<(usize, usize)> {
+    let bad = || anyhow::anyhow!("--size {s:?}: expected WxH or a single number");
+    let (w, h) = match s.split_once(['x', 'X']) {
+        Some((w, h)) => (w.trim().parse().map_err(|_| bad())?, h.trim().parse().map_err(|_| bad())?),
+        None => {
+            let v: usize = s.trim().parse().map_err(|_| bad())?;
+            (v, v)
+        }
+    };
+    if w == 0 || h == 0 || w > 16384 || h > 16384 {
+        bail!("--size {s:?}: width and height must be in 1..=16384");
+    }
+    Ok((w, h))
+}
+
+fn parse_albedo(s: &str) -> Result<Albedo> {
+    if s == "checker" {
+        return Ok(Albedo::Checker { cell: 16, a: 0.85, b: 0.45 });
+    }
+    let vals: Vec<f32> = s
+        .split(',')
+        .map(|v| v.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| anyhow::anyhow!("--albedo {s:?}: expected a number, r,g,b or checker"))?;
+    if vals.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+        bail!("--albedo {s:?}: values must be finite and >= 0");
+    }
+    match vals.as_slice() {
+        [v] => Ok(Albedo::Constant(*v)),
+        [r, g, b] => Ok(Albedo::Rgb([*r, *g, *b])),
+        _ => bail!("--albedo {s:?}: expected 1 or 3 values"),
+    }
+}
+
+fn run_render(r: &RenderArgs) -> Result<Status> {
+    let (w, h) = parse_size(&r.size)?;
+    if ![8, 16, 32].contains(&r.bits) {
+        bail!("--bits {}: expected 8, 16 or 32", r.bits);
+    }
+    if r.lights < 2 {
+        bail!("--lights {}: need at least 2 ring lights (plus the frontal one)", r.lights);
+    }
+    if !(r.elevation > 0.0 && r.elevation <= 90.0) {
+        bail!("--elevation {}: expected (0, 90] degrees", r.elevation);
+    }
+    let lights = ring_lights(r.lights, r.elevation, true)?;
+    let opts = RenderOptions {
+        height: h,
+        width: w,
+        shape: Shape::from_name(&r.shape)?,
+        albedo: parse_albedo(&r.albedo)?,
+        cast_shadows: r.cast_shadows,
+        noise: r.noise,
+        seed: r.seed,
+        bits: (r.bits != 32).then_some(r.bits),
+    };
+    let scene = render(&lights, &opts)?;
+    write_generic_dataset(
+        &r.output,
+        scene.images.view(),
+        &scene.lights,
+        Some(scene.mask.view()),
+        Some(scene.normals.view()),
+        r.bits,
+    )?;
+    say(&format!(
+        "rendered {} {w}x{h} under {} lights -> {}",
+        r.shape,
+        lights.len(),
+        r.output.display()
+    ));
+    Ok(Status::Success)
+}
+
+/// The demo scene: Gaussian bumps with a checker albedo under 13 lights,
+/// attached and cast shadows, 16-bit quantisation.
+pub fn demo_scene() -> Result<(Lights, RenderOptions)> {
+    let lights = ring_lights(12, 40.0, true)?;
+    let opts = RenderOptions {
+        height: 256,
+        width: 256,
+        shape: Shape::Bumps,
+        albedo: Albedo::Checker { cell: 32, a: 0.85, b: 0.45 },
+        cast_shadows: true,
+        noise: 0.0,
+        seed: 1,
+        bits: Some(16),
+    };
+    Ok((lights, opts))
+}
+
+fn run_demo(out: &Path, quiet: bool) -> Result<Status> {
+    let (lights, opts) = demo_scene()?;
+    let scene = render(&lights, &opts)?;
+    let data = out.join("scene");
+    write_generic_dataset(
+        &data,
+        scene.images.view(),
+        &scene.lights,
+        Some(scene.mask.view()),
+        Some(scene.normals.view()),
+        16,
+    )?;
+    say(&format!(
+        "demo: rendered {}x{} Gaussian bumps, checker albedo, {} lights, cast shadows, 16-bit -> {}",
+        opts.width,
+        opts.height,
+        lights.len(),
+        data.display()
+    ));
+    let results = out.join("results");
+    let mut status = Status::Success;
+    for method in Method::ALL {
+        let cfg = PsConfig {
+            solve: SolveOptions { method, ..Default::default() },
+            ..PsConfig::default()
+        };
+        let dir = results.join(method.name());
+        let s = process_dataset(&data, &dir, &cfg).with_context(|| format!("demo with {method}"))?;
+        let Some(err) = s.angular_error_deg else {
+            status = Status::PartialFailure;
+            continue;
+        };
+        say(&format!(
+            "  {:<14} mean angular error {:7.3} deg, median {:7.3} deg, {} integrability outliers, {:5.0} ms -> {}",
+            method.name(),
+            err.mean,
+            err.median,
+            s.integrability_outliers,
+            s.timings_ms.total,
+            dir.display()
+        ));
+    }
+    let _ = quiet;
+    Ok(status)
+}
+
+/// Parses the `ps` flags shared with other front ends.
+pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
+    let method: Method = a.method.parse()?;
+    let integration: Integration = a.integrate.parse()?;
+    let colour: ColourMode = a.colour.parse()?;
+    let layout = match a.layout.as_str() {
+        "auto" => None,
+        l => Some(l.parse::<Layout>()?),
+    };
+    let saturation = match a.saturation.as_str() {
+        "none" => None,
+        s => Some(
+            s.parse::<f32>()
+                .ok()
+                .filter(|v| v.is_finite() && *v > 0.0)
+                .ok_or_else(|| anyhow::anyhow!("--saturation {s:?}: expected a positive number or none"))?,
+        ),
+    };
+    if !(a.threshold.is_finite() && a.threshold >= 0.0) {
+        bail!("--threshold {}: expected a number >= 0", a.threshold);
+    }
+    if !(a.light_z.is_finite() && a.light_z > 0.0) {
+        bail!("--light-z {}: expected a positive number", a.light_z);
+    }
+    if !(a.integrability_threshold.is_finite() && a.integrability_threshold >= 0.0) {
+        bail!("--integrability-threshold {}: expected a number >= 0", a.integrability_threshold);
+    }
+    Ok(PsConfig {
+        load: LoadOptions {
+            layout,
+            srgb: a.srgb,
+            light_z: a.light_z,
+            subtract_ambient: !a.keep_ambient,
+            directx: a.directx,
+        },
+        solve: SolveOptions {
+            method,
+            shadow_threshold: a.threshold,
+            saturation,
+            colour,
+            ..Default::default()
+        },
+        integration,
+        integrability_threshold: a.integrability_threshold,
+        directx: a.directx,
+    })
+}

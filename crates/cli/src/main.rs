@@ -1,1 +1,15 @@
-fn main() {}
+//! The `photoform` binary: parse, run, map to an exit code.
+
+use clap::Parser;
+use photoform_cli::{Args, run};
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    match run(Args::parse()) {
+        Ok(status) => status.into(),
+        Err(e) => {
+            eprintln!("photoform: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
