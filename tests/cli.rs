@@ -1,1 +1,364 @@
+//! End-to-end tests of the `photoform` binary: render, ps, demo, and every
+//! bad input giving one clear error line and no partial output.
 
+#![allow(clippy::unwrap_used)]
+
+use assert_cmd::Command;
+use photoform::io::{ReadOptions, read_image};
+use std::path::{Path, PathBuf};
+
+fn cli() -> Command {
+    Command::cargo_bin("photoform").unwrap()
+}
+
+/// Renders a small generic dataset into `dir`.
+fn render_to(dir: &Path, extra: &[&str]) {
+    cli()
+        .args(["render", "--size", "48x40", "--lights", "6", "-o"])
+        .arg(dir)
+        .args(extra)
+        .assert()
+        .success();
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// Runs `ps` on `dataset`, expects exit 1 with one error line containing every
+/// `needles`, and no output for the dataset.
+fn expect_failure(dataset: &Path, needles: &[&str]) {
+    let out = tempfile::tempdir().unwrap();
+    let assert = cli()
+        .arg("ps")
+        .arg(dataset)
+        .arg("-o")
+        .arg(out.path())
+        .arg("--quiet")
+        .assert()
+        .code(1);
+    let stderr = String::from_utf8_lossy(&assert.get_output().stderr).into_owned();
+    let lines: Vec<&str> = stderr.lines().collect();
+    assert_eq!(lines.len(), 1, "one error line expected, got:\n{stderr}");
+    assert!(lines[0].starts_with("photoform: error: "), "{stderr}");
+    for n in needles {
+        assert!(lines[0].contains(n), "{n:?} not in {stderr:?}");
+    }
+    let name = dataset.file_name().unwrap();
+    assert!(
+        !out.path().join(name).exists(),
+        "partial output left behind"
+    );
+    let leftovers: Vec<PathBuf> = std::fs::read_dir(out.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert!(leftovers.is_empty(), "left behind: {leftovers:?}");
+}
+
+#[test]
+fn render_then_ps_recovers_the_sphere() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("sphere");
+    render_to(&data, &["--bits", "16"]);
+    for f in ["001.png", "lights.txt", "mask.png", "normals_gt.png"] {
+        assert!(data.join(f).is_file(), "{f}");
+    }
+    let out = tmp.path().join("out");
+    cli()
+        .arg("ps")
+        .arg(&data)
+        .args(["-o"])
+        .arg(&out)
+        .args(["--method", "threshold", "--integrate", "column", "--quiet"])
+        .assert()
+        .success()
+        .stdout(predicates::str::contains("sphere:"));
+    let s = summary(&out.join("sphere"));
+    for key in [
+        "images",
+        "width",
+        "height",
+        "method",
+        "pixels_solved",
+        "integrability_outliers",
+        "timings_ms",
+    ] {
+        assert!(!s[key].is_null(), "{key}");
+    }
+    assert_eq!(s["images"], 7);
+    assert_eq!(s["width"], 48);
+    assert_eq!(s["height"], 40);
+    assert_eq!(s["method"], "threshold");
+    assert_eq!(s["integration"], "column");
+    let mean = s["angular_error_deg"]["mean"].as_f64().unwrap();
+    assert!(mean < 0.5, "mean error {mean}");
+    // normals.png is 16-bit RGB (n + 1) / 2, y up: the top of the sphere has G > 0.5.
+    let n = read_image(&out.join("sphere/normals.png"), &ReadOptions::default()).unwrap();
+    assert_eq!((n.bits, n.data.dim()), (16, (40, 48, 3)));
+    assert!(n.data[[8, 24, 1]] > 0.7, "{}", n.data[[8, 24, 1]]);
+    let d = read_image(&out.join("sphere/depth.exr"), &ReadOptions::default()).unwrap();
+    assert_eq!(d.data.dim(), (40, 48, 1));
+    assert!(d.data[[0, 0, 0]].is_nan() && d.data[[20, 24, 0]].is_finite());
+}
+
+#[test]
+fn directx_flag_flips_green() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("s");
+    render_to(&data, &[]);
+    let out = tmp.path().join("out");
+    cli()
+        .arg("ps")
+        .arg(&data)
+        .arg("-o")
+        .arg(&out)
+        .args(["--directx", "-q"])
+        .assert()
+        .success();
+    let n = read_image(&out.join("s/normals.png"), &ReadOptions::default()).unwrap();
+    assert!(n.data[[8, 24, 1]] < 0.3);
+    assert_eq!(summary(&out.join("s"))["normal_map"], "directx");
+}
+
+#[test]
+fn batch_reports_failures_and_finishes_the_rest() {
+    let tmp = tempfile::tempdir().unwrap();
+    let good = tmp.path().join("good");
+    render_to(&good, &[]);
+    let missing = tmp.path().join("missing");
+    let out = tmp.path().join("out");
+    let a = cli()
+        .arg("ps")
+        .arg(&missing)
+        .arg(&good)
+        .arg("-o")
+        .arg(&out)
+        .arg("-q")
+        .assert()
+        .code(1);
+    let stderr = String::from_utf8_lossy(&a.get_output().stderr).into_owned();
+    assert!(
+        stderr.contains("missing") && stderr.contains("no such folder"),
+        "{stderr}"
+    );
+    assert!(out.join("good/summary.json").is_file());
+    assert!(!out.join("missing").exists());
+}
+
+#[test]
+fn usage_errors_exit_2() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("d");
+    render_to(&data, &[]);
+    for (flag, value, needle) in [
+        ("--method", "magic", "unknown method"),
+        ("--integrate", "spiral", "unknown integration"),
+        ("--saturation", "-1", "--saturation"),
+        ("--layout", "nope", "unknown layout"),
+        ("--light-z", "0", "--light-z"),
+    ] {
+        let a = cli()
+            .arg("ps")
+            .arg(&data)
+            .args(["-o"])
+            .arg(tmp.path().join("o"))
+            .arg(format!("{flag}={value}"))
+            .assert()
+            .code(2);
+        let stderr = String::from_utf8_lossy(&a.get_output().stderr).into_owned();
+        assert!(stderr.contains(needle), "{flag} {value}: {stderr}");
+    }
+    assert!(!tmp.path().join("o").exists());
+    cli()
+        .args(["render", "--size", "0", "-o"])
+        .arg(tmp.path().join("r"))
+        .assert()
+        .code(2);
+}
+
+#[test]
+fn demo_runs_and_reports_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let a = cli()
+        .arg("demo")
+        .arg("-o")
+        .arg(tmp.path())
+        .assert()
+        .success();
+    let stdout = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
+    assert!(
+        stdout.contains("threshold") && stdout.contains("mean angular error"),
+        "{stdout}"
+    );
+    let s = summary(&tmp.path().join("results/threshold"));
+    assert!(s["angular_error_deg"]["mean"].as_f64().unwrap() < 0.05);
+    assert!(tmp.path().join("results/threshold/mesh.ply").is_file());
+}
+
+// ---- bad inputs ----------------------------------------------------------
+
+/// A generic dataset written by hand: three or more 8x6 grey PNGs and lights.txt.
+fn handmade(dir: &Path, lights: &str, sizes: &[(u32, u32)]) {
+    std::fs::create_dir_all(dir).unwrap();
+    for (k, &(w, h)) in sizes.iter().enumerate() {
+        let img = image::GrayImage::from_pixel(w, h, image::Luma([100 + 10 * k as u8]));
+        img.save(dir.join(format!("{k}.png"))).unwrap();
+    }
+    std::fs::write(dir.join("lights.txt"), lights).unwrap();
+}
+
+const GOOD_LIGHTS: &str = "0.png 0 0 1\n1.png 0.5 0 1\n2.png 0 0.5 1\n";
+
+#[test]
+fn handmade_good_dataset_works() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("ok");
+    handmade(&d, GOOD_LIGHTS, &[(8, 6); 3]);
+    let out = tmp.path().join("out");
+    cli()
+        .arg("ps")
+        .arg(&d)
+        .arg("-o")
+        .arg(&out)
+        .arg("-q")
+        .assert()
+        .success();
+    assert_eq!(summary(&out.join("ok"))["pixels_solved"], 48);
+}
+
+#[test]
+fn empty_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("empty");
+    std::fs::create_dir(&d).unwrap();
+    expect_failure(&d, &["empty", "folder is empty"]);
+}
+
+#[test]
+fn images_of_different_sizes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("sizes");
+    handmade(&d, GOOD_LIGHTS, &[(8, 6), (8, 6), (9, 6)]);
+    expect_failure(&d, &["2.png", "9x6", "8x6"]);
+}
+
+#[test]
+fn truncated_image() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("trunc");
+    handmade(&d, GOOD_LIGHTS, &[(8, 6); 3]);
+    let p = d.join("1.png");
+    let bytes = std::fs::read(&p).unwrap();
+    std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
+    expect_failure(&d, &["1.png", "cannot decode"]);
+}
+
+#[test]
+fn unreadable_image() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("garbage");
+    handmade(&d, GOOD_LIGHTS, &[(8, 6); 3]);
+    std::fs::write(d.join("2.png"), b"this is not an image").unwrap();
+    expect_failure(&d, &["2.png", "cannot decode"]);
+}
+
+#[test]
+fn listed_image_missing() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("gone");
+    handmade(&d, GOOD_LIGHTS, &[(8, 6); 3]);
+    std::fs::remove_file(d.join("1.png")).unwrap();
+    expect_failure(&d, &["1.png", "No such file"]);
+}
+
+#[test]
+fn fewer_than_three_images() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("two");
+    handmade(&d, "0.png 0 0 1\n1.png 0.5 0 1\n", &[(8, 6); 2]);
+    expect_failure(&d, &["lights.txt", "at least 3 lights, got 2"]);
+}
+
+#[test]
+fn lights_count_differs_from_images() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("count");
+    handmade(&d, GOOD_LIGHTS, &[(8, 6); 4]);
+    expect_failure(&d, &["lights.txt", "lists 3 images", "3.png"]);
+    // DiLiGenT layout: rows of light_directions.txt vs filenames.txt.
+    let d = tmp.path().join("dili");
+    handmade(&d, "", &[(8, 6); 3]);
+    std::fs::remove_file(d.join("lights.txt")).unwrap();
+    std::fs::write(d.join("filenames.txt"), "0.png\n1.png\n2.png\n").unwrap();
+    std::fs::write(d.join("light_directions.txt"), "0 0 1\n0.5 0 1\n").unwrap();
+    expect_failure(
+        &d,
+        &["light_directions.txt", "2 light directions", "3 images"],
+    );
+}
+
+#[test]
+fn coplanar_lights() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("coplanar");
+    handmade(
+        &d,
+        "0.png 1 0 1\n1.png 0 1 1\n2.png 1 1 2\n3.png 2 1 3\n",
+        &[(8, 6); 4],
+    );
+    expect_failure(&d, &["lights.txt", "coplanar"]);
+}
+
+#[test]
+fn nan_in_lights() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("nan");
+    handmade(
+        &d,
+        "0.png 0 0 1\n# a comment\n1.png nan 0 1\n2.png 0 0.5 1\n",
+        &[(8, 6); 3],
+    );
+    expect_failure(&d, &["lights.txt", "line 3", "not finite"]);
+}
+
+#[test]
+fn malformed_lights_line() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("malformed");
+    handmade(
+        &d,
+        "0.png 0 0 1\n1.png 0.5 0 1\n\n2.png 0 0.5\n",
+        &[(8, 6); 3],
+    );
+    expect_failure(&d, &["lights.txt", "line 4", "got 3 fields"]);
+    let d = tmp.path().join("word");
+    handmade(
+        &d,
+        "0.png 0 0 1\n1.png 0.5 zero 1\n2.png 0 0.5 1\n",
+        &[(8, 6); 3],
+    );
+    expect_failure(&d, &["lights.txt", "line 2", "\"zero\" is not a number"]);
+}
+
+#[test]
+fn mask_of_the_wrong_size() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("mask");
+    handmade(&d, GOOD_LIGHTS, &[(8, 6); 3]);
+    image::GrayImage::from_pixel(7, 6, image::Luma([255]))
+        .save(d.join("mask.png"))
+        .unwrap();
+    expect_failure(&d, &["mask.png", "8x6", "7x6"]);
+}
+
+#[test]
+fn empty_mask() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path().join("emptymask");
+    handmade(&d, GOOD_LIGHTS, &[(8, 6); 3]);
+    image::GrayImage::from_pixel(8, 6, image::Luma([0]))
+        .save(d.join("mask.png"))
+        .unwrap();
+    expect_failure(&d, &["mask.png", "empty"]);
+}

@@ -4,9 +4,11 @@
 //! beside the project). When it is missing the tests fail if `CI` is set,
 //! and are skipped with a message otherwise.
 
+#![allow(clippy::unwrap_used)]
+
 use assert_cmd::Command;
 use ndarray::Array3;
-use photoform::io::{LoadOptions, load_dataset, read_image, read_mat_variable, ReadOptions};
+use photoform::io::{LoadOptions, ReadOptions, load_dataset, read_image, read_mat_variable};
 use photoform::photometric::{Method, SolveOptions, angular_error, error_stats, solve};
 use std::path::{Path, PathBuf};
 
@@ -18,7 +20,10 @@ fn data_dir() -> Option<PathBuf> {
         return Some(dir);
     }
     if std::env::var_os("CI").is_some() {
-        panic!("CI is set but the shared data folder {} is missing", dir.display());
+        panic!(
+            "CI is set but the shared data folder {} is missing",
+            dir.display()
+        );
     }
     eprintln!("skipping: shared data folder {} not found", dir.display());
     None
@@ -37,7 +42,13 @@ fn diligent_ball_least_squares_scores_the_published_figure() {
     let mask = ds.mask.clone().unwrap();
     assert_eq!(mask.iter().filter(|&&m| m).count(), 15_791);
     let gt = ds.normals_gt.clone().unwrap();
-    let out = solve(ds.images.view(), &ds.lights, Some(mask.view()), &SolveOptions::default()).unwrap();
+    let out = solve(
+        ds.images.view(),
+        &ds.lights,
+        Some(mask.view()),
+        &SolveOptions::default(),
+    )
+    .unwrap();
     let err = angular_error(out.normals.view(), gt.view(), Some(mask.view())).unwrap();
     let stats = error_stats(err.iter()).unwrap();
     assert_eq!(stats.count, 15_791);
@@ -46,9 +57,24 @@ fn diligent_ball_least_squares_scores_the_published_figure() {
     // Skipping the intensity division costs a lot (README: 16.7).
     let mut no_e = ds.clone();
     no_e.lights = photoform::photometric::Lights::new(ds.lights.directions()).unwrap();
-    let out = solve(no_e.images.view(), &no_e.lights, Some(mask.view()), &SolveOptions::default()).unwrap();
-    let e2 = error_stats(angular_error(out.normals.view(), gt.view(), Some(mask.view())).unwrap().iter()).unwrap();
-    assert!((16.0..17.5).contains(&e2.mean), "without intensities {}", e2.mean);
+    let out = solve(
+        no_e.images.view(),
+        &no_e.lights,
+        Some(mask.view()),
+        &SolveOptions::default(),
+    )
+    .unwrap();
+    let e2 = error_stats(
+        angular_error(out.normals.view(), gt.view(), Some(mask.view()))
+            .unwrap()
+            .iter(),
+    )
+    .unwrap();
+    assert!(
+        (16.0..17.5).contains(&e2.mean),
+        "without intensities {}",
+        e2.mean
+    );
 }
 
 #[test]
@@ -59,11 +85,17 @@ fn diligent_official_l2_baseline_scores_4_10_with_our_metric() {
     let l2 = read_mat_variable(&dir.join("Normal_L2_baseline.mat"), "Normal_L2").unwrap();
     let gt = read_mat_variable(&dir.join("Normal_gt.mat"), "Normal_gt").unwrap();
     assert_eq!(gt.dims, vec![512, 612, 3]);
-    let to3 = |m: &photoform::io::MatArray| Array3::from_shape_fn((512, 612, 3), |(r, c, k)| m.at(&[r, c, k]) as f32);
+    let to3 = |m: &photoform::io::MatArray| {
+        Array3::from_shape_fn((512, 612, 3), |(r, c, k)| m.at(&[r, c, k]) as f32)
+    };
     let mask = photoform::io::read_mask(&dir.join("mask.png")).unwrap();
     let err = angular_error(to3(&l2).view(), to3(&gt).view(), Some(mask.view())).unwrap();
     let stats = error_stats(err.iter()).unwrap();
-    assert!((stats.mean - 4.10).abs() < 0.01, "official L2 {}", stats.mean);
+    assert!(
+        (stats.mean - 4.10).abs() < 0.01,
+        "official L2 {}",
+        stats.mean
+    );
 }
 
 #[test]
@@ -72,7 +104,11 @@ fn ball_images_decode_as_16_bit() {
     let img = read_image(&ball(&data).join("001.png"), &ReadOptions::default()).unwrap();
     assert_eq!(img.bits, 16);
     // Values that 8 bits could not hold exist.
-    let fine = img.data.iter().filter(|v| ((**v * 255.0) - (**v * 255.0).round()).abs() > 1e-3).count();
+    let fine = img
+        .data
+        .iter()
+        .filter(|v| ((**v * 255.0) - (**v * 255.0).round()).abs() > 1e-3)
+        .count();
     assert!(fine > 1000, "only {fine} values off the 8-bit grid");
 }
 
@@ -91,7 +127,11 @@ fn median_error_on_disc(normals: &Array3<f32>, frac: f64) -> f64 {
             if let Some(t) = exercise_sphere_normal(r, c, frac) {
                 let n = [normals[[r, c, 0]], normals[[r, c, 1]], normals[[r, c, 2]]].map(f64::from);
                 let d: f64 = (0..3).map(|k| n[k] * t[k]).sum();
-                errs.push(if d.is_finite() { d.clamp(-1.0, 1.0).acos().to_degrees() } else { 180.0 });
+                errs.push(if d.is_finite() {
+                    d.clamp(-1.0, 1.0).acos().to_degrees()
+                } else {
+                    180.0
+                });
             }
         }
     }
@@ -102,10 +142,21 @@ fn median_error_on_disc(normals: &Array3<f32>, frac: f64) -> f64 {
 #[test]
 fn sphere_gray25_srgb_threshold_matches_the_analytic_sphere() {
     let Some(data) = data_dir() else { return };
-    let opts = LoadOptions { srgb: true, light_z: 1.25, ..Default::default() };
+    let opts = LoadOptions {
+        srgb: true,
+        light_z: 1.25,
+        ..Default::default()
+    };
     let ds = load_dataset(&data.join("cv1/SphereGray25"), &opts).unwrap();
-    assert_eq!(ds.images.dim(), (25, 512, 512, 1), "grey stored as RGB is read as grey");
-    let solve_opts = SolveOptions { method: Method::Threshold, ..Default::default() };
+    assert_eq!(
+        ds.images.dim(),
+        (25, 512, 512, 1),
+        "grey stored as RGB is read as grey"
+    );
+    let solve_opts = SolveOptions {
+        method: Method::Threshold,
+        ..Default::default()
+    };
     let out = solve(ds.images.view(), &ds.lights, None, &solve_opts).unwrap();
     let med = median_error_on_disc(&out.normals, 0.7);
     assert!(med < 1.5, "median {med}");
@@ -122,7 +173,11 @@ fn exercise_and_yale_lights_follow_the_frame() {
     let Some(data) = data_dir() else { return };
     // Exercise: a positive X lights the image's right side.
     let ds = load_dataset(&data.join("cv1/SphereGray5"), &LoadOptions::default()).unwrap();
-    let k = ds.names.iter().position(|n| n == "Sphere_1.0_1.0.png").unwrap();
+    let k = ds
+        .names
+        .iter()
+        .position(|n| n == "Sphere_1.0_1.0.png")
+        .unwrap();
     let img = ds.images.index_axis(ndarray::Axis(0), k);
     let half = |right: bool, top: bool| -> f32 {
         let mut s = 0.0;
@@ -147,7 +202,11 @@ fn exercise_and_yale_lights_follow_the_frame() {
     // Yale B: a positive azimuth lights the image's left side.
     let ds = load_dataset(&data.join("cv1/yaleB02"), &LoadOptions::default()).unwrap();
     assert_eq!(ds.images.dim(), (64, 192, 168, 1));
-    let k = ds.names.iter().position(|n| n.contains("A+050E+00")).unwrap();
+    let k = ds
+        .names
+        .iter()
+        .position(|n| n.contains("A+050E+00"))
+        .unwrap();
     let img = ds.images.index_axis(ndarray::Axis(0), k);
     let (mut left, mut right) = (0.0, 0.0);
     for r in 0..192 {
@@ -173,9 +232,19 @@ fn cli() -> Command {
 fn exercise_sets_run_through_the_cli() {
     let Some(data) = data_dir() else { return };
     let out = tempfile::tempdir().unwrap();
-    let sets = ["cv1/SphereGray5", "cv1/SphereGray25", "cv1/MonkeyGray", "cv1/yaleB02", "diligent/ballPNG"];
+    let sets = [
+        "cv1/SphereGray5",
+        "cv1/SphereGray25",
+        "cv1/MonkeyGray",
+        "cv1/yaleB02",
+        "diligent/ballPNG",
+    ];
     let mut cmd = cli();
-    cmd.arg("ps").args(sets.iter().map(|s| data.join(s))).arg("-o").arg(out.path()).arg("--quiet");
+    cmd.arg("ps")
+        .args(sets.iter().map(|s| data.join(s)))
+        .arg("-o")
+        .arg(out.path())
+        .arg("--quiet");
     cmd.assert().success();
     for (set, images, min_solved) in [
         ("SphereGray5", 5, 120_000),
@@ -185,21 +254,41 @@ fn exercise_sets_run_through_the_cli() {
         ("ballPNG", 96, 15_791),
     ] {
         let dir = out.path().join(set);
-        for f in ["albedo.png", "normals.png", "normals.exr", "depth.exr", "mesh.ply", "integrability.png", "summary.json"] {
+        for f in [
+            "albedo.png",
+            "normals.png",
+            "normals.exr",
+            "depth.exr",
+            "mesh.ply",
+            "integrability.png",
+            "summary.json",
+        ] {
             assert!(dir.join(f).is_file(), "{set}/{f} missing");
         }
-        let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
+                .unwrap();
         assert_eq!(s["images"], images, "{set}");
-        assert!(s["pixels_solved"].as_u64().unwrap() >= min_solved, "{set}: {}", s["pixels_solved"]);
+        assert!(
+            s["pixels_solved"].as_u64().unwrap() >= min_solved,
+            "{set}: {}",
+            s["pixels_solved"]
+        );
         assert!(s["timings_ms"]["total"].as_f64().unwrap() > 0.0);
         assert!(s["integrability_outliers"].is_u64());
     }
     // The ball has ground truth, and the CLI's score is the library's.
-    let s: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.path().join("ballPNG/summary.json")).unwrap()).unwrap();
+    let s: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.path().join("ballPNG/summary.json")).unwrap(),
+    )
+    .unwrap();
     let mean = s["angular_error_deg"]["mean"].as_f64().unwrap();
     assert!((4.0..=4.3).contains(&mean), "{mean}");
     // 16-bit outputs stay 16-bit.
-    let albedo = read_image(&out.path().join("ballPNG/albedo.png"), &ReadOptions::default()).unwrap();
+    let albedo = read_image(
+        &out.path().join("ballPNG/albedo.png"),
+        &ReadOptions::default(),
+    )
+    .unwrap();
     assert_eq!(albedo.bits, 16);
 }

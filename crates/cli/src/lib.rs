@@ -12,8 +12,8 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use photoform::integrate::Integration;
 use photoform::io::{Layout, LoadOptions, write_generic_dataset};
 use photoform::photometric::{
-    Albedo, ColourMode, DEFAULT_INTEGRABILITY_THRESHOLD, Lights, Method, RenderOptions, Shape, SolveOptions, render,
-    ring_lights,
+    Albedo, ColourMode, DEFAULT_INTEGRABILITY_THRESHOLD, Lights, Method, RenderOptions, Shape,
+    SolveOptions, render, ring_lights,
 };
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
@@ -228,7 +228,12 @@ pub fn run_ps(datasets: &[PathBuf], out: &Path, cfg: &PsConfig, quiet: bool) -> 
             Ok(s) => {
                 let err = s
                     .angular_error_deg
-                    .map(|e| format!(", angular error mean {:.3} deg, median {:.3} deg", e.mean, e.median))
+                    .map(|e| {
+                        format!(
+                            ", angular error mean {:.3} deg, median {:.3} deg",
+                            e.mean, e.median
+                        )
+                    })
                     .unwrap_or_default();
                 bar.suspend(|| {
                     say(&format!(
@@ -251,13 +256,20 @@ pub fn run_ps(datasets: &[PathBuf], out: &Path, cfg: &PsConfig, quiet: bool) -> 
         bar.inc(1);
     }
     bar.finish_and_clear();
-    Ok(if failed == 0 { Status::Success } else { Status::PartialFailure })
+    Ok(if failed == 0 {
+        Status::Success
+    } else {
+        Status::PartialFailure
+    })
 }
 
 fn parse_size(s: &str) -> Result<(usize, usize)> {
     let bad = || anyhow::anyhow!("--size {s:?}: expected WxH or a single number");
     let (w, h) = match s.split_once(['x', 'X']) {
-        Some((w, h)) => (w.trim().parse().map_err(|_| bad())?, h.trim().parse().map_err(|_| bad())?),
+        Some((w, h)) => (
+            w.trim().parse().map_err(|_| bad())?,
+            h.trim().parse().map_err(|_| bad())?,
+        ),
         None => {
             let v: usize = s.trim().parse().map_err(|_| bad())?;
             (v, v)
@@ -271,7 +283,11 @@ fn parse_size(s: &str) -> Result<(usize, usize)> {
 
 fn parse_albedo(s: &str) -> Result<Albedo> {
     if s == "checker" {
-        return Ok(Albedo::Checker { cell: 16, a: 0.85, b: 0.45 });
+        return Ok(Albedo::Checker {
+            cell: 16,
+            a: 0.85,
+            b: 0.45,
+        });
     }
     let vals: Vec<f32> = s
         .split(',')
@@ -294,7 +310,10 @@ fn run_render(r: &RenderArgs) -> Result<Status> {
         bail!("--bits {}: expected 8, 16 or 32", r.bits);
     }
     if r.lights < 2 {
-        bail!("--lights {}: need at least 2 ring lights (plus the frontal one)", r.lights);
+        bail!(
+            "--lights {}: need at least 2 ring lights (plus the frontal one)",
+            r.lights
+        );
     }
     if !(r.elevation > 0.0 && r.elevation <= 90.0) {
         bail!("--elevation {}: expected (0, 90] degrees", r.elevation);
@@ -336,7 +355,11 @@ pub fn demo_scene() -> Result<(Lights, RenderOptions)> {
         height: 256,
         width: 256,
         shape: Shape::Bumps,
-        albedo: Albedo::Checker { cell: 32, a: 0.85, b: 0.45 },
+        albedo: Albedo::Checker {
+            cell: 32,
+            a: 0.85,
+            b: 0.45,
+        },
         cast_shadows: true,
         noise: 0.0,
         seed: 1,
@@ -368,11 +391,15 @@ fn run_demo(out: &Path, quiet: bool) -> Result<Status> {
     let mut status = Status::Success;
     for method in Method::ALL {
         let cfg = PsConfig {
-            solve: SolveOptions { method, ..Default::default() },
+            solve: SolveOptions {
+                method,
+                ..Default::default()
+            },
             ..PsConfig::default()
         };
         let dir = results.join(method.name());
-        let s = process_dataset(&data, &dir, &cfg).with_context(|| format!("demo with {method}"))?;
+        let s =
+            process_dataset(&data, &dir, &cfg).with_context(|| format!("demo with {method}"))?;
         let Some(err) = s.angular_error_deg else {
             status = Status::PartialFailure;
             continue;
@@ -406,7 +433,9 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
             s.parse::<f32>()
                 .ok()
                 .filter(|v| v.is_finite() && *v > 0.0)
-                .ok_or_else(|| anyhow::anyhow!("--saturation {s:?}: expected a positive number or none"))?,
+                .ok_or_else(|| {
+                    anyhow::anyhow!("--saturation {s:?}: expected a positive number or none")
+                })?,
         ),
     };
     if !(a.threshold.is_finite() && a.threshold >= 0.0) {
@@ -416,7 +445,10 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
         bail!("--light-z {}: expected a positive number", a.light_z);
     }
     if !(a.integrability_threshold.is_finite() && a.integrability_threshold >= 0.0) {
-        bail!("--integrability-threshold {}: expected a number >= 0", a.integrability_threshold);
+        bail!(
+            "--integrability-threshold {}: expected a number >= 0",
+            a.integrability_threshold
+        );
     }
     Ok(PsConfig {
         load: LoadOptions {

@@ -5,11 +5,12 @@ use anyhow::{Context, Result};
 use ndarray::{Array3, Axis};
 use photoform::integrate::{IntegrateOptions, Integration, depth_from_gradients};
 use photoform::io::{
-    LoadOptions, load_dataset, mesh_from_depth, write_colourmapped, write_exr, write_exr_depth, write_png, write_ply,
+    LoadOptions, load_dataset, mesh_from_depth, write_colourmapped, write_exr, write_exr_depth,
+    write_ply, write_png,
 };
 use photoform::photometric::{
-    DEFAULT_INTEGRABILITY_THRESHOLD, ErrorStats, NormalMap, SolveOptions, angular_error, error_stats,
-    gradients_from_normals, integrability, solve,
+    DEFAULT_INTEGRABILITY_THRESHOLD, ErrorStats, NormalMap, SolveOptions, angular_error,
+    error_stats, gradients_from_normals, integrability, solve,
 };
 use serde::Serialize;
 use std::path::Path;
@@ -133,7 +134,12 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
     let t_load = ms(t0);
 
     let t = Instant::now();
-    let nm = solve(ds.images.view(), &ds.lights, ds.mask.as_ref().map(|m| m.view()), &cfg.solve)?;
+    let nm = solve(
+        ds.images.view(),
+        &ds.lights,
+        ds.mask.as_ref().map(|m| m.view()),
+        &cfg.solve,
+    )?;
     let t_solve = ms(t);
 
     let t = Instant::now();
@@ -146,7 +152,10 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
         Some(depth_from_gradients(
             &grads,
             Some(nm.mask.view()),
-            &IntegrateOptions { method: cfg.integration, ..Default::default() },
+            &IntegrateOptions {
+                method: cfg.integration,
+                ..Default::default()
+            },
         )?)
     } else {
         None
@@ -190,8 +199,12 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
     };
 
     let t = Instant::now();
-    let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    let parent = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent)
+        .with_context(|| format!("cannot create {}", parent.display()))?;
     let tmp = tempfile::Builder::new()
         .prefix(".photoform-")
         .tempdir_in(parent)
@@ -207,10 +220,19 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
     let encoded: Array3<f32> = normals.mapv(|v| if v.is_finite() { (v + 1.0) / 2.0 } else { 0.0 });
     write_png(&dir.join("normals.png"), encoded.view(), 16)?;
     write_exr(&dir.join("normals.exr"), normals.view(), "Y")?;
-    write_colourmapped(&dir.join("integrability.png"), integ.se.view(), 2.0 * cfg.integrability_threshold.max(1e-12))?;
+    write_colourmapped(
+        &dir.join("integrability.png"),
+        integ.se.view(),
+        2.0 * cfg.integrability_threshold.max(1e-12),
+    )?;
     if let Some(depth) = &depth {
         write_exr_depth(&dir.join("depth.exr"), depth.view())?;
-        let mesh = mesh_from_depth(depth.view(), Some(nm.normals.view()), Some(albedo.view()), 1.0)?;
+        let mesh = mesh_from_depth(
+            depth.view(),
+            Some(nm.normals.view()),
+            Some(albedo.view()),
+            1.0,
+        )?;
         write_ply(&dir.join("mesh.ply"), &mesh)?;
     }
     summary.timings_ms = Timings {
@@ -225,7 +247,8 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
     std::fs::write(dir.join("summary.json"), json + "\n").context("cannot write summary.json")?;
 
     if out.exists() {
-        std::fs::remove_dir_all(out).with_context(|| format!("cannot replace {}", out.display()))?;
+        std::fs::remove_dir_all(out)
+            .with_context(|| format!("cannot replace {}", out.display()))?;
     }
     let kept = tmp.keep();
     if let Err(e) = std::fs::rename(&kept, out) {

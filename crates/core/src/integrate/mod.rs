@@ -126,7 +126,9 @@ pub fn depth_from_gradients(
     }
     let count = valid.iter().filter(|&&v| v).count();
     if count == 0 {
-        return Err(Error::Empty("integrate: no pixel with valid gradients inside the mask".into()));
+        return Err(Error::Empty(
+            "integrate: no pixel with valid gradients inside the mask".into(),
+        ));
     }
     let mut z = match opts.method {
         Integration::Column => paths::column(gradients, &valid),

@@ -102,6 +102,8 @@ mod tests {
         assert!((z[[0, 0]] - 2.0 * z1[[0, 0]]).abs() < 1e-4);
         let empty = Array2::from_elem((10, 10), false);
         assert!(depth_from_gradients(&g, Some(empty.view()), &opts).is_err());
-        assert!(depth_from_gradients(&g, Some(Array2::from_elem((3, 3), true).view()), &opts).is_err());
+        assert!(
+            depth_from_gradients(&g, Some(Array2::from_elem((3, 3), true).view()), &opts).is_err()
+        );
     }
 }

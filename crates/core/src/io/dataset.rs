@@ -23,7 +23,9 @@ use std::str::FromStr;
 pub const EXERCISE_LIGHT_Z: f64 = 0.5;
 
 /// File extensions read as images.
-const IMAGE_EXTENSIONS: [&str; 10] = ["png", "jpg", "jpeg", "pgm", "ppm", "pnm", "pbm", "tif", "tiff", "exr"];
+const IMAGE_EXTENSIONS: [&str; 10] = [
+    "png", "jpg", "jpeg", "pgm", "ppm", "pnm", "pbm", "tif", "tiff", "exr",
+];
 
 /// A dataset layout.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -188,7 +190,10 @@ pub fn detect_layout(dir: &Path) -> Result<Layout> {
         return Err(if dir.exists() {
             Error::dataset(dir, "not a folder")
         } else {
-            Error::io(dir, std::io::Error::new(std::io::ErrorKind::NotFound, "no such folder"))
+            Error::io(
+                dir,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such folder"),
+            )
         });
     }
     if dir.join("lights.txt").is_file() {
@@ -199,7 +204,10 @@ pub fn detect_layout(dir: &Path) -> Result<Layout> {
     }
     let files = list_files(dir)?;
     if files.is_empty() {
-        return Err(Error::dataset(dir, "the folder is empty: no images and no lights.txt"));
+        return Err(Error::dataset(
+            dir,
+            "the folder is empty: no images and no lights.txt",
+        ));
     }
     if files.iter().any(|f| yale_angles(f).is_some()) {
         return Ok(Layout::Yale);
@@ -260,7 +268,10 @@ pub fn load_dataset(dir: &Path, opts: &LoadOptions) -> Result<Dataset> {
     if let Some(m) = &ds.mask
         && !m.iter().any(|&v| v)
     {
-        return Err(Error::dataset(ds.path.join("mask.png"), "the mask is empty (no pixel > 0)"));
+        return Err(Error::dataset(
+            ds.path.join("mask.png"),
+            "the mask is empty (no pixel > 0)",
+        ));
     }
     if let Some(n) = &ds.normals_gt
         && (n.dim().0, n.dim().1) != (h, w)
@@ -274,7 +285,13 @@ pub fn load_dataset(dir: &Path, opts: &LoadOptions) -> Result<Dataset> {
     Ok(ds)
 }
 
-fn empty(layout: Layout, lights: Lights, images: Array4<f32>, names: Vec<String>, bits: u8) -> Dataset {
+fn empty(
+    layout: Layout,
+    lights: Lights,
+    images: Array4<f32>,
+    names: Vec<String>,
+    bits: u8,
+) -> Dataset {
     Dataset {
         name: String::new(),
         path: PathBuf::new(),
@@ -296,10 +313,16 @@ fn number(tok: &str, file: &Path, line: usize) -> Result<f64> {
 
 fn check_direction(d: [f64; 3], file: &Path, line: usize) -> Result<()> {
     if d.iter().any(|v| !v.is_finite()) {
-        return Err(Error::dataset(file, format!("line {line}: light direction {d:?} is not finite")));
+        return Err(Error::dataset(
+            file,
+            format!("line {line}: light direction {d:?} is not finite"),
+        ));
     }
     if d.iter().all(|&v| v == 0.0) {
-        return Err(Error::dataset(file, format!("line {line}: light direction is zero")));
+        return Err(Error::dataset(
+            file,
+            format!("line {line}: light direction is zero"),
+        ));
     }
     Ok(())
 }
@@ -337,11 +360,21 @@ fn load_generic(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result<Da
                 ),
             ));
         }
-        let d = [number(f[1], &file, line)?, number(f[2], &file, line)?, number(f[3], &file, line)?];
+        let d = [
+            number(f[1], &file, line)?,
+            number(f[2], &file, line)?,
+            number(f[3], &file, line)?,
+        ];
         check_direction(d, &file, line)?;
-        let e: Vec<f64> = f[4..].iter().map(|t| number(t, &file, line)).collect::<Result<_>>()?;
+        let e: Vec<f64> = f[4..]
+            .iter()
+            .map(|t| number(t, &file, line))
+            .collect::<Result<_>>()?;
         if e.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
-            return Err(Error::dataset(&file, format!("line {line}: intensity {e:?} must be finite and > 0")));
+            return Err(Error::dataset(
+                &file,
+                format!("line {line}: intensity {e:?} must be finite and > 0"),
+            ));
         }
         names.push(f[0].to_string());
         dirs.push(d);
@@ -354,20 +387,35 @@ fn load_generic(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result<Da
     let with_e = intens.iter().filter(|e| !e.is_empty()).count();
     if with_e > 0 {
         if with_e != intens.len() {
-            return Err(Error::dataset(&file, "some lines give intensities and some do not"));
+            return Err(Error::dataset(
+                &file,
+                "some lines give intensities and some do not",
+            ));
         }
-        lights = lights.with_intensities(&intens).map_err(|e| Error::dataset(&file, e.to_string()))?;
+        lights = lights
+            .with_intensities(&intens)
+            .map_err(|e| Error::dataset(&file, e.to_string()))?;
     }
     // Every image in the folder must be listed (the mask and ground truth aside).
     let listed: std::collections::HashSet<&str> = names.iter().map(String::as_str).collect();
     let unlisted: Vec<String> = list_files(dir)?
         .into_iter()
-        .filter(|f| is_image(Path::new(f)) && !f.starts_with("mask.") && !f.starts_with("normals_gt.") && !listed.contains(f.as_str()))
+        .filter(|f| {
+            is_image(Path::new(f))
+                && !f.starts_with("mask.")
+                && !f.starts_with("normals_gt.")
+                && !listed.contains(f.as_str())
+        })
         .collect();
     if !unlisted.is_empty() {
         return Err(Error::dataset(
             &file,
-            format!("lists {} images but the folder holds {} more: {}", names.len(), unlisted.len(), unlisted.join(", ")),
+            format!(
+                "lists {} images but the folder holds {} more: {}",
+                names.len(),
+                unlisted.len(),
+                unlisted.join(", ")
+            ),
         ));
     }
     let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
@@ -390,9 +438,16 @@ fn rows_of_three(file: &Path) -> Result<Vec<[f64; 3]>> {
     let mut out = Vec::new();
     for (line, f) in data_lines(&text) {
         if f.len() != 3 {
-            return Err(Error::dataset(file, format!("line {line}: expected 3 numbers, got {}", f.len())));
+            return Err(Error::dataset(
+                file,
+                format!("line {line}: expected 3 numbers, got {}", f.len()),
+            ));
         }
-        out.push([number(f[0], file, line)?, number(f[1], file, line)?, number(f[2], file, line)?]);
+        out.push([
+            number(f[0], file, line)?,
+            number(f[1], file, line)?,
+            number(f[2], file, line)?,
+        ]);
     }
     Ok(out)
 }
@@ -410,7 +465,11 @@ fn load_diligent(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
     if dirs.len() != names.len() {
         return Err(Error::dataset(
             &dir_file,
-            format!("{} light directions but filenames.txt lists {} images", dirs.len(), names.len()),
+            format!(
+                "{} light directions but filenames.txt lists {} images",
+                dirs.len(),
+                names.len()
+            ),
         ));
     }
     for (i, d) in dirs.iter().enumerate() {
@@ -423,11 +482,17 @@ fn load_diligent(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
         if e.len() != names.len() {
             return Err(Error::dataset(
                 &int_file,
-                format!("{} intensities but filenames.txt lists {} images", e.len(), names.len()),
+                format!(
+                    "{} intensities but filenames.txt lists {} images",
+                    e.len(),
+                    names.len()
+                ),
             ));
         }
         let rows: Vec<Vec<f64>> = e.iter().map(|r| r.to_vec()).collect();
-        lights = lights.with_intensities(&rows).map_err(|e| Error::dataset(&int_file, e.to_string()))?;
+        lights = lights
+            .with_intensities(&rows)
+            .map_err(|e| Error::dataset(&int_file, e.to_string()))?;
     }
     let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
     let (images, bits) = load_stack(&paths, read)?;
@@ -439,7 +504,10 @@ fn load_diligent(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
     if gt.is_file() {
         let m = read_mat_variable(&gt, "Normal_gt")?;
         if m.dims.len() != 3 || m.dims[2] != 3 {
-            return Err(Error::format(&gt, format!("Normal_gt has dimensions {:?}; expected h x w x 3", m.dims)));
+            return Err(Error::format(
+                &gt,
+                format!("Normal_gt has dimensions {:?}; expected h x w x 3", m.dims),
+            ));
         }
         let (h, w) = (m.dims[0], m.dims[1]);
         let mut n = Array3::from_shape_fn((h, w, 3), |(r, c, ch)| m.at(&[r, c, ch]) as f32);
@@ -456,17 +524,26 @@ fn load_diligent(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
 
 fn load_exercise(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result<Dataset> {
     if !(opts.light_z.is_finite() && opts.light_z > 0.0) {
-        return Err(Error::parameter("light_z", format!("{} must be a positive number", opts.light_z)));
+        return Err(Error::parameter(
+            "light_z",
+            format!("{} must be a positive number", opts.light_z),
+        ));
     }
     let mut entries: Vec<(String, f64, f64)> = list_files(dir)?
         .into_iter()
         .filter_map(|f| exercise_light(&f).map(|(x, y)| (f, x, y)))
         .collect();
     if entries.is_empty() {
-        return Err(Error::dataset(dir, "no <Name>_<X>_<Y> images (exercise layout)"));
+        return Err(Error::dataset(
+            dir,
+            "no <Name>_<X>_<Y> images (exercise layout)",
+        ));
     }
     entries.sort_by(|a, b| a.0.cmp(&b.0));
-    let dirs: Vec<[f64; 3]> = entries.iter().map(|(_, x, y)| [*x, *y, opts.light_z]).collect();
+    let dirs: Vec<[f64; 3]> = entries
+        .iter()
+        .map(|(_, x, y)| [*x, *y, opts.light_z])
+        .collect();
     let lights = Lights::new(&dirs).map_err(|e| Error::dataset(dir, e.to_string()))?;
     let names: Vec<String> = entries.into_iter().map(|e| e.0).collect();
     let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
@@ -481,7 +558,10 @@ fn load_yale(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result<Datas
         .filter_map(|f| yale_angles(f).map(|(a, e)| (f.clone(), a, e)))
         .collect();
     if entries.is_empty() {
-        return Err(Error::dataset(dir, "no <subject>_P00A<az>E<el>.pgm images (Yale B layout)"));
+        return Err(Error::dataset(
+            dir,
+            "no <subject>_P00A<az>E<el>.pgm images (Yale B layout)",
+        ));
     }
     entries.sort_by(|a, b| a.0.cmp(&b.0));
     let dirs: Vec<[f64; 3]> = entries
@@ -497,7 +577,9 @@ fn load_yale(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result<Datas
     let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
     let (mut images, bits) = load_stack(&paths, read)?;
     if opts.subtract_ambient
-        && let Some(amb) = files.iter().find(|f| f.to_ascii_lowercase().ends_with("_ambient.pgm"))
+        && let Some(amb) = files
+            .iter()
+            .find(|f| f.to_ascii_lowercase().ends_with("_ambient.pgm"))
     {
         let path = dir.join(amb);
         let a = read_image(&path, read)?.data;
@@ -568,7 +650,8 @@ pub fn load_stack(paths: &[PathBuf], read: &ReadOptions) -> Result<(Array4<f32>,
             } else {
                 // A grey image in a colour stack: replicate.
                 for ch in 0..c {
-                    dst.slice_mut(s![.., .., ch]).assign(&img.data.slice(s![.., .., 0]));
+                    dst.slice_mut(s![.., .., ch])
+                        .assign(&img.data.slice(s![.., .., 0]));
                 }
             }
         });
@@ -593,16 +676,24 @@ pub fn write_generic_dataset(
 ) -> Result<()> {
     let (n, h, w, _) = images.dim();
     if n != lights.len() {
-        return Err(Error::shape("lights", format!("{n} lights"), format!("{}", lights.len())));
+        return Err(Error::shape(
+            "lights",
+            format!("{n} lights"),
+            format!("{}", lights.len()),
+        ));
     }
-    let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let parent = dir
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
     let tmp = tempfile::Builder::new()
         .prefix(".photoform-")
         .tempdir_in(parent)
         .map_err(|e| Error::io(parent, e))?;
     let ext = if bits == 32 { "exr" } else { "png" };
-    let mut text = String::from("# photoform generic layout: <file> <x> <y> <z> [intensity | r g b]\n");
+    let mut text =
+        String::from("# photoform generic layout: <file> <x> <y> <z> [intensity | r g b]\n");
     let names: Vec<String> = (0..n).map(|k| format!("{:03}.{ext}", k + 1)).collect();
     for k in 0..n {
         let d = lights.directions()[k];
@@ -615,17 +706,29 @@ pub fn write_generic_dataset(
     (0..n).into_par_iter().try_for_each(|k| {
         let p = tmp.path().join(&names[k]);
         let img = images.index_axis(Axis(0), k);
-        if bits == 32 { write_exr(&p, img, "Y") } else { write_png(&p, img, bits.max(8)) }
+        if bits == 32 {
+            write_exr(&p, img, "Y")
+        } else {
+            write_png(&p, img, bits.max(8))
+        }
     })?;
     let lp = tmp.path().join("lights.txt");
-    atomic_write(&lp, |t| std::fs::write(t, &text).map_err(|e| Error::io(&lp, e)))?;
+    atomic_write(&lp, |t| {
+        std::fs::write(t, &text).map_err(|e| Error::io(&lp, e))
+    })?;
     if let Some(m) = mask {
-        let img = m.mapv(|v| if v { 1.0f32 } else { 0.0 }).insert_axis(Axis(2));
+        let img = m
+            .mapv(|v| if v { 1.0f32 } else { 0.0 })
+            .insert_axis(Axis(2));
         write_png(&tmp.path().join("mask.png"), img.view(), 8)?;
     }
     if let Some(nrm) = normals_gt {
         if nrm.dim() != (h, w, 3) {
-            return Err(Error::shape("normals_gt", format!("({h}, {w}, 3)"), format!("{:?}", nrm.shape())));
+            return Err(Error::shape(
+                "normals_gt",
+                format!("({h}, {w}, 3)"),
+                format!("{:?}", nrm.shape()),
+            ));
         }
         let enc = nrm.mapv(|v| if v.is_finite() { (v + 1.0) / 2.0 } else { 0.0 });
         write_png(&tmp.path().join("normals_gt.png"), enc.view(), 16)?;
@@ -656,7 +759,12 @@ mod tests {
 
     #[test]
     fn layout_names() {
-        for l in [Layout::Generic, Layout::Diligent, Layout::Exercise, Layout::Yale] {
+        for l in [
+            Layout::Generic,
+            Layout::Diligent,
+            Layout::Exercise,
+            Layout::Yale,
+        ] {
             assert_eq!(l.name().parse::<Layout>().unwrap(), l);
         }
         assert!("x".parse::<Layout>().is_err());

@@ -55,12 +55,20 @@ fn lut8(srgb: bool) -> &'static [f32; 256] {
         }
         t
     };
-    if srgb { SRGB.get_or_init(|| make(true)) } else { LINEAR.get_or_init(|| make(false)) }
+    if srgb {
+        SRGB.get_or_init(|| make(true))
+    } else {
+        LINEAR.get_or_init(|| make(false))
+    }
 }
 
 fn lut16_srgb() -> &'static [f32] {
     static T: OnceLock<Vec<f32>> = OnceLock::new();
-    T.get_or_init(|| (0..=65535u32).map(|i| srgb_to_linear(i as f32 / 65535.0)).collect())
+    T.get_or_init(|| {
+        (0..=65535u32)
+            .map(|i| srgb_to_linear(i as f32 / 65535.0))
+            .collect()
+    })
 }
 
 /// Reads an image file (PNG, JPEG, PGM/PPM, TIFF, EXR, ...) as linear f32.
@@ -98,14 +106,20 @@ fn from_dynamic(img: DynamicImage, srgb: bool) -> DecodedImage {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let eight = |raw: &[u8], c_in: usize, c_out: usize| {
         let t = lut8(srgb);
-        Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| t[raw[(r * w + c) * c_in + ch] as usize])
+        Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| {
+            t[raw[(r * w + c) * c_in + ch] as usize]
+        })
     };
     let sixteen = |raw: &[u16], c_in: usize, c_out: usize| {
         if srgb {
             let t = lut16_srgb();
-            Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| t[raw[(r * w + c) * c_in + ch] as usize])
+            Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| {
+                t[raw[(r * w + c) * c_in + ch] as usize]
+            })
         } else {
-            Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| raw[(r * w + c) * c_in + ch] as f32 / 65535.0)
+            Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| {
+                raw[(r * w + c) * c_in + ch] as f32 / 65535.0
+            })
         }
     };
     let float = |raw: &[f32], c_in: usize| {
@@ -175,7 +189,9 @@ fn read_exr(path: &Path) -> Result<DecodedImage> {
 pub fn read_mask(path: &Path) -> Result<Array2<bool>> {
     let img = read_image(path, &ReadOptions::default())?;
     let (h, w, c) = img.data.dim();
-    Ok(Array2::from_shape_fn((h, w), |(r, col)| (0..c).any(|ch| img.data[[r, col, ch]] > 0.0)))
+    Ok(Array2::from_shape_fn((h, w), |(r, col)| {
+        (0..c).any(|ch| img.data[[r, col, ch]] > 0.0)
+    }))
 }
 
 /// Reads a normal map: an EXR with the normals as stored, or an integer
@@ -237,7 +253,9 @@ mod tests {
     fn sixteen_bit_png_keeps_precision() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("a.png");
-        let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(3, 2, |x, y| image::Luma([1000 + x as u16 + 7 * y as u16]));
+        let buf = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(3, 2, |x, y| {
+            image::Luma([1000 + x as u16 + 7 * y as u16])
+        });
         buf.save(&path).unwrap();
         let img = read_image(&path, &ReadOptions::default()).unwrap();
         assert_eq!(img.bits, 16);
@@ -251,7 +269,9 @@ mod tests {
     fn rgba8_drops_alpha() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("a.png");
-        image::RgbaImage::from_pixel(2, 2, image::Rgba([255, 51, 0, 7])).save(&path).unwrap();
+        image::RgbaImage::from_pixel(2, 2, image::Rgba([255, 51, 0, 7]))
+            .save(&path)
+            .unwrap();
         let img = read_image(&path, &ReadOptions::default()).unwrap();
         assert_eq!(img.data.dim(), (2, 2, 3));
         assert_eq!(img.data[[0, 0, 1]], 0.2);
@@ -266,7 +286,10 @@ mod tests {
         let bad = dir.path().join("bad.png");
         std::fs::write(&bad, b"\x89PNG\r\n\x1a\nnot really").unwrap();
         let e = read_image(&bad, &ReadOptions::default()).unwrap_err();
-        assert!(matches!(e, Error::Format { .. }) && e.to_string().contains("bad.png"), "{e}");
+        assert!(
+            matches!(e, Error::Format { .. }) && e.to_string().contains("bad.png"),
+            "{e}"
+        );
     }
 
     #[test]

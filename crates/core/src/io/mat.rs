@@ -69,7 +69,10 @@ pub fn read_mat_variable(path: &Path, name: &str) -> Result<MatArray> {
     let vars = read_mat(path)?;
     let names: Vec<String> = vars.iter().map(|v| v.name.clone()).collect();
     vars.into_iter().find(|v| v.name == name).ok_or_else(|| {
-        Error::format(path, format!("no numeric variable {name:?} (found {names:?})"))
+        Error::format(
+            path,
+            format!("no numeric variable {name:?} (found {names:?})"),
+        )
     })
 }
 
@@ -84,7 +87,11 @@ pub(crate) fn parse_mat(bytes: &[u8]) -> std::result::Result<Vec<MatArray>, Stri
         _ => return Err("not a level-5 MAT-file (no endian indicator at byte 126)".into()),
     };
     let mut out = Vec::new();
-    let mut r = Cursor { b: bytes, pos: 128, big };
+    let mut r = Cursor {
+        b: bytes,
+        pos: 128,
+        big,
+    };
     while r.pos < bytes.len() {
         let (ty, data) = r.element()?;
         match ty {
@@ -98,7 +105,11 @@ pub(crate) fn parse_mat(bytes: &[u8]) -> std::result::Result<Vec<MatArray>, Stri
                 flate2::read::ZlibDecoder::new(data)
                     .read_to_end(&mut inflated)
                     .map_err(|e| format!("corrupt compressed element: {e}"))?;
-                let mut inner = Cursor { b: &inflated, pos: 0, big };
+                let mut inner = Cursor {
+                    b: &inflated,
+                    pos: 0,
+                    big,
+                };
                 let (ity, idata) = inner.element()?;
                 if ity == MI_MATRIX
                     && let Some(a) = parse_matrix(idata, big)?
@@ -125,7 +136,11 @@ impl<'a> Cursor<'a> {
             .get(at..at + 4)
             .ok_or_else(|| format!("truncated at byte {at}"))?;
         let a = [s[0], s[1], s[2], s[3]];
-        Ok(if self.big { u32::from_be_bytes(a) } else { u32::from_le_bytes(a) })
+        Ok(if self.big {
+            u32::from_be_bytes(a)
+        } else {
+            u32::from_le_bytes(a)
+        })
     }
 
     /// The next element: (type, data), advancing past its padding.
@@ -165,7 +180,11 @@ fn numbers(ty: u32, data: &[u8], big: bool) -> std::result::Result<Vec<f64>, Str
             data.chunks_exact($n)
                 .map(|c| {
                     let a: [u8; $n] = c.try_into().unwrap_or([0; $n]);
-                    (if big { <$t>::from_be_bytes(a) } else { <$t>::from_le_bytes(a) }) as f64
+                    (if big {
+                        <$t>::from_be_bytes(a)
+                    } else {
+                        <$t>::from_le_bytes(a)
+                    }) as f64
                 })
                 .collect()
         };
@@ -186,7 +205,11 @@ fn numbers(ty: u32, data: &[u8], big: bool) -> std::result::Result<Vec<f64>, Str
 }
 
 fn parse_matrix(data: &[u8], big: bool) -> std::result::Result<Option<MatArray>, String> {
-    let mut c = Cursor { b: data, pos: 0, big };
+    let mut c = Cursor {
+        b: data,
+        pos: 0,
+        big,
+    };
     let (fty, flags) = c.element()?;
     if fty != MI_UINT32 || flags.len() < 8 {
         return Err("matrix without array flags".into());
@@ -197,7 +220,10 @@ fn parse_matrix(data: &[u8], big: bool) -> std::result::Result<Option<MatArray>,
     if dty != MI_INT32 {
         return Err("matrix without dimensions".into());
     }
-    let dims: Vec<usize> = numbers(dty, dims, big)?.into_iter().map(|d| d.max(0.0) as usize).collect();
+    let dims: Vec<usize> = numbers(dty, dims, big)?
+        .into_iter()
+        .map(|d| d.max(0.0) as usize)
+        .collect();
     let (_, name) = c.element()?;
     let name = String::from_utf8_lossy(name).into_owned();
     if !NUMERIC_CLASSES.contains(&class) || complex {
@@ -212,7 +238,11 @@ fn parse_matrix(data: &[u8], big: bool) -> std::result::Result<Option<MatArray>,
             values.len()
         ));
     }
-    Ok(Some(MatArray { name, dims, data: values }))
+    Ok(Some(MatArray {
+        name,
+        dims,
+        data: values,
+    }))
 }
 
 #[cfg(test)]
@@ -227,7 +257,7 @@ mod tests {
     }
 
     fn padded(mut v: Vec<u8>) -> Vec<u8> {
-        while v.len() % 8 != 0 {
+        while !v.len().is_multiple_of(8) {
             v.push(0);
         }
         v
@@ -276,7 +306,8 @@ mod tests {
         let mut file = header();
         file.extend(matrix("a", &[2, 3, 4], &values, true));
         let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::default());
-        z.write_all(&matrix("Normal_gt", &[4, 6], &values, false)).unwrap();
+        z.write_all(&matrix("Normal_gt", &[4, 6], &values, false))
+            .unwrap();
         let compressed = z.finish().unwrap();
         file.extend(tag(MI_COMPRESSED, compressed.len()));
         file.extend(compressed);

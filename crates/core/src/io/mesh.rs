@@ -42,12 +42,20 @@ pub fn mesh_from_depth(
     if let Some(n) = &normals
         && n.dim() != (h, w, 3)
     {
-        return Err(Error::shape("normals", format!("({h}, {w}, 3)"), format!("{:?}", n.shape())));
+        return Err(Error::shape(
+            "normals",
+            format!("({h}, {w}, 3)"),
+            format!("{:?}", n.shape()),
+        ));
     }
     if let Some(c) = &colours
         && (c.dim().0, c.dim().1) != (h, w)
     {
-        return Err(Error::shape("colours", format!("({h}, {w}, c)"), format!("{:?}", c.shape())));
+        return Err(Error::shape(
+            "colours",
+            format!("({h}, {w}, c)"),
+            format!("{:?}", c.shape()),
+        ));
     }
     let mut index = vec![u32::MAX; h * w];
     let mut mesh = Mesh::default();
@@ -58,7 +66,8 @@ pub fn mesh_from_depth(
                 continue;
             }
             index[r * w + c] = mesh.vertices.len() as u32;
-            mesh.vertices.push([c as f32 * pitch, -(r as f32) * pitch, z]);
+            mesh.vertices
+                .push([c as f32 * pitch, -(r as f32) * pitch, z]);
             let mut n = normals
                 .as_ref()
                 .map(|n| [n[[r, c, 0]], n[[r, c, 1]], n[[r, c, 2]]])
@@ -74,11 +83,19 @@ pub fn mesh_from_depth(
                 let at = |ch: usize| img[[r, c, if k == 3 { ch } else { 0 }]];
                 [at(0), at(1), at(2)]
             });
-            mesh.colours.push(col.map(|v| if v.is_finite() { (v.clamp(0.0, 1.0) * 255.0).round() as u8 } else { 0 }));
+            mesh.colours.push(col.map(|v| {
+                if v.is_finite() {
+                    (v.clamp(0.0, 1.0) * 255.0).round() as u8
+                } else {
+                    0
+                }
+            }));
         }
     }
     if mesh.vertices.is_empty() {
-        return Err(Error::Empty("mesh: the depth map has no finite value".into()));
+        return Err(Error::Empty(
+            "mesh: the depth map has no finite value".into(),
+        ));
     }
     for r in 0..h.saturating_sub(1) {
         for c in 0..w.saturating_sub(1) {
@@ -105,8 +122,14 @@ fn depth_normal(depth: &ArrayView2<'_, f32>, r: usize, c: usize, pitch: f32) -> 
         (Some(a), None) => centre - a,
         (None, None) => 0.0,
     };
-    let zx = d((c > 0).then(|| z(r, c - 1)).flatten(), (c + 1 < w).then(|| z(r, c + 1)).flatten()) / pitch;
-    let zy = d((r + 1 < h).then(|| z(r + 1, c)).flatten(), (r > 0).then(|| z(r - 1, c)).flatten()) / pitch;
+    let zx = d(
+        (c > 0).then(|| z(r, c - 1)).flatten(),
+        (c + 1 < w).then(|| z(r, c + 1)).flatten(),
+    ) / pitch;
+    let zy = d(
+        (r + 1 < h).then(|| z(r + 1, c)).flatten(),
+        (r > 0).then(|| z(r - 1, c)).flatten(),
+    ) / pitch;
     [-zx, -zy, 1.0]
 }
 
@@ -156,7 +179,13 @@ pub fn write_obj(path: &Path, mesh: &Mesh) -> Result<()> {
         let f = std::fs::File::create(tmp).map_err(|e| Error::io(path, e))?;
         let mut o = BufWriter::new(f);
         let io = |e| Error::io(path, e);
-        writeln!(o, "# written by photoform: {} vertices, {} faces", mesh.vertices.len(), mesh.faces.len()).map_err(io)?;
+        writeln!(
+            o,
+            "# written by photoform: {} vertices, {} faces",
+            mesh.vertices.len(),
+            mesh.faces.len()
+        )
+        .map_err(io)?;
         for (v, c) in mesh.vertices.iter().zip(&mesh.colours) {
             writeln!(
                 o,
@@ -211,12 +240,18 @@ mod tests {
         let bytes = std::fs::read(&p).unwrap();
         let head = String::from_utf8_lossy(&bytes[..300]);
         assert!(head.contains("element vertex 20") && head.contains("element face 24"));
-        let end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+        let end = bytes
+            .windows(11)
+            .position(|w| w == b"end_header\n")
+            .unwrap()
+            + 11;
         assert_eq!(bytes.len() - end, 20 * 27 + 24 * 13);
         let o = dir.path().join("m.obj");
         write_obj(&o, &m).unwrap();
         let text = std::fs::read_to_string(&o).unwrap();
         assert_eq!(text.lines().filter(|l| l.starts_with("f ")).count(), 24);
-        assert!(mesh_from_depth(Array2::from_elem((2, 2), f32::NAN).view(), None, None, 1.0).is_err());
+        assert!(
+            mesh_from_depth(Array2::from_elem((2, 2), f32::NAN).view(), None, None, 1.0).is_err()
+        );
     }
 }

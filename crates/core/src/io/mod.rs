@@ -6,8 +6,13 @@ pub mod mat;
 pub mod mesh;
 pub mod write;
 
-pub use dataset::{Dataset, Layout, LoadOptions, detect_layout, load_dataset, load_stack, write_generic_dataset};
-pub use image::{DecodedImage, ReadOptions, linear_to_srgb, read_image, read_mask, read_normal_map, srgb_to_linear};
+pub use dataset::{
+    Dataset, Layout, LoadOptions, detect_layout, load_dataset, load_stack, write_generic_dataset,
+};
+pub use image::{
+    DecodedImage, ReadOptions, linear_to_srgb, read_image, read_mask, read_normal_map,
+    srgb_to_linear,
+};
 pub use mat::{MatArray, read_mat, read_mat_variable};
 pub use mesh::{Mesh, mesh_from_depth, write_obj, write_ply};
 pub use write::{colourmap, write_colourmapped, write_exr, write_exr_depth, write_png, write_rgb8};

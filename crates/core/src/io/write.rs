@@ -12,13 +12,17 @@ use std::path::{Path, PathBuf};
 /// # Errors
 /// [`Error::Io`] naming `path`, or whatever `write` returns.
 pub fn atomic_write(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
     let name = path
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| "out".into());
     let tmp: PathBuf = dir.join(format!(".{name}.{}.tmp", std::process::id()));
-    let result = write(&tmp).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
+    let result =
+        write(&tmp).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);
     }
@@ -26,7 +30,11 @@ pub fn atomic_write(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Res
 }
 
 fn quantise(v: f32, top: f32) -> f32 {
-    if v.is_finite() { (v.clamp(0.0, 1.0) * top).round() } else { 0.0 }
+    if v.is_finite() {
+        (v.clamp(0.0, 1.0) * top).round()
+    } else {
+        0.0
+    }
 }
 
 /// Writes `(h, w, c)` data in [0, 1] (c = 1 or 3) as an 8- or 16-bit PNG;
@@ -45,7 +53,9 @@ pub fn write_png(path: &Path, data: ArrayView3<'_, f32>, bits: u8) -> Result<()>
         _ => {
             return Err(Error::parameter(
                 "png",
-                format!("cannot write {c} channels at {bits} bits; expected 1 or 3 channels, 8 or 16 bits"),
+                format!(
+                    "cannot write {c} channels at {bits} bits; expected 1 or 3 channels, 8 or 16 bits"
+                ),
             ));
         }
     };
@@ -149,7 +159,11 @@ const VIRIDIS: [[f32; 3]; 9] = [
 
 /// Maps `t` in [0, 1] to a viridis-like colour (piecewise linear).
 pub fn colourmap(t: f32) -> [u8; 3] {
-    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let x = t * (VIRIDIS.len() - 1) as f32;
     let i = (x.floor() as usize).min(VIRIDIS.len() - 2);
     let f = x - i as f32;
@@ -188,7 +202,8 @@ mod tests {
     #[test]
     fn png16_and_exr_round_trip() {
         let dir = tempfile::tempdir().unwrap();
-        let data = Array3::from_shape_fn((3, 4, 3), |(r, c, ch)| (r * 12 + c * 3 + ch) as f32 / 40.0);
+        let data =
+            Array3::from_shape_fn((3, 4, 3), |(r, c, ch)| (r * 12 + c * 3 + ch) as f32 / 40.0);
         let p = dir.path().join("a.png");
         write_png(&p, data.view(), 16).unwrap();
         let back = read_image(&p, &ReadOptions::default()).unwrap();
@@ -199,7 +214,13 @@ mod tests {
         let e = dir.path().join("a.exr");
         write_exr(&e, data.view(), "Y").unwrap();
         assert_eq!(read_image(&e, &ReadOptions::default()).unwrap().data, data);
-        let depth = Array2::from_shape_fn((3, 4), |(r, c)| if r == c { f32::NAN } else { (r + c) as f32 * 1.5 });
+        let depth = Array2::from_shape_fn((3, 4), |(r, c)| {
+            if r == c {
+                f32::NAN
+            } else {
+                (r + c) as f32 * 1.5
+            }
+        });
         let d = dir.path().join("d.exr");
         write_exr_depth(&d, depth.view()).unwrap();
         let back = read_image(&d, &ReadOptions::default()).unwrap().data;

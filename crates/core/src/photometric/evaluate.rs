@@ -53,8 +53,18 @@ pub fn angular_error(
         if mask.as_ref().is_some_and(|m| !m[[r, col]]) {
             return f32::NAN;
         }
-        let a = [normals[[r, col, 0]], normals[[r, col, 1]], normals[[r, col, 2]]].map(f64::from);
-        let b = [normals_gt[[r, col, 0]], normals_gt[[r, col, 1]], normals_gt[[r, col, 2]]].map(f64::from);
+        let a = [
+            normals[[r, col, 0]],
+            normals[[r, col, 1]],
+            normals[[r, col, 2]],
+        ]
+        .map(f64::from);
+        let b = [
+            normals_gt[[r, col, 0]],
+            normals_gt[[r, col, 1]],
+            normals_gt[[r, col, 2]],
+        ]
+        .map(f64::from);
         let na = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
         let nb = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
         if !(na > 0.0 && nb > 0.0 && na.is_finite() && nb.is_finite()) {

@@ -97,7 +97,11 @@ pub fn gradients_from_normals(
             if mask.as_ref().is_some_and(|m| !m[[r, col]]) {
                 continue;
             }
-            let (nx, ny, nz) = (normals[[r, col, 0]], normals[[r, col, 1]], normals[[r, col, 2]]);
+            let (nx, ny, nz) = (
+                normals[[r, col, 0]],
+                normals[[r, col, 1]],
+                normals[[r, col, 2]],
+            );
             if nx.is_finite() && ny.is_finite() && nz.is_finite() && nz >= MIN_NZ {
                 p[[r, col]] = -nx / nz;
                 q[[r, col]] = -ny / nz;
@@ -236,7 +240,9 @@ mod tests {
         mask[[2, 2]] = false;
         let g = gradients_from_normals(n.view(), Some(mask.view())).unwrap();
         assert_eq!(g.valid().iter().filter(|&&v| v).count(), 6);
-        assert!(gradients_from_normals(n.view(), Some(Array2::from_elem((2, 3), true).view())).is_err());
+        assert!(
+            gradients_from_normals(n.view(), Some(Array2::from_elem((2, 3), true).view())).is_err()
+        );
         assert!(integrability(&g, -1.0).is_err());
     }
 }

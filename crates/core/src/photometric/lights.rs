@@ -68,7 +68,9 @@ impl Lights {
         let (lo, hi) = eig
             .eigenvalues
             .iter()
-            .fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| (lo.min(e), hi.max(e)));
+            .fold((f64::INFINITY, 0.0f64), |(lo, hi), &e| {
+                (lo.min(e), hi.max(e))
+            });
         if lo <= COPLANAR_TOLERANCE * hi {
             return Err(Error::Lights(format!(
                 "the {} light directions are coplanar (rank < 3): smallest/largest eigenvalue of VᵀV is {:.2e}",
@@ -205,7 +207,8 @@ mod tests {
         assert!(e.to_string().contains("light 2"), "{e}");
         let e = Lights::new(&[[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 1.0, 1.0]]).unwrap_err();
         assert!(e.to_string().contains("zero direction"), "{e}");
-        let e = Lights::new(&[[0.0, 0.0, 1.0], [f64::INFINITY, 0.0, 1.0], [0.0, 1.0, 1.0]]).unwrap_err();
+        let e = Lights::new(&[[0.0, 0.0, 1.0], [f64::INFINITY, 0.0, 1.0], [0.0, 1.0, 1.0]])
+            .unwrap_err();
         assert!(e.to_string().contains("non-finite"), "{e}");
         let e = Lights::new(&[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]]).unwrap_err();
         assert!(e.to_string().contains("at least 3"), "{e}");
@@ -228,9 +231,19 @@ mod tests {
     fn intensities_checked() {
         let l = Lights::new(&[[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 1.0, 1.0]]).unwrap();
         assert!(l.clone().with_intensities(&[vec![1.0], vec![2.0]]).is_err());
-        assert!(l.clone().with_intensities(&[vec![1.0], vec![0.0], vec![1.0]]).is_err());
-        assert!(l.clone().with_intensities(&[vec![1.0, 2.0], vec![1.0], vec![1.0]]).is_err());
-        let l = l.with_intensities(&[vec![1.0], vec![2.0, 3.0, 4.0], vec![1.0]]).unwrap();
+        assert!(
+            l.clone()
+                .with_intensities(&[vec![1.0], vec![0.0], vec![1.0]])
+                .is_err()
+        );
+        assert!(
+            l.clone()
+                .with_intensities(&[vec![1.0, 2.0], vec![1.0], vec![1.0]])
+                .is_err()
+        );
+        let l = l
+            .with_intensities(&[vec![1.0], vec![2.0, 3.0, 4.0], vec![1.0]])
+            .unwrap();
         assert_eq!(l.intensities().unwrap()[1], [2.0, 3.0, 4.0]);
     }
 }

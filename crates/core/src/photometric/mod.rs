@@ -9,7 +9,8 @@ mod solve;
 
 pub use evaluate::{ErrorStats, angular_error, error_stats};
 pub use integrability::{
-    DEFAULT_INTEGRABILITY_THRESHOLD, Gradients, Integrability, MIN_NZ, gradients_from_normals, integrability,
+    DEFAULT_INTEGRABILITY_THRESHOLD, Gradients, Integrability, MIN_NZ, gradients_from_normals,
+    integrability,
 };
 pub use lights::{COPLANAR_TOLERANCE, Lights, MIN_LIGHTS};
 pub use render::{Albedo, RenderOptions, Scene, Shape, render, ring_lights};

@@ -176,7 +176,10 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
         return Err(Error::parameter("size", format!("{h}x{w} is empty")));
     }
     if !(opts.noise >= 0.0 && opts.noise.is_finite()) {
-        return Err(Error::parameter("noise", format!("{} must be >= 0", opts.noise)));
+        return Err(Error::parameter(
+            "noise",
+            format!("{} must be >= 0", opts.noise),
+        ));
     }
     if let Some(b) = opts.bits
         && b != 8
@@ -191,7 +194,11 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
     let ones = vec![[1.0f64; 3]; n];
     let e = lights.intensities().unwrap_or(&ones);
     let mut images = Array4::<f32>::zeros((n, h, w, c));
-    let zmax = depth.iter().filter(|v| v.is_finite()).cloned().fold(f32::MIN, f32::max);
+    let zmax = depth
+        .iter()
+        .filter(|v| v.is_finite())
+        .cloned()
+        .fold(f32::MIN, f32::max);
     images
         .outer_iter_mut()
         .into_par_iter()
@@ -199,12 +206,20 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
         .for_each(|(k, mut img)| {
             let l = lights.directions()[k];
             let lf = [l[0] as f32, l[1] as f32, l[2] as f32];
-            let mut rng = Rng::new(opts.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(k as u64));
+            let mut rng = Rng::new(
+                opts.seed
+                    .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                    .wrapping_add(k as u64),
+            );
             for r in 0..h {
                 for col in 0..w {
                     let shading = if mask[[r, col]] {
-                        let s = normals[[r, col, 0]] * lf[0] + normals[[r, col, 1]] * lf[1] + normals[[r, col, 2]] * lf[2];
-                        let lit = s > 0.0 && !(opts.cast_shadows && in_cast_shadow(&depth, zmax, &mask, r, col, lf));
+                        let s = normals[[r, col, 0]] * lf[0]
+                            + normals[[r, col, 1]] * lf[1]
+                            + normals[[r, col, 2]] * lf[2];
+                        let lit = s > 0.0
+                            && !(opts.cast_shadows
+                                && in_cast_shadow(&depth, zmax, &mask, r, col, lf));
                         if lit { s } else { 0.0 }
                     } else {
                         0.0
@@ -243,7 +258,10 @@ fn geometry(shape: &Shape, h: usize, w: usize) -> Result<Geometry> {
     match shape {
         Shape::Sphere { radius } => {
             if !(*radius > 0.0 && *radius <= 1.0) {
-                return Err(Error::parameter("radius", format!("{radius}; expected (0, 1]")));
+                return Err(Error::parameter(
+                    "radius",
+                    format!("{radius}; expected (0, 1]"),
+                ));
             }
             let rad = radius * (h.min(w) as f32) / 2.0;
             for r in 0..h {
@@ -353,7 +371,14 @@ fn set_from_gradient(
 
 /// Marches from the surface point towards the light over the height field;
 /// true if the surface rises above the ray.
-fn in_cast_shadow(depth: &Array2<f32>, zmax: f32, mask: &Array2<bool>, r: usize, c: usize, l: [f32; 3]) -> bool {
+fn in_cast_shadow(
+    depth: &Array2<f32>,
+    zmax: f32,
+    mask: &Array2<bool>,
+    r: usize,
+    c: usize,
+    l: [f32; 3],
+) -> bool {
     let (h, w) = depth.dim();
     let horiz = (l[0] * l[0] + l[1] * l[1]).sqrt();
     if horiz < 1e-6 || l[2] <= 0.0 {
@@ -382,7 +407,8 @@ fn bilinear(z: &Array2<f32>, r: f32, c: f32) -> Option<f32> {
     let (r0, c0) = (r.floor() as usize, c.floor() as usize);
     let (r1, c1) = ((r0 + 1).min(h - 1), (c0 + 1).min(w - 1));
     let (fr, fc) = (r - r0 as f32, c - c0 as f32);
-    let v = (1.0 - fr) * ((1.0 - fc) * z[[r0, c0]] + fc * z[[r0, c1]]) + fr * ((1.0 - fc) * z[[r1, c0]] + fc * z[[r1, c1]]);
+    let v = (1.0 - fr) * ((1.0 - fc) * z[[r0, c0]] + fc * z[[r0, c1]])
+        + fr * ((1.0 - fc) * z[[r1, c0]] + fc * z[[r1, c1]]);
     v.is_finite().then_some(v)
 }
 
@@ -432,7 +458,15 @@ mod tests {
     #[test]
     fn sphere_geometry_and_shading() {
         let lights = ring_lights(6, 60.0, true).unwrap();
-        let s = render(&lights, &RenderOptions { height: 64, width: 64, ..Default::default() }).unwrap();
+        let s = render(
+            &lights,
+            &RenderOptions {
+                height: 64,
+                width: 64,
+                ..Default::default()
+            },
+        )
+        .unwrap();
         // Centre pixel faces the camera: frontal light gives the albedo.
         let (r, c) = (32, 32);
         assert!(s.mask[[r, c]]);
@@ -448,7 +482,13 @@ mod tests {
     #[test]
     fn quantisation_and_noise() {
         let lights = ring_lights(4, 45.0, false).unwrap();
-        let opts = RenderOptions { height: 16, width: 16, bits: Some(8), noise: 0.01, ..Default::default() };
+        let opts = RenderOptions {
+            height: 16,
+            width: 16,
+            bits: Some(8),
+            noise: 0.01,
+            ..Default::default()
+        };
         let s = render(&lights, &opts).unwrap();
         for v in s.images.iter() {
             let q = v * 255.0;
@@ -461,22 +501,57 @@ mod tests {
     #[test]
     fn cast_shadows_darken_behind_a_bump() {
         let lights = Lights::new(&[[1.0, 0.0, 0.3], [0.0, 0.0, 1.0], [0.0, 1.0, 1.0]]).unwrap();
-        let base = RenderOptions { height: 64, width: 64, shape: Shape::Bumps, ..Default::default() };
+        let base = RenderOptions {
+            height: 64,
+            width: 64,
+            shape: Shape::Bumps,
+            ..Default::default()
+        };
         let a = render(&lights, &base).unwrap();
-        let b = render(&lights, &RenderOptions { cast_shadows: true, ..base }).unwrap();
-        let lit = |s: &Scene| s.images.index_axis(ndarray::Axis(0), 0).iter().filter(|&&v| v > 0.0).count();
+        let b = render(
+            &lights,
+            &RenderOptions {
+                cast_shadows: true,
+                ..base
+            },
+        )
+        .unwrap();
+        let lit = |s: &Scene| {
+            s.images
+                .index_axis(ndarray::Axis(0), 0)
+                .iter()
+                .filter(|&&v| v > 0.0)
+                .count()
+        };
         assert!(lit(&b) < lit(&a));
         // The frontal light casts no shadow.
-        assert_eq!(a.images.index_axis(ndarray::Axis(0), 1), b.images.index_axis(ndarray::Axis(0), 1));
+        assert_eq!(
+            a.images.index_axis(ndarray::Axis(0), 1),
+            b.images.index_axis(ndarray::Axis(0), 1)
+        );
     }
 
     #[test]
     fn height_field_normals_match_bumps() {
         let lights = ring_lights(4, 45.0, false).unwrap();
-        let bumps = render(&lights, &RenderOptions { height: 96, width: 96, shape: Shape::Bumps, ..Default::default() }).unwrap();
+        let bumps = render(
+            &lights,
+            &RenderOptions {
+                height: 96,
+                width: 96,
+                shape: Shape::Bumps,
+                ..Default::default()
+            },
+        )
+        .unwrap();
         let hf = render(
             &lights,
-            &RenderOptions { height: 96, width: 96, shape: Shape::HeightField(bumps.depth.clone()), ..Default::default() },
+            &RenderOptions {
+                height: 96,
+                width: 96,
+                shape: Shape::HeightField(bumps.depth.clone()),
+                ..Default::default()
+            },
         )
         .unwrap();
         let (r, c) = (40, 30);
@@ -488,9 +563,36 @@ mod tests {
     #[test]
     fn bad_options() {
         let lights = ring_lights(4, 45.0, false).unwrap();
-        assert!(render(&lights, &RenderOptions { height: 0, ..Default::default() }).is_err());
-        assert!(render(&lights, &RenderOptions { bits: Some(12), ..Default::default() }).is_err());
-        assert!(render(&lights, &RenderOptions { shape: Shape::Sphere { radius: 2.0 }, ..Default::default() }).is_err());
+        assert!(
+            render(
+                &lights,
+                &RenderOptions {
+                    height: 0,
+                    ..Default::default()
+                }
+            )
+            .is_err()
+        );
+        assert!(
+            render(
+                &lights,
+                &RenderOptions {
+                    bits: Some(12),
+                    ..Default::default()
+                }
+            )
+            .is_err()
+        );
+        assert!(
+            render(
+                &lights,
+                &RenderOptions {
+                    shape: Shape::Sphere { radius: 2.0 },
+                    ..Default::default()
+                }
+            )
+            .is_err()
+        );
         assert!(Shape::from_name("cube").is_err());
     }
 }

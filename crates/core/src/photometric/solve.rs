@@ -33,7 +33,7 @@ pub const BT601: [f32; 3] = [0.299, 0.587, 0.114];
 pub const SINGULAR: f64 = 1e-6;
 
 /// Pixels per chunk of work (about 1,000 pixels x n lights of f32 stay in L2).
-const CHUNK_PIXELS: usize = 1024;
+const CHUNK_PIXELS: usize = 2048;
 
 /// How the normals are solved per pixel.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -79,7 +79,9 @@ impl FromStr for Method {
             "threshold" => Ok(Method::Threshold),
             _ => Err(Error::parameter(
                 "method",
-                format!("unknown method {s:?}; expected one of least-squares, shadow-trick, threshold"),
+                format!(
+                    "unknown method {s:?}; expected one of least-squares, shadow-trick, threshold"
+                ),
             )),
         }
     }
@@ -241,7 +243,7 @@ pub fn solve(
     mask: Option<ArrayView2<'_, bool>>,
     opts: &SolveOptions,
 ) -> Result<NormalMap> {
-    let (n, h, w, c) = check_inputs(&images, lights, mask.as_ref())?;
+    let (_, h, w, c) = check_inputs(&images, lights, mask.as_ref())?;
     if let Some(s) = opts.saturation
         && s.is_nan()
     {
@@ -274,7 +276,7 @@ pub fn solve(
         .zip(residual.par_chunks_mut(rows_per_chunk * w))
         .enumerate()
         .for_each_init(
-            || Scratch::new(n, rows_per_chunk * w, albedo_channels),
+            Scratch::default,
             |scratch, (chunk, ((((nrm, alb), ok), usd), res))| {
                 let r0 = chunk * rows_per_chunk;
                 let r1 = (r0 + rows_per_chunk).min(h);
@@ -294,7 +296,8 @@ pub fn solve(
         Some(m) => m.iter().filter(|&&v| v).count(),
         None => h * w,
     };
-    let shape_err = |e: ndarray::ShapeError| Error::shape("output", "consistent sizes", e.to_string());
+    let shape_err =
+        |e: ndarray::ShapeError| Error::shape("output", "consistent sizes", e.to_string());
     Ok(NormalMap {
         normals: Array3::from_shape_vec((h, w, 3), normals).map_err(shape_err)?,
         albedo: Array3::from_shape_vec((h, w, albedo_channels), albedo).map_err(shape_err)?,
@@ -315,9 +318,11 @@ struct Plan {
     v: Vec<[f32; 3]>,
     /// Outer products `v vᵀ` (xx, xy, xz, yy, yz, zz) per light.
     vv: Vec<[f32; 6]>,
+    /// `(vx, vy, vz, 1)` as f64 for the least-squares kernel.
+    coef64: Vec<[f64; 4]>,
     /// `1 / e_kc`, per light and channel (1 where no intensities are given).
     inv: Vec<[f32; 3]>,
-    /// `1 / Σ_c w_c e_kc` for grey input.
+    /// `1 / Σ_c w_c e_kc / Σ_c w_c` for grey input.
     inv_grey: Vec<f32>,
     /// Grey weights.
     weights: [f32; 3],
@@ -339,12 +344,23 @@ impl Plan {
             .iter()
             .map(|&[x, y, z]| [x * x, x * y, x * z, y * y, y * z, z * z])
             .collect();
+        let coef64 = lights
+            .directions()
+            .iter()
+            .map(|d| [d[0], d[1], d[2], 1.0])
+            .collect();
         let ones = vec![[1.0f64; 3]; n];
         let e = lights.intensities().unwrap_or(&ones);
         let weights = opts.grey_weights;
         let inv = e
             .iter()
-            .map(|e| [(1.0 / e[0]) as f32, (1.0 / e[1]) as f32, (1.0 / e[2]) as f32])
+            .map(|e| {
+                [
+                    (1.0 / e[0]) as f32,
+                    (1.0 / e[1]) as f32,
+                    (1.0 / e[2]) as f32,
+                ]
+            })
             .collect();
         let wsum: f64 = weights.iter().map(|&w| w as f64).sum();
         let inv_grey = e
@@ -360,9 +376,10 @@ impl Plan {
         Plan {
             method: opts.method,
             channels,
-            per_channel: opts.colour == ColourMode::PerChannel,
+            per_channel: opts.colour == ColourMode::PerChannel && channels == 3,
             v,
             vv,
+            coef64,
             inv,
             inv_grey,
             weights,
@@ -375,43 +392,51 @@ impl Plan {
     fn n(&self) -> usize {
         self.v.len()
     }
+}
 
-    fn needs_weights(&self) -> bool {
-        self.method == Method::Threshold
-    }
+/// Pixels per register block: the gathered intensities are stored
+/// `[block][light][lane]`, so every kernel reads them sequentially and keeps
+/// a block's accumulators in registers.
+const LANES: usize = 8;
+
+/// The column of a padding lane.
+const PADDING: usize = usize::MAX;
+
+/// Index of pixel `j`, light `k` in the blocked layout of `n` lights.
+#[inline(always)]
+fn at(n: usize, k: usize, j: usize) -> usize {
+    (j / LANES) * n * LANES + k * LANES + j % LANES
 }
 
 /// Per-thread buffers, sized for one chunk, reused across chunks.
+#[derive(Default)]
 struct Scratch {
     /// Active pixel positions of the chunk: (row offset, column).
     pixels: Vec<(usize, usize)>,
-    /// Grey intensities after the light-intensity division, `[k * m + j]`.
+    /// Runs of active pixels on one image row: (absolute row, first j, end j, whole row).
+    spans: Vec<(usize, usize, usize, bool)>,
+    /// Grey intensities after the light-intensity division, blocked layout.
     grey: Vec<f32>,
-    /// 0/1 weights for `threshold`, `[k * m + j]`.
+    /// 0/1 weights for `threshold`, blocked layout.
     flags: Vec<f32>,
-    /// Per-channel intensities for the per-channel albedo, `[(c * n + k) * m + j]`.
+    /// Per-channel intensities for the per-channel albedo: three blocked buffers.
     chan: Vec<f32>,
-    /// Normal-equation accumulators: a00 a01 a02 a11 a12 a22 b0 b1 b2, `[q * m + j]`.
+    /// f32 accumulators `[q][j]`: a00 a01 a02 a11 a12 a22 b0 b1 b2 count.
     acc: Vec<f32>,
-    count: Vec<u16>,
-    g: Vec<[f32; 3]>,
+    /// Least-squares accumulators in f64 `[q][j]`: b0 b1 b2 Σi².
+    acc64: Vec<f64>,
+    gx: Vec<f32>,
+    gy: Vec<f32>,
+    gz: Vec<f32>,
+    count: Vec<f32>,
     ok: Vec<bool>,
     sq: Vec<f32>,
 }
 
-impl Scratch {
-    fn new(n: usize, m: usize, albedo_channels: usize) -> Self {
-        Scratch {
-            pixels: Vec::with_capacity(m),
-            grey: Vec::with_capacity(n * m),
-            flags: Vec::new(),
-            chan: Vec::with_capacity(if albedo_channels > 1 { 3 * n * m } else { 0 }),
-            acc: Vec::with_capacity(9 * m),
-            count: Vec::with_capacity(m),
-            g: Vec::with_capacity(m),
-            ok: Vec::with_capacity(m),
-            sq: Vec::with_capacity(m),
-        }
+/// Resizes without caring about old contents (every slot is rewritten).
+fn fit<T: Clone + Default>(v: &mut Vec<T>, len: usize) {
+    if v.len() != len {
+        v.resize(len, T::default());
     }
 }
 
@@ -435,264 +460,536 @@ fn solve_chunk(
     out: ChunkOut<'_>,
 ) {
     s.pixels.clear();
+    s.spans.clear();
     for r in r0..r1 {
-        for col in 0..w {
-            if mask.is_none_or(|m| m[[r, col]]) {
-                s.pixels.push((r - r0, col));
-            }
+        // Every row starts a new block; the padding lanes carry no pixel.
+        let j0 = s.pixels.len();
+        match mask {
+            None => s.pixels.extend((0..w).map(|col| (r - r0, col))),
+            Some(mk) => s
+                .pixels
+                .extend((0..w).filter(|&col| mk[[r, col]]).map(|col| (r - r0, col))),
+        }
+        let j1 = s.pixels.len();
+        if j1 > j0 {
+            s.spans.push((r, j0, j1, j1 - j0 == w));
+            s.pixels.resize(j1.div_ceil(LANES) * LANES, (0, PADDING));
         }
     }
     let m = s.pixels.len();
     if m == 0 {
         return;
     }
-    gather(plan, images, r0, s);
-    accumulate(plan, s, m);
-    solve_pixels(plan, s, m);
-    residuals(plan, s, m);
-
-    let ca = if plan.per_channel { plan.channels } else { 1 };
+    let mp = m;
+    gather(plan, images, s, mp);
+    if plan.method == Method::LeastSquares {
+        least_squares(plan, s, mp);
+    } else {
+        accumulate(plan, s, mp);
+        solve_pixels(plan, s, mp);
+        residuals(plan, s, mp);
+    }
+    let per_channel = plan.per_channel;
+    if per_channel {
+        per_channel_albedo(plan, s, mp);
+    }
+    let ca = if per_channel { 3 } else { 1 };
     for j in 0..m {
         let (dr, col) = s.pixels[j];
+        if col == PADDING {
+            continue;
+        }
         let p = dr * w + col;
-        out.used[p] = s.count[j];
+        out.used[p] = s.count[j].min(u16::MAX as f32) as u16;
         if !s.ok[j] {
             continue;
         }
-        let g = s.g[j];
-        let rho = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
-        out.normals[p * 3] = g[0] / rho;
-        out.normals[p * 3 + 1] = g[1] / rho;
-        out.normals[p * 3 + 2] = g[2] / rho;
+        let (x, y, z) = (s.gx[j], s.gy[j], s.gz[j]);
+        let rho = (x * x + y * y + z * z).sqrt();
+        out.normals[p * 3] = x / rho;
+        out.normals[p * 3 + 1] = y / rho;
+        out.normals[p * 3 + 2] = z / rho;
         out.solved[p] = true;
         out.residual[p] = s.sq[j];
-        if ca == 1 {
+        if per_channel {
+            out.albedo[p * ca..p * ca + ca].copy_from_slice(&s.acc[j * 3..j * 3 + 3]);
+        } else {
             out.albedo[p] = rho;
         }
     }
-    if ca > 1 {
-        per_channel_albedo(plan, s, m, w, out.albedo);
+}
+
+/// Writes `value(t)` for pixels `j0 + t`, `t < len`, of light `k` into a
+/// blocked buffer; `j0` starts a block and the lanes past `len` get 0.
+#[inline(always)]
+fn scatter(
+    buf: &mut [f32],
+    n: usize,
+    k: usize,
+    j0: usize,
+    len: usize,
+    value: impl Fn(usize) -> f32,
+) {
+    for bi in 0..len.div_ceil(LANES) {
+        let base = (j0 / LANES + bi) * n * LANES + k * LANES;
+        let Some(dst) = buf.get_mut(base..base + LANES) else {
+            continue;
+        };
+        let t0 = bi * LANES;
+        if t0 + LANES <= len {
+            for (q, d) in dst.iter_mut().enumerate() {
+                *d = value(t0 + q);
+            }
+        } else {
+            for (q, d) in dst.iter_mut().enumerate() {
+                *d = if t0 + q < len { value(t0 + q) } else { 0.0 };
+            }
+        }
     }
 }
 
-/// Copies the chunk's active pixels of every image into the SoA buffers.
-fn gather(plan: &Plan, images: &ArrayView4<'_, f32>, r0: usize, s: &mut Scratch) {
+/// [`scatter`] of `src[t] * scale`: the contiguous grey fast path.
+#[multiversion::multiversion(targets = "simd")]
+fn scatter_scaled(buf: &mut [f32], n: usize, k: usize, j0: usize, src: &[f32], scale: f32) {
+    let stride = n * LANES;
+    let start = (j0 / LANES) * stride + k * LANES;
+    let mut blocks = src.chunks_exact(LANES);
+    for (bi, x) in blocks.by_ref().enumerate() {
+        let base = start + bi * stride;
+        if let Some(dst) = buf.get_mut(base..base + LANES) {
+            for (d, &v) in dst.iter_mut().zip(x) {
+                *d = v * scale;
+            }
+        }
+    }
+    let tail = blocks.remainder();
+    if !tail.is_empty() {
+        let base = start + (src.len() / LANES) * stride;
+        if let Some(dst) = buf.get_mut(base..base + LANES) {
+            dst.fill(0.0);
+            for (d, &v) in dst.iter_mut().zip(tail) {
+                *d = v * scale;
+            }
+        }
+    }
+}
+
+/// [`scatter`] of the 0/1 threshold flags of contiguous grey values.
+#[multiversion::multiversion(targets = "simd")]
+fn scatter_flags(
+    buf: &mut [f32],
+    n: usize,
+    k: usize,
+    j0: usize,
+    src: &[f32],
+    shadow: f32,
+    saturation: f32,
+) {
+    let stride = n * LANES;
+    let start = (j0 / LANES) * stride + k * LANES;
+    for (bi, x) in src.chunks(LANES).enumerate() {
+        let base = start + bi * stride;
+        if let Some(dst) = buf.get_mut(base..base + LANES) {
+            if x.len() < LANES {
+                dst.fill(0.0);
+            }
+            for (d, &v) in dst.iter_mut().zip(x) {
+                *d = if v > shadow && v < saturation {
+                    1.0
+                } else {
+                    0.0
+                };
+            }
+        }
+    }
+}
+
+/// Copies the chunk's active pixels of every image into the blocked buffers.
+fn gather(plan: &Plan, images: &ArrayView4<'_, f32>, s: &mut Scratch, mp: usize) {
     let n = plan.n();
-    let m = s.pixels.len();
     let c = plan.channels;
-    s.grey.clear();
-    s.grey.resize(n * m, 0.0);
-    let thresholds = plan.needs_weights();
+    let thresholds = plan.method == Method::Threshold;
+    fit(&mut s.grey, n * mp);
     if thresholds {
-        s.flags.clear();
-        s.flags.resize(n * m, 0.0);
+        fit(&mut s.flags, n * mp);
     }
-    let keep_channels = plan.per_channel && c == 3;
-    if keep_channels {
-        s.chan.clear();
-        s.chan.resize(3 * n * m, 0.0);
+    if plan.per_channel {
+        fit(&mut s.chan, 3 * n * mp);
     }
-    let wt = plan.weights;
+    let mut bufs = Bufs {
+        grey: &mut s.grey,
+        flags: &mut s.flags,
+        chan: &mut s.chan,
+        mp,
+    };
     for k in 0..n {
         let img = images.index_axis(Axis(0), k);
-        let grey = &mut s.grey[k * m..(k + 1) * m];
-        let inv = plan.inv[k];
-        let inv_grey = plan.inv_grey[k];
-        let mut row_idx = usize::MAX;
-        let mut row = img.index_axis(Axis(0), r0);
-        for (j, &(dr, col)) in s.pixels.iter().enumerate() {
-            if dr != row_idx {
-                row_idx = dr;
-                row = img.index_axis(Axis(0), r0 + dr);
-            }
-            let (value, raw_grey, raw_max) = if c == 1 {
-                let v = row[[col, 0]];
-                (v * inv_grey, v, v)
-            } else {
-                let (r, g, b) = (row[[col, 0]], row[[col, 1]], row[[col, 2]]);
-                if keep_channels {
-                    s.chan[k * m + j] = r * inv[0];
-                    s.chan[(n + k) * m + j] = g * inv[1];
-                    s.chan[(2 * n + k) * m + j] = b * inv[2];
+        for &(r, j0, j1, full) in &s.spans {
+            let row = img.index_axis(Axis(0), r);
+            let cols = &s.pixels[j0..j1];
+            match (row.as_slice(), full) {
+                (Some(sl), true) if c == 1 => {
+                    scatter_scaled(bufs.grey, n, k, j0, sl, plan.inv_grey[k]);
+                    if thresholds {
+                        scatter_flags(bufs.flags, n, k, j0, sl, plan.shadow, plan.saturation);
+                    }
                 }
-                (
-                    wt[0] * r * inv[0] + wt[1] * g * inv[1] + wt[2] * b * inv[2],
-                    wt[0] * r + wt[1] * g + wt[2] * b,
-                    r.max(g).max(b),
-                )
-            };
-            grey[j] = value;
-            if thresholds {
-                let keep = raw_grey > plan.shadow && raw_max < plan.saturation;
-                s.flags[k * m + j] = if keep { 1.0 } else { 0.0 };
+                (Some(sl), true) => {
+                    fill_span(plan, &mut bufs, k, j0, j1 - j0, |t, ch| sl[t * c + ch])
+                }
+                (Some(sl), false) => fill_span(plan, &mut bufs, k, j0, j1 - j0, |t, ch| {
+                    sl[cols[t].1 * c + ch]
+                }),
+                (None, _) => fill_span(plan, &mut bufs, k, j0, j1 - j0, |t, ch| {
+                    row[[cols[t].1, ch]]
+                }),
             }
         }
     }
 }
 
-/// Streams over the lights once, accumulating `Σ w v vᵀ` and `Σ w i v`.
-fn accumulate(plan: &Plan, s: &mut Scratch, m: usize) {
+/// The gather's destination buffers.
+struct Bufs<'a> {
+    grey: &'a mut [f32],
+    flags: &'a mut [f32],
+    chan: &'a mut [f32],
+    mp: usize,
+}
+
+/// Fills one span of light `k` from `get(t, channel)`.
+#[inline(always)]
+fn fill_span(
+    plan: &Plan,
+    b: &mut Bufs<'_>,
+    k: usize,
+    j0: usize,
+    len: usize,
+    get: impl Fn(usize, usize) -> f32,
+) {
     let n = plan.n();
-    s.acc.clear();
-    s.acc.resize(9 * m, 0.0);
-    s.count.clear();
-    s.count.resize(m, 0);
-    let (a, b) = s.acc.split_at_mut(6 * m);
-    let (a00, rest) = a.split_at_mut(m);
-    let (a01, rest) = rest.split_at_mut(m);
-    let (a02, rest) = rest.split_at_mut(m);
-    let (a11, rest) = rest.split_at_mut(m);
-    let (a12, a22) = rest.split_at_mut(m);
-    let (b0, rest) = b.split_at_mut(m);
-    let (b1, b2) = rest.split_at_mut(m);
-    match plan.method {
-        Method::LeastSquares => {
-            for k in 0..n {
-                let [vx, vy, vz] = plan.v[k];
-                let i = &s.grey[k * m..(k + 1) * m];
-                for j in 0..m {
-                    b0[j] += vx * i[j];
-                    b1[j] += vy * i[j];
-                    b2[j] += vz * i[j];
-                }
-            }
-            s.count.fill(n.min(u16::MAX as usize) as u16);
+    let inv = plan.inv[k];
+    let wt = plan.weights;
+    if plan.channels == 1 {
+        let ig = plan.inv_grey[k];
+        scatter(b.grey, n, k, j0, len, |t| get(t, 0) * ig);
+    } else {
+        let (x, y, z) = (wt[0] * inv[0], wt[1] * inv[1], wt[2] * inv[2]);
+        scatter(b.grey, n, k, j0, len, |t| {
+            x * get(t, 0) + y * get(t, 1) + z * get(t, 2)
+        });
+    }
+    if plan.method == Method::Threshold {
+        let (shadow, sat) = (plan.shadow, plan.saturation);
+        let keep = |grey: f32, max: f32| if grey > shadow && max < sat { 1.0 } else { 0.0 };
+        if plan.channels == 1 {
+            scatter(b.flags, n, k, j0, len, |t| {
+                let v = get(t, 0);
+                keep(v, v)
+            });
+        } else {
+            scatter(b.flags, n, k, j0, len, |t| {
+                let (r, g, bl) = (get(t, 0), get(t, 1), get(t, 2));
+                keep(wt[0] * r + wt[1] * g + wt[2] * bl, r.max(g).max(bl))
+            });
         }
-        Method::ShadowTrick | Method::Threshold => {
-            let shadow = plan.method == Method::ShadowTrick;
-            for k in 0..n {
-                let [vx, vy, vz] = plan.v[k];
-                let [xx, xy, xz, yy, yz, zz] = plan.vv[k];
-                let i = &s.grey[k * m..(k + 1) * m];
-                let f = if shadow { i } else { &s.flags[k * m..(k + 1) * m] };
-                for j in 0..m {
-                    let wgt = if shadow { i[j] * i[j] } else { f[j] };
-                    a00[j] += wgt * xx;
-                    a01[j] += wgt * xy;
-                    a02[j] += wgt * xz;
-                    a11[j] += wgt * yy;
-                    a12[j] += wgt * yz;
-                    a22[j] += wgt * zz;
-                    let wi = wgt * i[j];
-                    b0[j] += wi * vx;
-                    b1[j] += wi * vy;
-                    b2[j] += wi * vz;
-                    s.count[j] += u16::from(wgt > 0.0);
-                }
+    }
+    if plan.per_channel {
+        let mp = b.mp;
+        for ch in 0..3 {
+            let buf = &mut b.chan[ch * n * mp..(ch + 1) * n * mp];
+            scatter(buf, n, k, j0, len, |t| get(t, ch) * inv[ch]);
+        }
+    }
+}
+
+const ZERO: [f32; LANES] = [0.0; LANES];
+
+/// Lanes `at..at + LANES` of a buffer as an array (zeros past the end, which
+/// the callers never reach).
+#[inline(always)]
+fn lanes(x: &[f32], at: usize) -> &[f32; LANES] {
+    x.get(at..at + LANES)
+        .and_then(|s| s.try_into().ok())
+        .unwrap_or(&ZERO)
+}
+
+/// Least squares in one pass: `b = Vᵀ i` and `Σ i²` accumulated in f64, so
+/// the residual `Σ i² - gᵀ b` (exact for the least-squares `g`) keeps its
+/// precision.
+fn least_squares(plan: &Plan, s: &mut Scratch, mp: usize) {
+    let n = plan.n();
+    fit(&mut s.acc64, 4 * mp);
+    least_squares_kernel(&s.grey, &plan.coef64, mp, &mut s.acc64);
+    for v in [&mut s.gx, &mut s.gy, &mut s.gz, &mut s.sq] {
+        fit(v, mp);
+    }
+    fit(&mut s.ok, mp);
+    fit(&mut s.count, mp);
+    s.count.fill(n as f32);
+    let acc = &s.acc64;
+    for j in 0..mp {
+        let b = Vector3::new(acc[j], acc[mp + j], acc[2 * mp + j]);
+        let g = plan.gram_inv * b;
+        let r = g.norm();
+        let ok = r.is_finite() && r > 0.0;
+        let sq = (acc[3 * mp + j] - g.dot(&b)).max(0.0) / n as f64;
+        s.gx[j] = g[0] as f32;
+        s.gy[j] = g[1] as f32;
+        s.gz[j] = g[2] as f32;
+        s.ok[j] = ok;
+        s.sq[j] = sq.sqrt() as f32;
+    }
+}
+
+/// `acc = [Σ v_x i | Σ v_y i | Σ v_z i | Σ i²]` per pixel in f64.
+#[multiversion::multiversion(targets = "simd")]
+fn least_squares_kernel(grey: &[f32], coef: &[[f64; 4]], mp: usize, acc: &mut [f64]) {
+    let n = coef.len();
+    for b in 0..mp / LANES {
+        let base = b * n * LANES;
+        let mut a = [[0.0f64; LANES]; 4];
+        for (k, c) in coef.iter().enumerate() {
+            let x = lanes(grey, base + k * LANES);
+            for q in 0..LANES {
+                let xv = x[q] as f64;
+                a[0][q] = c[0].mul_add(xv, a[0][q]);
+                a[1][q] = c[1].mul_add(xv, a[1][q]);
+                a[2][q] = c[2].mul_add(xv, a[2][q]);
+                a[3][q] = xv.mul_add(xv, a[3][q]);
+            }
+        }
+        for (r, row) in a.iter().enumerate() {
+            let at = r * mp + b * LANES;
+            if let Some(dst) = acc.get_mut(at..at + LANES) {
+                dst.copy_from_slice(row);
             }
         }
     }
+}
+
+/// Accumulates `Σ w v vᵀ`, `Σ w i v` and the count of `w > 0`.
+fn accumulate(plan: &Plan, s: &mut Scratch, mp: usize) {
+    fit(&mut s.acc, 10 * mp);
+    if plan.method == Method::ShadowTrick {
+        accumulate_shadow(&plan.v, &plan.vv, &s.grey, mp, &mut s.acc);
+    } else {
+        accumulate_flags(&plan.v, &plan.vv, &s.grey, &s.flags, mp, &mut s.acc);
+    }
+}
+
+/// The weighted normal equations into `acc[q * mp + j]`: weight `i²`
+/// (shadow trick) or, with `FLAGS`, the 0/1 flags.
+#[inline(always)]
+fn accumulate_weighted<const FLAGS: bool>(
+    v: &[[f32; 3]],
+    vv: &[[f32; 6]],
+    grey: &[f32],
+    flags: &[f32],
+    mp: usize,
+    acc: &mut [f32],
+) {
+    let n = v.len();
+    for b in 0..mp / LANES {
+        let base = b * n * LANES;
+        let mut a = [[0.0f32; LANES]; 10];
+        for (k, (vk, vvk)) in v.iter().zip(vv).enumerate() {
+            let x = lanes(grey, base + k * LANES);
+            let f = if FLAGS {
+                lanes(flags, base + k * LANES)
+            } else {
+                &ZERO
+            };
+            for q in 0..LANES {
+                let w = if FLAGS { f[q] } else { x[q] * x[q] };
+                for c in 0..6 {
+                    a[c][q] = w.mul_add(vvk[c], a[c][q]);
+                }
+                let wi = w * x[q];
+                for c in 0..3 {
+                    a[6 + c][q] = wi.mul_add(vk[c], a[6 + c][q]);
+                }
+                a[9][q] += if w > 0.0 { 1.0 } else { 0.0 };
+            }
+        }
+        for (r, row) in a.iter().enumerate() {
+            let at = r * mp + b * LANES;
+            if let Some(dst) = acc.get_mut(at..at + LANES) {
+                dst.copy_from_slice(row);
+            }
+        }
+    }
+}
+
+#[multiversion::multiversion(targets = "simd")]
+fn accumulate_shadow(v: &[[f32; 3]], vv: &[[f32; 6]], grey: &[f32], mp: usize, acc: &mut [f32]) {
+    accumulate_weighted::<false>(v, vv, grey, &[], mp, acc);
+}
+
+#[multiversion::multiversion(targets = "simd")]
+fn accumulate_flags(
+    v: &[[f32; 3]],
+    vv: &[[f32; 6]],
+    grey: &[f32],
+    flags: &[f32],
+    mp: usize,
+    acc: &mut [f32],
+) {
+    accumulate_weighted::<true>(v, vv, grey, flags, mp, acc);
 }
 
 /// Turns the accumulated normal equations into `g` per pixel.
-fn solve_pixels(plan: &Plan, s: &mut Scratch, m: usize) {
-    s.g.clear();
-    s.ok.clear();
+fn solve_pixels(_plan: &Plan, s: &mut Scratch, mp: usize) {
+    for v in [&mut s.gx, &mut s.gy, &mut s.gz, &mut s.count] {
+        fit(v, mp);
+    }
+    fit(&mut s.ok, mp);
     let acc = &s.acc;
-    for j in 0..m {
-        let b = Vector3::new(
-            acc[6 * m + j] as f64,
-            acc[7 * m + j] as f64,
-            acc[8 * m + j] as f64,
-        );
-        let g = match plan.method {
-            Method::LeastSquares => Some(plan.gram_inv * b),
-            _ => {
-                let q = |i: usize| acc[i * m + j] as f64;
-                let a = Matrix3::new(q(0), q(1), q(2), q(1), q(3), q(4), q(2), q(4), q(5));
-                solve_sym3(&a, &b)
-            }
-        };
-        let g = g.filter(|g| {
+    for j in 0..mp {
+        let q = |i: usize| acc[i * mp + j] as f64;
+        let a = Matrix3::new(q(0), q(1), q(2), q(1), q(3), q(4), q(2), q(4), q(5));
+        let b = Vector3::new(q(6), q(7), q(8));
+        let g = solve_sym3(&a, &b).filter(|g| {
             let r = g.norm();
             r.is_finite() && r > 0.0
         });
-        match g {
-            Some(g) => {
-                s.g.push([g[0] as f32, g[1] as f32, g[2] as f32]);
-                s.ok.push(true);
-            }
-            None => {
-                s.g.push([f32::NAN; 3]);
-                s.ok.push(false);
-            }
-        }
+        s.count[j] = acc[9 * mp + j];
+        let (x, y, z, ok) = match g {
+            Some(g) => (g[0] as f32, g[1] as f32, g[2] as f32, true),
+            None => (0.0, 0.0, 0.0, false),
+        };
+        s.gx[j] = x;
+        s.gy[j] = y;
+        s.gz[j] = z;
+        s.ok[j] = ok;
     }
 }
 
 /// Solves a symmetric positive-definite 3x3 system, or `None` if it is
-/// (numerically) singular.
+/// (numerically) singular: `det(A) <= SINGULAR (tr A / 3)³`. Explicit
+/// adjugate in f64, no allocation.
 pub(crate) fn solve_sym3(a: &Matrix3<f64>, b: &Vector3<f64>) -> Option<Vector3<f64>> {
-    let tr = a.trace() / 3.0;
-    let det = a.determinant();
+    let (a00, a01, a02, a11, a12, a22) = (
+        a[(0, 0)],
+        a[(0, 1)],
+        a[(0, 2)],
+        a[(1, 1)],
+        a[(1, 2)],
+        a[(2, 2)],
+    );
+    let c00 = a11 * a22 - a12 * a12;
+    let c01 = a02 * a12 - a01 * a22;
+    let c02 = a01 * a12 - a02 * a11;
+    let det = a00 * c00 + a01 * c01 + a02 * c02;
+    let tr = (a00 + a11 + a22) / 3.0;
     if !(tr > 0.0 && det > SINGULAR * tr * tr * tr) {
         return None;
     }
-    a.cholesky().map(|c| c.solve(b))
+    let c11 = a00 * a22 - a02 * a02;
+    let c12 = a01 * a02 - a00 * a12;
+    let c22 = a00 * a11 - a01 * a01;
+    let inv = 1.0 / det;
+    Some(Vector3::new(
+        (c00 * b[0] + c01 * b[1] + c02 * b[2]) * inv,
+        (c01 * b[0] + c11 * b[1] + c12 * b[2]) * inv,
+        (c02 * b[0] + c12 * b[1] + c22 * b[2]) * inv,
+    ))
 }
 
-/// RMS residual over the observations used, into `s.sq`.
-fn residuals(plan: &Plan, s: &mut Scratch, m: usize) {
-    let n = plan.n();
-    s.sq.clear();
-    s.sq.resize(m, 0.0);
-    for k in 0..n {
-        let [vx, vy, vz] = plan.v[k];
-        let i = &s.grey[k * m..(k + 1) * m];
-        match plan.method {
-            Method::LeastSquares => {
-                for j in 0..m {
-                    let g = s.g[j];
-                    let r = vx * g[0] + vy * g[1] + vz * g[2] - i[j];
-                    s.sq[j] += r * r;
-                }
-            }
-            Method::ShadowTrick => {
-                for j in 0..m {
-                    let g = s.g[j];
-                    let r = vx * g[0] + vy * g[1] + vz * g[2] - i[j];
-                    s.sq[j] += if i[j] > 0.0 { r * r } else { 0.0 };
-                }
-            }
-            Method::Threshold => {
-                let f = &s.flags[k * m..(k + 1) * m];
-                for j in 0..m {
-                    let g = s.g[j];
-                    let r = vx * g[0] + vy * g[1] + vz * g[2] - i[j];
-                    s.sq[j] += f[j] * r * r;
-                }
+/// RMS residual over the observations used (weight > 0), into `s.sq`.
+fn residuals(plan: &Plan, s: &mut Scratch, mp: usize) {
+    fit(&mut s.sq, mp);
+    let g = (&s.gx[..mp], &s.gy[..mp], &s.gz[..mp]);
+    if plan.method == Method::ShadowTrick {
+        residual_lit(&plan.v, &s.grey, g, &mut s.sq);
+    } else {
+        residual_flags(&plan.v, &s.grey, &s.flags, g, &mut s.sq);
+    }
+    for j in 0..mp {
+        s.sq[j] = (s.sq[j] / s.count[j].max(1.0)).sqrt();
+    }
+}
+
+type G<'a> = (&'a [f32], &'a [f32], &'a [f32]);
+
+/// `sq[j] = Σ_k u (v_k · g_j - i_kj)²` with `u` = 1 where `i > 0` or, with
+/// `FLAGS`, the 0/1 flags.
+#[inline(always)]
+fn add_residual<const FLAGS: bool>(
+    v: &[[f32; 3]],
+    grey: &[f32],
+    flags: &[f32],
+    g: G<'_>,
+    sq: &mut [f32],
+) {
+    let n = v.len();
+    for b in 0..sq.len() / LANES {
+        let base = b * n * LANES;
+        let (gx, gy, gz) = (
+            *lanes(g.0, b * LANES),
+            *lanes(g.1, b * LANES),
+            *lanes(g.2, b * LANES),
+        );
+        let mut acc = [0.0f32; LANES];
+        for (k, &[vx, vy, vz]) in v.iter().enumerate() {
+            let x = lanes(grey, base + k * LANES);
+            let f = if FLAGS {
+                lanes(flags, base + k * LANES)
+            } else {
+                &ZERO
+            };
+            for q in 0..LANES {
+                let r = vx.mul_add(gx[q], vy.mul_add(gy[q], vz * gz[q])) - x[q];
+                let u = if FLAGS {
+                    f[q]
+                } else if x[q] > 0.0 {
+                    1.0
+                } else {
+                    0.0
+                };
+                acc[q] = (u * r).mul_add(r, acc[q]);
             }
         }
-    }
-    for j in 0..m {
-        s.sq[j] = (s.sq[j] / f32::from(s.count[j].max(1))).sqrt();
+        if let Some(dst) = sq.get_mut(b * LANES..(b + 1) * LANES) {
+            dst.copy_from_slice(&acc);
+        }
     }
 }
 
-/// Per-channel albedo given the solved normals (see [`ColourMode::PerChannel`]).
-fn per_channel_albedo(plan: &Plan, s: &mut Scratch, m: usize, w: usize, albedo: &mut [f32]) {
+#[multiversion::multiversion(targets = "simd")]
+fn residual_lit<'a>(v: &[[f32; 3]], grey: &[f32], g: G<'a>, sq: &mut [f32]) {
+    add_residual::<false>(v, grey, &[], g, sq);
+}
+
+#[multiversion::multiversion(targets = "simd")]
+fn residual_flags<'a>(v: &[[f32; 3]], grey: &[f32], flags: &[f32], g: G<'a>, sq: &mut [f32]) {
+    add_residual::<true>(v, grey, flags, g, sq);
+}
+
+/// Per-channel albedo given the solved normals (see [`ColourMode::PerChannel`]):
+/// `ρ_c = Σ w s_k i_ck / Σ w s_k²`, into `s.acc[j * 3 + c]`.
+fn per_channel_albedo(plan: &Plan, s: &mut Scratch, mp: usize) {
     let n = plan.n();
-    let c = plan.channels;
-    for j in 0..m {
+    let mut out = vec![f32::NAN; 3 * mp];
+    for j in 0..mp {
         if !s.ok[j] {
             continue;
         }
-        let g = s.g[j];
-        let rho = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
-        let nrm = [g[0] / rho, g[1] / rho, g[2] / rho];
-        let mut num = [0.0f32; 3];
-        let mut den = 0.0f32;
+        let (x, y, z) = (s.gx[j], s.gy[j], s.gz[j]);
+        let rho = (x * x + y * y + z * z).sqrt();
+        let nrm = [x / rho, y / rho, z / rho];
+        let (mut num, mut den) = ([0.0f32; 3], 0.0f32);
         for k in 0..n {
+            let idx = at(n, k, j);
             let wgt = match plan.method {
                 Method::LeastSquares => 1.0,
                 Method::ShadowTrick => {
-                    if s.grey[k * m + j] > 0.0 {
+                    if s.grey[idx] > 0.0 {
                         1.0
                     } else {
                         0.0
                     }
                 }
-                Method::Threshold => s.flags[k * m + j],
+                Method::Threshold => s.flags[idx],
             };
             if wgt == 0.0 {
                 continue;
@@ -700,21 +997,16 @@ fn per_channel_albedo(plan: &Plan, s: &mut Scratch, m: usize, w: usize, albedo: 
             let [vx, vy, vz] = plan.v[k];
             let sh = vx * nrm[0] + vy * nrm[1] + vz * nrm[2];
             den += sh * sh;
-            for (ch, nu) in num.iter_mut().enumerate().take(c) {
-                let i = if c == 3 {
-                    s.chan[(ch * n + k) * m + j]
-                } else {
-                    s.grey[k * m + j]
-                };
-                *nu += sh * i;
+            for (ch, nu) in num.iter_mut().enumerate() {
+                *nu += sh * s.chan[ch * n * mp + idx];
             }
         }
-        let (dr, col) = s.pixels[j];
-        let p = dr * w + col;
-        for ch in 0..c {
-            albedo[p * c + ch] = if den > 0.0 { num[ch] / den } else { f32::NAN };
+        for ch in 0..3 {
+            out[j * 3 + ch] = if den > 0.0 { num[ch] / den } else { f32::NAN };
         }
     }
+    fit(&mut s.acc, 3 * mp);
+    s.acc[..3 * mp].copy_from_slice(&out);
 }
 
 #[cfg(test)]
@@ -757,7 +1049,10 @@ mod tests {
             for (j, n) in normals.iter().enumerate() {
                 let t = Vector3::from(*n).normalize();
                 for a in 0..3 {
-                    assert!((out.normals[[0, j, a]] as f64 - t[a]).abs() < 1e-5, "{method}");
+                    assert!(
+                        (out.normals[[0, j, a]] as f64 - t[a]).abs() < 1e-5,
+                        "{method}"
+                    );
                 }
                 assert!((out.albedo[[0, j, 0]] - 0.7).abs() < 1e-5, "{method}");
                 assert!(out.residual[[0, j]] < 1e-5, "{method}");
@@ -802,11 +1097,20 @@ mod tests {
         let lights = lights5();
         let images = Array4::<f32>::ones((5, 2, 3, 1));
         let bad = Array2::from_elem((3, 2), true);
-        let e = solve(images.view(), &lights, Some(bad.view()), &SolveOptions::default()).unwrap_err();
+        let e = solve(
+            images.view(),
+            &lights,
+            Some(bad.view()),
+            &SolveOptions::default(),
+        )
+        .unwrap_err();
         assert!(e.to_string().starts_with("mask:"), "{e}");
         let images4 = Array4::<f32>::ones((4, 2, 3, 1));
         let e = solve(images4.view(), &lights, None, &SolveOptions::default()).unwrap_err();
-        assert!(e.to_string().contains("5 images") || e.to_string().contains("4 images"), "{e}");
+        assert!(
+            e.to_string().contains("5 images") || e.to_string().contains("4 images"),
+            "{e}"
+        );
         let empty = Array4::<f32>::ones((5, 0, 3, 1));
         assert!(solve(empty.view(), &lights, None, &SolveOptions::default()).is_err());
         let two = Array4::<f32>::ones((5, 2, 3, 2));
@@ -851,7 +1155,13 @@ mod tests {
     fn strided_input_equals_contiguous() {
         let lights = lights5();
         let normals: Vec<[f64; 3]> = (0..20)
-            .map(|j| [(j as f64 * 0.37).sin() * 0.4, (j as f64 * 0.71).cos() * 0.4, 1.0])
+            .map(|j| {
+                [
+                    (j as f64 * 0.37).sin() * 0.4,
+                    (j as f64 * 0.71).cos() * 0.4,
+                    1.0,
+                ]
+            })
             .collect();
         let images = render_pixels(&normals, 0.6, &lights);
         // Same data in a strided (non-standard) view: every other column of a wider array.
@@ -864,4 +1174,93 @@ mod tests {
         assert_eq!(a.normals, b.normals);
     }
 
+    /// The plain reference: per pixel, build the weighted system with
+    /// nalgebra's dynamic matrices and solve it by SVD.
+    fn reference(
+        images: &Array4<f32>,
+        lights: &Lights,
+        opts: &SolveOptions,
+    ) -> Vec<Option<[f64; 3]>> {
+        let (n, h, w, _) = images.dim();
+        let mut out = Vec::new();
+        for r in 0..h {
+            for c in 0..w {
+                let (mut rows, mut rhs) = (Vec::new(), Vec::new());
+                for k in 0..n {
+                    let i = images[[k, r, c, 0]] as f64;
+                    let wgt = match opts.method {
+                        Method::LeastSquares => 1.0,
+                        Method::ShadowTrick => i,
+                        Method::Threshold => {
+                            if i > opts.shadow_threshold as f64
+                                && opts.saturation.is_none_or(|s| i < s as f64)
+                            {
+                                1.0
+                            } else {
+                                0.0
+                            }
+                        }
+                    };
+                    if wgt == 0.0 {
+                        continue;
+                    }
+                    let d = lights.directions()[k];
+                    rows.extend_from_slice(&[wgt * d[0], wgt * d[1], wgt * d[2]]);
+                    rhs.push(wgt * i);
+                }
+                let m = rhs.len();
+                if m < 3 {
+                    out.push(None);
+                    continue;
+                }
+                let a = nalgebra::DMatrix::from_row_slice(m, 3, &rows);
+                let b = nalgebra::DVector::from_vec(rhs);
+                let g = a.svd(true, true).solve(&b, 1e-12).ok();
+                out.push(g.filter(|g| g.norm() > 1e-9).map(|g| [g[0], g[1], g[2]]));
+            }
+        }
+        out
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        #[test]
+        fn fast_path_agrees_with_the_reference(
+            seed in 0u64..1_000_000,
+            n in 3usize..12,
+            method in 0usize..3,
+        ) {
+            let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let mut rnd = || {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((state >> 33) as f64) / (1u64 << 31) as f64
+            };
+            let dirs: Vec<[f64; 3]> = (0..n).map(|_| [rnd() - 0.5, rnd() - 0.5, 0.3 + rnd()]).collect();
+            let Ok(lights) = Lights::new(&dirs) else { return Ok(()) };
+            // Random positive and zero intensities: not necessarily Lambertian.
+            let images = Array4::from_shape_fn((n, 2, 3, 1), |_| {
+                let v = rnd();
+                if v < 0.2 { 0.0 } else { v as f32 }
+            });
+            let opts = SolveOptions { method: Method::ALL[method], shadow_threshold: 0.1, saturation: Some(0.95), ..Default::default() };
+            let fast = solve(images.view(), &lights, None, &opts).unwrap();
+            let slow = reference(&images, &lights, &opts);
+            for (j, want) in slow.iter().enumerate() {
+                let (r, c) = (j / 3, j % 3);
+                match want {
+                    Some(g) if fast.mask[[r, c]] => {
+                        let rho = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+                        let scale = 1e-3 * (1.0 + rho);
+                        proptest::prop_assert!((fast.albedo[[r, c, 0]] as f64 - rho).abs() < scale, "albedo {} vs {rho}", fast.albedo[[r, c, 0]]);
+                        for a in 0..3 {
+                            proptest::prop_assert!((fast.normals[[r, c, a]] as f64 * rho - g[a]).abs() < scale);
+                        }
+                    }
+                    // The fast path may refuse an ill-conditioned pixel the SVD still solves.
+                    Some(_) => {}
+                    None => proptest::prop_assert!(!fast.mask[[r, c]]),
+                }
+            }
+        }
+    }
 }
