@@ -55,7 +55,12 @@ impl Lights {
                     d
                 )));
             }
-            out.push([d[0] / norm, d[1] / norm, d[2] / norm]);
+            // Unit vectors are kept bit for bit, so validating twice changes nothing.
+            if (norm - 1.0).abs() <= 4.0 * f64::EPSILON {
+                out.push(*d);
+            } else {
+                out.push([d[0] / norm, d[1] / norm, d[2] / norm]);
+            }
         }
         if out.len() < MIN_LIGHTS {
             return Err(Error::Lights(format!(

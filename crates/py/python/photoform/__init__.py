@@ -1,0 +1,58 @@
+"""photoform: image formation from Python.
+
+Photometric stereo (albedo and normals from images under known lights),
+integrability, integration into depth, a Lambertian renderer and dataset
+readers, backed by a Rust core that runs with the GIL released.
+
+Conventions
+-----------
+* Arrays are ``[row, column, channel]``, row 0 at the image top; stacks are
+  ``(n, h, w)`` or ``(n, h, w, 3)``.
+* Frame: x to the image right, y to the image top, z towards the camera;
+  light vectors point from the surface towards the light.
+* Intensities are linear. ``uint8`` and ``uint16`` images are divided by
+  255 and 65535, ``float64`` is cast to ``float32``; ``float32`` input is
+  used in place, whatever its memory order.
+"""
+
+from ._photoform import (
+    DatasetError,
+    Dataset,
+    DTypeError,
+    Integrability,
+    LightsError,
+    NormalMap,
+    ParameterError,
+    PhotoformError,
+    Scene,
+    ShapeError,
+    __version__,
+    angular_error,
+    error_stats,
+    integrability,
+    integrate,
+    load_dataset,
+    photometric_stereo,
+    render,
+)
+
+__all__ = [
+    "DatasetError",
+    "Dataset",
+    "DTypeError",
+    "Integrability",
+    "LightsError",
+    "NormalMap",
+    "ParameterError",
+    "PhotoformError",
+    "Scene",
+    "ShapeError",
+    "__version__",
+    "angular_error",
+    "error_stats",
+    "integrability",
+    "integrate",
+    "load_dataset",
+    "photometric_stereo",
+    "render",
+]

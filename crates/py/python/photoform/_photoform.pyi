@@ -1,0 +1,165 @@
+"""Type stubs of the compiled photoform extension (hand-written, checked with mypy.stubtest)."""
+
+from os import PathLike
+from typing import Optional, Tuple, TypedDict, Union, final
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+__all__ = [
+    "DTypeError",
+    "Dataset",
+    "DatasetError",
+    "Integrability",
+    "LightsError",
+    "NormalMap",
+    "ParameterError",
+    "PhotoformError",
+    "Scene",
+    "ShapeError",
+    "__version__",
+    "angular_error",
+    "error_stats",
+    "integrability",
+    "integrate",
+    "load_dataset",
+    "photometric_stereo",
+    "render",
+]
+
+_ArrayLike = npt.ArrayLike
+_F32 = npt.NDArray[np.float32]
+
+class PhotoformError(ValueError): ...
+class ShapeError(PhotoformError): ...
+class DTypeError(PhotoformError): ...
+class LightsError(PhotoformError): ...
+class ParameterError(PhotoformError): ...
+class DatasetError(PhotoformError): ...
+
+class _ErrorStats(TypedDict):
+    mean: float
+    median: float
+    p90: float
+    max: float
+    count: int
+
+@final
+class NormalMap:
+    @property
+    def albedo(self) -> _F32: ...
+    @property
+    def normals(self) -> _F32: ...
+    @property
+    def mask(self) -> npt.NDArray[np.bool_]: ...
+    @property
+    def lights_used(self) -> npt.NDArray[np.uint16]: ...
+    @property
+    def residual(self) -> _F32: ...
+    @property
+    def pixels_solved(self) -> int: ...
+    @property
+    def pixels_unsolved(self) -> int: ...
+
+@final
+class Integrability:
+    @property
+    def p(self) -> _F32: ...
+    @property
+    def q(self) -> _F32: ...
+    @property
+    def se(self) -> _F32: ...
+    @property
+    def outliers(self) -> int: ...
+    @property
+    def evaluated(self) -> int: ...
+    @property
+    def threshold(self) -> float: ...
+
+@final
+class Scene:
+    @property
+    def images(self) -> _F32: ...
+    @property
+    def normals(self) -> _F32: ...
+    @property
+    def depth(self) -> _F32: ...
+    @property
+    def mask(self) -> npt.NDArray[np.bool_]: ...
+    @property
+    def albedo(self) -> _F32: ...
+    @property
+    def lights(self) -> npt.NDArray[np.float64]: ...
+
+@final
+class Dataset:
+    @property
+    def name(self) -> str: ...
+    @property
+    def path(self) -> str: ...
+    @property
+    def layout(self) -> str: ...
+    @property
+    def images(self) -> _F32: ...
+    @property
+    def lights(self) -> npt.NDArray[np.float64]: ...
+    @property
+    def intensities(self) -> Optional[npt.NDArray[np.float64]]: ...
+    @property
+    def mask(self) -> Optional[npt.NDArray[np.bool_]]: ...
+    @property
+    def names(self) -> list[str]: ...
+    @property
+    def normals_gt(self) -> Optional[_F32]: ...
+    @property
+    def bits(self) -> int: ...
+
+def photometric_stereo(
+    images: _ArrayLike,
+    lights: _ArrayLike,
+    *,
+    mask: Optional[_ArrayLike] = None,
+    method: str = "least-squares",
+    shadow_threshold: float = 0.0,
+    saturation: Optional[float] = 1.0,
+    intensities: Optional[_ArrayLike] = None,
+    colour: str = "grey",
+) -> NormalMap: ...
+def integrability(
+    normals: _ArrayLike, *, mask: Optional[_ArrayLike] = None, threshold: float = 0.005
+) -> Integrability: ...
+def integrate(
+    data: Union[_ArrayLike, Tuple[_ArrayLike, _ArrayLike]],
+    *,
+    method: str = "average",
+    mask: Optional[_ArrayLike] = None,
+    pixel_pitch: float = 1.0,
+) -> _F32: ...
+def angular_error(
+    normals: _ArrayLike, normals_gt: _ArrayLike, mask: Optional[_ArrayLike] = None
+) -> _F32: ...
+def error_stats(errors: _ArrayLike) -> _ErrorStats: ...
+def render(
+    shape: str = "sphere",
+    *,
+    lights: Optional[_ArrayLike] = None,
+    n_lights: int = 12,
+    elevation: float = 45.0,
+    size: Union[int, Tuple[int, int], None] = None,
+    albedo: Union[float, Tuple[float, float, float], str, None] = None,
+    cast_shadows: bool = False,
+    noise: float = 0.0,
+    seed: int = 1,
+    bits: Optional[int] = None,
+    intensities: Optional[_ArrayLike] = None,
+) -> Scene: ...
+def load_dataset(
+    path: Union[str, PathLike[str]],
+    layout: str = "auto",
+    *,
+    srgb: bool = False,
+    light_z: float = 0.5,
+    subtract_ambient: bool = True,
+    directx: bool = False,
+) -> Dataset: ...

@@ -1,0 +1,90 @@
+//! Exceptions: one class per kind of core error, all below `PhotoformError`
+//! (itself a `ValueError`). Missing files raise `FileNotFoundError`, other
+//! I/O problems `OSError`.
+
+// `create_exception!` expands to the type-object boilerplate, which uses unsafe.
+#![allow(unsafe_code)]
+
+use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
+use pyo3::prelude::*;
+
+pyo3::create_exception!(
+    photoform,
+    PhotoformError,
+    PyValueError,
+    "Base of every photoform error (a ValueError)."
+);
+pyo3::create_exception!(
+    photoform,
+    ShapeError,
+    PhotoformError,
+    "An array has the wrong number of dimensions, the wrong size, or is empty."
+);
+pyo3::create_exception!(
+    photoform,
+    DTypeError,
+    PhotoformError,
+    "An array has a dtype photoform does not accept (uint8, uint16, float32, float64; bool for masks)."
+);
+pyo3::create_exception!(
+    photoform,
+    LightsError,
+    PhotoformError,
+    "Light directions or intensities are unusable: too few, coplanar, zero, NaN or infinite."
+);
+pyo3::create_exception!(
+    photoform,
+    ParameterError,
+    PhotoformError,
+    "A parameter (method name, threshold, size ...) is out of its domain."
+);
+pyo3::create_exception!(
+    photoform,
+    DatasetError,
+    PhotoformError,
+    "A dataset folder or one of its files cannot be used (layout, light files, decoding)."
+);
+
+/// A core error on its way to Python.
+pub struct PyPhotoformError(photoform::Error);
+
+impl From<photoform::Error> for PyPhotoformError {
+    fn from(e: photoform::Error) -> Self {
+        PyPhotoformError(e)
+    }
+}
+
+impl From<PyPhotoformError> for PyErr {
+    fn from(e: PyPhotoformError) -> PyErr {
+        use photoform::Error as E;
+        let msg = e.0.to_string();
+        match &e.0 {
+            E::Shape { .. } => ShapeError::new_err(msg),
+            E::Lights(_) => LightsError::new_err(msg),
+            E::Parameter { .. } => ParameterError::new_err(msg),
+            E::Dataset { .. } | E::Format { .. } => DatasetError::new_err(msg),
+            E::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound => {
+                PyFileNotFoundError::new_err(msg)
+            }
+            E::Io { .. } => PyOSError::new_err(msg),
+            _ => PhotoformError::new_err(msg),
+        }
+    }
+}
+
+/// Converts a core result.
+pub fn core<T>(r: photoform::Result<T>) -> PyResult<T> {
+    r.map_err(|e| PyErr::from(PyPhotoformError(e)))
+}
+
+/// Registers the exception classes on the module.
+pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("PhotoformError", py.get_type::<PhotoformError>())?;
+    m.add("ShapeError", py.get_type::<ShapeError>())?;
+    m.add("DTypeError", py.get_type::<DTypeError>())?;
+    m.add("LightsError", py.get_type::<LightsError>())?;
+    m.add("ParameterError", py.get_type::<ParameterError>())?;
+    m.add("DatasetError", py.get_type::<DatasetError>())?;
+    Ok(())
+}

@@ -1,0 +1,28 @@
+//! The `photoform._photoform` extension module: a thin layer that converts
+//! numpy arrays, calls the core with the GIL released, and converts back.
+
+mod convert;
+mod error;
+mod io;
+mod photometric;
+
+use pyo3::prelude::*;
+
+/// Image formation: photometric stereo, integration, colour, constancy.
+#[pymodule]
+fn _photoform(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    error::register(m)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add_class::<photometric::NormalMap>()?;
+    m.add_class::<photometric::Integrability>()?;
+    m.add_class::<photometric::Scene>()?;
+    m.add_class::<io::Dataset>()?;
+    m.add_function(wrap_pyfunction!(photometric::photometric_stereo, m)?)?;
+    m.add_function(wrap_pyfunction!(photometric::integrability, m)?)?;
+    m.add_function(wrap_pyfunction!(photometric::integrate, m)?)?;
+    m.add_function(wrap_pyfunction!(photometric::angular_error, m)?)?;
+    m.add_function(wrap_pyfunction!(photometric::error_stats, m)?)?;
+    m.add_function(wrap_pyfunction!(photometric::render, m)?)?;
+    m.add_function(wrap_pyfunction!(io::load_dataset, m)?)?;
+    Ok(())
+}

@@ -1,0 +1,507 @@
+//! Photometric stereo, integrability, integration, rendering, evaluation.
+
+use crate::convert::{
+    Input, intensity_rows, lights_rows, non_empty, shape_str, squeeze_channel, stack_view, view2,
+};
+use crate::error::{ParameterError, ShapeError, core};
+use ndarray::{Array2, Axis, Ix3};
+use numpy::IntoPyArray;
+use photoform::integrate::{IntegrateOptions, depth_from_gradients};
+use photoform::photometric::{
+    self as ps, Albedo, ColourMode, Gradients, Lights, Method, RenderOptions, Shape, SolveOptions,
+};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyTuple};
+
+/// The result of :func:`photometric_stereo`.
+#[pyclass(frozen, module = "photoform")]
+pub struct NormalMap {
+    /// Albedo, ``(h, w)`` (grey) or ``(h, w, 3)`` (``colour="per-channel"``), NaN where unsolved.
+    #[pyo3(get)]
+    albedo: Py<PyAny>,
+    /// Unit normals ``(h, w, 3)``, x right, y up, z towards the camera; NaN where unsolved.
+    #[pyo3(get)]
+    normals: Py<PyAny>,
+    /// ``(h, w)`` bool: pixel solved.
+    #[pyo3(get)]
+    mask: Py<PyAny>,
+    /// ``(h, w)`` uint16: observations used.
+    #[pyo3(get)]
+    lights_used: Py<PyAny>,
+    /// ``(h, w)`` float32: RMS residual over the observations used.
+    #[pyo3(get)]
+    residual: Py<PyAny>,
+    /// Number of pixels solved.
+    #[pyo3(get)]
+    pixels_solved: usize,
+    /// Pixels inside the input mask that could not be solved.
+    #[pyo3(get)]
+    pixels_unsolved: usize,
+}
+
+#[pymethods]
+impl NormalMap {
+    fn __repr__(&self) -> String {
+        format!(
+            "NormalMap(pixels_solved={}, pixels_unsolved={})",
+            self.pixels_solved, self.pixels_unsolved
+        )
+    }
+}
+
+fn parse<T: std::str::FromStr<Err = photoform::Error>>(s: &str) -> PyResult<T> {
+    core(s.parse::<T>())
+}
+
+/// Builds validated lights from array-likes.
+pub fn make_lights(
+    lights: &Bound<'_, PyAny>,
+    intensities: Option<&Bound<'_, PyAny>>,
+) -> PyResult<Lights> {
+    let rows = lights_rows(lights)?;
+    let mut l = core(Lights::new(&rows))?;
+    if let Some(e) = intensities {
+        let e = intensity_rows(e)?;
+        l = core(l.with_intensities(&e))?;
+    }
+    Ok(l)
+}
+
+/// Recovers albedo and normals from images under known lights.
+///
+/// Args:
+///     images: ``(n, h, w)`` grey or ``(n, h, w, 3)`` RGB, uint8 / uint16
+///         (scaled by 255 / 65535), float32 (not copied) or float64; linear.
+///     lights: ``(n, 3)`` directions from the surface towards the light
+///         (normalised here), x right, y up, z towards the camera.
+///     mask: optional ``(h, w)`` bool (or numeric, non-zero inside).
+///     method: ``"least-squares"``, ``"shadow-trick"`` or ``"threshold"``.
+///     shadow_threshold: ``threshold`` drops observations at or below it.
+///     saturation: ``threshold`` drops observations with any channel at or
+///         above it; ``None`` keeps them.
+///     intensities: optional per-light intensities ``(n,)`` or ``(n, 3)``;
+///         the images are divided by them.
+///     colour: ``"grey"`` (BT.601 grey) or ``"per-channel"`` (RGB albedo).
+///
+/// Returns:
+///     NormalMap with ``albedo``, ``normals``, ``mask``, ``lights_used``, ``residual``.
+///
+/// Raises:
+///     ShapeError, DTypeError, LightsError, ParameterError.
+#[pyfunction]
+#[pyo3(
+    signature = (images, lights, *, mask = None, method = "least-squares", shadow_threshold = 0.0, saturation = Some(1.0), intensities = None, colour = "grey"),
+    text_signature = "(images, lights, *, mask=None, method='least-squares', shadow_threshold=0.0, saturation=1.0, intensities=None, colour='grey')"
+)]
+#[allow(clippy::too_many_arguments)]
+pub fn photometric_stereo(
+    py: Python<'_>,
+    images: &Bound<'_, PyAny>,
+    lights: &Bound<'_, PyAny>,
+    mask: Option<&Bound<'_, PyAny>>,
+    method: &str,
+    shadow_threshold: f32,
+    saturation: Option<f32>,
+    intensities: Option<&Bound<'_, PyAny>>,
+    colour: &str,
+) -> PyResult<NormalMap> {
+    let opts = SolveOptions {
+        method: parse::<Method>(method)?,
+        shadow_threshold,
+        saturation,
+        colour: parse::<ColourMode>(colour)?,
+        ..Default::default()
+    };
+    let input = Input::extract(images, "images")?;
+    let lights = make_lights(lights, intensities)?;
+    let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
+    let view = input.view();
+    let mask_view = mask_input.as_ref().map(|m| m.view());
+    let out = py.detach(|| -> PyResult<ps::NormalMap> {
+        let floats = view.floats("images")?;
+        let stack = stack_view(&floats, "images")?;
+        let mask_cow = mask_view.as_ref().map(|m| m.mask());
+        let mask2 = mask_cow
+            .as_ref()
+            .map(|m| view2(m, "mask", "(h, w)"))
+            .transpose()?;
+        core(ps::solve(stack, &lights, mask2, &opts))
+    })?;
+    Ok(NormalMap {
+        albedo: squeeze_channel(out.albedo)
+            .into_pyarray(py)
+            .into_any()
+            .unbind(),
+        normals: out.normals.into_pyarray(py).into_any().unbind(),
+        mask: out.mask.into_pyarray(py).into_any().unbind(),
+        lights_used: out.lights_used.into_pyarray(py).into_any().unbind(),
+        residual: out.residual.into_pyarray(py).into_any().unbind(),
+        pixels_solved: out.pixels_solved,
+        pixels_unsolved: out.pixels_unsolved,
+    })
+}
+
+/// The result of :func:`integrability`.
+#[pyclass(frozen, module = "photoform")]
+pub struct Integrability {
+    /// ``(h, w)`` float32: ``p = dz/dx = -nx/nz`` (x right); NaN where invalid.
+    #[pyo3(get)]
+    p: Py<PyAny>,
+    /// ``(h, w)`` float32: ``q = dz/dy = -ny/nz`` (y up); NaN where invalid.
+    #[pyo3(get)]
+    q: Py<PyAny>,
+    /// ``(h, w)`` float32: ``(dp/dy - dq/dx)²``; NaN where not computable.
+    #[pyo3(get)]
+    se: Py<PyAny>,
+    /// Pixels with ``se > threshold``.
+    #[pyo3(get)]
+    outliers: usize,
+    /// Pixels where ``se`` was computed.
+    #[pyo3(get)]
+    evaluated: usize,
+    /// The threshold used.
+    #[pyo3(get)]
+    threshold: f32,
+}
+
+#[pymethods]
+impl Integrability {
+    fn __repr__(&self) -> String {
+        format!(
+            "Integrability(outliers={}, evaluated={}, threshold={})",
+            self.outliers, self.evaluated, self.threshold
+        )
+    }
+}
+
+fn normals_view<'b>(
+    a: &'b ndarray::CowArray<'_, f32, ndarray::IxDyn>,
+    what: &str,
+) -> PyResult<ndarray::ArrayView3<'b, f32>> {
+    let shape = a.shape().to_vec();
+    if a.ndim() != 3 || shape[2] != 3 {
+        return Err(ShapeError::new_err(format!(
+            "{what}: expected an (h, w, 3) array, got shape {}",
+            shape_str(&shape)
+        )));
+    }
+    non_empty(&shape, what, "(h, w, 3)")?;
+    a.view()
+        .into_dimensionality::<Ix3>()
+        .map_err(|e| ShapeError::new_err(format!("{what}: {e}")))
+}
+
+/// Gradients ``p = -nx/nz``, ``q = -ny/nz`` and the integrability error
+/// ``(dp/dy - dq/dx)²`` (y towards the image top) of a normal map.
+///
+/// Args:
+///     normals: ``(h, w, 3)`` unit normals (float32 or float64).
+///     mask: optional ``(h, w)`` mask.
+///     threshold: pixels with a squared error above it are outliers.
+#[pyfunction]
+#[pyo3(signature = (normals, *, mask = None, threshold = 0.005))]
+pub fn integrability(
+    py: Python<'_>,
+    normals: &Bound<'_, PyAny>,
+    mask: Option<&Bound<'_, PyAny>>,
+    threshold: f32,
+) -> PyResult<Integrability> {
+    let input = Input::extract(normals, "normals")?;
+    let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
+    let view = input.view();
+    let mask_view = mask_input.as_ref().map(|m| m.view());
+    let (g, res) = py.detach(|| -> PyResult<_> {
+        let f = view.floats("normals")?;
+        let n = normals_view(&f, "normals")?;
+        let mask_cow = mask_view.as_ref().map(|m| m.mask());
+        let m = mask_cow
+            .as_ref()
+            .map(|m| view2(m, "mask", "(h, w)"))
+            .transpose()?;
+        let g = core(ps::gradients_from_normals(n, m))?;
+        let res = core(ps::integrability(&g, threshold))?;
+        Ok((g, res))
+    })?;
+    Ok(Integrability {
+        p: g.p.into_pyarray(py).into_any().unbind(),
+        q: g.q.into_pyarray(py).into_any().unbind(),
+        se: res.se.into_pyarray(py).into_any().unbind(),
+        outliers: res.outliers,
+        evaluated: res.evaluated,
+        threshold: res.threshold,
+    })
+}
+
+/// Integrates a normal map ``(h, w, 3)`` or gradients ``(p, q)`` into a
+/// depth map ``(h, w)`` (float32, zero mean over the valid pixels, NaN
+/// outside the mask), in pixel units times ``pixel_pitch``.
+///
+/// Args:
+///     data: normals ``(h, w, 3)``, or a tuple ``(p, q)`` of ``(h, w)``
+///         gradients (``p = dz/dx``, ``q = dz/dy`` with y up).
+///     method: ``"column"``, ``"row"`` or ``"average"`` (path integration).
+///     mask: optional ``(h, w)`` mask.
+///     pixel_pitch: size of a pixel in depth units.
+#[pyfunction]
+#[pyo3(signature = (data, *, method = "average", mask = None, pixel_pitch = 1.0))]
+pub fn integrate<'py>(
+    py: Python<'py>,
+    data: &Bound<'py, PyAny>,
+    method: &str,
+    mask: Option<&Bound<'py, PyAny>>,
+    pixel_pitch: f32,
+) -> PyResult<Bound<'py, PyAny>> {
+    let opts = IntegrateOptions {
+        method: parse(method)?,
+        pixel_pitch,
+    };
+    let mask = mask
+        .map(|m| crate::convert::mask_owned(m, "mask"))
+        .transpose()?;
+    let gradients = if let Ok(t) = data.cast::<PyTuple>() {
+        if t.len() != 2 {
+            return Err(ShapeError::new_err(format!(
+                "data: expected normals (h, w, 3) or a tuple (p, q), got a tuple of {}",
+                t.len()
+            )));
+        }
+        let grad = |i: usize, what: &str| -> PyResult<Array2<f32>> {
+            let item = t.get_item(i)?;
+            let input = Input::extract(&item, what)?;
+            let v = input.view();
+            let f = v.floats(what)?;
+            non_empty(f.shape(), what, "(h, w)")?;
+            Ok(view2(&f, what, "(h, w)")?.to_owned())
+        };
+        core(Gradients::new(grad(0, "p")?, grad(1, "q")?))?
+    } else {
+        let input = Input::extract(data, "normals")?;
+        let v = input.view();
+        py.detach(|| -> PyResult<Gradients> {
+            let f = v.floats("normals")?;
+            core(ps::gradients_from_normals(
+                normals_view(&f, "normals")?,
+                mask.as_ref().map(|m| m.view()),
+            ))
+        })?
+    };
+    let depth = py.detach(|| {
+        core(depth_from_gradients(
+            &gradients,
+            mask.as_ref().map(|m| m.view()),
+            &opts,
+        ))
+    })?;
+    Ok(depth.into_pyarray(py).into_any())
+}
+
+/// Per-pixel angle in degrees between two normal maps ``(h, w, 3)``
+/// (normalised here), NaN outside ``mask`` and where either is invalid.
+#[pyfunction]
+#[pyo3(signature = (normals, normals_gt, mask = None))]
+pub fn angular_error<'py>(
+    py: Python<'py>,
+    normals: &Bound<'py, PyAny>,
+    normals_gt: &Bound<'py, PyAny>,
+    mask: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let a = Input::extract(normals, "normals")?;
+    let b = Input::extract(normals_gt, "normals_gt")?;
+    let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
+    let (va, vb) = (a.view(), b.view());
+    let mask_view = mask_input.as_ref().map(|m| m.view());
+    let e = py.detach(|| -> PyResult<Array2<f32>> {
+        let (fa, fb) = (va.floats("normals")?, vb.floats("normals_gt")?);
+        let mask_cow = mask_view.as_ref().map(|m| m.mask());
+        let m = mask_cow
+            .as_ref()
+            .map(|m| view2(m, "mask", "(h, w)"))
+            .transpose()?;
+        core(ps::angular_error(
+            normals_view(&fa, "normals")?,
+            normals_view(&fb, "normals_gt")?,
+            m,
+        ))
+    })?;
+    Ok(e.into_pyarray(py).into_any())
+}
+
+/// Statistics of an error map over its finite values: a dict with
+/// ``mean``, ``median``, ``p90``, ``max`` and ``count``.
+///
+/// Raises:
+///     PhotoformError if no value is finite.
+#[pyfunction]
+pub fn error_stats<'py>(
+    py: Python<'py>,
+    errors: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let input = Input::extract(errors, "errors")?;
+    let v = input.view();
+    let f = v.floats("errors")?;
+    let s = ps::error_stats(f.iter())
+        .ok_or_else(|| crate::error::PhotoformError::new_err("errors: no finite value"))?;
+    let d = PyDict::new(py);
+    d.set_item("mean", s.mean)?;
+    d.set_item("median", s.median)?;
+    d.set_item("p90", s.p90)?;
+    d.set_item("max", s.max)?;
+    d.set_item("count", s.count)?;
+    Ok(d)
+}
+
+/// A rendered scene: images and the ground truth.
+#[pyclass(frozen, module = "photoform")]
+pub struct Scene {
+    /// ``(n, h, w)`` grey or ``(n, h, w, 3)`` RGB float32 images.
+    #[pyo3(get)]
+    images: Py<PyAny>,
+    /// ``(h, w, 3)`` unit normals, NaN outside the mask.
+    #[pyo3(get)]
+    normals: Py<PyAny>,
+    /// ``(h, w)`` height in pixels, NaN outside the mask.
+    #[pyo3(get)]
+    depth: Py<PyAny>,
+    /// ``(h, w)`` bool object mask.
+    #[pyo3(get)]
+    mask: Py<PyAny>,
+    /// ``(h, w)`` or ``(h, w, 3)`` albedo.
+    #[pyo3(get)]
+    albedo: Py<PyAny>,
+    /// ``(n, 3)`` unit light directions (float64).
+    #[pyo3(get)]
+    lights: Py<PyAny>,
+}
+
+#[pymethods]
+impl Scene {
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        let shape = self.images.bind(py).getattr("shape")?;
+        Ok(format!("Scene(images.shape={shape})"))
+    }
+}
+
+fn parse_size(size: &Bound<'_, PyAny>) -> PyResult<(usize, usize)> {
+    if let Ok(s) = size.extract::<usize>() {
+        return Ok((s, s));
+    }
+    if let Ok((h, w)) = size.extract::<(usize, usize)>() {
+        return Ok((h, w));
+    }
+    Err(ParameterError::new_err(
+        "size: expected an int or a (height, width) tuple",
+    ))
+}
+
+fn parse_albedo(albedo: &Bound<'_, PyAny>) -> PyResult<Albedo> {
+    if let Ok(s) = albedo.extract::<String>() {
+        return match s.as_str() {
+            "checker" => Ok(Albedo::Checker {
+                cell: 16,
+                a: 0.85,
+                b: 0.45,
+            }),
+            _ => Err(ParameterError::new_err(format!(
+                "albedo: unknown pattern {s:?}; expected a number, (r, g, b) or \"checker\""
+            ))),
+        };
+    }
+    if let Ok(v) = albedo.extract::<f32>() {
+        return Ok(Albedo::Constant(v));
+    }
+    if let Ok((r, g, b)) = albedo.extract::<(f32, f32, f32)>() {
+        return Ok(Albedo::Rgb([r, g, b]));
+    }
+    Err(ParameterError::new_err(
+        "albedo: expected a number, (r, g, b) or \"checker\"",
+    ))
+}
+
+/// Renders a Lambertian scene with attached (and optionally cast) shadows.
+///
+/// Args:
+///     shape: ``"sphere"`` or ``"bumps"``.
+///     lights: ``(n, 3)`` directions; default: ``n_lights`` on a ring at
+///         ``elevation`` degrees plus one frontal light.
+///     size: ``int`` or ``(height, width)``.
+///     albedo: a grey value, ``(r, g, b)`` or ``"checker"``.
+///     cast_shadows, noise, seed, bits: see the Rust ``RenderOptions``;
+///         ``bits`` is ``None``, 8 or 16.
+///     intensities: optional per-light intensities multiplying the images.
+#[pyfunction]
+#[pyo3(signature = (shape = "sphere", *, lights = None, n_lights = 12, elevation = 45.0, size = None, albedo = None, cast_shadows = false, noise = 0.0, seed = 1, bits = None, intensities = None))]
+#[allow(clippy::too_many_arguments)]
+pub fn render(
+    py: Python<'_>,
+    shape: &str,
+    lights: Option<&Bound<'_, PyAny>>,
+    n_lights: usize,
+    elevation: f64,
+    size: Option<&Bound<'_, PyAny>>,
+    albedo: Option<&Bound<'_, PyAny>>,
+    cast_shadows: bool,
+    noise: f32,
+    seed: u64,
+    bits: Option<u8>,
+    intensities: Option<&Bound<'_, PyAny>>,
+) -> PyResult<Scene> {
+    let lights = match lights {
+        Some(l) => make_lights(l, intensities)?,
+        None => {
+            let mut l = core(ps::ring_lights(n_lights, elevation, true))?;
+            if let Some(e) = intensities {
+                l = core(l.with_intensities(&intensity_rows(e)?))?;
+            }
+            l
+        }
+    };
+    let (height, width) = match size {
+        Some(s) => parse_size(s)?,
+        None => (128, 128),
+    };
+    let opts = RenderOptions {
+        height,
+        width,
+        shape: core(Shape::from_name(shape))?,
+        albedo: match albedo {
+            Some(a) => parse_albedo(a)?,
+            None => Albedo::Constant(0.8),
+        },
+        cast_shadows,
+        noise,
+        seed,
+        bits,
+    };
+    let s = py.detach(|| core(ps::render(&lights, &opts)))?;
+    let images = if s.images.dim().3 == 1 {
+        s.images.index_axis_move(Axis(3), 0).into_dyn()
+    } else {
+        s.images.into_dyn()
+    };
+    Ok(Scene {
+        images: images.into_pyarray(py).into_any().unbind(),
+        normals: s.normals.into_pyarray(py).into_any().unbind(),
+        depth: s.depth.into_pyarray(py).into_any().unbind(),
+        mask: s.mask.into_pyarray(py).into_any().unbind(),
+        albedo: squeeze_channel(s.albedo)
+            .into_pyarray(py)
+            .into_any()
+            .unbind(),
+        lights: directions_array(&s.lights)
+            .into_pyarray(py)
+            .into_any()
+            .unbind(),
+    })
+}
+
+/// `(n, 3)` intensities of validated lights (float64, as read), if any.
+pub fn intensities_array(l: &Lights) -> Option<Array2<f64>> {
+    l.intensities()
+        .map(|e| Array2::from_shape_fn((e.len(), 3), |(i, j)| e[i][j]))
+}
+
+/// `(n, 3)` unit directions as float64.
+pub fn directions_array(l: &Lights) -> Array2<f64> {
+    let d = l.directions();
+    Array2::from_shape_fn((d.len(), 3), |(i, j)| d[i][j])
+}

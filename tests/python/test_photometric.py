@@ -1,0 +1,258 @@
+"""photometric_stereo and friends against numpy references, every dtype and
+layout, every bad input, and threads."""
+
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import photoform as pf
+
+
+def random_problem(rng, n=9, h=6, w=7, channels=None):
+    v = rng.normal(size=(n, 3))
+    v[:, 2] = np.abs(v[:, 2]) + 0.5
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    shape = (n, h, w) if channels is None else (n, h, w, channels)
+    images = rng.random(shape).astype(np.float32)
+    images[images < 0.15] = 0.0  # some "shadows"
+    return images, v
+
+
+def numpy_least_squares(images, lights):
+    n = images.shape[0]
+    g = np.linalg.pinv(lights) @ images.reshape(n, -1).astype(np.float64)
+    return g.T.reshape(images.shape[1:] + (3,))
+
+
+def numpy_shadow_trick(images, lights):
+    n, h, w = images.shape
+    i = images.reshape(n, -1).astype(np.float64).T  # (p, n)
+    wgt = i * i
+    a = np.einsum("pk,ki,kj->pij", wgt, lights, lights)
+    b = np.einsum("pk,pk,ki->pi", wgt, i, lights)
+    g = np.linalg.solve(a, b[..., None])[..., 0]
+    return g.reshape(h, w, 3)
+
+
+def split(g):
+    rho = np.linalg.norm(g, axis=-1)
+    return rho, g / rho[..., None]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_least_squares_matches_numpy(seed):
+    rng = np.random.default_rng(seed)
+    images, lights = random_problem(rng)
+    rho, n = split(numpy_least_squares(images, lights))
+    out = pf.photometric_stereo(images, lights)
+    np.testing.assert_allclose(out.albedo, rho, rtol=2e-5, atol=1e-6)
+    np.testing.assert_allclose(out.normals, n, atol=2e-5)
+    # Residual: RMS of V g - i over all lights.
+    g = numpy_least_squares(images, lights)
+    pred = np.einsum("kc,hwc->khw", lights, g)
+    rms = np.sqrt(((pred - images) ** 2).mean(axis=0))
+    np.testing.assert_allclose(out.residual, rms, rtol=1e-4, atol=1e-6)
+    assert out.lights_used.dtype == np.uint16 and (out.lights_used == 9).all()
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_shadow_trick_matches_numpy(seed):
+    rng = np.random.default_rng(100 + seed)
+    images, lights = random_problem(rng, n=12)
+    rho, n = split(numpy_shadow_trick(images, lights))
+    out = pf.photometric_stereo(images, lights, method="shadow-trick")
+    ok = out.mask
+    assert ok.sum() > 0.9 * ok.size
+    np.testing.assert_allclose(out.albedo[ok], rho[ok], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(out.normals[ok], n[ok], atol=1e-4)
+    np.testing.assert_array_equal(out.lights_used, (images > 0).sum(axis=0))
+
+
+def test_threshold_drops_shadowed_and_saturated():
+    scene = pf.render("sphere", size=48, n_lights=10, elevation=30.0)
+    out = pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask, method="threshold")
+    err = pf.angular_error(out.normals, scene.normals, out.mask)
+    assert pf.error_stats(err)["mean"] < 0.1
+    ls = pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask)
+    assert pf.error_stats(pf.angular_error(ls.normals, scene.normals, out.mask))["mean"] > 1.0
+
+
+def test_dtypes_scale_by_their_maximum():
+    rng = np.random.default_rng(7)
+    _, lights = random_problem(rng)
+    u8 = rng.integers(1, 256, size=(9, 5, 6), dtype=np.uint8)
+    u16 = (u8.astype(np.uint16) * 257).astype(np.uint16)
+    ref = pf.photometric_stereo(u8.astype(np.float32) / 255.0, lights)
+    for arr in (u8, u16, u8.astype(np.float64) / 255.0, (u8 / 255.0).tolist()):
+        out = pf.photometric_stereo(arr, lights)
+        np.testing.assert_allclose(out.albedo, ref.albedo, rtol=1e-5)
+        np.testing.assert_allclose(out.normals, ref.normals, atol=1e-5)
+
+
+def test_layouts_give_identical_results():
+    rng = np.random.default_rng(8)
+    images, lights = random_problem(rng, n=8, h=10, w=12)
+    ref = pf.photometric_stereo(images, lights)
+    fortran = np.asfortranarray(images)
+    big = np.zeros((8, 20, 24), np.float32)
+    big[:, ::2, ::2] = images
+    strided = big[:, ::2, ::2]
+    flipped = np.ascontiguousarray(images[:, ::-1, ::-1])[:, ::-1, ::-1]
+    for arr in (fortran, strided, flipped):
+        assert not arr.flags["C_CONTIGUOUS"]
+        out = pf.photometric_stereo(arr, lights)
+        np.testing.assert_array_equal(out.normals, ref.normals)
+        np.testing.assert_array_equal(out.albedo, ref.albedo)
+    # RGB, interleaved, per-channel albedo
+    rgb = np.stack([images, 0.5 * images, 0.25 * images], axis=-1)
+    out = pf.photometric_stereo(rgb, lights, colour="per-channel")
+    assert out.albedo.shape == (10, 12, 3)
+    grey = pf.photometric_stereo(rgb, lights)
+    assert grey.albedo.shape == (10, 12)
+    np.testing.assert_allclose(grey.normals, ref.normals, atol=1e-5)
+
+
+def test_lights_are_normalised_and_intensities_divide():
+    scene = pf.render("sphere", size=40, n_lights=8, elevation=50.0)
+    e = np.linspace(0.5, 2.0, scene.lights.shape[0])
+    out = pf.photometric_stereo(scene.images * e[:, None, None], 3.0 * scene.lights, mask=scene.mask,
+                                intensities=e, method="threshold")
+    assert pf.error_stats(pf.angular_error(out.normals, scene.normals, out.mask))["mean"] < 0.01
+    assert abs(np.nanmedian(out.albedo[out.mask]) - 0.8) < 1e-4
+
+
+def test_unsolvable_pixels_are_nan_and_counted():
+    rng = np.random.default_rng(3)
+    images, lights = random_problem(rng)
+    images[:, 0, 0] = 0.0
+    mask = np.ones(images.shape[1:], bool)
+    mask[1, 1] = False
+    out = pf.photometric_stereo(images, lights, mask=mask)
+    assert not out.mask[0, 0] and np.isnan(out.normals[0, 0]).all()
+    assert not out.mask[1, 1] and np.isnan(out.albedo[1, 1])
+    assert out.pixels_unsolved == 1
+    assert out.pixels_solved == mask.sum() - 1
+
+
+@pytest.mark.parametrize(
+    "call, exc, needle",
+    [
+        (lambda im, l: pf.photometric_stereo(im[0], l), pf.ShapeError, "(n, h, w)"),
+        (lambda im, l: pf.photometric_stereo(im[..., None].repeat(2, -1), l), pf.ShapeError, "(n, h, w)"),
+        (lambda im, l: pf.photometric_stereo(im.astype(np.int32), l), pf.DTypeError, "int32"),
+        (lambda im, l: pf.photometric_stereo(im.astype(np.complex64), l), pf.DTypeError, "complex64"),
+        (lambda im, l: pf.photometric_stereo(im, l[:5]), pf.ShapeError, "9 images"),
+        (lambda im, l: pf.photometric_stereo(im, l[:, :2]), pf.ShapeError, "(n, 3)"),
+        (lambda im, l: pf.photometric_stereo(im, np.where(np.eye(9, 3) > 0, np.nan, l)), pf.LightsError, "non-finite"),
+        (lambda im, l: pf.photometric_stereo(im, l * np.array([1.0, 1.0, 0.0])), pf.LightsError, "coplanar"),
+        (lambda im, l: pf.photometric_stereo(im[:2], l[:2]), pf.LightsError, "at least 3"),
+        (lambda im, l: pf.photometric_stereo(np.zeros((9, 0, 4), np.float32), l), pf.ShapeError, "non-empty"),
+        (lambda im, l: pf.photometric_stereo(im, np.zeros((0, 3))), pf.LightsError, "at least 3"),
+        (lambda im, l: pf.photometric_stereo(im, l, mask=np.ones((3, 3), bool)), pf.ShapeError, "mask"),
+        (lambda im, l: pf.photometric_stereo(im, l, method="magic"), pf.ParameterError, "unknown method"),
+        (lambda im, l: pf.photometric_stereo(im, l, intensities=np.zeros(9)), pf.LightsError, "intensity"),
+        (lambda im, l: pf.photometric_stereo(im, l, intensities=np.ones(4)), pf.LightsError, "4 intensities"),
+        (lambda im, l: pf.integrability(im[0]), pf.ShapeError, "(h, w, 3)"),
+        (lambda im, l: pf.integrate((im[0], im[1, :3])), pf.ShapeError, "shape of p"),
+        (lambda im, l: pf.integrate(np.full((4, 4, 3), np.nan, np.float32)), pf.PhotoformError, "no pixel"),
+        (lambda im, l: pf.integrate(im[0][..., None].repeat(3, -1), method="spiral"), pf.ParameterError, "spiral"),
+        (lambda im, l: pf.angular_error(np.ones((4, 4, 3)), np.ones((4, 5, 3))), pf.ShapeError, "normals_gt"),
+        (lambda im, l: pf.render("cube"), pf.ParameterError, "cube"),
+        (lambda im, l: pf.load_dataset("/nonexistent/folder"), FileNotFoundError, "/nonexistent/folder"),
+        (lambda im, l: pf.load_dataset(".", layout="weird"), pf.ParameterError, "unknown layout"),
+    ],
+)
+def test_bad_input_raises_the_documented_exception(call, exc, needle):
+    rng = np.random.default_rng(0)
+    images, lights = random_problem(rng)
+    with pytest.raises(exc) as info:
+        call(images, lights)
+    assert needle in str(info.value)
+    assert isinstance(info.value, (pf.PhotoformError, OSError))
+    if isinstance(info.value, pf.PhotoformError):
+        assert isinstance(info.value, ValueError)
+
+
+def test_integrability_signs_and_integration():
+    # z = 0.3 x - 0.2 y (x right, y up): p = 0.3, q = -0.2 everywhere.
+    h, w = 12, 15
+    n = np.empty((h, w, 3), np.float32)
+    n[...] = np.array([-0.3, 0.2, 1.0]) / np.linalg.norm([-0.3, 0.2, 1.0])
+    res = pf.integrability(n)
+    np.testing.assert_allclose(res.p, 0.3, atol=1e-6)
+    np.testing.assert_allclose(res.q, -0.2, atol=1e-6)
+    assert res.outliers == 0 and res.evaluated == h * w
+    for method in ("column", "row", "average"):
+        z = pf.integrate(n, method=method)
+        assert z.shape == (h, w) and z.dtype == np.float32
+        np.testing.assert_allclose(np.diff(z, axis=1), 0.3, atol=1e-5)
+        np.testing.assert_allclose(np.diff(z, axis=0), 0.2, atol=1e-5)  # rows go down: -dy
+        z2 = pf.integrate((res.p, res.q), method=method)
+        np.testing.assert_allclose(z, z2, atol=1e-5)
+
+
+def test_render_gives_back_its_normals():
+    s = pf.render("bumps", size=(40, 50), albedo=(0.8, 0.6, 0.4), bits=16)
+    assert s.images.shape == (13, 40, 50, 3) and s.images.dtype == np.float32
+    assert s.depth.shape == (40, 50) and s.mask.all()
+    out = pf.photometric_stereo(s.images, s.lights, method="threshold", colour="per-channel")
+    assert pf.error_stats(pf.angular_error(out.normals, s.normals))["mean"] < 0.05
+    np.testing.assert_allclose(np.nanmedian(out.albedo.reshape(-1, 3), axis=0), [0.8, 0.6, 0.4], atol=1e-3)
+
+
+def test_eight_threads_match_sequential_and_release_the_gil():
+    rng = np.random.default_rng(11)
+    problems = [random_problem(rng, n=24, h=160, w=200) for _ in range(8)]
+    sequential = [pf.photometric_stereo(im, l, method="shadow-trick") for im, l in problems]
+    results = [None] * 8
+    spans = [None] * 8
+
+    def work(i):
+        t0 = time.perf_counter()
+        results[i] = pf.photometric_stereo(*problems[i], method="shadow-trick")
+        spans[i] = (t0, time.perf_counter())
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for a, b in zip(results, sequential):
+        np.testing.assert_array_equal(a.normals, b.normals)
+        np.testing.assert_array_equal(a.albedo, b.albedo)
+        np.testing.assert_array_equal(a.residual, b.residual)
+    # With the GIL held no two calls could overlap in time.
+    overlaps = sum(
+        1 for i in range(8) for j in range(i + 1, 8) if spans[i][0] < spans[j][1] and spans[j][0] < spans[i][1]
+    )
+    assert overlaps > 0
+
+
+def test_gil_is_released_during_the_solve():
+    """With the switch interval far longer than the solve, another Python
+    thread can only run during it if the solve released the GIL."""
+    rng = np.random.default_rng(12)
+    images, lights = random_problem(rng, n=48, h=300, w=300)
+    counter = [0]
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            counter[0] += 1
+
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1.0)
+    try:
+        t = threading.Thread(target=spin)
+        t.start()
+        before = counter[0]
+        pf.photometric_stereo(images, lights, method="threshold")
+        after = counter[0]
+        stop.set()
+        t.join()
+    finally:
+        sys.setswitchinterval(old)
+    assert after > before
