@@ -9,7 +9,7 @@ mod pipeline;
 use anyhow::{Context, Result, bail};
 use clap::{Args as ClapArgs, Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use photoform::integrate::Integration;
+use photoform::integrate::{Camera, IntegrateOptions, Integration, Intrinsics};
 use photoform::io::{Layout, LoadOptions, write_generic_dataset};
 use photoform::photometric::{
     Albedo, ColourMode, DEFAULT_INTEGRABILITY_THRESHOLD, Lights, Method, RenderOptions, Shape,
@@ -59,9 +59,21 @@ pub struct PsArgs {
     /// Solve method: least-squares, shadow-trick or threshold.
     #[arg(long, short, default_value = "least-squares")]
     pub method: String,
-    /// Path integration: column, row or average.
+    /// Integration: column, row, average, frankot-chellappa, poisson, masked, discontinuity.
     #[arg(long, default_value = "average")]
     pub integrate: String,
+    /// Perspective camera for the integration: fx,fy,cx,cy in pixels.
+    #[arg(long, value_name = "FX,FY,CX,CY", conflicts_with = "camera")]
+    pub intrinsics: Option<String>,
+    /// Perspective camera for the integration: a K.txt file (3x3 matrix).
+    #[arg(long, value_name = "K.txt")]
+    pub camera: Option<PathBuf>,
+    /// Orthographic pixel size in depth units.
+    #[arg(long, default_value_t = 1.0)]
+    pub pitch: f64,
+    /// Sharpness k of the discontinuity method.
+    #[arg(long, default_value_t = photoform::integrate::DEFAULT_K)]
+    pub k: f64,
     /// Shadow threshold of `threshold` (observations <= this are dropped), in [0, 1] image units.
     #[arg(long, default_value_t = 0.0)]
     pub threshold: f32,
@@ -418,6 +430,42 @@ fn run_demo(out: &Path, quiet: bool) -> Result<Status> {
     Ok(status)
 }
 
+/// The camera from `--intrinsics fx,fy,cx,cy` or `--camera K.txt`, else
+/// orthographic with `pitch`.
+pub(crate) fn parse_camera(intrinsics: Option<&str>, k_file: Option<&Path>, pitch: f64) -> Result<Camera> {
+    if let Some(s) = intrinsics {
+        let v: Vec<f64> = s
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| anyhow::anyhow!("--intrinsics {s:?}: expected four numbers fx,fy,cx,cy"))?;
+        let [fx, fy, cx, cy] = v.as_slice() else {
+            bail!("--intrinsics {s:?}: expected four numbers fx,fy,cx,cy, got {}", v.len());
+        };
+        return Ok(Camera::Perspective(Intrinsics::from_matrix([[*fx, 0.0, *cx], [0.0, *fy, *cy], [0.0, 0.0, 1.0]])?));
+    }
+    if let Some(path) = k_file {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let v: Vec<f64> = text
+            .split_whitespace()
+            .map(|x| x.parse::<f64>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| anyhow::anyhow!("{}: expected a 3x3 matrix of numbers", path.display()))?;
+        if v.len() != 9 {
+            bail!("{}: expected a 3x3 matrix (9 numbers), got {}", path.display(), v.len());
+        }
+        let k = [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]];
+        return Ok(Camera::Perspective(
+            Intrinsics::from_matrix(k).with_context(|| format!("camera matrix in {}", path.display()))?,
+        ));
+    }
+    let cam = Camera::Orthographic { pixel_pitch: pitch };
+    if !(pitch > 0.0 && pitch.is_finite()) {
+        bail!("--pitch {pitch}: expected a positive number");
+    }
+    Ok(cam)
+}
+
 /// Parses the `ps` flags shared with other front ends.
 pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
     let method: Method = a.method.parse()?;
@@ -465,7 +513,12 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
             colour,
             ..Default::default()
         },
-        integration,
+        integrate: IntegrateOptions {
+            method: integration,
+            camera: parse_camera(a.intrinsics.as_deref(), a.camera.as_deref(), a.pitch)?,
+            k: a.k,
+            ..Default::default()
+        },
         integrability_threshold: a.integrability_threshold,
         directx: a.directx,
     })

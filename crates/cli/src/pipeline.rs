@@ -3,9 +3,9 @@
 
 use anyhow::{Context, Result};
 use ndarray::{Array3, Axis};
-use photoform::integrate::{IntegrateOptions, Integration, depth_from_gradients};
+use photoform::integrate::{Camera, IntegrateOptions, Surface, depth_from_normals};
 use photoform::io::{
-    LoadOptions, load_dataset, mesh_from_depth, write_colourmapped, write_exr, write_exr_depth,
+    LoadOptions, load_dataset, mesh_from_depth, shaded_depth, write_colourmapped, write_exr, write_exr_depth, write_obj,
     write_ply, write_png,
 };
 use photoform::photometric::{
@@ -23,8 +23,8 @@ pub struct PsConfig {
     pub load: LoadOptions,
     /// The solve.
     pub solve: SolveOptions,
-    /// Path integration.
-    pub integration: Integration,
+    /// Integration method and camera.
+    pub integrate: IntegrateOptions,
     /// Integrability threshold on SE.
     pub integrability_threshold: f32,
     /// Write normal maps y-down.
@@ -36,7 +36,7 @@ impl Default for PsConfig {
         PsConfig {
             load: LoadOptions::default(),
             solve: SolveOptions::default(),
-            integration: Integration::default(),
+            integrate: IntegrateOptions::default(),
             integrability_threshold: DEFAULT_INTEGRABILITY_THRESHOLD,
             directx: false,
         }
@@ -148,15 +148,8 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
     let t_int = ms(t);
 
     let t = Instant::now();
-    let depth = if nm.pixels_solved > 0 {
-        Some(depth_from_gradients(
-            &grads,
-            Some(nm.mask.view()),
-            &IntegrateOptions {
-                method: cfg.integration,
-                ..Default::default()
-            },
-        )?)
+    let surface = if nm.pixels_solved > 0 {
+        Some(depth_from_normals(nm.normals.view(), Some(nm.mask.view()), &cfg.integrate)?)
     } else {
         None
     };
@@ -191,7 +184,7 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
         pixels_unsolved: nm.pixels_unsolved,
         integrability_outliers: integ.outliers,
         integrability_threshold: integ.threshold,
-        integration: cfg.integration.to_string(),
+        integration: cfg.integrate.method.to_string(),
         albedo_scale,
         normal_map: if cfg.directx { "directx" } else { "opengl" }.into(),
         angular_error_deg: angular,
@@ -225,15 +218,8 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
         integ.se.view(),
         2.0 * cfg.integrability_threshold.max(1e-12),
     )?;
-    if let Some(depth) = &depth {
-        write_exr_depth(&dir.join("depth.exr"), depth.view())?;
-        let mesh = mesh_from_depth(
-            depth.view(),
-            Some(nm.normals.view()),
-            Some(albedo.view()),
-            1.0,
-        )?;
-        write_ply(&dir.join("mesh.ply"), &mesh)?;
+    if let Some(surface) = &surface {
+        write_surface(dir, surface, Some(nm.normals.view()), Some(albedo.view()), &cfg.integrate.camera)?;
     }
     summary.timings_ms = Timings {
         load: t_load,
@@ -256,6 +242,27 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
         return Err(e).with_context(|| format!("cannot move the outputs to {}", out.display()));
     }
     Ok(summary)
+}
+
+/// Writes `depth.exr`, `depth.png` (a shaded rendering), `mesh.ply` and
+/// `mesh.obj` for an integrated surface.
+///
+/// # Errors
+/// Any write failure, naming the file.
+pub fn write_surface(
+    dir: &Path,
+    surface: &Surface,
+    normals: Option<ndarray::ArrayView3<'_, f32>>,
+    colours: Option<ndarray::ArrayView3<'_, f32>>,
+    camera: &Camera,
+) -> Result<()> {
+    write_exr_depth(&dir.join("depth.exr"), surface.depth.view())?;
+    let shade = shaded_depth(surface.depth.view(), camera);
+    write_png(&dir.join("depth.png"), shade.insert_axis(Axis(2)).view(), 8)?;
+    let mesh = mesh_from_depth(surface.depth.view(), normals, colours, camera)?;
+    write_ply(&dir.join("mesh.ply"), &mesh)?;
+    write_obj(&dir.join("mesh.obj"), &mesh)?;
+    Ok(())
 }
 
 /// The albedo's maximum over solved pixels (1 if none), so albedo.png uses

@@ -6,7 +6,7 @@ use crate::convert::{
 use crate::error::{ParameterError, ShapeError, core};
 use ndarray::{Array2, Axis, Ix3};
 use numpy::IntoPyArray;
-use photoform::integrate::{IntegrateOptions, depth_from_gradients};
+use photoform::integrate::{Camera, IntegrateOptions, Intrinsics, depth_from_gradients, depth_from_normals};
 use photoform::photometric::{
     self as ps, Albedo, ColourMode, Gradients, Lights, Method, RenderOptions, Shape, SolveOptions,
 };
@@ -233,32 +233,48 @@ pub fn integrability(
 }
 
 /// Integrates a normal map ``(h, w, 3)`` or gradients ``(p, q)`` into a
-/// depth map ``(h, w)`` (float32, zero mean over the valid pixels, NaN
-/// outside the mask), in pixel units times ``pixel_pitch``.
+/// depth map ``(h, w)`` float32, NaN outside the mask.
+///
+/// Orthographic (default): height towards the camera in pixel units times
+/// ``pixel_pitch``, zero mean. Perspective (``intrinsics=(fx, fy, cx, cy)``,
+/// normals only): depth along the optical axis, up to scale (geometric mean 1).
 ///
 /// Args:
 ///     data: normals ``(h, w, 3)``, or a tuple ``(p, q)`` of ``(h, w)``
 ///         gradients (``p = dz/dx``, ``q = dz/dy`` with y up).
-///     method: ``"column"``, ``"row"`` or ``"average"`` (path integration).
+///     method: ``"column"``, ``"row"``, ``"average"``, ``"frankot-chellappa"``,
+///         ``"poisson"``, ``"masked"`` or ``"discontinuity"``.
 ///     mask: optional ``(h, w)`` mask.
-///     pixel_pitch: size of a pixel in depth units.
+///     pixel_pitch: orthographic pixel size in depth units.
+///     intrinsics: ``(fx, fy, cx, cy)`` for a perspective camera.
+///     k: sharpness of the discontinuity method's weights.
 #[pyfunction]
-#[pyo3(signature = (data, *, method = "average", mask = None, pixel_pitch = 1.0))]
+#[pyo3(signature = (data, *, method = "average", mask = None, pixel_pitch = 1.0, intrinsics = None, k = 2.0))]
 pub fn integrate<'py>(
     py: Python<'py>,
     data: &Bound<'py, PyAny>,
     method: &str,
     mask: Option<&Bound<'py, PyAny>>,
-    pixel_pitch: f32,
+    pixel_pitch: f64,
+    intrinsics: Option<(f64, f64, f64, f64)>,
+    k: f64,
 ) -> PyResult<Bound<'py, PyAny>> {
+    let camera = match intrinsics {
+        Some((fx, fy, cx, cy)) => Camera::Perspective(core(Intrinsics::from_matrix([
+            [fx, 0.0, cx],
+            [0.0, fy, cy],
+            [0.0, 0.0, 1.0],
+        ]))?),
+        None => Camera::Orthographic { pixel_pitch },
+    };
     let opts = IntegrateOptions {
         method: parse(method)?,
-        pixel_pitch,
+        camera,
+        k,
+        ..Default::default()
     };
-    let mask = mask
-        .map(|m| crate::convert::mask_owned(m, "mask"))
-        .transpose()?;
-    let gradients = if let Ok(t) = data.cast::<PyTuple>() {
+    let mask = mask.map(|m| crate::convert::mask_owned(m, "mask")).transpose()?;
+    let depth = if let Ok(t) = data.cast::<PyTuple>() {
         if t.len() != 2 {
             return Err(ShapeError::new_err(format!(
                 "data: expected normals (h, w, 3) or a tuple (p, q), got a tuple of {}",
@@ -273,25 +289,17 @@ pub fn integrate<'py>(
             non_empty(f.shape(), what, "(h, w)")?;
             Ok(view2(&f, what, "(h, w)")?.to_owned())
         };
-        core(Gradients::new(grad(0, "p")?, grad(1, "q")?))?
+        let g = core(Gradients::new(grad(0, "p")?, grad(1, "q")?))?;
+        py.detach(|| core(depth_from_gradients(&g, mask.as_ref().map(|m| m.view()), &opts)))?
     } else {
         let input = Input::extract(data, "normals")?;
         let v = input.view();
-        py.detach(|| -> PyResult<Gradients> {
+        py.detach(|| -> PyResult<Array2<f32>> {
             let f = v.floats("normals")?;
-            core(ps::gradients_from_normals(
-                normals_view(&f, "normals")?,
-                mask.as_ref().map(|m| m.view()),
-            ))
+            let n = normals_view(&f, "normals")?;
+            Ok(core(depth_from_normals(n, mask.as_ref().map(|m| m.view()), &opts))?.depth)
         })?
     };
-    let depth = py.detach(|| {
-        core(depth_from_gradients(
-            &gradients,
-            mask.as_ref().map(|m| m.view()),
-            &opts,
-        ))
-    })?;
     Ok(depth.into_pyarray(py).into_any())
 }
 

@@ -1,15 +1,35 @@
-//! Depth from gradients.
+//! Depth from gradients or normals.
 //!
-//! Every integrator takes [`Gradients`] (`p = ∂z/∂x`, `q = ∂z/∂y`, y towards
-//! the image top) and an optional mask, and returns a depth map in the same
-//! units as the gradients times the pixel pitch, defined up to a constant
-//! (shifted to zero mean over the valid pixels), NaN outside the mask.
+//! Every integrator takes gradients `p = ∂z/∂x`, `q = ∂z/∂y` (y towards the
+//! image top, per pixel) or a normal map, an optional mask and a camera, and
+//! returns a [`Surface`]:
+//!
+//! - **orthographic** (default): height `z` towards the camera, in pixel
+//!   units times the pixel pitch, zero mean over the valid pixels;
+//! - **perspective** (intrinsics `fx, fy, cx, cy`): depth `Z` along the
+//!   optical axis (away from the camera), integrated as `log Z`, so defined
+//!   up to a scale: normalised to a geometric mean of 1.
+//!
+//! | method | domain | paper |
+//! |---|---|---|
+//! | `column`, `row`, `average` | rectangle (gradients outside the mask = 0) | path sums |
+//! | `frankot-chellappa` | rectangle, periodic | Frankot & Chellappa, PAMI 1988 |
+//! | `poisson` | rectangle, Neumann boundary (DCT) | Simchony, Chellappa & Shao, PAMI 1990 |
+//! | `masked` | any mask, free boundary, sparse Cholesky | least squares on one-sided differences |
+//! | `discontinuity` | any mask, keeps depth jumps | Cao et al., "Bilateral Normal Integration", ECCV 2022 |
 
+mod bilateral;
+mod fourier;
 mod paths;
+mod poisson;
+mod sparse;
+mod system;
+
+pub use system::{Camera, Intrinsics};
 
 use crate::error::{Error, Result};
 use crate::photometric::Gradients;
-use ndarray::{Array2, ArrayView2};
+use ndarray::{Array2, ArrayView2, ArrayView3};
 use std::fmt;
 use std::str::FromStr;
 
@@ -24,11 +44,32 @@ pub enum Integration {
     /// The mean of `Column` and `Row`.
     #[default]
     Average,
+    /// Projection onto integrable gradients in the Fourier domain (periodic
+    /// boundary).
+    FrankotChellappa,
+    /// Least squares on the full rectangle with a Neumann boundary, solved by
+    /// the discrete cosine transform.
+    Poisson,
+    /// Least squares on one-sided differences inside the mask (free
+    /// boundary, any shape, every connected component separately), solved
+    /// with a sparse Cholesky factorisation.
+    Masked,
+    /// [`Integration::Masked`] re-weighted to keep depth discontinuities
+    /// (bilateral normal integration).
+    Discontinuity,
 }
 
 impl Integration {
     /// Every method.
-    pub const ALL: [Integration; 3] = [Integration::Column, Integration::Row, Integration::Average];
+    pub const ALL: [Integration; 7] = [
+        Integration::Column,
+        Integration::Row,
+        Integration::Average,
+        Integration::FrankotChellappa,
+        Integration::Poisson,
+        Integration::Masked,
+        Integration::Discontinuity,
+    ];
 
     /// Canonical name.
     pub fn name(self) -> &'static str {
@@ -36,7 +77,16 @@ impl Integration {
             Integration::Column => "column",
             Integration::Row => "row",
             Integration::Average => "average",
+            Integration::FrankotChellappa => "frankot-chellappa",
+            Integration::Poisson => "poisson",
+            Integration::Masked => "masked",
+            Integration::Discontinuity => "discontinuity",
         }
+    }
+
+    /// True for the methods that integrate only inside the mask.
+    pub fn handles_masks(self) -> bool {
+        matches!(self, Integration::Masked | Integration::Discontinuity)
     }
 }
 
@@ -49,45 +99,104 @@ impl fmt::Display for Integration {
 impl FromStr for Integration {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().as_str() {
+        match s.to_ascii_lowercase().replace('_', "-").as_str() {
             "column" | "col" => Ok(Integration::Column),
             "row" => Ok(Integration::Row),
             "average" | "avg" => Ok(Integration::Average),
+            "frankot-chellappa" | "fc" | "fourier" => Ok(Integration::FrankotChellappa),
+            "poisson" | "dct" => Ok(Integration::Poisson),
+            "masked" | "least-squares" | "ls" => Ok(Integration::Masked),
+            "discontinuity" | "bilateral" | "bini" => Ok(Integration::Discontinuity),
             _ => Err(Error::parameter(
                 "method",
-                format!("unknown integration method {s:?}; expected one of column, row, average"),
+                format!(
+                    "unknown integration method {s:?}; expected one of column, row, average, \
+                     frankot-chellappa, poisson, masked, discontinuity"
+                ),
             )),
         }
     }
 }
+
+/// The default sharpness `k` of the discontinuity method's weights
+/// `σ(k (r₋² - r₊²))` (Cao et al. use k = 2).
+pub const DEFAULT_K: f64 = 2.0;
 
 /// Options shared by the integrators.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IntegrateOptions {
     /// The method.
     pub method: Integration,
-    /// Size of a pixel in depth units (the gradients are per pixel, so depth
-    /// is multiplied by this). Default 1: depth in pixels.
-    pub pixel_pitch: f32,
+    /// Orthographic with a pixel pitch, or perspective.
+    pub camera: Camera,
+    /// Discontinuity method: sharpness of the weights (larger keeps more jumps).
+    pub k: f64,
+    /// Discontinuity method: most re-weighting steps.
+    pub max_iterations: usize,
+    /// Discontinuity method: stop when the energy changes by less than this fraction.
+    pub tolerance: f64,
+    /// Discontinuity method: relative residual of the inner conjugate
+    /// gradient (warm-started, Jacobi-preconditioned) per step. Loose on
+    /// purpose: an exact solve per step leads the iteration to worse minima.
+    pub cg_tolerance: f64,
 }
 
 impl Default for IntegrateOptions {
     fn default() -> Self {
         IntegrateOptions {
             method: Integration::default(),
-            pixel_pitch: 1.0,
+            camera: Camera::default(),
+            k: DEFAULT_K,
+            max_iterations: 150,
+            tolerance: 1e-4,
+            cg_tolerance: 1e-3,
         }
     }
 }
 
-/// Integrates gradients into a depth map.
+impl IntegrateOptions {
+    /// Orthographic options with `method` and a pixel pitch of 1.
+    pub fn with_method(method: Integration) -> Self {
+        IntegrateOptions { method, ..Default::default() }
+    }
+
+    fn check(&self) -> Result<()> {
+        self.camera.check()?;
+        if !(self.k > 0.0 && self.k.is_finite()) {
+            return Err(Error::parameter("k", format!("{} must be a positive number", self.k)));
+        }
+        if !(self.tolerance >= 0.0 && self.cg_tolerance > 0.0 && self.cg_tolerance < 1.0) {
+            return Err(Error::parameter(
+                "tolerance",
+                format!("tolerance {} and cg_tolerance {} out of range", self.tolerance, self.cg_tolerance),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// An integrated surface.
+#[derive(Debug, Clone)]
+pub struct Surface {
+    /// `(h, w)`: height (orthographic) or depth (perspective), NaN outside `mask`.
+    pub depth: Array2<f32>,
+    /// The pixels integrated.
+    pub mask: Array2<bool>,
+    /// Connected components integrated (each up to its own constant).
+    pub components: usize,
+    /// Re-weighting steps (discontinuity method), else 0.
+    pub iterations: usize,
+}
+
+/// Integrates gradients (orthographic only: `p`, `q` per pixel; depth is
+/// multiplied by the pixel pitch).
 ///
 /// The mask (default: where both gradients are finite) selects the output
-/// pixels; path methods treat gradients outside it as 0.
+/// pixels; rectangle methods treat the gradients outside it as 0.
 ///
 /// # Errors
 /// [`Error::Shape`] for a mask of another size, [`Error::Empty`] if no pixel
-/// is valid, [`Error::Parameter`] for a non-positive pixel pitch.
+/// is valid, [`Error::Parameter`] for a perspective camera or bad options.
 ///
 /// # Examples
 /// ```
@@ -104,57 +213,73 @@ pub fn depth_from_gradients(
     mask: Option<ArrayView2<'_, bool>>,
     opts: &IntegrateOptions,
 ) -> Result<Array2<f32>> {
-    let (h, w) = gradients.dim();
-    if let Some(m) = &mask
-        && m.dim() != (h, w)
-    {
-        return Err(Error::shape(
-            "mask",
-            format!("the gradients' size ({h}, {w})"),
-            format!("{:?}", m.shape()),
-        ));
-    }
-    if !(opts.pixel_pitch > 0.0 && opts.pixel_pitch.is_finite()) {
+    opts.check()?;
+    let Camera::Orthographic { pixel_pitch } = opts.camera else {
         return Err(Error::parameter(
-            "pixel_pitch",
-            format!("{} must be a positive number", opts.pixel_pitch),
+            "camera",
+            "perspective integration needs normals (use depth_from_normals)",
         ));
-    }
-    let mut valid = gradients.valid();
-    if let Some(m) = &mask {
-        valid.zip_mut_with(m, |v, &m| *v &= m);
-    }
-    let count = valid.iter().filter(|&&v| v).count();
-    if count == 0 {
-        return Err(Error::Empty(
-            "integrate: no pixel with valid gradients inside the mask".into(),
-        ));
-    }
-    let mut z = match opts.method {
-        Integration::Column => paths::column(gradients, &valid),
-        Integration::Row => paths::row(gradients, &valid),
-        Integration::Average => {
-            let mut a = paths::column(gradients, &valid);
-            let b = paths::row(gradients, &valid);
-            a.zip_mut_with(&b, |a, &b| *a = 0.5 * (*a + b));
-            a
-        }
     };
-    finish(&mut z, &valid, opts.pixel_pitch);
-    Ok(z)
+    let sys = system::System::from_gradients(gradients, mask, pixel_pitch)?;
+    Ok(run(&sys, opts)?.depth)
 }
 
-/// Scales by the pitch, shifts to zero mean over `valid`, NaN elsewhere.
-pub(crate) fn finish(z: &mut Array2<f32>, valid: &Array2<bool>, pitch: f32) {
-    let (mut sum, mut n) = (0.0f64, 0usize);
-    for (v, &ok) in z.iter().zip(valid.iter()) {
-        if ok {
-            sum += *v as f64;
-            n += 1;
+/// Integrates a normal map `(h, w, 3)` (x right, y up, z towards the camera).
+///
+/// Pixels outside `mask`, with non-finite normals, or facing away from the
+/// camera (`nz` below [`crate::photometric::MIN_NZ`], or behind the viewing
+/// ray in perspective) leave the mask and are NaN in the output.
+///
+/// # Errors
+/// [`Error::Shape`] for inconsistent sizes, [`Error::Empty`] if no pixel is
+/// valid, [`Error::Parameter`] for bad options.
+pub fn depth_from_normals(
+    normals: ArrayView3<'_, f32>,
+    mask: Option<ArrayView2<'_, bool>>,
+    opts: &IntegrateOptions,
+) -> Result<Surface> {
+    opts.check()?;
+    let form = if opts.method == Integration::Discontinuity {
+        system::Form::Normal
+    } else {
+        system::Form::Gradient
+    };
+    let sys = system::System::from_normals(normals, mask, &opts.camera, form)?;
+    run(&sys, opts)
+}
+
+fn run(sys: &system::System, opts: &IntegrateOptions) -> Result<Surface> {
+    let (mut z, components, iterations) = match opts.method {
+        Integration::Column | Integration::Row | Integration::Average => {
+            let g = sys.gradients();
+            let z = match opts.method {
+                Integration::Column => paths::column(&g, &sys.mask),
+                Integration::Row => paths::row(&g, &sys.mask),
+                _ => {
+                    let mut a = paths::column(&g, &sys.mask);
+                    let b = paths::row(&g, &sys.mask);
+                    a.zip_mut_with(&b, |a, &b| *a = 0.5 * (*a + b));
+                    a
+                }
+            };
+            (z.mapv(f64::from), 1, 0)
         }
-    }
-    let mean = if n > 0 { (sum / n as f64) as f32 } else { 0.0 };
-    z.zip_mut_with(valid, |v, &ok| {
-        *v = if ok { (*v - mean) * pitch } else { f32::NAN };
-    });
+        Integration::FrankotChellappa => (fourier::frankot_chellappa(&sys.gradients(), &sys.mask), 1, 0),
+        Integration::Poisson => (poisson::poisson_dct(&sys.gradients(), &sys.mask), 1, 0),
+        Integration::Masked => {
+            let (z, c) = sparse::masked_least_squares(sys)?;
+            (z, c, 0)
+        }
+        Integration::Discontinuity => {
+            let r = bilateral::bilateral(sys, opts)?;
+            (r.z, r.components, r.iterations)
+        }
+    };
+    let depth = sys.finish(&mut z);
+    Ok(Surface {
+        depth,
+        mask: sys.mask.clone(),
+        components,
+        iterations,
+    })
 }

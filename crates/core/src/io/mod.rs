@@ -4,6 +4,7 @@ pub mod dataset;
 pub mod image;
 pub mod mat;
 pub mod mesh;
+pub mod npy;
 pub mod write;
 
 pub use dataset::{
@@ -14,5 +15,6 @@ pub use image::{
     srgb_to_linear,
 };
 pub use mat::{MatArray, read_mat, read_mat_variable};
-pub use mesh::{Mesh, mesh_from_depth, write_obj, write_ply};
+pub use mesh::{Mesh, mesh_from_depth, normals_from_depth, shaded_depth, write_obj, write_ply};
+pub use npy::read_npy;
 pub use write::{colourmap, write_colourmapped, write_exr, write_exr_depth, write_png, write_rgb8};

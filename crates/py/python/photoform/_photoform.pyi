@@ -135,6 +135,8 @@ def integrate(
     method: str = "average",
     mask: Optional[_ArrayLike] = None,
     pixel_pitch: float = 1.0,
+    intrinsics: Optional[Tuple[float, float, float, float]] = None,
+    k: float = 2.0,
 ) -> _F32: ...
 def angular_error(
     normals: _ArrayLike, normals_gt: _ArrayLike, mask: Optional[_ArrayLike] = None

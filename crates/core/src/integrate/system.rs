@@ -1,0 +1,422 @@
+//! The one-sided difference equations shared by the integrators.
+//!
+//! Every valid pixel `i` (row `v`, column `u`, rows growing downwards) owns
+//! up to four equations, one per neighbour inside the mask:
+//!
+//! ```text
+//! forward u:  cu_i (z[v, u+1] - z_i) = tu_i      backward u: cu_i (z_i - z[v, u-1]) = tu_i
+//! forward v:  cv_i (z[v+1, u] - z_i) = tv_i      backward v: cv_i (z_i - z[v-1, u]) = tv_i
+//! ```
+//!
+//! In the *gradient* form `c = 1` and `t` is the gradient along the image
+//! axis; in the *normal* form of Cao et al. (2022) the equations are
+//! multiplied by the normal's `nz` (orthographic) or the perspective
+//! denominator, so grazing normals get small weights instead of huge
+//! gradients.
+//!
+//! Orthographic, height `z` towards the camera, pitch `s`:
+//! `∂z/∂u = -nx/nz · s`, `∂z/∂v = ny/nz · s` (y up, v down).
+//! Perspective, `z̃ = log Z` with `Z` along the optical axis, pixel `(u, v)`:
+//! with `D = nz - nx (u - cx)/fx + ny (v - cy)/fy`,
+//! `∂z̃/∂u = (nx/fx)/D`, `∂z̃/∂v = -(ny/fy)/D` (the surface faces the camera
+//! where `D > 0`). Derivation: a point is `Z r(u, v)` with
+//! `r = ((u-cx)/fx, (v-cy)/fy, 1)` in camera coordinates (y down, z
+//! forward), the normal there is `N = (nx, -ny, -nz)`, and `N · ∂(Z r)/∂u = 0`.
+
+use crate::error::{Error, Result};
+use crate::photometric::{Gradients, MIN_NZ};
+use ndarray::{Array2, ArrayView2, ArrayView3};
+
+/// Pinhole intrinsics in pixels (OpenCV convention: pixel centres at
+/// integer coordinates, `u` = column, `v` = row).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Intrinsics {
+    /// Focal length along x.
+    pub fx: f64,
+    /// Focal length along y.
+    pub fy: f64,
+    /// Principal point, column.
+    pub cx: f64,
+    /// Principal point, row.
+    pub cy: f64,
+}
+
+impl Intrinsics {
+    /// From a 3x3 camera matrix `K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`.
+    ///
+    /// # Errors
+    /// [`Error::Parameter`] if `K` is not of that form.
+    pub fn from_matrix(k: [[f64; 3]; 3]) -> Result<Self> {
+        let ok = k[1][0] == 0.0 && k[2][0] == 0.0 && k[2][1] == 0.0 && (k[2][2] - 1.0).abs() < 1e-9;
+        if !ok {
+            return Err(Error::parameter(
+                "K",
+                format!("{k:?} is not a camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]"),
+            ));
+        }
+        let i = Intrinsics {
+            fx: k[0][0],
+            fy: k[1][1],
+            cx: k[0][2],
+            cy: k[1][2],
+        };
+        Camera::Perspective(i).check()?;
+        Ok(i)
+    }
+}
+
+/// The camera model of an integration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Camera {
+    /// Parallel projection; `pixel_pitch` is a pixel's size in depth units.
+    Orthographic {
+        /// Pixel size in depth units.
+        pixel_pitch: f64,
+    },
+    /// Pinhole projection.
+    Perspective(Intrinsics),
+}
+
+impl Default for Camera {
+    fn default() -> Self {
+        Camera::Orthographic { pixel_pitch: 1.0 }
+    }
+}
+
+impl Camera {
+    pub(crate) fn check(&self) -> Result<()> {
+        match *self {
+            Camera::Orthographic { pixel_pitch } => {
+                if !(pixel_pitch > 0.0 && pixel_pitch.is_finite()) {
+                    return Err(Error::parameter(
+                        "pixel_pitch",
+                        format!("{pixel_pitch} must be a positive number"),
+                    ));
+                }
+            }
+            Camera::Perspective(i) => {
+                if !(i.fx > 0.0 && i.fy > 0.0 && i.fx.is_finite() && i.fy.is_finite() && i.cx.is_finite() && i.cy.is_finite()) {
+                    return Err(Error::parameter(
+                        "intrinsics",
+                        format!("fx {} fy {} must be positive and cx {} cy {} finite", i.fx, i.fy, i.cx, i.cy),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Which multiplier the equations carry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Form {
+    /// `c = 1`: the targets are gradients.
+    Gradient,
+    /// `c = nz` (or the perspective denominator times f).
+    Normal,
+}
+
+/// "No neighbour".
+pub(crate) const NONE: u32 = u32::MAX;
+
+/// The equations on the valid pixels, compactly indexed.
+pub(crate) struct System {
+    pub h: usize,
+    pub w: usize,
+    pub mask: Array2<bool>,
+    pub perspective: bool,
+    /// (row, column) of each unknown.
+    pub pos: Vec<(usize, usize)>,
+    pub right: Vec<u32>,
+    pub left: Vec<u32>,
+    pub down: Vec<u32>,
+    pub up: Vec<u32>,
+    pub cu: Vec<f64>,
+    pub cv: Vec<f64>,
+    pub tu: Vec<f64>,
+    pub tv: Vec<f64>,
+    /// Connected component of each unknown, and their count.
+    pub label: Vec<u32>,
+    pub components: usize,
+}
+
+fn check_mask(mask: Option<&ArrayView2<'_, bool>>, h: usize, w: usize, what: &str) -> Result<()> {
+    if let Some(m) = mask
+        && m.dim() != (h, w)
+    {
+        return Err(Error::shape(
+            "mask",
+            format!("the {what}' size ({h}, {w})"),
+            format!("{:?}", m.shape()),
+        ));
+    }
+    Ok(())
+}
+
+impl System {
+    /// From orthographic gradients (`p`, `q` per pixel, y up).
+    pub fn from_gradients(g: &Gradients, mask: Option<ArrayView2<'_, bool>>, pitch: f64) -> Result<Self> {
+        let (h, w) = g.dim();
+        check_mask(mask.as_ref(), h, w, "gradients")?;
+        let mut per = Array2::from_elem((h, w), [f64::NAN; 4]);
+        for r in 0..h {
+            for c in 0..w {
+                if mask.as_ref().is_some_and(|m| !m[[r, c]]) {
+                    continue;
+                }
+                let (p, q) = (g.p[[r, c]] as f64, g.q[[r, c]] as f64);
+                if p.is_finite() && q.is_finite() {
+                    per[[r, c]] = [1.0, 1.0, p * pitch, -q * pitch];
+                }
+            }
+        }
+        Self::build(per, false)
+    }
+
+    /// From a normal map.
+    pub fn from_normals(
+        normals: ArrayView3<'_, f32>,
+        mask: Option<ArrayView2<'_, bool>>,
+        camera: &Camera,
+        form: Form,
+    ) -> Result<Self> {
+        let (h, w, ch) = normals.dim();
+        if ch != 3 {
+            return Err(Error::shape(
+                "normals",
+                "an (h, w, 3) array",
+                format!("{:?}", normals.shape()),
+            ));
+        }
+        if h == 0 || w == 0 {
+            return Err(Error::shape("normals", "a non-empty (h, w, 3) array", format!("{:?}", normals.shape())));
+        }
+        check_mask(mask.as_ref(), h, w, "normals")?;
+        let mut per = Array2::from_elem((h, w), [f64::NAN; 4]);
+        for r in 0..h {
+            for c in 0..w {
+                if mask.as_ref().is_some_and(|m| !m[[r, c]]) {
+                    continue;
+                }
+                let n = [normals[[r, c, 0]], normals[[r, c, 1]], normals[[r, c, 2]]].map(f64::from);
+                let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+                if !(len.is_finite() && len > 0.0) {
+                    continue;
+                }
+                let [nx, ny, nz] = n.map(|v| v / len);
+                per[[r, c]] = match *camera {
+                    Camera::Orthographic { pixel_pitch: s } => {
+                        if nz < MIN_NZ as f64 {
+                            continue;
+                        }
+                        match form {
+                            Form::Gradient => [1.0, 1.0, -nx / nz * s, ny / nz * s],
+                            Form::Normal => [nz, nz, -nx * s, ny * s],
+                        }
+                    }
+                    Camera::Perspective(k) => {
+                        let d = nz - nx * (c as f64 - k.cx) / k.fx + ny * (r as f64 - k.cy) / k.fy;
+                        if d < MIN_NZ as f64 {
+                            continue;
+                        }
+                        match form {
+                            Form::Gradient => [1.0, 1.0, nx / k.fx / d, -ny / k.fy / d],
+                            Form::Normal => [k.fx * d, k.fy * d, nx, -ny],
+                        }
+                    }
+                };
+            }
+        }
+        Self::build(per, matches!(camera, Camera::Perspective(_)))
+    }
+
+    fn build(per: Array2<[f64; 4]>, perspective: bool) -> Result<Self> {
+        let (h, w) = per.dim();
+        let mask = per.mapv(|e| e[0].is_finite());
+        let mut index = Array2::from_elem((h, w), NONE);
+        let mut pos = Vec::new();
+        for r in 0..h {
+            for c in 0..w {
+                if mask[[r, c]] {
+                    index[[r, c]] = pos.len() as u32;
+                    pos.push((r, c));
+                }
+            }
+        }
+        if pos.is_empty() {
+            return Err(Error::Empty(
+                "integrate: no valid pixel (the mask is empty, or every normal/gradient is NaN or faces away)".into(),
+            ));
+        }
+        let n = pos.len();
+        let (mut right, mut left, mut down, mut up) = (vec![NONE; n], vec![NONE; n], vec![NONE; n], vec![NONE; n]);
+        let (mut cu, mut cv, mut tu, mut tv) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        for (i, &(r, c)) in pos.iter().enumerate() {
+            if c + 1 < w {
+                right[i] = index[[r, c + 1]];
+            }
+            if c > 0 {
+                left[i] = index[[r, c - 1]];
+            }
+            if r + 1 < h {
+                down[i] = index[[r + 1, c]];
+            }
+            if r > 0 {
+                up[i] = index[[r - 1, c]];
+            }
+            let e = per[[r, c]];
+            (cu[i], cv[i], tu[i], tv[i]) = (e[0], e[1], e[2], e[3]);
+        }
+        // Connected components (4-neighbourhood), by flood fill.
+        let mut label = vec![NONE; n];
+        let mut components = 0usize;
+        let mut stack = Vec::new();
+        for start in 0..n {
+            if label[start] != NONE {
+                continue;
+            }
+            label[start] = components as u32;
+            stack.push(start as u32);
+            while let Some(i) = stack.pop() {
+                let i = i as usize;
+                for j in [right[i], left[i], down[i], up[i]] {
+                    if j != NONE && label[j as usize] == NONE {
+                        label[j as usize] = components as u32;
+                        stack.push(j);
+                    }
+                }
+            }
+            components += 1;
+        }
+        Ok(System {
+            h,
+            w,
+            mask,
+            perspective,
+            pos,
+            right,
+            left,
+            down,
+            up,
+            cu,
+            cv,
+            tu,
+            tv,
+            label,
+            components,
+        })
+    }
+
+    /// Number of unknowns.
+    pub fn len(&self) -> usize {
+        self.pos.len()
+    }
+
+    /// The gradients `t / c` in the y-up convention, NaN outside the mask,
+    /// for the rectangle methods (already in output units).
+    pub fn gradients(&self) -> Gradients {
+        let mut p = Array2::from_elem((self.h, self.w), f32::NAN);
+        let mut q = Array2::from_elem((self.h, self.w), f32::NAN);
+        for (i, &(r, c)) in self.pos.iter().enumerate() {
+            p[[r, c]] = (self.tu[i] / self.cu[i]) as f32;
+            q[[r, c]] = (-self.tv[i] / self.cv[i]) as f32;
+        }
+        Gradients { p, q }
+    }
+
+    /// The integrated field to output units: NaN outside the mask; zero mean
+    /// (orthographic) or `exp` of the zero-mean log depth (perspective).
+    pub fn finish(&self, z: &mut Array2<f64>) -> Array2<f32> {
+        let (mut sum, mut n) = (0.0f64, 0usize);
+        for &(r, c) in &self.pos {
+            if z[[r, c]].is_finite() {
+                sum += z[[r, c]];
+                n += 1;
+            }
+        }
+        let mean = if n > 0 { sum / n as f64 } else { 0.0 };
+        let mut out = Array2::from_elem((self.h, self.w), f32::NAN);
+        for &(r, c) in &self.pos {
+            let v = z[[r, c]] - mean;
+            out[[r, c]] = if self.perspective { v.exp() as f32 } else { v as f32 };
+        }
+        out
+    }
+
+    /// Scatters compact values into an image.
+    pub fn to_image(&self, x: &[f64]) -> Array2<f64> {
+        let mut z = Array2::from_elem((self.h, self.w), f64::NAN);
+        for (i, &(r, c)) in self.pos.iter().enumerate() {
+            z[[r, c]] = x[i];
+        }
+        z
+    }
+}
+
+/// Edge weights and right-hand side of the normal equations for the
+/// per-equation weights `w = [forward u, backward u, forward v, backward v]`.
+pub(crate) struct Normal {
+    /// Weight of the edge to the right / below neighbour (0 if none).
+    pub wr: Vec<f64>,
+    pub wd: Vec<f64>,
+    /// Diagonal of the Laplacian-like matrix.
+    pub diag: Vec<f64>,
+    pub rhs: Vec<f64>,
+}
+
+impl Normal {
+    pub fn assemble(s: &System, w: &[[f64; 4]]) -> Self {
+        let n = s.len();
+        let (mut wr, mut wd, mut diag, mut rhs) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        for i in 0..n {
+            let j = s.right[i];
+            if j != NONE {
+                let j = j as usize;
+                let we = w[i][0] * s.cu[i] * s.cu[i] + w[j][1] * s.cu[j] * s.cu[j];
+                let se = w[i][0] * s.cu[i] * s.tu[i] + w[j][1] * s.cu[j] * s.tu[j];
+                wr[i] = we;
+                diag[i] += we;
+                diag[j] += we;
+                rhs[j] += se;
+                rhs[i] -= se;
+            }
+            let j = s.down[i];
+            if j != NONE {
+                let j = j as usize;
+                let we = w[i][2] * s.cv[i] * s.cv[i] + w[j][3] * s.cv[j] * s.cv[j];
+                let se = w[i][2] * s.cv[i] * s.tv[i] + w[j][3] * s.cv[j] * s.tv[j];
+                wd[i] = we;
+                diag[i] += we;
+                diag[j] += we;
+                rhs[j] += se;
+                rhs[i] -= se;
+            }
+        }
+        Normal { wr, wd, diag, rhs }
+    }
+}
+
+/// The one-sided residuals `[forward u, backward u, forward v, backward v]`
+/// of pixel `i` (NaN where the neighbour is missing).
+pub(crate) fn residuals(s: &System, z: &[f64], i: usize) -> [f64; 4] {
+    let at = |j: u32| if j == NONE { f64::NAN } else { z[j as usize] };
+    [
+        s.cu[i] * (at(s.right[i]) - z[i]) - s.tu[i],
+        s.cu[i] * (z[i] - at(s.left[i])) - s.tu[i],
+        s.cv[i] * (at(s.down[i]) - z[i]) - s.tv[i],
+        s.cv[i] * (z[i] - at(s.up[i])) - s.tv[i],
+    ]
+}
+
+/// The one-sided differences scaled by the equations' coefficients,
+/// `[cu (z_r - z), cu (z - z_l), cv (z_d - z), cv (z - z_u)]` (NaN where the
+/// neighbour is missing).
+pub(crate) fn differences(s: &System, z: &[f64], i: usize) -> [f64; 4] {
+    let at = |j: u32| if j == NONE { f64::NAN } else { z[j as usize] };
+    [
+        s.cu[i] * (at(s.right[i]) - z[i]),
+        s.cu[i] * (z[i] - at(s.left[i])),
+        s.cv[i] * (at(s.down[i]) - z[i]),
+        s.cv[i] * (z[i] - at(s.up[i])),
+    ]
+}

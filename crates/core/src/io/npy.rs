@@ -1,0 +1,135 @@
+//! A reader for NumPy `.npy` files (format versions 1-3) holding numeric
+//! arrays: little- or big-endian `f4`, `f8`, `u1`, `u2`, `i4`, C or Fortran order.
+
+use crate::error::{Error, Result};
+use ndarray::{ArrayD, IxDyn, ShapeBuilder};
+use std::path::Path;
+
+/// Reads a `.npy` file as f64 (or f32 via `mapv`), in its shape.
+///
+/// # Errors
+/// [`Error::Io`], or [`Error::Format`] naming the file for anything that is
+/// not a plain numeric `.npy`.
+pub fn read_npy(path: &Path) -> Result<ArrayD<f64>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    parse_npy(&bytes).map_err(|m| Error::format(path, m))
+}
+
+pub(crate) fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
+    if b.len() < 10 || &b[..6] != b"\x93NUMPY" {
+        return Err("not a .npy file (bad magic)".into());
+    }
+    let (header_len, start) = match b[6] {
+        1 => (u16::from_le_bytes([b[8], b[9]]) as usize, 10),
+        2 | 3 if b.len() >= 12 => (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize, 12),
+        v => return Err(format!("unsupported .npy version {v}")),
+    };
+    let header = b
+        .get(start..start + header_len)
+        .ok_or("truncated .npy header")?;
+    let header = String::from_utf8_lossy(header);
+    let field = |key: &str| -> Option<String> {
+        let i = header.find(&format!("'{key}'"))? + key.len() + 2;
+        let rest = header[i..].trim_start().strip_prefix(':')?.trim_start();
+        Some(rest.to_string())
+    };
+    let descr = field("descr").ok_or("no 'descr' in the .npy header")?;
+    let descr = descr
+        .strip_prefix('\'')
+        .and_then(|d| d.split('\'').next())
+        .ok_or("bad 'descr'")?
+        .to_string();
+    let fortran = field("fortran_order")
+        .map(|f| f.starts_with("True"))
+        .unwrap_or(false);
+    let shape_txt = field("shape").ok_or("no 'shape' in the .npy header")?;
+    let inner = shape_txt
+        .strip_prefix('(')
+        .and_then(|s| s.split(')').next())
+        .ok_or("bad 'shape'")?;
+    let shape: Vec<usize> = inner
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse::<usize>().map_err(|_| format!("bad shape entry {s:?}")))
+        .collect::<std::result::Result<_, _>>()?;
+    let count: usize = shape.iter().product();
+    let data = &b[start + header_len..];
+    let (big, kind) = match descr.as_bytes().first() {
+        Some(b'<') | Some(b'|') | Some(b'=') => (false, &descr[1..]),
+        Some(b'>') => (true, &descr[1..]),
+        _ => (false, descr.as_str()),
+    };
+    macro_rules! read {
+        ($t:ty, $n:expr) => {{
+            if data.len() < count * $n {
+                return Err(format!("truncated .npy data: {} bytes for {count} values", data.len()));
+            }
+            data.chunks_exact($n)
+                .take(count)
+                .map(|c| {
+                    let mut a = [0u8; $n];
+                    a.copy_from_slice(c);
+                    (if big { <$t>::from_be_bytes(a) } else { <$t>::from_le_bytes(a) }) as f64
+                })
+                .collect::<Vec<f64>>()
+        }};
+    }
+    let values = match kind {
+        "f4" => read!(f32, 4),
+        "f8" => read!(f64, 8),
+        "u1" => read!(u8, 1),
+        "u2" => read!(u16, 2),
+        "i4" => read!(i32, 4),
+        "i8" => read!(i64, 8),
+        other => return Err(format!("unsupported .npy dtype {other:?}")),
+    };
+    let dim = IxDyn(&shape);
+    let arr = if fortran {
+        ArrayD::from_shape_vec(dim.f(), values)
+    } else {
+        ArrayD::from_shape_vec(dim, values)
+    };
+    arr.map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn npy(descr: &str, shape: &str, fortran: bool, data: &[u8]) -> Vec<u8> {
+        let mut h = format!("{{'descr': '{descr}', 'fortran_order': {}, 'shape': {shape}, }}", if fortran { "True" } else { "False" });
+        while (10 + h.len() + 1) % 64 != 0 {
+            h.push(' ');
+        }
+        h.push('\n');
+        let mut out = b"\x93NUMPY\x01\x00".to_vec();
+        out.extend_from_slice(&(h.len() as u16).to_le_bytes());
+        out.extend_from_slice(h.as_bytes());
+        out.extend_from_slice(data);
+        out
+    }
+
+    #[test]
+    fn reads_f4_c_and_f8_fortran() {
+        let vals: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0, 5.0, f32::NAN].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let a = parse_npy(&npy("<f4", "(2, 3)", false, &vals)).unwrap();
+        assert_eq!(a.shape(), &[2, 3]);
+        assert_eq!(a[[1, 0]], 4.0);
+        assert!(a[[1, 2]].is_nan());
+        let vals: Vec<u8> = [1.0f64, 2.0, 3.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let b = parse_npy(&npy("<f8", "(3,)", false, &vals)).unwrap();
+        assert_eq!(b.shape(), &[3]);
+        let vals: Vec<u8> = [1.0f64, 2.0, 3.0, 4.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let f = parse_npy(&npy("<f8", "(2, 2)", true, &vals)).unwrap();
+        assert_eq!(f[[0, 1]], 3.0);
+    }
+
+    #[test]
+    fn rejects_bad_files() {
+        assert!(parse_npy(b"hello").is_err());
+        let vals = [0u8; 4];
+        assert!(parse_npy(&npy("<f4", "(2, 3)", false, &vals)).unwrap_err().contains("truncated"));
+        assert!(parse_npy(&npy("<c8", "(1,)", false, &[0u8; 8])).unwrap_err().contains("dtype"));
+    }
+}
