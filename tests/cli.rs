@@ -362,3 +362,89 @@ fn empty_mask() {
         .unwrap();
     expect_failure(&d, &["mask.png", "empty"]);
 }
+
+// ---- integrate -----------------------------------------------------------
+
+#[test]
+fn integrate_a_rendered_normal_map() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("s");
+    render_to(&data, &["--shape", "sphere"]);
+    let out = tmp.path().join("depth");
+    cli()
+        .arg("integrate")
+        .arg(data.join("normals_gt.png"))
+        .arg("--mask")
+        .arg(data.join("mask.png"))
+        .args(["-m", "discontinuity", "-o"])
+        .arg(&out)
+        .assert()
+        .success()
+        .stdout(predicates::str::contains("1 component(s)"));
+    for f in [
+        "depth.exr",
+        "depth.png",
+        "mesh.ply",
+        "mesh.obj",
+        "summary.json",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let s = summary(&out);
+    assert_eq!(s["method"], "discontinuity");
+    assert_eq!(s["camera"]["model"], "orthographic");
+    let d = read_image(&out.join("depth.exr"), &ReadOptions::default())
+        .unwrap()
+        .data;
+    // The sphere's centre is its highest point.
+    let centre = d[[20, 24, 0]];
+    assert!(
+        d.iter()
+            .filter(|v| v.is_finite())
+            .all(|&v| v <= centre + 1e-3)
+    );
+    assert!(d[[0, 0, 0]].is_nan());
+    // Perspective needs four intrinsics.
+    cli()
+        .arg("integrate")
+        .arg(data.join("normals_gt.png"))
+        .args(["--intrinsics", "500,500,24", "-o"])
+        .arg(tmp.path().join("bad"))
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("fx,fy,cx,cy"));
+    // A mask of the wrong size.
+    image::GrayImage::from_pixel(5, 5, image::Luma([255]))
+        .save(tmp.path().join("m.png"))
+        .unwrap();
+    cli()
+        .arg("integrate")
+        .arg(data.join("normals_gt.png"))
+        .arg("--mask")
+        .arg(tmp.path().join("m.png"))
+        .arg("-o")
+        .arg(tmp.path().join("bad"))
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("5x5"));
+    assert!(!tmp.path().join("bad").exists());
+}
+
+#[test]
+fn ps_with_a_masked_integrator() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("s");
+    render_to(&data, &[]);
+    let out = tmp.path().join("out");
+    cli()
+        .arg("ps")
+        .arg(&data)
+        .arg("-o")
+        .arg(&out)
+        .args(["--integrate", "masked", "--method", "threshold", "-q"])
+        .assert()
+        .success();
+    let s = summary(&out.join("s"));
+    assert_eq!(s["integration"], "masked");
+    assert!(out.join("s/mesh.obj").is_file() && out.join("s/depth.png").is_file());
+}

@@ -194,9 +194,15 @@ fn smooth_surface_normals_integrate_back() {
             )
             .unwrap();
             let rms = rms_after_offset(&z, &scene.depth, &scene.mask);
-            // Bumps of ~15 px height; path sums on exact gradients are within 0.05 px.
+            // Bumps of ~15 px height: within 0.05 px, but periodic
+            // Frankot-Chellappa, which bends where the surface meets the border.
+            let tol = if method == Integration::FrankotChellappa {
+                0.5
+            } else {
+                0.05
+            };
             assert!(
-                rms < 0.05,
+                rms < tol,
                 "{name} {method}: RMS {rms} px (height range {zmax})"
             );
         }

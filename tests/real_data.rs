@@ -292,3 +292,127 @@ fn exercise_sets_run_through_the_cli() {
     .unwrap();
     assert_eq!(albedo.bits, 16);
 }
+
+// ---- surface integration on DiLiGenT ground truth -----------------------
+
+use photoform::integrate::{Camera, IntegrateOptions, Integration, Intrinsics, depth_from_normals};
+
+/// MADE (mm) after scaling by median(gt / est), the protocol of Cao et al.
+fn made(
+    est: &ndarray::Array2<f32>,
+    gt: &ndarray::ArrayD<f64>,
+    mask: &ndarray::Array2<bool>,
+) -> f64 {
+    let mut pairs = Vec::new();
+    for ((r, c), &e) in est.indexed_iter() {
+        let g = gt[[r, c]];
+        if mask[[r, c]] && e.is_finite() && g.is_finite() {
+            pairs.push((e as f64, g));
+        }
+    }
+    let mut ratios: Vec<f64> = pairs.iter().map(|(e, g)| g / e).collect();
+    ratios.sort_by(f64::total_cmp);
+    let s = ratios[ratios.len() / 2];
+    pairs.iter().map(|(e, g)| (s * e - g).abs()).sum::<f64>() / pairs.len() as f64
+}
+
+fn k_matrix(path: &Path) -> Intrinsics {
+    let v: Vec<f64> = std::fs::read_to_string(path)
+        .unwrap()
+        .split_whitespace()
+        .map(|x| x.parse().unwrap())
+        .collect();
+    Intrinsics::from_matrix([[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]]).unwrap()
+}
+
+#[test]
+fn diligent_depth_made_per_object_and_method() {
+    let Some(data) = data_dir() else { return };
+    // Bilateral normal integration (k = 2), Cao et al. 2022, and the README's
+    // plain masked least squares (for bear, cow, harvest, pot1).
+    let anchors = [
+        ("bear", 0.334, 0.521),
+        ("buddha", 1.098, 2.236),
+        ("cow", 0.058, 0.167),
+        ("harvest", 1.838, 1.992),
+        ("pot1", 0.635, 3.052),
+    ];
+    for (obj, bini, plain) in anchors {
+        let d = data.join("diligent-depth").join(obj);
+        let n = photoform::io::read_normal_map(&d.join("normal_map.png"), false).unwrap();
+        let m = photoform::io::read_mask(&d.join("mask.png")).unwrap();
+        let gt = photoform::io::read_npy(&d.join("depth_gt.npy")).unwrap();
+        let cam = Camera::Perspective(k_matrix(&d.join("K.txt")));
+        let mut row = Vec::new();
+        for method in Integration::ALL {
+            let opts = IntegrateOptions {
+                method,
+                camera: cam,
+                ..Default::default()
+            };
+            let s = depth_from_normals(n.view(), Some(m.view()), &opts).unwrap();
+            let e = made(&s.depth, &gt, &m);
+            row.push(format!("{}={e:.3}", method.name()));
+            if method == Integration::Discontinuity {
+                assert!(
+                    e <= 1.1 * bini,
+                    "{obj}: discontinuity MADE {e:.3} vs anchor {bini}"
+                );
+            }
+            if method == Integration::Masked && obj != "buddha" && obj != "pot1" {
+                assert!(
+                    (e - plain).abs() < 0.01 * plain,
+                    "{obj}: masked MADE {e:.3} vs reference {plain}"
+                );
+            }
+        }
+        eprintln!("{obj}: MADE mm {}", row.join(" "));
+    }
+}
+
+#[test]
+fn diligent_ball_ground_truth_integrates_to_a_sphere() {
+    let Some(data) = data_dir() else { return };
+    let dir = ball(&data);
+    let gt = read_mat_variable(&dir.join("Normal_gt.mat"), "Normal_gt").unwrap();
+    let n = Array3::from_shape_fn((512, 612, 3), |(r, c, k)| gt.at(&[r, c, k]) as f32);
+    let mask = photoform::io::read_mask(&dir.join("mask.png")).unwrap();
+    let s = depth_from_normals(
+        n.view(),
+        Some(mask.view()),
+        &IntegrateOptions::with_method(Integration::Masked),
+    )
+    .unwrap();
+    // Least-squares sphere fit: x² + y² + z² = 2 a x + 2 b y + 2 c z + d.
+    let pts: Vec<[f64; 3]> = s
+        .depth
+        .indexed_iter()
+        .filter(|(_, z)| z.is_finite())
+        .map(|((r, c), &z)| [c as f64, -(r as f64), z as f64])
+        .collect();
+    let mut ata = nalgebra::Matrix4::<f64>::zeros();
+    let mut atb = nalgebra::Vector4::<f64>::zeros();
+    for p in &pts {
+        let row = nalgebra::Vector4::new(2.0 * p[0], 2.0 * p[1], 2.0 * p[2], 1.0);
+        ata += row * row.transpose();
+        atb += row * (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]);
+    }
+    let sol = ata.lu().solve(&atb).unwrap();
+    let (cx, cy, cz) = (sol[0], sol[1], sol[2]);
+    let radius = (sol[3] + cx * cx + cy * cy + cz * cz).sqrt();
+    let rms = (pts
+        .iter()
+        .map(|p| {
+            (((p[0] - cx).powi(2) + (p[1] - cy).powi(2) + (p[2] - cz).powi(2)).sqrt() - radius)
+                .powi(2)
+        })
+        .sum::<f64>()
+        / pts.len() as f64)
+        .sqrt();
+    eprintln!(
+        "DiLiGenT ball, integrated ground truth: sphere radius {radius:.2} px, RMS residual {rms:.3} px ({:.2}% of the radius)",
+        100.0 * rms / radius
+    );
+    assert!(rms < 0.01 * radius, "rms {rms} radius {radius}");
+    assert!(s.components >= 1);
+}

@@ -41,6 +41,8 @@ pub struct Args {
 pub enum Command {
     /// Photometric stereo on one or more datasets (batch).
     Ps(PsArgs),
+    /// Integrate a normal map into depth, a mesh and a shaded picture.
+    Integrate(IntegrateArgs),
     /// Render a synthetic dataset in the generic layout.
     Render(RenderArgs),
     /// Render a synthetic scene, run the whole pipeline and report the error against truth.
@@ -101,6 +103,41 @@ pub struct PsArgs {
     /// Yale B: keep the ambient image in (default: subtracted).
     #[arg(long)]
     pub keep_ambient: bool,
+}
+
+/// `photoform integrate`.
+#[derive(Debug, ClapArgs)]
+pub struct IntegrateArgs {
+    /// Normal map: 16-bit (or 8-bit) PNG encoding (n + 1) / 2, or float EXR.
+    #[arg(value_name = "NORMALS")]
+    pub normals: PathBuf,
+    /// Output folder.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Mask image (non-zero = inside); default: the pixels with a valid normal.
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// Method: masked, discontinuity, poisson, frankot-chellappa, average, column, row.
+    #[arg(long, short, default_value = "masked")]
+    pub method: String,
+    /// Perspective camera: fx,fy,cx,cy in pixels.
+    #[arg(long, value_name = "FX,FY,CX,CY", conflicts_with = "camera")]
+    pub intrinsics: Option<String>,
+    /// Perspective camera: a K.txt file (3x3 matrix).
+    #[arg(long, value_name = "K.txt")]
+    pub camera: Option<PathBuf>,
+    /// Orthographic pixel size in depth units.
+    #[arg(long, default_value_t = 1.0)]
+    pub pitch: f64,
+    /// Sharpness k of the discontinuity method.
+    #[arg(long, default_value_t = photoform::integrate::DEFAULT_K)]
+    pub k: f64,
+    /// The normal map is y-down (DirectX).
+    #[arg(long)]
+    pub directx: bool,
+    /// Image whose colours go on the mesh vertices (same size).
+    #[arg(long)]
+    pub colours: Option<PathBuf>,
 }
 
 /// `photoform render`.
@@ -184,6 +221,7 @@ pub fn run(args: Args) -> Result<Status> {
             let cfg = PsConfig::from_args(&ps)?;
             run_ps(&ps.datasets, &ps.output, &cfg, args.quiet)
         }
+        Command::Integrate(i) => run_integrate(&i),
         Command::Render(r) => run_render(&r),
         Command::Demo(d) => run_demo(&d.output, args.quiet),
     }
@@ -359,6 +397,115 @@ fn run_render(r: &RenderArgs) -> Result<Status> {
     Ok(Status::Success)
 }
 
+fn run_integrate(a: &IntegrateArgs) -> Result<Status> {
+    use photoform::integrate::depth_from_normals;
+    use photoform::io::{ReadOptions, read_image, read_mask, read_normal_map};
+    let method: Integration = a.method.parse()?;
+    let camera = parse_camera(a.intrinsics.as_deref(), a.camera.as_deref(), a.pitch)?;
+    if !(a.k > 0.0 && a.k.is_finite()) {
+        bail!("--k {}: expected a positive number", a.k);
+    }
+    let t0 = std::time::Instant::now();
+    let normals = read_normal_map(&a.normals, a.directx)?;
+    let (h, w, _) = normals.dim();
+    let mask = match &a.mask {
+        Some(p) => {
+            let m = read_mask(p)?;
+            if m.dim() != (h, w) {
+                bail!(
+                    "{}: mask is {}x{}, the normal map {} is {w}x{h}",
+                    p.display(),
+                    m.ncols(),
+                    m.nrows(),
+                    a.normals.display()
+                );
+            }
+            Some(m)
+        }
+        None => None,
+    };
+    let colours = match &a.colours {
+        Some(p) => {
+            let img = read_image(p, &ReadOptions::default())?.data;
+            if (img.dim().0, img.dim().1) != (h, w) {
+                bail!(
+                    "{}: colours are {}x{}, the normal map is {w}x{h}",
+                    p.display(),
+                    img.dim().1,
+                    img.dim().0
+                );
+            }
+            Some(img)
+        }
+        None => None,
+    };
+    let opts = IntegrateOptions {
+        method,
+        camera,
+        k: a.k,
+        ..Default::default()
+    };
+    let t = std::time::Instant::now();
+    let surface = depth_from_normals(normals.view(), mask.as_ref().map(|m| m.view()), &opts)?;
+    let t_integrate = t.elapsed().as_secs_f64() * 1e3;
+    let parent = a
+        .output
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent)
+        .with_context(|| format!("cannot create {}", parent.display()))?;
+    let tmp = tempfile::Builder::new()
+        .prefix(".photoform-")
+        .tempdir_in(parent)
+        .with_context(|| format!("cannot create a temporary folder in {}", parent.display()))?;
+    pipeline::write_surface(
+        tmp.path(),
+        &surface,
+        Some(normals.view()),
+        colours.as_ref().map(|c| c.view()),
+        &camera,
+    )?;
+    let pixels = surface.mask.iter().filter(|&&m| m).count();
+    let summary = serde_json::json!({
+        "normals": a.normals.display().to_string(),
+        "width": w,
+        "height": h,
+        "method": method.name(),
+        "camera": match camera {
+            Camera::Orthographic { pixel_pitch } => serde_json::json!({"model": "orthographic", "pixel_pitch": pixel_pitch}),
+            Camera::Perspective(k) => serde_json::json!({"model": "perspective", "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}),
+        },
+        "k": a.k,
+        "pixels": pixels,
+        "components": surface.components,
+        "iterations": surface.iterations,
+        "timings_ms": {"integrate": t_integrate, "total": t0.elapsed().as_secs_f64() * 1e3},
+    });
+    std::fs::write(
+        tmp.path().join("summary.json"),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )
+    .context("cannot write summary.json")?;
+    if a.output.exists() {
+        std::fs::remove_dir_all(&a.output)
+            .with_context(|| format!("cannot replace {}", a.output.display()))?;
+    }
+    let kept = tmp.keep();
+    std::fs::rename(&kept, &a.output)
+        .with_context(|| format!("cannot move the outputs to {}", a.output.display()))?;
+    say(&format!(
+        "{}: {} pixels in {} component(s) integrated ({}, {:.0} ms) -> {}",
+        a.normals.display(),
+        pixels,
+        surface.components,
+        method.name(),
+        t_integrate,
+        a.output.display()
+    ));
+    Ok(Status::Success)
+}
+
 /// The demo scene: Gaussian bumps with a checker albedo under 13 lights,
 /// attached and cast shadows, 16-bit quantisation.
 pub fn demo_scene() -> Result<(Lights, RenderOptions)> {
@@ -432,31 +579,50 @@ fn run_demo(out: &Path, quiet: bool) -> Result<Status> {
 
 /// The camera from `--intrinsics fx,fy,cx,cy` or `--camera K.txt`, else
 /// orthographic with `pitch`.
-pub(crate) fn parse_camera(intrinsics: Option<&str>, k_file: Option<&Path>, pitch: f64) -> Result<Camera> {
+pub(crate) fn parse_camera(
+    intrinsics: Option<&str>,
+    k_file: Option<&Path>,
+    pitch: f64,
+) -> Result<Camera> {
     if let Some(s) = intrinsics {
         let v: Vec<f64> = s
             .split(',')
             .map(|x| x.trim().parse::<f64>())
             .collect::<std::result::Result<_, _>>()
-            .map_err(|_| anyhow::anyhow!("--intrinsics {s:?}: expected four numbers fx,fy,cx,cy"))?;
+            .map_err(|_| {
+                anyhow::anyhow!("--intrinsics {s:?}: expected four numbers fx,fy,cx,cy")
+            })?;
         let [fx, fy, cx, cy] = v.as_slice() else {
-            bail!("--intrinsics {s:?}: expected four numbers fx,fy,cx,cy, got {}", v.len());
+            bail!(
+                "--intrinsics {s:?}: expected four numbers fx,fy,cx,cy, got {}",
+                v.len()
+            );
         };
-        return Ok(Camera::Perspective(Intrinsics::from_matrix([[*fx, 0.0, *cx], [0.0, *fy, *cy], [0.0, 0.0, 1.0]])?));
+        return Ok(Camera::Perspective(Intrinsics::from_matrix([
+            [*fx, 0.0, *cx],
+            [0.0, *fy, *cy],
+            [0.0, 0.0, 1.0],
+        ])?));
     }
     if let Some(path) = k_file {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
         let v: Vec<f64> = text
             .split_whitespace()
             .map(|x| x.parse::<f64>())
             .collect::<std::result::Result<_, _>>()
             .map_err(|_| anyhow::anyhow!("{}: expected a 3x3 matrix of numbers", path.display()))?;
         if v.len() != 9 {
-            bail!("{}: expected a 3x3 matrix (9 numbers), got {}", path.display(), v.len());
+            bail!(
+                "{}: expected a 3x3 matrix (9 numbers), got {}",
+                path.display(),
+                v.len()
+            );
         }
         let k = [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]];
         return Ok(Camera::Perspective(
-            Intrinsics::from_matrix(k).with_context(|| format!("camera matrix in {}", path.display()))?,
+            Intrinsics::from_matrix(k)
+                .with_context(|| format!("camera matrix in {}", path.display()))?,
         ));
     }
     let cam = Camera::Orthographic { pixel_pitch: pitch };

@@ -5,8 +5,8 @@ use anyhow::{Context, Result};
 use ndarray::{Array3, Axis};
 use photoform::integrate::{Camera, IntegrateOptions, Surface, depth_from_normals};
 use photoform::io::{
-    LoadOptions, load_dataset, mesh_from_depth, shaded_depth, write_colourmapped, write_exr, write_exr_depth, write_obj,
-    write_ply, write_png,
+    LoadOptions, load_dataset, mesh_from_depth, shaded_depth, write_colourmapped, write_exr,
+    write_exr_depth, write_obj, write_ply, write_png,
 };
 use photoform::photometric::{
     DEFAULT_INTEGRABILITY_THRESHOLD, ErrorStats, NormalMap, SolveOptions, angular_error,
@@ -149,7 +149,11 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
 
     let t = Instant::now();
     let surface = if nm.pixels_solved > 0 {
-        Some(depth_from_normals(nm.normals.view(), Some(nm.mask.view()), &cfg.integrate)?)
+        Some(depth_from_normals(
+            nm.normals.view(),
+            Some(nm.mask.view()),
+            &cfg.integrate,
+        )?)
     } else {
         None
     };
@@ -219,7 +223,13 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
         2.0 * cfg.integrability_threshold.max(1e-12),
     )?;
     if let Some(surface) = &surface {
-        write_surface(dir, surface, Some(nm.normals.view()), Some(albedo.view()), &cfg.integrate.camera)?;
+        write_surface(
+            dir,
+            surface,
+            Some(nm.normals.view()),
+            Some(albedo.view()),
+            &cfg.integrate.camera,
+        )?;
     }
     summary.timings_ms = Timings {
         load: t_load,

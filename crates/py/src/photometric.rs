@@ -6,7 +6,9 @@ use crate::convert::{
 use crate::error::{ParameterError, ShapeError, core};
 use ndarray::{Array2, Axis, Ix3};
 use numpy::IntoPyArray;
-use photoform::integrate::{Camera, IntegrateOptions, Intrinsics, depth_from_gradients, depth_from_normals};
+use photoform::integrate::{
+    Camera, IntegrateOptions, Intrinsics, depth_from_gradients, depth_from_normals,
+};
 use photoform::photometric::{
     self as ps, Albedo, ColourMode, Gradients, Lights, Method, RenderOptions, Shape, SolveOptions,
 };
@@ -273,7 +275,9 @@ pub fn integrate<'py>(
         k,
         ..Default::default()
     };
-    let mask = mask.map(|m| crate::convert::mask_owned(m, "mask")).transpose()?;
+    let mask = mask
+        .map(|m| crate::convert::mask_owned(m, "mask"))
+        .transpose()?;
     let depth = if let Ok(t) = data.cast::<PyTuple>() {
         if t.len() != 2 {
             return Err(ShapeError::new_err(format!(
@@ -290,14 +294,25 @@ pub fn integrate<'py>(
             Ok(view2(&f, what, "(h, w)")?.to_owned())
         };
         let g = core(Gradients::new(grad(0, "p")?, grad(1, "q")?))?;
-        py.detach(|| core(depth_from_gradients(&g, mask.as_ref().map(|m| m.view()), &opts)))?
+        py.detach(|| {
+            core(depth_from_gradients(
+                &g,
+                mask.as_ref().map(|m| m.view()),
+                &opts,
+            ))
+        })?
     } else {
         let input = Input::extract(data, "normals")?;
         let v = input.view();
         py.detach(|| -> PyResult<Array2<f32>> {
             let f = v.floats("normals")?;
             let n = normals_view(&f, "normals")?;
-            Ok(core(depth_from_normals(n, mask.as_ref().map(|m| m.view()), &opts))?.depth)
+            Ok(core(depth_from_normals(
+                n,
+                mask.as_ref().map(|m| m.view()),
+                &opts,
+            ))?
+            .depth)
         })?
     };
     Ok(depth.into_pyarray(py).into_any())

@@ -3,16 +3,21 @@
 //! "Bilateral Normal Integration", ECCV 2022 (written from the paper).
 //!
 //! Each pixel's normal constrains its forward and its backward difference
-//! along each axis, weighted `w₊ + w₋ = 1`. Starting from `w = ½` (plain
-//! least squares), every step solves the weighted normal equations and sets
-//! `w₊ = σ(k (r₋² - r₊²))`, `w₋ = 1 - w₊` from the one-sided residuals `r`,
-//! so the side that crosses a depth jump loses its weight. `k` (default 2)
-//! is the one parameter: larger keeps sharper, more numerous jumps.
+//! along each axis (in the normal form `ñz ∂z + ñu = 0`, see `system`),
+//! weighted `w₊ + w₋ = 1`. Starting from `w = ½` (plain least squares),
+//! every step solves the weighted normal equations and sets
+//! `w₊ = σ(k (d₋² - d₊²))`, `w₋ = 1 - w₊` from the one-sided differences
+//! `d = ñz ∂± z`, so the side that crosses a depth jump loses its weight.
+//! `k` (default 2) is the one parameter: larger keeps sharper, more
+//! numerous jumps. The iteration stops when the energy changes by less than
+//! `tolerance` (1e-4) or after `max_iterations` (150).
 //!
-//! The inner solve is a Jacobi-preconditioned conjugate gradient,
-//! warm-started from the previous depth, stopped at a loose relative
-//! residual (1e-3 by default): the authors report that exact solves in each
-//! step lead the iteration to worse minima.
+//! The first step is solved exactly (sparse Cholesky): a well-defined start
+//! that makes the result independent of rounding and thread count. Every
+//! later step runs a Jacobi-preconditioned conjugate gradient, warm-started
+//! from the previous depth and stopped at a loose relative residual (1e-3):
+//! the authors report that exact solves in each step lead the iteration to
+//! worse minima.
 
 use super::IntegrateOptions;
 use super::system::{NONE, Normal, System, differences, residuals};
@@ -46,41 +51,43 @@ pub(super) fn bilateral(s: &System, opts: &IntegrateOptions) -> Result<Bilateral
         let (vf, vb) = pair(s.down[i], s.up[i]);
         [uf, ub, vf, vb]
     };
-    let mut w: Vec<[f64; 4]> = if std::env::var("BINI_HALF").is_ok() { vec![[0.5; 4]; n] } else { (0..n).map(half).collect() };
+    let mut w: Vec<[f64; 4]> = (0..n).map(half).collect();
     let mut z = vec![0.0f64; n];
     let mut energy_prev = f64::INFINITY;
     let mut iterations = 0;
     for it in 0..opts.max_iterations.max(1) {
         iterations = it + 1;
         let ne = Normal::assemble(s, &w);
-        let t0 = std::time::Instant::now();
-        let cgit = pcg(s, &ne, &mut z, opts.cg_tolerance, 10 * n.max(100));
-        if std::env::var("BINI_DEBUG").is_ok() { eprintln!("it {it} cg {cgit} {:.1}ms", t0.elapsed().as_secs_f64()*1e3); }
+        if it == 0 {
+            // The first step (w = ½: plain least squares) exactly, by sparse Cholesky.
+            z = super::sparse::solve_direct(s, &ne)?;
+        } else {
+            pcg(s, &ne, &mut z, opts.cg_tolerance, 10 * n.max(100));
+        }
         // Energy under the weights just solved for.
         let energy: f64 = (0..n)
             .into_par_iter()
             .map(|i| {
                 let r = residuals(s, &z, i);
-                (0..4).map(|a| if r[a].is_finite() { w[i][a] * r[a] * r[a] } else { 0.0 }).sum::<f64>()
+                (0..4)
+                    .map(|a| {
+                        if r[a].is_finite() {
+                            w[i][a] * r[a] * r[a]
+                        } else {
+                            0.0
+                        }
+                    })
+                    .sum::<f64>()
             })
             .sum();
-        // New weights from the one-sided differences (scaled like the equations).
-        let mode = std::env::var("BINI_MODE").unwrap_or_default();
+        // New weights from the one-sided differences scaled like the
+        // equations (a missing side counts as a zero difference).
         w.par_iter_mut().enumerate().for_each(|(i, wi)| {
-            let r = residuals(s, &z, i);
-            let d = differences(s, &z, i);
+            let d = differences(s, &z, i).map(|v| if v.is_finite() { v } else { 0.0 });
             for (f, b) in [(0usize, 1usize), (2, 3)] {
-                let (rf, rb) = match mode.as_str() {
-                    "res" => (r[f], r[b]),
-                    "res0" => (if r[f].is_finite() { r[f] } else { 0.0 }, if r[b].is_finite() { r[b] } else { 0.0 }),
-                    "diff" => (d[f], d[b]),
-                    _ => (if d[f].is_finite() { d[f] } else { 0.0 }, if d[b].is_finite() { d[b] } else { 0.0 }),
-                };
-                if rf.is_finite() && rb.is_finite() {
-                    let wf = sigmoid(opts.k * (rb * rb - rf * rf));
-                    wi[f] = wf;
-                    wi[b] = 1.0 - wf;
-                }
+                let wf = sigmoid(opts.k * (d[b] * d[b] - d[f] * d[f]));
+                wi[f] = wf;
+                wi[b] = 1.0 - wf;
             }
         });
         let change = (energy_prev - energy).abs() / energy_prev.max(f64::MIN_POSITIVE);
@@ -95,6 +102,9 @@ pub(super) fn bilateral(s: &System, opts: &IntegrateOptions) -> Result<Bilateral
         iterations,
     })
 }
+
+/// Cells per parallel chunk of the conjugate gradient.
+const CG_CHUNK: usize = 16_384;
 
 /// The weighted Laplacian on the mask's bounding box (plus a border of
 /// one cell), stored as dense rows: the neighbours of cell `i` are `i ± 1`
@@ -127,14 +137,25 @@ impl Grid {
         let w = c1 - c0 + 3;
         let h = r1 - r0 + 3;
         let len = w * h;
-        let cell: Vec<usize> = s.pos.iter().map(|&(r, c)| (r - r0 + 1) * w + (c - c0 + 1)).collect();
+        let cell: Vec<usize> = s
+            .pos
+            .iter()
+            .map(|&(r, c)| (r - r0 + 1) * w + (c - c0 + 1))
+            .collect();
         let (mut diag, mut wr, mut wd) = (vec![0.0f32; len], vec![0.0f32; len], vec![0.0f32; len]);
         for (i, &k) in cell.iter().enumerate() {
             diag[k] = ne.diag[i] as f32;
             wr[k] = ne.wr[i] as f32;
             wd[k] = ne.wd[i] as f32;
         }
-        Grid { w, len, cell, diag, wr, wd }
+        Grid {
+            w,
+            len,
+            cell,
+            diag,
+            wr,
+            wd,
+        }
     }
 }
 
@@ -159,38 +180,91 @@ fn grid_apply(g: &Grid, x: &[f32], y: &mut [f32], start: usize) -> f64 {
     let wd = &g.wd[lo..hi];
     let wu = &g.wd[lo - w..hi - w];
     let out = &mut y[lo - start..hi - start];
+    let m = out.len();
+    let full = m - m % 8;
+    // Eight lanes of partial sums over exact chunks of 8, so the loop vectorises.
+    let mut part = [0.0f32; 8];
+    let chunks = out[..full]
+        .chunks_exact_mut(8)
+        .zip(xc.chunks_exact(8))
+        .zip(xr.chunks_exact(8).zip(xl.chunks_exact(8)))
+        .zip(xd.chunks_exact(8).zip(xu.chunks_exact(8)))
+        .zip(d.chunks_exact(8).zip(wr.chunks_exact(8)))
+        .zip(
+            wl.chunks_exact(8)
+                .zip(wd.chunks_exact(8).zip(wu.chunks_exact(8))),
+        );
     let mut total = 0.0f64;
-    for a in (0..out.len()).step_by(1024) {
-        let b = (a + 1024).min(out.len());
-        let mut part = 0.0f32;
-        for i in a..b {
-            let v = d[i] * xc[i] - wr[i] * xr[i] - wl[i] * xl[i] - wd[i] * xd[i] - wu[i] * xu[i];
-            out[i] = v;
-            part += xc[i] * v;
+    for (k, (((((o, c), (r, l)), (dn, up)), (dd, w_r)), (w_l, (w_d, w_u)))) in chunks.enumerate() {
+        for q in 0..8 {
+            let v = dd[q] * c[q] - w_r[q] * r[q] - w_l[q] * l[q] - w_d[q] * dn[q] - w_u[q] * up[q];
+            o[q] = v;
+            part[q] += c[q] * v;
         }
-        total += part as f64;
+        if k % 128 == 127 {
+            total += part.iter().map(|&v| v as f64).sum::<f64>();
+            part = [0.0; 8];
+        }
+    }
+    total += part.iter().map(|&v| v as f64).sum::<f64>();
+    for i in full..m {
+        let v = d[i] * xc[i] - wr[i] * xr[i] - wl[i] * xl[i] - wd[i] * xd[i] - wu[i] * xu[i];
+        out[i] = v;
+        total += (xc[i] * v) as f64;
     }
     total
 }
 
 /// `x += α p; r -= α ap; z = r · inv` (into `ap`); returns `(r · z, r · r)`.
 #[multiversion::multiversion(targets = "simd")]
-fn grid_update(alpha: f32, x: &mut [f32], r: &mut [f32], p: &[f32], ap: &mut [f32], inv: &[f32]) -> (f64, f64) {
-    let n = x.len().min(r.len()).min(p.len()).min(ap.len()).min(inv.len());
+fn grid_update(
+    alpha: f32,
+    x: &mut [f32],
+    r: &mut [f32],
+    p: &[f32],
+    ap: &mut [f32],
+    inv: &[f32],
+) -> (f64, f64) {
+    let n = x
+        .len()
+        .min(r.len())
+        .min(p.len())
+        .min(ap.len())
+        .min(inv.len());
+    let (x, r, p, ap, inv) = (&mut x[..n], &mut r[..n], &p[..n], &mut ap[..n], &inv[..n]);
+    let full = n - n % 8;
     let (mut rz, mut rr) = (0.0f64, 0.0f64);
-    for a in (0..n).step_by(1024) {
-        let b = (a + 1024).min(n);
-        let (mut s1, mut s2) = (0.0f32, 0.0f32);
-        for i in a..b {
-            x[i] += alpha * p[i];
-            r[i] -= alpha * ap[i];
-            let z = r[i] * inv[i];
-            s1 += r[i] * z;
-            s2 += r[i] * r[i];
-            ap[i] = z;
+    let (mut s1, mut s2) = ([0.0f32; 8], [0.0f32; 8]);
+    let chunks = x[..full]
+        .chunks_exact_mut(8)
+        .zip(r[..full].chunks_exact_mut(8))
+        .zip(ap[..full].chunks_exact_mut(8))
+        .zip(p[..full].chunks_exact(8).zip(inv[..full].chunks_exact(8)));
+    for (k, (((xs, rs), aps), (ps, iv))) in chunks.enumerate() {
+        for q in 0..8 {
+            xs[q] += alpha * ps[q];
+            rs[q] -= alpha * aps[q];
+            let z = rs[q] * iv[q];
+            s1[q] += rs[q] * z;
+            s2[q] += rs[q] * rs[q];
+            aps[q] = z;
         }
-        rz += s1 as f64;
-        rr += s2 as f64;
+        if k % 128 == 127 {
+            rz += s1.iter().map(|&v| v as f64).sum::<f64>();
+            rr += s2.iter().map(|&v| v as f64).sum::<f64>();
+            s1 = [0.0; 8];
+            s2 = [0.0; 8];
+        }
+    }
+    rz += s1.iter().map(|&v| v as f64).sum::<f64>();
+    rr += s2.iter().map(|&v| v as f64).sum::<f64>();
+    for i in full..n {
+        x[i] += alpha * p[i];
+        r[i] -= alpha * ap[i];
+        let z = r[i] * inv[i];
+        rz += (r[i] * z) as f64;
+        rr += (r[i] * r[i]) as f64;
+        ap[i] = z;
     }
     (rz, rr)
 }
@@ -214,10 +288,14 @@ pub(super) fn pcg(s: &System, ne: &Normal, x: &mut [f64], tol: f64, max_iter: us
         return 0;
     }
     let g = Grid::new(s, ne);
-    let inv: Vec<f32> = g.diag.iter().map(|&d| if d > 0.0 { 1.0 / d } else { 0.0 }).collect();
+    let inv: Vec<f32> = g
+        .diag
+        .iter()
+        .map(|&d| if d > 0.0 { 1.0 / d } else { 0.0 })
+        .collect();
     let stop = tol * tol * b_norm2;
-    let threads = rayon::current_num_threads().max(1);
-    let chunk = if g.len < 32_768 { g.len } else { g.len.div_ceil(threads) };
+    // A fixed chunk size keeps the sums, hence the result, independent of the thread count.
+    let chunk = CG_CHUNK;
     let mut xg = vec![0.0f32; g.len];
     let mut r = vec![0.0f32; g.len];
     for (i, &k) in g.cell.iter().enumerate() {
@@ -227,10 +305,12 @@ pub(super) fn pcg(s: &System, ne: &Normal, x: &mut [f64], tol: f64, max_iter: us
     let mut ap = vec![0.0f32; g.len];
     let mut p = vec![0.0f32; g.len];
     let apply = |v: &[f32], out: &mut [f32]| -> f64 {
-        out.par_chunks_mut(chunk)
+        let parts: Vec<f64> = out
+            .par_chunks_mut(chunk)
             .enumerate()
             .map(|(c, o)| grid_apply(&g, v, o, c * chunk))
-            .sum()
+            .collect();
+        parts.iter().sum()
     };
     let used = rayon::scope(|_| {
         apply(&xg, &mut ap);
@@ -250,14 +330,15 @@ pub(super) fn pcg(s: &System, ne: &Normal, x: &mut [f64], tol: f64, max_iter: us
                 return it;
             }
             let alpha = (rz / pap) as f32;
-            let (rz_new, rr_new) = xg
+            let parts: Vec<(f64, f64)> = xg
                 .par_chunks_mut(chunk)
                 .zip(r.par_chunks_mut(chunk))
                 .zip(ap.par_chunks_mut(chunk))
                 .zip(p.par_chunks(chunk))
                 .zip(inv.par_chunks(chunk))
                 .map(|((((xs, rs), aps), ps), iv)| grid_update(alpha, xs, rs, ps, aps, iv))
-                .reduce(|| (0.0, 0.0), |u, v| (u.0 + v.0, u.1 + v.1));
+                .collect();
+            let (rz_new, rr_new) = parts.iter().fold((0.0, 0.0), |u, v| (u.0 + v.0, u.1 + v.1));
             let beta = (rz_new / rz) as f32;
             rz = rz_new;
             rr = rr_new;

@@ -14,7 +14,11 @@ use rustfft::num_complex::Complex;
 
 fn fft_rows(data: &mut [Complex<f64>], w: usize, inverse: bool) {
     let mut planner = FftPlanner::new();
-    let plan = if inverse { planner.plan_fft_inverse(w) } else { planner.plan_fft_forward(w) };
+    let plan = if inverse {
+        planner.plan_fft_inverse(w)
+    } else {
+        planner.plan_fft_forward(w)
+    };
     let len = plan.get_inplace_scratch_len();
     data.par_chunks_mut(w).for_each_init(
         || vec![Complex::new(0.0, 0.0); len],
@@ -42,11 +46,20 @@ pub(super) fn frankot_chellappa(g: &Gradients, mask: &Array2<bool>) -> Array2<f6
     let (h, w) = g.dim();
     let value = |a: &Array2<f32>, r: usize, c: usize, sign: f64| {
         let v = a[[r, c]] as f64;
-        Complex::new(if mask[[r, c]] && v.is_finite() { sign * v } else { 0.0 }, 0.0)
+        Complex::new(
+            if mask[[r, c]] && v.is_finite() {
+                sign * v
+            } else {
+                0.0
+            },
+            0.0,
+        )
     };
     // Derivatives along the image axes: u = column (p), v = row (-q).
     let mut pu: Vec<Complex<f64>> = (0..h * w).map(|i| value(&g.p, i / w, i % w, 1.0)).collect();
-    let mut pv: Vec<Complex<f64>> = (0..h * w).map(|i| value(&g.q, i / w, i % w, -1.0)).collect();
+    let mut pv: Vec<Complex<f64>> = (0..h * w)
+        .map(|i| value(&g.q, i / w, i % w, -1.0))
+        .collect();
     fft2(&mut pu, h, w, false);
     fft2(&mut pv, h, w, false);
     let mut z: Vec<Complex<f64>> = (0..h * w)

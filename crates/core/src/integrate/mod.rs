@@ -157,18 +157,27 @@ impl Default for IntegrateOptions {
 impl IntegrateOptions {
     /// Orthographic options with `method` and a pixel pitch of 1.
     pub fn with_method(method: Integration) -> Self {
-        IntegrateOptions { method, ..Default::default() }
+        IntegrateOptions {
+            method,
+            ..Default::default()
+        }
     }
 
     fn check(&self) -> Result<()> {
         self.camera.check()?;
         if !(self.k > 0.0 && self.k.is_finite()) {
-            return Err(Error::parameter("k", format!("{} must be a positive number", self.k)));
+            return Err(Error::parameter(
+                "k",
+                format!("{} must be a positive number", self.k),
+            ));
         }
         if !(self.tolerance >= 0.0 && self.cg_tolerance > 0.0 && self.cg_tolerance < 1.0) {
             return Err(Error::parameter(
                 "tolerance",
-                format!("tolerance {} and cg_tolerance {} out of range", self.tolerance, self.cg_tolerance),
+                format!(
+                    "tolerance {} and cg_tolerance {} out of range",
+                    self.tolerance, self.cg_tolerance
+                ),
             ));
         }
         Ok(())
@@ -220,8 +229,41 @@ pub fn depth_from_gradients(
             "perspective integration needs normals (use depth_from_normals)",
         ));
     };
-    let sys = system::System::from_gradients(gradients, mask, pixel_pitch)?;
-    Ok(run(&sys, opts)?.depth)
+    if matches!(
+        opts.method,
+        Integration::Poisson | Integration::FrankotChellappa
+    ) {
+        // The rectangle solvers read the gradients directly: no per-pixel system.
+        let (h, w) = gradients.dim();
+        if let Some(m) = &mask
+            && m.dim() != (h, w)
+        {
+            return Err(Error::shape(
+                "mask",
+                format!("the gradients' size ({h}, {w})"),
+                format!("{:?}", m.shape()),
+            ));
+        }
+        let valid = ndarray::Zip::indexed(&gradients.p)
+            .and(&gradients.q)
+            .par_map_collect(|(r, c), p, q| {
+                p.is_finite() && q.is_finite() && mask.as_ref().is_none_or(|m| m[[r, c]])
+            });
+        if !valid.iter().any(|&v| v) {
+            return Err(Error::Empty(
+                "integrate: no valid pixel (the mask is empty, or every gradient is NaN)".into(),
+            ));
+        }
+        if opts.method == Integration::Poisson {
+            let z = poisson::poisson_dct_f32(gradients, &valid);
+            return Ok(system::finish_scaled(&z, &valid, pixel_pitch as f32));
+        }
+        let mut z = fourier::frankot_chellappa(gradients, &valid);
+        z.par_mapv_inplace(|v| v * pixel_pitch);
+        return Ok(system::finish(&mut z, &valid, false));
+    }
+    let eq = system::Equations::from_gradients(gradients, mask, pixel_pitch)?;
+    Ok(run(&eq, opts)?.depth)
 }
 
 /// Integrates a normal map `(h, w, 3)` (x right, y up, z towards the camera).
@@ -244,41 +286,45 @@ pub fn depth_from_normals(
     } else {
         system::Form::Gradient
     };
-    let sys = system::System::from_normals(normals, mask, &opts.camera, form)?;
-    run(&sys, opts)
+    let eq = system::Equations::from_normals(normals, mask, &opts.camera, form)?;
+    run(&eq, opts)
 }
 
-fn run(sys: &system::System, opts: &IntegrateOptions) -> Result<Surface> {
+fn run(eq: &system::Equations, opts: &IntegrateOptions) -> Result<Surface> {
     let (mut z, components, iterations) = match opts.method {
         Integration::Column | Integration::Row | Integration::Average => {
-            let g = sys.gradients();
+            let g = eq.gradients();
             let z = match opts.method {
-                Integration::Column => paths::column(&g, &sys.mask),
-                Integration::Row => paths::row(&g, &sys.mask),
+                Integration::Column => paths::column(&g, &eq.mask),
+                Integration::Row => paths::row(&g, &eq.mask),
                 _ => {
-                    let mut a = paths::column(&g, &sys.mask);
-                    let b = paths::row(&g, &sys.mask);
+                    let mut a = paths::column(&g, &eq.mask);
+                    let b = paths::row(&g, &eq.mask);
                     a.zip_mut_with(&b, |a, &b| *a = 0.5 * (*a + b));
                     a
                 }
             };
             (z.mapv(f64::from), 1, 0)
         }
-        Integration::FrankotChellappa => (fourier::frankot_chellappa(&sys.gradients(), &sys.mask), 1, 0),
-        Integration::Poisson => (poisson::poisson_dct(&sys.gradients(), &sys.mask), 1, 0),
+        Integration::FrankotChellappa => {
+            (fourier::frankot_chellappa(&eq.gradients(), &eq.mask), 1, 0)
+        }
+        Integration::Poisson => (poisson::poisson_dct(&eq.gradients(), &eq.mask), 1, 0),
         Integration::Masked => {
-            let (z, c) = sparse::masked_least_squares(sys)?;
+            let sys = eq.system()?;
+            let (z, c) = sparse::masked_least_squares(&sys)?;
             (z, c, 0)
         }
         Integration::Discontinuity => {
-            let r = bilateral::bilateral(sys, opts)?;
+            let sys = eq.system()?;
+            let r = bilateral::bilateral(&sys, opts)?;
             (r.z, r.components, r.iterations)
         }
     };
-    let depth = sys.finish(&mut z);
+    let depth = eq.finish(&mut z);
     Ok(Surface {
         depth,
-        mask: sys.mask.clone(),
+        mask: eq.mask.clone(),
         components,
         iterations,
     })

@@ -85,7 +85,11 @@ mod tests {
                 continue;
             }
             // The discontinuity method stops its inner solves early (cg_tolerance).
-            let tol = if method == Integration::Discontinuity { 5e-3 } else { 1e-3 };
+            let tol = if method == Integration::Discontinuity {
+                5e-3
+            } else {
+                1e-3
+            };
             assert!(err < tol, "{method}: max error {err}");
         }
     }

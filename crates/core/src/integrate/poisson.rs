@@ -15,87 +15,130 @@ use ndarray::Array2;
 use rayon::prelude::*;
 use rustdct::DctPlanner;
 
-/// Applies `f` to every row of a row-major `h x w` buffer, in parallel.
-pub(super) fn rows<T: Send>(data: &mut [T], w: usize, f: impl Fn(&mut [T]) + Sync + Send) {
-    data.par_chunks_mut(w).for_each(f);
-}
+/// The transforms run in f32: depth errors stay around 1e-6 of the range,
+/// and twice the SIMD lanes.
+type F = f32;
 
 /// Row-major transpose of an `h x w` buffer into `w x h`.
 pub(super) fn transpose<T: Copy + Send + Sync + Default>(data: &[T], h: usize, w: usize) -> Vec<T> {
     let mut out = vec![T::default(); h * w];
     const B: usize = 32;
-    out.par_chunks_mut(h * B).enumerate().for_each(|(cb, block)| {
-        let c0 = cb * B;
-        let c1 = (c0 + B).min(w);
-        for r0 in (0..h).step_by(B) {
-            let r1 = (r0 + B).min(h);
-            for c in c0..c1 {
-                for r in r0..r1 {
-                    block[(c - c0) * h + r] = data[r * w + c];
+    out.par_chunks_mut(h * B)
+        .enumerate()
+        .for_each(|(cb, block)| {
+            let c0 = cb * B;
+            let c1 = (c0 + B).min(w);
+            for r0 in (0..h).step_by(B) {
+                let r1 = (r0 + B).min(h);
+                for c in c0..c1 {
+                    for r in r0..r1 {
+                        block[(c - c0) * h + r] = data[r * w + c];
+                    }
                 }
             }
-        }
-    });
+        });
     out
 }
 
-fn dct_rows(data: &mut [f64], w: usize, inverse: bool) {
-    let mut planner = DctPlanner::new();
-    let plan = if inverse { planner.plan_dct3(w) } else { planner.plan_dct2(w) };
-    let scratch_len = plan.get_scratch_len();
-    data.par_chunks_mut(w).for_each_init(
-        || vec![0.0f64; scratch_len],
-        |scratch, row| {
-            if inverse {
-                plan.process_dct3_with_scratch(row, scratch);
-            } else {
-                plan.process_dct2_with_scratch(row, scratch);
-            }
-        },
-    );
+/// A DCT-II/III plan: through rustfft's SIMD FFT (Makhoul's algorithm) when
+/// the size is large enough for that to pay, else rustdct's own planner.
+fn dct_plan(n: usize) -> std::sync::Arc<dyn rustdct::TransformType2And3<F>> {
+    if n >= 64 {
+        let fft = rustfft::FftPlanner::<F>::new().plan_fft_forward(n);
+        std::sync::Arc::new(rustdct::algorithm::Type2And3ConvertToFft::new(fft))
+    } else {
+        DctPlanner::<F>::new().plan_dct2(n)
+    }
 }
 
 /// The DCT Poisson solution, in the gradients' units (0-mean not applied).
-pub(super) fn poisson_dct(g: &Gradients, mask: &Array2<bool>) -> Array2<f64> {
+///
+/// Passes: right-hand side (rows in parallel), forward DCT of the rows,
+/// transpose, then per column: forward DCT, division by the eigenvalues and
+/// inverse DCT in one go, transpose back, inverse DCT of the rows with the
+/// normalisation.
+pub(super) fn poisson_dct_f32(g: &Gradients, mask: &Array2<bool>) -> Array2<f32> {
     let (h, w) = g.dim();
-    let at = |a: &Array2<f32>, r: usize, c: usize| {
-        let v = a[[r, c]] as f64;
-        if mask[[r, c]] && v.is_finite() { v } else { 0.0 }
+    // Gradients with 0 outside the mask, flat row-major.
+    let flat = |a: &Array2<f32>| -> Vec<F> {
+        ndarray::Zip::from(a)
+            .and(mask)
+            .par_map_collect(|&v, &m| if m && v.is_finite() { v as F } else { 0.0 })
+            .into_raw_vec_and_offset()
+            .0
     };
-    // Right-hand side of the normal equations (see `Normal::assemble`).
-    let mut b = vec![0.0f64; h * w];
-    for r in 0..h {
-        for c in 0..w {
-            if c + 1 < w {
-                let s = at(&g.p, r, c) + at(&g.p, r, c + 1);
-                b[r * w + c + 1] += s;
-                b[r * w + c] -= s;
+    let (p, q) = (flat(&g.p), flat(&g.q));
+    let (row2, row3) = (dct_plan(w), dct_plan(w));
+    let (col2, col3) = (dct_plan(h), dct_plan(h));
+    let scratch_w = row2.get_scratch_len().max(row3.get_scratch_len());
+    let scratch_h = col2.get_scratch_len().max(col3.get_scratch_len());
+    // Right-hand side of the normal equations (see `Normal::assemble`):
+    // `b = -Dᵤᵀ (2 p̄) - D_vᵀ (2 q̄)` with the edge averages, then the forward
+    // DCT of each row.
+    let mut b: Vec<F> = vec![0.0; h * w];
+    b.par_chunks_mut(w).enumerate().for_each_init(
+        || vec![0.0 as F; scratch_w],
+        |scratch, (r, row)| {
+            let pr = &p[r * w..(r + 1) * w];
+            let qr = &q[r * w..(r + 1) * w];
+            for c in 0..w {
+                let mut v = 0.0;
+                if c + 1 < w {
+                    v -= pr[c] + pr[c + 1];
+                }
+                if c > 0 {
+                    v += pr[c - 1] + pr[c];
+                }
+                row[c] = v;
             }
+            // Down a row is -y: the target along rows is -q.
             if r + 1 < h {
-                // Down a row is -y: the target is -q.
-                let s = -(at(&g.q, r, c) + at(&g.q, r + 1, c));
-                b[(r + 1) * w + c] += s;
-                b[r * w + c] -= s;
+                let qd = &q[(r + 1) * w..(r + 2) * w];
+                for c in 0..w {
+                    row[c] += qr[c] + qd[c];
+                }
             }
-        }
-    }
-    dct_rows(&mut b, w, false);
+            if r > 0 {
+                let qu = &q[(r - 1) * w..r * w];
+                for c in 0..w {
+                    row[c] -= qu[c] + qr[c];
+                }
+            }
+            row2.process_dct2_with_scratch(row, scratch);
+        },
+    );
     let mut t = transpose(&b, h, w);
-    dct_rows(&mut t, h, false);
-    // t is now w x h: row = column frequency k, column = row frequency l.
-    let lx: Vec<f64> = (0..w).map(|k| 2.0 - 2.0 * (std::f64::consts::PI * k as f64 / w as f64).cos()).collect();
-    let ly: Vec<f64> = (0..h).map(|l| 2.0 - 2.0 * (std::f64::consts::PI * l as f64 / h as f64).cos()).collect();
-    t.par_chunks_mut(h).enumerate().for_each(|(k, row)| {
-        for (l, v) in row.iter_mut().enumerate() {
-            let e = 2.0 * (lx[k] + ly[l]);
-            *v = if e > 0.0 { *v / e } else { 0.0 };
-        }
-    });
-    dct_rows(&mut t, h, true);
+    let lx: Vec<F> = (0..w)
+        .map(|k| (2.0 - 2.0 * (std::f64::consts::PI * k as f64 / w as f64).cos()) as F)
+        .collect();
+    let ly: Vec<F> = (0..h)
+        .map(|l| (2.0 - 2.0 * (std::f64::consts::PI * l as f64 / h as f64).cos()) as F)
+        .collect();
+    t.par_chunks_mut(h).enumerate().for_each_init(
+        || vec![0.0 as F; scratch_h],
+        |scratch, (k, col)| {
+            col2.process_dct2_with_scratch(col, scratch);
+            for (l, v) in col.iter_mut().enumerate() {
+                let e = 2.0 * (lx[k] + ly[l]);
+                *v = if e > 0.0 { *v / e } else { 0.0 };
+            }
+            col3.process_dct3_with_scratch(col, scratch);
+        },
+    );
     let mut z = transpose(&t, w, h);
-    dct_rows(&mut z, w, true);
     // DCT-III(DCT-II(x)) = N/2 x along each axis.
-    let scale = 4.0 / (w as f64 * h as f64);
-    rows(&mut z, w, |row| row.iter_mut().for_each(|v| *v *= scale));
+    let scale = (4.0 / (w as f64 * h as f64)) as F;
+    z.par_chunks_mut(w).for_each_init(
+        || vec![0.0 as F; scratch_w],
+        |scratch, row| {
+            row3.process_dct3_with_scratch(row, scratch);
+            row.iter_mut().for_each(|v| *v *= scale);
+        },
+    );
     Array2::from_shape_vec((h, w), z).unwrap_or_else(|_| Array2::zeros((h, w)))
+}
+
+/// [`poisson_dct_f32`] as f64.
+pub(super) fn poisson_dct(g: &Gradients, mask: &Array2<bool>) -> Array2<f64> {
+    poisson_dct_f32(g, mask).mapv(f64::from)
 }

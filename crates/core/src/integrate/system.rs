@@ -25,7 +25,8 @@
 
 use crate::error::{Error, Result};
 use crate::photometric::{Gradients, MIN_NZ};
-use ndarray::{Array2, ArrayView2, ArrayView3};
+use ndarray::{Array2, ArrayView2, ArrayView3, Axis, Zip};
+use rayon::prelude::*;
 
 /// Pinhole intrinsics in pixels (OpenCV convention: pixel centres at
 /// integer coordinates, `u` = column, `v` = row).
@@ -95,10 +96,19 @@ impl Camera {
                 }
             }
             Camera::Perspective(i) => {
-                if !(i.fx > 0.0 && i.fy > 0.0 && i.fx.is_finite() && i.fy.is_finite() && i.cx.is_finite() && i.cy.is_finite()) {
+                if !(i.fx > 0.0
+                    && i.fy > 0.0
+                    && i.fx.is_finite()
+                    && i.fy.is_finite()
+                    && i.cx.is_finite()
+                    && i.cy.is_finite())
+                {
                     return Err(Error::parameter(
                         "intrinsics",
-                        format!("fx {} fy {} must be positive and cx {} cy {} finite", i.fx, i.fy, i.cx, i.cy),
+                        format!(
+                            "fx {} fy {} must be positive and cx {} cy {} finite",
+                            i.fx, i.fy, i.cx, i.cy
+                        ),
                     ));
                 }
             }
@@ -123,8 +133,6 @@ pub(crate) const NONE: u32 = u32::MAX;
 pub(crate) struct System {
     pub h: usize,
     pub w: usize,
-    pub mask: Array2<bool>,
-    pub perspective: bool,
     /// (row, column) of each unknown.
     pub pos: Vec<(usize, usize)>,
     pub right: Vec<u32>,
@@ -153,24 +161,147 @@ fn check_mask(mask: Option<&ArrayView2<'_, bool>>, h: usize, w: usize, what: &st
     Ok(())
 }
 
-impl System {
-    /// From orthographic gradients (`p`, `q` per pixel, y up).
-    pub fn from_gradients(g: &Gradients, mask: Option<ArrayView2<'_, bool>>, pitch: f64) -> Result<Self> {
-        let (h, w) = g.dim();
-        check_mask(mask.as_ref(), h, w, "gradients")?;
-        let mut per = Array2::from_elem((h, w), [f64::NAN; 4]);
-        for r in 0..h {
-            for c in 0..w {
-                if mask.as_ref().is_some_and(|m| !m[[r, c]]) {
-                    continue;
+/// The integrated field to output units: NaN outside the mask; zero mean
+/// (orthographic) or `exp` of the zero-mean log depth (perspective).
+pub(crate) fn finish(z: &mut Array2<f64>, mask: &Array2<bool>, perspective: bool) -> Array2<f32> {
+    let (sum, n) = z
+        .axis_iter(Axis(0))
+        .into_par_iter()
+        .zip(mask.axis_iter(Axis(0)))
+        .map(|(zr, mr)| {
+            zr.iter().zip(mr).fold((0.0f64, 0usize), |(s, k), (v, &m)| {
+                if m && v.is_finite() {
+                    (s + v, k + 1)
+                } else {
+                    (s, k)
                 }
-                let (p, q) = (g.p[[r, c]] as f64, g.q[[r, c]] as f64);
-                if p.is_finite() && q.is_finite() {
-                    per[[r, c]] = [1.0, 1.0, p * pitch, -q * pitch];
-                }
+            })
+        })
+        .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let mean = if n > 0 { sum / n as f64 } else { 0.0 };
+    Zip::from(&*z).and(mask).par_map_collect(|&v, &m| {
+        if !m {
+            f32::NAN
+        } else if perspective {
+            (v - mean).exp() as f32
+        } else {
+            (v - mean) as f32
+        }
+    })
+}
+
+/// Orthographic [`finish`] of an f32 field, times `scale`.
+pub(crate) fn finish_scaled(z: &Array2<f32>, mask: &Array2<bool>, scale: f32) -> Array2<f32> {
+    let (sum, n) = z
+        .axis_iter(Axis(0))
+        .into_par_iter()
+        .zip(mask.axis_iter(Axis(0)))
+        .map(|(zr, mr)| {
+            zr.iter().zip(mr).fold((0.0f64, 0usize), |(s, k), (v, &m)| {
+                if m { (s + *v as f64, k + 1) } else { (s, k) }
+            })
+        })
+        .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let mean = if n > 0 { (sum / n as f64) as f32 } else { 0.0 };
+    Zip::from(z)
+        .and(mask)
+        .par_map_collect(|&v, &m| if m { (v - mean) * scale } else { f32::NAN })
+}
+
+/// `(cu, cv, tu, tv)` of one pixel from its normal, or `None` if the normal
+/// is invalid or faces away from the camera.
+fn normal_equation(
+    n: [f64; 3],
+    r: usize,
+    c: usize,
+    camera: &Camera,
+    form: Form,
+) -> Option<[f32; 4]> {
+    let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+    if !(len.is_finite() && len > 0.0) {
+        return None;
+    }
+    let [nx, ny, nz] = n.map(|v| v / len);
+    let e = match *camera {
+        Camera::Orthographic { pixel_pitch: s } => {
+            if nz < MIN_NZ as f64 {
+                return None;
+            }
+            match form {
+                Form::Gradient => [1.0, 1.0, -nx / nz * s, ny / nz * s],
+                Form::Normal => [nz, nz, -nx * s, ny * s],
             }
         }
-        Self::build(per, false)
+        Camera::Perspective(k) => {
+            let d = nz - nx * (c as f64 - k.cx) / k.fx + ny * (r as f64 - k.cy) / k.fy;
+            if d < MIN_NZ as f64 {
+                return None;
+            }
+            match form {
+                Form::Gradient => [1.0, 1.0, nx / k.fx / d, -ny / k.fy / d],
+                Form::Normal => [k.fx * d, k.fy * d, nx, -ny],
+            }
+        }
+    };
+    Some(e.map(|v| v as f32))
+}
+
+/// The per-pixel equation coefficients `(cu, cv, tu, tv)` (NaN where the
+/// pixel is not valid): cheap to build; the rectangle methods need only this.
+pub(crate) struct Equations {
+    pub per: Array2<[f32; 4]>,
+    pub mask: Array2<bool>,
+    pub perspective: bool,
+}
+
+impl Equations {
+    fn new(per: Array2<[f32; 4]>, perspective: bool) -> Result<Self> {
+        let mask = Zip::from(&per).par_map_collect(|e| e[0].is_finite());
+        if !mask.iter().any(|&m| m) {
+            return Err(Error::Empty(
+                "integrate: no valid pixel (the mask is empty, or every normal/gradient is NaN or faces away)".into(),
+            ));
+        }
+        Ok(Equations {
+            per,
+            mask,
+            perspective,
+        })
+    }
+
+    /// The gradients `t / c` in the y-up convention, NaN outside the mask,
+    /// for the rectangle methods (already in output units).
+    pub fn gradients(&self) -> Gradients {
+        let p = Zip::from(&self.per).par_map_collect(|e| e[2] / e[0]);
+        let q = Zip::from(&self.per).par_map_collect(|e| -e[3] / e[1]);
+        Gradients { p, q }
+    }
+
+    /// The integrated field to output units (see [`finish`]).
+    pub fn finish(&self, z: &mut Array2<f64>) -> Array2<f32> {
+        finish(z, &self.mask, self.perspective)
+    }
+
+    /// From orthographic gradients (`p`, `q` per pixel, y up).
+    pub fn from_gradients(
+        g: &Gradients,
+        mask: Option<ArrayView2<'_, bool>>,
+        pitch: f64,
+    ) -> Result<Self> {
+        let (h, w) = g.dim();
+        check_mask(mask.as_ref(), h, w, "gradients")?;
+        let pitch = pitch as f32;
+        let per = Zip::indexed(&g.p)
+            .and(&g.q)
+            .par_map_collect(|(r, c), &p, &q| {
+                let inside = mask.as_ref().is_none_or(|m| m[[r, c]]);
+                if inside && p.is_finite() && q.is_finite() {
+                    [1.0, 1.0, p * pitch, -q * pitch]
+                } else {
+                    [f32::NAN; 4]
+                }
+            });
+        Self::new(per, false)
     }
 
     /// From a normal map.
@@ -189,48 +320,44 @@ impl System {
             ));
         }
         if h == 0 || w == 0 {
-            return Err(Error::shape("normals", "a non-empty (h, w, 3) array", format!("{:?}", normals.shape())));
+            return Err(Error::shape(
+                "normals",
+                "a non-empty (h, w, 3) array",
+                format!("{:?}", normals.shape()),
+            ));
         }
         check_mask(mask.as_ref(), h, w, "normals")?;
-        let mut per = Array2::from_elem((h, w), [f64::NAN; 4]);
-        for r in 0..h {
-            for c in 0..w {
+        let camera = *camera;
+        let per: Vec<[f32; 4]> = (0..h * w)
+            .into_par_iter()
+            .map(|i| {
+                let (r, c) = (i / w, i % w);
                 if mask.as_ref().is_some_and(|m| !m[[r, c]]) {
-                    continue;
+                    return [f32::NAN; 4];
                 }
-                let n = [normals[[r, c, 0]], normals[[r, c, 1]], normals[[r, c, 2]]].map(f64::from);
-                let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-                if !(len.is_finite() && len > 0.0) {
-                    continue;
-                }
-                let [nx, ny, nz] = n.map(|v| v / len);
-                per[[r, c]] = match *camera {
-                    Camera::Orthographic { pixel_pitch: s } => {
-                        if nz < MIN_NZ as f64 {
-                            continue;
-                        }
-                        match form {
-                            Form::Gradient => [1.0, 1.0, -nx / nz * s, ny / nz * s],
-                            Form::Normal => [nz, nz, -nx * s, ny * s],
-                        }
-                    }
-                    Camera::Perspective(k) => {
-                        let d = nz - nx * (c as f64 - k.cx) / k.fx + ny * (r as f64 - k.cy) / k.fy;
-                        if d < MIN_NZ as f64 {
-                            continue;
-                        }
-                        match form {
-                            Form::Gradient => [1.0, 1.0, nx / k.fx / d, -ny / k.fy / d],
-                            Form::Normal => [k.fx * d, k.fy * d, nx, -ny],
-                        }
-                    }
-                };
-            }
-        }
-        Self::build(per, matches!(camera, Camera::Perspective(_)))
+                normal_equation(
+                    [normals[[r, c, 0]], normals[[r, c, 1]], normals[[r, c, 2]]].map(f64::from),
+                    r,
+                    c,
+                    &camera,
+                    form,
+                )
+                .unwrap_or([f32::NAN; 4])
+            })
+            .collect();
+        let per = Array2::from_shape_vec((h, w), per)
+            .map_err(|e| Error::shape("normals", "(h, w, 3)", e.to_string()))?;
+        Self::new(per, matches!(camera, Camera::Perspective(_)))
     }
 
-    fn build(per: Array2<[f64; 4]>, perspective: bool) -> Result<Self> {
+    /// The compact system with neighbours and components, for the sparse methods.
+    pub fn system(&self) -> Result<System> {
+        System::build(&self.per)
+    }
+}
+
+impl System {
+    fn build(per: &Array2<[f32; 4]>) -> Result<Self> {
         let (h, w) = per.dim();
         let mask = per.mapv(|e| e[0].is_finite());
         let mut index = Array2::from_elem((h, w), NONE);
@@ -249,8 +376,10 @@ impl System {
             ));
         }
         let n = pos.len();
-        let (mut right, mut left, mut down, mut up) = (vec![NONE; n], vec![NONE; n], vec![NONE; n], vec![NONE; n]);
-        let (mut cu, mut cv, mut tu, mut tv) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        let (mut right, mut left, mut down, mut up) =
+            (vec![NONE; n], vec![NONE; n], vec![NONE; n], vec![NONE; n]);
+        let (mut cu, mut cv, mut tu, mut tv) =
+            (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         for (i, &(r, c)) in pos.iter().enumerate() {
             if c + 1 < w {
                 right[i] = index[[r, c + 1]];
@@ -264,7 +393,7 @@ impl System {
             if r > 0 {
                 up[i] = index[[r - 1, c]];
             }
-            let e = per[[r, c]];
+            let e = per[[r, c]].map(f64::from);
             (cu[i], cv[i], tu[i], tv[i]) = (e[0], e[1], e[2], e[3]);
         }
         // Connected components (4-neighbourhood), by flood fill.
@@ -291,8 +420,6 @@ impl System {
         Ok(System {
             h,
             w,
-            mask,
-            perspective,
             pos,
             right,
             left,
@@ -310,37 +437,6 @@ impl System {
     /// Number of unknowns.
     pub fn len(&self) -> usize {
         self.pos.len()
-    }
-
-    /// The gradients `t / c` in the y-up convention, NaN outside the mask,
-    /// for the rectangle methods (already in output units).
-    pub fn gradients(&self) -> Gradients {
-        let mut p = Array2::from_elem((self.h, self.w), f32::NAN);
-        let mut q = Array2::from_elem((self.h, self.w), f32::NAN);
-        for (i, &(r, c)) in self.pos.iter().enumerate() {
-            p[[r, c]] = (self.tu[i] / self.cu[i]) as f32;
-            q[[r, c]] = (-self.tv[i] / self.cv[i]) as f32;
-        }
-        Gradients { p, q }
-    }
-
-    /// The integrated field to output units: NaN outside the mask; zero mean
-    /// (orthographic) or `exp` of the zero-mean log depth (perspective).
-    pub fn finish(&self, z: &mut Array2<f64>) -> Array2<f32> {
-        let (mut sum, mut n) = (0.0f64, 0usize);
-        for &(r, c) in &self.pos {
-            if z[[r, c]].is_finite() {
-                sum += z[[r, c]];
-                n += 1;
-            }
-        }
-        let mean = if n > 0 { sum / n as f64 } else { 0.0 };
-        let mut out = Array2::from_elem((self.h, self.w), f32::NAN);
-        for &(r, c) in &self.pos {
-            let v = z[[r, c]] - mean;
-            out[[r, c]] = if self.perspective { v.exp() as f32 } else { v as f32 };
-        }
-        out
     }
 
     /// Scatters compact values into an image.
@@ -367,7 +463,8 @@ pub(crate) struct Normal {
 impl Normal {
     pub fn assemble(s: &System, w: &[[f64; 4]]) -> Self {
         let n = s.len();
-        let (mut wr, mut wd, mut diag, mut rhs) = (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        let (mut wr, mut wd, mut diag, mut rhs) =
+            (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         for i in 0..n {
             let j = s.right[i];
             if j != NONE {

@@ -74,7 +74,11 @@ pub fn normals_from_depth(depth: ArrayView2<'_, f32>, camera: &Camera) -> ndarra
                 (None, None) => continue,
             };
             // dx points right, dy points up: dx × dy faces the camera.
-            let n = [dx[1] * dy[2] - dx[2] * dy[1], dx[2] * dy[0] - dx[0] * dy[2], dx[0] * dy[1] - dx[1] * dy[0]];
+            let n = [
+                dx[1] * dy[2] - dx[2] * dy[1],
+                dx[2] * dy[0] - dx[0] * dy[2],
+                dx[0] * dy[1] - dx[1] * dy[0],
+            ];
             let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
             if len > 0.0 {
                 for k in 0..3 {
@@ -94,7 +98,11 @@ pub fn shaded_depth(depth: ArrayView2<'_, f32>, camera: &Camera) -> Array2<f32> 
     let len = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
     Array2::from_shape_fn(depth.dim(), |(r, c)| {
         let s = (n[[r, c, 0]] * l[0] + n[[r, c, 1]] * l[1] + n[[r, c, 2]] * l[2]) / len;
-        if s.is_finite() { 0.1 + 0.9 * s.max(0.0) } else { 0.0 }
+        if s.is_finite() {
+            0.1 + 0.9 * s.max(0.0)
+        } else {
+            0.0
+        }
     })
 }
 
@@ -147,7 +155,13 @@ pub fn mesh_from_depth(
                 .as_ref()
                 .map(|n| [n[[r, c, 0]], n[[r, c, 1]], n[[r, c, 2]]])
                 .filter(|n| n.iter().all(|v| v.is_finite()))
-                .unwrap_or_else(|| [fallback[[r, c, 0]], fallback[[r, c, 1]], fallback[[r, c, 2]]]);
+                .unwrap_or_else(|| {
+                    [
+                        fallback[[r, c, 0]],
+                        fallback[[r, c, 1]],
+                        fallback[[r, c, 2]],
+                    ]
+                });
             let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
             if len > 0.0 {
                 n = n.map(|v| v / len);
@@ -283,7 +297,11 @@ mod tests {
         // A tilted plane z = 0.5 x: the fallback normals are (-0.5, 0, 1)/|.|.
         let plane = Array2::from_shape_fn((4, 4), |(_, c)| 0.5 * c as f32);
         let m = mesh_from_depth(plane.view(), None, None, &Camera::default()).unwrap();
-        assert!(m.normals.iter().all(|n| (n[0] + 0.5 / 1.25f32.sqrt()).abs() < 1e-5));
+        assert!(
+            m.normals
+                .iter()
+                .all(|n| (n[0] + 0.5 / 1.25f32.sqrt()).abs() < 1e-5)
+        );
         let s = shaded_depth(plane.view(), &Camera::default());
         assert!(s.iter().all(|&v| v > 0.1 && v <= 1.0));
     }
@@ -291,7 +309,13 @@ mod tests {
     #[test]
     fn writes_ply_and_obj() {
         let depth = Array2::from_shape_fn((4, 5), |(r, c)| (r + c) as f32 * 0.1);
-        let m = mesh_from_depth(depth.view(), None, None, &Camera::Orthographic { pixel_pitch: 0.5 }).unwrap();
+        let m = mesh_from_depth(
+            depth.view(),
+            None,
+            None,
+            &Camera::Orthographic { pixel_pitch: 0.5 },
+        )
+        .unwrap();
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("m.ply");
         write_ply(&p, &m).unwrap();
@@ -309,7 +333,13 @@ mod tests {
         let text = std::fs::read_to_string(&o).unwrap();
         assert_eq!(text.lines().filter(|l| l.starts_with("f ")).count(), 24);
         assert!(
-            mesh_from_depth(Array2::from_elem((2, 2), f32::NAN).view(), None, None, &Camera::default()).is_err()
+            mesh_from_depth(
+                Array2::from_elem((2, 2), f32::NAN).view(),
+                None,
+                None,
+                &Camera::default()
+            )
+            .is_err()
         );
     }
 }

@@ -51,7 +51,10 @@ pub(crate) fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
         .split(',')
         .map(str::trim)
         .filter(|s| !s.is_empty())
-        .map(|s| s.parse::<usize>().map_err(|_| format!("bad shape entry {s:?}")))
+        .map(|s| {
+            s.parse::<usize>()
+                .map_err(|_| format!("bad shape entry {s:?}"))
+        })
         .collect::<std::result::Result<_, _>>()?;
     let count: usize = shape.iter().product();
     let data = &b[start + header_len..];
@@ -63,14 +66,21 @@ pub(crate) fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
     macro_rules! read {
         ($t:ty, $n:expr) => {{
             if data.len() < count * $n {
-                return Err(format!("truncated .npy data: {} bytes for {count} values", data.len()));
+                return Err(format!(
+                    "truncated .npy data: {} bytes for {count} values",
+                    data.len()
+                ));
             }
             data.chunks_exact($n)
                 .take(count)
                 .map(|c| {
                     let mut a = [0u8; $n];
                     a.copy_from_slice(c);
-                    (if big { <$t>::from_be_bytes(a) } else { <$t>::from_le_bytes(a) }) as f64
+                    (if big {
+                        <$t>::from_be_bytes(a)
+                    } else {
+                        <$t>::from_le_bytes(a)
+                    }) as f64
                 })
                 .collect::<Vec<f64>>()
         }};
@@ -98,7 +108,10 @@ mod tests {
     use super::*;
 
     fn npy(descr: &str, shape: &str, fortran: bool, data: &[u8]) -> Vec<u8> {
-        let mut h = format!("{{'descr': '{descr}', 'fortran_order': {}, 'shape': {shape}, }}", if fortran { "True" } else { "False" });
+        let mut h = format!(
+            "{{'descr': '{descr}', 'fortran_order': {}, 'shape': {shape}, }}",
+            if fortran { "True" } else { "False" }
+        );
         while (10 + h.len() + 1) % 64 != 0 {
             h.push(' ');
         }
@@ -112,15 +125,24 @@ mod tests {
 
     #[test]
     fn reads_f4_c_and_f8_fortran() {
-        let vals: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0, 5.0, f32::NAN].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let vals: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0, 5.0, f32::NAN]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
         let a = parse_npy(&npy("<f4", "(2, 3)", false, &vals)).unwrap();
         assert_eq!(a.shape(), &[2, 3]);
         assert_eq!(a[[1, 0]], 4.0);
         assert!(a[[1, 2]].is_nan());
-        let vals: Vec<u8> = [1.0f64, 2.0, 3.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let vals: Vec<u8> = [1.0f64, 2.0, 3.0]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
         let b = parse_npy(&npy("<f8", "(3,)", false, &vals)).unwrap();
         assert_eq!(b.shape(), &[3]);
-        let vals: Vec<u8> = [1.0f64, 2.0, 3.0, 4.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let vals: Vec<u8> = [1.0f64, 2.0, 3.0, 4.0]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
         let f = parse_npy(&npy("<f8", "(2, 2)", true, &vals)).unwrap();
         assert_eq!(f[[0, 1]], 3.0);
     }
@@ -129,7 +151,15 @@ mod tests {
     fn rejects_bad_files() {
         assert!(parse_npy(b"hello").is_err());
         let vals = [0u8; 4];
-        assert!(parse_npy(&npy("<f4", "(2, 3)", false, &vals)).unwrap_err().contains("truncated"));
-        assert!(parse_npy(&npy("<c8", "(1,)", false, &[0u8; 8])).unwrap_err().contains("dtype"));
+        assert!(
+            parse_npy(&npy("<f4", "(2, 3)", false, &vals))
+                .unwrap_err()
+                .contains("truncated")
+        );
+        assert!(
+            parse_npy(&npy("<c8", "(1,)", false, &[0u8; 8]))
+                .unwrap_err()
+                .contains("dtype")
+        );
     }
 }
