@@ -157,7 +157,7 @@ def test_unsolvable_pixels_are_nan_and_counted():
         (lambda im, l: pf.photometric_stereo(im, l, intensities=np.ones(4)), pf.LightsError, "4 intensities"),
         (lambda im, l: pf.integrability(im[0]), pf.ShapeError, "(h, w, 3)"),
         (lambda im, l: pf.integrate((im[0], im[1, :3])), pf.ShapeError, "shape of p"),
-        (lambda im, l: pf.integrate(np.full((4, 4, 3), np.nan, np.float32)), pf.PhotoformError, "no pixel"),
+        (lambda im, l: pf.integrate(np.full((4, 4, 3), np.nan, np.float32)), pf.PhotoformError, "no valid pixel"),
         (lambda im, l: pf.integrate(im[0][..., None].repeat(3, -1), method="spiral"), pf.ParameterError, "spiral"),
         (lambda im, l: pf.angular_error(np.ones((4, 4, 3)), np.ones((4, 5, 3))), pf.ShapeError, "normals_gt"),
         (lambda im, l: pf.render("cube"), pf.ParameterError, "cube"),
@@ -256,3 +256,45 @@ def test_gil_is_released_during_the_solve():
     finally:
         sys.setswitchinterval(old)
     assert after > before
+
+
+def plane_normals(h, w, a, b):
+    n = np.empty((h, w, 3), np.float32)
+    n[...] = np.array([-a, -b, 1.0]) / np.linalg.norm([-a, -b, 1.0])
+    return n
+
+
+@pytest.mark.parametrize("method", ["masked", "discontinuity"])
+def test_mask_aware_integrators_on_an_l_shape(method):
+    h, w, a, b = 40, 50, 0.3, -0.2
+    n = plane_normals(h, w, a, b)
+    mask = np.zeros((h, w), bool)
+    mask[20:, :] = True
+    mask[:, :15] = True
+    z = pf.integrate(n, method=method, mask=mask)
+    assert np.isnan(z[~mask]).all()
+    yy, xx = np.mgrid[0:h, 0:w]
+    truth = a * xx - b * yy  # rows go down: -y
+    err = (z - truth)[mask]
+    assert np.abs(err - err.mean()).max() < 1e-2
+    rect = pf.integrate(n, method="poisson", mask=mask)
+    err = (rect - truth)[mask]
+    assert np.abs(err - err.mean()).max() > 0.5  # rectangle methods cannot follow the L
+
+
+def test_perspective_integration_of_a_plane():
+    fx, fy, cx, cy = 400.0, 410.0, 30.0, 20.0
+    h, w = 40, 60
+    m = np.array([0.2, -0.3, -1.0])  # camera-frame plane normal (y down, z forward)
+    v, u = np.mgrid[0:h, 0:w]
+    rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u, float)], -1)
+    depth = (m[2] * 100.0) / (rays @ m)
+    n = np.empty((h, w, 3), np.float32)
+    n[...] = np.array([m[0], -m[1], -m[2]]) / np.linalg.norm(m)
+    z = pf.integrate(n, method="masked", intrinsics=(fx, fy, cx, cy))
+    ratio = depth / z
+    assert np.allclose(ratio, ratio.mean(), rtol=1e-4)
+    with pytest.raises(pf.ParameterError, match="needs normals"):
+        pf.integrate((n[..., 0], n[..., 1]), method="masked", intrinsics=(fx, fy, cx, cy))
+    with pytest.raises(pf.ParameterError):
+        pf.integrate(n, intrinsics=(-1.0, fy, cx, cy))
