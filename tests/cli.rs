@@ -448,3 +448,102 @@ fn ps_with_a_masked_integrator() {
     assert_eq!(s["integration"], "masked");
     assert!(out.join("s/mesh.obj").is_file() && out.join("s/depth.png").is_file());
 }
+
+// ---- constancy -------------------------------------------------------------
+
+#[test]
+fn constancy_correct_and_evaluate() {
+    let tmp = tempfile::tempdir().unwrap();
+    // A grey world under a warm light, and a broken file.
+    let img = image::RgbImage::from_fn(40, 30, |x, y| {
+        let v = ((x * 7 + y * 13) % 100) as f32 / 100.0 * 0.8 + 0.1;
+        image::Rgb([(v * 200.0) as u8, (v * 150.0) as u8, (v * 100.0) as u8])
+    });
+    let good = tmp.path().join("warm.png");
+    img.save(&good).unwrap();
+    let bad = tmp.path().join("broken.png");
+    std::fs::write(&bad, b"nope").unwrap();
+    let out = tmp.path().join("out");
+    let a = cli()
+        .args(["constancy", "correct"])
+        .arg(&good)
+        .arg(&bad)
+        .arg("-o")
+        .arg(&out)
+        .args(["--method", "grey-world", "-q"])
+        .assert()
+        .code(1);
+    let stdout = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&a.get_output().stderr).into_owned();
+    assert!(stdout.contains("warm.png: illuminant"), "{stdout}");
+    assert!(
+        stderr.contains("broken.png") && stderr.contains("cannot decode"),
+        "{stderr}"
+    );
+    for f in [
+        "warm_corrected.exr",
+        "warm_corrected.png",
+        "warm_before_after.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    let c = read_image(&out.join("warm_corrected.exr"), &ReadOptions::default())
+        .unwrap()
+        .data;
+    let means: Vec<f32> = (0..3)
+        .map(|k| c.index_axis(ndarray::Axis(2), k).mean().unwrap())
+        .collect();
+    assert!((means[0] - means[2]).abs() < 0.01 * means[0], "{means:?}");
+
+    // A generic dataset: images plus illuminants.csv.
+    let ds = tmp.path().join("set");
+    std::fs::create_dir(&ds).unwrap();
+    img.save(ds.join("a.png")).unwrap();
+    image::RgbImage::from_fn(20, 20, |x, y| {
+        image::Rgb([(50 + x * 5) as u8, (40 + y * 4) as u8, 60])
+    })
+    .save(ds.join("b.png"))
+    .unwrap();
+    std::fs::write(
+        ds.join("illuminants.csv"),
+        "file,r,g,b\na.png,0.5,0.375,0.25\nb.png,1,1,1\n",
+    )
+    .unwrap();
+    let json = tmp.path().join("r.json");
+    let a = cli()
+        .args(["constancy", "evaluate"])
+        .arg(&ds)
+        .args(["--method", "all", "--json"])
+        .arg(&json)
+        .assert()
+        .success();
+    let stdout = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
+    assert!(
+        stdout.contains("generic layout, 2 images") && stdout.contains("shades-of-grey(p=6)"),
+        "{stdout}"
+    );
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(j["methods"].as_array().unwrap().len(), 6);
+    assert!(j["methods"][0]["stats"]["mean"].as_f64().unwrap() >= 0.0);
+    // A malformed CSV line is reported with its line number.
+    std::fs::write(ds.join("illuminants.csv"), "a.png,0.5,0.375\n").unwrap();
+    cli()
+        .args(["constancy", "evaluate"])
+        .arg(&ds)
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("line 1"));
+    // A fully black image is an error, not NaN.
+    let black = tmp.path().join("black.png");
+    image::RgbImage::new(8, 8).save(&black).unwrap();
+    cli()
+        .args(["constancy", "correct"])
+        .arg(&black)
+        .arg("-o")
+        .arg(&out)
+        .arg("-q")
+        .assert()
+        .code(1)
+        .stderr(predicates::str::contains("no usable pixel"));
+}

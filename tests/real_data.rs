@@ -416,3 +416,27 @@ fn diligent_ball_ground_truth_integrates_to_a_sphere() {
     assert!(rms < 0.01 * radius, "rms {rms} radius {radius}");
     assert!(s.components >= 1);
 }
+
+// ---- colour constancy -----------------------------------------------------
+
+#[test]
+fn cc2018_statistics_per_method() {
+    let Some(data) = data_dir() else { return };
+    use photoform::constancy::{EstimateOptions, Method, evaluate, load_constancy_set};
+    let set = load_constancy_set(&data.join("cc2018-dev")).unwrap();
+    assert_eq!(set.layout, "cc2018");
+    assert_eq!(set.items.len(), 86);
+    let results = evaluate(&set, &Method::all(), &EstimateOptions::default(), false).unwrap();
+    for r in &results {
+        let s = r.stats;
+        eprintln!(
+            "{:44} mean {:5.2} median {:5.2} trimean {:5.2} best25 {:5.2} worst25 {:5.2} max {:5.2}",
+            r.method, s.mean, s.median, s.trimean, s.best25, s.worst25, s.max
+        );
+    }
+    let (gw, sog) = (&results[0].stats, &results[2].stats);
+    assert!(
+        sog.mean < gw.mean && sog.median < gw.median,
+        "SoG {sog:?} vs GW {gw:?}"
+    );
+}

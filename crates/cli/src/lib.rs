@@ -4,6 +4,7 @@
 //! 0 everything succeeded, 1 some inputs failed (each reported, the rest
 //! completed), 2 usage or fatal error.
 
+mod constancy;
 mod pipeline;
 
 use anyhow::{Context, Result, bail};
@@ -43,6 +44,9 @@ pub enum Command {
     Ps(PsArgs),
     /// Integrate a normal map into depth, a mesh and a shaded picture.
     Integrate(IntegrateArgs),
+    /// Colour constancy: estimate and correct illuminants, evaluate on datasets.
+    #[command(subcommand)]
+    Constancy(ConstancyCommand),
     /// Render a synthetic dataset in the generic layout.
     Render(RenderArgs),
     /// Render a synthetic scene, run the whole pipeline and report the error against truth.
@@ -140,6 +144,75 @@ pub struct IntegrateArgs {
     pub colours: Option<PathBuf>,
 }
 
+/// `photoform constancy ...`.
+#[derive(Debug, Subcommand)]
+pub enum ConstancyCommand {
+    /// Estimate each image's illuminant, print it, write the corrected image and a before/after picture.
+    Correct(ConstancyCorrectArgs),
+    /// Evaluate methods on a dataset with ground truth (cc2018 or generic layout).
+    Evaluate(ConstancyEvaluateArgs),
+}
+
+/// Method selection shared by the constancy commands.
+#[derive(Debug, Clone, ClapArgs)]
+pub struct ConstancyMethodArgs {
+    /// grey-world, white-patch, shades-of-grey, general-grey-world, grey-edge-1, grey-edge-2 (or all, for evaluate).
+    #[arg(long, short, default_value = "grey-world")]
+    pub method: String,
+    /// Minkowski norm p (default 6 where it applies).
+    #[arg(long)]
+    pub p: Option<f64>,
+    /// Gaussian sigma in pixels (default 2 where it applies).
+    #[arg(long)]
+    pub sigma: Option<f64>,
+    /// White-Patch: use this top percentile instead of the maximum.
+    #[arg(long)]
+    pub percentile: Option<f64>,
+    /// Exclude pixels with any channel at or above this ([0, 1] units).
+    #[arg(long, default_value_t = photoform::constancy::DEFAULT_SATURATION)]
+    pub saturation: f32,
+    /// Exclude pixels with every channel at or below this.
+    #[arg(long, default_value_t = photoform::constancy::DEFAULT_BLACK)]
+    pub black: f32,
+    /// Decode sRGB to linear first (and re-encode the PNG outputs).
+    #[arg(long)]
+    pub srgb: bool,
+}
+
+/// `photoform constancy correct`.
+#[derive(Debug, ClapArgs)]
+pub struct ConstancyCorrectArgs {
+    /// Images.
+    #[arg(required = true, value_name = "IMAGE")]
+    pub images: Vec<PathBuf>,
+    /// Output folder.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Method and its parameters.
+    #[command(flatten)]
+    pub method: ConstancyMethodArgs,
+    /// neutral (the illuminant becomes grey of its luminance) or exercise (every channel mean 128/255).
+    #[arg(long, default_value = "neutral")]
+    pub form: String,
+    /// Clip the corrected values to [0, 1] (the PNG outputs are always clipped).
+    #[arg(long)]
+    pub clip: bool,
+}
+
+/// `photoform constancy evaluate`.
+#[derive(Debug, ClapArgs)]
+pub struct ConstancyEvaluateArgs {
+    /// Dataset folder.
+    #[arg(value_name = "DATASET")]
+    pub dataset: PathBuf,
+    /// Method and its parameters.
+    #[command(flatten)]
+    pub method: ConstancyMethodArgs,
+    /// Also write the results (statistics and per-image errors) as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+}
+
 /// `photoform render`.
 #[derive(Debug, ClapArgs)]
 pub struct RenderArgs {
@@ -222,6 +295,8 @@ pub fn run(args: Args) -> Result<Status> {
             run_ps(&ps.datasets, &ps.output, &cfg, args.quiet)
         }
         Command::Integrate(i) => run_integrate(&i),
+        Command::Constancy(ConstancyCommand::Correct(c)) => constancy::run_correct(&c, args.quiet),
+        Command::Constancy(ConstancyCommand::Evaluate(e)) => constancy::run_evaluate(&e),
         Command::Render(r) => run_render(&r),
         Command::Demo(d) => run_demo(&d.output, args.quiet),
     }

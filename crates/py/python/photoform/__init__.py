@@ -1,8 +1,9 @@
 """photoform: image formation from Python.
 
 Photometric stereo (albedo and normals from images under known lights),
-integrability, integration into depth, a Lambertian renderer and dataset
-readers, backed by a Rust core that runs with the GIL released.
+integrability, integration into depth, a Lambertian renderer, dataset
+readers and colour constancy (the Grey-World family), backed by a Rust core
+that runs with the GIL released.
 
 Conventions
 -----------
@@ -28,11 +29,15 @@ from ._photoform import (
     ShapeError,
     __version__,
     angular_error,
+    correct,
     error_stats,
+    estimate_illuminant,
+    evaluate,
     integrability,
     integrate,
     load_dataset,
     photometric_stereo,
+    recovery_error,
     render,
 )
 
@@ -49,10 +54,14 @@ __all__ = [
     "ShapeError",
     "__version__",
     "angular_error",
+    "correct",
     "error_stats",
+    "estimate_illuminant",
+    "evaluate",
     "integrability",
     "integrate",
     "load_dataset",
     "photometric_stereo",
+    "recovery_error",
     "render",
 ]

@@ -1,7 +1,7 @@
 """Type stubs of the compiled photoform extension (hand-written, checked with mypy.stubtest)."""
 
 from os import PathLike
-from typing import Optional, Tuple, TypedDict, Union, final
+from typing import Any, Dict, Optional, Sequence, Tuple, TypedDict, Union, final
 
 import numpy as np
 import numpy.typing as npt
@@ -20,11 +20,15 @@ __all__ = [
     "ShapeError",
     "__version__",
     "angular_error",
+    "correct",
     "error_stats",
+    "estimate_illuminant",
+    "evaluate",
     "integrability",
     "integrate",
     "load_dataset",
     "photometric_stereo",
+    "recovery_error",
     "render",
 ]
 
@@ -165,3 +169,30 @@ def load_dataset(
     subtract_ambient: bool = True,
     directx: bool = False,
 ) -> Dataset: ...
+def estimate_illuminant(
+    image: _ArrayLike,
+    method: str = "grey-world",
+    *,
+    p: Optional[float] = None,
+    sigma: Optional[float] = None,
+    percentile: Optional[float] = None,
+    saturation: float = 0.95,
+    black: float = 0.0,
+) -> npt.NDArray[np.float64]: ...
+def correct(
+    image: _ArrayLike,
+    illuminant: Optional[Sequence[float]] = None,
+    *,
+    form: str = "neutral",
+    clip: bool = False,
+    dtype: Optional[str] = None,
+) -> npt.NDArray[Any]: ...
+def recovery_error(estimate: Sequence[float], truth: Sequence[float]) -> float: ...
+def evaluate(
+    path: Union[str, PathLike[str]],
+    methods: Union[str, Sequence[Union[str, Tuple[str, Dict[str, float]]]], None] = None,
+    *,
+    saturation: float = 0.95,
+    black: float = 0.0,
+    srgb: bool = False,
+) -> Dict[str, Dict[str, Any]]: ...

@@ -1,0 +1,231 @@
+//! Colour constancy: estimate, correct, evaluate.
+
+use crate::convert::{Input, View, shape_str};
+use crate::error::{DTypeError, ShapeError, core};
+use ndarray::{Array3, ArrayView3, Ix3};
+use numpy::IntoPyArray;
+use photoform::constancy::{self as cc, Correction, EstimateOptions, Method};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+
+fn rgb_view<'a, T>(v: ndarray::ArrayViewD<'a, T>, what: &str) -> PyResult<ArrayView3<'a, T>> {
+    let shape = v.shape().to_vec();
+    if v.ndim() != 3 || shape[2] != 3 {
+        return Err(ShapeError::new_err(format!(
+            "{what}: expected an (h, w, 3) RGB array, got shape {}",
+            shape_str(&shape)
+        )));
+    }
+    if shape[0] == 0 || shape[1] == 0 {
+        return Err(ShapeError::new_err(format!(
+            "{what}: expected a non-empty (h, w, 3) array, got shape {}",
+            shape_str(&shape)
+        )));
+    }
+    v.into_dimensionality::<Ix3>()
+        .map_err(|e| ShapeError::new_err(format!("{what}: {e}")))
+}
+
+/// Estimates the illuminant colour of a linear RGB image ``(h, w, 3)``.
+///
+/// Args:
+///     image: uint8 / uint16 (scaled by their maximum), float32 or float64.
+///     method: ``"grey-world"``, ``"white-patch"``, ``"shades-of-grey"``,
+///         ``"general-grey-world"``, ``"grey-edge-1"`` or ``"grey-edge-2"``.
+///     p, sigma, percentile: the method's parameters (defaults: p = 6,
+///         sigma = 2, the maximum for White-Patch).
+///     saturation: pixels with any channel at or above it are excluded.
+///     black: pixels with every channel at or below it are excluded.
+///
+/// Returns:
+///     The unit RGB illuminant, float64 ``(3,)``.
+///
+/// Raises:
+///     PhotoformError when no pixel is usable; ShapeError, DTypeError, ParameterError.
+#[pyfunction]
+#[pyo3(signature = (image, method = "grey-world", *, p = None, sigma = None, percentile = None, saturation = 0.95, black = 0.0))]
+#[allow(clippy::too_many_arguments)]
+pub fn estimate_illuminant<'py>(
+    py: Python<'py>,
+    image: &Bound<'py, PyAny>,
+    method: &str,
+    p: Option<f64>,
+    sigma: Option<f64>,
+    percentile: Option<f64>,
+    saturation: f32,
+    black: f32,
+) -> PyResult<Bound<'py, PyAny>> {
+    let m = core(Method::from_parts(method, p, sigma, percentile))?;
+    let opts = EstimateOptions { saturation, black };
+    let input = Input::extract(image, "image")?;
+    let view = input.view();
+    let e = py.detach(|| -> PyResult<[f64; 3]> {
+        if let (View::U8(a), Method::GreyWorld) = (&view, &m) {
+            return core(cc::estimate_grey_world_u8(
+                rgb_view(a.view(), "image")?,
+                &opts,
+            ));
+        }
+        let f = view.floats("image")?;
+        core(cc::estimate(rgb_view(f.view(), "image")?, &m, &opts))
+    })?;
+    Ok(ndarray::arr1(&e).into_pyarray(py).into_any())
+}
+
+/// Corrects an image with a von Kries diagonal.
+///
+/// Args:
+///     image: ``(h, w, 3)`` linear RGB, any accepted dtype.
+///     illuminant: the estimate (any scale); required for ``form="neutral"``.
+///     form: ``"neutral"`` (the illuminant becomes grey of its own BT.709
+///         luminance) or ``"exercise"`` (every channel's mean over the image
+///         becomes 128/255; the illuminant is not used).
+///     clip: clip to [0, 1] (off: float output keeps values above 1).
+///     dtype: ``None`` (float32 output), ``"uint8"`` or ``"uint16"``
+///         (rounded, hence clipped).
+#[pyfunction]
+#[pyo3(signature = (image, illuminant = None, *, form = "neutral", clip = false, dtype = None))]
+pub fn correct<'py>(
+    py: Python<'py>,
+    image: &Bound<'py, PyAny>,
+    illuminant: Option<[f64; 3]>,
+    form: &str,
+    clip: bool,
+    dtype: Option<&str>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let form: Correction = core(form.parse())?;
+    let e = match (illuminant, form) {
+        (Some(e), _) => e,
+        (None, Correction::TargetMean { .. }) => [1.0, 1.0, 1.0],
+        (None, _) => {
+            return Err(crate::error::ParameterError::new_err(
+                "illuminant: required for form=\"neutral\"",
+            ));
+        }
+    };
+    if let Some(d) = dtype
+        && !matches!(d, "uint8" | "uint16" | "float32")
+    {
+        return Err(DTypeError::new_err(format!(
+            "dtype: {d:?}; expected None, \"float32\", \"uint8\" or \"uint16\""
+        )));
+    }
+    let input = Input::extract(image, "image")?;
+    let view = input.view();
+    enum Out {
+        F(Array3<f32>),
+        U8(Array3<u8>),
+        U16(Array3<u16>),
+    }
+    let out = py.detach(|| -> PyResult<Out> {
+        // 8-bit in and out with the neutral form never needs floats.
+        if let (Some("uint8"), View::U8(a), Correction::Neutral) = (dtype, &view, form) {
+            let rgb = rgb_view(a.view(), "image")?;
+            let g = core(cc::gains(
+                ndarray::Array3::<f32>::zeros((1, 1, 3)).view(),
+                e,
+                &form,
+            ))?;
+            return Ok(Out::U8(cc::apply_gains_u8(rgb, g)));
+        }
+        let f = view.floats("image")?;
+        let rgb = rgb_view(f.view(), "image")?;
+        let g = core(cc::gains(rgb, e, &form))?;
+        match (dtype, &view) {
+            (Some("uint8"), View::U8(a)) => {
+                Ok(Out::U8(cc::apply_gains_u8(rgb_view(a.view(), "image")?, g)))
+            }
+            (Some("uint8"), _) => Ok(Out::U8(
+                cc::apply_gains(rgb, g, true).mapv(|v| (v * 255.0).round() as u8),
+            )),
+            (Some("uint16"), _) => Ok(Out::U16(
+                cc::apply_gains(rgb, g, true).mapv(|v| (v * 65535.0).round() as u16),
+            )),
+            _ => Ok(Out::F(cc::apply_gains(rgb, g, clip))),
+        }
+    })?;
+    Ok(match out {
+        Out::F(a) => a.into_pyarray(py).into_any(),
+        Out::U8(a) => a.into_pyarray(py).into_any(),
+        Out::U16(a) => a.into_pyarray(py).into_any(),
+    })
+}
+
+/// The recovery angular error in degrees between two illuminants.
+#[pyfunction]
+pub fn recovery_error(estimate: [f64; 3], truth: [f64; 3]) -> PyResult<f64> {
+    core(cc::recovery_error(estimate, truth))
+}
+
+/// Evaluates methods on a dataset folder (cc2018 layout, or images plus a
+/// CSV of ``file,r,g,b``).
+///
+/// Args:
+///     path: the folder.
+///     methods: ``"all"``, one name, or a list of names (default parameters)
+///         or of ``(name, {"p": ..., "sigma": ..., "percentile": ...})``.
+///
+/// Returns:
+///     A dict ``{label: {"mean", "median", "trimean", "best25", "worst25",
+///     "max", "count", "images": [(name, estimate, error), ...]}}``.
+#[pyfunction]
+#[pyo3(signature = (path, methods = None, *, saturation = 0.95, black = 0.0, srgb = false))]
+pub fn evaluate<'py>(
+    py: Python<'py>,
+    path: std::path::PathBuf,
+    methods: Option<&Bound<'py, PyAny>>,
+    saturation: f32,
+    black: f32,
+    srgb: bool,
+) -> PyResult<Bound<'py, PyDict>> {
+    let ms: Vec<Method> = match methods {
+        None => Method::all(),
+        Some(m) if m.extract::<String>().is_ok_and(|s| s == "all") => Method::all(),
+        Some(m) if m.extract::<String>().is_ok() => vec![core(m.extract::<String>()?.parse())?],
+        Some(m) => {
+            let list = m.cast::<PyList>().map_err(|_| {
+                crate::error::ParameterError::new_err("methods: expected \"all\", a name or a list")
+            })?;
+            let mut out = Vec::new();
+            for item in list.iter() {
+                if let Ok(name) = item.extract::<String>() {
+                    out.push(core(name.parse())?);
+                } else {
+                    let (name, params): (String, Bound<'py, PyDict>) = item.extract()?;
+                    let get = |k: &str| -> PyResult<Option<f64>> {
+                        Ok(match params.get_item(k)? {
+                            Some(v) => Some(v.extract::<f64>()?),
+                            None => None,
+                        })
+                    };
+                    out.push(core(Method::from_parts(
+                        &name,
+                        get("p")?,
+                        get("sigma")?,
+                        get("percentile")?,
+                    ))?);
+                }
+            }
+            out
+        }
+    };
+    let opts = EstimateOptions { saturation, black };
+    let results = py.detach(|| {
+        core(cc::load_constancy_set(&path).and_then(|set| cc::evaluate(&set, &ms, &opts, srgb)))
+    })?;
+    let d = PyDict::new(py);
+    for r in results {
+        let m = PyDict::new(py);
+        let s = r.stats;
+        m.set_item("mean", s.mean)?;
+        m.set_item("median", s.median)?;
+        m.set_item("trimean", s.trimean)?;
+        m.set_item("best25", s.best25)?;
+        m.set_item("worst25", s.worst25)?;
+        m.set_item("max", s.max)?;
+        m.set_item("count", s.count)?;
+        m.set_item("images", r.images)?;
+        d.set_item(r.method, m)?;
+    }
+    Ok(d)
+}
