@@ -1,6 +1,7 @@
 //! The `photoform._photoform` extension module: a thin layer that converts
 //! numpy arrays, calls the core with the GIL released, and converts back.
 
+mod colour;
 mod constancy;
 mod convert;
 mod error;
@@ -25,6 +26,7 @@ fn _photoform(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(photometric::error_stats, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::render, m)?)?;
     m.add_function(wrap_pyfunction!(io::load_dataset, m)?)?;
+    m.add_function(wrap_pyfunction!(colour::convert, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::estimate_illuminant, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::correct, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::recovery_error, m)?)?;

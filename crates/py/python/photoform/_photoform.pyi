@@ -20,6 +20,7 @@ __all__ = [
     "ShapeError",
     "__version__",
     "angular_error",
+    "convert",
     "correct",
     "error_stats",
     "estimate_illuminant",
@@ -196,3 +197,13 @@ def evaluate(
     black: float = 0.0,
     srgb: bool = False,
 ) -> Dict[str, Dict[str, Any]]: ...
+def convert(
+    image: _ArrayLike,
+    to: str,
+    source: str = "rgb",
+    *,
+    preset: str = "default",
+    standard: Optional[str] = None,
+    range: Optional[str] = None,
+    encoding: Optional[str] = None,
+) -> npt.NDArray[Any]: ...

@@ -1,0 +1,395 @@
+//! Per-pixel colour formulas on `[0, 1]`-scaled values.
+//!
+//! Every function is total: no NaN for finite input (black, grey, negative
+//! or above-one values included). Where a quantity is undefined its value is
+//! documented: hue of a grey is 0, saturation of black is 0, the
+//! chromaticity of black is (1/3, 1/3, 1/3).
+
+use std::f32::consts::FRAC_1_SQRT_2;
+
+const SQRT_3: f32 = 1.732_050_8;
+const SQRT_6: f32 = 2.449_489_8;
+
+/// Hue in degrees [0, 360) from the max/min decomposition, OpenCV's formula:
+/// red-major `60 (g - b)/d`, green-major `120 + 60 (b - r)/d`, blue-major
+/// `240 + 60 (r - g)/d`; 0 when `d = 0`.
+#[inline(always)]
+pub fn hue(r: f32, g: f32, b: f32, max: f32, d: f32) -> f32 {
+    if d <= 0.0 {
+        return 0.0;
+    }
+    let k = 60.0 / d;
+    let h = if max == r {
+        (g - b) * k
+    } else if max == g {
+        (b - r) * k + 120.0
+    } else {
+        (r - g) * k + 240.0
+    };
+    if h < 0.0 {
+        h + 360.0
+    } else if h >= 360.0 {
+        h - 360.0
+    } else {
+        h
+    }
+}
+
+/// RGB -> HSV: hue degrees [0, 360), saturation `(max - min)/max` (0 when
+/// max <= 0), value = max.
+#[inline(always)]
+pub fn hsv_from_rgb(r: f32, g: f32, b: f32) -> [f32; 3] {
+    let max = r.max(g).max(b);
+    let min = r.min(g).min(b);
+    let d = max - min;
+    let s = if max > 0.0 { d / max } else { 0.0 };
+    [hue(r, g, b, max, d), s, max]
+}
+
+/// RGB -> HSV exactly as OpenCV's float `cvtColor` computes it, with
+/// `FLT_EPSILON` guards: `s = d / (|v| + ε)`, hue factor `60 / (d + ε)`.
+#[inline(always)]
+pub fn hsv_from_rgb_opencv(r: f32, g: f32, b: f32) -> [f32; 3] {
+    let v = r.max(g).max(b);
+    let min = r.min(g).min(b);
+    let d = v - min;
+    let s = d / (v.abs() + f32::EPSILON);
+    let k = 60.0 / (d + f32::EPSILON);
+    let mut h = if v == r {
+        (g - b) * k
+    } else if v == g {
+        (b - r) * k + 120.0
+    } else {
+        (r - g) * k + 240.0
+    };
+    if h < 0.0 {
+        h += 360.0;
+    }
+    [h, s, v]
+}
+
+/// HSV (hue degrees) -> RGB.
+#[inline(always)]
+pub fn rgb_from_hsv(h: f32, s: f32, v: f32) -> [f32; 3] {
+    let h = h.rem_euclid(360.0) / 60.0;
+    let i = (h.floor() as i32).rem_euclid(6);
+    let f = h - h.floor();
+    let p = v * (1.0 - s);
+    let q = v * (1.0 - s * f);
+    let t = v * (1.0 - s * (1.0 - f));
+    match i {
+        0 => [v, t, p],
+        1 => [q, v, p],
+        2 => [p, v, t],
+        3 => [p, q, v],
+        4 => [t, p, v],
+        _ => [v, p, q],
+    }
+}
+
+/// RGB -> HSL: hue degrees, saturation `d / (1 - |2L - 1|)` (0 when
+/// undefined), lightness `(max + min)/2`. Returned as `[h, s, l]`.
+#[inline(always)]
+pub fn hsl_from_rgb(r: f32, g: f32, b: f32) -> [f32; 3] {
+    let max = r.max(g).max(b);
+    let min = r.min(g).min(b);
+    let d = max - min;
+    let l = 0.5 * (max + min);
+    let denom = if l < 0.5 { max + min } else { 2.0 - max - min };
+    let s = if d > 0.0 && denom > 0.0 { d / denom } else { 0.0 };
+    [hue(r, g, b, max, d), s, l]
+}
+
+/// HSL `[h, s, l]` -> RGB.
+#[inline(always)]
+pub fn rgb_from_hsl(h: f32, s: f32, l: f32) -> [f32; 3] {
+    let c = (1.0 - (2.0 * l - 1.0).abs()) * s;
+    let hp = h.rem_euclid(360.0) / 60.0;
+    let x = c * (1.0 - ((hp % 2.0) - 1.0).abs());
+    let m = l - 0.5 * c;
+    let [r, g, b] = match (hp.floor() as i32).rem_euclid(6) {
+        0 => [c, x, 0.0],
+        1 => [x, c, 0.0],
+        2 => [0.0, c, x],
+        3 => [0.0, x, c],
+        4 => [x, 0.0, c],
+        _ => [c, 0.0, x],
+    };
+    [r + m, g + m, b + m]
+}
+
+/// An affine 3x3 colour transform `out = M in + offset`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Affine {
+    /// Row-major matrix.
+    pub m: [[f32; 3]; 3],
+    /// Added after the product.
+    pub offset: [f32; 3],
+}
+
+impl Affine {
+    /// Applies the transform.
+    #[inline(always)]
+    pub fn apply(&self, v: [f32; 3]) -> [f32; 3] {
+        let m = &self.m;
+        [
+            m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2] + self.offset[0],
+            m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2] + self.offset[1],
+            m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2] + self.offset[2],
+        ]
+    }
+
+    /// The inverse transform (in f64, then rounded).
+    pub fn inverse(&self) -> Affine {
+        let a = nalgebra::Matrix3::from_fn(|i, j| self.m[i][j] as f64);
+        let inv = a.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity);
+        let o = nalgebra::Vector3::new(self.offset[0] as f64, self.offset[1] as f64, self.offset[2] as f64);
+        let off = -(inv * o);
+        Affine {
+            m: [0, 1, 2].map(|i| [0, 1, 2].map(|j| inv[(i, j)] as f32)),
+            offset: [off[0] as f32, off[1] as f32, off[2] as f32],
+        }
+    }
+
+    /// Output rows reordered (e.g. Y Cb Cr -> Y Cr Cb).
+    pub fn reorder(&self, order: [usize; 3]) -> Affine {
+        Affine {
+            m: order.map(|i| self.m[i]),
+            offset: order.map(|i| self.offset[i]),
+        }
+    }
+
+    /// The product `self ∘ other` (apply `other` first).
+    pub fn after(&self, other: &Affine) -> Affine {
+        let mut m = [[0.0f32; 3]; 3];
+        for (i, row) in m.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = (0..3).map(|k| self.m[i][k] * other.m[k][j]).sum();
+            }
+        }
+        let o = self.apply(other.offset);
+        Affine { m, offset: o }
+    }
+}
+
+/// The opponent space: `O1 = (R - G)/√2`, `O2 = (R + G - 2B)/√6`,
+/// `O3 = (R + G + B)/√3` (orthonormal, signed).
+pub const OPPONENT: Affine = Affine {
+    m: [
+        [FRAC_1_SQRT_2, -FRAC_1_SQRT_2, 0.0],
+        [1.0 / SQRT_6, 1.0 / SQRT_6, -2.0 / SQRT_6],
+        [1.0 / SQRT_3, 1.0 / SQRT_3, 1.0 / SQRT_3],
+    ],
+    offset: [0.0; 3],
+};
+
+/// Y'CbCr from luma weights `kr`, `kb`: full range (JPEG, offset ½) or
+/// studio range (Y' 16..235, Cb/Cr 16..240 of 255), in [0, 1] units, order Y Cb Cr.
+pub fn ycbcr(kr: f32, kb: f32, studio: bool) -> Affine {
+    let kg = 1.0 - kr - kb;
+    let (ys, cs, y0) = if studio { (219.0 / 255.0, 224.0 / 255.0, 16.0 / 255.0) } else { (1.0, 1.0, 0.0) };
+    let cb = [-0.5 * kr / (1.0 - kb), -0.5 * kg / (1.0 - kb), 0.5];
+    let cr = [0.5, -0.5 * kg / (1.0 - kr), -0.5 * kb / (1.0 - kr)];
+    Affine {
+        m: [[kr * ys, kg * ys, kb * ys], cb.map(|v| v * cs), cr.map(|v| v * cs)],
+        offset: [y0, 0.5, 0.5],
+    }
+}
+
+/// OpenCV's YCrCb (BT.601 full range) with its rounded constants
+/// `Cr = 0.713 (R - Y) + ½`, `Cb = 0.564 (B - Y) + ½`, in the order Y Cb Cr.
+pub fn ycbcr_opencv() -> Affine {
+    let (kr, kg, kb) = (0.299f32, 0.587f32, 0.114f32);
+    Affine {
+        m: [
+            [kr, kg, kb],
+            [-0.564 * kr, -0.564 * kg, 0.564 * (1.0 - kb)],
+            [0.713 * (1.0 - kr), -0.713 * kg, -0.713 * kb],
+        ],
+        offset: [0.0, 0.5, 0.5],
+    }
+}
+
+/// scikit-image's `rgb2ycbcr`: studio range on the 0..255 scale (Y 16..235,
+/// Cb/Cr 16..240) as floats, order Y Cb Cr.
+pub const YCBCR_SKIMAGE: Affine = Affine {
+    m: [[65.481, 128.553, 24.966], [-37.797, -74.203, 112.0], [112.0, -93.786, -18.214]],
+    offset: [16.0, 128.0, 128.0],
+};
+
+/// Linear RGB -> CIE XYZ with the sRGB primaries and a D65 white
+/// (IEC 61966-2-1 matrix, as OpenCV and scikit-image use it).
+pub const XYZ_FROM_RGB: Affine = Affine {
+    m: [[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]],
+    offset: [0.0; 3],
+};
+
+/// A reference white (X, Y, Z).
+pub type White = [f32; 3];
+
+/// D65, 2-degree observer (CIE 15; scikit-image's value).
+pub const D65: White = [0.95047, 1.0, 1.08883];
+
+/// D65 as OpenCV's Lab conversion uses it.
+pub const D65_OPENCV: White = [0.950456, 1.0, 1.088754];
+
+/// The constants of the L*a*b* companding: the exact CIE ones
+/// (`ε = 216/24389`, `κ = 24389/27`), or the rounded ones OpenCV and
+/// scikit-image use (`ε = 0.008856`, slope 7.787).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LabConstants {
+    /// Threshold on `t = X/Xn`.
+    pub epsilon: f32,
+    /// Slope of the linear part: `f = slope t + 16/116`.
+    pub slope: f32,
+}
+
+/// The exact CIE constants.
+pub const LAB_EXACT: LabConstants = LabConstants { epsilon: 216.0 / 24389.0, slope: 24389.0 / 27.0 / 116.0 };
+
+/// The rounded constants of OpenCV and scikit-image.
+pub const LAB_ROUNDED: LabConstants = LabConstants { epsilon: 0.008856, slope: 7.787 };
+
+#[inline(always)]
+fn lab_f(t: f32, k: &LabConstants) -> f32 {
+    if t > k.epsilon { t.cbrt() } else { k.slope * t + 16.0 / 116.0 }
+}
+
+#[inline(always)]
+fn lab_f_inv(f: f32, k: &LabConstants) -> f32 {
+    let t3 = f * f * f;
+    if t3 > k.epsilon { t3 } else { (f - 16.0 / 116.0) / k.slope }
+}
+
+/// XYZ -> CIE L*a*b* (L in [0, 100]).
+#[inline(always)]
+pub fn lab_from_xyz(xyz: [f32; 3], white: &White, k: &LabConstants) -> [f32; 3] {
+    let fx = lab_f(xyz[0] / white[0], k);
+    let fy = lab_f(xyz[1] / white[1], k);
+    let fz = lab_f(xyz[2] / white[2], k);
+    // L from the same companding (116 f(Y) - 16), as both libraries compute it.
+    [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
+}
+
+/// CIE L*a*b* -> XYZ.
+#[inline(always)]
+pub fn xyz_from_lab(lab: [f32; 3], white: &White, k: &LabConstants) -> [f32; 3] {
+    let fy = (lab[0] + 16.0) / 116.0;
+    let fx = fy + lab[1] / 500.0;
+    let fz = fy - lab[2] / 200.0;
+    [lab_f_inv(fx, k) * white[0], lab_f_inv(fy, k) * white[1], lab_f_inv(fz, k) * white[2]]
+}
+
+/// Chromaticity `(R, G, B) / (R + G + B)`; (1/3, 1/3, 1/3) where the sum is 0.
+#[inline(always)]
+pub fn normalised_rgb(r: f32, g: f32, b: f32) -> [f32; 3] {
+    let s = r + g + b;
+    if s != 0.0 && s.is_finite() { [r / s, g / s, b / s] } else { [1.0 / 3.0; 3] }
+}
+
+/// sRGB transfer (IEC 61966-2-1), extended to negatives by symmetry.
+#[inline(always)]
+pub fn srgb_decode(v: f32) -> f32 {
+    let a = v.abs();
+    let l = if a <= 0.04045 { a / 12.92 } else { ((a + 0.055) / 1.055).powf(2.4) };
+    l.copysign(v)
+}
+
+/// Inverse of [`srgb_decode`].
+#[inline(always)]
+pub fn srgb_encode(v: f32) -> f32 {
+    let a = v.abs();
+    let e = if a <= 0.003_130_8 { a * 12.92 } else { 1.055 * a.powf(1.0 / 2.4) - 0.055 };
+    e.copysign(v)
+}
+
+/// Grey conversions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Grey {
+    /// `(max + min) / 2`.
+    Lightness,
+    /// `(R + G + B) / 3`.
+    Average,
+    /// `0.21 R + 0.72 G + 0.07 B`.
+    Luminosity,
+    /// ITU-R BT.601: `0.299 R + 0.587 G + 0.114 B` (OpenCV's `RGB2GRAY`).
+    Bt601,
+    /// ITU-R BT.709: `0.2126 R + 0.7152 G + 0.0722 B`.
+    Bt709,
+}
+
+impl Grey {
+    /// Every variant, for contact sheets.
+    pub const ALL: [Grey; 5] = [Grey::Lightness, Grey::Average, Grey::Luminosity, Grey::Bt601, Grey::Bt709];
+
+    /// Name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Grey::Lightness => "grey-lightness",
+            Grey::Average => "grey-average",
+            Grey::Luminosity => "grey-luminosity",
+            Grey::Bt601 => "grey-bt601",
+            Grey::Bt709 => "grey-bt709",
+        }
+    }
+
+    /// The grey value.
+    #[inline(always)]
+    pub fn apply(self, r: f32, g: f32, b: f32) -> f32 {
+        match self {
+            Grey::Lightness => 0.5 * (r.max(g).max(b) + r.min(g).min(b)),
+            Grey::Average => (r + g + b) / 3.0,
+            Grey::Luminosity => 0.21 * r + 0.72 * g + 0.07 * b,
+            Grey::Bt601 => 0.299 * r + 0.587 * g + 0.114 * b,
+            Grey::Bt709 => 0.2126 * r + 0.7152 * g + 0.0722 * b,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hsv_and_hsl_round_trip_and_edges() {
+        for &(r, g, b) in &[(0.2, 0.5, 0.9), (1.0, 0.0, 0.0), (0.3, 0.3, 0.3), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (0.9, 0.1, 0.5)] {
+            let h = hsv_from_rgb(r, g, b);
+            let back = rgb_from_hsv(h[0], h[1], h[2]);
+            let l = hsl_from_rgb(r, g, b);
+            let back2 = rgb_from_hsl(l[0], l[1], l[2]);
+            for (a, z) in [r, g, b].iter().zip(back.iter().chain(back2.iter()).take(3)) {
+                assert!((a - z).abs() < 1e-6, "{r} {g} {b} -> {h:?} -> {back:?}");
+            }
+            for (a, z) in [r, g, b].iter().zip(back2.iter()) {
+                assert!((a - z).abs() < 1e-6, "hsl {r} {g} {b} -> {l:?} -> {back2:?}");
+            }
+        }
+        assert_eq!(hsv_from_rgb(0.4, 0.4, 0.4), [0.0, 0.0, 0.4]);
+        assert_eq!(hsv_from_rgb(0.0, 0.0, 0.0), [0.0, 0.0, 0.0]);
+        assert!(hsv_from_rgb(-0.5, 2.0, 0.1).iter().all(|v| v.is_finite()));
+        assert!(hsl_from_rgb(-0.5, 2.0, 0.1).iter().all(|v| v.is_finite()));
+        assert_eq!(normalised_rgb(0.0, 0.0, 0.0), [1.0 / 3.0; 3]);
+    }
+
+    #[test]
+    fn affine_inverses() {
+        for a in [OPPONENT, ycbcr(0.299, 0.114, false), ycbcr(0.2126, 0.0722, true), XYZ_FROM_RGB, YCBCR_SKIMAGE] {
+            let v = [0.3, 0.6, 0.2];
+            let back = a.inverse().apply(a.apply(v));
+            for c in 0..3 {
+                assert!((back[c] - v[c]).abs() < 1e-5);
+            }
+        }
+        // JPEG full range: white is (1, ½, ½), black (0, ½, ½).
+        let y = ycbcr(0.299, 0.114, false);
+        let w = y.apply([1.0, 1.0, 1.0]);
+        assert!((w[0] - 1.0).abs() < 1e-6 && (w[1] - 0.5).abs() < 1e-6 && (w[2] - 0.5).abs() < 1e-6);
+        let lab = lab_from_xyz(XYZ_FROM_RGB.apply([1.0, 1.0, 1.0]), &D65, &LAB_EXACT);
+        assert!((lab[0] - 100.0).abs() < 1e-2 && lab[1].abs() < 0.1 && lab[2].abs() < 0.1, "{lab:?}");
+        let x = xyz_from_lab(lab_from_xyz([0.2, 0.3, 0.4], &D65, &LAB_EXACT), &D65, &LAB_EXACT);
+        assert!((x[0] - 0.2).abs() < 1e-6 && (x[2] - 0.4).abs() < 1e-6);
+        assert!((srgb_encode(srgb_decode(0.7)) - 0.7).abs() < 1e-6);
+        assert!((srgb_decode(-0.5) + srgb_decode(0.5)).abs() < 1e-7);
+    }
+}
