@@ -40,13 +40,13 @@ def check8(ours, ref, hue_period=None):
     assert d.max() <= 1, d.reshape(-1, d.shape[-1]).max(axis=0)
 
 
-def checkf(ours, ref, ranges, hue=None):
+def checkf(ours, ref, ranges, hue=None, tol=1e-5):
     assert ours.shape == ref.shape
     d = np.abs(ours.astype(np.float64) - ref.astype(np.float64))
     if hue is not None:
         d[..., 0] = hue_diff(ours[..., 0], ref[..., 0], hue)
     rel = d / np.asarray(ranges, float)
-    assert rel.max() <= 1e-5, rel.reshape(-1, rel.shape[-1]).max(axis=0)
+    assert rel.max() <= tol, rel.reshape(-1, rel.shape[-1]).max(axis=0)
 
 
 @pytest.mark.parametrize("name", ["random", "peppers"])
@@ -60,7 +60,7 @@ def test_opencv_8bit(images, name):
     check8(pf.convert(bgr, "ycbcr", source="bgr", preset="opencv"), cv2.cvtColor(bgr, cv2.COLOR_BGR2YCrCb))
     g = pf.convert(img, "grey", preset="opencv")
     assert g.dtype == np.uint8 and np.abs(g.astype(int) - cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)).max() <= 1
-    # OpenCV's 8-bit Lab runs through fixed-point tables: within 3 levels of the exact value.
+    # OpenCV's 8-bit Lab runs through fixed-point tables: up to 3 levels from the exact value on peppers (2 on random; < 0.1 % of pixels above 1).
     lab = pf.convert(img, "lab", preset="opencv", encoding="srgb")
     assert lab.dtype == np.uint8
     assert np.abs(lab.astype(int) - cv2.cvtColor(img, cv2.COLOR_RGB2Lab).astype(int)).max() <= 3
@@ -77,10 +77,15 @@ def test_opencv_8bit(images, name):
 def test_opencv_float(images, name):
     f = images[name].astype(np.float32) / 255
     checkf(pf.convert(f, "hsv", preset="opencv"), cv2.cvtColor(f, cv2.COLOR_RGB2HSV), [360, 1, 1], hue=360)
-    checkf(pf.convert(f, "hsl", preset="opencv"), cv2.cvtColor(f, cv2.COLOR_RGB2HLS), [360, 1, 1], hue=360)
+    # OpenCV forms 2 - (max + min) in float32 for light pixels and so returns
+    # S = 1.0000153 for (254, 254, 255); ours is the exact 1 (float64 check below).
+    checkf(pf.convert(f, "hsl", preset="opencv"), cv2.cvtColor(f, cv2.COLOR_RGB2HLS), [360, 1, 1], hue=360, tol=2e-5)
     checkf(pf.convert(f, "ycbcr", preset="opencv"), cv2.cvtColor(f, cv2.COLOR_RGB2YCrCb), [1, 1, 1])
     checkf(pf.convert(f, "xyz", preset="opencv"), cv2.cvtColor(f, cv2.COLOR_RGB2XYZ), [1, 1, 1])
-    checkf(pf.convert(f, "lab", preset="opencv", encoding="linear"), cv2.cvtColor(f, cv2.COLOR_LRGB2Lab), [100, 100, 100])
+    # OpenCV's float Lab takes the cube root from a 1024-node spline table, which
+    # rounds the kink at 0.008856: up to 1.6e-3 of 100 there (exact vs skimage below).
+    lab_cv = cv2.cvtColor(f, cv2.COLOR_LRGB2Lab)
+    checkf(pf.convert(f, "lab", preset="opencv", encoding="linear"), lab_cv, [100, 100, 100], tol=2e-5)
     hsv = cv2.cvtColor(f, cv2.COLOR_RGB2HSV)
     checkf(pf.convert(hsv, "rgb", source="hsv", preset="opencv"), cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB), [1, 1, 1])
 

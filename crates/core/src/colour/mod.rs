@@ -226,6 +226,16 @@ impl Conversion {
         }
     }
 
+    fn studio(&self) -> bool {
+        match self.space {
+            Space::YCbCr { range, .. } => {
+                range.unwrap_or(if self.preset == Preset::Skimage { Range::Studio } else { Range::Full })
+                    == Range::Studio
+            }
+            _ => false,
+        }
+    }
+
     /// The Y'CbCr transform (0..1 RGB to the float representation), in output order.
     fn ycbcr_affine(&self) -> Result<Affine> {
         let Space::YCbCr { standard, range } = self.space else {
@@ -259,6 +269,8 @@ impl Conversion {
             (_, Preset::Skimage) => None,
             (Space::Hsv | Space::Hsl, Preset::OpenCv) if eight => Some(([0.5, top, top], [0.0; 3])),
             (Space::Hsv | Space::Hsl, _) => Some(([(top + 1.0) / 360.0, top, top], [0.0; 3])),
+            // Full range: the chroma offset ½ becomes 128 (8-bit) / 32768 (16-bit).
+            (Space::YCbCr { .. }, _) if !self.studio() => Some(([top; 3], [0.0, 0.5, 0.5])),
             (Space::YCbCr { .. }, _) | (Space::Grey(_), _) => Some(([top; 3], [0.0; 3])),
             // OpenCV's 8-bit Lab: L * 255/100, a + 128, b + 128.
             (Space::Lab, Preset::OpenCv) if eight => Some(([255.0 / 100.0, 1.0, 1.0], [0.0, 128.0, 128.0])),

@@ -184,15 +184,17 @@ pub const OPPONENT: Affine = Affine {
 };
 
 /// Y'CbCr from luma weights `kr`, `kb`: full range (JPEG, offset ½) or
-/// studio range (Y' 16..235, Cb/Cr 16..240 of 255), in [0, 1] units, order Y Cb Cr.
+/// studio range (Y' 16..235, Cb/Cr 16..240 of 255, chroma offset 128/255),
+/// in [0, 1] units, order Y Cb Cr.
 pub fn ycbcr(kr: f32, kb: f32, studio: bool) -> Affine {
     let kg = 1.0 - kr - kb;
-    let (ys, cs, y0) = if studio { (219.0 / 255.0, 224.0 / 255.0, 16.0 / 255.0) } else { (1.0, 1.0, 0.0) };
+    let (ys, cs, y0, c0) =
+        if studio { (219.0 / 255.0, 224.0 / 255.0, 16.0 / 255.0, 128.0 / 255.0) } else { (1.0, 1.0, 0.0, 0.5) };
     let cb = [-0.5 * kr / (1.0 - kb), -0.5 * kg / (1.0 - kb), 0.5];
     let cr = [0.5, -0.5 * kg / (1.0 - kr), -0.5 * kb / (1.0 - kr)];
     Affine {
         m: [[kr * ys, kg * ys, kb * ys], cb.map(|v| v * cs), cr.map(|v| v * cs)],
-        offset: [y0, 0.5, 0.5],
+        offset: [y0, c0, c0],
     }
 }
 
