@@ -1,9 +1,295 @@
-//! SIMD fast paths for the hot conversions (contiguous images only).
+//! SIMD fast paths for the hot conversions: HSV and Y'CbCr on contiguous
+//! 8-bit and float32 images.
+//!
+//! The pixels are taken [`L`] at a time into per-channel lane arrays, the
+//! formula runs branch-free over the lanes (so the compiler emits AVX2 /
+//! SSE code, selected at run time by `multiversion`), and the lanes are
+//! written back interleaved. Every operation is the one the scalar path in
+//! [`super::spaces`] performs, in the same order, so both paths give
+//! bit-identical results (checked by the tests below).
 
-use super::{Conversion, Image, ImageView};
+use super::spaces::Affine;
+use super::{Conversion, Image, ImageView, Order, Preset, Space};
 use crate::error::Result;
+use ndarray::Array3;
+use rayon::prelude::*;
+
+/// Pixels per lane block.
+const L: usize = 16;
+/// Pixels per parallel task.
+const TASK: usize = L * 2048;
+
+type Lanes = [f32; L];
+
+#[derive(Debug, Clone, Copy)]
+enum Kernel {
+    /// HSV; `opencv`: OpenCV's ε-guarded formula; hue multiplied by `hue_scale`.
+    Hsv { opencv: bool, hue_scale: f32 },
+    /// An affine transform (Y'CbCr).
+    Affine(Affine),
+}
+
+/// Integer output: `round(x * scale[c] + offset[c])`, hue wrapped by `period`,
+/// the rest clamped to `0..=top`.
+#[derive(Debug, Clone, Copy)]
+struct Encode {
+    top: f32,
+    scale: [f32; 3],
+    offset: [f32; 3],
+    hue_period: Option<f32>,
+}
 
 /// `Some` when a fast path applies.
-pub(super) fn convert(_image: &ImageView<'_>, _conv: &Conversion) -> Result<Option<Image>> {
-    Ok(None)
+pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
+    let kernel = match conv.space {
+        Space::Hsv => Kernel::Hsv {
+            opencv: conv.preset == Preset::OpenCv,
+            hue_scale: if conv.preset == Preset::Skimage { 1.0 / 360.0 } else { 1.0 },
+        },
+        Space::YCbCr { .. } => Kernel::Affine(conv.ycbcr_affine()?),
+        _ => return Ok(None),
+    };
+    let bgr = conv.order == Order::Bgr;
+    let (h, w, _) = image.dim();
+    Ok(match image {
+        ImageView::F32(a) => {
+            let Some(src) = a.as_slice() else { return Ok(None) };
+            let mut out = vec![0.0f32; src.len()];
+            out.par_chunks_mut(3 * TASK)
+                .zip(src.par_chunks(3 * TASK))
+                .for_each(|(d, s)| run_f32(s, d, &kernel, bgr));
+            Some(Image::F32(shaped(out, h, w)))
+        }
+        ImageView::U8(a) => {
+            let Some(src) = a.as_slice() else { return Ok(None) };
+            let Some((scale, offset)) = conv.integer_scale(255.0) else { return Ok(None) };
+            let hue_period = matches!(kernel, Kernel::Hsv { .. })
+                .then_some(if scale[0] == 0.5 { 180.0 } else { 256.0 });
+            let enc = Encode { top: 255.0, scale, offset, hue_period };
+            let mut out = vec![0u8; src.len()];
+            out.par_chunks_mut(3 * TASK)
+                .zip(src.par_chunks(3 * TASK))
+                .for_each(|(d, s)| run_u8(s, d, &kernel, &enc, bgr));
+            Some(Image::U8(shaped(out, h, w)))
+        }
+        ImageView::U16(_) => None,
+    })
+}
+
+fn shaped<T>(v: Vec<T>, h: usize, w: usize) -> Array3<T> {
+    Array3::from_shape_vec((h, w, 3), v).unwrap_or_else(|_| unreachable!("length is h * w * 3"))
+}
+
+/// The kernel over one lane block; `[r, g, b]` in RGB order, in `[0, 1]` units.
+#[inline(always)]
+fn compute(k: &Kernel, [r, g, b]: &[Lanes; 3]) -> [Lanes; 3] {
+    match *k {
+        Kernel::Hsv { opencv, hue_scale } => {
+            let mut h = [0.0f32; L];
+            let mut s = [0.0f32; L];
+            let mut max = [0.0f32; L];
+            for i in 0..L {
+                max[i] = r[i].max(g[i]).max(b[i]);
+            }
+            for i in 0..L {
+                let min = r[i].min(g[i]).min(b[i]);
+                let d = max[i] - min;
+                let (k, sat) = if opencv {
+                    (60.0 / (d + f32::EPSILON), d / (max[i].abs() + f32::EPSILON))
+                } else {
+                    (60.0 / d, if max[i] > 0.0 { d / max[i] } else { 0.0 })
+                };
+                let rg = (r[i] - g[i]) * k + 240.0;
+                let br = (b[i] - r[i]) * k + 120.0;
+                let gb = (g[i] - b[i]) * k;
+                let raw = if max[i] == r[i] {
+                    gb
+                } else if max[i] == g[i] {
+                    br
+                } else {
+                    rg
+                };
+                let mut hue = if raw < 0.0 {
+                    raw + 360.0
+                } else if !opencv && raw >= 360.0 {
+                    raw - 360.0
+                } else {
+                    raw
+                };
+                if !opencv && d <= 0.0 {
+                    hue = 0.0;
+                }
+                h[i] = hue * hue_scale;
+                s[i] = sat;
+            }
+            [h, s, max]
+        }
+        Kernel::Affine(a) => {
+            let m = &a.m;
+            let o = &a.offset;
+            let mut out = [[0.0f32; L]; 3];
+            for (j, row) in out.iter_mut().enumerate() {
+                for i in 0..L {
+                    row[i] = m[j][0] * r[i] + m[j][1] * g[i] + m[j][2] * b[i] + o[j];
+                }
+            }
+            out
+        }
+    }
+}
+
+#[multiversion::multiversion(targets = "simd")]
+fn run_f32(src: &[f32], dst: &mut [f32], k: &Kernel, bgr: bool) {
+    let mut sc = src.chunks_exact(3 * L);
+    let mut dc = dst.chunks_exact_mut(3 * L);
+    for (s, d) in (&mut sc).zip(&mut dc) {
+        let s: &[f32; 3 * L] = s.try_into().unwrap_or_else(|_| unreachable!());
+        let d: &mut [f32; 3 * L] = d.try_into().unwrap_or_else(|_| unreachable!());
+        let mut rgb = [[0.0f32; L]; 3];
+        for i in 0..L {
+            rgb[0][i] = s[3 * i];
+            rgb[1][i] = s[3 * i + 1];
+            rgb[2][i] = s[3 * i + 2];
+        }
+        if bgr {
+            rgb.swap(0, 2);
+        }
+        let out = compute(k, &rgb);
+        for i in 0..L {
+            for c in 0..3 {
+                d[3 * i + c] = out[c][i];
+            }
+        }
+    }
+    // The tail: padded to one block.
+    let (s, d) = (sc.remainder(), dc.into_remainder());
+    if !s.is_empty() {
+        let n = s.len() / 3;
+        let mut rgb: [Lanes; 3] = [0, 1, 2].map(|c| std::array::from_fn(|i| if i < n { s[3 * i + c] } else { 0.0 }));
+        if bgr {
+            rgb.swap(0, 2);
+        }
+        let out = compute(k, &rgb);
+        for i in 0..n {
+            for c in 0..3 {
+                d[3 * i + c] = out[c][i];
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn encode(x: f32, c: usize, e: &Encode) -> u8 {
+    let v = (x * e.scale[c] + e.offset[c]).round();
+    match e.hue_period {
+        // The hue is in [0, period] before the wrap.
+        Some(p) if c == 0 => (if v >= p { v - p } else { v }) as u8,
+        _ => v.clamp(0.0, e.top) as u8,
+    }
+}
+
+#[inline(always)]
+fn encode_lanes(out: &[Lanes; 3], e: &Encode) -> [[u8; L]; 3] {
+    let mut q = [[0u8; L]; 3];
+    for c in 0..3 {
+        let (sc, of) = (e.scale[c], e.offset[c]);
+        match e.hue_period {
+            Some(p) if c == 0 => {
+                for i in 0..L {
+                    let v = (out[0][i] * sc + of).round();
+                    q[0][i] = (if v >= p { v - p } else { v }) as u8;
+                }
+            }
+            _ => {
+                for i in 0..L {
+                    q[c][i] = (out[c][i] * sc + of).round().clamp(0.0, e.top) as u8;
+                }
+            }
+        }
+    }
+    q
+}
+
+#[multiversion::multiversion(targets = "simd")]
+fn run_u8(src: &[u8], dst: &mut [u8], k: &Kernel, e: &Encode, bgr: bool) {
+    let mut sc = src.chunks_exact(3 * L);
+    let mut dc = dst.chunks_exact_mut(3 * L);
+    for (s, d) in (&mut sc).zip(&mut dc) {
+        let s: &[u8; 3 * L] = s.try_into().unwrap_or_else(|_| unreachable!());
+        let d: &mut [u8; 3 * L] = d.try_into().unwrap_or_else(|_| unreachable!());
+        let mut f = [0.0f32; 3 * L];
+        for j in 0..3 * L {
+            f[j] = s[j] as f32 / 255.0;
+        }
+        let mut rgb = [[0.0f32; L]; 3];
+        for i in 0..L {
+            rgb[0][i] = f[3 * i];
+            rgb[1][i] = f[3 * i + 1];
+            rgb[2][i] = f[3 * i + 2];
+        }
+        if bgr {
+            rgb.swap(0, 2);
+        }
+        let out = compute(k, &rgb);
+        let q = encode_lanes(&out, e);
+        for i in 0..L {
+            d[3 * i] = q[0][i];
+            d[3 * i + 1] = q[1][i];
+            d[3 * i + 2] = q[2][i];
+        }
+    }
+    let (s, d) = (sc.remainder(), dc.into_remainder());
+    if !s.is_empty() {
+        let n = s.len() / 3;
+        let mut rgb: [Lanes; 3] =
+            [0, 1, 2].map(|c| std::array::from_fn(|i| if i < n { s[3 * i + c] as f32 / 255.0 } else { 0.0 }));
+        if bgr {
+            rgb.swap(0, 2);
+        }
+        let out = compute(k, &rgb);
+        for i in 0..n {
+            for c in 0..3 {
+                d[3 * i + c] = encode(out[c][i], c, e);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{convert as convert_any, drive, forward};
+    use super::*;
+
+    /// The scalar path, bypassing the fast one.
+    fn slow(image: ImageView<'_>, conv: &Conversion) -> Image {
+        let f = forward(conv).unwrap();
+        let scale = match image {
+            ImageView::U8(_) => conv.integer_scale(255.0).map(|s| (255.0, s)),
+            _ => None,
+        };
+        drive(image, conv.order, 3, &f, scale, matches!(conv.space, Space::Hsv))
+    }
+
+    #[test]
+    fn fast_paths_equal_the_scalar_path() {
+        // Every 8-bit colour on a lattice plus greys, blacks and an odd tail.
+        let n = 21 * 21 * 21 + 7;
+        let a8 = Array3::from_shape_fn((1, n, 3), |(_, i, c)| {
+            if i >= 9261 { [0u8, 255, 128, 7, 7, 7, 255][i - 9261] } else { ((i / [1, 21, 441][c] % 21) * 255 / 20) as u8 }
+        });
+        let mut af = a8.mapv(|v| v as f32 / 255.0);
+        af[[0, 5, 0]] = -0.25;
+        af[[0, 6, 2]] = 1.5;
+        for space in ["hsv", "ycbcr", "ycbcr-709"] {
+            for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
+                for order in [Order::Rgb, Order::Bgr] {
+                    let conv = Conversion { space: space.parse().unwrap(), preset, order, encoding: None };
+                    let fast = convert_any(ImageView::F32(af.view()), &conv).unwrap();
+                    assert_eq!(fast, slow(ImageView::F32(af.view()), &conv), "{space} {preset:?} {order:?} f32");
+                    let fast = convert_any(ImageView::U8(a8.view()), &conv).unwrap();
+                    assert_eq!(fast, slow(ImageView::U8(a8.view()), &conv), "{space} {preset:?} {order:?} u8");
+                }
+            }
+        }
+    }
 }
