@@ -9,13 +9,25 @@ use std::hint::black_box;
 
 fn bench_colour(c: &mut Criterion) {
     let (h, w) = (2160, 3840);
-    let img8 = Array3::from_shape_fn((h, w, 3), |(r, x, k)| ((r * 7 + x * 13 + k * 101) % 256) as u8);
+    let img8 = Array3::from_shape_fn((h, w, 3), |(r, x, k)| {
+        ((r * 7 + x * 13 + k * 101) % 256) as u8
+    });
     let img32 = img8.mapv(|v| v as f32 / 255.0);
     let mut g = c.benchmark_group("colour/3840x2160");
     g.throughput(Throughput::Elements((h * w) as u64));
     g.sample_size(20);
-    for (space, preset) in [("hsv", Preset::OpenCv), ("hsv", Preset::Default), ("ycbcr", Preset::OpenCv), ("hsl", Preset::OpenCv)] {
-        let conv = Conversion { space: space.parse().unwrap(), preset, order: Order::Rgb, encoding: None };
+    for (space, preset) in [
+        ("hsv", Preset::OpenCv),
+        ("hsv", Preset::Default),
+        ("ycbcr", Preset::OpenCv),
+        ("hsl", Preset::OpenCv),
+    ] {
+        let conv = Conversion {
+            space: space.parse().unwrap(),
+            preset,
+            order: Order::Rgb,
+            encoding: None,
+        };
         g.bench_function(format!("{space}-{preset:?}-u8"), |b| {
             b.iter(|| black_box(convert(ImageView::U8(img8.view()), &conv).unwrap()))
         });

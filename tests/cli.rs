@@ -547,3 +547,104 @@ fn constancy_correct_and_evaluate() {
         .code(1)
         .stderr(predicates::str::contains("no usable pixel"));
 }
+
+// ---- colour ----------------------------------------------------------------
+
+#[test]
+fn colour_convert_writes_outputs_and_round_trips() {
+    let tmp = tempfile::tempdir().unwrap();
+    let img = image::RgbImage::from_fn(37, 23, |x, y| {
+        image::Rgb([(x * 7) as u8, (y * 11) as u8, ((x * y) % 256) as u8])
+    });
+    let good = tmp.path().join("pic.png");
+    img.save(&good).unwrap();
+    let bad = tmp.path().join("broken.png");
+    std::fs::write(&bad, b"nope").unwrap();
+    let out = tmp.path().join("out");
+    let a = cli()
+        .args(["colour", "convert"])
+        .arg(&good)
+        .arg(&bad)
+        .args(["--to", "hsv", "-q", "-o"])
+        .arg(&out)
+        .assert()
+        .code(1);
+    let stderr = String::from_utf8_lossy(&a.get_output().stderr).into_owned();
+    assert!(
+        stderr.contains("broken.png") && stderr.contains("cannot decode"),
+        "{stderr}"
+    );
+    for f in [
+        "pic_hsv.png",
+        "pic_hsv_H.png",
+        "pic_hsv_S.png",
+        "pic_hsv_V.png",
+        "pic_hsv_sheet.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    // The converted file is 16-bit; V is max(R, G, B).
+    let hsv = read_image(&out.join("pic_hsv.png"), &ReadOptions::default()).unwrap();
+    assert_eq!(hsv.bits, 16);
+    let p = img.get_pixel(20, 10).0;
+    let v = *p.iter().max().unwrap() as f32 / 255.0;
+    assert!((hsv.data[[10, 20, 2]] - v).abs() < 1e-4);
+    // The sheet holds the original and three channel tiles side by side.
+    let sheet = image::open(out.join("pic_hsv_sheet.png")).unwrap();
+    assert!(sheet.width() > 4 * 37 && sheet.height() > 23);
+    // Back to RGB from the 16-bit HSV file: within one 8-bit level.
+    let back = tmp.path().join("back");
+    cli()
+        .args(["colour", "convert"])
+        .arg(out.join("pic_hsv.png"))
+        .args(["--from", "hsv", "--to", "rgb", "-o"])
+        .arg(&back)
+        .assert()
+        .success();
+    let rgb = read_image(&back.join("pic_hsv_rgb.png"), &ReadOptions::default()).unwrap();
+    let orig = read_image(&good, &ReadOptions::default()).unwrap();
+    let err = rgb
+        .data
+        .iter()
+        .zip(orig.data.iter())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(err <= 1.0 / 255.0, "{err}");
+    // Signed spaces go to EXR; the grey variants side by side.
+    cli()
+        .args(["colour", "convert"])
+        .arg(&good)
+        .args(["--to", "opponent", "-o"])
+        .arg(&out)
+        .assert()
+        .success();
+    assert!(out.join("pic_opponent.exr").is_file());
+    cli()
+        .args(["colour", "convert"])
+        .arg(&good)
+        .args(["--to", "greys", "-o"])
+        .arg(&out)
+        .assert()
+        .success();
+    for g in ["lightness", "average", "luminosity", "bt601", "bt709"] {
+        assert!(out.join(format!("pic_grey-{g}.png")).is_file(), "{g}");
+    }
+    assert!(out.join("pic_greys_sheet.png").is_file());
+    // Usage errors: exit 2 with the reason.
+    for (args, needle) in [
+        (vec!["--to", "cmyk"], "unknown colour space"),
+        (vec!["--from", "grey", "--to", "rgb"], "no inverse"),
+        (vec!["--to", "hsv", "--preset", "matlab"], "preset"),
+        (vec!["--from", "hsv", "--to", "lab"], "one side must be rgb"),
+    ] {
+        cli()
+            .args(["colour", "convert"])
+            .arg(&good)
+            .args(&args)
+            .arg("-o")
+            .arg(&out)
+            .assert()
+            .code(2)
+            .stderr(predicates::str::contains(needle));
+    }
+}

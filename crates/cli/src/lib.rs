@@ -4,7 +4,9 @@
 //! 0 everything succeeded, 1 some inputs failed (each reported, the rest
 //! completed), 2 usage or fatal error.
 
+mod colour;
 mod constancy;
+mod font;
 mod pipeline;
 
 use anyhow::{Context, Result, bail};
@@ -47,6 +49,9 @@ pub enum Command {
     /// Colour constancy: estimate and correct illuminants, evaluate on datasets.
     #[command(subcommand)]
     Constancy(ConstancyCommand),
+    /// Colour spaces: convert images, one picture per channel, a labelled contact sheet.
+    #[command(subcommand, visible_alias = "color")]
+    Colour(ColourCommand),
     /// Render a synthetic dataset in the generic layout.
     Render(RenderArgs),
     /// Render a synthetic scene, run the whole pipeline and report the error against truth.
@@ -213,6 +218,49 @@ pub struct ConstancyEvaluateArgs {
     pub json: Option<PathBuf>,
 }
 
+/// `photoform colour ...`.
+#[derive(Debug, Subcommand)]
+pub enum ColourCommand {
+    /// Convert images to a colour space (or back to RGB), writing the converted
+    /// image (16-bit PNG or float EXR), one picture per channel and a contact sheet.
+    Convert(ColourConvertArgs),
+}
+
+/// `photoform colour convert`.
+#[derive(Debug, ClapArgs)]
+pub struct ColourConvertArgs {
+    /// Images (RGB; their stored values are converted, see --encoding for XYZ/Lab).
+    #[arg(required = true, value_name = "IMAGE")]
+    pub images: Vec<PathBuf>,
+    /// Target: hsv, hsl, ycbcr, opponent, normalised-rgb, grey, grey-lightness,
+    /// grey-average, grey-luminosity, grey-bt709, linear, srgb, xyz, lab,
+    /// greys (every grey variant side by side), or rgb (with --from).
+    #[arg(long)]
+    pub to: String,
+    /// What the images hold: rgb, or a space to convert back from (integer
+    /// files hold the integer form this command writes).
+    #[arg(long, default_value = "rgb")]
+    pub from: String,
+    /// Output folder.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Conventions: default, opencv or skimage (see the README's table).
+    #[arg(long, default_value = "default")]
+    pub preset: String,
+    /// Y'CbCr luma weights: 601 or 709.
+    #[arg(long)]
+    pub standard: Option<String>,
+    /// Y'CbCr range: full or studio.
+    #[arg(long)]
+    pub range: Option<String>,
+    /// XYZ/Lab: the RGB side is linear or srgb (default: the preset's).
+    #[arg(long)]
+    pub encoding: Option<String>,
+    /// Skip the contact sheet.
+    #[arg(long)]
+    pub no_sheet: bool,
+}
+
 /// `photoform render`.
 #[derive(Debug, ClapArgs)]
 pub struct RenderArgs {
@@ -297,6 +345,7 @@ pub fn run(args: Args) -> Result<Status> {
         Command::Integrate(i) => run_integrate(&i),
         Command::Constancy(ConstancyCommand::Correct(c)) => constancy::run_correct(&c, args.quiet),
         Command::Constancy(ConstancyCommand::Evaluate(e)) => constancy::run_evaluate(&e),
+        Command::Colour(ColourCommand::Convert(c)) => colour::run_convert(&c, args.quiet),
         Command::Render(r) => run_render(&r),
         Command::Demo(d) => run_demo(&d.output, args.quiet),
     }

@@ -4,7 +4,9 @@ use crate::convert::{Input, View, shape_str};
 use crate::error::{ShapeError, core};
 use ndarray::Ix3;
 use numpy::IntoPyArray;
-use photoform::colour::{self as col, Conversion, Encoding, Image, ImageView, Order, Preset, Range, Space, Standard};
+use photoform::colour::{
+    self as col, Conversion, Encoding, Image, ImageView, Order, Preset, Range, Space, Standard,
+};
 use pyo3::prelude::*;
 
 fn order_of(s: &str) -> Option<Order> {
@@ -55,46 +57,77 @@ pub fn convert<'py>(
         None => None,
         Some("601") | Some("bt601") => Some(Standard::Bt601),
         Some("709") | Some("bt709") => Some(Standard::Bt709),
-        Some(s) => return Err(crate::error::ParameterError::new_err(format!("standard: {s:?}; expected 601 or 709"))),
+        Some(s) => {
+            return Err(crate::error::ParameterError::new_err(format!(
+                "standard: {s:?}; expected 601 or 709"
+            )));
+        }
     };
     let range = match range {
         None => None,
         Some("full") => Some(Range::Full),
         Some("studio") => Some(Range::Studio),
-        Some(s) => return Err(crate::error::ParameterError::new_err(format!("range: {s:?}; expected full or studio"))),
+        Some(s) => {
+            return Err(crate::error::ParameterError::new_err(format!(
+                "range: {s:?}; expected full or studio"
+            )));
+        }
     };
     let encoding = match encoding {
         None => None,
         Some("linear") => Some(Encoding::Linear),
         Some("srgb") => Some(Encoding::Srgb),
-        Some(s) => return Err(crate::error::ParameterError::new_err(format!("encoding: {s:?}; expected linear or srgb"))),
+        Some(s) => {
+            return Err(crate::error::ParameterError::new_err(format!(
+                "encoding: {s:?}; expected linear or srgb"
+            )));
+        }
     };
     let space_of = |name: &str| -> PyResult<Space> {
         let mut s: Space = core(name.parse())?;
-        if let Space::YCbCr { standard: st, range: rg } = &mut s {
+        if let Space::YCbCr {
+            standard: st,
+            range: rg,
+        } = &mut s
+        {
             *st = standard.or(*st);
             *rg = range.or(*rg);
         }
         Ok(s)
     };
-    let conv = |space: Space, order: Order| Conversion { space, preset, order, encoding };
+    let conv = |space: Space, order: Order| Conversion {
+        space,
+        preset,
+        order,
+        encoding,
+    };
     // The steps: back from a source space, forward to a target space.
     let (back, fwd) = match (order_of(source), order_of(to)) {
         (Some(o), None) => (None, Some(conv(space_of(to)?, o))),
         (None, Some(o)) => (Some(conv(space_of(source)?, o)), None),
-        (None, None) => (Some(conv(space_of(source)?, Order::Rgb)), Some(conv(space_of(to)?, Order::Rgb))),
+        (None, None) => (
+            Some(conv(space_of(source)?, Order::Rgb)),
+            Some(conv(space_of(to)?, Order::Rgb)),
+        ),
         (Some(a), Some(b)) => {
             // RGB <-> BGR: a channel swap (a copy either way).
             let np = py.import("numpy")?;
             let arr = np.call_method1("asarray", (image,))?;
-            let out = if a == b { arr } else { np.call_method1("flip", (arr, -1))? };
+            let out = if a == b {
+                arr
+            } else {
+                np.call_method1("flip", (arr, -1))?
+            };
             return np.call_method1("ascontiguousarray", (out,));
         }
     };
     let input = Input::extract(image, "image")?;
     let view = input.view();
     let shape_err = |shape: &[usize]| {
-        ShapeError::new_err(format!("image: expected an (h, w, 3) array, got shape {}", shape_str(shape)))
+        ShapeError::new_err(format!(
+            "image: expected an (h, w, 3) array, got shape {}",
+            shape_str(shape)
+        ))
     };
     let out = py.detach(|| -> PyResult<Image> {
         let run = |img: ImageView<'_>| -> PyResult<Image> {
@@ -113,11 +146,22 @@ pub fn convert<'py>(
             cur.ok_or_else(|| crate::error::ParameterError::new_err("nothing to convert"))
         };
         match &view {
-            View::U8(a) => run(ImageView::U8(a.view().into_dimensionality::<Ix3>().map_err(|_| shape_err(a.shape()))?)),
-            View::U16(a) => run(ImageView::U16(a.view().into_dimensionality::<Ix3>().map_err(|_| shape_err(a.shape()))?)),
+            View::U8(a) => run(ImageView::U8(
+                a.view()
+                    .into_dimensionality::<Ix3>()
+                    .map_err(|_| shape_err(a.shape()))?,
+            )),
+            View::U16(a) => run(ImageView::U16(
+                a.view()
+                    .into_dimensionality::<Ix3>()
+                    .map_err(|_| shape_err(a.shape()))?,
+            )),
             _ => {
                 let f = view.floats("image")?;
-                let v = f.view().into_dimensionality::<Ix3>().map_err(|_| shape_err(f.shape()))?;
+                let v = f
+                    .view()
+                    .into_dimensionality::<Ix3>()
+                    .map_err(|_| shape_err(f.shape()))?;
                 run(ImageView::F32(v))
             }
         }
@@ -131,5 +175,9 @@ pub fn convert<'py>(
 
 /// Grey outputs come out `(h, w)`.
 fn squeeze<T: Clone>(a: ndarray::Array3<T>) -> ndarray::ArrayD<T> {
-    if a.dim().2 == 1 { a.index_axis_move(ndarray::Axis(2), 0).into_dyn() } else { a.into_dyn() }
+    if a.dim().2 == 1 {
+        a.index_axis_move(ndarray::Axis(2), 0).into_dyn()
+    } else {
+        a.into_dyn()
+    }
 }

@@ -44,7 +44,11 @@ pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option
     let kernel = match conv.space {
         Space::Hsv => Kernel::Hsv {
             opencv: conv.preset == Preset::OpenCv,
-            hue_scale: if conv.preset == Preset::Skimage { 1.0 / 360.0 } else { 1.0 },
+            hue_scale: if conv.preset == Preset::Skimage {
+                1.0 / 360.0
+            } else {
+                1.0
+            },
         },
         Space::YCbCr { .. } => Kernel::Affine(conv.ycbcr_affine()?),
         _ => return Ok(None),
@@ -53,7 +57,9 @@ pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option
     let (h, w, _) = image.dim();
     Ok(match image {
         ImageView::F32(a) => {
-            let Some(src) = a.as_slice() else { return Ok(None) };
+            let Some(src) = a.as_slice() else {
+                return Ok(None);
+            };
             let mut out = vec![0.0f32; src.len()];
             out.par_chunks_mut(3 * TASK)
                 .zip(src.par_chunks(3 * TASK))
@@ -61,11 +67,23 @@ pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option
             Some(Image::F32(shaped(out, h, w)))
         }
         ImageView::U8(a) => {
-            let Some(src) = a.as_slice() else { return Ok(None) };
-            let Some((scale, offset)) = conv.integer_scale(255.0) else { return Ok(None) };
-            let hue_period = matches!(kernel, Kernel::Hsv { .. })
-                .then_some(if scale[0] == 0.5 { 180.0 } else { 256.0 });
-            let enc = Encode { top: 255.0, scale, offset, hue_period };
+            let Some(src) = a.as_slice() else {
+                return Ok(None);
+            };
+            let Some((scale, offset)) = conv.integer_scale(255.0) else {
+                return Ok(None);
+            };
+            let hue_period = matches!(kernel, Kernel::Hsv { .. }).then_some(if scale[0] == 0.5 {
+                180.0
+            } else {
+                256.0
+            });
+            let enc = Encode {
+                top: 255.0,
+                scale,
+                offset,
+                hue_period,
+            };
             let mut out = vec![0u8; src.len()];
             out.par_chunks_mut(3 * TASK)
                 .zip(src.par_chunks(3 * TASK))
@@ -165,7 +183,8 @@ fn run_f32(src: &[f32], dst: &mut [f32], k: &Kernel, bgr: bool) {
     let (s, d) = (sc.remainder(), dc.into_remainder());
     if !s.is_empty() {
         let n = s.len() / 3;
-        let mut rgb: [Lanes; 3] = [0, 1, 2].map(|c| std::array::from_fn(|i| if i < n { s[3 * i + c] } else { 0.0 }));
+        let mut rgb: [Lanes; 3] =
+            [0, 1, 2].map(|c| std::array::from_fn(|i| if i < n { s[3 * i + c] } else { 0.0 }));
         if bgr {
             rgb.swap(0, 2);
         }
@@ -241,8 +260,15 @@ fn run_u8(src: &[u8], dst: &mut [u8], k: &Kernel, e: &Encode, bgr: bool) {
     let (s, d) = (sc.remainder(), dc.into_remainder());
     if !s.is_empty() {
         let n = s.len() / 3;
-        let mut rgb: [Lanes; 3] =
-            [0, 1, 2].map(|c| std::array::from_fn(|i| if i < n { s[3 * i + c] as f32 / 255.0 } else { 0.0 }));
+        let mut rgb: [Lanes; 3] = [0, 1, 2].map(|c| {
+            std::array::from_fn(|i| {
+                if i < n {
+                    s[3 * i + c] as f32 / 255.0
+                } else {
+                    0.0
+                }
+            })
+        });
         if bgr {
             rgb.swap(0, 2);
         }
@@ -267,7 +293,14 @@ mod tests {
             ImageView::U8(_) => conv.integer_scale(255.0).map(|s| (255.0, s)),
             _ => None,
         };
-        drive(image, conv.order, 3, &f, scale, matches!(conv.space, Space::Hsv))
+        drive(
+            image,
+            conv.order,
+            3,
+            &f,
+            scale,
+            matches!(conv.space, Space::Hsv),
+        )
     }
 
     #[test]
@@ -275,7 +308,11 @@ mod tests {
         // Every 8-bit colour on a lattice plus greys, blacks and an odd tail.
         let n = 21 * 21 * 21 + 7;
         let a8 = Array3::from_shape_fn((1, n, 3), |(_, i, c)| {
-            if i >= 9261 { [0u8, 255, 128, 7, 7, 7, 255][i - 9261] } else { ((i / [1, 21, 441][c] % 21) * 255 / 20) as u8 }
+            if i >= 9261 {
+                [0u8, 255, 128, 7, 7, 7, 255][i - 9261]
+            } else {
+                ((i / [1, 21, 441][c] % 21) * 255 / 20) as u8
+            }
         });
         let mut af = a8.mapv(|v| v as f32 / 255.0);
         af[[0, 5, 0]] = -0.25;
@@ -283,11 +320,24 @@ mod tests {
         for space in ["hsv", "ycbcr", "ycbcr-709"] {
             for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
                 for order in [Order::Rgb, Order::Bgr] {
-                    let conv = Conversion { space: space.parse().unwrap(), preset, order, encoding: None };
+                    let conv = Conversion {
+                        space: space.parse().unwrap(),
+                        preset,
+                        order,
+                        encoding: None,
+                    };
                     let fast = convert_any(ImageView::F32(af.view()), &conv).unwrap();
-                    assert_eq!(fast, slow(ImageView::F32(af.view()), &conv), "{space} {preset:?} {order:?} f32");
+                    assert_eq!(
+                        fast,
+                        slow(ImageView::F32(af.view()), &conv),
+                        "{space} {preset:?} {order:?} f32"
+                    );
                     let fast = convert_any(ImageView::U8(a8.view()), &conv).unwrap();
-                    assert_eq!(fast, slow(ImageView::U8(a8.view()), &conv), "{space} {preset:?} {order:?} u8");
+                    assert_eq!(
+                        fast,
+                        slow(ImageView::U8(a8.view()), &conv),
+                        "{space} {preset:?} {order:?} u8"
+                    );
                 }
             }
         }

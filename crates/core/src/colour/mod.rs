@@ -95,11 +95,22 @@ impl FromStr for Space {
         Ok(match l.as_str() {
             "hsv" => Space::Hsv,
             "hsl" | "hls" => Space::Hsl,
-            "ycbcr" | "ycrcb" | "ycc" => Space::YCbCr { standard: None, range: None },
-            "ycbcr-601" | "bt601" => Space::YCbCr { standard: Some(Standard::Bt601), range: None },
-            "ycbcr-709" | "bt709" => Space::YCbCr { standard: Some(Standard::Bt709), range: None },
+            "ycbcr" | "ycrcb" | "ycc" => Space::YCbCr {
+                standard: None,
+                range: None,
+            },
+            "ycbcr-601" | "bt601" => Space::YCbCr {
+                standard: Some(Standard::Bt601),
+                range: None,
+            },
+            "ycbcr-709" | "bt709" => Space::YCbCr {
+                standard: Some(Standard::Bt709),
+                range: None,
+            },
             "opponent" => Space::Opponent,
-            "normalised-rgb" | "normalized-rgb" | "rgb-normalised" | "chromaticity" => Space::NormalisedRgb,
+            "normalised-rgb" | "normalized-rgb" | "rgb-normalised" | "chromaticity" => {
+                Space::NormalisedRgb
+            }
             "grey" | "gray" | "grey-bt601" | "gray-bt601" => Space::Grey(Grey::Bt601),
             "grey-lightness" | "gray-lightness" | "lightness" => Space::Grey(Grey::Lightness),
             "grey-average" | "gray-average" | "average" => Space::Grey(Grey::Average),
@@ -150,8 +161,21 @@ impl FromStr for Preset {
             "default" | "photoform" => Ok(Preset::Default),
             "opencv" | "cv2" => Ok(Preset::OpenCv),
             "skimage" | "scikit-image" => Ok(Preset::Skimage),
-            _ => Err(Error::parameter("preset", format!("unknown preset {s:?}; expected default, opencv or skimage"))),
+            _ => Err(Error::parameter(
+                "preset",
+                format!("unknown preset {s:?}; expected default, opencv or skimage"),
+            )),
         }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Preset::Default => "default",
+            Preset::OpenCv => "opencv",
+            Preset::Skimage => "skimage",
+        })
     }
 }
 
@@ -191,7 +215,19 @@ pub struct Conversion {
 impl Conversion {
     /// A conversion with the default preset, RGB order.
     pub fn to(space: Space) -> Self {
-        Conversion { space, preset: Preset::Default, order: Order::Rgb, encoding: None }
+        Conversion {
+            space,
+            preset: Preset::Default,
+            order: Order::Rgb,
+            encoding: None,
+        }
+    }
+
+    /// Whether integer input gives integer output (HSV, HSL, Y'CbCr and
+    /// grey, except with the `skimage` preset; OpenCV's 8-bit Lab).
+    pub fn integer_form(&self, bits: u8) -> bool {
+        self.integer_scale(if bits == 8 { 255.0 } else { 65535.0 })
+            .is_some()
     }
 
     fn encoding(&self) -> Encoding {
@@ -202,11 +238,19 @@ impl Conversion {
     }
 
     fn white(&self) -> White {
-        if self.preset == Preset::OpenCv { D65_OPENCV } else { D65 }
+        if self.preset == Preset::OpenCv {
+            D65_OPENCV
+        } else {
+            D65
+        }
     }
 
     fn lab_constants(&self) -> spaces::LabConstants {
-        if self.preset == Preset::Default { spaces::LAB_EXACT } else { spaces::LAB_ROUNDED }
+        if self.preset == Preset::Default {
+            spaces::LAB_EXACT
+        } else {
+            spaces::LAB_ROUNDED
+        }
     }
 
     /// Names of the output channels.
@@ -229,8 +273,11 @@ impl Conversion {
     fn studio(&self) -> bool {
         match self.space {
             Space::YCbCr { range, .. } => {
-                range.unwrap_or(if self.preset == Preset::Skimage { Range::Studio } else { Range::Full })
-                    == Range::Studio
+                range.unwrap_or(if self.preset == Preset::Skimage {
+                    Range::Studio
+                } else {
+                    Range::Full
+                }) == Range::Studio
             }
             _ => false,
         }
@@ -242,7 +289,11 @@ impl Conversion {
             return Err(Error::parameter("space", "not Y'CbCr"));
         };
         let standard = standard.unwrap_or(Standard::Bt601);
-        let range = range.unwrap_or(if self.preset == Preset::Skimage { Range::Studio } else { Range::Full });
+        let range = range.unwrap_or(if self.preset == Preset::Skimage {
+            Range::Studio
+        } else {
+            Range::Full
+        });
         let (kr, kb) = match standard {
             Standard::Bt601 => (0.299, 0.114),
             Standard::Bt709 => (0.2126, 0.0722),
@@ -253,11 +304,18 @@ impl Conversion {
             (Preset::Skimage, _, _) => {
                 // scikit-image's 0..255 float scale.
                 let a = spaces::ycbcr(kr, kb, range == Range::Studio);
-                Affine { m: a.m.map(|r| r.map(|v| v * 255.0)), offset: a.offset.map(|v| v * 255.0) }
+                Affine {
+                    m: a.m.map(|r| r.map(|v| v * 255.0)),
+                    offset: a.offset.map(|v| v * 255.0),
+                }
             }
             _ => spaces::ycbcr(kr, kb, range == Range::Studio),
         };
-        Ok(if self.preset == Preset::OpenCv { a.reorder([0, 2, 1]) } else { a })
+        Ok(if self.preset == Preset::OpenCv {
+            a.reorder([0, 2, 1])
+        } else {
+            a
+        })
     }
 
     /// How the float representation maps to an integer type of maximum
@@ -273,7 +331,9 @@ impl Conversion {
             (Space::YCbCr { .. }, _) if !self.studio() => Some(([top; 3], [0.0, 0.5, 0.5])),
             (Space::YCbCr { .. }, _) | (Space::Grey(_), _) => Some(([top; 3], [0.0; 3])),
             // OpenCV's 8-bit Lab: L * 255/100, a + 128, b + 128.
-            (Space::Lab, Preset::OpenCv) if eight => Some(([255.0 / 100.0, 1.0, 1.0], [0.0, 128.0, 128.0])),
+            (Space::Lab, Preset::OpenCv) if eight => {
+                Some(([255.0 / 100.0, 1.0, 1.0], [0.0, 128.0, 128.0]))
+            }
             _ => None,
         }
     }
@@ -373,9 +433,15 @@ pub fn convert(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
     if let Some(out) = fast::convert(&image, conv)? {
         return Ok(out);
     }
-    let out_c = if matches!(conv.space, Space::Grey(_)) { 1 } else { 3 };
+    let out_c = if matches!(conv.space, Space::Grey(_)) {
+        1
+    } else {
+        3
+    };
     let f = forward(conv)?;
-    let scale = image.top().and_then(|t| conv.integer_scale(t).map(|s| (t, s)));
+    let scale = image
+        .top()
+        .and_then(|t| conv.integer_scale(t).map(|s| (t, s)));
     let hue = matches!(conv.space, Space::Hsv | Space::Hsl);
     Ok(drive(image, conv.order, out_c, &f, scale, hue))
 }
@@ -409,30 +475,33 @@ pub fn convert_back(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
             ImageView::F32(a) => a[[r, c, ch]],
         }
     };
-    out.axis_iter_mut(Axis(0)).into_par_iter().enumerate().for_each(|(r, mut row)| {
-        for c in 0..w {
-            let mut v = [read(r, c, 0), read(r, c, 1), read(r, c, 2)];
-            match scale {
-                Some((_, (s, o))) => {
-                    for k in 0..3 {
-                        v[k] = (v[k] - o[k]) / s[k];
+    out.axis_iter_mut(Axis(0))
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(r, mut row)| {
+            for c in 0..w {
+                let mut v = [read(r, c, 0), read(r, c, 1), read(r, c, 2)];
+                match scale {
+                    Some((_, (s, o))) => {
+                        for k in 0..3 {
+                            v[k] = (v[k] - o[k]) / s[k];
+                        }
+                    }
+                    None => {
+                        if let Some(t) = top {
+                            v = v.map(|x| x / t);
+                        }
                     }
                 }
-                None => {
-                    if let Some(t) = top {
-                        v = v.map(|x| x / t);
-                    }
+                let mut rgb = inv(v);
+                if conv.order == Order::Bgr {
+                    rgb.swap(0, 2);
+                }
+                for k in 0..3 {
+                    row[[c, k]] = rgb[k];
                 }
             }
-            let mut rgb = inv(v);
-            if conv.order == Order::Bgr {
-                rgb.swap(0, 2);
-            }
-            for k in 0..3 {
-                row[[c, k]] = rgb[k];
-            }
-        }
-    });
+        });
     Ok(match top {
         Some(255.0) => Image::U8(out.mapv(|v| (v * 255.0).round().clamp(0.0, 255.0) as u8)),
         Some(_) => Image::U16(out.mapv(|v| (v * 65535.0).round().clamp(0.0, 65535.0) as u16)),
@@ -449,9 +518,15 @@ fn forward(conv: &Conversion) -> Result<PixelFn> {
     let decode = conv.encoding() == Encoding::Srgb;
     let white = conv.white();
     let lk = conv.lab_constants();
-    let hue_scale = if preset == Preset::Skimage { 1.0 / 360.0 } else { 1.0 };
+    let hue_scale = if preset == Preset::Skimage {
+        1.0 / 360.0
+    } else {
+        1.0
+    };
     Ok(match conv.space {
-        Space::Hsv if preset == Preset::OpenCv => Box::new(|[r, g, b]| spaces::hsv_from_rgb_opencv(r, g, b)),
+        Space::Hsv if preset == Preset::OpenCv => {
+            Box::new(|[r, g, b]| spaces::hsv_from_rgb_opencv(r, g, b))
+        }
         Space::Hsv => Box::new(move |[r, g, b]| {
             let [h, s, v] = spaces::hsv_from_rgb(r, g, b);
             [h * hue_scale, s, v]
@@ -460,7 +535,11 @@ fn forward(conv: &Conversion) -> Result<PixelFn> {
             let hls = preset == Preset::OpenCv;
             Box::new(move |[r, g, b]| {
                 let [h, s, l] = spaces::hsl_from_rgb(r, g, b);
-                if hls { [h, l, s] } else { [h * hue_scale, s, l] }
+                if hls {
+                    [h, l, s]
+                } else {
+                    [h * hue_scale, s, l]
+                }
             })
         }
         Space::YCbCr { .. } => {
@@ -473,11 +552,19 @@ fn forward(conv: &Conversion) -> Result<PixelFn> {
         Space::LinearRgb => Box::new(|v| v.map(spaces::srgb_decode)),
         Space::Srgb => Box::new(|v| v.map(spaces::srgb_encode)),
         Space::Xyz => Box::new(move |v| {
-            let v = if decode { v.map(spaces::srgb_decode) } else { v };
+            let v = if decode {
+                v.map(spaces::srgb_decode)
+            } else {
+                v
+            };
             spaces::XYZ_FROM_RGB.apply(v)
         }),
         Space::Lab => Box::new(move |v| {
-            let v = if decode { v.map(spaces::srgb_decode) } else { v };
+            let v = if decode {
+                v.map(spaces::srgb_decode)
+            } else {
+                v
+            };
             spaces::lab_from_xyz(spaces::XYZ_FROM_RGB.apply(v), &white, &lk)
         }),
     })
@@ -489,12 +576,22 @@ fn inverse(conv: &Conversion) -> Result<PixelFn> {
     let encode = conv.encoding() == Encoding::Srgb;
     let white = conv.white();
     let lk = conv.lab_constants();
-    let hue_scale = if preset == Preset::Skimage { 360.0 } else { 1.0 };
+    let hue_scale = if preset == Preset::Skimage {
+        360.0
+    } else {
+        1.0
+    };
     Ok(match conv.space {
         Space::Hsv => Box::new(move |[h, s, v]| spaces::rgb_from_hsv(h * hue_scale, s, v)),
         Space::Hsl => {
             let hls = preset == Preset::OpenCv;
-            Box::new(move |[h, a, b]| if hls { spaces::rgb_from_hsl(h, b, a) } else { spaces::rgb_from_hsl(h * hue_scale, a, b) })
+            Box::new(move |[h, a, b]| {
+                if hls {
+                    spaces::rgb_from_hsl(h, b, a)
+                } else {
+                    spaces::rgb_from_hsl(h * hue_scale, a, b)
+                }
+            })
         }
         Space::YCbCr { .. } => {
             let a = conv.ycbcr_affine()?.inverse();
@@ -507,18 +604,29 @@ fn inverse(conv: &Conversion) -> Result<PixelFn> {
             let m = spaces::XYZ_FROM_RGB.inverse();
             Box::new(move |v| {
                 let rgb = m.apply(v);
-                if encode { rgb.map(spaces::srgb_encode) } else { rgb }
+                if encode {
+                    rgb.map(spaces::srgb_encode)
+                } else {
+                    rgb
+                }
             })
         }
         Space::Lab => {
             let m = spaces::XYZ_FROM_RGB.inverse();
             Box::new(move |v| {
                 let rgb = m.apply(spaces::xyz_from_lab(v, &white, &lk));
-                if encode { rgb.map(spaces::srgb_encode) } else { rgb }
+                if encode {
+                    rgb.map(spaces::srgb_encode)
+                } else {
+                    rgb
+                }
             })
         }
         Space::NormalisedRgb | Space::Grey(_) => {
-            return Err(Error::parameter("source", format!("{} has no inverse", conv.space)));
+            return Err(Error::parameter(
+                "source",
+                format!("{} has no inverse", conv.space),
+            ));
         }
     })
 }
@@ -537,22 +645,25 @@ fn drive(
     let (h, w, _) = image.dim();
     let mut out = Array3::<f32>::zeros((h, w, out_c));
     let bgr = order == Order::Bgr;
-    out.axis_iter_mut(Axis(0)).into_par_iter().enumerate().for_each(|(r, mut row)| {
-        for c in 0..w {
-            let mut v = match &image {
-                ImageView::U8(a) => [0, 1, 2].map(|k| a[[r, c, k]] as f32 / 255.0),
-                ImageView::U16(a) => [0, 1, 2].map(|k| a[[r, c, k]] as f32 / 65535.0),
-                ImageView::F32(a) => [0, 1, 2].map(|k| a[[r, c, k]]),
-            };
-            if bgr {
-                v.swap(0, 2);
+    out.axis_iter_mut(Axis(0))
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(r, mut row)| {
+            for c in 0..w {
+                let mut v = match &image {
+                    ImageView::U8(a) => [0, 1, 2].map(|k| a[[r, c, k]] as f32 / 255.0),
+                    ImageView::U16(a) => [0, 1, 2].map(|k| a[[r, c, k]] as f32 / 65535.0),
+                    ImageView::F32(a) => [0, 1, 2].map(|k| a[[r, c, k]]),
+                };
+                if bgr {
+                    v.swap(0, 2);
+                }
+                let o = f(v);
+                for k in 0..out_c {
+                    row[[c, k]] = o[k];
+                }
             }
-            let o = f(v);
-            for k in 0..out_c {
-                row[[c, k]] = o[k];
-            }
-        }
-    });
+        });
     match scale {
         None => Image::F32(out),
         Some((t, (s, off))) => {
@@ -560,11 +671,21 @@ fn drive(
             let period = if s[0] == 0.5 { 180.0 } else { t + 1.0 };
             let enc = |x: f32, k: usize| -> f32 {
                 let v = (x * s[k] + off[k]).round();
-                if k == 0 && hue { v.rem_euclid(period) } else { v.clamp(0.0, t) }
+                if k == 0 && hue {
+                    v.rem_euclid(period)
+                } else {
+                    v.clamp(0.0, t)
+                }
             };
             let mut q = Array3::<f32>::zeros((h, w, out_c));
-            ndarray::Zip::indexed(&mut q).and(&out).par_for_each(|(_, _, k), d, &x| *d = enc(x, k));
-            if t == 255.0 { Image::U8(q.mapv(|v| v as u8)) } else { Image::U16(q.mapv(|v| v as u16)) }
+            ndarray::Zip::indexed(&mut q)
+                .and(&out)
+                .par_for_each(|(_, _, k), d, &x| *d = enc(x, k));
+            if t == 255.0 {
+                Image::U8(q.mapv(|v| v as u8))
+            } else {
+                Image::U16(q.mapv(|v| v as u16))
+            }
         }
     }
 }
@@ -580,13 +701,37 @@ mod tests {
     #[test]
     fn round_trips_in_float() {
         let a = img();
-        for s in ["hsv", "hsl", "ycbcr", "ycbcr-709", "opponent", "linear", "srgb", "xyz", "lab"] {
+        for s in [
+            "hsv",
+            "hsl",
+            "ycbcr",
+            "ycbcr-709",
+            "opponent",
+            "linear",
+            "srgb",
+            "xyz",
+            "lab",
+        ] {
             for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
                 for order in [Order::Rgb, Order::Bgr] {
-                    let conv = Conversion { space: s.parse().unwrap(), preset, order, encoding: None };
-                    let Image::F32(t) = convert(ImageView::F32(a.view()), &conv).unwrap() else { panic!() };
-                    let Image::F32(b) = convert_back(ImageView::F32(t.view()), &conv).unwrap() else { panic!() };
-                    let err = a.iter().zip(b.iter()).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+                    let conv = Conversion {
+                        space: s.parse().unwrap(),
+                        preset,
+                        order,
+                        encoding: None,
+                    };
+                    let Image::F32(t) = convert(ImageView::F32(a.view()), &conv).unwrap() else {
+                        panic!()
+                    };
+                    let Image::F32(b) = convert_back(ImageView::F32(t.view()), &conv).unwrap()
+                    else {
+                        panic!()
+                    };
+                    let err = a
+                        .iter()
+                        .zip(b.iter())
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(0.0f32, f32::max);
                     assert!(err < 1e-5, "{s} {preset:?} {order:?}: {err}");
                 }
             }
@@ -597,10 +742,24 @@ mod tests {
     fn eight_bit_hsv_round_trip_error() {
         let a = Array3::from_shape_fn((16, 16, 3), |(r, c, k)| ((r * 16 + c) * 7 + k * 50) as u8);
         for preset in [Preset::Default, Preset::OpenCv] {
-            let conv = Conversion { space: Space::Hsv, preset, order: Order::Rgb, encoding: None };
-            let Image::U8(t) = convert(ImageView::U8(a.view()), &conv).unwrap() else { panic!() };
-            let Image::U8(b) = convert_back(ImageView::U8(t.view()), &conv).unwrap() else { panic!() };
-            let err = a.iter().zip(b.iter()).map(|(x, y)| (*x as i32 - *y as i32).abs()).max().unwrap();
+            let conv = Conversion {
+                space: Space::Hsv,
+                preset,
+                order: Order::Rgb,
+                encoding: None,
+            };
+            let Image::U8(t) = convert(ImageView::U8(a.view()), &conv).unwrap() else {
+                panic!()
+            };
+            let Image::U8(b) = convert_back(ImageView::U8(t.view()), &conv).unwrap() else {
+                panic!()
+            };
+            let err = a
+                .iter()
+                .zip(b.iter())
+                .map(|(x, y)| (*x as i32 - *y as i32).abs())
+                .max()
+                .unwrap();
             assert!(err <= 6, "{preset:?}: {err}");
         }
     }
@@ -608,12 +767,17 @@ mod tests {
     #[test]
     fn shapes_and_errors() {
         let e = Array3::<f32>::zeros((0, 0, 3));
-        let Image::F32(o) = convert(ImageView::F32(e.view()), &Conversion::to(Space::Hsv)).unwrap() else { panic!() };
+        let Image::F32(o) = convert(ImageView::F32(e.view()), &Conversion::to(Space::Hsv)).unwrap()
+        else {
+            panic!()
+        };
         assert_eq!(o.dim(), (0, 0, 3));
         let two = Array3::<f32>::zeros((2, 2, 2));
         assert!(convert(ImageView::F32(two.view()), &Conversion::to(Space::Hsv)).is_err());
         let g = Conversion::to(Space::Grey(Grey::Bt601));
-        let Image::F32(o) = convert(ImageView::F32(img().view()), &g).unwrap() else { panic!() };
+        let Image::F32(o) = convert(ImageView::F32(img().view()), &g).unwrap() else {
+            panic!()
+        };
         assert_eq!(o.dim(), (4, 5, 1));
         assert!(convert_back(ImageView::F32(img().view()), &g).is_err());
         assert!("cmyk".parse::<Space>().is_err());

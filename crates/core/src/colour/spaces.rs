@@ -96,7 +96,11 @@ pub fn hsl_from_rgb(r: f32, g: f32, b: f32) -> [f32; 3] {
     let d = max - min;
     let l = 0.5 * (max + min);
     let denom = if l < 0.5 { max + min } else { 2.0 - max - min };
-    let s = if d > 0.0 && denom > 0.0 { d / denom } else { 0.0 };
+    let s = if d > 0.0 && denom > 0.0 {
+        d / denom
+    } else {
+        0.0
+    };
     [hue(r, g, b, max, d), s, l]
 }
 
@@ -143,7 +147,11 @@ impl Affine {
     pub fn inverse(&self) -> Affine {
         let a = nalgebra::Matrix3::from_fn(|i, j| self.m[i][j] as f64);
         let inv = a.try_inverse().unwrap_or_else(nalgebra::Matrix3::identity);
-        let o = nalgebra::Vector3::new(self.offset[0] as f64, self.offset[1] as f64, self.offset[2] as f64);
+        let o = nalgebra::Vector3::new(
+            self.offset[0] as f64,
+            self.offset[1] as f64,
+            self.offset[2] as f64,
+        );
         let off = -(inv * o);
         Affine {
             m: [0, 1, 2].map(|i| [0, 1, 2].map(|j| inv[(i, j)] as f32)),
@@ -188,12 +196,19 @@ pub const OPPONENT: Affine = Affine {
 /// in [0, 1] units, order Y Cb Cr.
 pub fn ycbcr(kr: f32, kb: f32, studio: bool) -> Affine {
     let kg = 1.0 - kr - kb;
-    let (ys, cs, y0, c0) =
-        if studio { (219.0 / 255.0, 224.0 / 255.0, 16.0 / 255.0, 128.0 / 255.0) } else { (1.0, 1.0, 0.0, 0.5) };
+    let (ys, cs, y0, c0) = if studio {
+        (219.0 / 255.0, 224.0 / 255.0, 16.0 / 255.0, 128.0 / 255.0)
+    } else {
+        (1.0, 1.0, 0.0, 0.5)
+    };
     let cb = [-0.5 * kr / (1.0 - kb), -0.5 * kg / (1.0 - kb), 0.5];
     let cr = [0.5, -0.5 * kg / (1.0 - kr), -0.5 * kb / (1.0 - kr)];
     Affine {
-        m: [[kr * ys, kg * ys, kb * ys], cb.map(|v| v * cs), cr.map(|v| v * cs)],
+        m: [
+            [kr * ys, kg * ys, kb * ys],
+            cb.map(|v| v * cs),
+            cr.map(|v| v * cs),
+        ],
         offset: [y0, c0, c0],
     }
 }
@@ -215,14 +230,22 @@ pub fn ycbcr_opencv() -> Affine {
 /// scikit-image's `rgb2ycbcr`: studio range on the 0..255 scale (Y 16..235,
 /// Cb/Cr 16..240) as floats, order Y Cb Cr.
 pub const YCBCR_SKIMAGE: Affine = Affine {
-    m: [[65.481, 128.553, 24.966], [-37.797, -74.203, 112.0], [112.0, -93.786, -18.214]],
+    m: [
+        [65.481, 128.553, 24.966],
+        [-37.797, -74.203, 112.0],
+        [112.0, -93.786, -18.214],
+    ],
     offset: [16.0, 128.0, 128.0],
 };
 
 /// Linear RGB -> CIE XYZ with the sRGB primaries and a D65 white
 /// (IEC 61966-2-1 matrix, as OpenCV and scikit-image use it).
 pub const XYZ_FROM_RGB: Affine = Affine {
-    m: [[0.412453, 0.357580, 0.180423], [0.212671, 0.715160, 0.072169], [0.019334, 0.119193, 0.950227]],
+    m: [
+        [0.412453, 0.357580, 0.180423],
+        [0.212671, 0.715160, 0.072169],
+        [0.019334, 0.119193, 0.950227],
+    ],
     offset: [0.0; 3],
 };
 
@@ -247,20 +270,34 @@ pub struct LabConstants {
 }
 
 /// The exact CIE constants.
-pub const LAB_EXACT: LabConstants = LabConstants { epsilon: 216.0 / 24389.0, slope: 24389.0 / 27.0 / 116.0 };
+pub const LAB_EXACT: LabConstants = LabConstants {
+    epsilon: 216.0 / 24389.0,
+    slope: 24389.0 / 27.0 / 116.0,
+};
 
 /// The rounded constants of OpenCV and scikit-image.
-pub const LAB_ROUNDED: LabConstants = LabConstants { epsilon: 0.008856, slope: 7.787 };
+pub const LAB_ROUNDED: LabConstants = LabConstants {
+    epsilon: 0.008856,
+    slope: 7.787,
+};
 
 #[inline(always)]
 fn lab_f(t: f32, k: &LabConstants) -> f32 {
-    if t > k.epsilon { t.cbrt() } else { k.slope * t + 16.0 / 116.0 }
+    if t > k.epsilon {
+        t.cbrt()
+    } else {
+        k.slope * t + 16.0 / 116.0
+    }
 }
 
 #[inline(always)]
 fn lab_f_inv(f: f32, k: &LabConstants) -> f32 {
     let t3 = f * f * f;
-    if t3 > k.epsilon { t3 } else { (f - 16.0 / 116.0) / k.slope }
+    if t3 > k.epsilon {
+        t3
+    } else {
+        (f - 16.0 / 116.0) / k.slope
+    }
 }
 
 /// XYZ -> CIE L*a*b* (L in [0, 100]).
@@ -279,21 +316,33 @@ pub fn xyz_from_lab(lab: [f32; 3], white: &White, k: &LabConstants) -> [f32; 3] 
     let fy = (lab[0] + 16.0) / 116.0;
     let fx = fy + lab[1] / 500.0;
     let fz = fy - lab[2] / 200.0;
-    [lab_f_inv(fx, k) * white[0], lab_f_inv(fy, k) * white[1], lab_f_inv(fz, k) * white[2]]
+    [
+        lab_f_inv(fx, k) * white[0],
+        lab_f_inv(fy, k) * white[1],
+        lab_f_inv(fz, k) * white[2],
+    ]
 }
 
 /// Chromaticity `(R, G, B) / (R + G + B)`; (1/3, 1/3, 1/3) where the sum is 0.
 #[inline(always)]
 pub fn normalised_rgb(r: f32, g: f32, b: f32) -> [f32; 3] {
     let s = r + g + b;
-    if s != 0.0 && s.is_finite() { [r / s, g / s, b / s] } else { [1.0 / 3.0; 3] }
+    if s != 0.0 && s.is_finite() {
+        [r / s, g / s, b / s]
+    } else {
+        [1.0 / 3.0; 3]
+    }
 }
 
 /// sRGB transfer (IEC 61966-2-1), extended to negatives by symmetry.
 #[inline(always)]
 pub fn srgb_decode(v: f32) -> f32 {
     let a = v.abs();
-    let l = if a <= 0.04045 { a / 12.92 } else { ((a + 0.055) / 1.055).powf(2.4) };
+    let l = if a <= 0.04045 {
+        a / 12.92
+    } else {
+        ((a + 0.055) / 1.055).powf(2.4)
+    };
     l.copysign(v)
 }
 
@@ -301,7 +350,11 @@ pub fn srgb_decode(v: f32) -> f32 {
 #[inline(always)]
 pub fn srgb_encode(v: f32) -> f32 {
     let a = v.abs();
-    let e = if a <= 0.003_130_8 { a * 12.92 } else { 1.055 * a.powf(1.0 / 2.4) - 0.055 };
+    let e = if a <= 0.003_130_8 {
+        a * 12.92
+    } else {
+        1.055 * a.powf(1.0 / 2.4) - 0.055
+    };
     e.copysign(v)
 }
 
@@ -323,7 +376,13 @@ pub enum Grey {
 
 impl Grey {
     /// Every variant, for contact sheets.
-    pub const ALL: [Grey; 5] = [Grey::Lightness, Grey::Average, Grey::Luminosity, Grey::Bt601, Grey::Bt709];
+    pub const ALL: [Grey; 5] = [
+        Grey::Lightness,
+        Grey::Average,
+        Grey::Luminosity,
+        Grey::Bt601,
+        Grey::Bt709,
+    ];
 
     /// Name.
     pub fn name(self) -> &'static str {
@@ -355,16 +414,29 @@ mod tests {
 
     #[test]
     fn hsv_and_hsl_round_trip_and_edges() {
-        for &(r, g, b) in &[(0.2, 0.5, 0.9), (1.0, 0.0, 0.0), (0.3, 0.3, 0.3), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (0.9, 0.1, 0.5)] {
+        for &(r, g, b) in &[
+            (0.2, 0.5, 0.9),
+            (1.0, 0.0, 0.0),
+            (0.3, 0.3, 0.3),
+            (0.0, 0.0, 0.0),
+            (1.0, 1.0, 1.0),
+            (0.9, 0.1, 0.5),
+        ] {
             let h = hsv_from_rgb(r, g, b);
             let back = rgb_from_hsv(h[0], h[1], h[2]);
             let l = hsl_from_rgb(r, g, b);
             let back2 = rgb_from_hsl(l[0], l[1], l[2]);
-            for (a, z) in [r, g, b].iter().zip(back.iter().chain(back2.iter()).take(3)) {
+            for (a, z) in [r, g, b]
+                .iter()
+                .zip(back.iter().chain(back2.iter()).take(3))
+            {
                 assert!((a - z).abs() < 1e-6, "{r} {g} {b} -> {h:?} -> {back:?}");
             }
             for (a, z) in [r, g, b].iter().zip(back2.iter()) {
-                assert!((a - z).abs() < 1e-6, "hsl {r} {g} {b} -> {l:?} -> {back2:?}");
+                assert!(
+                    (a - z).abs() < 1e-6,
+                    "hsl {r} {g} {b} -> {l:?} -> {back2:?}"
+                );
             }
         }
         assert_eq!(hsv_from_rgb(0.4, 0.4, 0.4), [0.0, 0.0, 0.4]);
@@ -376,7 +448,13 @@ mod tests {
 
     #[test]
     fn affine_inverses() {
-        for a in [OPPONENT, ycbcr(0.299, 0.114, false), ycbcr(0.2126, 0.0722, true), XYZ_FROM_RGB, YCBCR_SKIMAGE] {
+        for a in [
+            OPPONENT,
+            ycbcr(0.299, 0.114, false),
+            ycbcr(0.2126, 0.0722, true),
+            XYZ_FROM_RGB,
+            YCBCR_SKIMAGE,
+        ] {
             let v = [0.3, 0.6, 0.2];
             let back = a.inverse().apply(a.apply(v));
             for c in 0..3 {
@@ -386,10 +464,19 @@ mod tests {
         // JPEG full range: white is (1, ½, ½), black (0, ½, ½).
         let y = ycbcr(0.299, 0.114, false);
         let w = y.apply([1.0, 1.0, 1.0]);
-        assert!((w[0] - 1.0).abs() < 1e-6 && (w[1] - 0.5).abs() < 1e-6 && (w[2] - 0.5).abs() < 1e-6);
+        assert!(
+            (w[0] - 1.0).abs() < 1e-6 && (w[1] - 0.5).abs() < 1e-6 && (w[2] - 0.5).abs() < 1e-6
+        );
         let lab = lab_from_xyz(XYZ_FROM_RGB.apply([1.0, 1.0, 1.0]), &D65, &LAB_EXACT);
-        assert!((lab[0] - 100.0).abs() < 1e-2 && lab[1].abs() < 0.1 && lab[2].abs() < 0.1, "{lab:?}");
-        let x = xyz_from_lab(lab_from_xyz([0.2, 0.3, 0.4], &D65, &LAB_EXACT), &D65, &LAB_EXACT);
+        assert!(
+            (lab[0] - 100.0).abs() < 1e-2 && lab[1].abs() < 0.1 && lab[2].abs() < 0.1,
+            "{lab:?}"
+        );
+        let x = xyz_from_lab(
+            lab_from_xyz([0.2, 0.3, 0.4], &D65, &LAB_EXACT),
+            &D65,
+            &LAB_EXACT,
+        );
         assert!((x[0] - 0.2).abs() < 1e-6 && (x[2] - 0.4).abs() < 1e-6);
         assert!((srgb_encode(srgb_decode(0.7)) - 0.7).abs() < 1e-6);
         assert!((srgb_decode(-0.5) + srgb_decode(0.5)).abs() < 1e-7);
