@@ -26,6 +26,7 @@ pub mod colour;
 pub mod constancy;
 pub mod error;
 pub mod integrate;
+pub mod intrinsic;
 pub mod io;
 pub mod photometric;
 

@@ -26,6 +26,7 @@ mod sparse;
 mod system;
 
 pub use system::{Camera, Intrinsics};
+pub(crate) use poisson::solve_edges;
 
 use crate::error::{Error, Result};
 use crate::photometric::Gradients;

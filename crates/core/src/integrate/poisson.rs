@@ -11,7 +11,7 @@
 //! masked sparse solver on a full mask. Gradients outside the mask count as 0.
 
 use crate::photometric::Gradients;
-use ndarray::Array2;
+use ndarray::{Array2, ArrayView2};
 use rayon::prelude::*;
 use rustdct::DctPlanner;
 
@@ -51,57 +51,66 @@ fn dct_plan(n: usize) -> std::sync::Arc<dyn rustdct::TransformType2And3<F>> {
     }
 }
 
-/// The DCT Poisson solution, in the gradients' units (0-mean not applied).
-///
-/// Passes: right-hand side (rows in parallel), forward DCT of the rows,
-/// transpose, then per column: forward DCT, division by the eigenvalues and
-/// inverse DCT in one go, transpose back, inverse DCT of the rows with the
-/// normalisation.
+/// The DCT Poisson solution, in the gradients' units (0-mean not applied):
+/// the per-pixel gradients averaged onto the grid edges, then [`solve_edges`].
 pub(super) fn poisson_dct_f32(g: &Gradients, mask: &Array2<bool>) -> Array2<f32> {
     let (h, w) = g.dim();
-    // Gradients with 0 outside the mask, flat row-major.
-    let flat = |a: &Array2<f32>| -> Vec<F> {
-        ndarray::Zip::from(a)
-            .and(mask)
-            .par_map_collect(|&v, &m| if m && v.is_finite() { v as F } else { 0.0 })
-            .into_raw_vec_and_offset()
-            .0
+    let val = |a: &Array2<f32>, r: usize, c: usize| -> F {
+        let v = a[[r, c]];
+        if mask[[r, c]] && v.is_finite() { v as F } else { 0.0 }
     };
-    let (p, q) = (flat(&g.p), flat(&g.q));
+    let ex = Array2::from_shape_fn((h, w.saturating_sub(1)), |(r, c)| {
+        0.5 * (val(&g.p, r, c) + val(&g.p, r, c + 1))
+    });
+    // Down a row is -y: the target along columns is -q.
+    let ey = Array2::from_shape_fn((h.saturating_sub(1), w), |(r, c)| {
+        -0.5 * (val(&g.q, r, c) + val(&g.q, r + 1, c))
+    });
+    solve_edges(ex.view(), ey.view())
+}
+
+/// Least squares on the grid edges with a free (Neumann) boundary:
+/// `x` minimising `Σ (x[r, c+1] - x[r, c] - ex[r, c])² + Σ (x[r+1, c] -
+/// x[r, c] - ey[r, c])²` (rows downwards), solved exactly by the discrete
+/// cosine transform; `ex` is `(h, w - 1)`, `ey` is `(h - 1, w)`. The mean of
+/// `x` is 0 up to rounding.
+///
+/// Passes: right-hand side `Dᵀ e` (rows in parallel), forward DCT of the
+/// rows, transpose, then per column: forward DCT, division by the
+/// eigenvalues and inverse DCT in one go, transpose back, inverse DCT of the
+/// rows with the normalisation.
+pub(crate) fn solve_edges(ex: ArrayView2<'_, F>, ey: ArrayView2<'_, F>) -> Array2<F> {
+    let h = ex.dim().0;
+    let w = ey.dim().1;
+    if h == 0 || w == 0 {
+        return Array2::zeros((h, w));
+    }
     let (row2, row3) = (dct_plan(w), dct_plan(w));
     let (col2, col3) = (dct_plan(h), dct_plan(h));
     let scratch_w = row2.get_scratch_len().max(row3.get_scratch_len());
     let scratch_h = col2.get_scratch_len().max(col3.get_scratch_len());
-    // Right-hand side of the normal equations (see `Normal::assemble`):
-    // `b = -Dᵤᵀ (2 p̄) - D_vᵀ (2 q̄)` with the edge averages, then the forward
-    // DCT of each row.
     let mut b: Vec<F> = vec![0.0; h * w];
     b.par_chunks_mut(w).enumerate().for_each_init(
         || vec![0.0 as F; scratch_w],
         |scratch, (r, row)| {
-            let pr = &p[r * w..(r + 1) * w];
-            let qr = &q[r * w..(r + 1) * w];
             for c in 0..w {
                 let mut v = 0.0;
                 if c + 1 < w {
-                    v -= pr[c] + pr[c + 1];
+                    v -= ex[[r, c]];
                 }
                 if c > 0 {
-                    v += pr[c - 1] + pr[c];
+                    v += ex[[r, c - 1]];
                 }
                 row[c] = v;
             }
-            // Down a row is -y: the target along rows is -q.
             if r + 1 < h {
-                let qd = &q[(r + 1) * w..(r + 2) * w];
                 for c in 0..w {
-                    row[c] += qr[c] + qd[c];
+                    row[c] -= ey[[r, c]];
                 }
             }
             if r > 0 {
-                let qu = &q[(r - 1) * w..r * w];
                 for c in 0..w {
-                    row[c] -= qu[c] + qr[c];
+                    row[c] += ey[[r - 1, c]];
                 }
             }
             row2.process_dct2_with_scratch(row, scratch);
@@ -119,7 +128,7 @@ pub(super) fn poisson_dct_f32(g: &Gradients, mask: &Array2<bool>) -> Array2<f32>
         |scratch, (k, col)| {
             col2.process_dct2_with_scratch(col, scratch);
             for (l, v) in col.iter_mut().enumerate() {
-                let e = 2.0 * (lx[k] + ly[l]);
+                let e = lx[k] + ly[l];
                 *v = if e > 0.0 { *v / e } else { 0.0 };
             }
             col3.process_dct3_with_scratch(col, scratch);
