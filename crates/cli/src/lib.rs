@@ -7,6 +7,7 @@
 mod colour;
 mod constancy;
 mod font;
+mod intrinsic;
 mod pipeline;
 
 use anyhow::{Context, Result, bail};
@@ -52,6 +53,9 @@ pub enum Command {
     /// Colour spaces: convert images, one picture per channel, a labelled contact sheet.
     #[command(subcommand, visible_alias = "color")]
     Colour(ColourCommand),
+    /// Intrinsic images: compose albedo x shading, recolour a material, decompose images.
+    #[command(subcommand)]
+    Intrinsic(IntrinsicCommand),
     /// Render a synthetic dataset in the generic layout.
     Render(RenderArgs),
     /// Render a synthetic scene, run the whole pipeline and report the error against truth.
@@ -261,6 +265,84 @@ pub struct ColourConvertArgs {
     pub no_sheet: bool,
 }
 
+/// `photoform intrinsic ...`.
+#[derive(Debug, Subcommand)]
+pub enum IntrinsicCommand {
+    /// image = albedo x shading, optionally compared with an original.
+    Compose(IntrinsicComposeArgs),
+    /// Find the material's colour in an albedo, replace it, recompose; writes a side-by-side picture.
+    #[command(visible_alias = "recolor")]
+    Recolour(IntrinsicRecolourArgs),
+    /// Split images into albedo and shading: retinex (one image each), weiss (a stack), ps (a dataset).
+    Decompose(IntrinsicDecomposeArgs),
+}
+
+/// `photoform intrinsic compose`.
+#[derive(Debug, ClapArgs)]
+pub struct IntrinsicComposeArgs {
+    /// Albedo image (RGB or grey).
+    #[arg(long)]
+    pub albedo: PathBuf,
+    /// Shading image (grey, or the albedo's channels).
+    #[arg(long)]
+    pub shading: PathBuf,
+    /// Output file (PNG for 8/16 bits, EXR for 32).
+    #[arg(long, short, value_name = "FILE")]
+    pub output: PathBuf,
+    /// Report the reconstruction error against this image.
+    #[arg(long)]
+    pub original: Option<PathBuf>,
+    /// Output bits: 8, 16 or 32 (float EXR); default the inputs' precision.
+    #[arg(long)]
+    pub bits: Option<u8>,
+}
+
+/// `photoform intrinsic recolour`.
+#[derive(Debug, ClapArgs)]
+pub struct IntrinsicRecolourArgs {
+    /// Albedo image (RGB).
+    #[arg(long)]
+    pub albedo: PathBuf,
+    /// Shading image.
+    #[arg(long)]
+    pub shading: PathBuf,
+    /// The new colour, R,G,B in 0..255.
+    #[arg(long, default_value = "0,255,0", visible_alias = "color")]
+    pub colour: String,
+    /// Object mask (default: where the albedo is not black).
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+}
+
+/// `photoform intrinsic decompose`.
+#[derive(Debug, ClapArgs)]
+pub struct IntrinsicDecomposeArgs {
+    /// Images (retinex: each separately; weiss: one stack), or one dataset folder (ps).
+    #[arg(required = true, value_name = "INPUT")]
+    pub inputs: Vec<PathBuf>,
+    /// retinex, weiss or ps.
+    #[arg(long, default_value = "retinex")]
+    pub method: String,
+    /// Output folder.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Mask image (white = inside).
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// Retinex: log-grey steps above this are reflectance.
+    #[arg(long, default_value_t = photoform::intrinsic::RetinexOptions::default().grey_threshold)]
+    pub grey_threshold: f32,
+    /// Retinex: chromaticity steps above this are reflectance.
+    #[arg(long, default_value_t = photoform::intrinsic::RetinexOptions::default().chroma_threshold)]
+    pub chroma_threshold: f32,
+    /// Values at or below this are raised to it before the log.
+    #[arg(long, default_value_t = photoform::intrinsic::DEFAULT_LOG_FLOOR)]
+    pub log_floor: f32,
+}
+
 /// `photoform render`.
 #[derive(Debug, ClapArgs)]
 pub struct RenderArgs {
@@ -346,6 +428,9 @@ pub fn run(args: Args) -> Result<Status> {
         Command::Constancy(ConstancyCommand::Correct(c)) => constancy::run_correct(&c, args.quiet),
         Command::Constancy(ConstancyCommand::Evaluate(e)) => constancy::run_evaluate(&e),
         Command::Colour(ColourCommand::Convert(c)) => colour::run_convert(&c, args.quiet),
+        Command::Intrinsic(IntrinsicCommand::Compose(c)) => intrinsic::run_compose(&c),
+        Command::Intrinsic(IntrinsicCommand::Recolour(c)) => intrinsic::run_recolour(&c),
+        Command::Intrinsic(IntrinsicCommand::Decompose(c)) => intrinsic::run_decompose(&c, args.quiet),
         Command::Render(r) => run_render(&r),
         Command::Demo(d) => run_demo(&d.output, args.quiet),
     }
