@@ -5,6 +5,7 @@ mod colour;
 mod constancy;
 mod convert;
 mod error;
+mod intrinsic;
 mod io;
 mod photometric;
 
@@ -27,6 +28,11 @@ fn _photoform(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(photometric::render, m)?)?;
     m.add_function(wrap_pyfunction!(io::load_dataset, m)?)?;
     m.add_function(wrap_pyfunction!(colour::convert, m)?)?;
+    m.add_function(wrap_pyfunction!(intrinsic::compose, m)?)?;
+    m.add_function(wrap_pyfunction!(intrinsic::dominant_colour, m)?)?;
+    m.add_function(wrap_pyfunction!(intrinsic::recolour, m)?)?;
+    m.add_function(wrap_pyfunction!(intrinsic::decompose, m)?)?;
+    m.add_function(wrap_pyfunction!(intrinsic::lmse, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::estimate_illuminant, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::correct, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::recovery_error, m)?)?;

@@ -2,7 +2,9 @@
 
 Photometric stereo (albedo and normals from images under known lights),
 integrability, integration into depth, a Lambertian renderer, dataset
-readers and colour constancy (the Grey-World family), backed by a Rust core
+readers, colour spaces, intrinsic images (compose, recolour, Retinex / Weiss /
+photometric-stereo decompositions, the MIT LMSE) and colour constancy (the
+Grey-World family), backed by a Rust core
 that runs with the GIL released.
 
 Conventions
@@ -29,15 +31,20 @@ from ._photoform import (
     ShapeError,
     __version__,
     angular_error,
+    compose,
     convert,
     correct,
+    decompose,
+    dominant_colour,
     error_stats,
     estimate_illuminant,
     evaluate,
     integrability,
     integrate,
+    lmse,
     load_dataset,
     photometric_stereo,
+    recolour,
     recovery_error,
     render,
 )
@@ -55,15 +62,20 @@ __all__ = [
     "ShapeError",
     "__version__",
     "angular_error",
+    "compose",
     "convert",
     "correct",
+    "decompose",
+    "dominant_colour",
     "error_stats",
     "estimate_illuminant",
     "evaluate",
     "integrability",
     "integrate",
+    "lmse",
     "load_dataset",
     "photometric_stereo",
+    "recolour",
     "recovery_error",
     "render",
 ]

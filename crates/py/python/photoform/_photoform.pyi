@@ -20,15 +20,20 @@ __all__ = [
     "ShapeError",
     "__version__",
     "angular_error",
+    "compose",
     "convert",
     "correct",
+    "decompose",
+    "dominant_colour",
     "error_stats",
     "estimate_illuminant",
     "evaluate",
     "integrability",
     "integrate",
+    "lmse",
     "load_dataset",
     "photometric_stereo",
+    "recolour",
     "recovery_error",
     "render",
 ]
@@ -197,6 +202,34 @@ def evaluate(
     black: float = 0.0,
     srgb: bool = False,
 ) -> Dict[str, Dict[str, Any]]: ...
+def compose(albedo: _ArrayLike, shading: _ArrayLike, *, dtype: Optional[str] = None) -> npt.NDArray[Any]: ...
+def dominant_colour(albedo: _ArrayLike, *, mask: Optional[_ArrayLike] = None) -> npt.NDArray[np.float64]: ...
+def recolour(
+    albedo: _ArrayLike,
+    colour: Tuple[float, float, float],
+    *,
+    shading: Optional[_ArrayLike] = None,
+    mask: Optional[_ArrayLike] = None,
+) -> Tuple[Any, ...]: ...
+def decompose(
+    images: _ArrayLike,
+    method: str = "retinex",
+    *,
+    mask: Optional[_ArrayLike] = None,
+    grey_threshold: Optional[float] = None,
+    chroma_threshold: Optional[float] = None,
+    log_floor: float = 0.0001,
+    lights: Optional[_ArrayLike] = None,
+    intensities: Optional[_ArrayLike] = None,
+) -> Tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]]: ...
+def lmse(
+    correct: _ArrayLike,
+    estimate: _ArrayLike,
+    *,
+    mask: Optional[_ArrayLike] = None,
+    window: int = 20,
+    step: int = 10,
+) -> float: ...
 def convert(
     image: _ArrayLike,
     to: str,
