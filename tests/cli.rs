@@ -648,3 +648,101 @@ fn colour_convert_writes_outputs_and_round_trips() {
             .stderr(predicates::str::contains(needle));
     }
 }
+
+// ---- intrinsic -------------------------------------------------------------
+
+#[test]
+fn intrinsic_compose_recolour_decompose() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Two colour patches under a smooth shading.
+    let albedo = image::RgbImage::from_fn(60, 40, |x, _| {
+        if x < 30 {
+            image::Rgb([200, 100, 50])
+        } else {
+            image::Rgb([40, 90, 200])
+        }
+    });
+    let shading = image::GrayImage::from_fn(60, 40, |x, y| {
+        image::Luma([(120.0 + 100.0 * ((x + y) as f32 / 100.0)) as u8])
+    });
+    let (a, s) = (tmp.path().join("a.png"), tmp.path().join("s.png"));
+    albedo.save(&a).unwrap();
+    shading.save(&s).unwrap();
+    let out = tmp.path().join("img.png");
+    cli()
+        .args(["intrinsic", "compose", "--albedo"])
+        .arg(&a)
+        .arg("--shading")
+        .arg(&s)
+        .arg("-o")
+        .arg(&out)
+        .assert()
+        .success();
+    let img = read_image(&out, &ReadOptions::default()).unwrap();
+    assert_eq!(img.bits, 8);
+    let want = 200.0 / 255.0 * (shading.get_pixel(5, 5).0[0] as f32 / 255.0);
+    assert!((img.data[[5, 5, 0]] - want).abs() <= 0.5 / 255.0 + 1e-6);
+    // The dominant colour is the larger patch (ties: deterministic).
+    let rec = tmp.path().join("rec");
+    let o = cli()
+        .args(["intrinsic", "recolour", "--albedo"])
+        .arg(&a)
+        .arg("--shading")
+        .arg(&s)
+        .args(["--colour", "0,255,0", "-o"])
+        .arg(&rec)
+        .assert()
+        .success();
+    assert!(String::from_utf8_lossy(&o.get_output().stdout).contains("material colour"));
+    for f in [
+        "recoloured.png",
+        "side_by_side.png",
+        "albedo_recoloured.png",
+    ] {
+        assert!(rec.join(f).is_file(), "{f}");
+    }
+    // Retinex on the composed image: albedo and shading files.
+    let dec = tmp.path().join("dec");
+    cli()
+        .args(["intrinsic", "decompose"])
+        .arg(&out)
+        .arg("-o")
+        .arg(&dec)
+        .assert()
+        .success();
+    for f in ["img_albedo.exr", "img_albedo.png", "img_shading.png"] {
+        assert!(dec.join(f).is_file(), "{f}");
+    }
+    // Bad input: sizes differ; colour out of range; weiss with one image.
+    let small = tmp.path().join("small.png");
+    image::GrayImage::new(10, 10).save(&small).unwrap();
+    cli()
+        .args(["intrinsic", "compose", "--albedo"])
+        .arg(&a)
+        .arg("--shading")
+        .arg(&small)
+        .arg("-o")
+        .arg(tmp.path().join("x.png"))
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("10x10"));
+    assert!(!tmp.path().join("x.png").exists());
+    cli()
+        .args(["intrinsic", "recolour", "--albedo"])
+        .arg(&a)
+        .arg("--shading")
+        .arg(&s)
+        .args(["--colour", "0,300,0", "-o"])
+        .arg(&rec)
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("0..255"));
+    cli()
+        .args(["intrinsic", "decompose", "--method", "weiss"])
+        .arg(&out)
+        .arg("-o")
+        .arg(&dec)
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("at least 2"));
+}

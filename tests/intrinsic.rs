@@ -26,7 +26,12 @@ fn grey(a: &Array3<f32>) -> Array3<f32> {
     a.mean_axis(Axis(2)).unwrap().insert_axis(Axis(2))
 }
 
-fn score(truth_s: &Array2<f32>, truth_a: &Array3<f32>, est_s: &Array2<f32>, est_a: &Array3<f32>) -> f64 {
+fn score(
+    truth_s: &Array2<f32>,
+    truth_a: &Array3<f32>,
+    est_s: &Array2<f32>,
+    est_a: &Array3<f32>,
+) -> f64 {
     let ts = truth_s.view().insert_axis(Axis(2));
     let es = est_s.view().insert_axis(Axis(2));
     lmse_score(ts, es, truth_a.view(), est_a.view(), None).unwrap()
@@ -51,7 +56,12 @@ fn decompositions_beat_the_baselines_at(noise: f32) {
     let truth_s = scene.shadings.index_axis(Axis(0), 1).to_owned();
     let truth_a = &scene.albedo;
     // Baselines: everything shading (albedo constant), everything albedo.
-    let all_shading = score(&truth_s, truth_a, &grey(&image).index_axis(Axis(2), 0).to_owned(), &Array3::ones(image.dim()));
+    let all_shading = score(
+        &truth_s,
+        truth_a,
+        &grey(&image).index_axis(Axis(2), 0).to_owned(),
+        &Array3::ones(image.dim()),
+    );
     let all_albedo = score(&truth_s, truth_a, &Array2::ones(truth_s.dim()), &image);
     let r = retinex(image.view(), None, &RetinexOptions::default()).unwrap();
     let rs = r.shading.into_dimensionality::<ndarray::Ix2>().unwrap();
@@ -59,13 +69,24 @@ fn decompositions_beat_the_baselines_at(noise: f32) {
     // Weiss on the whole stack, scored on the same image.
     let wd = weiss(scene.images.view(), None, 1e-4).unwrap();
     let ws = wd.shading.into_dimensionality::<ndarray::Ix3>().unwrap();
-    let weiss_score = score(&truth_s, truth_a, &ws.index_axis(Axis(0), 1).to_owned(), &wd.albedo);
+    let weiss_score = score(
+        &truth_s,
+        truth_a,
+        &ws.index_axis(Axis(0), 1).to_owned(),
+        &wd.albedo,
+    );
     println!(
         "noise {noise}: LMSE score (0.5 shading + 0.5 albedo): all-shading {all_shading:.2e}, all-albedo {all_albedo:.2e}, retinex {retinex_score:.2e}, weiss {weiss_score:.2e}"
     );
     let best_baseline = all_shading.min(all_albedo);
-    assert!(retinex_score < 0.1 * best_baseline, "{retinex_score} vs {best_baseline}");
-    assert!(weiss_score < 0.5 * best_baseline, "{weiss_score} vs {best_baseline}");
+    assert!(
+        retinex_score < 0.1 * best_baseline,
+        "{retinex_score} vs {best_baseline}"
+    );
+    assert!(
+        weiss_score < 0.5 * best_baseline,
+        "{weiss_score} vs {best_baseline}"
+    );
     // The product is the image again (up to the log floor).
     let back = compose(r.albedo.view(), rs.view().insert_axis(Axis(2))).unwrap();
     let err = (&back - &image).iter().fold(0.0f32, |m, v| m.max(v.abs()));
@@ -79,8 +100,12 @@ fn photometric_stereo_decomposition_is_near_exact() {
         scene.images.view(),
         &scene.lights,
         None,
-        &SolveOptions { method: Method::Threshold, ..Default::default() },
-    ).unwrap();
+        &SolveOptions {
+            method: Method::Threshold,
+            ..Default::default()
+        },
+    )
+    .unwrap();
     let sh = d.shading.into_dimensionality::<ndarray::Ix3>().unwrap();
     let mut worst = 0.0f64;
     for i in 0..scene.lights.len() {
@@ -92,7 +117,10 @@ fn photometric_stereo_decomposition_is_near_exact() {
         );
         worst = worst.max(sc);
     }
-    println!("photometric-stereo decomposition: worst LMSE score over {} images {worst:.2e}", scene.lights.len());
+    println!(
+        "photometric-stereo decomposition: worst LMSE score over {} images {worst:.2e}",
+        scene.lights.len()
+    );
     assert!(worst < 1e-4, "{worst}");
 }
 
@@ -101,7 +129,11 @@ fn recolour_finds_and_replaces_the_material() {
     let scene = intrinsic_scene(40, 50, 1, &lights(), 0.1, 11).unwrap();
     let mut albedo = scene.albedo.clone();
     albedo.slice_mut(s![..5, .., ..]).fill(0.0); // background
-    let truth = [scene.albedo[[20, 20, 0]], scene.albedo[[20, 20, 1]], scene.albedo[[20, 20, 2]]];
+    let truth = [
+        scene.albedo[[20, 20, 0]],
+        scene.albedo[[20, 20, 1]],
+        scene.albedo[[20, 20, 2]],
+    ];
     let c = dominant_colour(albedo.view(), None).unwrap();
     for k in 0..3 {
         assert!((c[k] - truth[k]).abs() < 1e-6, "{c:?} {truth:?}");
@@ -116,7 +148,9 @@ fn recolour_finds_and_replaces_the_material() {
 #[test]
 fn bad_inputs_are_clear_errors() {
     let a = Array3::<f32>::ones((10, 12, 3));
-    let e = compose(a.view(), Array3::<f32>::ones((10, 11, 1)).view()).unwrap_err().to_string();
+    let e = compose(a.view(), Array3::<f32>::ones((10, 11, 1)).view())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("10x11") && e.contains("10x12"), "{e}");
     assert!(compose(a.view(), Array3::<f32>::ones((10, 12, 2)).view()).is_err());
     // Zero and negative intensities: raised to the floor and counted, no NaN.
@@ -129,12 +163,19 @@ fn bad_inputs_are_clear_errors() {
     assert!(r.albedo.iter().all(|v| v.is_finite()) && r.shading.iter().all(|v| v.is_finite()));
     // Empty masks and black albedos.
     let none = Array2::from_elem((30, 30), false);
-    let e = retinex(img.view(), Some(none.view()), &RetinexOptions::default()).unwrap_err().to_string();
+    let e = retinex(img.view(), Some(none.view()), &RetinexOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("mask selects no pixel"), "{e}");
-    let e = dominant_colour(Array3::<f32>::zeros((4, 4, 3)).view(), None).unwrap_err().to_string();
+    let e = dominant_colour(Array3::<f32>::zeros((4, 4, 3)).view(), None)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("no pixel"), "{e}");
     assert!(recolour(a.view(), None, [f32::NAN, 0.0, 0.0]).is_err());
-    let bad = RetinexOptions { log_floor: 0.0, ..Default::default() };
+    let bad = RetinexOptions {
+        log_floor: 0.0,
+        ..Default::default()
+    };
     assert!(retinex(img.view(), None, &bad).is_err());
     assert!(weiss(img.view().insert_axis(Axis(0)), None, 1e-4).is_err()); // one image
 }

@@ -21,6 +21,9 @@ enum Target {
     Greys,
 }
 
+/// A labelled channel picture in [0, 1].
+type Tile = (String, Array2<f32>);
+
 const GREYS: [(Grey, &str); 5] = [
     (Grey::Lightness, "grey-lightness"),
     (Grey::Average, "grey-average"),
@@ -206,7 +209,7 @@ fn forward_one(
     name: &str,
     rgb: &Array3<f32>,
     conv: &Conversion,
-) -> Result<(Vec<std::path::PathBuf>, Vec<(String, Array2<f32>)>)> {
+) -> Result<(Vec<std::path::PathBuf>, Vec<Tile>)> {
     let sname = conv.space.name();
     let Image::F32(f) = convert(ImageView::F32(rgb.view()), conv)? else {
         bail!("float conversion gave no float image");
@@ -361,7 +364,7 @@ fn shrink(img: &Array3<f32>) -> Array3<f32> {
 }
 
 /// Writes the original and every labelled tile in one row, labels above.
-fn contact_sheet(path: &Path, rgb: &Array3<f32>, tiles: &[(String, Array2<f32>)]) -> Result<()> {
+fn contact_sheet(path: &Path, rgb: &Array3<f32>, tiles: &[Tile]) -> Result<()> {
     let mut all = vec![("ORIGINAL".to_string(), shrink(rgb))];
     for (label, t) in tiles {
         let t3 = t.view().insert_axis(Axis(2));

@@ -365,7 +365,7 @@ mod tests {
     fn draws_inside_and_clips() {
         let mut buf = vec![0u8; 20 * 10 * 3];
         draw(&mut buf, 20, 0, 0, "Hi", 1, [255, 255, 255]);
-        assert!(buf.iter().any(|&v| v == 255));
+        assert!(buf.contains(&255));
         assert_eq!(buf[0], 255); // H's top-left pixel
         draw(&mut buf, 20, 15, 8, "WWW", 2, [1, 2, 3]); // mostly outside: no panic
         assert_eq!(text_width("abc", 2), 36);

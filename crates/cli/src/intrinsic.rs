@@ -1,10 +1,16 @@
 //! `photoform intrinsic compose | recolour | decompose`.
 
-use crate::{IntrinsicComposeArgs, IntrinsicDecomposeArgs, IntrinsicRecolourArgs, Status, progress, say};
+use crate::{
+    IntrinsicComposeArgs, IntrinsicDecomposeArgs, IntrinsicRecolourArgs, Status, progress, say,
+};
 use anyhow::{Context, Result, bail};
 use ndarray::{Array3, ArrayView3, Axis, concatenate};
-use photoform::intrinsic::{RetinexOptions, compose, difference, from_photometric_stereo, recolour, retinex, weiss};
-use photoform::io::{LoadOptions, ReadOptions, load_dataset, read_image, read_mask, write_exr, write_png};
+use photoform::intrinsic::{
+    RetinexOptions, compose, difference, from_photometric_stereo, recolour, retinex, weiss,
+};
+use photoform::io::{
+    LoadOptions, ReadOptions, load_dataset, read_image, read_mask, write_exr, write_png,
+};
 use photoform::photometric::{Method, SolveOptions};
 use std::path::Path;
 
@@ -27,13 +33,21 @@ pub(crate) fn run_compose(a: &IntrinsicComposeArgs) -> Result<Status> {
     let (shading, sb) = read(&a.shading)?;
     let image = compose(albedo.view(), shading.view())
         .with_context(|| format!("{} x {}", a.albedo.display(), a.shading.display()))?;
-    let bits = a.bits.unwrap_or(if ab == 32 || sb == 32 { 32 } else { ab.max(sb) });
+    let bits = a
+        .bits
+        .unwrap_or(if ab == 32 || sb == 32 { 32 } else { ab.max(sb) });
     if ![8, 16, 32].contains(&bits) {
         bail!("--bits {bits}: expected 8, 16 or 32 (float EXR)");
     }
-    let exr = a.output.extension().is_some_and(|e| e.eq_ignore_ascii_case("exr"));
+    let exr = a
+        .output
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("exr"));
     if bits == 32 && !exr {
-        bail!("{}: float output is written as EXR; name the file .exr or pick --bits 8/16", a.output.display());
+        bail!(
+            "{}: float output is written as EXR; name the file .exr or pick --bits 8/16",
+            a.output.display()
+        );
     }
     let bits = if exr { 32 } else { bits };
     if let Some(orig) = &a.original {
@@ -49,7 +63,10 @@ pub(crate) fn run_compose(a: &IntrinsicComposeArgs) -> Result<Status> {
             let top = if bits == 8 { 255.0 } else { 65535.0 };
             let q = image.mapv(|v| (v.clamp(0.0, 1.0) * top).round() / top);
             let d = difference(q.view(), o.view())?;
-            say(&format!("as written ({bits}-bit): mean abs error {:.3e}, max {:.3e}", d.mean, d.max));
+            say(&format!(
+                "as written ({bits}-bit): mean abs error {:.3e}, max {:.3e}",
+                d.mean, d.max
+            ));
         }
     }
     if let Some(dir) = a.output.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -82,16 +99,31 @@ pub(crate) fn run_recolour(a: &IntrinsicRecolourArgs) -> Result<Status> {
         .with_context(|| a.albedo.display().to_string())?;
     let before = compose(albedo.view(), shading.view())?;
     let after = compose(new_albedo.view(), shading.view())?;
-    std::fs::create_dir_all(&a.output).with_context(|| format!("cannot create {}", a.output.display()))?;
+    std::fs::create_dir_all(&a.output)
+        .with_context(|| format!("cannot create {}", a.output.display()))?;
     let bits = if bits == 16 { 16 } else { 8 };
-    write_png(&a.output.join("albedo_recoloured.png"), new_albedo.view(), bits)?;
+    write_png(
+        &a.output.join("albedo_recoloured.png"),
+        new_albedo.view(),
+        bits,
+    )?;
     write_png(&a.output.join("recoloured.png"), after.view(), bits)?;
     // Side by side, each scaled by the same factor so the darker composition is visible.
-    let top = before.iter().chain(after.iter()).fold(0.0f32, |m, &v| m.max(v));
+    let top = before
+        .iter()
+        .chain(after.iter())
+        .fold(0.0f32, |m, &v| m.max(v));
     let k = if top > 0.0 { 1.0 / top } else { 1.0 };
     let (h, _, _) = before.dim();
     let gap = Array3::<f32>::ones((h, 8, 3));
-    let pair = concatenate(Axis(1), &[before.mapv(|v| v * k).view(), gap.view(), after.mapv(|v| v * k).view()])?;
+    let pair = concatenate(
+        Axis(1),
+        &[
+            before.mapv(|v| v * k).view(),
+            gap.view(),
+            after.mapv(|v| v * k).view(),
+        ],
+    )?;
     let side = a.output.join("side_by_side.png");
     write_png(&side, pair.view(), 8)?;
     say(&format!(
@@ -110,20 +142,38 @@ pub(crate) fn run_recolour(a: &IntrinsicRecolourArgs) -> Result<Status> {
 }
 
 fn stem(path: &Path) -> String {
-    path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "image".into())
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "image".into())
 }
 
-fn write_pair(out: &Path, name: &str, albedo: &Array3<f32>, shading: ndarray::ArrayView2<'_, f32>) -> Result<()> {
+fn write_pair(
+    out: &Path,
+    name: &str,
+    albedo: &Array3<f32>,
+    shading: ndarray::ArrayView2<'_, f32>,
+) -> Result<()> {
     write_exr(&out.join(format!("{name}_albedo.exr")), albedo.view(), "Y")?;
-    let top = albedo.iter().fold(0.0f32, |m, &v| if v.is_finite() { m.max(v) } else { m });
+    let top = albedo
+        .iter()
+        .fold(0.0f32, |m, &v| if v.is_finite() { m.max(v) } else { m });
     let k = if top > 0.0 { 1.0 / top } else { 1.0 };
-    write_png(&out.join(format!("{name}_albedo.png")), albedo.mapv(|v| v * k).view(), 16)?;
-    write_png(&out.join(format!("{name}_shading.png")), shading.insert_axis(Axis(2)), 16)?;
+    write_png(
+        &out.join(format!("{name}_albedo.png")),
+        albedo.mapv(|v| v * k).view(),
+        16,
+    )?;
+    write_png(
+        &out.join(format!("{name}_shading.png")),
+        shading.insert_axis(Axis(2)),
+        16,
+    )?;
     Ok(())
 }
 
 pub(crate) fn run_decompose(a: &IntrinsicDecomposeArgs, quiet: bool) -> Result<Status> {
-    std::fs::create_dir_all(&a.output).with_context(|| format!("cannot create {}", a.output.display()))?;
+    std::fs::create_dir_all(&a.output)
+        .with_context(|| format!("cannot create {}", a.output.display()))?;
     let mask = a.mask.as_ref().map(|m| read_mask(m)).transpose()?;
     let mv = mask.as_ref().map(|m| m.view());
     match a.method.as_str() {
@@ -159,11 +209,18 @@ pub(crate) fn run_decompose(a: &IntrinsicDecomposeArgs, quiet: bool) -> Result<S
                 bar.inc(1);
             }
             bar.finish_and_clear();
-            Ok(if failed == 0 { Status::Success } else { Status::PartialFailure })
+            Ok(if failed == 0 {
+                Status::Success
+            } else {
+                Status::PartialFailure
+            })
         }
         "weiss" => {
             if a.inputs.len() < 2 {
-                bail!("weiss needs at least 2 images of the scene (got {})", a.inputs.len());
+                bail!(
+                    "weiss needs at least 2 images of the scene (got {})",
+                    a.inputs.len()
+                );
             }
             let mut imgs = Vec::new();
             for p in &a.inputs {
@@ -171,22 +228,38 @@ pub(crate) fn run_decompose(a: &IntrinsicDecomposeArgs, quiet: bool) -> Result<S
                 if let Some(first) = imgs.first().map(|f: &Array3<f32>| f.dim())
                     && first != img.dim()
                 {
-                    bail!("{}: {:?}, expected {:?} like the first image", p.display(), img.dim(), first);
+                    bail!(
+                        "{}: {:?}, expected {:?} like the first image",
+                        p.display(),
+                        img.dim(),
+                        first
+                    );
                 }
                 imgs.push(img);
             }
             let views: Vec<_> = imgs.iter().map(|i| i.view()).collect();
             let stack = ndarray::stack(Axis(0), &views)?;
             let d = weiss(stack.view(), mv, a.log_floor)?;
-            stack_outputs(&a.output, "weiss", &a.inputs.iter().map(|p| stem(p)).collect::<Vec<_>>(), &d)
+            stack_outputs(
+                &a.output,
+                "weiss",
+                &a.inputs.iter().map(|p| stem(p)).collect::<Vec<_>>(),
+                &d,
+            )
         }
         "ps" | "photometric-stereo" => {
             let [dir] = a.inputs.as_slice() else {
-                bail!("ps takes one dataset folder (got {} inputs)", a.inputs.len());
+                bail!(
+                    "ps takes one dataset folder (got {} inputs)",
+                    a.inputs.len()
+                );
             };
             let ds = load_dataset(dir, &LoadOptions::default())?;
             let m = mask.as_ref().or(ds.mask.as_ref()).map(|m| m.view());
-            let opts = SolveOptions { method: Method::Threshold, ..Default::default() };
+            let opts = SolveOptions {
+                method: Method::Threshold,
+                ..Default::default()
+            };
             let d = from_photometric_stereo(ds.images.view(), &ds.lights, m, &opts)?;
             let names: Vec<String> = ds.names.iter().map(|n| stem(Path::new(n))).collect();
             stack_outputs(&a.output, "ps", &names, &d)
@@ -195,7 +268,12 @@ pub(crate) fn run_decompose(a: &IntrinsicDecomposeArgs, quiet: bool) -> Result<S
     }
 }
 
-fn stack_outputs(out: &Path, method: &str, names: &[String], d: &photoform::intrinsic::Decomposition) -> Result<Status> {
+fn stack_outputs(
+    out: &Path,
+    method: &str,
+    names: &[String],
+    d: &photoform::intrinsic::Decomposition,
+) -> Result<Status> {
     let sh = d.shading.view().into_dimensionality::<ndarray::Ix3>()?;
     write_exr(&out.join("albedo.exr"), d.albedo.view(), "Y")?;
     let top = d.albedo.iter().fold(0.0f32, |m, &v| m.max(v));
@@ -206,7 +284,10 @@ fn stack_outputs(out: &Path, method: &str, names: &[String], d: &photoform::intr
     for (i, name) in names.iter().enumerate() {
         write_png(
             &out.join(format!("{name}_shading.png")),
-            sh.index_axis(Axis(0), i).mapv(|v| v * ks).insert_axis(Axis(2)).view(),
+            sh.index_axis(Axis(0), i)
+                .mapv(|v| v * ks)
+                .insert_axis(Axis(2))
+                .view(),
             16,
         )?;
     }

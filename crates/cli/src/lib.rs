@@ -430,7 +430,9 @@ pub fn run(args: Args) -> Result<Status> {
         Command::Colour(ColourCommand::Convert(c)) => colour::run_convert(&c, args.quiet),
         Command::Intrinsic(IntrinsicCommand::Compose(c)) => intrinsic::run_compose(&c),
         Command::Intrinsic(IntrinsicCommand::Recolour(c)) => intrinsic::run_recolour(&c),
-        Command::Intrinsic(IntrinsicCommand::Decompose(c)) => intrinsic::run_decompose(&c, args.quiet),
+        Command::Intrinsic(IntrinsicCommand::Decompose(c)) => {
+            intrinsic::run_decompose(&c, args.quiet)
+        }
         Command::Render(r) => run_render(&r),
         Command::Demo(d) => run_demo(&d.output, args.quiet),
     }

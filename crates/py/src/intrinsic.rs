@@ -23,8 +23,12 @@ fn image3<'b>(a: &'b CowArray<'_, f32, IxDyn>, what: &str) -> PyResult<ArrayView
             )));
         }
     };
-    v3.into_dimensionality().map_err(|e| ShapeError::new_err(format!("{what}: {e}")))
+    v3.into_dimensionality()
+        .map_err(|e| ShapeError::new_err(format!("{what}: {e}")))
 }
+
+/// New albedo, the replaced colour, the recomposed image.
+type Recoloured = (Array3<f32>, [f32; 3], Option<Array3<f32>>);
 
 /// The precision of an input: 8, 16 or 32 (float).
 fn bits(v: &View<'_>) -> u8 {
@@ -38,8 +42,14 @@ fn bits(v: &View<'_>) -> u8 {
 fn out_array<'py>(py: Python<'py>, a: Array3<f32>, bits: u8) -> Bound<'py, PyAny> {
     let a = squeeze_channel(a);
     match bits {
-        8 => a.mapv(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).into_pyarray(py).into_any(),
-        16 => a.mapv(|v| (v.clamp(0.0, 1.0) * 65535.0).round() as u16).into_pyarray(py).into_any(),
+        8 => a
+            .mapv(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+            .into_pyarray(py)
+            .into_any(),
+        16 => a
+            .mapv(|v| (v.clamp(0.0, 1.0) * 65535.0).round() as u16)
+            .into_pyarray(py)
+            .into_any(),
         _ => a.into_pyarray(py).into_any(),
     }
 }
@@ -63,7 +73,10 @@ pub fn compose<'py>(
     shading: &Bound<'py, PyAny>,
     dtype: Option<&str>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let (ai, si) = (Input::extract(albedo, "albedo")?, Input::extract(shading, "shading")?);
+    let (ai, si) = (
+        Input::extract(albedo, "albedo")?,
+        Input::extract(shading, "shading")?,
+    );
     let (av, sv) = (ai.view(), si.view());
     let b = match dtype {
         None if bits(&av) == 32 || bits(&sv) == 32 => 32,
@@ -71,7 +84,11 @@ pub fn compose<'py>(
         Some("uint8") => 8,
         Some("uint16") => 16,
         Some("float32") => 32,
-        Some(d) => return Err(ParameterError::new_err(format!("dtype: {d:?}; expected uint8, uint16 or float32"))),
+        Some(d) => {
+            return Err(ParameterError::new_err(format!(
+                "dtype: {d:?}; expected uint8, uint16 or float32"
+            )));
+        }
     };
     let out = py.detach(|| -> PyResult<Array3<f32>> {
         let (af, sf) = (av.floats("albedo")?, sv.floats("shading")?);
@@ -98,7 +115,10 @@ pub fn dominant_colour<'py>(
     let m = mask.map(|m| mask_owned(m, "mask")).transpose()?;
     let c = py.detach(|| -> PyResult<[f32; 3]> {
         let af = av.floats("albedo")?;
-        core(ii::dominant_colour(image3(&af, "albedo")?, m.as_ref().map(|m| m.view())))
+        core(ii::dominant_colour(
+            image3(&af, "albedo")?,
+            m.as_ref().map(|m| m.view()),
+        ))
     })?;
     Ok(ndarray::arr1(&c.map(f64::from)).into_pyarray(py).into_any())
 }
@@ -131,9 +151,13 @@ pub fn recolour<'py>(
     let m = mask.map(|m| mask_owned(m, "mask")).transpose()?;
     let b = bits(&av);
     let new = colour.map(|v| v as f32);
-    let (albedo, old, image) = py.detach(|| -> PyResult<(Array3<f32>, [f32; 3], Option<Array3<f32>>)> {
+    let (albedo, old, image) = py.detach(|| -> PyResult<Recoloured> {
         let af = av.floats("albedo")?;
-        let (a, old) = core(ii::recolour(image3(&af, "albedo")?, m.as_ref().map(|m| m.view()), new))?;
+        let (a, old) = core(ii::recolour(
+            image3(&af, "albedo")?,
+            m.as_ref().map(|m| m.view()),
+            new,
+        ))?;
         let image = match &sv {
             Some(s) => {
                 let sf = s.floats("shading")?;
@@ -143,7 +167,9 @@ pub fn recolour<'py>(
         };
         Ok((a, old, image))
     })?;
-    let old = ndarray::arr1(&old.map(f64::from)).into_pyarray(py).into_any();
+    let old = ndarray::arr1(&old.map(f64::from))
+        .into_pyarray(py)
+        .into_any();
     let a = out_array(py, albedo, b);
     Ok(match image {
         Some(i) => (a, old, out_array(py, i, b)).into_pyobject(py)?.into_any(),
@@ -196,7 +222,9 @@ pub fn decompose<'py>(
         ("ps", None) => return Err(ParameterError::new_err("method 'ps' needs lights=")),
         ("retinex" | "weiss", _) => None,
         (other, _) => {
-            return Err(ParameterError::new_err(format!("method: {other:?}; expected retinex, weiss or ps")));
+            return Err(ParameterError::new_err(format!(
+                "method: {other:?}; expected retinex, weiss or ps"
+            )));
         }
     };
     let d = py.detach(|| -> PyResult<ii::Decomposition> {
@@ -206,8 +234,16 @@ pub fn decompose<'py>(
             ("retinex", _) => core(ii::retinex(image3(&f, "images")?, mv, &opts)),
             ("weiss", _) => core(ii::weiss(stack_view(&f, "images")?, mv, log_floor)),
             (_, Some(l)) => {
-                let o = SolveOptions { method: Method::Threshold, ..Default::default() };
-                core(ii::from_photometric_stereo(stack_view(&f, "images")?, l, mv, &o))
+                let o = SolveOptions {
+                    method: Method::Threshold,
+                    ..Default::default()
+                };
+                core(ii::from_photometric_stereo(
+                    stack_view(&f, "images")?,
+                    l,
+                    mv,
+                    &o,
+                ))
             }
             _ => Err(ParameterError::new_err("method 'ps' needs lights=")),
         }
@@ -238,11 +274,20 @@ pub fn lmse<'py>(
     window: usize,
     step: usize,
 ) -> PyResult<f64> {
-    let (ci, ei) = (Input::extract(correct, "correct")?, Input::extract(estimate, "estimate")?);
+    let (ci, ei) = (
+        Input::extract(correct, "correct")?,
+        Input::extract(estimate, "estimate")?,
+    );
     let (cv, ev) = (ci.view(), ei.view());
     let m = mask.map(|m| mask_owned(m, "mask")).transpose()?;
     py.detach(|| -> PyResult<f64> {
         let (cf, ef) = (cv.floats("correct")?, ev.floats("estimate")?);
-        core(ii::lmse(image3(&cf, "correct")?, image3(&ef, "estimate")?, m.as_ref().map(|m| m.view()), window, step))
+        core(ii::lmse(
+            image3(&cf, "correct")?,
+            image3(&ef, "estimate")?,
+            m.as_ref().map(|m| m.view()),
+            window,
+            step,
+        ))
     })
 }

@@ -511,6 +511,9 @@ pub fn convert_back(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
 
 type PixelFn = Box<dyn Fn([f32; 3]) -> [f32; 3] + Send + Sync>;
 
+/// Integer output: the type's maximum, then per-channel scale and offset.
+type IntegerOut = (f32, ([f32; 3], [f32; 3]));
+
 /// RGB in [0, 1] (RGB order) -> the float representation (hue in degrees
 /// for the default and OpenCV presets).
 fn forward(conv: &Conversion) -> Result<PixelFn> {
@@ -639,7 +642,7 @@ fn drive(
     order: Order,
     out_c: usize,
     f: &PixelFn,
-    scale: Option<(f32, ([f32; 3], [f32; 3]))>,
+    scale: Option<IntegerOut>,
     hue: bool,
 ) -> Image {
     let (h, w, _) = image.dim();

@@ -57,7 +57,11 @@ pub(super) fn poisson_dct_f32(g: &Gradients, mask: &Array2<bool>) -> Array2<f32>
     let (h, w) = g.dim();
     let val = |a: &Array2<f32>, r: usize, c: usize| -> F {
         let v = a[[r, c]];
-        if mask[[r, c]] && v.is_finite() { v as F } else { 0.0 }
+        if mask[[r, c]] && v.is_finite() {
+            v as F
+        } else {
+            0.0
+        }
     };
     let ex = Array2::from_shape_fn((h, w.saturating_sub(1)), |(r, c)| {
         0.5 * (val(&g.p, r, c) + val(&g.p, r, c + 1))

@@ -42,10 +42,17 @@ pub fn lmse(
     if let Some(m) = &mask
         && m.dim() != (h, w)
     {
-        return Err(Error::shape("mask", format!("({h}, {w})"), format!("{:?}", m.dim())));
+        return Err(Error::shape(
+            "mask",
+            format!("({h}, {w})"),
+            format!("{:?}", m.dim()),
+        ));
     }
     if window == 0 || step == 0 {
-        return Err(Error::parameter("window", "window and step must be at least 1"));
+        return Err(Error::parameter(
+            "window",
+            "window and step must be at least 1",
+        ));
     }
     if h < window || w < window {
         return Err(Error::shape(
@@ -94,7 +101,9 @@ pub fn lmse(
         })
         .reduce(|| (0.0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
     if total <= 0.0 {
-        return Err(Error::Empty("the true image is zero everywhere under the mask".into()));
+        return Err(Error::Empty(
+            "the true image is zero everywhere under the mask".into(),
+        ));
     }
     Ok(ssq / total)
 }
@@ -122,7 +131,9 @@ mod tests {
     use ndarray::Array3;
 
     fn img(h: usize, w: usize, c: usize) -> Array3<f32> {
-        Array3::from_shape_fn((h, w, c), |(r, x, k)| 0.1 + ((r * 31 + x * 17 + k * 7) % 50) as f32 / 60.0)
+        Array3::from_shape_fn((h, w, c), |(r, x, k)| {
+            0.1 + ((r * 31 + x * 17 + k * 7) % 50) as f32 / 60.0
+        })
     }
 
     #[test]
@@ -131,7 +142,10 @@ mod tests {
         assert_eq!(lmse(a.view(), a.view(), None, 20, 10).unwrap(), 0.0);
         for k in [0.01f32, 0.5, 3.0, 250.0] {
             let b = a.mapv(|v| v * k);
-            assert!(lmse(a.view(), b.view(), None, 20, 10).unwrap() < 1e-12, "{k}");
+            assert!(
+                lmse(a.view(), b.view(), None, 20, 10).unwrap() < 1e-12,
+                "{k}"
+            );
         }
         let z = Array3::<f32>::zeros(a.dim());
         assert!((lmse(a.view(), z.view(), None, 20, 10).unwrap() - 1.0).abs() < 1e-12);
@@ -174,7 +188,10 @@ mod tests {
         assert!(lmse(a.view(), img(30, 31, 1).view(), None, 20, 10).is_err());
         assert!(lmse(img(10, 30, 1).view(), img(10, 30, 1).view(), None, 20, 10).is_err());
         let z = Array3::<f32>::zeros((30, 30, 1));
-        assert!(matches!(lmse(z.view(), a.view(), None, 20, 10), Err(Error::Empty(_))));
+        assert!(matches!(
+            lmse(z.view(), a.view(), None, 20, 10),
+            Err(Error::Empty(_))
+        ));
         let m = ndarray::Array2::from_elem((30, 30), false);
         assert!(lmse(a.view(), a.view(), Some(m.view()), 20, 10).is_err());
     }

@@ -49,7 +49,11 @@ pub fn compose(albedo: ArrayView3<'_, f32>, shading: ArrayView3<'_, f32>) -> Res
         return Err(Error::shape("albedo", "1 or 3 channels", format!("{ca}")));
     }
     if !(cs == 1 || cs == ca) {
-        return Err(Error::shape("shading", format!("1 or {ca} channels (the albedo's)"), format!("{cs}")));
+        return Err(Error::shape(
+            "shading",
+            format!("1 or {ca} channels (the albedo's)"),
+            format!("{cs}"),
+        ));
     }
     let c = ca.max(cs);
     let mut out = Array3::<f32>::zeros((h, w, c));
@@ -74,7 +78,11 @@ pub struct Difference {
 /// [`Error::Shape`] if the shapes differ; [`Error::Empty`] for empty images.
 pub fn difference(a: ArrayView3<'_, f32>, b: ArrayView3<'_, f32>) -> Result<Difference> {
     if a.dim() != b.dim() {
-        return Err(Error::shape("original", format!("{:?} like the composition", a.dim()), format!("{:?}", b.dim())));
+        return Err(Error::shape(
+            "original",
+            format!("{:?} like the composition", a.dim()),
+            format!("{:?}", b.dim()),
+        ));
     }
     if a.is_empty() {
         return Err(Error::Empty("the images have no pixels".into()));
@@ -85,7 +93,10 @@ pub fn difference(a: ArrayView3<'_, f32>, b: ArrayView3<'_, f32>) -> Result<Diff
             let d = (x as f64 - y as f64).abs();
             (s + d, m.max(d))
         });
-    Ok(Difference { mean: sum / a.len() as f64, max })
+    Ok(Difference {
+        mean: sum / a.len() as f64,
+        max,
+    })
 }
 
 /// The object mask of an albedo image: where any channel is above 0.
@@ -93,7 +104,10 @@ pub fn albedo_mask(albedo: ArrayView3<'_, f32>) -> Array2<bool> {
     albedo.map_axis(Axis(2), |px| px.iter().any(|&v| v > 0.0))
 }
 
-fn resolve_mask(albedo: ArrayView3<'_, f32>, mask: Option<ArrayView2<'_, bool>>) -> Result<Array2<bool>> {
+fn resolve_mask(
+    albedo: ArrayView3<'_, f32>,
+    mask: Option<ArrayView2<'_, bool>>,
+) -> Result<Array2<bool>> {
     let (h, w, _) = albedo.dim();
     let m = match mask {
         Some(m) => {
@@ -117,18 +131,29 @@ fn resolve_mask(albedo: ArrayView3<'_, f32>, mask: Option<ArrayView2<'_, bool>>)
 /// # Errors
 /// [`Error::Shape`] for a non-RGB albedo or a mask of another size;
 /// [`Error::Empty`] if the mask selects nothing.
-pub fn dominant_colour(albedo: ArrayView3<'_, f32>, mask: Option<ArrayView2<'_, bool>>) -> Result<[f32; 3]> {
+pub fn dominant_colour(
+    albedo: ArrayView3<'_, f32>,
+    mask: Option<ArrayView2<'_, bool>>,
+) -> Result<[f32; 3]> {
     if albedo.dim().2 != 3 {
-        return Err(Error::shape("albedo", "3 channels (RGB)", format!("{}", albedo.dim().2)));
+        return Err(Error::shape(
+            "albedo",
+            "3 channels (RGB)",
+            format!("{}", albedo.dim().2),
+        ));
     }
     let m = resolve_mask(albedo, mask)?;
     let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u32;
     let mut counts = std::collections::HashMap::<u32, usize>::new();
-    Zip::from(albedo.lanes(Axis(2))).and(&m).for_each(|px, &inside| {
-        if inside {
-            *counts.entry(q(px[0]) << 16 | q(px[1]) << 8 | q(px[2])).or_insert(0) += 1;
-        }
-    });
+    Zip::from(albedo.lanes(Axis(2)))
+        .and(&m)
+        .for_each(|px, &inside| {
+            if inside {
+                *counts
+                    .entry(q(px[0]) << 16 | q(px[1]) << 8 | q(px[2]))
+                    .or_insert(0) += 1;
+            }
+        });
     // Most frequent; ties to the smaller key so the result is deterministic.
     let (&key, _) = counts
         .iter()
@@ -137,14 +162,16 @@ pub fn dominant_colour(albedo: ArrayView3<'_, f32>, mask: Option<ArrayView2<'_, 
     let mode = [key >> 16, (key >> 8) & 255, key & 255];
     let mut sum = [0.0f64; 3];
     let mut n = 0usize;
-    Zip::from(albedo.lanes(Axis(2))).and(&m).for_each(|px, &inside| {
-        if inside && (0..3).all(|c| q(px[c]).abs_diff(mode[c]) <= 1) {
-            for c in 0..3 {
-                sum[c] += px[c] as f64;
+    Zip::from(albedo.lanes(Axis(2)))
+        .and(&m)
+        .for_each(|px, &inside| {
+            if inside && (0..3).all(|c| q(px[c]).abs_diff(mode[c]) <= 1) {
+                for c in 0..3 {
+                    sum[c] += px[c] as f64;
+                }
+                n += 1;
             }
-            n += 1;
-        }
-    });
+        });
     Ok(sum.map(|s| (s / n.max(1) as f64) as f32))
 }
 
@@ -161,18 +188,28 @@ pub fn recolour(
     new: [f32; 3],
 ) -> Result<(Array3<f32>, [f32; 3])> {
     if new.iter().any(|v| !v.is_finite() || *v < 0.0) {
-        return Err(Error::parameter("colour", format!("{new:?}: expected finite values >= 0")));
+        return Err(Error::parameter(
+            "colour",
+            format!("{new:?}: expected finite values >= 0"),
+        ));
     }
     let old = dominant_colour(albedo, mask)?;
     let m = resolve_mask(albedo, mask)?;
     let mut out = albedo.to_owned();
-    Zip::from(out.lanes_mut(Axis(2))).and(&m).par_for_each(|mut px, &inside| {
-        if inside {
-            for c in 0..3 {
-                px[c] = if old[c] > 0.0 { px[c] * new[c] / old[c] } else { new[c] }.clamp(0.0, 1.0);
+    Zip::from(out.lanes_mut(Axis(2)))
+        .and(&m)
+        .par_for_each(|mut px, &inside| {
+            if inside {
+                for c in 0..3 {
+                    px[c] = if old[c] > 0.0 {
+                        px[c] * new[c] / old[c]
+                    } else {
+                        new[c]
+                    }
+                    .clamp(0.0, 1.0);
+                }
             }
-        }
-    });
+        });
     Ok((out, old))
 }
 
@@ -201,13 +238,20 @@ pub struct RetinexOptions {
 
 impl Default for RetinexOptions {
     fn default() -> Self {
-        RetinexOptions { grey_threshold: 0.3, chroma_threshold: 0.02, log_floor: DEFAULT_LOG_FLOOR }
+        RetinexOptions {
+            grey_threshold: 0.3,
+            chroma_threshold: 0.02,
+            log_floor: DEFAULT_LOG_FLOOR,
+        }
     }
 }
 
 fn check_floor(floor: f32) -> Result<()> {
     if !(floor > 0.0 && floor.is_finite()) {
-        return Err(Error::parameter("log_floor", format!("{floor}: expected a positive number")));
+        return Err(Error::parameter(
+            "log_floor",
+            format!("{floor}: expected a positive number"),
+        ));
     }
     Ok(())
 }
@@ -227,7 +271,9 @@ fn log_grey_chroma(image: ArrayView3<'_, f32>, floor: f32) -> (Array2<f32>, Arra
                 let mut raised = 0;
                 let mut sum = 0.0f32;
                 for k in 0..c {
-                    let v = if px[k].is_finite() && px[k] > floor { px[k] } else {
+                    let v = if px[k].is_finite() && px[k] > floor {
+                        px[k]
+                    } else {
                         raised += 1;
                         floor
                     };
@@ -253,15 +299,22 @@ fn finish(
     floor: f32,
 ) -> (Array3<f32>, Array2<f32>) {
     let mut log_s = lg - log_r;
-    let top = Zip::from(&log_s)
-        .and(mask)
-        .fold(f32::NEG_INFINITY, |m, &v, &inside| if inside { m.max(v) } else { m });
+    let top =
+        Zip::from(&log_s).and(mask).fold(
+            f32::NEG_INFINITY,
+            |m, &v, &inside| if inside { m.max(v) } else { m },
+        );
     log_s.mapv_inplace(|v| v - top);
-    let shading = Zip::from(&log_s).and(mask).map_collect(|&v, &m| if m { v.exp() } else { 0.0 });
+    let shading = Zip::from(&log_s)
+        .and(mask)
+        .map_collect(|&v, &m| if m { v.exp() } else { 0.0 });
     let mut albedo = image.to_owned();
-    Zip::from(albedo.lanes_mut(Axis(2))).and(&shading).and(mask).par_for_each(|mut px, &s, &m| {
-        px.mapv_inplace(|v| if m { v.max(floor) / s } else { 0.0 });
-    });
+    Zip::from(albedo.lanes_mut(Axis(2)))
+        .and(&shading)
+        .and(mask)
+        .par_for_each(|mut px, &s, &m| {
+            px.mapv_inplace(|v| if m { v.max(floor) / s } else { 0.0 });
+        });
     (albedo, shading)
 }
 
@@ -274,7 +327,11 @@ fn edges(
 ) -> (Array2<f32>, Array2<f32>) {
     let (h, w) = a.dim();
     let f = |p: (usize, usize), q: (usize, usize)| -> f32 {
-        if mask[p] && mask[q] && keep(p, q) { a[q] - a[p] } else { 0.0 }
+        if mask[p] && mask[q] && keep(p, q) {
+            a[q] - a[p]
+        } else {
+            0.0
+        }
     };
     let ex = Array2::from_shape_fn((h, w.saturating_sub(1)), |(r, c)| f((r, c), (r, c + 1)));
     let ey = Array2::from_shape_fn((h.saturating_sub(1), w), |(r, c)| f((r, c), (r + 1, c)));
@@ -300,9 +357,15 @@ pub fn retinex(
     opts: &RetinexOptions,
 ) -> Result<Decomposition> {
     check_floor(opts.log_floor)?;
-    for (name, t) in [("grey_threshold", opts.grey_threshold), ("chroma_threshold", opts.chroma_threshold)] {
+    for (name, t) in [
+        ("grey_threshold", opts.grey_threshold),
+        ("chroma_threshold", opts.chroma_threshold),
+    ] {
         if !(t >= 0.0) {
-            return Err(Error::parameter(name, format!("{t}: expected a number >= 0")));
+            return Err(Error::parameter(
+                name,
+                format!("{t}: expected a number >= 0"),
+            ));
         }
     }
     let (h, w, c) = image.dim();
@@ -313,13 +376,20 @@ pub fn retinex(
     let (lg, chroma, clamped) = log_grey_chroma(image, opts.log_floor);
     let reflectance = |p: (usize, usize), q: (usize, usize)| -> bool {
         let dg = (lg[q] - lg[p]).abs();
-        let dc = (0..c).map(|k| (chroma[[q.0, q.1, k]] - chroma[[p.0, p.1, k]]).powi(2)).sum::<f32>().sqrt();
+        let dc = (0..c)
+            .map(|k| (chroma[[q.0, q.1, k]] - chroma[[p.0, p.1, k]]).powi(2))
+            .sum::<f32>()
+            .sqrt();
         dg > opts.grey_threshold || dc > opts.chroma_threshold
     };
     let (ex, ey) = edges(&lg, &mask, reflectance);
     let log_r = solve_edges(ex.view(), ey.view());
     let (albedo, shading) = finish(image, &lg, &log_r, &mask, opts.log_floor);
-    Ok(Decomposition { albedo, shading: shading.into_dyn(), clamped })
+    Ok(Decomposition {
+        albedo,
+        shading: shading.into_dyn(),
+        clamped,
+    })
 }
 
 fn full_mask(h: usize, w: usize, mask: Option<ArrayView2<'_, bool>>) -> Result<Array2<bool>> {
@@ -349,11 +419,19 @@ fn full_mask(h: usize, w: usize, mask: Option<ArrayView2<'_, bool>>) -> Result<A
 /// # Errors
 /// [`Error::Shape`] for fewer than 2 images or a mask of another size;
 /// [`Error::Empty`] for an empty mask; [`Error::Parameter`] for a bad floor.
-pub fn weiss(images: ArrayView4<'_, f32>, mask: Option<ArrayView2<'_, bool>>, log_floor: f32) -> Result<Decomposition> {
+pub fn weiss(
+    images: ArrayView4<'_, f32>,
+    mask: Option<ArrayView2<'_, bool>>,
+    log_floor: f32,
+) -> Result<Decomposition> {
     check_floor(log_floor)?;
     let (n, h, w, c) = images.dim();
     if n < 2 {
-        return Err(Error::shape("images", "a stack of at least 2 images", format!("{n}")));
+        return Err(Error::shape(
+            "images",
+            "a stack of at least 2 images",
+            format!("{n}"),
+        ));
     }
     let mask = full_mask(h, w, mask)?;
     let logs: Vec<(Array2<f32>, usize)> = (0..n)
@@ -371,33 +449,47 @@ pub fn weiss(images: ArrayView4<'_, f32>, mask: Option<ArrayView2<'_, bool>>, lo
         let mut d: Vec<f32> = logs.iter().map(|(lg, _)| lg[q] - lg[p]).collect();
         median(&mut d)
     };
-    let ex = Array2::from_shape_fn((h, w.saturating_sub(1)), |(r, x)| median_edge((r, x), (r, x + 1)));
-    let ey = Array2::from_shape_fn((h.saturating_sub(1), w), |(r, x)| median_edge((r, x), (r + 1, x)));
+    let ex = Array2::from_shape_fn((h, w.saturating_sub(1)), |(r, x)| {
+        median_edge((r, x), (r, x + 1))
+    });
+    let ey = Array2::from_shape_fn((h.saturating_sub(1), w), |(r, x)| {
+        median_edge((r, x), (r + 1, x))
+    });
     let log_r = solve_edges(ex.view(), ey.view());
     // One normalisation for the whole stack: the brightest shading is 1.
-    let top = logs
-        .iter()
-        .map(|(lg, _)| {
-            Zip::from(lg).and(&log_r).and(&mask).fold(f32::NEG_INFINITY, |m, &a, &b, &inside| {
-                if inside { m.max(a - b) } else { m }
+    let top =
+        logs.iter()
+            .map(|(lg, _)| {
+                Zip::from(lg).and(&log_r).and(&mask).fold(
+                    f32::NEG_INFINITY,
+                    |m, &a, &b, &inside| {
+                        if inside { m.max(a - b) } else { m }
+                    },
+                )
             })
-        })
-        .fold(f32::NEG_INFINITY, f32::max);
+            .fold(f32::NEG_INFINITY, f32::max);
     let mut shading = ndarray::Array3::<f32>::zeros((n, h, w));
     for (i, (lg, _)) in logs.iter().enumerate() {
-        Zip::from(shading.index_axis_mut(Axis(0), i)).and(lg).and(&log_r).and(&mask).for_each(
-            |s, &a, &b, &m| *s = if m { (a - b - top).exp() } else { 0.0 },
-        );
+        Zip::from(shading.index_axis_mut(Axis(0), i))
+            .and(lg)
+            .and(&log_r)
+            .and(&mask)
+            .for_each(|s, &a, &b, &m| *s = if m { (a - b - top).exp() } else { 0.0 });
     }
     let mut albedo = Array3::<f32>::zeros((h, w, c));
     Zip::indexed(&mut albedo).par_for_each(|(r, x, k), a| {
         if mask[[r, x]] {
-            let mut v: Vec<f32> =
-                (0..n).map(|i| images[[i, r, x, k]].max(log_floor) / shading[[i, r, x]]).collect();
+            let mut v: Vec<f32> = (0..n)
+                .map(|i| images[[i, r, x, k]].max(log_floor) / shading[[i, r, x]])
+                .collect();
             *a = median(&mut v);
         }
     });
-    Ok(Decomposition { albedo, shading: shading.into_dyn(), clamped })
+    Ok(Decomposition {
+        albedo,
+        shading: shading.into_dyn(),
+        clamped,
+    })
 }
 
 /// Median (mean of the middle two for an even count); NaN-free input.
@@ -427,25 +519,40 @@ pub fn from_photometric_stereo(
     mask: Option<ArrayView2<'_, bool>>,
     opts: &SolveOptions,
 ) -> Result<Decomposition> {
-    let opts = SolveOptions { colour: ColourMode::PerChannel, ..*opts };
+    let opts = SolveOptions {
+        colour: ColourMode::PerChannel,
+        ..*opts
+    };
     let nm = solve(images, lights, mask, &opts)?;
     let (n, h, w, _) = images.dim();
     let mut shading = Array3::<f32>::zeros((n, h, w));
     let dirs = lights.directions();
     let gains: Vec<f32> = (0..n)
-        .map(|i| lights.intensities().map_or(1.0, |t| ((t[i][0] + t[i][1] + t[i][2]) / 3.0) as f32))
+        .map(|i| {
+            lights
+                .intensities()
+                .map_or(1.0, |t| ((t[i][0] + t[i][1] + t[i][2]) / 3.0) as f32)
+        })
         .collect();
-    shading.axis_iter_mut(Axis(0)).into_par_iter().enumerate().for_each(|(i, mut s)| {
-        let l = dirs[i];
-        Zip::indexed(&mut s).for_each(|(r, x), v| {
-            if nm.mask[[r, x]] {
-                let d = nm.normals[[r, x, 0]] as f64 * l[0]
-                    + nm.normals[[r, x, 1]] as f64 * l[1]
-                    + nm.normals[[r, x, 2]] as f64 * l[2];
-                *v = d.max(0.0) as f32 * gains[i];
-            }
+    shading
+        .axis_iter_mut(Axis(0))
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(i, mut s)| {
+            let l = dirs[i];
+            Zip::indexed(&mut s).for_each(|(r, x), v| {
+                if nm.mask[[r, x]] {
+                    let d = nm.normals[[r, x, 0]] as f64 * l[0]
+                        + nm.normals[[r, x, 1]] as f64 * l[1]
+                        + nm.normals[[r, x, 2]] as f64 * l[2];
+                    *v = d.max(0.0) as f32 * gains[i];
+                }
+            });
         });
-    });
     let albedo = nm.albedo.mapv(|v| if v.is_finite() { v } else { 0.0 });
-    Ok(Decomposition { albedo, shading: shading.into_dyn(), clamped: 0 })
+    Ok(Decomposition {
+        albedo,
+        shading: shading.into_dyn(),
+        clamped: 0,
+    })
 }

@@ -38,7 +38,14 @@ impl Rng {
 ///
 /// # Errors
 /// Never for valid sizes; kept fallible for the lights' validation.
-pub fn intrinsic_scene(h: usize, w: usize, cells: usize, lights: &Lights, ambient: f32, seed: u64) -> Result<IntrinsicScene> {
+pub fn intrinsic_scene(
+    h: usize,
+    w: usize,
+    cells: usize,
+    lights: &Lights,
+    ambient: f32,
+    seed: u64,
+) -> Result<IntrinsicScene> {
     let mut rng = Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
     let seeds: Vec<(f32, f32, [f32; 3])> = (0..cells.max(1))
         .map(|_| {
@@ -60,7 +67,14 @@ pub fn intrinsic_scene(h: usize, w: usize, cells: usize, lights: &Lights, ambien
     // Broad Gaussian bumps: z = Σ a exp(-|x - c|² / 2s²).
     let scale = h.min(w).max(1) as f32;
     let bumps: Vec<(f32, f32, f32, f32)> = (0..6)
-        .map(|_| (rng.next() * h as f32, rng.next() * w as f32, (0.08 + 0.1 * rng.next()) * scale, (0.1 + 0.1 * rng.next()) * scale))
+        .map(|_| {
+            (
+                rng.next() * h as f32,
+                rng.next() * w as f32,
+                (0.08 + 0.1 * rng.next()) * scale,
+                (0.1 + 0.1 * rng.next()) * scale,
+            )
+        })
         .collect();
     let grad = |r: f32, x: f32| -> (f32, f32) {
         // (dz/dx, dz/dy) with y up (rows down).
@@ -86,10 +100,19 @@ pub fn intrinsic_scene(h: usize, w: usize, cells: usize, lights: &Lights, ambien
     let n = dirs.len();
     let shadings = Array3::from_shape_fn((n, h, w), |(i, r, x)| {
         let l = dirs[i];
-        let d = normals[[r, x, 0]] as f64 * l[0] + normals[[r, x, 1]] as f64 * l[1] + normals[[r, x, 2]] as f64 * l[2];
+        let d = normals[[r, x, 0]] as f64 * l[0]
+            + normals[[r, x, 1]] as f64 * l[1]
+            + normals[[r, x, 2]] as f64 * l[2];
         ambient + (1.0 - ambient) * d.max(0.0) as f32
     });
-    let images = Array4::from_shape_fn((n, h, w, 3), |(i, r, x, k)| albedo[[r, x, k]] * shadings[[i, r, x]]);
-    Ok(IntrinsicScene { images, albedo, shadings, normals, lights: lights.clone() })
+    let images = Array4::from_shape_fn((n, h, w, 3), |(i, r, x, k)| {
+        albedo[[r, x, k]] * shadings[[i, r, x]]
+    });
+    Ok(IntrinsicScene {
+        images,
+        albedo,
+        shadings,
+        normals,
+        lights: lights.clone(),
+    })
 }
-
