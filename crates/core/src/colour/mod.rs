@@ -6,6 +6,8 @@
 //! space; [`convert_back`] from a space to RGB (or BGR) where an inverse
 //! exists.
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
 mod fast;
 pub mod spaces;
 

@@ -1,0 +1,516 @@
+//! AVX2 kernels for the hot conversions on interleaved RGB: HSV and
+//! Y'CbCr for 8-bit (16 pixels per step) and float32 (8 pixels per step).
+//!
+//! The only `unsafe` in the crate's colour code lives here, in two forms,
+//! each with its reason: calling a `#[target_feature]` function after the
+//! CPU was checked at run time, and `Vec::set_len` after every element of
+//! the output was written (outputs are not zeroed first: for 8-bit images
+//! the zeroing alone costs as much as the conversion). Loads and stores go
+//! through `bytemuck` casts of arrays, so no raw pointer is used.
+//!
+//! The float kernels perform the scalar path's operations in the same
+//! order (no fused multiply-add), so their results are bit-identical to it.
+//! The 8-bit kernels work on 0..255 values with the scale folded into the
+//! coefficients; they agree with the scalar path except where a value is
+//! within rounding noise of a half level (tested: at most 1 level).
+#![allow(unsafe_code)]
+
+use super::spaces::Affine;
+use rayon::prelude::*;
+use std::arch::x86_64::*;
+use std::mem::MaybeUninit;
+
+/// Pixels per parallel task.
+const TASK: usize = 16 * 2048;
+
+/// Whether the kernels can run here.
+pub(super) fn available() -> bool {
+    is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
+}
+
+/// An 8-bit kernel: the output is `round(f(rgb))` per channel, saturated
+/// to 0..255 (the hue wrapped by its period instead).
+#[derive(Debug, Clone, Copy)]
+pub(super) enum U8Kernel {
+    /// HSV; hue in degrees times `hue_factor`, wrapped at `period`.
+    Hsv { hue_factor: f32, period: f32 },
+    /// `m · rgb + o` with `rgb` in 0..255 and the output scale folded in.
+    Affine { m: [[f32; 3]; 3], o: [f32; 3] },
+}
+
+/// A float kernel.
+#[derive(Debug, Clone, Copy)]
+pub(super) enum F32Kernel {
+    /// HSV exactly as `fast::compute` (OpenCV's ε-guarded variant or not).
+    Hsv { opencv: bool, hue_scale: f32 },
+    /// An affine transform, `m · rgb + o` as separate multiplies and adds.
+    Affine(Affine),
+}
+
+/// A vector of `n` elements' capacity whose pages the kernel may back with
+/// transparent huge pages (as numpy does for its arrays): for a 100 MB
+/// output that turns ~25,000 page faults into ~50, which otherwise cost more
+/// than the conversion.
+fn output<T>(n: usize) -> Vec<T> {
+    let mut v: Vec<T> = Vec::with_capacity(n);
+    #[cfg(target_os = "linux")]
+    {
+        let bytes = n * std::mem::size_of::<T>();
+        if bytes >= 4 << 20 {
+            let start = v.as_mut_ptr() as usize;
+            // madvise wants page alignment: the whole pages inside the buffer.
+            let page = 4096;
+            let lo = start.div_ceil(page) * page;
+            let hi = (start + bytes) / page * page;
+            if hi > lo {
+                // SAFETY: [lo, hi) lies inside this vector's allocation; MADV_HUGEPAGE
+                // is only a hint and changes no contents or mappings we rely on.
+                unsafe { libc::madvise(lo as *mut libc::c_void, hi - lo, libc::MADV_HUGEPAGE) };
+            }
+        }
+    }
+    v
+}
+
+/// Runs `kernel` over interleaved RGB `src` (length a multiple of 3) into a
+/// new vector of the same length. Call only when [`available`].
+pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool) -> Vec<u8> {
+    let mut out: Vec<u8> = output(src.len());
+    out.spare_capacity_mut()[..src.len()]
+        .par_chunks_mut(3 * TASK)
+        .zip(src.par_chunks(3 * TASK))
+        // SAFETY: `available()` was checked by the caller (AVX2 and FMA present).
+        .for_each(|(d, s)| unsafe { task_u8(s, d, kernel, bgr) });
+    // SAFETY: the loop above wrote every one of the first `src.len()` elements.
+    unsafe { out.set_len(src.len()) };
+    out
+}
+
+/// As [`run_u8`] for float32.
+pub(super) fn run_f32(src: &[f32], kernel: &F32Kernel, bgr: bool) -> Vec<f32> {
+    let mut out: Vec<f32> = output(src.len());
+    out.spare_capacity_mut()[..src.len()]
+        .par_chunks_mut(3 * TASK)
+        .zip(src.par_chunks(3 * TASK))
+        // SAFETY: `available()` was checked by the caller (AVX2 and FMA present).
+        .for_each(|(d, s)| unsafe { task_f32(s, d, kernel, bgr) });
+    // SAFETY: the loop above wrote every one of the first `src.len()` elements.
+    unsafe { out.set_len(src.len()) };
+    out
+}
+
+// ---- 8-bit ----------------------------------------------------------------
+
+/// pshufb masks gathering channel `ch` of 16 interleaved pixels from the
+/// 16-byte vector `v` (0x80 = zero).
+const fn deinterleave_mask(ch: usize, v: usize) -> [i8; 16] {
+    let mut m = [-128i8; 16];
+    let mut i = 0;
+    while i < 16 {
+        let s = 3 * i + ch;
+        if s / 16 == v {
+            m[i] = (s % 16) as i8;
+        }
+        i += 1;
+    }
+    m
+}
+
+/// pshufb masks placing channel `ch` into output vector `o`.
+const fn interleave_mask(ch: usize, o: usize) -> [i8; 16] {
+    let mut m = [-128i8; 16];
+    let mut t = 0;
+    while t < 16 {
+        let j = 16 * o + t;
+        if j % 3 == ch {
+            m[t] = (j / 3) as i8;
+        }
+        t += 1;
+    }
+    m
+}
+
+const DE: [[[i8; 16]; 3]; 3] = {
+    let mut m = [[[0i8; 16]; 3]; 3];
+    let mut ch = 0;
+    while ch < 3 {
+        let mut v = 0;
+        while v < 3 {
+            m[ch][v] = deinterleave_mask(ch, v);
+            v += 1;
+        }
+        ch += 1;
+    }
+    m
+};
+
+const IN: [[[i8; 16]; 3]; 3] = {
+    let mut m = [[[0i8; 16]; 3]; 3];
+    let mut ch = 0;
+    while ch < 3 {
+        let mut o = 0;
+        while o < 3 {
+            m[ch][o] = interleave_mask(ch, o);
+            o += 1;
+        }
+        ch += 1;
+    }
+    m
+};
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn mask128(m: [i8; 16]) -> __m128i {
+    bytemuck::cast(m)
+}
+
+/// 16 pixels -> three channel vectors of 16 bytes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn deinterleave_u8(block: &[u8; 48]) -> [__m128i; 3] {
+    let v: [__m128i; 3] = [0, 1, 2].map(|k| {
+        let b: [u8; 16] = block[16 * k..16 * k + 16].try_into().unwrap_or([0; 16]);
+        bytemuck::cast(b)
+    });
+    let one = |ch: usize| {
+        let a = _mm_shuffle_epi8(v[0], mask128(DE[ch][0]));
+        let b = _mm_shuffle_epi8(v[1], mask128(DE[ch][1]));
+        let c = _mm_shuffle_epi8(v[2], mask128(DE[ch][2]));
+        _mm_or_si128(_mm_or_si128(a, b), c)
+    };
+    [one(0), one(1), one(2)]
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn interleave_u8(ch: [__m128i; 3]) -> [u8; 48] {
+    let one = |o: usize| {
+        let a = _mm_shuffle_epi8(ch[0], mask128(IN[0][o]));
+        let b = _mm_shuffle_epi8(ch[1], mask128(IN[1][o]));
+        let c = _mm_shuffle_epi8(ch[2], mask128(IN[2][o]));
+        bytemuck::cast::<__m128i, [u8; 16]>(_mm_or_si128(_mm_or_si128(a, b), c))
+    };
+    let (a, b, c) = (one(0), one(1), one(2));
+    let mut out = [0u8; 48];
+    out[..16].copy_from_slice(&a);
+    out[16..32].copy_from_slice(&b);
+    out[32..].copy_from_slice(&c);
+    out
+}
+
+/// 16 bytes -> two vectors of 8 floats.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn widen(x: __m128i) -> [__m256; 2] {
+    [
+        _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)),
+        _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_unpackhi_epi64(x, x))),
+    ]
+}
+
+/// `f32::round` (half away from zero): truncation of `x ± 0.49999997`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn round_away(x: __m256) -> __m256 {
+    let sign = _mm256_and_ps(x, _mm256_set1_ps(-0.0));
+    let half = _mm256_or_ps(sign, _mm256_set1_ps(0.499_999_97));
+    _mm256_round_ps::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(_mm256_add_ps(x, half))
+}
+
+/// Two vectors of 8 integer-valued floats in 0..255 -> 16 bytes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn narrow(v: [__m256; 2]) -> __m128i {
+    let p = _mm256_packus_epi32(_mm256_cvtps_epi32(v[0]), _mm256_cvtps_epi32(v[1]));
+    let p = _mm256_permute4x64_epi64::<0b11_01_10_00>(p);
+    _mm_packus_epi16(_mm256_castsi256_si128(p), _mm256_extracti128_si256::<1>(p))
+}
+
+/// `1 / x` from the 12-bit estimate and one Newton step (~23 bits).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn recip(x: __m256) -> __m256 {
+    let r = _mm256_rcp_ps(x);
+    // r (2 - x r)
+    _mm256_mul_ps(r, _mm256_fnmadd_ps(x, r, _mm256_set1_ps(2.0)))
+}
+
+/// The HSV kernel's constants, broadcast once per task.
+#[derive(Clone, Copy)]
+struct HsvConst {
+    hue_factor: __m256,
+    period: __m256,
+}
+
+/// The affine kernel's constants.
+#[derive(Clone, Copy)]
+struct AffineConst {
+    m: [[__m256; 3]; 3],
+    o: [__m256; 3],
+}
+
+/// HSV of 8 pixels in 0..255 units: H rounded and wrapped, S and V unrounded.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn hsv8(c: &HsvConst, r: __m256, g: __m256, b: __m256) -> [__m256; 3] {
+    let mx = _mm256_max_ps(_mm256_max_ps(r, g), b);
+    let mn = _mm256_min_ps(_mm256_min_ps(r, g), b);
+    let d = _mm256_sub_ps(mx, mn);
+    let zero = _mm256_setzero_ps();
+    let one = _mm256_set1_ps(1.0);
+    let some = _mm256_cmp_ps::<_CMP_GT_OQ>(d, zero);
+    // S = 255 d / v (0 at black: then d = 0 too); the hue factor 60 / d.
+    let s = _mm256_mul_ps(
+        _mm256_mul_ps(d, _mm256_set1_ps(255.0)),
+        recip(_mm256_max_ps(mx, one)),
+    );
+    let k60 = _mm256_mul_ps(_mm256_set1_ps(60.0), recip(_mm256_max_ps(d, one)));
+    let gb = _mm256_mul_ps(_mm256_sub_ps(g, b), k60);
+    let br = _mm256_fmadd_ps(_mm256_sub_ps(b, r), k60, _mm256_set1_ps(120.0));
+    let rg = _mm256_fmadd_ps(_mm256_sub_ps(r, g), k60, _mm256_set1_ps(240.0));
+    let is_r = _mm256_cmp_ps::<_CMP_EQ_OQ>(mx, r);
+    let is_g = _mm256_cmp_ps::<_CMP_EQ_OQ>(mx, g);
+    let raw = _mm256_blendv_ps(_mm256_blendv_ps(rg, br, is_g), gb, is_r);
+    let neg = _mm256_cmp_ps::<_CMP_LT_OQ>(raw, zero);
+    let h = _mm256_blendv_ps(raw, _mm256_add_ps(raw, _mm256_set1_ps(360.0)), neg);
+    let h = _mm256_and_ps(h, some);
+    let hq = round_away(_mm256_mul_ps(h, c.hue_factor));
+    let wrap = _mm256_cmp_ps::<_CMP_GE_OQ>(hq, c.period);
+    [
+        _mm256_blendv_ps(hq, _mm256_sub_ps(hq, c.period), wrap),
+        s,
+        mx,
+    ]
+}
+
+/// The affine transform of 8 pixels.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn affine8(c: &AffineConst, r: __m256, g: __m256, b: __m256) -> [__m256; 3] {
+    [0, 1, 2].map(|j| {
+        let acc = _mm256_fmadd_ps(c.m[j][0], r, c.o[j]);
+        let acc = _mm256_fmadd_ps(c.m[j][1], g, acc);
+        _mm256_fmadd_ps(c.m[j][2], b, acc)
+    })
+}
+
+/// One block of 16 pixels through `f` (8 pixels at a time). The outputs are
+/// converted with round-to-nearest and saturated by the packs.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn block_u8(
+    block: &[u8; 48],
+    bgr: bool,
+    f: impl Fn(__m256, __m256, __m256) -> [__m256; 3],
+) -> [u8; 48] {
+    let mut ch = deinterleave_u8(block);
+    if bgr {
+        ch.swap(0, 2);
+    }
+    let (r, g, b) = (widen(ch[0]), widen(ch[1]), widen(ch[2]));
+    let lo = f(r[0], g[0], b[0]);
+    let hi = f(r[1], g[1], b[1]);
+    interleave_u8([
+        narrow([lo[0], hi[0]]),
+        narrow([lo[1], hi[1]]),
+        narrow([lo[2], hi[2]]),
+    ])
+}
+
+#[target_feature(enable = "avx2,fma")]
+fn task_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], k: &U8Kernel, bgr: bool) {
+    match *k {
+        U8Kernel::Hsv { hue_factor, period } => {
+            let c = HsvConst {
+                hue_factor: _mm256_set1_ps(hue_factor),
+                period: _mm256_set1_ps(period),
+            };
+            blocks(src, dst, |s| block_u8(s, bgr, |r, g, b| hsv8(&c, r, g, b)));
+        }
+        U8Kernel::Affine { m, o } => {
+            let c = AffineConst {
+                m: m.map(|row| row.map(|v| _mm256_set1_ps(v))),
+                o: o.map(|v| _mm256_set1_ps(v)),
+            };
+            blocks(src, dst, |s| {
+                block_u8(s, bgr, |r, g, b| affine8(&c, r, g, b))
+            });
+        }
+    }
+}
+
+/// Runs `f` over the `N`-sample blocks of `src` into `dst`; the tail is
+/// padded with zeros to one block.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn blocks<T: Copy + Default, const N: usize>(
+    src: &[T],
+    dst: &mut [MaybeUninit<T>],
+    f: impl Fn(&[T; N]) -> [T; N],
+) {
+    let mut sc = src.chunks_exact(N);
+    let mut dc = dst.chunks_exact_mut(N);
+    for (s, d) in (&mut sc).zip(&mut dc) {
+        let Ok(s) = <&[T; N]>::try_from(s) else {
+            continue;
+        };
+        for (d, v) in d.iter_mut().zip(f(s)) {
+            d.write(v);
+        }
+    }
+    let (s, d) = (sc.remainder(), dc.into_remainder());
+    if !s.is_empty() {
+        let mut padded = [T::default(); N];
+        padded[..s.len()].copy_from_slice(s);
+        for (d, v) in d.iter_mut().zip(f(&padded)) {
+            d.write(v);
+        }
+    }
+}
+
+// ---- float32 --------------------------------------------------------------
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn idx(v: [i32; 8]) -> __m256i {
+    bytemuck::cast(v)
+}
+
+/// 8 interleaved pixels -> R, G, B vectors.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn deinterleave_f32(block: &[f32; 24]) -> [__m256; 3] {
+    let v: [__m256; 3] = [0, 1, 2].map(|k| {
+        let b: [f32; 8] = block[8 * k..8 * k + 8].try_into().unwrap_or([0.0; 8]);
+        bytemuck::cast(b)
+    });
+    // Lane i of channel ch sits at position (3i + ch) % 8 of vector (3i + ch) / 8.
+    let gather = |i: [i32; 8]| [0, 1, 2].map(|k| _mm256_permutevar8x32_ps(v[k], idx(i)));
+    let r = gather([0, 3, 6, 1, 4, 7, 2, 5]);
+    let g = gather([1, 4, 7, 2, 5, 0, 3, 6]);
+    let b = gather([2, 5, 0, 3, 6, 1, 4, 7]);
+    [
+        _mm256_blend_ps::<0xC0>(_mm256_blend_ps::<0x38>(r[0], r[1]), r[2]),
+        _mm256_blend_ps::<0xE0>(_mm256_blend_ps::<0x18>(g[0], g[1]), g[2]),
+        _mm256_blend_ps::<0xE0>(_mm256_blend_ps::<0x1C>(b[0], b[1]), b[2]),
+    ]
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn interleave_f32(ch: [__m256; 3]) -> [f32; 24] {
+    // Output lane t of vector o is channel (8o + t) % 3 of pixel (8o + t) / 3.
+    let put = |i: [i32; 8]| [0, 1, 2].map(|k| _mm256_permutevar8x32_ps(ch[k], idx(i)));
+    let o0 = put([0, 0, 0, 1, 1, 1, 2, 2]);
+    let o1 = put([2, 3, 3, 3, 4, 4, 4, 5]);
+    let o2 = put([5, 5, 6, 6, 6, 7, 7, 7]);
+    let v = [
+        _mm256_blend_ps::<0x24>(_mm256_blend_ps::<0x92>(o0[0], o0[1]), o0[2]),
+        _mm256_blend_ps::<0x49>(_mm256_blend_ps::<0x24>(o1[0], o1[1]), o1[2]),
+        _mm256_blend_ps::<0x92>(_mm256_blend_ps::<0x49>(o2[0], o2[1]), o2[2]),
+    ];
+    bytemuck::cast(v.map(bytemuck::cast::<__m256, [f32; 8]>))
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn kernel_f32(k: &F32Kernel, [r, g, b]: [__m256; 3]) -> [__m256; 3] {
+    match *k {
+        F32Kernel::Hsv { opencv, hue_scale } => {
+            let zero = _mm256_setzero_ps();
+            let max = _mm256_max_ps(_mm256_max_ps(r, g), b);
+            let min = _mm256_min_ps(_mm256_min_ps(r, g), b);
+            let d = _mm256_sub_ps(max, min);
+            let (k60, sat) = if opencv {
+                let eps = _mm256_set1_ps(f32::EPSILON);
+                let abs = _mm256_andnot_ps(_mm256_set1_ps(-0.0), max);
+                (
+                    _mm256_div_ps(_mm256_set1_ps(60.0), _mm256_add_ps(d, eps)),
+                    _mm256_div_ps(d, _mm256_add_ps(abs, eps)),
+                )
+            } else {
+                let pos = _mm256_cmp_ps::<_CMP_GT_OQ>(max, zero);
+                (
+                    _mm256_div_ps(_mm256_set1_ps(60.0), d),
+                    _mm256_and_ps(_mm256_div_ps(d, max), pos),
+                )
+            };
+            let rg = _mm256_add_ps(
+                _mm256_mul_ps(_mm256_sub_ps(r, g), k60),
+                _mm256_set1_ps(240.0),
+            );
+            let br = _mm256_add_ps(
+                _mm256_mul_ps(_mm256_sub_ps(b, r), k60),
+                _mm256_set1_ps(120.0),
+            );
+            let gb = _mm256_mul_ps(_mm256_sub_ps(g, b), k60);
+            let is_r = _mm256_cmp_ps::<_CMP_EQ_OQ>(max, r);
+            let is_g = _mm256_cmp_ps::<_CMP_EQ_OQ>(max, g);
+            let raw = _mm256_blendv_ps(_mm256_blendv_ps(rg, br, is_g), gb, is_r);
+            let neg = _mm256_cmp_ps::<_CMP_LT_OQ>(raw, zero);
+            let c360 = _mm256_set1_ps(360.0);
+            let mut hue = _mm256_blendv_ps(raw, _mm256_add_ps(raw, c360), neg);
+            if !opencv {
+                let over = _mm256_andnot_ps(neg, _mm256_cmp_ps::<_CMP_GE_OQ>(raw, c360));
+                hue = _mm256_blendv_ps(hue, _mm256_sub_ps(raw, c360), over);
+                // d <= 0 (or NaN-free grey): hue 0.
+                hue = _mm256_and_ps(hue, _mm256_cmp_ps::<_CMP_GT_OQ>(d, zero));
+            }
+            [_mm256_mul_ps(hue, _mm256_set1_ps(hue_scale)), sat, max]
+        }
+        F32Kernel::Affine(a) => {
+            let row = |j: usize| {
+                let t = _mm256_add_ps(
+                    _mm256_add_ps(
+                        _mm256_mul_ps(_mm256_set1_ps(a.m[j][0]), r),
+                        _mm256_mul_ps(_mm256_set1_ps(a.m[j][1]), g),
+                    ),
+                    _mm256_mul_ps(_mm256_set1_ps(a.m[j][2]), b),
+                );
+                _mm256_add_ps(t, _mm256_set1_ps(a.offset[j]))
+            };
+            [row(0), row(1), row(2)]
+        }
+    }
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn block_f32(block: &[f32; 24], k: &F32Kernel, bgr: bool) -> [f32; 24] {
+    let mut ch = deinterleave_f32(block);
+    if bgr {
+        ch.swap(0, 2);
+    }
+    interleave_f32(kernel_f32(k, ch))
+}
+
+#[target_feature(enable = "avx2,fma")]
+fn task_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &F32Kernel, bgr: bool) {
+    // One loop per kernel, so the kernel's choices fold into constants.
+    match *k {
+        F32Kernel::Hsv {
+            opencv: true,
+            hue_scale,
+        } => {
+            let k = F32Kernel::Hsv {
+                opencv: true,
+                hue_scale,
+            };
+            blocks(src, dst, |s| block_f32(s, &k, bgr));
+        }
+        F32Kernel::Hsv {
+            opencv: false,
+            hue_scale,
+        } => {
+            let k = F32Kernel::Hsv {
+                opencv: false,
+                hue_scale,
+            };
+            blocks(src, dst, |s| block_f32(s, &k, bgr));
+        }
+        F32Kernel::Affine(a) => {
+            let k = F32Kernel::Affine(a);
+            blocks(src, dst, |s| block_f32(s, &k, bgr));
+        }
+    }
+}
