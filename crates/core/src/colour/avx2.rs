@@ -294,6 +294,61 @@ fn affine8(c: &AffineConst, r: __m256, g: __m256, b: __m256) -> [__m256; 3] {
     })
 }
 
+/// Whether the affine map fits the 16-bit fixed-point kernel: coefficients
+/// in Q15 (|c| < 1) and offsets below 255.9 levels.
+fn fixed_point_fits(m: &[[f32; 3]; 3], o: &[f32; 3]) -> bool {
+    m.iter().flatten().all(|c| c.abs() < 0.9999) && o.iter().all(|v| v.abs() < 255.9)
+}
+
+/// The affine map in fixed point: `(C0 R + C1 G + C2 B + 128 O · 256 + 2^14) >> 15`
+/// with `C = round(c 2^15)`, `O = round(o 128)`: coefficients within 2^-16,
+/// offsets within 1/256 level, so the result is within 0.01 level of the
+/// float value before rounding.
+#[derive(Clone, Copy)]
+struct FixedConst {
+    rg: [__m256i; 3],
+    bo: [__m256i; 3],
+}
+
+impl FixedConst {
+    #[target_feature(enable = "avx2,fma")]
+    fn new(m: &[[f32; 3]; 3], o: &[f32; 3]) -> FixedConst {
+        let q = |v: f32| (v * 32768.0).round() as i32;
+        let pair = |lo: i32, hi: i32| _mm256_set1_epi32((lo & 0xFFFF) | (hi << 16));
+        FixedConst {
+            rg: [0, 1, 2].map(|j| pair(q(m[j][0]), q(m[j][1]))),
+            bo: [0, 1, 2].map(|j| pair(q(m[j][2]), (o[j] * 128.0).round() as i32)),
+        }
+    }
+}
+
+/// One block of 16 pixels through the fixed-point affine map.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn block_fixed(block: &[u8; 48], bgr: bool, c: &FixedConst) -> [u8; 48] {
+    let mut ch = deinterleave_u8(block);
+    if bgr {
+        ch.swap(0, 2);
+    }
+    let (r, g, b) = (_mm256_cvtepu8_epi16(ch[0]), _mm256_cvtepu8_epi16(ch[1]), _mm256_cvtepu8_epi16(ch[2]));
+    let k = _mm256_set1_epi16(256);
+    // Pairs (R, G) and (B, 256), per 128-bit lane: pixels 0-3 / 8-11 (lo), 4-7 / 12-15 (hi).
+    let (rg_lo, rg_hi) = (_mm256_unpacklo_epi16(r, g), _mm256_unpackhi_epi16(r, g));
+    let (bk_lo, bk_hi) = (_mm256_unpacklo_epi16(b, k), _mm256_unpackhi_epi16(b, k));
+    let half = _mm256_set1_epi32(1 << 14);
+    let out = [0, 1, 2].map(|j| {
+        let lo = _mm256_add_epi32(_mm256_madd_epi16(rg_lo, c.rg[j]), _mm256_madd_epi16(bk_lo, c.bo[j]));
+        let hi = _mm256_add_epi32(_mm256_madd_epi16(rg_hi, c.rg[j]), _mm256_madd_epi16(bk_hi, c.bo[j]));
+        let lo = _mm256_srai_epi32::<15>(_mm256_add_epi32(lo, half));
+        let hi = _mm256_srai_epi32::<15>(_mm256_add_epi32(hi, half));
+        // packs undoes the unpack order: pixels 0..15, as i16.
+        let w = _mm256_packs_epi32(lo, hi);
+        let p = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi16(w, w));
+        _mm256_castsi256_si128(p)
+    });
+    interleave_u8(out)
+}
+
 /// One block of 16 pixels through `f` (8 pixels at a time). The outputs are
 /// converted with round-to-nearest and saturated by the packs.
 #[inline]
@@ -326,6 +381,10 @@ fn task_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], k: &U8Kernel, bgr: bool) {
                 period: _mm256_set1_ps(period),
             };
             blocks(src, dst, |s| block_u8(s, bgr, |r, g, b| hsv8(&c, r, g, b)));
+        }
+        U8Kernel::Affine { m, o } if fixed_point_fits(&m, &o) => {
+            let c = FixedConst::new(&m, &o);
+            blocks(src, dst, |s| block_fixed(s, bgr, &c));
         }
         U8Kernel::Affine { m, o } => {
             let c = AffineConst {
