@@ -164,33 +164,46 @@ fn mask128(m: [i8; 16]) -> __m128i {
     bytemuck::cast(m)
 }
 
-/// 16 pixels -> three channel vectors of 16 bytes.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn deinterleave_u8(block: &[u8; 48]) -> [__m128i; 3] {
-    let v: [__m128i; 3] = [0, 1, 2].map(|k| {
-        let b: [u8; 16] = block[16 * k..16 * k + 16].try_into().unwrap_or([0; 16]);
-        bytemuck::cast(b)
-    });
-    let one = |ch: usize| {
-        let a = _mm_shuffle_epi8(v[0], mask128(DE[ch][0]));
-        let b = _mm_shuffle_epi8(v[1], mask128(DE[ch][1]));
-        let c = _mm_shuffle_epi8(v[2], mask128(DE[ch][2]));
-        _mm_or_si128(_mm_or_si128(a, b), c)
-    };
-    [one(0), one(1), one(2)]
+fn load16(block: &[u8; 48], k: usize) -> __m128i {
+    let b: [u8; 16] = block[16 * k..16 * k + 16].try_into().unwrap_or([0; 16]);
+    bytemuck::cast(b)
+}
+
+/// Channel `ch` of the 16 pixels held in `v`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn gather_u8(v: &[__m128i; 3], ch: usize) -> __m128i {
+    let a = _mm_shuffle_epi8(v[0], mask128(DE[ch][0]));
+    let b = _mm_shuffle_epi8(v[1], mask128(DE[ch][1]));
+    let c = _mm_shuffle_epi8(v[2], mask128(DE[ch][2]));
+    _mm_or_si128(_mm_or_si128(a, b), c)
+}
+
+/// Output vector `o` (bytes 16o..16o+16) of the interleaved channels.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn scatter_u8(ch: &[__m128i; 3], o: usize) -> [u8; 16] {
+    let a = _mm_shuffle_epi8(ch[0], mask128(IN[0][o]));
+    let b = _mm_shuffle_epi8(ch[1], mask128(IN[1][o]));
+    let c = _mm_shuffle_epi8(ch[2], mask128(IN[2][o]));
+    bytemuck::cast(_mm_or_si128(_mm_or_si128(a, b), c))
+}
+
+/// 16 pixels -> three channel vectors of 16 bytes (R, G, B order).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn deinterleave_u8(block: &[u8; 48], bgr: bool) -> [__m128i; 3] {
+    let v = [load16(block, 0), load16(block, 1), load16(block, 2)];
+    let (r, g, b) = (gather_u8(&v, 0), gather_u8(&v, 1), gather_u8(&v, 2));
+    if bgr { [b, g, r] } else { [r, g, b] }
 }
 
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn interleave_u8(ch: [__m128i; 3]) -> [u8; 48] {
-    let one = |o: usize| {
-        let a = _mm_shuffle_epi8(ch[0], mask128(IN[0][o]));
-        let b = _mm_shuffle_epi8(ch[1], mask128(IN[1][o]));
-        let c = _mm_shuffle_epi8(ch[2], mask128(IN[2][o]));
-        bytemuck::cast::<__m128i, [u8; 16]>(_mm_or_si128(_mm_or_si128(a, b), c))
-    };
-    let (a, b, c) = (one(0), one(1), one(2));
+    let (a, b, c) = (scatter_u8(&ch, 0), scatter_u8(&ch, 1), scatter_u8(&ch, 2));
     let mut out = [0u8; 48];
     out[..16].copy_from_slice(&a);
     out[16..32].copy_from_slice(&b);
@@ -217,11 +230,11 @@ fn round_away(x: __m256) -> __m256 {
     _mm256_round_ps::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(_mm256_add_ps(x, half))
 }
 
-/// Two vectors of 8 integer-valued floats in 0..255 -> 16 bytes.
+/// Two vectors of 8 floats -> 16 bytes (round to nearest, saturated).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn narrow(v: [__m256; 2]) -> __m128i {
-    let p = _mm256_packus_epi32(_mm256_cvtps_epi32(v[0]), _mm256_cvtps_epi32(v[1]));
+fn narrow(lo: __m256, hi: __m256) -> __m128i {
+    let p = _mm256_packus_epi32(_mm256_cvtps_epi32(lo), _mm256_cvtps_epi32(hi));
     let p = _mm256_permute4x64_epi64::<0b11_01_10_00>(p);
     _mm_packus_epi16(_mm256_castsi256_si128(p), _mm256_extracti128_si256::<1>(p))
 }
@@ -240,13 +253,6 @@ fn recip(x: __m256) -> __m256 {
 struct HsvConst {
     hue_factor: __m256,
     period: __m256,
-}
-
-/// The affine kernel's constants.
-#[derive(Clone, Copy)]
-struct AffineConst {
-    m: [[__m256; 3]; 3],
-    o: [__m256; 3],
 }
 
 /// HSV of 8 pixels in 0..255 units: H rounded and wrapped, S and V unrounded.
@@ -283,93 +289,46 @@ fn hsv8(c: &HsvConst, r: __m256, g: __m256, b: __m256) -> [__m256; 3] {
     ]
 }
 
-/// The affine transform of 8 pixels.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn affine8(c: &AffineConst, r: __m256, g: __m256, b: __m256) -> [__m256; 3] {
-    [0, 1, 2].map(|j| {
-        let acc = _mm256_fmadd_ps(c.m[j][0], r, c.o[j]);
-        let acc = _mm256_fmadd_ps(c.m[j][1], g, acc);
-        _mm256_fmadd_ps(c.m[j][2], b, acc)
-    })
-}
-
-/// Whether the affine map fits the 16-bit fixed-point kernel: coefficients
-/// in Q15 (|c| < 1) and offsets below 255.9 levels.
-fn fixed_point_fits(m: &[[f32; 3]; 3], o: &[f32; 3]) -> bool {
-    m.iter().flatten().all(|c| c.abs() < 0.9999) && o.iter().all(|v| v.abs() < 255.9)
-}
-
-/// The affine map in fixed point: `(C0 R + C1 G + C2 B + 128 O · 256 + 2^14) >> 15`
-/// with `C = round(c 2^15)`, `O = round(o 128)`: coefficients within 2^-16,
-/// offsets within 1/256 level, so the result is within 0.01 level of the
-/// float value before rounding.
-#[derive(Clone, Copy)]
-struct FixedConst {
-    rg: [__m256i; 3],
-    bo: [__m256i; 3],
-}
-
-impl FixedConst {
-    #[target_feature(enable = "avx2,fma")]
-    fn new(m: &[[f32; 3]; 3], o: &[f32; 3]) -> FixedConst {
-        let q = |v: f32| (v * 32768.0).round() as i32;
-        let pair = |lo: i32, hi: i32| _mm256_set1_epi32((lo & 0xFFFF) | (hi << 16));
-        FixedConst {
-            rg: [0, 1, 2].map(|j| pair(q(m[j][0]), q(m[j][1]))),
-            bo: [0, 1, 2].map(|j| pair(q(m[j][2]), (o[j] * 128.0).round() as i32)),
-        }
-    }
-}
-
-/// One block of 16 pixels through the fixed-point affine map.
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-fn block_fixed(block: &[u8; 48], bgr: bool, c: &FixedConst) -> [u8; 48] {
-    let mut ch = deinterleave_u8(block);
-    if bgr {
-        ch.swap(0, 2);
-    }
-    let (r, g, b) = (_mm256_cvtepu8_epi16(ch[0]), _mm256_cvtepu8_epi16(ch[1]), _mm256_cvtepu8_epi16(ch[2]));
-    let k = _mm256_set1_epi16(256);
-    // Pairs (R, G) and (B, 256), per 128-bit lane: pixels 0-3 / 8-11 (lo), 4-7 / 12-15 (hi).
-    let (rg_lo, rg_hi) = (_mm256_unpacklo_epi16(r, g), _mm256_unpackhi_epi16(r, g));
-    let (bk_lo, bk_hi) = (_mm256_unpacklo_epi16(b, k), _mm256_unpackhi_epi16(b, k));
-    let half = _mm256_set1_epi32(1 << 14);
-    let out = [0, 1, 2].map(|j| {
-        let lo = _mm256_add_epi32(_mm256_madd_epi16(rg_lo, c.rg[j]), _mm256_madd_epi16(bk_lo, c.bo[j]));
-        let hi = _mm256_add_epi32(_mm256_madd_epi16(rg_hi, c.rg[j]), _mm256_madd_epi16(bk_hi, c.bo[j]));
-        let lo = _mm256_srai_epi32::<15>(_mm256_add_epi32(lo, half));
-        let hi = _mm256_srai_epi32::<15>(_mm256_add_epi32(hi, half));
-        // packs undoes the unpack order: pixels 0..15, as i16.
-        let w = _mm256_packs_epi32(lo, hi);
-        let p = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi16(w, w));
-        _mm256_castsi256_si128(p)
-    });
-    interleave_u8(out)
-}
-
-/// One block of 16 pixels through `f` (8 pixels at a time). The outputs are
-/// converted with round-to-nearest and saturated by the packs.
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-fn block_u8(
-    block: &[u8; 48],
-    bgr: bool,
-    f: impl Fn(__m256, __m256, __m256) -> [__m256; 3],
-) -> [u8; 48] {
-    let mut ch = deinterleave_u8(block);
-    if bgr {
-        ch.swap(0, 2);
-    }
+fn block_hsv(block: &[u8; 48], bgr: bool, c: &HsvConst) -> [u8; 48] {
+    let ch = deinterleave_u8(block, bgr);
     let (r, g, b) = (widen(ch[0]), widen(ch[1]), widen(ch[2]));
-    let lo = f(r[0], g[0], b[0]);
-    let hi = f(r[1], g[1], b[1]);
+    let lo = hsv8(c, r[0], g[0], b[0]);
+    let hi = hsv8(c, r[1], g[1], b[1]);
     interleave_u8([
-        narrow([lo[0], hi[0]]),
-        narrow([lo[1], hi[1]]),
-        narrow([lo[2], hi[2]]),
+        narrow(lo[0], hi[0]),
+        narrow(lo[1], hi[1]),
+        narrow(lo[2], hi[2]),
     ])
+}
+
+/// Expands to the block loop over `$src` / `$dst` (blocks of `$n` samples,
+/// the tail padded with zeros) with `$block` applied to each block, inline.
+macro_rules! for_blocks {
+    ($src:expr, $dst:expr, $n:expr, $zero:expr, |$s:ident| $block:expr) => {{
+        let mut sc = $src.chunks_exact($n);
+        let mut dc = $dst.chunks_exact_mut($n);
+        for (s, d) in (&mut sc).zip(&mut dc) {
+            let Ok($s) = <&[_; $n]>::try_from(s) else {
+                continue;
+            };
+            let out = $block;
+            for (d, v) in d.iter_mut().zip(out) {
+                d.write(v);
+            }
+        }
+        let (s, d) = (sc.remainder(), dc.into_remainder());
+        if !s.is_empty() {
+            let mut padded = [$zero; $n];
+            padded[..s.len()].copy_from_slice(s);
+            let $s = &padded;
+            let out = $block;
+            for (d, v) in d.iter_mut().zip(out) {
+                d.write(v);
+            }
+        }
+    }};
 }
 
 #[target_feature(enable = "avx2,fma")]
@@ -380,51 +339,31 @@ fn task_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], k: &U8Kernel, bgr: bool) {
                 hue_factor: _mm256_set1_ps(hue_factor),
                 period: _mm256_set1_ps(period),
             };
-            blocks(src, dst, |s| block_u8(s, bgr, |r, g, b| hsv8(&c, r, g, b)));
-        }
-        U8Kernel::Affine { m, o } if fixed_point_fits(&m, &o) => {
-            let c = FixedConst::new(&m, &o);
-            blocks(src, dst, |s| block_fixed(s, bgr, &c));
+            for_blocks!(src, dst, 48, 0u8, |s| block_hsv(s, bgr, &c));
         }
         U8Kernel::Affine { m, o } => {
-            let c = AffineConst {
-                m: m.map(|row| row.map(|v| _mm256_set1_ps(v))),
-                o: o.map(|v| _mm256_set1_ps(v)),
-            };
-            blocks(src, dst, |s| {
-                block_u8(s, bgr, |r, g, b| affine8(&c, r, g, b))
-            });
+            for_blocks!(src, dst, 48, 0u8, |s| block_affine(s, bgr, &m, &o));
         }
     }
 }
 
-/// Runs `f` over the `N`-sample blocks of `src` into `dst`; the tail is
-/// padded with zeros to one block.
+/// The affine map of 16 pixels (FMA in float, 0..255 units).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn blocks<T: Copy + Default, const N: usize>(
-    src: &[T],
-    dst: &mut [MaybeUninit<T>],
-    f: impl Fn(&[T; N]) -> [T; N],
-) {
-    let mut sc = src.chunks_exact(N);
-    let mut dc = dst.chunks_exact_mut(N);
-    for (s, d) in (&mut sc).zip(&mut dc) {
-        let Ok(s) = <&[T; N]>::try_from(s) else {
-            continue;
-        };
-        for (d, v) in d.iter_mut().zip(f(s)) {
-            d.write(v);
+fn block_affine(block: &[u8; 48], bgr: bool, m: &[[f32; 3]; 3], o: &[f32; 3]) -> [u8; 48] {
+    let ch = deinterleave_u8(block, bgr);
+    let (r, g, b) = (widen(ch[0]), widen(ch[1]), widen(ch[2]));
+    let mut out = [_mm_setzero_si128(); 3];
+    for (j, slot) in out.iter_mut().enumerate() {
+        let mut v = [_mm256_setzero_ps(); 2];
+        for (h, x) in v.iter_mut().enumerate() {
+            let acc = _mm256_fmadd_ps(_mm256_set1_ps(m[j][0]), r[h], _mm256_set1_ps(o[j]));
+            let acc = _mm256_fmadd_ps(_mm256_set1_ps(m[j][1]), g[h], acc);
+            *x = _mm256_fmadd_ps(_mm256_set1_ps(m[j][2]), b[h], acc);
         }
+        *slot = narrow(v[0], v[1]);
     }
-    let (s, d) = (sc.remainder(), dc.into_remainder());
-    if !s.is_empty() {
-        let mut padded = [T::default(); N];
-        padded[..s.len()].copy_from_slice(s);
-        for (d, v) in d.iter_mut().zip(f(&padded)) {
-            d.write(v);
-        }
-    }
+    interleave_u8(out)
 }
 
 // ---- float32 --------------------------------------------------------------
@@ -435,19 +374,34 @@ fn idx(v: [i32; 8]) -> __m256i {
     bytemuck::cast(v)
 }
 
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn load8(block: &[f32; 24], k: usize) -> __m256 {
+    let b: [f32; 8] = block[8 * k..8 * k + 8].try_into().unwrap_or([0.0; 8]);
+    bytemuck::cast(b)
+}
+
+/// The same lane permutation of three vectors.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn perm3(v: &[__m256; 3], i: [i32; 8]) -> [__m256; 3] {
+    let i = idx(i);
+    [
+        _mm256_permutevar8x32_ps(v[0], i),
+        _mm256_permutevar8x32_ps(v[1], i),
+        _mm256_permutevar8x32_ps(v[2], i),
+    ]
+}
+
 /// 8 interleaved pixels -> R, G, B vectors.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn deinterleave_f32(block: &[f32; 24]) -> [__m256; 3] {
-    let v: [__m256; 3] = [0, 1, 2].map(|k| {
-        let b: [f32; 8] = block[8 * k..8 * k + 8].try_into().unwrap_or([0.0; 8]);
-        bytemuck::cast(b)
-    });
+    let v = [load8(block, 0), load8(block, 1), load8(block, 2)];
     // Lane i of channel ch sits at position (3i + ch) % 8 of vector (3i + ch) / 8.
-    let gather = |i: [i32; 8]| [0, 1, 2].map(|k| _mm256_permutevar8x32_ps(v[k], idx(i)));
-    let r = gather([0, 3, 6, 1, 4, 7, 2, 5]);
-    let g = gather([1, 4, 7, 2, 5, 0, 3, 6]);
-    let b = gather([2, 5, 0, 3, 6, 1, 4, 7]);
+    let r = perm3(&v, [0, 3, 6, 1, 4, 7, 2, 5]);
+    let g = perm3(&v, [1, 4, 7, 2, 5, 0, 3, 6]);
+    let b = perm3(&v, [2, 5, 0, 3, 6, 1, 4, 7]);
     [
         _mm256_blend_ps::<0xC0>(_mm256_blend_ps::<0x38>(r[0], r[1]), r[2]),
         _mm256_blend_ps::<0xE0>(_mm256_blend_ps::<0x18>(g[0], g[1]), g[2]),
@@ -459,16 +413,29 @@ fn deinterleave_f32(block: &[f32; 24]) -> [__m256; 3] {
 #[target_feature(enable = "avx2,fma")]
 fn interleave_f32(ch: [__m256; 3]) -> [f32; 24] {
     // Output lane t of vector o is channel (8o + t) % 3 of pixel (8o + t) / 3.
-    let put = |i: [i32; 8]| [0, 1, 2].map(|k| _mm256_permutevar8x32_ps(ch[k], idx(i)));
-    let o0 = put([0, 0, 0, 1, 1, 1, 2, 2]);
-    let o1 = put([2, 3, 3, 3, 4, 4, 4, 5]);
-    let o2 = put([5, 5, 6, 6, 6, 7, 7, 7]);
+    let o0 = perm3(&ch, [0, 0, 0, 1, 1, 1, 2, 2]);
+    let o1 = perm3(&ch, [2, 3, 3, 3, 4, 4, 4, 5]);
+    let o2 = perm3(&ch, [5, 5, 6, 6, 6, 7, 7, 7]);
     let v = [
         _mm256_blend_ps::<0x24>(_mm256_blend_ps::<0x92>(o0[0], o0[1]), o0[2]),
         _mm256_blend_ps::<0x49>(_mm256_blend_ps::<0x24>(o1[0], o1[1]), o1[2]),
         _mm256_blend_ps::<0x92>(_mm256_blend_ps::<0x49>(o2[0], o2[1]), o2[2]),
     ];
     bytemuck::cast(v.map(bytemuck::cast::<__m256, [f32; 8]>))
+}
+
+/// Row `j` of an affine map, as the scalar `Affine::apply` computes it.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn affine_row(a: &Affine, j: usize, r: __m256, g: __m256, b: __m256) -> __m256 {
+    let t = _mm256_add_ps(
+        _mm256_add_ps(
+            _mm256_mul_ps(_mm256_set1_ps(a.m[j][0]), r),
+            _mm256_mul_ps(_mm256_set1_ps(a.m[j][1]), g),
+        ),
+        _mm256_mul_ps(_mm256_set1_ps(a.m[j][2]), b),
+    );
+    _mm256_add_ps(t, _mm256_set1_ps(a.offset[j]))
 }
 
 #[inline]
@@ -517,19 +484,11 @@ fn kernel_f32(k: &F32Kernel, [r, g, b]: [__m256; 3]) -> [__m256; 3] {
             }
             [_mm256_mul_ps(hue, _mm256_set1_ps(hue_scale)), sat, max]
         }
-        F32Kernel::Affine(a) => {
-            let row = |j: usize| {
-                let t = _mm256_add_ps(
-                    _mm256_add_ps(
-                        _mm256_mul_ps(_mm256_set1_ps(a.m[j][0]), r),
-                        _mm256_mul_ps(_mm256_set1_ps(a.m[j][1]), g),
-                    ),
-                    _mm256_mul_ps(_mm256_set1_ps(a.m[j][2]), b),
-                );
-                _mm256_add_ps(t, _mm256_set1_ps(a.offset[j]))
-            };
-            [row(0), row(1), row(2)]
-        }
+        F32Kernel::Affine(a) => [
+            affine_row(&a, 0, r, g, b),
+            affine_row(&a, 1, r, g, b),
+            affine_row(&a, 2, r, g, b),
+        ],
     }
 }
 
@@ -555,7 +514,7 @@ fn task_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &F32Kernel, bgr: bool)
                 opencv: true,
                 hue_scale,
             };
-            blocks(src, dst, |s| block_f32(s, &k, bgr));
+            for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(s, &k, bgr));
         }
         F32Kernel::Hsv {
             opencv: false,
@@ -565,11 +524,11 @@ fn task_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &F32Kernel, bgr: bool)
                 opencv: false,
                 hue_scale,
             };
-            blocks(src, dst, |s| block_f32(s, &k, bgr));
+            for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(s, &k, bgr));
         }
         F32Kernel::Affine(a) => {
             let k = F32Kernel::Affine(a);
-            blocks(src, dst, |s| block_f32(s, &k, bgr));
+            for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(s, &k, bgr));
         }
     }
 }
