@@ -1,7 +1,7 @@
 //! `photoform colour convert`: colour spaces for image files, with one
 //! picture per channel and a labelled contact sheet.
 
-use crate::{ColourConvertArgs, Status, font, progress, say};
+use crate::{ColourConvertArgs, Status, batch, font};
 use anyhow::{Context, Result, bail};
 use ndarray::{Array2, Array3, ArrayView2, Axis};
 use photoform::colour::spaces::Grey;
@@ -91,24 +91,9 @@ pub(crate) fn run_convert(a: &ColourConvertArgs, quiet: bool) -> Result<Status> 
     };
     std::fs::create_dir_all(&a.output)
         .with_context(|| format!("cannot create {}", a.output.display()))?;
-    let bar = progress(a.images.len(), quiet);
-    let mut failed = 0;
-    for path in &a.images {
-        match convert_one(path, &a.output, &job, a.no_sheet) {
-            Ok(line) => bar.suspend(|| say(&line)),
-            Err(e) => {
-                failed += 1;
-                bar.suspend(|| eprintln!("photoform: error: {}: {e:#}", path.display()));
-            }
-        }
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
-    Ok(if failed == 0 {
-        Status::Success
-    } else {
-        Status::PartialFailure
-    })
+    Ok(batch(&a.images, quiet, |path| {
+        convert_one(path, &a.output, &job, a.no_sheet)
+    }))
 }
 
 enum Job {

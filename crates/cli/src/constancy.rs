@@ -1,8 +1,6 @@
 //! `photoform constancy correct | evaluate`.
 
-use crate::{
-    ConstancyCorrectArgs, ConstancyEvaluateArgs, ConstancyMethodArgs, Status, progress, say,
-};
+use crate::{ConstancyCorrectArgs, ConstancyEvaluateArgs, ConstancyMethodArgs, Status, batch, say};
 use anyhow::{Context, Result, bail};
 use ndarray::{Array3, Axis, concatenate};
 use photoform::constancy::{
@@ -47,10 +45,8 @@ pub(crate) fn run_correct(a: &ConstancyCorrectArgs, quiet: bool) -> Result<Statu
     let form: Correction = a.form.parse()?;
     std::fs::create_dir_all(&a.output)
         .with_context(|| format!("cannot create {}", a.output.display()))?;
-    let bar = progress(a.images.len(), quiet);
-    let mut failed = 0;
-    for path in &a.images {
-        match correct_one(
+    Ok(batch(&a.images, quiet, |path| {
+        correct_one(
             path,
             &a.output,
             &method,
@@ -58,21 +54,8 @@ pub(crate) fn run_correct(a: &ConstancyCorrectArgs, quiet: bool) -> Result<Statu
             &form,
             a.clip,
             a.method.srgb,
-        ) {
-            Ok(line) => bar.suspend(|| say(&line)),
-            Err(e) => {
-                failed += 1;
-                bar.suspend(|| eprintln!("photoform: error: {}: {e:#}", path.display()));
-            }
-        }
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
-    Ok(if failed == 0 {
-        Status::Success
-    } else {
-        Status::PartialFailure
-    })
+        )
+    }))
 }
 
 fn correct_one(

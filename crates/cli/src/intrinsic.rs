@@ -1,7 +1,7 @@
 //! `photoform intrinsic compose | recolour | decompose`.
 
 use crate::{
-    IntrinsicComposeArgs, IntrinsicDecomposeArgs, IntrinsicRecolourArgs, Status, progress, say,
+    IntrinsicComposeArgs, IntrinsicDecomposeArgs, IntrinsicRecolourArgs, Status, batch, say,
 };
 use anyhow::{Context, Result, bail};
 use ndarray::{Array3, ArrayView3, Axis, concatenate};
@@ -183,37 +183,19 @@ pub(crate) fn run_decompose(a: &IntrinsicDecomposeArgs, quiet: bool) -> Result<S
                 chroma_threshold: a.chroma_threshold,
                 log_floor: a.log_floor,
             };
-            let bar = progress(a.inputs.len(), quiet);
-            let mut failed = 0;
-            for path in &a.inputs {
-                let r = (|| -> Result<String> {
-                    let (img, _) = read(path)?;
-                    let d = retinex(img.view(), mv, &opts)?;
-                    let s = d.shading.into_dimensionality::<ndarray::Ix2>()?;
-                    write_pair(&a.output, &stem(path), &d.albedo, s.view())?;
-                    Ok(format!(
-                        "{}: retinex -> {}_albedo.exr/.png, {}_shading.png ({} samples raised to the log floor)",
-                        path.display(),
-                        stem(path),
-                        stem(path),
-                        d.clamped
-                    ))
-                })();
-                match r {
-                    Ok(line) => bar.suspend(|| say(&line)),
-                    Err(e) => {
-                        failed += 1;
-                        bar.suspend(|| eprintln!("photoform: error: {}: {e:#}", path.display()));
-                    }
-                }
-                bar.inc(1);
-            }
-            bar.finish_and_clear();
-            Ok(if failed == 0 {
-                Status::Success
-            } else {
-                Status::PartialFailure
-            })
+            Ok(batch(&a.inputs, quiet, |path| -> Result<String> {
+                let (img, _) = read(path)?;
+                let d = retinex(img.view(), mv, &opts)?;
+                let s = d.shading.into_dimensionality::<ndarray::Ix2>()?;
+                write_pair(&a.output, &stem(path), &d.albedo, s.view())?;
+                Ok(format!(
+                    "{}: retinex -> {}_albedo.exr/.png, {}_shading.png ({} samples raised to the log floor)",
+                    path.display(),
+                    stem(path),
+                    stem(path),
+                    d.clamped
+                ))
+            }))
         }
         "weiss" => {
             if a.inputs.len() < 2 {

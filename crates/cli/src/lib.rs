@@ -455,6 +455,30 @@ fn say(line: &str) {
     let _ = writeln!(out, "{line}");
 }
 
+/// Runs `one` on every file with a progress bar: each success prints its
+/// line, each failure is reported with the file's name and the rest go on;
+/// [`Status::PartialFailure`] if any failed.
+fn batch(files: &[PathBuf], quiet: bool, mut one: impl FnMut(&Path) -> Result<String>) -> Status {
+    let bar = progress(files.len(), quiet);
+    let mut failed = 0;
+    for path in files {
+        match one(path) {
+            Ok(line) => bar.suspend(|| say(&line)),
+            Err(e) => {
+                failed += 1;
+                bar.suspend(|| eprintln!("photoform: error: {}: {e:#}", path.display()));
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    if failed == 0 {
+        Status::Success
+    } else {
+        Status::PartialFailure
+    }
+}
+
 /// Unique output names: the folder name, with `-2`, `-3` ... for repeats.
 fn output_names(datasets: &[PathBuf]) -> Vec<String> {
     let mut seen = std::collections::HashMap::<String, usize>::new();
