@@ -12,21 +12,11 @@ timed once (it takes seconds). The image is peppers.png tiled to 4K when
 
 import argparse
 import pathlib
-import time
 
 import numpy as np
 
 import photoform as pf
-
-
-def best(f, repeat):
-    f()
-    t = []
-    for _ in range(repeat):
-        s = time.perf_counter()
-        f()
-        t.append(time.perf_counter() - s)
-    return min(t)
+from timing import best
 
 
 def main():

@@ -10,21 +10,11 @@ Usage: python benches/compare_constancy.py [--repeat N]
 """
 
 import argparse
-import time
 
 import numpy as np
 
 import photoform as pf
-
-
-def best(f, repeat):
-    f()
-    t = []
-    for _ in range(repeat):
-        s = time.perf_counter()
-        f()
-        t.append(time.perf_counter() - s)
-    return min(t)
+from timing import best
 
 
 def numpy_grey_world(img, saturation=0.95):

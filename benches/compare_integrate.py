@@ -13,7 +13,6 @@ Both sides get the same arrays; answers are compared before timing.
 """
 
 import argparse
-import time
 from pathlib import Path
 
 import numpy as np
@@ -22,16 +21,7 @@ import scipy.sparse
 import scipy.sparse.linalg
 
 import photoform as pf
-
-
-def best(f, repeat):
-    f()
-    t = []
-    for _ in range(repeat):
-        s = time.perf_counter()
-        f()
-        t.append(time.perf_counter() - s)
-    return min(t)
+from timing import best
 
 
 def rhs_of(p, q):

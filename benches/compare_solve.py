@@ -14,21 +14,11 @@ the Python call (conversion and call overhead included). Best of N runs.
 """
 
 import argparse
-import time
 
 import numpy as np
 
 import photoform as pf
-
-
-def best(f, repeat):
-    f()
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        f()
-        times.append(time.perf_counter() - t)
-    return min(times)
+from timing import best
 
 
 def numpy_ls(images, v):
