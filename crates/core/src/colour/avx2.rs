@@ -43,6 +43,8 @@ pub(super) enum U8Kernel {
 pub(super) enum F32Kernel {
     /// HSV exactly as `fast::compute` (OpenCV's ε-guarded variant or not).
     Hsv { opencv: bool, hue_scale: f32 },
+    /// HSL exactly as `spaces::hsl_from_rgb` (`hls`: H L S order).
+    Hsl { hls: bool, hue_scale: f32 },
     /// An affine transform, `m · rgb + o` as separate multiplies and adds.
     Affine(Affine),
 }
@@ -424,6 +426,38 @@ fn interleave_f32(ch: [__m256; 3]) -> [f32; 24] {
     bytemuck::cast(v.map(bytemuck::cast::<__m256, [f32; 8]>))
 }
 
+/// The hue before the wrap: red-, green- or blue-major branch with the factor `k60`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn hue_raw(r: __m256, g: __m256, b: __m256, max: __m256, k60: __m256) -> __m256 {
+    let rg = _mm256_add_ps(
+        _mm256_mul_ps(_mm256_sub_ps(r, g), k60),
+        _mm256_set1_ps(240.0),
+    );
+    let br = _mm256_add_ps(
+        _mm256_mul_ps(_mm256_sub_ps(b, r), k60),
+        _mm256_set1_ps(120.0),
+    );
+    let gb = _mm256_mul_ps(_mm256_sub_ps(g, b), k60);
+    let is_r = _mm256_cmp_ps::<_CMP_EQ_OQ>(max, r);
+    let is_g = _mm256_cmp_ps::<_CMP_EQ_OQ>(max, g);
+    _mm256_blendv_ps(_mm256_blendv_ps(rg, br, is_g), gb, is_r)
+}
+
+/// `spaces::hue`: degrees in [0, 360), 0 where `d <= 0`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn hue_exact(r: __m256, g: __m256, b: __m256, max: __m256, d: __m256) -> __m256 {
+    let zero = _mm256_setzero_ps();
+    let c360 = _mm256_set1_ps(360.0);
+    let raw = hue_raw(r, g, b, max, _mm256_div_ps(_mm256_set1_ps(60.0), d));
+    let neg = _mm256_cmp_ps::<_CMP_LT_OQ>(raw, zero);
+    let over = _mm256_andnot_ps(neg, _mm256_cmp_ps::<_CMP_GE_OQ>(raw, c360));
+    let hue = _mm256_blendv_ps(raw, _mm256_add_ps(raw, c360), neg);
+    let hue = _mm256_blendv_ps(hue, _mm256_sub_ps(raw, c360), over);
+    _mm256_and_ps(hue, _mm256_cmp_ps::<_CMP_GT_OQ>(d, zero))
+}
+
 /// Row `j` of an affine map, as the scalar `Affine::apply` computes it.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -447,42 +481,45 @@ fn kernel_f32(k: &F32Kernel, [r, g, b]: [__m256; 3]) -> [__m256; 3] {
             let max = _mm256_max_ps(_mm256_max_ps(r, g), b);
             let min = _mm256_min_ps(_mm256_min_ps(r, g), b);
             let d = _mm256_sub_ps(max, min);
-            let (k60, sat) = if opencv {
-                let eps = _mm256_set1_ps(f32::EPSILON);
-                let abs = _mm256_andnot_ps(_mm256_set1_ps(-0.0), max);
-                (
-                    _mm256_div_ps(_mm256_set1_ps(60.0), _mm256_add_ps(d, eps)),
-                    _mm256_div_ps(d, _mm256_add_ps(abs, eps)),
-                )
-            } else {
-                let pos = _mm256_cmp_ps::<_CMP_GT_OQ>(max, zero);
-                (
-                    _mm256_div_ps(_mm256_set1_ps(60.0), d),
-                    _mm256_and_ps(_mm256_div_ps(d, max), pos),
-                )
-            };
-            let rg = _mm256_add_ps(
-                _mm256_mul_ps(_mm256_sub_ps(r, g), k60),
-                _mm256_set1_ps(240.0),
-            );
-            let br = _mm256_add_ps(
-                _mm256_mul_ps(_mm256_sub_ps(b, r), k60),
-                _mm256_set1_ps(120.0),
-            );
-            let gb = _mm256_mul_ps(_mm256_sub_ps(g, b), k60);
-            let is_r = _mm256_cmp_ps::<_CMP_EQ_OQ>(max, r);
-            let is_g = _mm256_cmp_ps::<_CMP_EQ_OQ>(max, g);
-            let raw = _mm256_blendv_ps(_mm256_blendv_ps(rg, br, is_g), gb, is_r);
-            let neg = _mm256_cmp_ps::<_CMP_LT_OQ>(raw, zero);
-            let c360 = _mm256_set1_ps(360.0);
-            let mut hue = _mm256_blendv_ps(raw, _mm256_add_ps(raw, c360), neg);
             if !opencv {
-                let over = _mm256_andnot_ps(neg, _mm256_cmp_ps::<_CMP_GE_OQ>(raw, c360));
-                hue = _mm256_blendv_ps(hue, _mm256_sub_ps(raw, c360), over);
-                // d <= 0 (or NaN-free grey): hue 0.
-                hue = _mm256_and_ps(hue, _mm256_cmp_ps::<_CMP_GT_OQ>(d, zero));
+                let pos = _mm256_cmp_ps::<_CMP_GT_OQ>(max, zero);
+                let sat = _mm256_and_ps(_mm256_div_ps(d, max), pos);
+                let hue = hue_exact(r, g, b, max, d);
+                return [_mm256_mul_ps(hue, _mm256_set1_ps(hue_scale)), sat, max];
             }
+            let eps = _mm256_set1_ps(f32::EPSILON);
+            let abs = _mm256_andnot_ps(_mm256_set1_ps(-0.0), max);
+            let k60 = _mm256_div_ps(_mm256_set1_ps(60.0), _mm256_add_ps(d, eps));
+            let sat = _mm256_div_ps(d, _mm256_add_ps(abs, eps));
+            let raw = hue_raw(r, g, b, max, k60);
+            let neg = _mm256_cmp_ps::<_CMP_LT_OQ>(raw, zero);
+            let hue = _mm256_blendv_ps(raw, _mm256_add_ps(raw, _mm256_set1_ps(360.0)), neg);
             [_mm256_mul_ps(hue, _mm256_set1_ps(hue_scale)), sat, max]
+        }
+        F32Kernel::Hsl { hls, hue_scale } => {
+            let zero = _mm256_setzero_ps();
+            let max = _mm256_max_ps(_mm256_max_ps(r, g), b);
+            let min = _mm256_min_ps(_mm256_min_ps(r, g), b);
+            let d = _mm256_sub_ps(max, min);
+            let sum = _mm256_add_ps(max, min);
+            let l = _mm256_mul_ps(_mm256_set1_ps(0.5), sum);
+            let dark = _mm256_cmp_ps::<_CMP_LT_OQ>(l, _mm256_set1_ps(0.5));
+            let denom = _mm256_blendv_ps(
+                _mm256_sub_ps(_mm256_sub_ps(_mm256_set1_ps(2.0), max), min),
+                sum,
+                dark,
+            );
+            let ok = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GT_OQ>(d, zero),
+                _mm256_cmp_ps::<_CMP_GT_OQ>(denom, zero),
+            );
+            let s = _mm256_and_ps(_mm256_div_ps(d, denom), ok);
+            let hue = hue_exact(r, g, b, max, d);
+            if hls {
+                [hue, l, s]
+            } else {
+                [_mm256_mul_ps(hue, _mm256_set1_ps(hue_scale)), s, l]
+            }
         }
         F32Kernel::Affine(a) => [
             affine_row(&a, 0, r, g, b),
@@ -522,6 +559,26 @@ fn task_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &F32Kernel, bgr: bool)
         } => {
             let k = F32Kernel::Hsv {
                 opencv: false,
+                hue_scale,
+            };
+            for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(s, &k, bgr));
+        }
+        F32Kernel::Hsl {
+            hls: true,
+            hue_scale,
+        } => {
+            let k = F32Kernel::Hsl {
+                hls: true,
+                hue_scale,
+            };
+            for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(s, &k, bgr));
+        }
+        F32Kernel::Hsl {
+            hls: false,
+            hue_scale,
+        } => {
+            let k = F32Kernel::Hsl {
+                hls: false,
                 hue_scale,
             };
             for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(s, &k, bgr));

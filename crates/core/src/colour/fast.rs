@@ -25,6 +25,9 @@ type Lanes = [f32; L];
 enum Kernel {
     /// HSV; `opencv`: OpenCV's ε-guarded formula; hue multiplied by `hue_scale`.
     Hsv { opencv: bool, hue_scale: f32 },
+    /// HSL; `hls`: OpenCV's H L S order; hue multiplied by `hue_scale`
+    /// (float only, AVX2 only: other paths take the scalar formulas).
+    Hsl { hls: bool, hue_scale: f32 },
     /// An affine transform (Y'CbCr).
     Affine(Affine),
 }
@@ -39,19 +42,31 @@ struct Encode {
     hue_period: Option<f32>,
 }
 
-/// `Some` when a fast path applies.
-pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
-    let kernel = match conv.space {
+/// The kernel for `conv`, if it has one.
+fn kernel_for(conv: &Conversion) -> Result<Option<Kernel>> {
+    let hue_scale = if conv.preset == Preset::Skimage {
+        1.0 / 360.0
+    } else {
+        1.0
+    };
+    Ok(Some(match conv.space {
         Space::Hsv => Kernel::Hsv {
             opencv: conv.preset == Preset::OpenCv,
-            hue_scale: if conv.preset == Preset::Skimage {
-                1.0 / 360.0
-            } else {
-                1.0
-            },
+            hue_scale,
+        },
+        Space::Hsl => Kernel::Hsl {
+            hls: conv.preset == Preset::OpenCv,
+            hue_scale,
         },
         Space::YCbCr { .. } => Kernel::Affine(conv.ycbcr_affine()?),
         _ => return Ok(None),
+    }))
+}
+
+/// `Some` when a fast path applies.
+pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
+    let Some(kernel) = kernel_for(conv)? else {
+        return Ok(None);
     };
     let bgr = conv.order == Order::Bgr;
     let (h, w, _) = image.dim();
@@ -73,6 +88,9 @@ fn portable(
     h: usize,
     w: usize,
 ) -> Option<Image> {
+    if matches!(kernel, Kernel::Hsl { .. }) {
+        return None;
+    }
     match image {
         ImageView::F32(a) => {
             let src = a.as_slice()?;
@@ -122,6 +140,7 @@ fn avx2_convert(
             let src = a.as_slice()?;
             let k = match *kernel {
                 Kernel::Hsv { opencv, hue_scale } => F32Kernel::Hsv { opencv, hue_scale },
+                Kernel::Hsl { hls, hue_scale } => F32Kernel::Hsl { hls, hue_scale },
                 Kernel::Affine(a) => F32Kernel::Affine(a),
             };
             Some(Image::F32(shaped(run_f32(src, &k, bgr), h, w)))
@@ -134,6 +153,7 @@ fn avx2_convert(
                     hue_factor: scale[0],
                     period: if scale[0] == 0.5 { 180.0 } else { 256.0 },
                 },
+                Kernel::Hsl { .. } => return None,
                 Kernel::Affine(a) => U8Kernel::Affine {
                     m: [0, 1, 2].map(|c| a.m[c].map(|v| v * scale[c] / 255.0)),
                     o: [0, 1, 2].map(|c| a.offset[c] * scale[c] + offset[c]),
@@ -193,6 +213,8 @@ fn compute(k: &Kernel, [r, g, b]: &[Lanes; 3]) -> [Lanes; 3] {
             }
             [h, s, max]
         }
+        // Never reaches the lanes (see `portable`): the scalar formulas.
+        Kernel::Hsl { .. } => [*r, *g, *b],
         Kernel::Affine(a) => {
             let m = &a.m;
             let o = &a.offset;
@@ -374,7 +396,7 @@ mod tests {
 
     fn conversions() -> Vec<Conversion> {
         let mut v = Vec::new();
-        for space in ["hsv", "ycbcr", "ycbcr-709"] {
+        for space in ["hsv", "hsl", "ycbcr", "ycbcr-709"] {
             for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
                 for order in [Order::Rgb, Order::Bgr] {
                     v.push(Conversion {
@@ -394,17 +416,7 @@ mod tests {
         conv: &Conversion,
         f: fn(&ImageView<'_>, &Conversion, &Kernel, bool, usize, usize) -> Option<Image>,
     ) -> Option<Image> {
-        let kernel = match conv.space {
-            Space::Hsv => Kernel::Hsv {
-                opencv: conv.preset == Preset::OpenCv,
-                hue_scale: if conv.preset == Preset::Skimage {
-                    1.0 / 360.0
-                } else {
-                    1.0
-                },
-            },
-            _ => Kernel::Affine(conv.ycbcr_affine().unwrap()),
-        };
+        let kernel = kernel_for(conv).unwrap().unwrap();
         let (h, w, _) = image.dim();
         f(image, conv, &kernel, conv.order == Order::Bgr, h, w)
     }
@@ -414,11 +426,9 @@ mod tests {
         let (a8, af) = lattice(12);
         for conv in conversions() {
             let f = ImageView::F32(af.view());
-            assert_eq!(
-                run(&f, &conv, portable).unwrap(),
-                slow(f, &conv),
-                "{conv:?} f32"
-            );
+            if let Some(out) = run(&f, &conv, portable) {
+                assert_eq!(out, slow(f, &conv), "{conv:?} f32");
+            }
             let u = ImageView::U8(a8.view());
             if let Some(out) = run(&u, &conv, portable) {
                 assert_eq!(out, slow(u, &conv), "{conv:?} u8");
