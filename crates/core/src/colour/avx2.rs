@@ -166,60 +166,79 @@ fn mask128(m: [i8; 16]) -> __m128i {
     bytemuck::cast(m)
 }
 
+/// 16 bytes of `block` from `16 k`.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn load16(block: &[u8; 48], k: usize) -> __m128i {
+fn load16(block: &[u8; 96], k: usize) -> __m128i {
     let b: [u8; 16] = block[16 * k..16 * k + 16].try_into().unwrap_or([0; 16]);
     bytemuck::cast(b)
 }
 
-/// Channel `ch` of the 16 pixels held in `v`.
+/// A pshufb mask in both 128-bit lanes.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn gather_u8(v: &[__m128i; 3], ch: usize) -> __m128i {
-    let a = _mm_shuffle_epi8(v[0], mask128(DE[ch][0]));
-    let b = _mm_shuffle_epi8(v[1], mask128(DE[ch][1]));
-    let c = _mm_shuffle_epi8(v[2], mask128(DE[ch][2]));
-    _mm_or_si128(_mm_or_si128(a, b), c)
+fn mask256(m: [i8; 16]) -> __m256i {
+    let x = mask128(m);
+    _mm256_set_m128i(x, x)
 }
 
-/// Output vector `o` (bytes 16o..16o+16) of the interleaved channels.
+/// Channel `ch` of the pixels held in `v` (each lane: 16 pixels).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn scatter_u8(ch: &[__m128i; 3], o: usize) -> [u8; 16] {
-    let a = _mm_shuffle_epi8(ch[0], mask128(IN[0][o]));
-    let b = _mm_shuffle_epi8(ch[1], mask128(IN[1][o]));
-    let c = _mm_shuffle_epi8(ch[2], mask128(IN[2][o]));
-    bytemuck::cast(_mm_or_si128(_mm_or_si128(a, b), c))
+fn gather_u8(v: &[__m256i; 3], ch: usize) -> __m256i {
+    let a = _mm256_shuffle_epi8(v[0], mask256(DE[ch][0]));
+    let b = _mm256_shuffle_epi8(v[1], mask256(DE[ch][1]));
+    let c = _mm256_shuffle_epi8(v[2], mask256(DE[ch][2]));
+    _mm256_or_si256(_mm256_or_si256(a, b), c)
 }
 
-/// 16 pixels -> three channel vectors of 16 bytes (R, G, B order).
+/// Output vector `o` of the interleaved channels (lane 0: bytes 16o.., lane 1: 48 + 16o..).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn deinterleave_u8(block: &[u8; 48], bgr: bool) -> [__m128i; 3] {
-    let v = [load16(block, 0), load16(block, 1), load16(block, 2)];
+fn scatter_u8(ch: &[__m256i; 3], o: usize) -> [u8; 32] {
+    let a = _mm256_shuffle_epi8(ch[0], mask256(IN[0][o]));
+    let b = _mm256_shuffle_epi8(ch[1], mask256(IN[1][o]));
+    let c = _mm256_shuffle_epi8(ch[2], mask256(IN[2][o]));
+    bytemuck::cast(_mm256_or_si256(_mm256_or_si256(a, b), c))
+}
+
+/// 32 pixels -> three channel vectors (R, G, B order); lane 0 holds pixels
+/// 0-15, lane 1 pixels 16-31.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn deinterleave_u8(block: &[u8; 96], bgr: bool) -> [__m256i; 3] {
+    let v = [
+        _mm256_set_m128i(load16(block, 3), load16(block, 0)),
+        _mm256_set_m128i(load16(block, 4), load16(block, 1)),
+        _mm256_set_m128i(load16(block, 5), load16(block, 2)),
+    ];
     let (r, g, b) = (gather_u8(&v, 0), gather_u8(&v, 1), gather_u8(&v, 2));
     if bgr { [b, g, r] } else { [r, g, b] }
 }
 
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn interleave_u8(ch: [__m128i; 3]) -> [u8; 48] {
-    let (a, b, c) = (scatter_u8(&ch, 0), scatter_u8(&ch, 1), scatter_u8(&ch, 2));
-    let mut out = [0u8; 48];
-    out[..16].copy_from_slice(&a);
-    out[16..32].copy_from_slice(&b);
-    out[32..].copy_from_slice(&c);
+fn interleave_u8(ch: [__m256i; 3]) -> [u8; 96] {
+    let mut out = [0u8; 96];
+    for o in 0..3 {
+        let x = scatter_u8(&ch, o);
+        out[16 * o..16 * o + 16].copy_from_slice(&x[..16]);
+        out[48 + 16 * o..64 + 16 * o].copy_from_slice(&x[16..]);
+    }
     out
 }
 
-/// 16 bytes -> two vectors of 8 floats.
+/// 32 bytes -> four vectors of 8 floats (pixels 0-7, 8-15, 16-23, 24-31).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn widen(x: __m128i) -> [__m256; 2] {
+fn widen(x: __m256i) -> [__m256; 4] {
+    let lo = _mm256_castsi256_si128(x);
+    let hi = _mm256_extracti128_si256::<1>(x);
     [
-        _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)),
-        _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_unpackhi_epi64(x, x))),
+        _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(lo)),
+        _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_unpackhi_epi64(lo, lo))),
+        _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(hi)),
+        _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_unpackhi_epi64(hi, hi))),
     ]
 }
 
@@ -232,13 +251,15 @@ fn round_away(x: __m256) -> __m256 {
     _mm256_round_ps::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(_mm256_add_ps(x, half))
 }
 
-/// Two vectors of 8 floats -> 16 bytes (round to nearest, saturated).
+/// Four vectors of 8 floats -> 32 bytes in pixel order (round to nearest,
+/// saturated by the packs).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn narrow(lo: __m256, hi: __m256) -> __m128i {
-    let p = _mm256_packus_epi32(_mm256_cvtps_epi32(lo), _mm256_cvtps_epi32(hi));
-    let p = _mm256_permute4x64_epi64::<0b11_01_10_00>(p);
-    _mm_packus_epi16(_mm256_castsi256_si128(p), _mm256_extracti128_si256::<1>(p))
+fn narrow(v: [__m256; 4]) -> __m256i {
+    let ab = _mm256_packus_epi32(_mm256_cvtps_epi32(v[0]), _mm256_cvtps_epi32(v[1]));
+    let cd = _mm256_packus_epi32(_mm256_cvtps_epi32(v[2]), _mm256_cvtps_epi32(v[3]));
+    // Dwords a0-3 b0-3 c0-3 d0-3 | a4-7 b4-7 c4-7 d4-7 -> pixel order.
+    _mm256_permutevar8x32_epi32(_mm256_packus_epi16(ab, cd), idx([0, 4, 1, 5, 2, 6, 3, 7]))
 }
 
 /// `1 / x` from the 12-bit estimate and one Newton step (~23 bits).
@@ -293,15 +314,19 @@ fn hsv8(c: &HsvConst, r: __m256, g: __m256, b: __m256) -> [__m256; 3] {
 
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn block_hsv(block: &[u8; 48], bgr: bool, c: &HsvConst) -> [u8; 48] {
+fn block_hsv(block: &[u8; 96], bgr: bool, c: &HsvConst) -> [u8; 96] {
     let ch = deinterleave_u8(block, bgr);
     let (r, g, b) = (widen(ch[0]), widen(ch[1]), widen(ch[2]));
-    let lo = hsv8(c, r[0], g[0], b[0]);
-    let hi = hsv8(c, r[1], g[1], b[1]);
+    let q = [
+        hsv8(c, r[0], g[0], b[0]),
+        hsv8(c, r[1], g[1], b[1]),
+        hsv8(c, r[2], g[2], b[2]),
+        hsv8(c, r[3], g[3], b[3]),
+    ];
     interleave_u8([
-        narrow(lo[0], hi[0]),
-        narrow(lo[1], hi[1]),
-        narrow(lo[2], hi[2]),
+        narrow([q[0][0], q[1][0], q[2][0], q[3][0]]),
+        narrow([q[0][1], q[1][1], q[2][1], q[3][1]]),
+        narrow([q[0][2], q[1][2], q[2][2], q[3][2]]),
     ])
 }
 
@@ -341,29 +366,29 @@ fn task_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], k: &U8Kernel, bgr: bool) {
                 hue_factor: _mm256_set1_ps(hue_factor),
                 period: _mm256_set1_ps(period),
             };
-            for_blocks!(src, dst, 48, 0u8, |s| block_hsv(s, bgr, &c));
+            for_blocks!(src, dst, 96, 0u8, |s| block_hsv(s, bgr, &c));
         }
         U8Kernel::Affine { m, o } => {
-            for_blocks!(src, dst, 48, 0u8, |s| block_affine(s, bgr, &m, &o));
+            for_blocks!(src, dst, 96, 0u8, |s| block_affine(s, bgr, &m, &o));
         }
     }
 }
 
-/// The affine map of 16 pixels (FMA in float, 0..255 units).
+/// The affine map of 32 pixels (FMA in float, 0..255 units).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn block_affine(block: &[u8; 48], bgr: bool, m: &[[f32; 3]; 3], o: &[f32; 3]) -> [u8; 48] {
+fn block_affine(block: &[u8; 96], bgr: bool, m: &[[f32; 3]; 3], o: &[f32; 3]) -> [u8; 96] {
     let ch = deinterleave_u8(block, bgr);
     let (r, g, b) = (widen(ch[0]), widen(ch[1]), widen(ch[2]));
-    let mut out = [_mm_setzero_si128(); 3];
+    let mut out = [_mm256_setzero_si256(); 3];
     for (j, slot) in out.iter_mut().enumerate() {
-        let mut v = [_mm256_setzero_ps(); 2];
-        for (h, x) in v.iter_mut().enumerate() {
-            let acc = _mm256_fmadd_ps(_mm256_set1_ps(m[j][0]), r[h], _mm256_set1_ps(o[j]));
-            let acc = _mm256_fmadd_ps(_mm256_set1_ps(m[j][1]), g[h], acc);
-            *x = _mm256_fmadd_ps(_mm256_set1_ps(m[j][2]), b[h], acc);
+        let mut v = [_mm256_setzero_ps(); 4];
+        for (q, x) in v.iter_mut().enumerate() {
+            let acc = _mm256_fmadd_ps(_mm256_set1_ps(m[j][0]), r[q], _mm256_set1_ps(o[j]));
+            let acc = _mm256_fmadd_ps(_mm256_set1_ps(m[j][1]), g[q], acc);
+            *x = _mm256_fmadd_ps(_mm256_set1_ps(m[j][2]), b[q], acc);
         }
-        *slot = narrow(v[0], v[1]);
+        *slot = narrow(v);
     }
     interleave_u8(out)
 }
