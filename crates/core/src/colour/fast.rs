@@ -229,55 +229,55 @@ fn compute(k: &Kernel, [r, g, b]: &[Lanes; 3]) -> [Lanes; 3] {
     }
 }
 
-#[multiversion::multiversion(targets = "simd")]
-fn run_f32(src: &[f32], dst: &mut [f32], k: &Kernel, bgr: bool) {
+/// One block of `L` interleaved pixels (in `[0, 1]` units) to lanes.
+#[inline(always)]
+fn lanes(f: &[f32; 3 * L], bgr: bool) -> [Lanes; 3] {
+    let mut rgb = [[0.0f32; L]; 3];
+    for i in 0..L {
+        rgb[0][i] = f[3 * i];
+        rgb[1][i] = f[3 * i + 1];
+        rgb[2][i] = f[3 * i + 2];
+    }
+    if bgr {
+        rgb.swap(0, 2);
+    }
+    rgb
+}
+
+/// Splits `src` / `dst` into blocks of `3 L` samples (the tail padded with
+/// zeros) and writes `f(block)` for each.
+#[inline(always)]
+fn each_block<T: Copy + Default>(
+    src: &[T],
+    dst: &mut [T],
+    mut f: impl FnMut(&[T; 3 * L]) -> [T; 3 * L],
+) {
     let mut sc = src.chunks_exact(3 * L);
     let mut dc = dst.chunks_exact_mut(3 * L);
     for (s, d) in (&mut sc).zip(&mut dc) {
-        let s: &[f32; 3 * L] = s.try_into().unwrap_or_else(|_| unreachable!());
-        let d: &mut [f32; 3 * L] = d.try_into().unwrap_or_else(|_| unreachable!());
-        let mut rgb = [[0.0f32; L]; 3];
-        for i in 0..L {
-            rgb[0][i] = s[3 * i];
-            rgb[1][i] = s[3 * i + 1];
-            rgb[2][i] = s[3 * i + 2];
-        }
-        if bgr {
-            rgb.swap(0, 2);
-        }
-        let out = compute(k, &rgb);
-        for i in 0..L {
-            for c in 0..3 {
-                d[3 * i + c] = out[c][i];
-            }
-        }
+        let s: &[T; 3 * L] = s.try_into().unwrap_or_else(|_| unreachable!());
+        d.copy_from_slice(&f(s));
     }
-    // The tail: padded to one block.
     let (s, d) = (sc.remainder(), dc.into_remainder());
     if !s.is_empty() {
-        let n = s.len() / 3;
-        let mut rgb: [Lanes; 3] =
-            [0, 1, 2].map(|c| std::array::from_fn(|i| if i < n { s[3 * i + c] } else { 0.0 }));
-        if bgr {
-            rgb.swap(0, 2);
-        }
-        let out = compute(k, &rgb);
-        for i in 0..n {
-            for c in 0..3 {
-                d[3 * i + c] = out[c][i];
-            }
-        }
+        let mut padded = [T::default(); 3 * L];
+        padded[..s.len()].copy_from_slice(s);
+        d.copy_from_slice(&f(&padded)[..d.len()]);
     }
 }
 
-#[inline(always)]
-fn encode(x: f32, c: usize, e: &Encode) -> u8 {
-    let v = (x * e.scale[c] + e.offset[c]).round();
-    match e.hue_period {
-        // The hue is in [0, period] before the wrap.
-        Some(p) if c == 0 => (if v >= p { v - p } else { v }) as u8,
-        _ => v.clamp(0.0, e.top) as u8,
-    }
+#[multiversion::multiversion(targets = "simd")]
+fn run_f32(src: &[f32], dst: &mut [f32], k: &Kernel, bgr: bool) {
+    each_block(src, dst, |s| {
+        let out = compute(k, &lanes(s, bgr));
+        let mut d = [0.0f32; 3 * L];
+        for i in 0..L {
+            for c in 0..3 {
+                d[3 * i + c] = out[c][i];
+            }
+        }
+        d
+    });
 }
 
 #[inline(always)]
@@ -286,6 +286,7 @@ fn encode_lanes(out: &[Lanes; 3], e: &Encode) -> [[u8; L]; 3] {
     for c in 0..3 {
         let (sc, of) = (e.scale[c], e.offset[c]);
         match e.hue_period {
+            // The hue is in [0, period] before the wrap.
             Some(p) if c == 0 => {
                 for i in 0..L {
                     let v = (out[0][i] * sc + of).round();
@@ -304,54 +305,20 @@ fn encode_lanes(out: &[Lanes; 3], e: &Encode) -> [[u8; L]; 3] {
 
 #[multiversion::multiversion(targets = "simd")]
 fn run_u8(src: &[u8], dst: &mut [u8], k: &Kernel, e: &Encode, bgr: bool) {
-    let mut sc = src.chunks_exact(3 * L);
-    let mut dc = dst.chunks_exact_mut(3 * L);
-    for (s, d) in (&mut sc).zip(&mut dc) {
-        let s: &[u8; 3 * L] = s.try_into().unwrap_or_else(|_| unreachable!());
-        let d: &mut [u8; 3 * L] = d.try_into().unwrap_or_else(|_| unreachable!());
+    each_block(src, dst, |s| {
         let mut f = [0.0f32; 3 * L];
         for j in 0..3 * L {
             f[j] = s[j] as f32 / 255.0;
         }
-        let mut rgb = [[0.0f32; L]; 3];
-        for i in 0..L {
-            rgb[0][i] = f[3 * i];
-            rgb[1][i] = f[3 * i + 1];
-            rgb[2][i] = f[3 * i + 2];
-        }
-        if bgr {
-            rgb.swap(0, 2);
-        }
-        let out = compute(k, &rgb);
-        let q = encode_lanes(&out, e);
+        let q = encode_lanes(&compute(k, &lanes(&f, bgr)), e);
+        let mut d = [0u8; 3 * L];
         for i in 0..L {
             d[3 * i] = q[0][i];
             d[3 * i + 1] = q[1][i];
             d[3 * i + 2] = q[2][i];
         }
-    }
-    let (s, d) = (sc.remainder(), dc.into_remainder());
-    if !s.is_empty() {
-        let n = s.len() / 3;
-        let mut rgb: [Lanes; 3] = [0, 1, 2].map(|c| {
-            std::array::from_fn(|i| {
-                if i < n {
-                    s[3 * i + c] as f32 / 255.0
-                } else {
-                    0.0
-                }
-            })
-        });
-        if bgr {
-            rgb.swap(0, 2);
-        }
-        let out = compute(k, &rgb);
-        for i in 0..n {
-            for c in 0..3 {
-                d[3 * i + c] = encode(out[c][i], c, e);
-            }
-        }
-    }
+        d
+    });
 }
 
 #[cfg(test)]
