@@ -683,17 +683,7 @@ fn run_integrate(a: &IntegrateArgs) -> Result<Status> {
     let t = std::time::Instant::now();
     let surface = depth_from_normals(normals.view(), mask.as_ref().map(|m| m.view()), &opts)?;
     let t_integrate = t.elapsed().as_secs_f64() * 1e3;
-    let parent = a
-        .output
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent)
-        .with_context(|| format!("cannot create {}", parent.display()))?;
-    let tmp = tempfile::Builder::new()
-        .prefix(".photoform-")
-        .tempdir_in(parent)
-        .with_context(|| format!("cannot create a temporary folder in {}", parent.display()))?;
+    let tmp = pipeline::staging_dir(&a.output)?;
     pipeline::write_surface(
         tmp.path(),
         &surface,

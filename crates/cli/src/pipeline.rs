@@ -196,16 +196,7 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
     };
 
     let t = Instant::now();
-    let parent = out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent)
-        .with_context(|| format!("cannot create {}", parent.display()))?;
-    let tmp = tempfile::Builder::new()
-        .prefix(".photoform-")
-        .tempdir_in(parent)
-        .with_context(|| format!("cannot create a temporary folder in {}", parent.display()))?;
+    let tmp = staging_dir(out)?;
     let dir = tmp.path();
 
     let albedo = nm.albedo.mapv(|v| v / albedo_scale);
@@ -259,6 +250,21 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
 ///
 /// # Errors
 /// Any write failure, naming the file.
+/// A temporary folder beside `out` (its parent created), where outputs are
+/// written before they are renamed into place.
+pub(crate) fn staging_dir(out: &Path) -> Result<tempfile::TempDir> {
+    let parent = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent)
+        .with_context(|| format!("cannot create {}", parent.display()))?;
+    tempfile::Builder::new()
+        .prefix(".photoform-")
+        .tempdir_in(parent)
+        .with_context(|| format!("cannot create a temporary folder in {}", parent.display()))
+}
+
 pub fn write_surface(
     dir: &Path,
     surface: &Surface,

@@ -103,11 +103,8 @@ fn portable(
         ImageView::U8(a) => {
             let src = a.as_slice()?;
             let (scale, offset) = conv.integer_scale(255.0)?;
-            let hue_period = matches!(kernel, Kernel::Hsv { .. }).then_some(if scale[0] == 0.5 {
-                180.0
-            } else {
-                256.0
-            });
+            let hue_period =
+                matches!(kernel, Kernel::Hsv { .. }).then_some(super::hue_period(scale[0], 255.0));
             let enc = Encode {
                 top: 255.0,
                 scale,
@@ -151,7 +148,7 @@ fn avx2_convert(
             let k = match *kernel {
                 Kernel::Hsv { .. } => U8Kernel::Hsv {
                     hue_factor: scale[0],
-                    period: if scale[0] == 0.5 { 180.0 } else { 256.0 },
+                    period: super::hue_period(scale[0], 255.0),
                 },
                 Kernel::Hsl { .. } => return None,
                 Kernel::Affine(a) => U8Kernel::Affine {

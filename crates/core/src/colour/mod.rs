@@ -511,6 +511,12 @@ pub fn convert_back(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
     })
 }
 
+/// The hue's wrap of an integer form with hue factor `scale` and maximum
+/// `top`: OpenCV's 8-bit hue (H / 2) wraps at 180, the others at `top + 1`.
+fn hue_period(scale: f32, top: f32) -> f32 {
+    if scale == 0.5 { 180.0 } else { top + 1.0 }
+}
+
 type PixelFn = Box<dyn Fn([f32; 3]) -> [f32; 3] + Send + Sync>;
 
 /// Integer output: the type's maximum, then per-channel scale and offset.
@@ -673,7 +679,7 @@ fn drive(
         None => Image::F32(out),
         Some((t, (s, off))) => {
             // Hue wraps around (the circle), the rest saturates.
-            let period = if s[0] == 0.5 { 180.0 } else { t + 1.0 };
+            let period = hue_period(s[0], t);
             let enc = |x: f32, k: usize| -> f32 {
                 let v = (x * s[k] + off[k]).round();
                 if k == 0 && hue {

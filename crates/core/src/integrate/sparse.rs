@@ -136,22 +136,11 @@ pub(super) fn nested_dissection(s: &System) -> Vec<usize> {
     let mut stack = vec![(r0, r1, c0, c1, false)];
     // Iterative post-order: (region, separator pending).
     while let Some((a, b, c, d, sep)) = stack.pop() {
-        if sep {
-            // (a, b, c, d) is the separator line itself.
-            for r in a..b {
-                for col in c..d {
-                    let i = index[r * s.w + col];
-                    if i != NONE {
-                        order.push(i as usize);
-                    }
-                }
-            }
-            continue;
-        }
         if a >= b || c >= d {
             continue;
         }
-        if (b - a) * (d - c) <= 64 {
+        // A separator line, or a block small enough to take in row order.
+        if sep || (b - a) * (d - c) <= 64 {
             for r in a..b {
                 for col in c..d {
                     let i = index[r * s.w + col];
