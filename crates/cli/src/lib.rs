@@ -77,18 +77,9 @@ pub struct PsArgs {
     /// Integration: column, row, average, frankot-chellappa, poisson, masked, discontinuity.
     #[arg(long, default_value = "average")]
     pub integrate: String,
-    /// Perspective camera for the integration: fx,fy,cx,cy in pixels.
-    #[arg(long, value_name = "FX,FY,CX,CY", conflicts_with = "camera")]
-    pub intrinsics: Option<String>,
-    /// Perspective camera for the integration: a K.txt file (3x3 matrix).
-    #[arg(long, value_name = "K.txt")]
-    pub camera: Option<PathBuf>,
-    /// Orthographic pixel size in depth units.
-    #[arg(long, default_value_t = 1.0)]
-    pub pitch: f64,
-    /// Sharpness k of the discontinuity method.
-    #[arg(long, default_value_t = photoform::integrate::DEFAULT_K)]
-    pub k: f64,
+    /// Camera and integration parameters.
+    #[command(flatten)]
+    pub cam: CameraArgs,
     /// Shadow threshold of `threshold` (observations <= this are dropped), in [0, 1] image units.
     #[arg(long, default_value_t = 0.0)]
     pub threshold: f32,
@@ -133,10 +124,24 @@ pub struct IntegrateArgs {
     /// Method: masked, discontinuity, poisson, frankot-chellappa, average, column, row.
     #[arg(long, short, default_value = "masked")]
     pub method: String,
-    /// Perspective camera: fx,fy,cx,cy in pixels.
+    /// Camera and integration parameters.
+    #[command(flatten)]
+    pub cam: CameraArgs,
+    /// The normal map is y-down (DirectX).
+    #[arg(long)]
+    pub directx: bool,
+    /// Image whose colours go on the mesh vertices (same size).
+    #[arg(long)]
+    pub colours: Option<PathBuf>,
+}
+
+/// The camera and integrator options shared by `ps` and `integrate`.
+#[derive(Debug, Clone, ClapArgs)]
+pub struct CameraArgs {
+    /// Perspective camera for the integration: fx,fy,cx,cy in pixels.
     #[arg(long, value_name = "FX,FY,CX,CY", conflicts_with = "camera")]
     pub intrinsics: Option<String>,
-    /// Perspective camera: a K.txt file (3x3 matrix).
+    /// Perspective camera for the integration: a K.txt file (3x3 matrix).
     #[arg(long, value_name = "K.txt")]
     pub camera: Option<PathBuf>,
     /// Orthographic pixel size in depth units.
@@ -145,12 +150,16 @@ pub struct IntegrateArgs {
     /// Sharpness k of the discontinuity method.
     #[arg(long, default_value_t = photoform::integrate::DEFAULT_K)]
     pub k: f64,
-    /// The normal map is y-down (DirectX).
-    #[arg(long)]
-    pub directx: bool,
-    /// Image whose colours go on the mesh vertices (same size).
-    #[arg(long)]
-    pub colours: Option<PathBuf>,
+}
+
+impl CameraArgs {
+    fn camera(&self) -> Result<Camera> {
+        parse_camera(
+            self.intrinsics.as_deref(),
+            self.camera.as_deref(),
+            self.pitch,
+        )
+    }
 }
 
 /// `photoform constancy ...`.
@@ -636,9 +645,9 @@ fn run_integrate(a: &IntegrateArgs) -> Result<Status> {
     use photoform::integrate::depth_from_normals;
     use photoform::io::{ReadOptions, read_image, read_mask, read_normal_map};
     let method: Integration = a.method.parse()?;
-    let camera = parse_camera(a.intrinsics.as_deref(), a.camera.as_deref(), a.pitch)?;
-    if !(a.k > 0.0 && a.k.is_finite()) {
-        bail!("--k {}: expected a positive number", a.k);
+    let camera = a.cam.camera()?;
+    if !(a.cam.k > 0.0 && a.cam.k.is_finite()) {
+        bail!("--k {}: expected a positive number", a.cam.k);
     }
     let t0 = std::time::Instant::now();
     let normals = read_normal_map(&a.normals, a.directx)?;
@@ -677,7 +686,7 @@ fn run_integrate(a: &IntegrateArgs) -> Result<Status> {
     let opts = IntegrateOptions {
         method,
         camera,
-        k: a.k,
+        k: a.cam.k,
         ..Default::default()
     };
     let t = std::time::Instant::now();
@@ -701,7 +710,7 @@ fn run_integrate(a: &IntegrateArgs) -> Result<Status> {
             Camera::Orthographic { pixel_pitch } => serde_json::json!({"model": "orthographic", "pixel_pitch": pixel_pitch}),
             Camera::Perspective(k) => serde_json::json!({"model": "perspective", "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}),
         },
-        "k": a.k,
+        "k": a.cam.k,
         "pixels": pixels,
         "components": surface.components,
         "iterations": surface.iterations,
@@ -906,8 +915,8 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
         },
         integrate: IntegrateOptions {
             method: integration,
-            camera: parse_camera(a.intrinsics.as_deref(), a.camera.as_deref(), a.pitch)?,
-            k: a.k,
+            camera: a.cam.camera()?,
+            k: a.cam.k,
             ..Default::default()
         },
         integrability_threshold: a.integrability_threshold,
