@@ -74,15 +74,40 @@ fn output<T>(n: usize) -> Vec<T> {
     v
 }
 
+/// The instruction set the 8-bit kernels run with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Level {
+    /// AVX2 and FMA, 32 pixels per step.
+    Avx2,
+    /// AVX-512 F, BW and VBMI, 64 pixels per step.
+    Avx512,
+}
+
+impl Level {
+    /// The widest level this CPU runs (call only when [`available`]).
+    pub(super) fn best() -> Level {
+        if super::avx512::available() {
+            Level::Avx512
+        } else {
+            Level::Avx2
+        }
+    }
+}
+
 /// Runs `kernel` over interleaved RGB `src` (length a multiple of 3) into a
-/// new vector of the same length. Call only when [`available`].
-pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool) -> Vec<u8> {
+/// new vector of the same length. Call only when [`available`], and with
+/// [`Level::Avx512`] only when `avx512::available()`.
+pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool, level: Level) -> Vec<u8> {
     let mut out: Vec<u8> = output(src.len());
     out.spare_capacity_mut()[..src.len()]
         .par_chunks_mut(3 * TASK)
         .zip(src.par_chunks(3 * TASK))
-        // SAFETY: `available()` was checked by the caller (AVX2 and FMA present).
-        .for_each(|(d, s)| unsafe { task_u8(s, d, kernel, bgr) });
+        .for_each(|(d, s)| match level {
+            // SAFETY: the caller checked the CPU has the level's features.
+            Level::Avx2 => unsafe { task_u8(s, d, kernel, bgr) },
+            // SAFETY: as above.
+            Level::Avx512 => unsafe { super::avx512::task_u8(s, d, kernel, bgr) },
+        });
     // SAFETY: the loop above wrote every one of the first `src.len()` elements.
     unsafe { out.set_len(src.len()) };
     out
@@ -328,34 +353,6 @@ fn block_hsv(block: &[u8; 96], bgr: bool, c: &HsvConst) -> [u8; 96] {
         narrow([q[0][1], q[1][1], q[2][1], q[3][1]]),
         narrow([q[0][2], q[1][2], q[2][2], q[3][2]]),
     ])
-}
-
-/// Expands to the block loop over `$src` / `$dst` (blocks of `$n` samples,
-/// the tail padded with zeros) with `$block` applied to each block, inline.
-macro_rules! for_blocks {
-    ($src:expr, $dst:expr, $n:expr, $zero:expr, |$s:ident| $block:expr) => {{
-        let mut sc = $src.chunks_exact($n);
-        let mut dc = $dst.chunks_exact_mut($n);
-        for (s, d) in (&mut sc).zip(&mut dc) {
-            let Ok($s) = <&[_; $n]>::try_from(s) else {
-                continue;
-            };
-            let out = $block;
-            for (d, v) in d.iter_mut().zip(out) {
-                d.write(v);
-            }
-        }
-        let (s, d) = (sc.remainder(), dc.into_remainder());
-        if !s.is_empty() {
-            let mut padded = [$zero; $n];
-            padded[..s.len()].copy_from_slice(s);
-            let $s = &padded;
-            let out = $block;
-            for (d, v) in d.iter_mut().zip(out) {
-                d.write(v);
-            }
-        }
-    }};
 }
 
 #[target_feature(enable = "avx2,fma")]

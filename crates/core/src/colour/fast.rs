@@ -121,7 +121,8 @@ fn portable(
     }
 }
 
-/// The AVX2 kernels for contiguous images (`None`: not contiguous, or no integer form).
+/// The SIMD kernels for contiguous images at the widest level this CPU has
+/// (`None`: not contiguous, or no integer form).
 #[cfg(target_arch = "x86_64")]
 fn avx2_convert(
     image: &ImageView<'_>,
@@ -130,6 +131,19 @@ fn avx2_convert(
     bgr: bool,
     h: usize,
     w: usize,
+) -> Option<Image> {
+    simd_convert(image, conv, kernel, bgr, (h, w), super::avx2::Level::best())
+}
+
+/// As [`avx2_convert`] at `level`.
+#[cfg(target_arch = "x86_64")]
+fn simd_convert(
+    image: &ImageView<'_>,
+    conv: &Conversion,
+    kernel: &Kernel,
+    bgr: bool,
+    (h, w): (usize, usize),
+    level: super::avx2::Level,
 ) -> Option<Image> {
     use super::avx2::{F32Kernel, U8Kernel, run_f32, run_u8};
     match image {
@@ -156,7 +170,7 @@ fn avx2_convert(
                     o: [0, 1, 2].map(|c| a.offset[c] * scale[c] + offset[c]),
                 },
             };
-            Some(Image::U8(shaped(run_u8(src, &k, bgr), h, w)))
+            Some(Image::U8(shaped(run_u8(src, &k, bgr, level), h, w)))
         }
         ImageView::U16(_) => None,
     }
@@ -401,35 +415,85 @@ mod tests {
     }
 
     #[cfg(target_arch = "x86_64")]
+    fn at_avx2(
+        image: &ImageView<'_>,
+        conv: &Conversion,
+        kernel: &Kernel,
+        bgr: bool,
+        h: usize,
+        w: usize,
+    ) -> Option<Image> {
+        simd_convert(image, conv, kernel, bgr, (h, w), super::super::avx2::Level::Avx2)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn at_avx512(
+        image: &ImageView<'_>,
+        conv: &Conversion,
+        kernel: &Kernel,
+        bgr: bool,
+        h: usize,
+        w: usize,
+    ) -> Option<Image> {
+        simd_convert(image, conv, kernel, bgr, (h, w), super::super::avx2::Level::Avx512)
+    }
+
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn avx2_path_agrees_with_the_scalar_path() {
         if !crate::colour::avx2::available() {
             eprintln!("skipping: no AVX2 here");
             return;
         }
+        simd_agrees(at_avx2, "AVX2");
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn avx512_path_agrees_with_the_scalar_path() {
+        if !crate::colour::avx512::available() {
+            eprintln!("skipping: no AVX-512 here");
+            return;
+        }
+        simd_agrees(at_avx512, "AVX-512");
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn simd_agrees(
+        f: fn(&ImageView<'_>, &Conversion, &Kernel, bool, usize, usize) -> Option<Image>,
+        level: &str,
+    ) {
         // Every 8-bit colour (2^24 pixels) for the 8-bit kernels.
         let (a8, _) = lattice(1);
         let (small8, smallf) = lattice(12);
         for conv in conversions() {
             // Float: bit-identical.
-            let f = ImageView::F32(smallf.view());
+            let f32v = ImageView::F32(smallf.view());
             assert_eq!(
-                run(&f, &conv, avx2_convert).unwrap(),
-                slow(f, &conv),
-                "{conv:?} f32"
+                run(&f32v, &conv, f).unwrap(),
+                slow(f32v, &conv),
+                "{level} {conv:?} f32"
             );
             let u = ImageView::U8(small8.view());
-            let Some(Image::U8(_)) = run(&u, &conv, avx2_convert) else {
+            let Some(Image::U8(fast)) = run(&u, &conv, f) else {
                 continue;
             };
+            // The small lattice in both orders: one level at most.
+            let Image::U8(want) = slow(u, &conv) else {
+                panic!("{conv:?}: no 8-bit output")
+            };
+            for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
+                let d = (*x as i32 - *y as i32).abs();
+                let hue_wrap = i % 3 == 0 && conv.space == Space::Hsv && d >= 179;
+                assert!(d <= 1 || hue_wrap, "{level} {conv:?}: sample {i}: {x} vs {y}");
+            }
             if conv.order == Order::Bgr {
                 continue;
             }
             // 8-bit: within one level, and only at rounding ties (the kernels work on
             // exact 0..255 values, the scalar path on v / 255).
             let u = ImageView::U8(a8.view());
-            let (Some(Image::U8(fast)), Image::U8(want)) =
-                (run(&u, &conv, avx2_convert), slow(u, &conv))
+            let (Some(Image::U8(fast)), Image::U8(want)) = (run(&u, &conv, f), slow(u, &conv))
             else {
                 panic!("{conv:?}: no 8-bit output")
             };
@@ -437,15 +501,15 @@ mod tests {
             for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
                 let d = (*x as i32 - *y as i32).abs();
                 let hue_wrap = i % 3 == 0 && conv.space == Space::Hsv && d >= 179;
-                assert!(d <= 1 || hue_wrap, "{conv:?}: sample {i}: {x} vs {y}");
+                assert!(d <= 1 || hue_wrap, "{level} {conv:?}: sample {i}: {x} vs {y}");
                 differ += usize::from(d != 0);
             }
             assert!(
                 differ * 100 < fast.len(),
-                "{conv:?}: {differ} samples differ"
+                "{level} {conv:?}: {differ} samples differ"
             );
             eprintln!(
-                "{:?} {:?} u8: {differ} of {} samples differ by one level",
+                "{level} {:?} {:?} u8: {differ} of {} samples differ by one level",
                 conv.space,
                 conv.preset,
                 fast.len()

@@ -6,8 +6,38 @@
 //! space; [`convert_back`] from a space to RGB (or BGR) where an inverse
 //! exists.
 
+/// Expands to the block loop over `$src` / `$dst` (blocks of `$n` samples,
+/// the tail padded with zeros) with `$block` applied to each block, inline.
+macro_rules! for_blocks {
+    ($src:expr, $dst:expr, $n:expr, $zero:expr, |$s:ident| $block:expr) => {{
+        let mut sc = $src.chunks_exact($n);
+        let mut dc = $dst.chunks_exact_mut($n);
+        for (s, d) in (&mut sc).zip(&mut dc) {
+            let Ok($s) = <&[_; $n]>::try_from(s) else {
+                continue;
+            };
+            let out = $block;
+            for (d, v) in d.iter_mut().zip(out) {
+                d.write(v);
+            }
+        }
+        let (s, d) = (sc.remainder(), dc.into_remainder());
+        if !s.is_empty() {
+            let mut padded = [$zero; $n];
+            padded[..s.len()].copy_from_slice(s);
+            let $s = &padded;
+            let out = $block;
+            for (d, v) in d.iter_mut().zip(out) {
+                d.write(v);
+            }
+        }
+    }};
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 mod fast;
 pub mod spaces;
 
