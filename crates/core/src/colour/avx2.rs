@@ -98,6 +98,7 @@ impl Level {
 /// new vector of the same length. Call only when [`available`], and with
 /// [`Level::Avx512`] only when `avx512::available()`.
 pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool, level: Level) -> Vec<u8> {
+    let stream = src.len() >= super::avx512::STREAM_MIN;
     let mut out: Vec<u8> = output(src.len());
     out.spare_capacity_mut()[..src.len()]
         .par_chunks_mut(3 * TASK)
@@ -106,7 +107,7 @@ pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool, level: Level) -> 
             // SAFETY: the caller checked the CPU has the level's features.
             Level::Avx2 => unsafe { task_u8(s, d, kernel, bgr) },
             // SAFETY: as above.
-            Level::Avx512 => unsafe { super::avx512::task_u8(s, d, kernel, bgr) },
+            Level::Avx512 => unsafe { super::avx512::task_u8(s, d, kernel, bgr, stream) },
         });
     // SAFETY: the loop above wrote every one of the first `src.len()` elements.
     unsafe { out.set_len(src.len()) };
@@ -114,13 +115,18 @@ pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool, level: Level) -> 
 }
 
 /// As [`run_u8`] for float32.
-pub(super) fn run_f32(src: &[f32], kernel: &F32Kernel, bgr: bool) -> Vec<f32> {
+pub(super) fn run_f32(src: &[f32], kernel: &F32Kernel, bgr: bool, level: Level) -> Vec<f32> {
+    let stream = 4 * src.len() >= super::avx512::STREAM_MIN;
     let mut out: Vec<f32> = output(src.len());
     out.spare_capacity_mut()[..src.len()]
         .par_chunks_mut(3 * TASK)
         .zip(src.par_chunks(3 * TASK))
-        // SAFETY: `available()` was checked by the caller (AVX2 and FMA present).
-        .for_each(|(d, s)| unsafe { task_f32(s, d, kernel, bgr) });
+        .for_each(|(d, s)| match level {
+            // SAFETY: the caller checked the CPU has the level's features.
+            Level::Avx2 => unsafe { task_f32(s, d, kernel, bgr) },
+            // SAFETY: as above.
+            Level::Avx512 => unsafe { super::avx512::task_f32(s, d, kernel, bgr, stream) },
+        });
     // SAFETY: the loop above wrote every one of the first `src.len()` elements.
     unsafe { out.set_len(src.len()) };
     out

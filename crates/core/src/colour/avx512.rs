@@ -1,5 +1,8 @@
-//! AVX-512 (F, BW, VBMI) kernels for 8-bit HSV and Y'CbCr on interleaved
-//! RGB, 64 pixels per step.
+//! AVX-512 (F, BW, VBMI) kernels on interleaved RGB: 8-bit HSV and Y'CbCr,
+//! 64 pixels per step, and float32 HSV, HSL and Y'CbCr, 16 pixels per step.
+//!
+//! The float kernels are the AVX2 ones on 16 lanes: the scalar path's
+//! operations in its order, no fused multiply-add, so bit-identical to it.
 //!
 //! The work per step: three 64-byte loads, the channels separated by two
 //! two-source byte permutes each (`vpermt2b`), max / min / chroma and the
@@ -14,7 +17,8 @@
 //! and the uninitialised output; loads and stores are `bytemuck` casts.
 #![allow(unsafe_code)]
 
-use super::avx2::U8Kernel;
+use super::avx2::{F32Kernel, U8Kernel};
+use super::spaces::Affine;
 use std::arch::x86_64::*;
 use std::mem::MaybeUninit;
 
@@ -103,9 +107,101 @@ const SCATTER_PACKED: [[[u8; 64]; 2]; 3] = [
     scatter_index(1, [true; 3]),
     scatter_index(2, [true; 3]),
 ];
-const WIDEN: [[u8; 64]; 4] = [widen_index(0), widen_index(1), widen_index(2), widen_index(3)];
+const WIDEN: [[u8; 64]; 4] = [
+    widen_index(0),
+    widen_index(1),
+    widen_index(2),
+    widen_index(3),
+];
 /// Every fourth byte: the low bytes of the dwords.
 const LOW_BYTES: __mmask64 = 0x1111_1111_1111_1111;
+
+/// Outputs of at least this many bytes are written with non-temporal
+/// (cache-bypassing) full-line stores: they do not fit in the caches, and
+/// streaming them saves the read-for-ownership of every line (measured here:
+/// a 100 MB write 7.4 ms with ordinary stores, 2.6 ms streamed).
+pub(super) const STREAM_MIN: usize = 16 << 20;
+
+/// Elements (a multiple of 3, at most `len`) before the first 64-byte
+/// boundary at or after `addr`, for elements of `size` bytes.
+fn head_len(addr: usize, size: usize, len: usize) -> usize {
+    (0..64)
+        .map(|p| 3 * p)
+        .find(|&e| (addr + e * size).is_multiple_of(64))
+        .unwrap_or(len)
+        .min(len)
+}
+
+/// One task's loop: `$step` maps a block of `$n` samples to three output
+/// vectors. With `$stream`, blocks go out by non-temporal stores (`$nt`)
+/// after a head of ordinary stores up to the first 64-byte boundary of
+/// `$dst`; the padded tail, and everything without `$stream`, by ordinary
+/// stores of `$arr` of the vectors.
+macro_rules! steps {
+    ($src:expr, $dst:expr, $n:expr, $zero:expr, $stream:expr, $arr:ident, $nt:ident, |$s:ident| $step:expr) => {{
+        let (src, dst) = ($src, $dst);
+        let size = std::mem::size_of_val(&$zero);
+        let head = if $stream {
+            head_len(dst.as_ptr() as usize, size, src.len())
+        } else {
+            src.len()
+        };
+        let (hs, rs) = src.split_at(head);
+        let (hd, rd) = dst.split_at_mut(head);
+        for_blocks!(hs, hd, $n, $zero, |$s| $arr($step));
+        let mut sc = rs.chunks_exact($n);
+        let mut dc = rd.chunks_exact_mut($n);
+        for (s, d) in (&mut sc).zip(&mut dc) {
+            let (Ok($s), Ok(d)) = (<&[_; $n]>::try_from(s), <&mut [_; $n]>::try_from(d)) else {
+                continue;
+            };
+            $nt(d, $step);
+        }
+        // Non-temporal stores are weakly ordered: fence them before the task ends.
+        _mm_sfence();
+        let (ts, td) = (sc.remainder(), dc.into_remainder());
+        for_blocks!(ts, td, $n, $zero, |$s| $arr($step));
+    }};
+}
+
+/// Three vectors as the bytes of one 8-bit step.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn bytes(v: [__m512i; 3]) -> [u8; B] {
+    bytemuck::cast(v.map(bytemuck::cast::<__m512i, [u8; 64]>))
+}
+
+/// Three vectors as the floats of one float step.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn floats(v: [__m512; 3]) -> [f32; F] {
+    bytemuck::cast(v.map(bytemuck::cast::<__m512, [f32; 16]>))
+}
+
+/// Non-temporal stores of one 8-bit step to a 64-byte-aligned `dst`.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn stream_u8(dst: &mut [MaybeUninit<u8>; B], v: [__m512i; 3]) {
+    let p = dst.as_mut_ptr().cast::<__m512i>();
+    debug_assert_eq!(p as usize % 64, 0);
+    for (k, x) in v.into_iter().enumerate() {
+        // SAFETY: vector k covers bytes 64k..64k + 64 of `dst`, inside it, and
+        // `p` is 64-byte aligned (the head split of `steps!` put it there).
+        unsafe { _mm512_stream_si512(p.add(k), x) };
+    }
+}
+
+/// Non-temporal stores of one float step to a 64-byte-aligned `dst`.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn stream_f32(dst: &mut [MaybeUninit<f32>; F], v: [__m512; 3]) {
+    let p = dst.as_mut_ptr().cast::<f32>();
+    debug_assert_eq!(p as usize % 64, 0);
+    for (k, x) in v.into_iter().enumerate() {
+        // SAFETY: as in `stream_u8`: floats 16k..16k + 16 of `dst`, aligned.
+        unsafe { _mm512_stream_ps(p.add(16 * k), x) };
+    }
+}
 
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
@@ -130,17 +226,15 @@ fn deinterleave(block: &[u8; B], bgr: bool) -> [__m512i; 3] {
     if bgr { [b, g, r] } else { [r, g, b] }
 }
 
-/// The interleaved step from three channel vectors laid out per `scatter`.
+/// The interleaved step (three 64-byte vectors) from three channel vectors
+/// laid out per `scatter`.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
-fn interleave(ch: [__m512i; 3], scatter: &[[[u8; 64]; 2]; 3]) -> [u8; B] {
-    let mut out = [0u8; B];
-    for (o, idx) in scatter.iter().enumerate() {
+fn interleave(ch: [__m512i; 3], scatter: &[[[u8; 64]; 2]; 3]) -> [__m512i; 3] {
+    scatter.map(|idx| {
         let t = _mm512_permutex2var_epi8(ch[0], vec(idx[0]), ch[1]);
-        let x: [u8; 64] = bytemuck::cast(_mm512_permutex2var_epi8(t, vec(idx[1]), ch[2]));
-        out[64 * o..64 * o + 64].copy_from_slice(&x);
-    }
-    out
+        _mm512_permutex2var_epi8(t, vec(idx[1]), ch[2])
+    })
 }
 
 /// Bytes 16q..16q+15 of `x` as 16 floats.
@@ -181,7 +275,7 @@ fn quarter(m: __mmask64, q: usize) -> __mmask16 {
 /// degrees times `hue_factor`, wrapped at `period`.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
-fn block_hsv(block: &[u8; B], bgr: bool, hue_factor: f32, period: i32) -> [u8; B] {
+fn block_hsv(block: &[u8; B], bgr: bool, hue_factor: f32, period: i32) -> [__m512i; 3] {
     let [r, g, b] = deinterleave(block, bgr);
     let v = _mm512_max_epu8(_mm512_max_epu8(r, g), b);
     let d = _mm512_sub_epi8(v, _mm512_min_epu8(_mm512_min_epu8(r, g), b));
@@ -214,11 +308,7 @@ fn block_hsv(block: &[u8; B], bgr: bool, hue_factor: f32, period: i32) -> [u8; B
             !quarter(is_r, q),
             _mm512_mask_blend_ps(quarter(is_g, q), blue, green),
         );
-        let h = _mm512_fmadd_ps(
-            _mm512_mul_ps(nf, vf),
-            _mm512_mul_ps(inv, k_hue),
-            sector,
-        );
+        let h = _mm512_fmadd_ps(_mm512_mul_ps(nf, vf), _mm512_mul_ps(inv, k_hue), sector);
         let neg = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(h, _mm512_setzero_ps());
         let h = round_pos(_mm512_mask_add_ps(h, neg, h, full));
         let wrap = _mm512_cmpge_epi32_mask(h, period);
@@ -231,7 +321,7 @@ fn block_hsv(block: &[u8; B], bgr: bool, hue_factor: f32, period: i32) -> [u8; B
 /// `m · rgb + o` of one step (0..255 units, rounded to nearest, saturated).
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
-fn block_affine(block: &[u8; B], bgr: bool, m: &[[f32; 3]; 3], o: &[f32; 3]) -> [u8; B] {
+fn block_affine(block: &[u8; B], bgr: bool, m: &[[f32; 3]; 3], o: &[f32; 3]) -> [__m512i; 3] {
     let [r, g, b] = deinterleave(block, bgr);
     let mut rows = [[_mm512_setzero_si512(); 4]; 3];
     for q in 0..4 {
@@ -244,20 +334,276 @@ fn block_affine(block: &[u8; B], bgr: bool, m: &[[f32; 3]; 3], o: &[f32; 3]) -> 
             row[q] = _mm512_cvtps_epi32(_mm512_fmadd_ps(_mm512_set1_ps(m[j][2]), bf, acc));
         }
     }
-    interleave([pack(rows[0]), pack(rows[1]), pack(rows[2])], &SCATTER_PACKED)
+    interleave(
+        [pack(rows[0]), pack(rows[1]), pack(rows[2])],
+        &SCATTER_PACKED,
+    )
 }
 
-/// One task: `kernel` over `src` into `dst` (the same length, a multiple of 3).
+/// One task: `kernel` over `src` into `dst` (the same length, a multiple
+/// of 3); `stream`: store with non-temporal stores.
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
-pub(super) fn task_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], kernel: &U8Kernel, bgr: bool) {
+pub(super) fn task_u8(
+    src: &[u8],
+    dst: &mut [MaybeUninit<u8>],
+    kernel: &U8Kernel,
+    bgr: bool,
+    stream: bool,
+) {
     match *kernel {
         U8Kernel::Hsv { hue_factor, period } => {
             let period = period as i32;
-            for_blocks!(src, dst, B, 0u8, |s| block_hsv(s, bgr, hue_factor, period));
+            steps!(src, dst, B, 0u8, stream, bytes, stream_u8, |s| block_hsv(
+                s, bgr, hue_factor, period
+            ));
         }
         U8Kernel::Affine { m, o } => {
-            for_blocks!(src, dst, B, 0u8, |s| block_affine(s, bgr, &m, &o));
+            steps!(
+                src,
+                dst,
+                B,
+                0u8,
+                stream,
+                bytes,
+                stream_u8,
+                |s| block_affine(s, bgr, &m, &o)
+            );
         }
+    }
+}
+
+// ---- float32 --------------------------------------------------------------
+
+/// Floats per step.
+const F: usize = 48;
+
+/// `vpermt2ps` index pairs gathering channel `ch` of 16 interleaved pixels.
+const fn gather_index_f32(ch: usize) -> [[u32; 16]; 2] {
+    let mut first = [0u32; 16];
+    let mut second = [0u32; 16];
+    let mut i = 0;
+    while i < 16 {
+        let p = 3 * i + ch;
+        if p < 32 {
+            first[i] = p as u32;
+            second[i] = i as u32;
+        } else {
+            second[i] = (16 + p - 32) as u32;
+        }
+        i += 1;
+    }
+    [first, second]
+}
+
+/// `vpermt2ps` index pairs building output vector `o` from the channels.
+const fn scatter_index_f32(o: usize) -> [[u32; 16]; 2] {
+    let mut first = [0u32; 16];
+    let mut second = [0u32; 16];
+    let mut t = 0;
+    while t < 16 {
+        let j = 16 * o + t;
+        let (i, ch) = (j / 3, j % 3);
+        if ch == 2 {
+            second[t] = (16 + i) as u32;
+        } else {
+            first[t] = (i + 16 * ch) as u32;
+            second[t] = t as u32;
+        }
+        t += 1;
+    }
+    [first, second]
+}
+
+const GATHER_F32: [[[u32; 16]; 2]; 3] = [
+    gather_index_f32(0),
+    gather_index_f32(1),
+    gather_index_f32(2),
+];
+const SCATTER_F32: [[[u32; 16]; 2]; 3] = [
+    scatter_index_f32(0),
+    scatter_index_f32(1),
+    scatter_index_f32(2),
+];
+
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn idx16(v: [u32; 16]) -> __m512i {
+    bytemuck::cast(v)
+}
+
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn deinterleave_f32(block: &[f32; F], bgr: bool) -> [__m512; 3] {
+    let part = |k: usize| -> __m512 {
+        let b: [f32; 16] = block[16 * k..16 * k + 16].try_into().unwrap_or([0.0; 16]);
+        bytemuck::cast(b)
+    };
+    let v = [part(0), part(1), part(2)];
+    let ch = |c: usize| {
+        let t = _mm512_permutex2var_ps(v[0], idx16(GATHER_F32[c][0]), v[1]);
+        _mm512_permutex2var_ps(t, idx16(GATHER_F32[c][1]), v[2])
+    };
+    let (r, g, b) = (ch(0), ch(1), ch(2));
+    if bgr { [b, g, r] } else { [r, g, b] }
+}
+
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn interleave_f32(ch: [__m512; 3]) -> [__m512; 3] {
+    SCATTER_F32.map(|idx| {
+        let t = _mm512_permutex2var_ps(ch[0], idx16(idx[0]), ch[1]);
+        _mm512_permutex2var_ps(t, idx16(idx[1]), ch[2])
+    })
+}
+
+/// The hue before the wrap (as `avx2::hue_raw`).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn hue_raw(r: __m512, g: __m512, b: __m512, max: __m512, k60: __m512) -> __m512 {
+    let rg = _mm512_add_ps(
+        _mm512_mul_ps(_mm512_sub_ps(r, g), k60),
+        _mm512_set1_ps(240.0),
+    );
+    let br = _mm512_add_ps(
+        _mm512_mul_ps(_mm512_sub_ps(b, r), k60),
+        _mm512_set1_ps(120.0),
+    );
+    let gb = _mm512_mul_ps(_mm512_sub_ps(g, b), k60);
+    let is_r = _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(max, r);
+    let is_g = _mm512_cmp_ps_mask::<_CMP_EQ_OQ>(max, g);
+    _mm512_mask_blend_ps(is_r, _mm512_mask_blend_ps(is_g, rg, br), gb)
+}
+
+/// `spaces::hue`: degrees in [0, 360), 0 where `d <= 0` (as `avx2::hue_exact`).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn hue_exact(r: __m512, g: __m512, b: __m512, max: __m512, d: __m512) -> __m512 {
+    let zero = _mm512_setzero_ps();
+    let c360 = _mm512_set1_ps(360.0);
+    let raw = hue_raw(r, g, b, max, _mm512_div_ps(_mm512_set1_ps(60.0), d));
+    let neg = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(raw, zero);
+    let over = !neg & _mm512_cmp_ps_mask::<_CMP_GE_OQ>(raw, c360);
+    let hue = _mm512_mask_blend_ps(neg, raw, _mm512_add_ps(raw, c360));
+    let hue = _mm512_mask_blend_ps(over, hue, _mm512_sub_ps(raw, c360));
+    _mm512_maskz_mov_ps(_mm512_cmp_ps_mask::<_CMP_GT_OQ>(d, zero), hue)
+}
+
+/// Row `j` of an affine map, as the scalar `Affine::apply` computes it.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn affine_row(a: &Affine, j: usize, r: __m512, g: __m512, b: __m512) -> __m512 {
+    let t = _mm512_add_ps(
+        _mm512_add_ps(
+            _mm512_mul_ps(_mm512_set1_ps(a.m[j][0]), r),
+            _mm512_mul_ps(_mm512_set1_ps(a.m[j][1]), g),
+        ),
+        _mm512_mul_ps(_mm512_set1_ps(a.m[j][2]), b),
+    );
+    _mm512_add_ps(t, _mm512_set1_ps(a.offset[j]))
+}
+
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn kernel_f32(k: &F32Kernel, [r, g, b]: [__m512; 3]) -> [__m512; 3] {
+    match *k {
+        F32Kernel::Hsv { opencv, hue_scale } => {
+            let zero = _mm512_setzero_ps();
+            let max = _mm512_max_ps(_mm512_max_ps(r, g), b);
+            let min = _mm512_min_ps(_mm512_min_ps(r, g), b);
+            let d = _mm512_sub_ps(max, min);
+            if !opencv {
+                let pos = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(max, zero);
+                let sat = _mm512_maskz_mov_ps(pos, _mm512_div_ps(d, max));
+                let hue = hue_exact(r, g, b, max, d);
+                return [_mm512_mul_ps(hue, _mm512_set1_ps(hue_scale)), sat, max];
+            }
+            let eps = _mm512_set1_ps(f32::EPSILON);
+            let k60 = _mm512_div_ps(_mm512_set1_ps(60.0), _mm512_add_ps(d, eps));
+            let sat = _mm512_div_ps(d, _mm512_add_ps(_mm512_abs_ps(max), eps));
+            let raw = hue_raw(r, g, b, max, k60);
+            let neg = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(raw, zero);
+            let hue = _mm512_mask_blend_ps(neg, raw, _mm512_add_ps(raw, _mm512_set1_ps(360.0)));
+            [_mm512_mul_ps(hue, _mm512_set1_ps(hue_scale)), sat, max]
+        }
+        F32Kernel::Hsl { hls, hue_scale } => {
+            let zero = _mm512_setzero_ps();
+            let max = _mm512_max_ps(_mm512_max_ps(r, g), b);
+            let min = _mm512_min_ps(_mm512_min_ps(r, g), b);
+            let d = _mm512_sub_ps(max, min);
+            let sum = _mm512_add_ps(max, min);
+            let l = _mm512_mul_ps(_mm512_set1_ps(0.5), sum);
+            let dark = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(l, _mm512_set1_ps(0.5));
+            let denom = _mm512_mask_blend_ps(
+                dark,
+                _mm512_sub_ps(_mm512_sub_ps(_mm512_set1_ps(2.0), max), min),
+                sum,
+            );
+            let ok = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(d, zero)
+                & _mm512_cmp_ps_mask::<_CMP_GT_OQ>(denom, zero);
+            let s = _mm512_maskz_mov_ps(ok, _mm512_div_ps(d, denom));
+            let hue = hue_exact(r, g, b, max, d);
+            if hls {
+                [hue, l, s]
+            } else {
+                [_mm512_mul_ps(hue, _mm512_set1_ps(hue_scale)), s, l]
+            }
+        }
+        F32Kernel::Affine(a) => [
+            affine_row(&a, 0, r, g, b),
+            affine_row(&a, 1, r, g, b),
+            affine_row(&a, 2, r, g, b),
+        ],
+    }
+}
+
+/// One task of a float kernel (one loop per kernel variant, so its choices
+/// fold into constants); `stream`: store with non-temporal stores.
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+pub(super) fn task_f32(
+    src: &[f32],
+    dst: &mut [MaybeUninit<f32>],
+    k: &F32Kernel,
+    bgr: bool,
+    stream: bool,
+) {
+    macro_rules! go {
+        ($k:expr) => {{
+            let k = $k;
+            steps!(src, dst, F, 0.0f32, stream, floats, stream_f32, |s| {
+                interleave_f32(kernel_f32(&k, deinterleave_f32(s, bgr)))
+            });
+        }};
+    }
+    match *k {
+        F32Kernel::Hsv {
+            opencv: true,
+            hue_scale,
+        } => go!(F32Kernel::Hsv {
+            opencv: true,
+            hue_scale
+        }),
+        F32Kernel::Hsv {
+            opencv: false,
+            hue_scale,
+        } => go!(F32Kernel::Hsv {
+            opencv: false,
+            hue_scale
+        }),
+        F32Kernel::Hsl {
+            hls: true,
+            hue_scale,
+        } => go!(F32Kernel::Hsl {
+            hls: true,
+            hue_scale
+        }),
+        F32Kernel::Hsl {
+            hls: false,
+            hue_scale,
+        } => go!(F32Kernel::Hsl {
+            hls: false,
+            hue_scale
+        }),
+        F32Kernel::Affine(a) => go!(F32Kernel::Affine(a)),
     }
 }
 
@@ -286,5 +632,87 @@ mod tests {
             seen[packed_position(p)] = true;
         }
         assert!(seen.iter().all(|&x| x));
+    }
+
+    /// Streamed and ordinary stores give the same output for every start
+    /// alignment of the destination and lengths with heads, full steps and tails.
+    #[test]
+    fn streamed_stores_equal_ordinary_ones() {
+        if !available() {
+            eprintln!("skipping: no AVX-512 here");
+            return;
+        }
+        let n = 3 * 1000;
+        let src8: Vec<u8> = (0..n).map(|i| ((i * 7919 + i / 3) % 256) as u8).collect();
+        let srcf: Vec<f32> = src8.iter().map(|&v| v as f32 / 255.0 - 0.01).collect();
+        let k8 = [
+            U8Kernel::Hsv {
+                hue_factor: 0.5,
+                period: 180.0,
+            },
+            U8Kernel::Affine {
+                m: [[0.3, 0.5, 0.2], [-0.1, -0.3, 0.4], [0.5, -0.4, -0.1]],
+                o: [0.0, 128.0, 128.0],
+            },
+        ];
+        let kf = [
+            F32Kernel::Hsv {
+                opencv: true,
+                hue_scale: 1.0,
+            },
+            F32Kernel::Hsl {
+                hls: false,
+                hue_scale: 1.0,
+            },
+        ];
+        for off in 0..64 {
+            for len in [
+                0,
+                3,
+                3 * 17,
+                3 * 63,
+                3 * 64,
+                3 * 65,
+                3 * 200,
+                n - 3 * off.min(300),
+            ] {
+                for k in &k8 {
+                    let mut a = vec![MaybeUninit::new(0u8); n + 64];
+                    let mut b = vec![MaybeUninit::new(1u8); n + 64];
+                    // SAFETY: the test machine has the features (checked above).
+                    unsafe {
+                        task_u8(&src8[..len], &mut a[off..off + len], k, false, false);
+                        task_u8(&src8[..len], &mut b[off..off + len], k, false, true);
+                    }
+                    let a: Vec<u8> = a[off..off + len]
+                        .iter()
+                        .map(|v| unsafe { v.assume_init() })
+                        .collect();
+                    let b: Vec<u8> = b[off..off + len]
+                        .iter()
+                        .map(|v| unsafe { v.assume_init() })
+                        .collect();
+                    assert_eq!(a, b, "u8 {k:?} offset {off} length {len}");
+                }
+                for k in &kf {
+                    let mut a = vec![MaybeUninit::new(0f32); n + 64];
+                    let mut b = vec![MaybeUninit::new(1f32); n + 64];
+                    // SAFETY: as above.
+                    unsafe {
+                        task_f32(&srcf[..len], &mut a[off..off + len], k, true, false);
+                        task_f32(&srcf[..len], &mut b[off..off + len], k, true, true);
+                    }
+                    let a: Vec<u32> = a[off..off + len]
+                        .iter()
+                        .map(|v| unsafe { v.assume_init() }.to_bits())
+                        .collect();
+                    let b: Vec<u32> = b[off..off + len]
+                        .iter()
+                        .map(|v| unsafe { v.assume_init() }.to_bits())
+                        .collect();
+                    assert_eq!(a, b, "f32 {k:?} offset {off} length {len}");
+                }
+            }
+        }
     }
 }

@@ -154,7 +154,7 @@ fn simd_convert(
                 Kernel::Hsl { hls, hue_scale } => F32Kernel::Hsl { hls, hue_scale },
                 Kernel::Affine(a) => F32Kernel::Affine(a),
             };
-            Some(Image::F32(shaped(run_f32(src, &k, bgr), h, w)))
+            Some(Image::F32(shaped(run_f32(src, &k, bgr, level), h, w)))
         }
         ImageView::U8(a) => {
             let src = a.as_slice()?;
@@ -423,7 +423,14 @@ mod tests {
         h: usize,
         w: usize,
     ) -> Option<Image> {
-        simd_convert(image, conv, kernel, bgr, (h, w), super::super::avx2::Level::Avx2)
+        simd_convert(
+            image,
+            conv,
+            kernel,
+            bgr,
+            (h, w),
+            super::super::avx2::Level::Avx2,
+        )
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -435,7 +442,14 @@ mod tests {
         h: usize,
         w: usize,
     ) -> Option<Image> {
-        simd_convert(image, conv, kernel, bgr, (h, w), super::super::avx2::Level::Avx512)
+        simd_convert(
+            image,
+            conv,
+            kernel,
+            bgr,
+            (h, w),
+            super::super::avx2::Level::Avx512,
+        )
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -463,17 +477,21 @@ mod tests {
         f: fn(&ImageView<'_>, &Conversion, &Kernel, bool, usize, usize) -> Option<Image>,
         level: &str,
     ) {
-        // Every 8-bit colour (2^24 pixels) for the 8-bit kernels.
+        // Every 8-bit colour (2^24 pixels) for the 8-bit kernels; a float
+        // lattice of 2^21 pixels (25 MB: the streamed-store path).
         let (a8, _) = lattice(1);
         let (small8, smallf) = lattice(12);
+        let (_, bigf) = lattice(2);
         for conv in conversions() {
             // Float: bit-identical.
-            let f32v = ImageView::F32(smallf.view());
-            assert_eq!(
-                run(&f32v, &conv, f).unwrap(),
-                slow(f32v, &conv),
-                "{level} {conv:?} f32"
-            );
+            for img in [&smallf, &bigf] {
+                let f32v = ImageView::F32(img.view());
+                assert!(
+                    run(&f32v, &conv, f).unwrap() == slow(f32v, &conv),
+                    "{level} {conv:?} f32, {} pixels",
+                    img.len() / 3
+                );
+            }
             let u = ImageView::U8(small8.view());
             let Some(Image::U8(fast)) = run(&u, &conv, f) else {
                 continue;
@@ -485,7 +503,10 @@ mod tests {
             for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
                 let d = (*x as i32 - *y as i32).abs();
                 let hue_wrap = i % 3 == 0 && conv.space == Space::Hsv && d >= 179;
-                assert!(d <= 1 || hue_wrap, "{level} {conv:?}: sample {i}: {x} vs {y}");
+                assert!(
+                    d <= 1 || hue_wrap,
+                    "{level} {conv:?}: sample {i}: {x} vs {y}"
+                );
             }
             if conv.order == Order::Bgr {
                 continue;
@@ -501,7 +522,10 @@ mod tests {
             for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
                 let d = (*x as i32 - *y as i32).abs();
                 let hue_wrap = i % 3 == 0 && conv.space == Space::Hsv && d >= 179;
-                assert!(d <= 1 || hue_wrap, "{level} {conv:?}: sample {i}: {x} vs {y}");
+                assert!(
+                    d <= 1 || hue_wrap,
+                    "{level} {conv:?}: sample {i}: {x} vs {y}"
+                );
                 differ += usize::from(d != 0);
             }
             assert!(
