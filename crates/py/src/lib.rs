@@ -11,6 +11,16 @@ mod photometric;
 
 use pyo3::prelude::*;
 
+/// The extension's allocator (every Rust allocation, including the arrays
+/// handed to numpy, which numpy frees through it): mimalloc keeps freed
+/// memory mapped for a short while (10 ms) and reuses it, so a loop that
+/// converts one 4K frame after another writes into warm pages instead of
+/// having the kernel fault in and zero 100 MB of fresh ones per call (glibc
+/// malloc returns blocks over 32 MB to the system at once). Measured with
+/// `benches/compare_colour.py`: float HSV 17.5 ms -> 8.5 ms per 4K frame.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// Image formation: photometric stereo, integration, colour, constancy.
 #[pymodule]
 fn _photoform(m: &Bound<'_, PyModule>) -> PyResult<()> {

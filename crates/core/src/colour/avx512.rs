@@ -240,8 +240,15 @@ fn interleave(ch: [__m512i; 3], scatter: &[[[u8; 64]; 2]; 3]) -> [__m512i; 3] {
 /// Bytes 16q..16q+15 of `x` as 16 floats.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
-fn widen(x: __m512i, q: usize) -> __m512i {
-    _mm512_maskz_permutexvar_epi8(LOW_BYTES, vec(WIDEN[q]), x)
+fn widen(x: __m512i, q: usize, low: __mmask64) -> __m512i {
+    _mm512_maskz_permutexvar_epi8(low, vec(WIDEN[q]), x)
+}
+
+/// [`LOW_BYTES`] hidden from the optimiser: with the constant in sight LLVM
+/// turns each zero-masked permute into a permute and an `and` (16 more
+/// instructions per 8-bit HSV step).
+fn low_bytes() -> __mmask64 {
+    std::hint::black_box(LOW_BYTES)
 }
 
 /// Four vectors of 16 dwords -> 64 bytes, saturated to 0..255, pixel `p` at
@@ -271,63 +278,94 @@ fn quarter(m: __mmask64, q: usize) -> __mmask16 {
     (m >> (16 * q)) as __mmask16
 }
 
-/// HSV of one step: V = max, S = 255 d / V, H = the sector's hue in
-/// degrees times `hue_factor`, wrapped at `period`.
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
-fn block_hsv(block: &[u8; B], bgr: bool, hue_factor: f32, period: i32) -> [__m512i; 3] {
-    let [r, g, b] = deinterleave(block, bgr);
-    let v = _mm512_max_epu8(_mm512_max_epu8(r, g), b);
-    let d = _mm512_sub_epi8(v, _mm512_min_epu8(_mm512_min_epu8(r, g), b));
-    let is_r = _mm512_cmpeq_epu8_mask(v, r);
-    let is_g = _mm512_cmpeq_epu8_mask(v, g) & !is_r;
-    // The hue's difference a - c: red sector g - b, green b - r, blue r - g.
-    let a = _mm512_mask_blend_epi8(is_r, _mm512_mask_blend_epi8(is_g, r, b), g);
-    let c = _mm512_mask_blend_epi8(is_r, _mm512_mask_blend_epi8(is_g, g, r), b);
-    let one = _mm512_set1_ps(1.0);
-    let two = _mm512_set1_ps(2.0);
-    let k255 = _mm512_set1_ps(255.0);
-    let k_hue = _mm512_set1_ps(60.0 * hue_factor / 255.0);
-    let green = _mm512_set1_ps(120.0 * hue_factor);
-    let blue = _mm512_set1_ps(240.0 * hue_factor);
-    let full = _mm512_set1_ps(360.0 * hue_factor);
-    let period = _mm512_set1_epi32(period);
-    let mut hq = [_mm512_setzero_si512(); 4];
-    let mut sq = [_mm512_setzero_si512(); 4];
-    for q in 0..4 {
-        let vf = _mm512_cvtepi32_ps(widen(v, q));
-        let df = _mm512_cvtepi32_ps(widen(d, q));
-        let nf = _mm512_cvtepi32_ps(_mm512_sub_epi32(widen(a, q), widen(c, q)));
-        // 255 / (v d) from the 14-bit estimate and one Newton step (~28 bits);
-        // at d = 0 the numerators below are 0 too.
-        let vd = _mm512_max_ps(_mm512_mul_ps(vf, df), one);
-        let e = _mm512_rcp14_ps(vd);
-        let inv = _mm512_mul_ps(_mm512_mul_ps(e, k255), _mm512_fnmadd_ps(vd, e, two));
-        let s = _mm512_mul_ps(_mm512_mul_ps(df, df), inv);
-        let sector = _mm512_maskz_mov_ps(
-            !quarter(is_r, q),
-            _mm512_mask_blend_ps(quarter(is_g, q), blue, green),
-        );
-        let h = _mm512_fmadd_ps(_mm512_mul_ps(nf, vf), _mm512_mul_ps(inv, k_hue), sector);
-        let neg = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(h, _mm512_setzero_ps());
-        let h = round_pos(_mm512_mask_add_ps(h, neg, h, full));
-        let wrap = _mm512_cmpge_epi32_mask(h, period);
-        hq[q] = _mm512_mask_sub_epi32(h, wrap, h, period);
-        sq[q] = round_pos(s);
+/// The HSV kernel's constants, broadcast once per task.
+#[derive(Clone, Copy)]
+struct HsvConst {
+    k_hue: __m512,
+    green: __m512,
+    blue: __m512,
+    full: __m512,
+    period: __m512i,
+    low: __mmask64,
+}
+
+impl HsvConst {
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+    fn new(hue_factor: f32, period: f32) -> Self {
+        HsvConst {
+            k_hue: _mm512_set1_ps(60.0 * hue_factor / 255.0),
+            green: _mm512_set1_ps(120.0 * hue_factor),
+            blue: _mm512_set1_ps(240.0 * hue_factor),
+            full: _mm512_set1_ps(360.0 * hue_factor),
+            period: _mm512_set1_epi32(period as i32),
+            low: low_bytes(),
+        }
     }
-    interleave([pack(hq), pack(sq), v], &SCATTER_HSV)
+}
+
+/// HSV of one step (`&[u8; B]` -> three vectors): V = max, S = 255 d / V,
+/// H = the sector's hue in degrees times the hue factor, wrapped at the
+/// period. A macro, not a function: as a function LLVM keeps it out of
+/// line (it has three call sites in `steps!`), and the call per step with
+/// its results through memory costs a third of the time.
+macro_rules! block_hsv {
+    ($block:expr, $bgr:expr, $c:expr) => {{
+        let c: &HsvConst = $c;
+        let [r, g, b] = deinterleave($block, $bgr);
+        let v = _mm512_max_epu8(_mm512_max_epu8(r, g), b);
+        let d = _mm512_sub_epi8(v, _mm512_min_epu8(_mm512_min_epu8(r, g), b));
+        let is_r = _mm512_cmpeq_epu8_mask(v, r);
+        let is_g = _mm512_cmpeq_epu8_mask(v, g) & !is_r;
+        // The hue's difference a - c: red sector g - b, green b - r, blue r - g.
+        let a = _mm512_mask_blend_epi8(is_r, _mm512_mask_blend_epi8(is_g, r, b), g);
+        let cc = _mm512_mask_blend_epi8(is_r, _mm512_mask_blend_epi8(is_g, g, r), b);
+        let mut hq = [_mm512_setzero_si512(); 4];
+        let mut sq = [_mm512_setzero_si512(); 4];
+        for q in 0..4 {
+            let vf = _mm512_cvtepi32_ps(widen(v, q, c.low));
+            let df = _mm512_cvtepi32_ps(widen(d, q, c.low));
+            let nf = _mm512_cvtepi32_ps(_mm512_sub_epi32(widen(a, q, c.low), widen(cc, q, c.low)));
+            // 255 / (v d) from the 14-bit estimate and one Newton step (~28 bits);
+            // at d = 0 the numerators below are 0 too.
+            let vd = _mm512_max_ps(_mm512_mul_ps(vf, df), _mm512_set1_ps(1.0));
+            let e = _mm512_rcp14_ps(vd);
+            let inv = _mm512_mul_ps(
+                _mm512_mul_ps(e, _mm512_set1_ps(255.0)),
+                _mm512_fnmadd_ps(vd, e, _mm512_set1_ps(2.0)),
+            );
+            let s = _mm512_mul_ps(_mm512_mul_ps(df, df), inv);
+            let sector = _mm512_maskz_mov_ps(
+                !quarter(is_r, q),
+                _mm512_mask_blend_ps(quarter(is_g, q), c.blue, c.green),
+            );
+            let h = _mm512_fmadd_ps(_mm512_mul_ps(nf, vf), _mm512_mul_ps(inv, c.k_hue), sector);
+            let neg = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(h, _mm512_setzero_ps());
+            let h = round_pos(_mm512_mask_add_ps(h, neg, h, c.full));
+            let wrap = _mm512_cmpge_epi32_mask(h, c.period);
+            hq[q] = _mm512_mask_sub_epi32(h, wrap, h, c.period);
+            sq[q] = round_pos(s);
+        }
+        interleave([pack(hq), pack(sq), v], &SCATTER_HSV)
+    }};
 }
 
 /// `m · rgb + o` of one step (0..255 units, rounded to nearest, saturated).
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
-fn block_affine(block: &[u8; B], bgr: bool, m: &[[f32; 3]; 3], o: &[f32; 3]) -> [__m512i; 3] {
+fn block_affine(
+    block: &[u8; B],
+    bgr: bool,
+    m: &[[f32; 3]; 3],
+    o: &[f32; 3],
+    low: __mmask64,
+) -> [__m512i; 3] {
     let [r, g, b] = deinterleave(block, bgr);
     let mut rows = [[_mm512_setzero_si512(); 4]; 3];
     for q in 0..4 {
-        let rf = _mm512_cvtepi32_ps(widen(r, q));
-        let gf = _mm512_cvtepi32_ps(widen(g, q));
-        let bf = _mm512_cvtepi32_ps(widen(b, q));
+        let rf = _mm512_cvtepi32_ps(widen(r, q, low));
+        let gf = _mm512_cvtepi32_ps(widen(g, q, low));
+        let bf = _mm512_cvtepi32_ps(widen(b, q, low));
         for (j, row) in rows.iter_mut().enumerate() {
             let acc = _mm512_fmadd_ps(_mm512_set1_ps(m[j][0]), rf, _mm512_set1_ps(o[j]));
             let acc = _mm512_fmadd_ps(_mm512_set1_ps(m[j][1]), gf, acc);
@@ -352,12 +390,13 @@ pub(super) fn task_u8(
 ) {
     match *kernel {
         U8Kernel::Hsv { hue_factor, period } => {
-            let period = period as i32;
-            steps!(src, dst, B, 0u8, stream, bytes, stream_u8, |s| block_hsv(
-                s, bgr, hue_factor, period
+            let c = HsvConst::new(hue_factor, period);
+            steps!(src, dst, B, 0u8, stream, bytes, stream_u8, |s| block_hsv!(
+                s, bgr, &c
             ));
         }
         U8Kernel::Affine { m, o } => {
+            let low = low_bytes();
             steps!(
                 src,
                 dst,
@@ -366,7 +405,7 @@ pub(super) fn task_u8(
                 stream,
                 bytes,
                 stream_u8,
-                |s| block_affine(s, bgr, &m, &o)
+                |s| block_affine(s, bgr, &m, &o, low)
             );
         }
     }
