@@ -5,9 +5,11 @@ Usage: python benches/compare_colour.py [--repeat N] [--image PATH]
 
 Each library runs with the preset that makes photoform's output match it
 (`preset="opencv"` against OpenCV, `preset="skimage"` against
-scikit-image), allocation of the output included for all. scikit-image is
-timed once (it takes seconds). The image is peppers.png tiled to 4K when
-../shared/data is present, otherwise a smooth random scene.
+scikit-image). Two comparisons with OpenCV: each call allocating its output
+(the usual call), and each writing into a preallocated array (OpenCV's
+`dst=`, photoform's `out=`). scikit-image is timed once (it takes
+seconds). The image is peppers.png tiled to 4K when ../shared/data is
+present, otherwise a smooth random scene.
 """
 
 import argparse
@@ -42,27 +44,37 @@ def main():
           f"OpenCV threads {cv2.getNumThreads()}")
     mpix = h * w / 1e6
 
+    def pair(code, space, img, **kw):
+        dst = cv2.cvtColor(img, code)
+        out = np.empty_like(pf.convert(img, space, preset="opencv", **kw))
+        return (lambda: cv2.cvtColor(img, code),
+                lambda: pf.convert(img, space, preset="opencv", **kw),
+                lambda: cv2.cvtColor(img, code, dst=dst),
+                lambda: pf.convert(img, space, preset="opencv", out=out, **kw))
+
     rows = [
-        ("HSV uint8", lambda: cv2.cvtColor(img8, cv2.COLOR_RGB2HSV), lambda: pf.convert(img8, "hsv", preset="opencv"), None),
-        ("YCrCb uint8", lambda: cv2.cvtColor(img8, cv2.COLOR_RGB2YCrCb), lambda: pf.convert(img8, "ycbcr", preset="opencv"), None),
-        ("HSV float32", lambda: cv2.cvtColor(img32, cv2.COLOR_RGB2HSV), lambda: pf.convert(img32, "hsv", preset="opencv"),
-         lambda: skc.rgb2hsv(img32)),
-        ("YCrCb float32", lambda: cv2.cvtColor(img32, cv2.COLOR_RGB2YCrCb), lambda: pf.convert(img32, "ycbcr", preset="opencv"),
-         lambda: skc.rgb2ycbcr(img32)),
-        ("HLS float32", lambda: cv2.cvtColor(img32, cv2.COLOR_RGB2HLS), lambda: pf.convert(img32, "hsl", preset="opencv"), None),
-        ("Lab float32 (sRGB)", lambda: cv2.cvtColor(img32, cv2.COLOR_RGB2Lab), lambda: pf.convert(img32, "lab", preset="opencv", encoding="srgb"),
-         lambda: skc.rgb2lab(img32)),
+        ("HSV uint8", pair(cv2.COLOR_RGB2HSV, "hsv", img8), None),
+        ("YCrCb uint8", pair(cv2.COLOR_RGB2YCrCb, "ycbcr", img8), None),
+        ("HLS uint8", pair(cv2.COLOR_RGB2HLS, "hsl", img8), None),
+        ("HSV float32", pair(cv2.COLOR_RGB2HSV, "hsv", img32), lambda: skc.rgb2hsv(img32)),
+        ("YCrCb float32", pair(cv2.COLOR_RGB2YCrCb, "ycbcr", img32), lambda: skc.rgb2ycbcr(img32)),
+        ("HLS float32", pair(cv2.COLOR_RGB2HLS, "hsl", img32), None),
+        ("Lab float32 (sRGB)", pair(cv2.COLOR_RGB2Lab, "lab", img32, encoding="srgb"), lambda: skc.rgb2lab(img32)),
     ]
-    print(f"{'conversion':<20} {'OpenCV ms':>10} {'photoform ms':>13} {'ratio':>7} {'Gpix/s':>7} {'skimage ms':>11} {'ratio':>7}")
-    for name, cv, ours, sk in rows:
-        t_cv = best(cv, a.repeat)
-        t_pf = best(ours, a.repeat)
-        line = f"{name:<20} {t_cv * 1e3:10.2f} {t_pf * 1e3:13.2f} {t_cv / t_pf:6.2f}x {mpix / t_pf / 1e3:7.2f}"
+    print(f"{'':<20} {'allocating':^31} {'preallocated (dst= / out=)':^31}")
+    print(f"{'conversion':<20} {'OpenCV':>8} {'ours':>8} {'ratio':>7} {'Gpx/s':>6} "
+          f"{'OpenCV':>8} {'ours':>8} {'ratio':>7} {'Gpx/s':>6} {'skimage':>9} {'ratio':>6}")
+    for name, (cv, ours, cv_dst, ours_out), sk in rows:
+        t = [best(f, a.repeat) for f in (cv, ours, cv_dst, ours_out)]
+        line = f"{name:<20}"
+        for t_cv, t_pf in ((t[0], t[1]), (t[2], t[3])):
+            line += f" {t_cv * 1e3:8.2f} {t_pf * 1e3:8.2f} {t_cv / t_pf:6.2f}x {mpix / t_pf / 1e3:6.2f}"
         if sk is not None:
             t_sk = best(sk, 1)
-            line += f" {t_sk * 1e3:11.0f} {t_sk / t_pf:6.0f}x"
+            line += f" {t_sk * 1e3:9.0f} {t_sk / t[1]:5.0f}x"
         print(line)
-    print("ratio = other time / photoform time (>1: photoform faster)")
+    print("times in ms, best of --repeat; ratio = other time / photoform time (>1: photoform faster);")
+    print("the scikit-image ratio is against photoform allocating")
 
 
 if __name__ == "__main__":

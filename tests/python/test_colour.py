@@ -197,3 +197,46 @@ def test_edge_cases():
     with pytest.raises(pf.ParameterError, match="preset"):
         pf.convert(one, "hsv", preset="matlab")
     assert pf.convert(one, "bgr").tolist() == [[[30, 200, 10]]]
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
+@pytest.mark.parametrize("to", ["hsv", "hsl", "ycbcr", "lab", "grey", "opponent"])
+def test_out_equals_the_returned_array(to, dtype):
+    rng = np.random.default_rng(5)
+    img = rng.integers(0, 256, (67, 131, 3), dtype=np.uint8)
+    img = img if dtype == np.uint8 else img.astype(np.float32) / 255
+    want = pf.convert(img, to, preset="opencv", source="bgr")
+    out = np.full_like(want, 7)
+    got = pf.convert(img, to, preset="opencv", source="bgr", out=out)
+    assert got is out
+    np.testing.assert_array_equal(out, want)
+    # And back, into a non-contiguous destination.
+    if to not in ("grey", "opponent"):
+        back = pf.convert(want, "rgb", source=to, preset="opencv")
+        wide = np.zeros((67, 262, 3), back.dtype)
+        pf.convert(want, "rgb", source=to, preset="opencv", out=wide[:, ::2])
+        np.testing.assert_array_equal(wide[:, ::2], back)
+        assert not wide[:, 1::2].any()
+
+
+def test_out_errors():
+    img = np.zeros((4, 5, 3), np.float32)
+    with pytest.raises(pf.ShapeError, match=r"\(4, 5, 3\) float32.*\(4, 6, 3\) float32"):
+        pf.convert(img, "hsv", out=np.zeros((4, 6, 3), np.float32))
+    with pytest.raises(pf.ShapeError, match="uint8"):
+        pf.convert(img, "hsv", out=np.zeros((4, 5, 3), np.uint8))
+    with pytest.raises(pf.DTypeError, match="float64"):
+        pf.convert(img, "hsv", out=np.zeros((4, 5, 3)))
+    with pytest.raises(pf.DTypeError, match="numpy array"):
+        pf.convert(img, "hsv", out=[[0.0]])
+    with pytest.raises(pf.ParameterError, match="shares memory"):
+        pf.convert(img, "hsv", out=img)
+    ro = np.zeros((4, 5, 3), np.float32)
+    ro.flags.writeable = False
+    with pytest.raises(pf.ParameterError, match="not writeable"):
+        pf.convert(img, "hsv", out=ro)
+    # Nothing written on error.
+    keep = np.full((4, 6, 3), 3.0, np.float32)
+    with pytest.raises(pf.ShapeError):
+        pf.convert(img, "hsv", out=keep)
+    assert (keep == 3.0).all()

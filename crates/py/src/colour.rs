@@ -1,11 +1,15 @@
 //! Colour-space conversions.
 
 use crate::convert::{Input, View, shape_str};
-use crate::error::{ShapeError, core};
+use crate::error::{DTypeError, ParameterError, ShapeError, core};
 use ndarray::Ix3;
-use numpy::IntoPyArray;
+use numpy::{
+    IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadwriteArrayDyn,
+    PyUntypedArray, PyUntypedArrayMethods,
+};
 use photoform::colour::{
-    self as col, Conversion, Encoding, Image, ImageView, Order, Preset, Range, Space, Standard,
+    self as col, Conversion, Encoding, Image, ImageView, ImageViewMut, Order, Preset, Range,
+    Space, Standard,
 };
 use pyo3::prelude::*;
 
@@ -35,12 +39,17 @@ fn order_of(s: &str) -> Option<Order> {
 ///     standard: Y'CbCr luma weights, ``"601"`` or ``"709"``.
 ///     range: Y'CbCr range, ``"full"`` or ``"studio"``.
 ///     encoding: for XYZ/Lab, ``"linear"`` or ``"srgb"`` RGB.
+///     out: a writeable array to write the result into (as OpenCV's ``dst``):
+///         the shape and dtype the call would return, not sharing memory
+///         with ``image``. C-contiguous images on the SIMD paths are then
+///         converted with no allocation at all.
 ///
 /// Returns:
 ///     The converted array: integer for integer input where the space has an
 ///     integer form (HSV, HSL, Y'CbCr, grey; OpenCV's 8-bit Lab), else float32.
+///     With ``out``: ``out``.
 #[pyfunction]
-#[pyo3(signature = (image, to, source = "rgb", *, preset = "default", standard = None, range = None, encoding = None))]
+#[pyo3(signature = (image, to, source = "rgb", *, preset = "default", standard = None, range = None, encoding = None, out = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn convert<'py>(
     py: Python<'py>,
@@ -51,6 +60,7 @@ pub fn convert<'py>(
     standard: Option<&str>,
     range: Option<&str>,
     encoding: Option<&str>,
+    out: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let preset: Preset = core(preset.parse())?;
     let standard = match standard {
@@ -113,15 +123,34 @@ pub fn convert<'py>(
             // RGB <-> BGR: a channel swap (a copy either way).
             let np = py.import("numpy")?;
             let arr = np.call_method1("asarray", (image,))?;
-            let out = if a == b {
+            let swapped = if a == b {
                 arr
             } else {
                 np.call_method1("flip", (arr, -1))?
             };
-            return np.call_method1("ascontiguousarray", (out,));
+            if let Some(o) = out {
+                let mut dst = Output::extract(o)?;
+                let src = Input::extract(&swapped, "image")?;
+                let (View::U8(v), Some(d)) = (src.view(), dst.view()?) else {
+                    return Err(ShapeError::new_err(
+                        "out: an RGB <-> BGR swap writes only uint8 into uint8 (use numpy.flip)",
+                    ));
+                };
+                let v = v
+                    .into_dimensionality::<Ix3>()
+                    .map_err(|_| ShapeError::new_err("image: expected an (h, w, 3) array"))?;
+                core(col::copy_into(&Image::U8(v.to_owned()), d))?;
+                return Ok(o.clone());
+            }
+            return np.call_method1("ascontiguousarray", (swapped,));
         }
     };
     let input = Input::extract(image, "image")?;
+    let mut dst = out.map(Output::extract).transpose()?;
+    let mut dst_view = match &mut dst {
+        Some(d) => d.view()?,
+        None => None,
+    };
     let view = input.view();
     let shape_err = |shape: &[usize]| {
         ShapeError::new_err(format!(
@@ -129,21 +158,27 @@ pub fn convert<'py>(
             shape_str(shape)
         ))
     };
-    let out = py.detach(|| -> PyResult<Image> {
-        let run = |img: ImageView<'_>| -> PyResult<Image> {
-            let mut cur: Option<Image> = None;
-            if let Some(b) = &back {
-                cur = Some(core(col::convert_back(img, b))?);
+    let out_given = dst_view.is_some();
+    let result = py.detach(|| -> PyResult<Option<Image>> {
+        let mut run = |img: ImageView<'_>| -> PyResult<Option<Image>> {
+            let cur = match &back {
+                Some(b) => Some(core(col::convert_back(img, b))?),
+                None => None,
+            };
+            let Some(f) = &fwd else {
+                // Back to RGB only.
+                return match (dst_view.take(), cur) {
+                    (Some(d), Some(c)) => core(col::copy_into(&c, d)).map(|()| None),
+                    (_, c) => Ok(c),
+                };
+            };
+            let d = dst_view.take();
+            match &cur {
+                Some(Image::U8(a)) => forward(ImageView::U8(a.view()), f, d),
+                Some(Image::U16(a)) => forward(ImageView::U16(a.view()), f, d),
+                Some(Image::F32(a)) => forward(ImageView::F32(a.view()), f, d),
+                None => forward(img, f, d),
             }
-            if let Some(f) = &fwd {
-                cur = Some(match &cur {
-                    Some(Image::U8(a)) => core(col::convert(ImageView::U8(a.view()), f))?,
-                    Some(Image::U16(a)) => core(col::convert(ImageView::U16(a.view()), f))?,
-                    Some(Image::F32(a)) => core(col::convert(ImageView::F32(a.view()), f))?,
-                    None => core(col::convert(img, f))?,
-                });
-            }
-            cur.ok_or_else(|| crate::error::ParameterError::new_err("nothing to convert"))
         };
         match &view {
             View::U8(a) => run(ImageView::U8(
@@ -166,11 +201,83 @@ pub fn convert<'py>(
             }
         }
     })?;
-    Ok(match out {
-        Image::U8(a) => squeeze(a).into_pyarray(py).into_any(),
-        Image::U16(a) => squeeze(a).into_pyarray(py).into_any(),
-        Image::F32(a) => squeeze(a).into_pyarray(py).into_any(),
+    Ok(match (result, out) {
+        (_, Some(o)) if out_given => o.clone(),
+        (Some(Image::U8(a)), _) => squeeze(a).into_pyarray(py).into_any(),
+        (Some(Image::U16(a)), _) => squeeze(a).into_pyarray(py).into_any(),
+        (Some(Image::F32(a)), _) => squeeze(a).into_pyarray(py).into_any(),
+        (None, _) => {
+            return Err(crate::error::ParameterError::new_err("nothing to convert"));
+        }
     })
+}
+
+/// The ``out`` array of [`convert`], borrowed for writing.
+enum Output<'py> {
+    U8(PyReadwriteArrayDyn<'py, u8>),
+    U16(PyReadwriteArrayDyn<'py, u16>),
+    F32(PyReadwriteArrayDyn<'py, f32>),
+}
+
+impl<'py> Output<'py> {
+    fn extract(obj: &Bound<'py, PyAny>) -> PyResult<Self> {
+        let untyped = obj.cast::<PyUntypedArray>().map_err(|_| {
+            DTypeError::new_err("out: expected a numpy array (uint8, uint16 or float32)")
+        })?;
+        let py = obj.py();
+        let dtype = untyped.dtype();
+        let busy = |_| {
+            ParameterError::new_err(
+                "out: not writeable, or shares memory with image; pass a separate writeable array",
+            )
+        };
+        if dtype.is_equiv_to(&numpy::dtype::<u8>(py)) {
+            Ok(Output::U8(obj.cast::<PyArrayDyn<u8>>()?.try_readwrite().map_err(busy)?))
+        } else if dtype.is_equiv_to(&numpy::dtype::<u16>(py)) {
+            Ok(Output::U16(obj.cast::<PyArrayDyn<u16>>()?.try_readwrite().map_err(busy)?))
+        } else if dtype.is_equiv_to(&numpy::dtype::<f32>(py)) {
+            Ok(Output::F32(obj.cast::<PyArrayDyn<f32>>()?.try_readwrite().map_err(busy)?))
+        } else {
+            Err(DTypeError::new_err(format!(
+                "out: dtype {dtype} is not supported; expected uint8, uint16 or float32"
+            )))
+        }
+    }
+
+    /// The `(h, w, c)` view (`(h, w)` arrays, for grey, as `(h, w, 1)`).
+    fn view(&mut self) -> PyResult<Option<ImageViewMut<'_>>> {
+        fn three<T>(a: ndarray::ArrayViewMutD<'_, T>) -> PyResult<ndarray::ArrayViewMut3<'_, T>> {
+            let shape = a.shape().to_vec();
+            let a = if shape.len() == 2 {
+                a.insert_axis(ndarray::Axis(2))
+            } else {
+                a
+            };
+            a.into_dimensionality::<Ix3>().map_err(|_| {
+                ShapeError::new_err(format!(
+                    "out: expected an (h, w, 3) or (h, w) array, got shape {}",
+                    shape_str(&shape)
+                ))
+            })
+        }
+        Ok(Some(match self {
+            Output::U8(a) => ImageViewMut::U8(three(a.as_array_mut())?),
+            Output::U16(a) => ImageViewMut::U16(three(a.as_array_mut())?),
+            Output::F32(a) => ImageViewMut::F32(three(a.as_array_mut())?),
+        }))
+    }
+}
+
+/// The forward step: a new image, or written into `out` (`None` returned).
+fn forward(
+    src: ImageView<'_>,
+    conv: &Conversion,
+    out: Option<ImageViewMut<'_>>,
+) -> PyResult<Option<Image>> {
+    match out {
+        None => Ok(Some(core(col::convert(src, conv))?)),
+        Some(d) => core(col::convert_into(src, conv, d)).map(|()| None),
+    }
 }
 
 /// Grey outputs come out `(h, w)`.

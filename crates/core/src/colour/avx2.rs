@@ -98,10 +98,50 @@ impl Level {
 /// new vector of the same length. Call only when [`available`], and with
 /// [`Level::Avx512`] only when `avx512::available()`.
 pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool, level: Level) -> Vec<u8> {
-    let stream = src.len() >= super::avx512::STREAM_MIN;
     let mut out: Vec<u8> = output(src.len());
-    out.spare_capacity_mut()[..src.len()]
-        .par_chunks_mut(3 * TASK)
+    fill_u8(src, &mut out.spare_capacity_mut()[..src.len()], kernel, bgr, level);
+    // SAFETY: `fill_u8` wrote every one of the first `src.len()` elements.
+    unsafe { out.set_len(src.len()) };
+    out
+}
+
+/// As [`run_u8`] into `dst` (the length of `src`).
+pub(super) fn run_u8_into(src: &[u8], dst: &mut [u8], kernel: &U8Kernel, bgr: bool, level: Level) {
+    fill_u8(src, as_uninit(dst), kernel, bgr, level);
+}
+
+/// As [`run_u8`] for float32.
+pub(super) fn run_f32(src: &[f32], kernel: &F32Kernel, bgr: bool, level: Level) -> Vec<f32> {
+    let mut out: Vec<f32> = output(src.len());
+    fill_f32(src, &mut out.spare_capacity_mut()[..src.len()], kernel, bgr, level);
+    // SAFETY: `fill_f32` wrote every one of the first `src.len()` elements.
+    unsafe { out.set_len(src.len()) };
+    out
+}
+
+/// As [`run_f32`] into `dst` (the length of `src`).
+pub(super) fn run_f32_into(
+    src: &[f32],
+    dst: &mut [f32],
+    kernel: &F32Kernel,
+    bgr: bool,
+    level: Level,
+) {
+    fill_f32(src, as_uninit(dst), kernel, bgr, level);
+}
+
+/// An initialised slice seen as the kernels' destination type.
+fn as_uninit<T>(s: &mut [T]) -> &mut [MaybeUninit<T>] {
+    // SAFETY: `MaybeUninit<T>` has the layout of `T`; the slice is only
+    // passed to `fill_*`, whose kernels write initialised values only, so it
+    // stays initialised.
+    unsafe { &mut *(s as *mut [T] as *mut [MaybeUninit<T>]) }
+}
+
+/// Writes every element of `dst` (the length of `src`) in parallel tasks.
+fn fill_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], kernel: &U8Kernel, bgr: bool, level: Level) {
+    let stream = src.len() >= super::avx512::STREAM_MIN;
+    dst.par_chunks_mut(3 * TASK)
         .zip(src.par_chunks(3 * TASK))
         .for_each(|(d, s)| match level {
             // SAFETY: the caller checked the CPU has the level's features.
@@ -109,17 +149,18 @@ pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool, level: Level) -> 
             // SAFETY: as above.
             Level::Avx512 => unsafe { super::avx512::task_u8(s, d, kernel, bgr, stream) },
         });
-    // SAFETY: the loop above wrote every one of the first `src.len()` elements.
-    unsafe { out.set_len(src.len()) };
-    out
 }
 
-/// As [`run_u8`] for float32.
-pub(super) fn run_f32(src: &[f32], kernel: &F32Kernel, bgr: bool, level: Level) -> Vec<f32> {
+/// As [`fill_u8`] for float32.
+fn fill_f32(
+    src: &[f32],
+    dst: &mut [MaybeUninit<f32>],
+    kernel: &F32Kernel,
+    bgr: bool,
+    level: Level,
+) {
     let stream = 4 * src.len() >= super::avx512::STREAM_MIN;
-    let mut out: Vec<f32> = output(src.len());
-    out.spare_capacity_mut()[..src.len()]
-        .par_chunks_mut(3 * TASK)
+    dst.par_chunks_mut(3 * TASK)
         .zip(src.par_chunks(3 * TASK))
         .for_each(|(d, s)| match level {
             // SAFETY: the caller checked the CPU has the level's features.
@@ -127,9 +168,6 @@ pub(super) fn run_f32(src: &[f32], kernel: &F32Kernel, bgr: bool, level: Level) 
             // SAFETY: as above.
             Level::Avx512 => unsafe { super::avx512::task_f32(s, d, kernel, bgr, stream) },
         });
-    // SAFETY: the loop above wrote every one of the first `src.len()` elements.
-    unsafe { out.set_len(src.len()) };
-    out
 }
 
 // ---- 8-bit ----------------------------------------------------------------

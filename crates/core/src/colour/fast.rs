@@ -9,7 +9,7 @@
 //! bit-identical results (checked by the tests below).
 
 use super::spaces::Affine;
-use super::{Conversion, Image, ImageView, Order, Preset, Space};
+use super::{Conversion, Image, ImageView, ImageViewMut, Order, Preset, Space};
 use crate::error::Result;
 use ndarray::Array3;
 use rayon::prelude::*;
@@ -79,6 +79,89 @@ pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option
     Ok(portable(image, conv, &kernel, bgr, h, w))
 }
 
+/// `true` when a fast path wrote `out`: both contiguous, of one shape, and
+/// `out` of the element type [`convert`] would return.
+pub(super) fn convert_into(
+    image: &ImageView<'_>,
+    conv: &Conversion,
+    out: &mut ImageViewMut<'_>,
+) -> Result<bool> {
+    let Some(kernel) = kernel_for(conv)? else {
+        return Ok(false);
+    };
+    if image.dim() != out.dim() {
+        return Ok(false);
+    }
+    let bgr = conv.order == Order::Bgr;
+    let written = match (image, out) {
+        (ImageView::F32(a), ImageViewMut::F32(o)) => {
+            let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut()) else {
+                return Ok(false);
+            };
+            #[cfg(target_arch = "x86_64")]
+            if super::avx2::available() {
+                let level = super::avx2::Level::best();
+                super::avx2::run_f32_into(src, dst, &f32_kernel(&kernel), bgr, level);
+                return Ok(true);
+            }
+            portable_f32(src, dst, &kernel, bgr)
+        }
+        (ImageView::U8(a), ImageViewMut::U8(o)) => {
+            let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut()) else {
+                return Ok(false);
+            };
+            #[cfg(target_arch = "x86_64")]
+            if super::avx2::available()
+                && let Some(k) = u8_kernel(conv, &kernel)
+            {
+                let level = super::avx2::Level::best();
+                super::avx2::run_u8_into(src, dst, &k, bgr, level);
+                return Ok(true);
+            }
+            portable_u8(src, dst, conv, &kernel, bgr)
+        }
+        _ => None,
+    };
+    Ok(written.is_some())
+}
+
+/// The portable float path into `dst` (`None`: no portable kernel).
+fn portable_f32(src: &[f32], dst: &mut [f32], kernel: &Kernel, bgr: bool) -> Option<()> {
+    if matches!(kernel, Kernel::Hsl { .. }) {
+        return None;
+    }
+    dst.par_chunks_mut(3 * TASK)
+        .zip(src.par_chunks(3 * TASK))
+        .for_each(|(d, s)| run_f32(s, d, kernel, bgr));
+    Some(())
+}
+
+/// The portable 8-bit path into `dst` (`None`: no portable kernel or no integer form).
+fn portable_u8(
+    src: &[u8],
+    dst: &mut [u8],
+    conv: &Conversion,
+    kernel: &Kernel,
+    bgr: bool,
+) -> Option<()> {
+    if matches!(kernel, Kernel::Hsl { .. }) {
+        return None;
+    }
+    let (scale, offset) = conv.integer_scale(255.0)?;
+    let hue_period =
+        matches!(kernel, Kernel::Hsv { .. }).then_some(super::hue_period(scale[0], 255.0));
+    let enc = Encode {
+        top: 255.0,
+        scale,
+        offset,
+        hue_period,
+    };
+    dst.par_chunks_mut(3 * TASK)
+        .zip(src.par_chunks(3 * TASK))
+        .for_each(|(d, s)| run_u8(s, d, kernel, &enc, bgr));
+    Some(())
+}
+
 /// The portable lane-blocked path (`None`: not contiguous, or no integer form).
 fn portable(
     image: &ImageView<'_>,
@@ -88,33 +171,17 @@ fn portable(
     h: usize,
     w: usize,
 ) -> Option<Image> {
-    if matches!(kernel, Kernel::Hsl { .. }) {
-        return None;
-    }
     match image {
         ImageView::F32(a) => {
             let src = a.as_slice()?;
             let mut out = vec![0.0f32; src.len()];
-            out.par_chunks_mut(3 * TASK)
-                .zip(src.par_chunks(3 * TASK))
-                .for_each(|(d, s)| run_f32(s, d, kernel, bgr));
+            portable_f32(src, &mut out, kernel, bgr)?;
             Some(Image::F32(shaped(out, h, w)))
         }
         ImageView::U8(a) => {
             let src = a.as_slice()?;
-            let (scale, offset) = conv.integer_scale(255.0)?;
-            let hue_period =
-                matches!(kernel, Kernel::Hsv { .. }).then_some(super::hue_period(scale[0], 255.0));
-            let enc = Encode {
-                top: 255.0,
-                scale,
-                offset,
-                hue_period,
-            };
             let mut out = vec![0u8; src.len()];
-            out.par_chunks_mut(3 * TASK)
-                .zip(src.par_chunks(3 * TASK))
-                .for_each(|(d, s)| run_u8(s, d, kernel, &enc, bgr));
+            portable_u8(src, &mut out, conv, kernel, bgr)?;
             Some(Image::U8(shaped(out, h, w)))
         }
         ImageView::U16(_) => None,
@@ -135,6 +202,36 @@ fn avx2_convert(
     simd_convert(image, conv, kernel, bgr, (h, w), super::avx2::Level::best())
 }
 
+/// The SIMD form of a float kernel.
+#[cfg(target_arch = "x86_64")]
+fn f32_kernel(kernel: &Kernel) -> super::avx2::F32Kernel {
+    use super::avx2::F32Kernel;
+    match *kernel {
+        Kernel::Hsv { opencv, hue_scale } => F32Kernel::Hsv { opencv, hue_scale },
+        Kernel::Hsl { hls, hue_scale } => F32Kernel::Hsl { hls, hue_scale },
+        Kernel::Affine(a) => F32Kernel::Affine(a),
+    }
+}
+
+/// The SIMD form of an 8-bit kernel, the output scale folded in (`None`:
+/// no integer form, or no 8-bit kernel).
+#[cfg(target_arch = "x86_64")]
+fn u8_kernel(conv: &Conversion, kernel: &Kernel) -> Option<super::avx2::U8Kernel> {
+    use super::avx2::U8Kernel;
+    let (scale, offset) = conv.integer_scale(255.0)?;
+    Some(match *kernel {
+        Kernel::Hsv { .. } => U8Kernel::Hsv {
+            hue_factor: scale[0],
+            period: super::hue_period(scale[0], 255.0),
+        },
+        Kernel::Hsl { .. } => return None,
+        Kernel::Affine(a) => U8Kernel::Affine {
+            m: [0, 1, 2].map(|c| a.m[c].map(|v| v * scale[c] / 255.0)),
+            o: [0, 1, 2].map(|c| a.offset[c] * scale[c] + offset[c]),
+        },
+    })
+}
+
 /// As [`avx2_convert`] at `level`.
 #[cfg(target_arch = "x86_64")]
 fn simd_convert(
@@ -145,31 +242,16 @@ fn simd_convert(
     (h, w): (usize, usize),
     level: super::avx2::Level,
 ) -> Option<Image> {
-    use super::avx2::{F32Kernel, U8Kernel, run_f32, run_u8};
+    use super::avx2::{run_f32, run_u8};
     match image {
         ImageView::F32(a) => {
             let src = a.as_slice()?;
-            let k = match *kernel {
-                Kernel::Hsv { opencv, hue_scale } => F32Kernel::Hsv { opencv, hue_scale },
-                Kernel::Hsl { hls, hue_scale } => F32Kernel::Hsl { hls, hue_scale },
-                Kernel::Affine(a) => F32Kernel::Affine(a),
-            };
+            let k = f32_kernel(kernel);
             Some(Image::F32(shaped(run_f32(src, &k, bgr, level), h, w)))
         }
         ImageView::U8(a) => {
             let src = a.as_slice()?;
-            let (scale, offset) = conv.integer_scale(255.0)?;
-            let k = match *kernel {
-                Kernel::Hsv { .. } => U8Kernel::Hsv {
-                    hue_factor: scale[0],
-                    period: super::hue_period(scale[0], 255.0),
-                },
-                Kernel::Hsl { .. } => return None,
-                Kernel::Affine(a) => U8Kernel::Affine {
-                    m: [0, 1, 2].map(|c| a.m[c].map(|v| v * scale[c] / 255.0)),
-                    o: [0, 1, 2].map(|c| a.offset[c] * scale[c] + offset[c]),
-                },
-            };
+            let k = u8_kernel(conv, kernel)?;
             Some(Image::U8(shaped(run_u8(src, &k, bgr, level), h, w)))
         }
         ImageView::U16(_) => None,

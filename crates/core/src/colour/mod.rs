@@ -42,7 +42,7 @@ mod fast;
 pub mod spaces;
 
 use crate::error::{Error, Result};
-use ndarray::{Array3, ArrayView3, Axis};
+use ndarray::{Array3, ArrayView3, ArrayViewMut3, Axis};
 use rayon::prelude::*;
 use spaces::{Affine, D65, D65_OPENCV, Grey, White};
 use std::fmt;
@@ -382,6 +382,36 @@ pub enum ImageView<'a> {
     F32(ArrayView3<'a, f32>),
 }
 
+/// A mutable image view: the destination of [`convert_into`].
+#[derive(Debug)]
+pub enum ImageViewMut<'a> {
+    /// 8-bit.
+    U8(ArrayViewMut3<'a, u8>),
+    /// 16-bit.
+    U16(ArrayViewMut3<'a, u16>),
+    /// Float.
+    F32(ArrayViewMut3<'a, f32>),
+}
+
+impl ImageViewMut<'_> {
+    /// `(h, w, c)`.
+    pub fn dim(&self) -> (usize, usize, usize) {
+        match self {
+            ImageViewMut::U8(a) => a.dim(),
+            ImageViewMut::U16(a) => a.dim(),
+            ImageViewMut::F32(a) => a.dim(),
+        }
+    }
+
+    fn dtype(&self) -> &'static str {
+        match self {
+            ImageViewMut::U8(_) => "uint8",
+            ImageViewMut::U16(_) => "uint16",
+            ImageViewMut::F32(_) => "float32",
+        }
+    }
+}
+
 /// An owned image.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Image {
@@ -394,6 +424,14 @@ pub enum Image {
 }
 
 impl Image {
+    fn dtype(&self) -> &'static str {
+        match self {
+            Image::U8(_) => "uint8",
+            Image::U16(_) => "uint16",
+            Image::F32(_) => "float32",
+        }
+    }
+
     /// `(h, w, c)`.
     pub fn dim(&self) -> (usize, usize, usize) {
         match self {
@@ -476,6 +514,63 @@ pub fn convert(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
         .and_then(|t| conv.integer_scale(t).map(|s| (t, s)));
     let hue = matches!(conv.space, Space::Hsv | Space::Hsl);
     Ok(drive(image, conv.order, out_c, &f, scale, hue))
+}
+
+/// As [`convert`], writing into `out`, which must have the shape and the
+/// element type [`convert`] returns for this input (`(h, w, 1)` for grey).
+/// Contiguous images on the SIMD paths are written in place with no
+/// allocation (as OpenCV's `dst` argument); other cases are converted and
+/// copied.
+///
+/// # Errors
+/// As [`convert`]; [`Error::Shape`] if `out` has another shape or element
+/// type (naming both).
+///
+/// # Examples
+/// ```
+/// use photoform::colour::{convert_into, Conversion, ImageView, ImageViewMut, Space};
+/// use ndarray::Array3;
+/// let red = Array3::from_shape_fn((1, 1, 3), |(_, _, c)| [255u8, 0, 0][c]);
+/// let mut hsv = Array3::<u8>::zeros((1, 1, 3));
+/// convert_into(ImageView::U8(red.view()), &Conversion::to(Space::Hsv), ImageViewMut::U8(hsv.view_mut())).unwrap();
+/// assert_eq!(hsv.as_slice().unwrap(), &[0, 255, 255]);
+/// ```
+pub fn convert_into(
+    image: ImageView<'_>,
+    conv: &Conversion,
+    mut out: ImageViewMut<'_>,
+) -> Result<()> {
+    check(&image, 3, "RGB image")?;
+    if fast::convert_into(&image, conv, &mut out)? {
+        return Ok(());
+    }
+    copy_into(&convert(image, conv)?, out)
+}
+
+/// Copies `image` into `out`, which must have its shape and element type.
+///
+/// # Errors
+/// [`Error::Shape`] if `out` has another shape or element type (naming both).
+pub fn copy_into(image: &Image, mut out: ImageViewMut<'_>) -> Result<()> {
+    let ((oh, ow, oc), odt) = (out.dim(), out.dtype());
+    let mismatch = || {
+        let (h, w, c) = image.dim();
+        Error::shape(
+            "out",
+            format!("({h}, {w}, {c}) {}", image.dtype()),
+            format!("({oh}, {ow}, {oc}) {odt}"),
+        )
+    };
+    if image.dim() != out.dim() {
+        return Err(mismatch());
+    }
+    match (image, &mut out) {
+        (Image::U8(g), ImageViewMut::U8(o)) => o.assign(g),
+        (Image::U16(g), ImageViewMut::U16(o)) => o.assign(g),
+        (Image::F32(g), ImageViewMut::F32(o)) => o.assign(g),
+        _ => return Err(mismatch()),
+    }
+    Ok(())
 }
 
 /// Converts from `conv.space` back to RGB (or BGR).
@@ -803,6 +898,63 @@ mod tests {
                 .unwrap();
             assert!(err <= 6, "{preset:?}: {err}");
         }
+    }
+
+    #[test]
+    fn convert_into_equals_convert() {
+        // 130 x 97 (tails on every path), 8-bit and float, fast and generic spaces.
+        let f = Array3::from_shape_fn((130, 97, 3), |(r, c, k)| {
+            ((r * 31 + c * 17 + k * 101) % 256) as f32 / 255.0
+        });
+        let u = f.mapv(|v| (v * 255.0).round() as u8);
+        for space in ["hsv", "hsl", "ycbcr", "opponent", "lab", "grey"] {
+            for preset in [Preset::Default, Preset::OpenCv] {
+                let conv = Conversion {
+                    space: space.parse().unwrap(),
+                    preset,
+                    order: Order::Bgr,
+                    encoding: None,
+                };
+                for img in [ImageView::F32(f.view()), ImageView::U8(u.view())] {
+                    let want = convert(img.clone(), &conv).unwrap();
+                    let (h, w, c) = want.dim();
+                    let got = match &want {
+                        Image::U8(_) => {
+                            let mut o = Array3::<u8>::from_elem((h, w, c), 7);
+                            convert_into(img.clone(), &conv, ImageViewMut::U8(o.view_mut())).unwrap();
+                            Image::U8(o)
+                        }
+                        Image::U16(_) => unreachable!(),
+                        Image::F32(_) => {
+                            let mut o = Array3::<f32>::from_elem((h, w, c), 7.0);
+                            convert_into(img.clone(), &conv, ImageViewMut::F32(o.view_mut())).unwrap();
+                            Image::F32(o)
+                        }
+                    };
+                    assert_eq!(got, want, "{space} {preset:?}");
+                }
+            }
+        }
+        // A non-contiguous destination (every other column of a wider array).
+        let conv = Conversion::to(Space::Hsv);
+        let mut wide = Array3::<f32>::zeros((130, 194, 3));
+        let mut view = wide.slice_mut(ndarray::s![.., ..;2, ..]);
+        convert_into(ImageView::F32(f.view()), &conv, ImageViewMut::F32(view.view_mut())).unwrap();
+        let Image::F32(want) = convert(ImageView::F32(f.view()), &conv).unwrap() else {
+            panic!()
+        };
+        assert_eq!(view, want);
+        // Wrong shape or element type: errors naming both.
+        let mut small = Array3::<f32>::zeros((130, 96, 3));
+        let e = convert_into(ImageView::F32(f.view()), &conv, ImageViewMut::F32(small.view_mut()))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("(130, 97, 3) float32") && e.contains("(130, 96, 3) float32"), "{e}");
+        let mut bytes = Array3::<u8>::zeros((130, 97, 3));
+        let e = convert_into(ImageView::F32(f.view()), &conv, ImageViewMut::U8(bytes.view_mut()))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("float32") && e.contains("uint8"), "{e}");
     }
 
     #[test]

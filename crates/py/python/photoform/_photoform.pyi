@@ -239,4 +239,5 @@ def convert(
     standard: Optional[str] = None,
     range: Optional[str] = None,
     encoding: Optional[str] = None,
+    out: Optional[npt.NDArray[Any]] = None,
 ) -> npt.NDArray[Any]: ...
