@@ -8,8 +8,8 @@ use numpy::{
     PyUntypedArray, PyUntypedArrayMethods,
 };
 use photoform::colour::{
-    self as col, Conversion, Encoding, Image, ImageView, ImageViewMut, Order, Preset, Range,
-    Space, Standard,
+    self as col, Conversion, Encoding, Image, ImageView, ImageViewMut, Order, Preset, Range, Space,
+    Standard,
 };
 use pyo3::prelude::*;
 
@@ -232,11 +232,23 @@ impl<'py> Output<'py> {
             )
         };
         if dtype.is_equiv_to(&numpy::dtype::<u8>(py)) {
-            Ok(Output::U8(obj.cast::<PyArrayDyn<u8>>()?.try_readwrite().map_err(busy)?))
+            Ok(Output::U8(
+                obj.cast::<PyArrayDyn<u8>>()?
+                    .try_readwrite()
+                    .map_err(busy)?,
+            ))
         } else if dtype.is_equiv_to(&numpy::dtype::<u16>(py)) {
-            Ok(Output::U16(obj.cast::<PyArrayDyn<u16>>()?.try_readwrite().map_err(busy)?))
+            Ok(Output::U16(
+                obj.cast::<PyArrayDyn<u16>>()?
+                    .try_readwrite()
+                    .map_err(busy)?,
+            ))
         } else if dtype.is_equiv_to(&numpy::dtype::<f32>(py)) {
-            Ok(Output::F32(obj.cast::<PyArrayDyn<f32>>()?.try_readwrite().map_err(busy)?))
+            Ok(Output::F32(
+                obj.cast::<PyArrayDyn<f32>>()?
+                    .try_readwrite()
+                    .map_err(busy)?,
+            ))
         } else {
             Err(DTypeError::new_err(format!(
                 "out: dtype {dtype} is not supported; expected uint8, uint16 or float32"

@@ -34,6 +34,12 @@ pub(super) fn available() -> bool {
 pub(super) enum U8Kernel {
     /// HSV; hue in degrees times `hue_factor`, wrapped at `period`.
     Hsv { hue_factor: f32, period: f32 },
+    /// HSL (`hls`: OpenCV's H L S order), the hue as for HSV.
+    Hsl {
+        hue_factor: f32,
+        period: f32,
+        hls: bool,
+    },
     /// `m · rgb + o` with `rgb` in 0..255 and the output scale folded in.
     Affine { m: [[f32; 3]; 3], o: [f32; 3] },
 }
@@ -99,7 +105,13 @@ impl Level {
 /// [`Level::Avx512`] only when `avx512::available()`.
 pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool, level: Level) -> Vec<u8> {
     let mut out: Vec<u8> = output(src.len());
-    fill_u8(src, &mut out.spare_capacity_mut()[..src.len()], kernel, bgr, level);
+    fill_u8(
+        src,
+        &mut out.spare_capacity_mut()[..src.len()],
+        kernel,
+        bgr,
+        level,
+    );
     // SAFETY: `fill_u8` wrote every one of the first `src.len()` elements.
     unsafe { out.set_len(src.len()) };
     out
@@ -113,7 +125,13 @@ pub(super) fn run_u8_into(src: &[u8], dst: &mut [u8], kernel: &U8Kernel, bgr: bo
 /// As [`run_u8`] for float32.
 pub(super) fn run_f32(src: &[f32], kernel: &F32Kernel, bgr: bool, level: Level) -> Vec<f32> {
     let mut out: Vec<f32> = output(src.len());
-    fill_f32(src, &mut out.spare_capacity_mut()[..src.len()], kernel, bgr, level);
+    fill_f32(
+        src,
+        &mut out.spare_capacity_mut()[..src.len()],
+        kernel,
+        bgr,
+        level,
+    );
     // SAFETY: `fill_f32` wrote every one of the first `src.len()` elements.
     unsafe { out.set_len(src.len()) };
     out
@@ -347,20 +365,28 @@ struct HsvConst {
     period: __m256,
 }
 
-/// HSV of 8 pixels in 0..255 units: H rounded and wrapped, S and V unrounded.
+/// HSV (or, with `hsl`, HSL) of 8 pixels in 0..255 units: H rounded and
+/// wrapped, S unrounded, V unrounded (L rounded half up).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn hsv8(c: &HsvConst, r: __m256, g: __m256, b: __m256) -> [__m256; 3] {
+fn hsv8(c: &HsvConst, r: __m256, g: __m256, b: __m256, hsl: bool) -> [__m256; 3] {
     let mx = _mm256_max_ps(_mm256_max_ps(r, g), b);
     let mn = _mm256_min_ps(_mm256_min_ps(r, g), b);
     let d = _mm256_sub_ps(mx, mn);
     let zero = _mm256_setzero_ps();
     let one = _mm256_set1_ps(1.0);
     let some = _mm256_cmp_ps::<_CMP_GT_OQ>(d, zero);
-    // S = 255 d / v (0 at black: then d = 0 too); the hue factor 60 / d.
+    // S = 255 d / v (HSV) or 255 d / min(sum, 510 - sum) (HSL, sum = max + min);
+    // 0 where d = 0 (the denominator is clamped to 1 there). The hue factor 60 / d.
+    let sum = _mm256_add_ps(mx, mn);
+    let denom = if hsl {
+        _mm256_min_ps(sum, _mm256_sub_ps(_mm256_set1_ps(510.0), sum))
+    } else {
+        mx
+    };
     let s = _mm256_mul_ps(
         _mm256_mul_ps(d, _mm256_set1_ps(255.0)),
-        recip(_mm256_max_ps(mx, one)),
+        recip(_mm256_max_ps(denom, one)),
     );
     let k60 = _mm256_mul_ps(_mm256_set1_ps(60.0), recip(_mm256_max_ps(d, one)));
     let gb = _mm256_mul_ps(_mm256_sub_ps(g, b), k60);
@@ -374,29 +400,37 @@ fn hsv8(c: &HsvConst, r: __m256, g: __m256, b: __m256) -> [__m256; 3] {
     let h = _mm256_and_ps(h, some);
     let hq = round_away(_mm256_mul_ps(h, c.hue_factor));
     let wrap = _mm256_cmp_ps::<_CMP_GE_OQ>(hq, c.period);
+    let third = if hsl {
+        round_away(_mm256_mul_ps(sum, _mm256_set1_ps(0.5)))
+    } else {
+        mx
+    };
     [
         _mm256_blendv_ps(hq, _mm256_sub_ps(hq, c.period), wrap),
         s,
-        mx,
+        third,
     ]
 }
 
+/// HSV (`mode` 0), HSL (1) or HLS (2) of 32 pixels.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn block_hsv(block: &[u8; 96], bgr: bool, c: &HsvConst) -> [u8; 96] {
+fn block_hsv(block: &[u8; 96], bgr: bool, c: &HsvConst, mode: u8) -> [u8; 96] {
     let ch = deinterleave_u8(block, bgr);
     let (r, g, b) = (widen(ch[0]), widen(ch[1]), widen(ch[2]));
+    let hsl = mode != 0;
     let q = [
-        hsv8(c, r[0], g[0], b[0]),
-        hsv8(c, r[1], g[1], b[1]),
-        hsv8(c, r[2], g[2], b[2]),
-        hsv8(c, r[3], g[3], b[3]),
+        hsv8(c, r[0], g[0], b[0], hsl),
+        hsv8(c, r[1], g[1], b[1], hsl),
+        hsv8(c, r[2], g[2], b[2], hsl),
+        hsv8(c, r[3], g[3], b[3], hsl),
     ];
-    interleave_u8([
-        narrow([q[0][0], q[1][0], q[2][0], q[3][0]]),
-        narrow([q[0][1], q[1][1], q[2][1], q[3][1]]),
-        narrow([q[0][2], q[1][2], q[2][2], q[3][2]]),
-    ])
+    let out = [0, 1, 2].map(|k| narrow([q[0][k], q[1][k], q[2][k], q[3][k]]));
+    if mode == 2 {
+        interleave_u8([out[0], out[2], out[1]])
+    } else {
+        interleave_u8(out)
+    }
 }
 
 #[target_feature(enable = "avx2,fma")]
@@ -407,7 +441,22 @@ fn task_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], k: &U8Kernel, bgr: bool) {
                 hue_factor: _mm256_set1_ps(hue_factor),
                 period: _mm256_set1_ps(period),
             };
-            for_blocks!(src, dst, 96, 0u8, |s| block_hsv(s, bgr, &c));
+            for_blocks!(src, dst, 96, 0u8, |s| block_hsv(s, bgr, &c, 0));
+        }
+        U8Kernel::Hsl {
+            hue_factor,
+            period,
+            hls,
+        } => {
+            let c = HsvConst {
+                hue_factor: _mm256_set1_ps(hue_factor),
+                period: _mm256_set1_ps(period),
+            };
+            if hls {
+                for_blocks!(src, dst, 96, 0u8, |s| block_hsv(s, bgr, &c, 2));
+            } else {
+                for_blocks!(src, dst, 96, 0u8, |s| block_hsv(s, bgr, &c, 1));
+            }
         }
         U8Kernel::Affine { m, o } => {
             for_blocks!(src, dst, 96, 0u8, |s| block_affine(s, bgr, &m, &o));

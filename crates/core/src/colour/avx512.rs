@@ -95,11 +95,17 @@ const fn widen_index(q: usize) -> [u8; 64] {
 }
 
 const GATHER: [[[u8; 64]; 2]; 3] = [gather_index(0), gather_index(1), gather_index(2)];
-/// HSV: H and S packed, V in pixel order.
+/// HSV and HSL: H and S packed, V or L in pixel order.
 const SCATTER_HSV: [[[u8; 64]; 2]; 3] = [
     scatter_index(0, [true, true, false]),
     scatter_index(1, [true, true, false]),
     scatter_index(2, [true, true, false]),
+];
+/// HLS: H and S packed, L (the middle channel) in pixel order.
+const SCATTER_HLS: [[[u8; 64]; 2]; 3] = [
+    scatter_index(0, [true, false, true]),
+    scatter_index(1, [true, false, true]),
+    scatter_index(2, [true, false, true]),
 ];
 /// Affine maps: all three channels packed.
 const SCATTER_PACKED: [[[u8; 64]; 2]; 3] = [
@@ -310,11 +316,14 @@ impl HsvConst {
 /// line (it has three call sites in `steps!`), and the call per step with
 /// its results through memory costs a third of the time.
 macro_rules! block_hsv {
-    ($block:expr, $bgr:expr, $c:expr) => {{
+    ($block:expr, $bgr:expr, $c:expr, $mode:expr) => {{
         let c: &HsvConst = $c;
+        // 0: HSV; 1: HSL; 2: HLS (a constant at each expansion).
+        let mode: u8 = $mode;
         let [r, g, b] = deinterleave($block, $bgr);
         let v = _mm512_max_epu8(_mm512_max_epu8(r, g), b);
-        let d = _mm512_sub_epi8(v, _mm512_min_epu8(_mm512_min_epu8(r, g), b));
+        let mn = _mm512_min_epu8(_mm512_min_epu8(r, g), b);
+        let d = _mm512_sub_epi8(v, mn);
         let is_r = _mm512_cmpeq_epu8_mask(v, r);
         let is_g = _mm512_cmpeq_epu8_mask(v, g) & !is_r;
         // The hue's difference a - c: red sector g - b, green b - r, blue r - g.
@@ -326,7 +335,15 @@ macro_rules! block_hsv {
             let vf = _mm512_cvtepi32_ps(widen(v, q, c.low));
             let df = _mm512_cvtepi32_ps(widen(d, q, c.low));
             let nf = _mm512_cvtepi32_ps(_mm512_sub_epi32(widen(a, q, c.low), widen(cc, q, c.low)));
-            // 255 / (v d) from the 14-bit estimate and one Newton step (~28 bits);
+            // S's denominator: V, or for HSL min(sum, 510 - sum) with sum = max + min
+            // = 2v - d (exact integers in float).
+            let vf = if mode == 0 {
+                vf
+            } else {
+                let sum = _mm512_sub_ps(_mm512_add_ps(vf, vf), df);
+                _mm512_min_ps(sum, _mm512_sub_ps(_mm512_set1_ps(510.0), sum))
+            };
+            // 255 / (vf d) from the 14-bit estimate and one Newton step (~28 bits);
             // at d = 0 the numerators below are 0 too.
             let vd = _mm512_max_ps(_mm512_mul_ps(vf, df), _mm512_set1_ps(1.0));
             let e = _mm512_rcp14_ps(vd);
@@ -346,7 +363,12 @@ macro_rules! block_hsv {
             hq[q] = _mm512_mask_sub_epi32(h, wrap, h, c.period);
             sq[q] = round_pos(s);
         }
-        interleave([pack(hq), pack(sq), v], &SCATTER_HSV)
+        match mode {
+            0 => interleave([pack(hq), pack(sq), v], &SCATTER_HSV),
+            // L = (max + min) / 2 rounded half up, on bytes.
+            1 => interleave([pack(hq), pack(sq), _mm512_avg_epu8(v, mn)], &SCATTER_HSV),
+            _ => interleave([pack(hq), _mm512_avg_epu8(v, mn), pack(sq)], &SCATTER_HLS),
+        }
     }};
 }
 
@@ -392,8 +414,24 @@ pub(super) fn task_u8(
         U8Kernel::Hsv { hue_factor, period } => {
             let c = HsvConst::new(hue_factor, period);
             steps!(src, dst, B, 0u8, stream, bytes, stream_u8, |s| block_hsv!(
-                s, bgr, &c
+                s, bgr, &c, 0
             ));
+        }
+        U8Kernel::Hsl {
+            hue_factor,
+            period,
+            hls,
+        } => {
+            let c = HsvConst::new(hue_factor, period);
+            if hls {
+                steps!(src, dst, B, 0u8, stream, bytes, stream_u8, |s| block_hsv!(
+                    s, bgr, &c, 2
+                ));
+            } else {
+                steps!(src, dst, B, 0u8, stream, bytes, stream_u8, |s| block_hsv!(
+                    s, bgr, &c, 1
+                ));
+            }
         }
         U8Kernel::Affine { m, o } => {
             let low = low_bytes();
@@ -688,6 +726,11 @@ mod tests {
             U8Kernel::Hsv {
                 hue_factor: 0.5,
                 period: 180.0,
+            },
+            U8Kernel::Hsl {
+                hue_factor: 0.5,
+                period: 180.0,
+                hls: true,
             },
             U8Kernel::Affine {
                 m: [[0.3, 0.5, 0.2], [-0.1, -0.3, 0.4], [0.5, -0.4, -0.1]],

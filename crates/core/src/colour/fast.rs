@@ -224,7 +224,11 @@ fn u8_kernel(conv: &Conversion, kernel: &Kernel) -> Option<super::avx2::U8Kernel
             hue_factor: scale[0],
             period: super::hue_period(scale[0], 255.0),
         },
-        Kernel::Hsl { .. } => return None,
+        Kernel::Hsl { hls, .. } => U8Kernel::Hsl {
+            hue_factor: scale[0],
+            period: super::hue_period(scale[0], 255.0),
+            hls,
+        },
         Kernel::Affine(a) => U8Kernel::Affine {
             m: [0, 1, 2].map(|c| a.m[c].map(|v| v * scale[c] / 255.0)),
             o: [0, 1, 2].map(|c| a.offset[c] * scale[c] + offset[c]),
@@ -584,7 +588,8 @@ mod tests {
             };
             for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
                 let d = (*x as i32 - *y as i32).abs();
-                let hue_wrap = i % 3 == 0 && conv.space == Space::Hsv && d >= 179;
+                let hue_wrap =
+                    i % 3 == 0 && matches!(conv.space, Space::Hsv | Space::Hsl) && d >= 179;
                 assert!(
                     d <= 1 || hue_wrap,
                     "{level} {conv:?}: sample {i}: {x} vs {y}"
@@ -603,7 +608,8 @@ mod tests {
             let mut differ = 0usize;
             for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
                 let d = (*x as i32 - *y as i32).abs();
-                let hue_wrap = i % 3 == 0 && conv.space == Space::Hsv && d >= 179;
+                let hue_wrap =
+                    i % 3 == 0 && matches!(conv.space, Space::Hsv | Space::Hsl) && d >= 179;
                 assert!(
                     d <= 1 || hue_wrap,
                     "{level} {conv:?}: sample {i}: {x} vs {y}"

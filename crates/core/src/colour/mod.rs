@@ -921,13 +921,15 @@ mod tests {
                     let got = match &want {
                         Image::U8(_) => {
                             let mut o = Array3::<u8>::from_elem((h, w, c), 7);
-                            convert_into(img.clone(), &conv, ImageViewMut::U8(o.view_mut())).unwrap();
+                            convert_into(img.clone(), &conv, ImageViewMut::U8(o.view_mut()))
+                                .unwrap();
                             Image::U8(o)
                         }
                         Image::U16(_) => unreachable!(),
                         Image::F32(_) => {
                             let mut o = Array3::<f32>::from_elem((h, w, c), 7.0);
-                            convert_into(img.clone(), &conv, ImageViewMut::F32(o.view_mut())).unwrap();
+                            convert_into(img.clone(), &conv, ImageViewMut::F32(o.view_mut()))
+                                .unwrap();
                             Image::F32(o)
                         }
                     };
@@ -939,21 +941,37 @@ mod tests {
         let conv = Conversion::to(Space::Hsv);
         let mut wide = Array3::<f32>::zeros((130, 194, 3));
         let mut view = wide.slice_mut(ndarray::s![.., ..;2, ..]);
-        convert_into(ImageView::F32(f.view()), &conv, ImageViewMut::F32(view.view_mut())).unwrap();
+        convert_into(
+            ImageView::F32(f.view()),
+            &conv,
+            ImageViewMut::F32(view.view_mut()),
+        )
+        .unwrap();
         let Image::F32(want) = convert(ImageView::F32(f.view()), &conv).unwrap() else {
             panic!()
         };
         assert_eq!(view, want);
         // Wrong shape or element type: errors naming both.
         let mut small = Array3::<f32>::zeros((130, 96, 3));
-        let e = convert_into(ImageView::F32(f.view()), &conv, ImageViewMut::F32(small.view_mut()))
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("(130, 97, 3) float32") && e.contains("(130, 96, 3) float32"), "{e}");
+        let e = convert_into(
+            ImageView::F32(f.view()),
+            &conv,
+            ImageViewMut::F32(small.view_mut()),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("(130, 97, 3) float32") && e.contains("(130, 96, 3) float32"),
+            "{e}"
+        );
         let mut bytes = Array3::<u8>::zeros((130, 97, 3));
-        let e = convert_into(ImageView::F32(f.view()), &conv, ImageViewMut::U8(bytes.view_mut()))
-            .unwrap_err()
-            .to_string();
+        let e = convert_into(
+            ImageView::F32(f.view()),
+            &conv,
+            ImageViewMut::U8(bytes.view_mut()),
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("float32") && e.contains("uint8"), "{e}");
     }
 
