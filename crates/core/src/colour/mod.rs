@@ -916,20 +916,18 @@ mod tests {
                     encoding: None,
                 };
                 for img in [ImageView::F32(f.view()), ImageView::U8(u.view())] {
-                    let want = convert(img.clone(), &conv).unwrap();
+                    let want = convert(img, &conv).unwrap();
                     let (h, w, c) = want.dim();
                     let got = match &want {
                         Image::U8(_) => {
                             let mut o = Array3::<u8>::from_elem((h, w, c), 7);
-                            convert_into(img.clone(), &conv, ImageViewMut::U8(o.view_mut()))
-                                .unwrap();
+                            convert_into(img, &conv, ImageViewMut::U8(o.view_mut())).unwrap();
                             Image::U8(o)
                         }
                         Image::U16(_) => unreachable!(),
                         Image::F32(_) => {
                             let mut o = Array3::<f32>::from_elem((h, w, c), 7.0);
-                            convert_into(img.clone(), &conv, ImageViewMut::F32(o.view_mut()))
-                                .unwrap();
+                            convert_into(img, &conv, ImageViewMut::F32(o.view_mut())).unwrap();
                             Image::F32(o)
                         }
                     };
