@@ -1,5 +1,6 @@
-//! AVX-512 (F, BW, VBMI) kernels on interleaved RGB: 8-bit HSV and Y'CbCr,
-//! 64 pixels per step, and float32 HSV, HSL and Y'CbCr, 16 pixels per step.
+//! AVX-512 (F, BW, VBMI) kernels on interleaved RGB: 8-bit HSV, HSL and
+//! Y'CbCr, 64 pixels per step, and float32 HSV, HSL and Y'CbCr, 16 pixels
+//! per step.
 //!
 //! The float kernels are the AVX2 ones on 16 lanes: the scalar path's
 //! operations in its order, no fused multiply-add, so bit-identical to it.
@@ -9,12 +10,17 @@
 //! hue-sector masks on 64 bytes at once, then 16-lane float arithmetic for
 //! the divisions (one reciprocal per pixel, of `v · d`), the results packed
 //! back with saturation and interleaved by two permutes per output vector.
-//! The same float formulas as the AVX2 kernels, so both agree with the
-//! scalar path to one level at rounding ties (tested on all 2^24 colours).
+//! The exact rationals are rounded half up exactly (see [`round_pos`]), so
+//! the kernels agree with the scalar path (which rounds float values of
+//! `v / 255`) except at rounding ties, by one level (tested on all 2^24
+//! colours).
 //!
-//! As in [`super::avx2`], the only `unsafe` is the call of a
-//! `#[target_feature]` function after the CPU was checked (by the caller)
-//! and the uninitialised output; loads and stores are `bytemuck` casts.
+//! Outputs of [`STREAM_MIN`] bytes and more are written with non-temporal
+//! full-line stores. The `unsafe` here: those stores (raw pointers into the
+//! destination step, 64-byte aligned by the head split of `steps!`), the
+//! call of a `#[target_feature]` function after the CPU was checked (by the
+//! caller) and the uninitialised output; loads and ordinary stores are
+//! `bytemuck` casts.
 #![allow(unsafe_code)]
 
 use super::avx2::{F32Kernel, U8Kernel};
