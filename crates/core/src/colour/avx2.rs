@@ -148,6 +148,39 @@ pub(super) fn run_f32_into(
     fill_f32(src, as_uninit(dst), kernel, bgr, level);
 }
 
+/// XYZ / L*a*b* of float RGB into a new vector (call only when
+/// `avx512::available()`).
+pub(super) fn run_lab(src: &[f32], kernel: &super::avx512::LabKernel, bgr: bool) -> Vec<f32> {
+    let mut out: Vec<f32> = output(src.len());
+    fill_lab(src, &mut out.spare_capacity_mut()[..src.len()], kernel, bgr);
+    // SAFETY: `fill_lab` wrote every one of the first `src.len()` elements.
+    unsafe { out.set_len(src.len()) };
+    out
+}
+
+/// As [`run_lab`] into `dst` (the length of `src`).
+pub(super) fn run_lab_into(
+    src: &[f32],
+    dst: &mut [f32],
+    kernel: &super::avx512::LabKernel,
+    bgr: bool,
+) {
+    fill_lab(src, as_uninit(dst), kernel, bgr);
+}
+
+fn fill_lab(
+    src: &[f32],
+    dst: &mut [MaybeUninit<f32>],
+    kernel: &super::avx512::LabKernel,
+    bgr: bool,
+) {
+    let stream = 4 * src.len() >= super::avx512::STREAM_MIN;
+    dst.par_chunks_mut(3 * TASK)
+        .zip(src.par_chunks(3 * TASK))
+        // SAFETY: the caller checked `avx512::available()`.
+        .for_each(|(d, s)| unsafe { super::avx512::task_lab(s, d, kernel, bgr, stream) });
+}
+
 /// An initialised slice seen as the kernels' destination type.
 fn as_uninit<T>(s: &mut [T]) -> &mut [MaybeUninit<T>] {
     // SAFETY: `MaybeUninit<T>` has the layout of `T`; the slice is only

@@ -690,6 +690,144 @@ pub(super) fn task_f32(
     }
 }
 
+// ---- float32 XYZ and L*a*b* ----------------------------------------------
+
+/// Linear or sRGB-encoded float RGB -> CIE XYZ, or on to L*a*b*: the
+/// formulas of [`super::spaces`] with the powers (the sRGB decode's 2.4 and
+/// the cube root) from vector `log2` / `exp2` (relative error ~2e-7), so
+/// within ~1e-5 of the scalar path (tested), not bit-identical.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct LabKernel {
+    /// sRGB-decode the input first.
+    pub decode: bool,
+    /// Linear RGB -> XYZ.
+    pub xyz: Affine,
+    /// For L*a*b*: the white and the companding constants.
+    pub lab: Option<(super::spaces::White, super::spaces::LabConstants)>,
+}
+
+/// `log2 x` for finite `x > 0`: exponent and mantissa in [√½, √2), then
+/// `ln m = 2 atanh((m - 1)/(m + 1))` by its series to s⁹ (|s| <= 0.172,
+/// truncation 4e-10).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn log2(x: __m512) -> __m512 {
+    let e = _mm512_getexp_ps(x);
+    let m = _mm512_getmant_ps::<_MM_MANT_NORM_1_2, _MM_MANT_SIGN_SRC>(x);
+    let big = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(m, _mm512_set1_ps(std::f32::consts::SQRT_2));
+    let m = _mm512_mask_mul_ps(m, big, m, _mm512_set1_ps(0.5));
+    let e = _mm512_mask_add_ps(e, big, e, _mm512_set1_ps(1.0));
+    let one = _mm512_set1_ps(1.0);
+    let den = _mm512_add_ps(m, one);
+    let r = _mm512_rcp14_ps(den);
+    let r = _mm512_mul_ps(r, _mm512_fnmadd_ps(den, r, _mm512_set1_ps(2.0)));
+    let s = _mm512_mul_ps(_mm512_sub_ps(m, one), r);
+    let s2 = _mm512_mul_ps(s, s);
+    let p = _mm512_fmadd_ps(s2, _mm512_set1_ps(1.0 / 9.0), _mm512_set1_ps(1.0 / 7.0));
+    let p = _mm512_fmadd_ps(p, s2, _mm512_set1_ps(1.0 / 5.0));
+    let p = _mm512_fmadd_ps(p, s2, _mm512_set1_ps(1.0 / 3.0));
+    let p = _mm512_fmadd_ps(p, s2, one);
+    // log2 x = e + 2 s p / ln 2.
+    _mm512_fmadd_ps(
+        _mm512_mul_ps(s, p),
+        _mm512_set1_ps(2.0 * std::f32::consts::LOG2_E),
+        e,
+    )
+}
+
+/// `2^t`: `2^n` times `e^(f ln 2)` for the nearest integer `n` and
+/// |f| <= ½ (Taylor to the 7th power, truncation 6e-9).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn exp2(t: __m512) -> __m512 {
+    let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(t);
+    let u = _mm512_mul_ps(_mm512_sub_ps(t, n), _mm512_set1_ps(std::f32::consts::LN_2));
+    let mut p = _mm512_set1_ps(1.0 / 5040.0);
+    for c in [
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = _mm512_fmadd_ps(p, u, _mm512_set1_ps(c));
+    }
+    _mm512_scalef_ps(p, n)
+}
+
+/// `x` with the sign of `sign`.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn copysign(x: __m512, sign: __m512) -> __m512 {
+    let bit = _mm512_set1_epi32(i32::MIN);
+    let s = _mm512_and_si512(_mm512_castps_si512(sign), bit);
+    let m = _mm512_andnot_si512(bit, _mm512_castps_si512(x));
+    _mm512_castsi512_ps(_mm512_or_si512(m, s))
+}
+
+/// [`super::spaces::srgb_decode`] on 16 lanes.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn srgb_decode(v: __m512) -> __m512 {
+    let a = _mm512_abs_ps(v);
+    let lin = _mm512_mul_ps(a, _mm512_set1_ps(1.0 / 12.92));
+    let y = _mm512_mul_ps(
+        _mm512_add_ps(a, _mm512_set1_ps(0.055)),
+        _mm512_set1_ps(1.0 / 1.055),
+    );
+    let pow = exp2(_mm512_mul_ps(log2(y), _mm512_set1_ps(2.4)));
+    let low = _mm512_cmp_ps_mask::<_CMP_LE_OQ>(a, _mm512_set1_ps(0.04045));
+    copysign(_mm512_mask_blend_ps(low, pow, lin), v)
+}
+
+/// The L*a*b* companding `f(t)`: the cube root above ε, the line below.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn lab_f(t: __m512, k: &super::spaces::LabConstants) -> __m512 {
+    let root = exp2(_mm512_mul_ps(log2(t), _mm512_set1_ps(1.0 / 3.0)));
+    let line = _mm512_fmadd_ps(_mm512_set1_ps(k.slope), t, _mm512_set1_ps(16.0 / 116.0));
+    let above = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(t, _mm512_set1_ps(k.epsilon));
+    _mm512_mask_blend_ps(above, line, root)
+}
+
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+fn kernel_lab(k: &LabKernel, rgb: [__m512; 3]) -> [__m512; 3] {
+    let [r, g, b] = if k.decode {
+        rgb.map(|v| srgb_decode(v))
+    } else {
+        rgb
+    };
+    let xyz = [0, 1, 2].map(|j| affine_row(&k.xyz, j, r, g, b));
+    let Some((white, lk)) = &k.lab else {
+        return xyz;
+    };
+    let [fx, fy, fz] =
+        [0, 1, 2].map(|j| lab_f(_mm512_mul_ps(xyz[j], _mm512_set1_ps(1.0 / white[j])), lk));
+    [
+        _mm512_fmsub_ps(_mm512_set1_ps(116.0), fy, _mm512_set1_ps(16.0)),
+        _mm512_mul_ps(_mm512_set1_ps(500.0), _mm512_sub_ps(fx, fy)),
+        _mm512_mul_ps(_mm512_set1_ps(200.0), _mm512_sub_ps(fy, fz)),
+    ]
+}
+
+/// One task of the XYZ / L*a*b* kernel (`stream`: non-temporal stores).
+#[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
+pub(super) fn task_lab(
+    src: &[f32],
+    dst: &mut [MaybeUninit<f32>],
+    k: &LabKernel,
+    bgr: bool,
+    stream: bool,
+) {
+    let k = *k;
+    steps!(src, dst, F, 0.0f32, stream, floats, stream_f32, |s| {
+        interleave_f32(kernel_lab(&k, deinterleave_f32(s, bgr)))
+    });
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -781,6 +919,29 @@ mod tests {
                         .map(|v| unsafe { v.assume_init() })
                         .collect();
                     assert_eq!(a, b, "u8 {k:?} offset {off} length {len}");
+                }
+                let lab = LabKernel {
+                    decode: true,
+                    xyz: super::super::spaces::XYZ_FROM_RGB,
+                    lab: Some((super::super::spaces::D65, super::super::spaces::LAB_EXACT)),
+                };
+                {
+                    let mut a = vec![MaybeUninit::new(0f32); n + 64];
+                    let mut b = vec![MaybeUninit::new(1f32); n + 64];
+                    // SAFETY: as above.
+                    unsafe {
+                        task_lab(&srcf[..len], &mut a[off..off + len], &lab, false, false);
+                        task_lab(&srcf[..len], &mut b[off..off + len], &lab, false, true);
+                    }
+                    let a: Vec<u32> = a[off..off + len]
+                        .iter()
+                        .map(|v| unsafe { v.assume_init() }.to_bits())
+                        .collect();
+                    let b: Vec<u32> = b[off..off + len]
+                        .iter()
+                        .map(|v| unsafe { v.assume_init() }.to_bits())
+                        .collect();
+                    assert_eq!(a, b, "lab offset {off} length {len}");
                 }
                 for k in &kf {
                     let mut a = vec![MaybeUninit::new(0f32); n + 64];

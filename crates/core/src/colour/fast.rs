@@ -63,13 +63,35 @@ fn kernel_for(conv: &Conversion) -> Result<Option<Kernel>> {
     }))
 }
 
+/// The XYZ / L*a*b* kernel for `conv` (float input, AVX-512 only).
+#[cfg(target_arch = "x86_64")]
+fn lab_kernel(conv: &Conversion) -> Option<super::avx512::LabKernel> {
+    let lab = match conv.space {
+        Space::Xyz => None,
+        Space::Lab => Some((conv.white(), conv.lab_constants())),
+        _ => return None,
+    };
+    super::avx512::available().then_some(super::avx512::LabKernel {
+        decode: conv.encoding() == super::Encoding::Srgb,
+        xyz: super::spaces::XYZ_FROM_RGB,
+        lab,
+    })
+}
+
 /// `Some` when a fast path applies.
 pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
+    let bgr = conv.order == Order::Bgr;
+    let (h, w, _) = image.dim();
+    #[cfg(target_arch = "x86_64")]
+    if let (ImageView::F32(a), Some(k)) = (image, lab_kernel(conv))
+        && let Some(src) = a.as_slice()
+    {
+        let out = super::avx2::run_lab(src, &k, bgr);
+        return Ok(Some(Image::F32(shaped(out, h, w))));
+    }
     let Some(kernel) = kernel_for(conv)? else {
         return Ok(None);
     };
-    let bgr = conv.order == Order::Bgr;
-    let (h, w, _) = image.dim();
     #[cfg(target_arch = "x86_64")]
     if super::avx2::available()
         && let Some(out) = avx2_convert(image, conv, &kernel, bgr, h, w)
@@ -86,13 +108,20 @@ pub(super) fn convert_into(
     conv: &Conversion,
     out: &mut ImageViewMut<'_>,
 ) -> Result<bool> {
-    let Some(kernel) = kernel_for(conv)? else {
-        return Ok(false);
-    };
     if image.dim() != out.dim() {
         return Ok(false);
     }
     let bgr = conv.order == Order::Bgr;
+    #[cfg(target_arch = "x86_64")]
+    if let (ImageView::F32(a), ImageViewMut::F32(o), Some(k)) = (image, &mut *out, lab_kernel(conv))
+        && let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut())
+    {
+        super::avx2::run_lab_into(src, dst, &k, bgr);
+        return Ok(true);
+    }
+    let Some(kernel) = kernel_for(conv)? else {
+        return Ok(false);
+    };
     let written = match (image, out) {
         (ImageView::F32(a), ImageViewMut::F32(o)) => {
             let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut()) else {
@@ -556,6 +585,57 @@ mod tests {
             return;
         }
         simd_agrees(at_avx512, "AVX-512");
+    }
+
+    /// The vector XYZ / L*a*b* path against the scalar formulas, every
+    /// preset, encoding and order, on a lattice with out-of-range values.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn lab_path_is_within_1e5_of_the_scalar_path() {
+        if !crate::colour::avx512::available() {
+            eprintln!("skipping: no AVX-512 here");
+            return;
+        }
+        let (_, f) = lattice(5);
+        let mut f = f;
+        // Negative, above-one and tiny values.
+        for (i, v) in f.iter_mut().enumerate().step_by(97) {
+            *v = [-0.3, 1.7, 1e-6, -1e-6, 0.0404, 0.0405][i % 6];
+        }
+        for space in ["xyz", "lab"] {
+            for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
+                for encoding in [
+                    None,
+                    Some(super::super::Encoding::Linear),
+                    Some(super::super::Encoding::Srgb),
+                ] {
+                    for order in [Order::Rgb, Order::Bgr] {
+                        let conv = Conversion {
+                            space: space.parse().unwrap(),
+                            preset,
+                            order,
+                            encoding,
+                        };
+                        let img = ImageView::F32(f.view());
+                        let (Some(Image::F32(fast)), Image::F32(want)) =
+                            (convert(&img, &conv).unwrap(), slow(img, &conv))
+                        else {
+                            panic!("{conv:?}: no float output")
+                        };
+                        let mut worst = 0.0f32;
+                        for (x, y) in fast.iter().zip(want.iter()) {
+                            // Relative to the channel's scale (L: 100, XYZ: 1).
+                            let scale = if space == "lab" { 100.0 } else { 1.0 };
+                            let e = (x - y).abs() / y.abs().max(scale);
+                            assert!(e.is_finite(), "{conv:?}: {x} vs {y}");
+                            worst = worst.max(e);
+                        }
+                        assert!(worst < 1e-5, "{conv:?}: worst {worst}");
+                        eprintln!("{space} {preset:?} {encoding:?}: worst {worst:.2e}");
+                    }
+                }
+            }
+        }
     }
 
     #[cfg(target_arch = "x86_64")]
