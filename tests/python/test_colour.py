@@ -240,3 +240,17 @@ def test_out_errors():
     with pytest.raises(pf.ShapeError):
         pf.convert(img, "hsv", out=keep)
     assert (keep == 3.0).all()
+
+
+def test_out_with_16_bit_and_strided_input():
+    rng = np.random.default_rng(9)
+    img16 = rng.integers(0, 65536, (20, 30, 3), dtype=np.uint16)
+    want = pf.convert(img16, "hsv")
+    out = np.zeros_like(want)
+    pf.convert(img16, "hsv", out=out)
+    np.testing.assert_array_equal(out, want)
+    img8 = rng.integers(0, 256, (20, 60, 3), dtype=np.uint8)[:, ::2]  # not contiguous
+    want = pf.convert(np.ascontiguousarray(img8), "ycbcr", preset="opencv")
+    out = np.zeros_like(want)
+    pf.convert(img8, "ycbcr", preset="opencv", out=out)
+    np.testing.assert_array_equal(out, want)
