@@ -129,17 +129,18 @@ pub fn convert<'py>(
                 np.call_method1("flip", (arr, -1))?
             };
             if let Some(o) = out {
-                let mut dst = Output::extract(o)?;
-                let src = Input::extract(&swapped, "image")?;
-                let (View::U8(v), Some(d)) = (src.view(), dst.view()?) else {
-                    return Err(ShapeError::new_err(
-                        "out: an RGB <-> BGR swap writes only uint8 into uint8 (use numpy.flip)",
-                    ));
+                // Writeable and of a supported dtype; then the swap's own shape and dtype.
+                drop(Output::extract(o)?);
+                let describe = |a: &Bound<'py, PyAny>| -> PyResult<String> {
+                    Ok(format!("{} {}", a.getattr("shape")?, a.getattr("dtype")?))
                 };
-                let v = v
-                    .into_dimensionality::<Ix3>()
-                    .map_err(|_| ShapeError::new_err("image: expected an (h, w, 3) array"))?;
-                core(col::copy_into(&Image::U8(v.to_owned()), d))?;
+                let (want, got) = (describe(&swapped)?, describe(o)?);
+                if want != got {
+                    return Err(ShapeError::new_err(format!(
+                        "out: expected {want}, got {got}"
+                    )));
+                }
+                np.call_method1("copyto", (o, &swapped))?;
                 return Ok(o.clone());
             }
             return np.call_method1("ascontiguousarray", (swapped,));

@@ -689,51 +689,7 @@ fn block_f32(block: &[f32; 24], k: &F32Kernel, bgr: bool) -> [f32; 24] {
 
 #[target_feature(enable = "avx2,fma")]
 fn task_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &F32Kernel, bgr: bool) {
-    // One loop per kernel, so the kernel's choices fold into constants.
-    match *k {
-        F32Kernel::Hsv {
-            opencv: true,
-            hue_scale,
-        } => {
-            let k = F32Kernel::Hsv {
-                opencv: true,
-                hue_scale,
-            };
-            for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(s, &k, bgr));
-        }
-        F32Kernel::Hsv {
-            opencv: false,
-            hue_scale,
-        } => {
-            let k = F32Kernel::Hsv {
-                opencv: false,
-                hue_scale,
-            };
-            for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(s, &k, bgr));
-        }
-        F32Kernel::Hsl {
-            hls: true,
-            hue_scale,
-        } => {
-            let k = F32Kernel::Hsl {
-                hls: true,
-                hue_scale,
-            };
-            for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(s, &k, bgr));
-        }
-        F32Kernel::Hsl {
-            hls: false,
-            hue_scale,
-        } => {
-            let k = F32Kernel::Hsl {
-                hls: false,
-                hue_scale,
-            };
-            for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(s, &k, bgr));
-        }
-        F32Kernel::Affine(a) => {
-            let k = F32Kernel::Affine(a);
-            for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(s, &k, bgr));
-        }
-    }
+    per_f32_variant!(k, |k| for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(
+        s, &k, bgr
+    )));
 }

@@ -40,24 +40,36 @@ const N: usize = 64;
 /// Bytes per step.
 const B: usize = 3 * N;
 
-/// `vpermt2b` index pairs that gather channel `ch` of 64 interleaved pixels
-/// from three 64-byte vectors: the first from vectors 0 and 1, the second
-/// from that result and vector 2.
-const fn gather_index(ch: usize) -> [[u8; 64]; 2] {
-    let mut first = [0u8; 64];
-    let mut second = [0u8; 64];
+/// Two-source permute index pairs (`vpermt2b` / `vpermt2ps` over vectors
+/// of `L` lanes) that gather channel `ch` of `L` interleaved pixels from
+/// three vectors: the first from vectors 0 and 1, the second from that
+/// result and vector 2.
+const fn gather_index<const L: usize>(ch: usize) -> [[u32; L]; 2] {
+    let mut first = [0u32; L];
+    let mut second = [0u32; L];
     let mut i = 0;
-    while i < 64 {
+    while i < L {
         let p = 3 * i + ch;
-        if p < 128 {
-            first[i] = p as u8;
-            second[i] = i as u8;
+        if p < 2 * L {
+            first[i] = p as u32;
+            second[i] = i as u32;
         } else {
-            second[i] = (64 + p - 128) as u8;
+            second[i] = (p - L) as u32;
         }
         i += 1;
     }
     [first, second]
+}
+
+/// The same indices as bytes (for `vpermt2b`, `L <= 128`).
+const fn bytes_of<const L: usize>(m: [[u32; L]; 2]) -> [[u8; L]; 2] {
+    let mut out = [[0u8; L]; 2];
+    let mut k = 0;
+    while k < 2 * L {
+        out[k / L][k % L] = m[k / L][k % L] as u8;
+        k += 1;
+    }
+    out
 }
 
 /// The byte where [`pack`] leaves pixel `p` of a 64-pixel step.
@@ -67,22 +79,23 @@ const fn packed_position(p: usize) -> usize {
     16 * l + 4 * q + e
 }
 
-/// `vpermt2b` index pairs building output vector `o` (bytes 64o..64o+63 of
-/// the interleaved step) from channels 0 and 1 (positions per `packed0`,
-/// `packed1`), then channel 2 (positions per `packed2`).
-const fn scatter_index(o: usize, packed: [bool; 3]) -> [[u8; 64]; 2] {
-    let mut first = [0u8; 64];
-    let mut second = [0u8; 64];
+/// Permute index pairs building output vector `o` (lanes `L o..L o + L` of
+/// the interleaved step) from channels 0 and 1, then channel 2; a channel
+/// marked `packed` holds pixel `p` at [`packed_position`]`(p)` (8-bit steps
+/// only), the others in pixel order.
+const fn scatter_index<const L: usize>(o: usize, packed: [bool; 3]) -> [[u32; L]; 2] {
+    let mut first = [0u32; L];
+    let mut second = [0u32; L];
     let mut t = 0;
-    while t < 64 {
-        let j = 64 * o + t;
+    while t < L {
+        let j = L * o + t;
         let (i, ch) = (j / 3, j % 3);
         let at = if packed[ch] { packed_position(i) } else { i };
         if ch == 2 {
-            second[t] = (64 + at) as u8;
+            second[t] = (L + at) as u32;
         } else {
-            first[t] = (at + 64 * ch) as u8;
-            second[t] = t as u8;
+            first[t] = (at + L * ch) as u32;
+            second[t] = t as u32;
         }
         t += 1;
     }
@@ -100,25 +113,32 @@ const fn widen_index(q: usize) -> [u8; 64] {
     m
 }
 
-const GATHER: [[[u8; 64]; 2]; 3] = [gather_index(0), gather_index(1), gather_index(2)];
+/// The three channels' index pairs.
+const fn gather_table<const L: usize>() -> [[[u32; L]; 2]; 3] {
+    [gather_index(0), gather_index(1), gather_index(2)]
+}
+
+/// The three output vectors' index pairs.
+const fn scatter_table<const L: usize>(packed: [bool; 3]) -> [[[u32; L]; 2]; 3] {
+    [
+        scatter_index(0, packed),
+        scatter_index(1, packed),
+        scatter_index(2, packed),
+    ]
+}
+
+/// A table as bytes.
+const fn table_bytes(t: [[[u32; 64]; 2]; 3]) -> [[[u8; 64]; 2]; 3] {
+    [bytes_of(t[0]), bytes_of(t[1]), bytes_of(t[2])]
+}
+
+const GATHER: [[[u8; 64]; 2]; 3] = table_bytes(gather_table::<64>());
 /// HSV and HSL: H and S packed, V or L in pixel order.
-const SCATTER_HSV: [[[u8; 64]; 2]; 3] = [
-    scatter_index(0, [true, true, false]),
-    scatter_index(1, [true, true, false]),
-    scatter_index(2, [true, true, false]),
-];
+const SCATTER_HSV: [[[u8; 64]; 2]; 3] = table_bytes(scatter_table([true, true, false]));
 /// HLS: H and S packed, L (the middle channel) in pixel order.
-const SCATTER_HLS: [[[u8; 64]; 2]; 3] = [
-    scatter_index(0, [true, false, true]),
-    scatter_index(1, [true, false, true]),
-    scatter_index(2, [true, false, true]),
-];
+const SCATTER_HLS: [[[u8; 64]; 2]; 3] = table_bytes(scatter_table([true, false, true]));
 /// Affine maps: all three channels packed.
-const SCATTER_PACKED: [[[u8; 64]; 2]; 3] = [
-    scatter_index(0, [true; 3]),
-    scatter_index(1, [true; 3]),
-    scatter_index(2, [true; 3]),
-];
+const SCATTER_PACKED: [[[u8; 64]; 2]; 3] = table_bytes(scatter_table([true; 3]));
 const WIDEN: [[u8; 64]; 4] = [
     widen_index(0),
     widen_index(1),
@@ -460,53 +480,8 @@ pub(super) fn task_u8(
 /// Floats per step.
 const F: usize = 48;
 
-/// `vpermt2ps` index pairs gathering channel `ch` of 16 interleaved pixels.
-const fn gather_index_f32(ch: usize) -> [[u32; 16]; 2] {
-    let mut first = [0u32; 16];
-    let mut second = [0u32; 16];
-    let mut i = 0;
-    while i < 16 {
-        let p = 3 * i + ch;
-        if p < 32 {
-            first[i] = p as u32;
-            second[i] = i as u32;
-        } else {
-            second[i] = (16 + p - 32) as u32;
-        }
-        i += 1;
-    }
-    [first, second]
-}
-
-/// `vpermt2ps` index pairs building output vector `o` from the channels.
-const fn scatter_index_f32(o: usize) -> [[u32; 16]; 2] {
-    let mut first = [0u32; 16];
-    let mut second = [0u32; 16];
-    let mut t = 0;
-    while t < 16 {
-        let j = 16 * o + t;
-        let (i, ch) = (j / 3, j % 3);
-        if ch == 2 {
-            second[t] = (16 + i) as u32;
-        } else {
-            first[t] = (i + 16 * ch) as u32;
-            second[t] = t as u32;
-        }
-        t += 1;
-    }
-    [first, second]
-}
-
-const GATHER_F32: [[[u32; 16]; 2]; 3] = [
-    gather_index_f32(0),
-    gather_index_f32(1),
-    gather_index_f32(2),
-];
-const SCATTER_F32: [[[u32; 16]; 2]; 3] = [
-    scatter_index_f32(0),
-    scatter_index_f32(1),
-    scatter_index_f32(2),
-];
+const GATHER_F32: [[[u32; 16]; 2]; 3] = gather_table::<16>();
+const SCATTER_F32: [[[u32; 16]; 2]; 3] = scatter_table([false; 3]);
 
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
@@ -649,45 +624,16 @@ pub(super) fn task_f32(
     bgr: bool,
     stream: bool,
 ) {
-    macro_rules! go {
-        ($k:expr) => {{
-            let k = $k;
-            steps!(src, dst, F, 0.0f32, stream, floats, stream_f32, |s| {
-                interleave_f32(kernel_f32(&k, deinterleave_f32(s, bgr)))
-            });
-        }};
-    }
-    match *k {
-        F32Kernel::Hsv {
-            opencv: true,
-            hue_scale,
-        } => go!(F32Kernel::Hsv {
-            opencv: true,
-            hue_scale
-        }),
-        F32Kernel::Hsv {
-            opencv: false,
-            hue_scale,
-        } => go!(F32Kernel::Hsv {
-            opencv: false,
-            hue_scale
-        }),
-        F32Kernel::Hsl {
-            hls: true,
-            hue_scale,
-        } => go!(F32Kernel::Hsl {
-            hls: true,
-            hue_scale
-        }),
-        F32Kernel::Hsl {
-            hls: false,
-            hue_scale,
-        } => go!(F32Kernel::Hsl {
-            hls: false,
-            hue_scale
-        }),
-        F32Kernel::Affine(a) => go!(F32Kernel::Affine(a)),
-    }
+    per_f32_variant!(k, |k| steps!(
+        src,
+        dst,
+        F,
+        0.0f32,
+        stream,
+        floats,
+        stream_f32,
+        |s| interleave_f32(kernel_f32(&k, deinterleave_f32(s, bgr)))
+    ));
 }
 
 // ---- float32 XYZ and L*a*b* ----------------------------------------------

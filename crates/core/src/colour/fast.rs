@@ -530,51 +530,13 @@ mod tests {
     }
 
     #[cfg(target_arch = "x86_64")]
-    fn at_avx2(
-        image: &ImageView<'_>,
-        conv: &Conversion,
-        kernel: &Kernel,
-        bgr: bool,
-        h: usize,
-        w: usize,
-    ) -> Option<Image> {
-        simd_convert(
-            image,
-            conv,
-            kernel,
-            bgr,
-            (h, w),
-            super::super::avx2::Level::Avx2,
-        )
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    fn at_avx512(
-        image: &ImageView<'_>,
-        conv: &Conversion,
-        kernel: &Kernel,
-        bgr: bool,
-        h: usize,
-        w: usize,
-    ) -> Option<Image> {
-        simd_convert(
-            image,
-            conv,
-            kernel,
-            bgr,
-            (h, w),
-            super::super::avx2::Level::Avx512,
-        )
-    }
-
-    #[cfg(target_arch = "x86_64")]
     #[test]
     fn avx2_path_agrees_with_the_scalar_path() {
         if !crate::colour::avx2::available() {
             eprintln!("skipping: no AVX2 here");
             return;
         }
-        simd_agrees(at_avx2, "AVX2");
+        simd_agrees(super::super::avx2::Level::Avx2, "AVX2");
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -584,7 +546,7 @@ mod tests {
             eprintln!("skipping: no AVX-512 here");
             return;
         }
-        simd_agrees(at_avx512, "AVX-512");
+        simd_agrees(super::super::avx2::Level::Avx512, "AVX-512");
     }
 
     /// The vector XYZ / L*a*b* path against the scalar formulas, every
@@ -639,10 +601,12 @@ mod tests {
     }
 
     #[cfg(target_arch = "x86_64")]
-    fn simd_agrees(
-        f: fn(&ImageView<'_>, &Conversion, &Kernel, bool, usize, usize) -> Option<Image>,
-        level: &str,
-    ) {
+    fn simd_agrees(at: super::super::avx2::Level, level: &str) {
+        let f = |image: &ImageView<'_>, conv: &Conversion| {
+            let kernel = kernel_for(conv).unwrap().unwrap();
+            let (h, w, _) = image.dim();
+            simd_convert(image, conv, &kernel, conv.order == Order::Bgr, (h, w), at)
+        };
         // Every 8-bit colour (2^24 pixels) for the 8-bit kernels; a float
         // lattice of 2^21 pixels (25 MB: the streamed-store path).
         let (a8, _) = lattice(1);
@@ -653,13 +617,13 @@ mod tests {
             for img in [&smallf, &bigf] {
                 let f32v = ImageView::F32(img.view());
                 assert!(
-                    run(&f32v, &conv, f).unwrap() == slow(f32v, &conv),
+                    f(&f32v, &conv).unwrap() == slow(f32v, &conv),
                     "{level} {conv:?} f32, {} pixels",
                     img.len() / 3
                 );
             }
             let u = ImageView::U8(small8.view());
-            let Some(Image::U8(fast)) = run(&u, &conv, f) else {
+            let Some(Image::U8(fast)) = f(&u, &conv) else {
                 continue;
             };
             // The small lattice in both orders: one level at most.
@@ -681,8 +645,7 @@ mod tests {
             // 8-bit: within one level, and only at rounding ties (the kernels work on
             // exact 0..255 values, the scalar path on v / 255).
             let u = ImageView::U8(a8.view());
-            let (Some(Image::U8(fast)), Image::U8(want)) = (run(&u, &conv, f), slow(u, &conv))
-            else {
+            let (Some(Image::U8(fast)), Image::U8(want)) = (f(&u, &conv), slow(u, &conv)) else {
                 panic!("{conv:?}: no 8-bit output")
             };
             let mut differ = 0usize;

@@ -34,6 +34,62 @@ macro_rules! for_blocks {
     }};
 }
 
+/// Expands `$body` once per float-kernel variant with `$k` bound to a copy
+/// of `$kernel` whose boolean choices are literals, so each expansion's loop
+/// has its kernel's choices folded into constants. For the SIMD modules.
+#[cfg(target_arch = "x86_64")]
+macro_rules! per_f32_variant {
+    ($kernel:expr, |$k:ident| $body:expr) => {{
+        use super::avx2::F32Kernel as K;
+        match *$kernel {
+            K::Hsv {
+                opencv: true,
+                hue_scale,
+            } => {
+                let $k = K::Hsv {
+                    opencv: true,
+                    hue_scale,
+                };
+                $body
+            }
+            K::Hsv {
+                opencv: false,
+                hue_scale,
+            } => {
+                let $k = K::Hsv {
+                    opencv: false,
+                    hue_scale,
+                };
+                $body
+            }
+            K::Hsl {
+                hls: true,
+                hue_scale,
+            } => {
+                let $k = K::Hsl {
+                    hls: true,
+                    hue_scale,
+                };
+                $body
+            }
+            K::Hsl {
+                hls: false,
+                hue_scale,
+            } => {
+                let $k = K::Hsl {
+                    hls: false,
+                    hue_scale,
+                };
+                $body
+            }
+            K::Affine(a) => {
+                let $k = K::Affine(a);
+                $body
+            }
+        }
+    }};
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx2;
 #[cfg(target_arch = "x86_64")]
