@@ -148,10 +148,7 @@ pub fn convert<'py>(
     };
     let input = Input::extract(image, "image")?;
     let mut dst = out.map(Output::extract).transpose()?;
-    let mut dst_view = match &mut dst {
-        Some(d) => d.view()?,
-        None => None,
-    };
+    let mut dst_view = dst.as_mut().map(Output::view).transpose()?;
     let view = input.view();
     let shape_err = |shape: &[usize]| {
         ShapeError::new_err(format!(
@@ -258,7 +255,7 @@ impl<'py> Output<'py> {
     }
 
     /// The `(h, w, c)` view (`(h, w)` arrays, for grey, as `(h, w, 1)`).
-    fn view(&mut self) -> PyResult<Option<ImageViewMut<'_>>> {
+    fn view(&mut self) -> PyResult<ImageViewMut<'_>> {
         fn three<T>(a: ndarray::ArrayViewMutD<'_, T>) -> PyResult<ndarray::ArrayViewMut3<'_, T>> {
             let shape = a.shape().to_vec();
             let a = if shape.len() == 2 {
@@ -273,11 +270,11 @@ impl<'py> Output<'py> {
                 ))
             })
         }
-        Ok(Some(match self {
+        Ok(match self {
             Output::U8(a) => ImageViewMut::U8(three(a.as_array_mut())?),
             Output::U16(a) => ImageViewMut::U16(three(a.as_array_mut())?),
             Output::F32(a) => ImageViewMut::F32(three(a.as_array_mut())?),
-        }))
+        })
     }
 }
 
