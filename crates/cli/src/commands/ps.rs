@@ -1,20 +1,133 @@
-//! One dataset through the pipeline: load, solve, integrability, integrate,
-//! evaluate, write. Outputs go to a temporary folder renamed when complete.
+//! `photoform ps`: batch photometric stereo. One dataset through the
+//! pipeline: load, solve, integrability, integrate, evaluate, write.
 
-use anyhow::{Context, Result};
+use crate::{PsArgs, Status, output_names, progress, say};
+use anyhow::{Context, Result, bail};
 use ndarray::{Array3, Axis};
+use photoform::integrate::Integration;
 use photoform::integrate::{Camera, IntegrateOptions, Surface, depth_from_normals};
+use photoform::io::Layout;
 use photoform::io::{
     LoadOptions, load_dataset, mesh_from_depth, shaded_depth, write_colourmapped, write_exr,
     write_exr_depth, write_obj, write_ply, write_png,
 };
+use photoform::photometric::{ColourMode, Method};
 use photoform::photometric::{
     DEFAULT_INTEGRABILITY_THRESHOLD, ErrorStats, NormalMap, SolveOptions, angular_error,
     error_stats, gradients_from_normals, integrability, solve,
 };
 use serde::Serialize;
 use std::path::Path;
+use std::path::PathBuf;
 use std::time::Instant;
+
+/// Batch photometric stereo: each dataset is processed and written to
+/// `out/<name>/`, or reported and skipped.
+///
+/// # Errors
+/// Only fatal errors; dataset failures give [`Status::PartialFailure`].
+pub fn run_ps(datasets: &[PathBuf], out: &Path, cfg: &PsConfig, quiet: bool) -> Result<Status> {
+    let names = output_names(datasets);
+    let bar = progress(datasets.len(), quiet);
+    let mut failed = 0usize;
+    for (dataset, name) in datasets.iter().zip(&names) {
+        bar.set_message(name.clone());
+        match process_dataset(dataset, &out.join(name), cfg) {
+            Ok(s) => {
+                let err = s
+                    .angular_error_deg
+                    .map(|e| {
+                        format!(
+                            ", angular error mean {:.3} deg, median {:.3} deg",
+                            e.mean, e.median
+                        )
+                    })
+                    .unwrap_or_default();
+                bar.suspend(|| {
+                    say(&format!(
+                        "{name}: {} images {}x{}, {} pixels solved ({}), {} integrability outliers{err} -> {}",
+                        s.images,
+                        s.width,
+                        s.height,
+                        s.pixels_solved,
+                        s.method,
+                        s.integrability_outliers,
+                        out.join(name).display()
+                    ))
+                });
+            }
+            Err(e) => {
+                failed += 1;
+                bar.suspend(|| eprintln!("photoform: error: {}: {e:#}", dataset.display()));
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(if failed == 0 {
+        Status::Success
+    } else {
+        Status::PartialFailure
+    })
+}
+
+/// Parses the `ps` flags shared with other front ends.
+pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
+    let method: Method = a.method.parse()?;
+    let integration: Integration = a.integrate.parse()?;
+    let colour: ColourMode = a.colour.parse()?;
+    let layout = match a.layout.as_str() {
+        "auto" => None,
+        l => Some(l.parse::<Layout>()?),
+    };
+    let saturation = match a.saturation.as_str() {
+        "none" => None,
+        s => Some(
+            s.parse::<f32>()
+                .ok()
+                .filter(|v| v.is_finite() && *v > 0.0)
+                .ok_or_else(|| {
+                    anyhow::anyhow!("--saturation {s:?}: expected a positive number or none")
+                })?,
+        ),
+    };
+    if !(a.threshold.is_finite() && a.threshold >= 0.0) {
+        bail!("--threshold {}: expected a number >= 0", a.threshold);
+    }
+    if !(a.light_z.is_finite() && a.light_z > 0.0) {
+        bail!("--light-z {}: expected a positive number", a.light_z);
+    }
+    if !(a.integrability_threshold.is_finite() && a.integrability_threshold >= 0.0) {
+        bail!(
+            "--integrability-threshold {}: expected a number >= 0",
+            a.integrability_threshold
+        );
+    }
+    Ok(PsConfig {
+        load: LoadOptions {
+            layout,
+            srgb: a.srgb,
+            light_z: a.light_z,
+            subtract_ambient: !a.keep_ambient,
+            directx: a.directx,
+        },
+        solve: SolveOptions {
+            method,
+            shadow_threshold: a.threshold,
+            saturation,
+            colour,
+            ..Default::default()
+        },
+        integrate: IntegrateOptions {
+            method: integration,
+            camera: a.cam.camera()?,
+            k: a.cam.k,
+            ..Default::default()
+        },
+        integrability_threshold: a.integrability_threshold,
+        directx: a.directx,
+    })
+}
 
 /// Everything `ps` needs, validated.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,8 +161,8 @@ impl PsConfig {
     ///
     /// # Errors
     /// A usage error naming the flag and value.
-    pub fn from_args(a: &crate::PsArgs) -> Result<Self> {
-        crate::parse_ps(a)
+    pub fn from_args(a: &PsArgs) -> Result<Self> {
+        parse_ps(a)
     }
 }
 

@@ -1,0 +1,367 @@
+//! The clap tree: every command's arguments, as the user types them.
+//! Each command turns its arguments into a validated core configuration
+//! once, in `commands/`.
+
+use clap::{Args as ClapArgs, Parser, Subcommand};
+use photoform::photometric::DEFAULT_INTEGRABILITY_THRESHOLD;
+use std::path::PathBuf;
+
+/// photoform: image formation from the command line.
+#[derive(Debug, Parser)]
+#[command(name = "photoform", version, about, long_about = None)]
+pub struct Args {
+    /// Hide the progress bar.
+    #[arg(long, short, global = true)]
+    pub quiet: bool,
+    /// Worker threads (default: all cores).
+    #[arg(long, short, global = true, value_name = "N")]
+    pub jobs: Option<usize>,
+    /// The command.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Sub-commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Photometric stereo on one or more datasets (batch).
+    Ps(PsArgs),
+    /// Integrate a normal map into depth, a mesh and a shaded picture.
+    Integrate(IntegrateArgs),
+    /// Colour constancy: estimate and correct illuminants, evaluate on datasets.
+    #[command(subcommand)]
+    Constancy(ConstancyCommand),
+    /// Colour spaces: convert images, one picture per channel, a labelled contact sheet.
+    #[command(subcommand, visible_alias = "color")]
+    Colour(ColourCommand),
+    /// Intrinsic images: compose albedo x shading, recolour a material, decompose images.
+    #[command(subcommand)]
+    Intrinsic(IntrinsicCommand),
+    /// Render a synthetic dataset in the generic layout.
+    Render(RenderArgs),
+    /// Render a synthetic scene, run the whole pipeline and report the error against truth.
+    Demo(DemoArgs),
+}
+
+/// `photoform ps`.
+#[derive(Debug, ClapArgs)]
+pub struct PsArgs {
+    /// Dataset folders.
+    #[arg(required = true, value_name = "DATASET")]
+    pub datasets: Vec<PathBuf>,
+    /// Output folder; each dataset writes OUT/<name>/.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Solve method: least-squares, shadow-trick or threshold.
+    #[arg(long, short, default_value = "least-squares")]
+    pub method: String,
+    /// Integration: column, row, average, frankot-chellappa, poisson, masked, discontinuity.
+    #[arg(long, default_value = "average")]
+    pub integrate: String,
+    /// Camera and integration parameters.
+    #[command(flatten)]
+    pub cam: CameraArgs,
+    /// Shadow threshold of `threshold` (observations <= this are dropped), in [0, 1] image units.
+    #[arg(long, default_value_t = 0.0)]
+    pub threshold: f32,
+    /// Saturation level of `threshold` (observations >= this are dropped), or `none`.
+    #[arg(long, default_value = "1.0")]
+    pub saturation: String,
+    /// Decode the images from sRGB to linear (default: values as stored).
+    #[arg(long)]
+    pub srgb: bool,
+    /// Dataset layout: auto, generic, diligent, exercise, yale.
+    #[arg(long, default_value = "auto")]
+    pub layout: String,
+    /// z of the exercise layout's light [X, Y, z].
+    #[arg(long, default_value_t = photoform::io::dataset::EXERCISE_LIGHT_Z)]
+    pub light_z: f64,
+    /// Colour images: grey (BT.601 weights) or per-channel albedo.
+    #[arg(long, default_value = "grey")]
+    pub colour: String,
+    /// Integrability threshold on the squared error.
+    #[arg(long, default_value_t = DEFAULT_INTEGRABILITY_THRESHOLD)]
+    pub integrability_threshold: f32,
+    /// Write and read normal maps y-down (DirectX) instead of y-up (OpenGL).
+    #[arg(long)]
+    pub directx: bool,
+    /// Yale B: keep the ambient image in (default: subtracted).
+    #[arg(long)]
+    pub keep_ambient: bool,
+}
+
+/// `photoform integrate`.
+#[derive(Debug, ClapArgs)]
+pub struct IntegrateArgs {
+    /// Normal map: 16-bit (or 8-bit) PNG encoding (n + 1) / 2, or float EXR.
+    #[arg(value_name = "NORMALS")]
+    pub normals: PathBuf,
+    /// Output folder.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Mask image (non-zero = inside); default: the pixels with a valid normal.
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// Method: masked, discontinuity, poisson, frankot-chellappa, average, column, row.
+    #[arg(long, short, default_value = "masked")]
+    pub method: String,
+    /// Camera and integration parameters.
+    #[command(flatten)]
+    pub cam: CameraArgs,
+    /// The normal map is y-down (DirectX).
+    #[arg(long)]
+    pub directx: bool,
+    /// Image whose colours go on the mesh vertices (same size).
+    #[arg(long)]
+    pub colours: Option<PathBuf>,
+}
+
+/// The camera and integrator options shared by `ps` and `integrate`.
+#[derive(Debug, Clone, ClapArgs)]
+pub struct CameraArgs {
+    /// Perspective camera for the integration: fx,fy,cx,cy in pixels.
+    #[arg(long, value_name = "FX,FY,CX,CY", conflicts_with = "camera")]
+    pub intrinsics: Option<String>,
+    /// Perspective camera for the integration: a K.txt file (3x3 matrix).
+    #[arg(long, value_name = "K.txt")]
+    pub camera: Option<PathBuf>,
+    /// Orthographic pixel size in depth units.
+    #[arg(long, default_value_t = 1.0)]
+    pub pitch: f64,
+    /// Sharpness k of the discontinuity method.
+    #[arg(long, default_value_t = photoform::integrate::DEFAULT_K)]
+    pub k: f64,
+}
+
+/// `photoform constancy ...`.
+#[derive(Debug, Subcommand)]
+pub enum ConstancyCommand {
+    /// Estimate each image's illuminant, print it, write the corrected image and a before/after picture.
+    Correct(ConstancyCorrectArgs),
+    /// Evaluate methods on a dataset with ground truth (cc2018 or generic layout).
+    Evaluate(ConstancyEvaluateArgs),
+}
+
+/// Method selection shared by the constancy commands.
+#[derive(Debug, Clone, ClapArgs)]
+pub struct ConstancyMethodArgs {
+    /// grey-world, white-patch, shades-of-grey, general-grey-world, grey-edge-1, grey-edge-2 (or all, for evaluate).
+    #[arg(long, short, default_value = "grey-world")]
+    pub method: String,
+    /// Minkowski norm p (default 6 where it applies).
+    #[arg(long)]
+    pub p: Option<f64>,
+    /// Gaussian sigma in pixels (default 2 where it applies).
+    #[arg(long)]
+    pub sigma: Option<f64>,
+    /// White-Patch: use this top percentile instead of the maximum.
+    #[arg(long)]
+    pub percentile: Option<f64>,
+    /// Exclude pixels with any channel at or above this ([0, 1] units).
+    #[arg(long, default_value_t = photoform::constancy::DEFAULT_SATURATION)]
+    pub saturation: f32,
+    /// Exclude pixels with every channel at or below this.
+    #[arg(long, default_value_t = photoform::constancy::DEFAULT_BLACK)]
+    pub black: f32,
+    /// Decode sRGB to linear first (and re-encode the PNG outputs).
+    #[arg(long)]
+    pub srgb: bool,
+}
+
+/// `photoform constancy correct`.
+#[derive(Debug, ClapArgs)]
+pub struct ConstancyCorrectArgs {
+    /// Images.
+    #[arg(required = true, value_name = "IMAGE")]
+    pub images: Vec<PathBuf>,
+    /// Output folder.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Method and its parameters.
+    #[command(flatten)]
+    pub method: ConstancyMethodArgs,
+    /// neutral (the illuminant becomes grey of its luminance) or exercise (every channel mean 128/255).
+    #[arg(long, default_value = "neutral")]
+    pub form: String,
+    /// Clip the corrected values to [0, 1] (the PNG outputs are always clipped).
+    #[arg(long)]
+    pub clip: bool,
+}
+
+/// `photoform constancy evaluate`.
+#[derive(Debug, ClapArgs)]
+pub struct ConstancyEvaluateArgs {
+    /// Dataset folder.
+    #[arg(value_name = "DATASET")]
+    pub dataset: PathBuf,
+    /// Method and its parameters.
+    #[command(flatten)]
+    pub method: ConstancyMethodArgs,
+    /// Also write the results (statistics and per-image errors) as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+}
+
+/// `photoform colour ...`.
+#[derive(Debug, Subcommand)]
+pub enum ColourCommand {
+    /// Convert images to a colour space (or back to RGB), writing the converted
+    /// image (16-bit PNG or float EXR), one picture per channel and a contact sheet.
+    Convert(ColourConvertArgs),
+}
+
+/// `photoform colour convert`.
+#[derive(Debug, ClapArgs)]
+pub struct ColourConvertArgs {
+    /// Images (RGB; their stored values are converted, see --encoding for XYZ/Lab).
+    #[arg(required = true, value_name = "IMAGE")]
+    pub images: Vec<PathBuf>,
+    /// Target: hsv, hsl, ycbcr, opponent, normalised-rgb, grey, grey-lightness,
+    /// grey-average, grey-luminosity, grey-bt709, linear, srgb, xyz, lab,
+    /// greys (every grey variant side by side), or rgb (with --from).
+    #[arg(long)]
+    pub to: String,
+    /// What the images hold: rgb, or a space to convert back from (integer
+    /// files hold the integer form this command writes).
+    #[arg(long, default_value = "rgb")]
+    pub from: String,
+    /// Output folder.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Conventions: default, opencv or skimage (see the README's table).
+    #[arg(long, default_value = "default")]
+    pub preset: String,
+    /// Y'CbCr luma weights: 601 or 709.
+    #[arg(long)]
+    pub standard: Option<String>,
+    /// Y'CbCr range: full or studio.
+    #[arg(long)]
+    pub range: Option<String>,
+    /// XYZ/Lab: the RGB side is linear or srgb (default: the preset's).
+    #[arg(long)]
+    pub encoding: Option<String>,
+    /// Skip the contact sheet.
+    #[arg(long)]
+    pub no_sheet: bool,
+}
+
+/// `photoform intrinsic ...`.
+#[derive(Debug, Subcommand)]
+pub enum IntrinsicCommand {
+    /// image = albedo x shading, optionally compared with an original.
+    Compose(IntrinsicComposeArgs),
+    /// Find the material's colour in an albedo, replace it, recompose; writes a side-by-side picture.
+    #[command(visible_alias = "recolor")]
+    Recolour(IntrinsicRecolourArgs),
+    /// Split images into albedo and shading: retinex (one image each), weiss (a stack), ps (a dataset).
+    Decompose(IntrinsicDecomposeArgs),
+}
+
+/// `photoform intrinsic compose`.
+#[derive(Debug, ClapArgs)]
+pub struct IntrinsicComposeArgs {
+    /// Albedo image (RGB or grey).
+    #[arg(long)]
+    pub albedo: PathBuf,
+    /// Shading image (grey, or the albedo's channels).
+    #[arg(long)]
+    pub shading: PathBuf,
+    /// Output file (PNG for 8/16 bits, EXR for 32).
+    #[arg(long, short, value_name = "FILE")]
+    pub output: PathBuf,
+    /// Report the reconstruction error against this image.
+    #[arg(long)]
+    pub original: Option<PathBuf>,
+    /// Output bits: 8, 16 or 32 (float EXR); default the inputs' precision.
+    #[arg(long)]
+    pub bits: Option<u8>,
+}
+
+/// `photoform intrinsic recolour`.
+#[derive(Debug, ClapArgs)]
+pub struct IntrinsicRecolourArgs {
+    /// Albedo image (RGB).
+    #[arg(long)]
+    pub albedo: PathBuf,
+    /// Shading image.
+    #[arg(long)]
+    pub shading: PathBuf,
+    /// The new colour, R,G,B in 0..255.
+    #[arg(long, default_value = "0,255,0", visible_alias = "color")]
+    pub colour: String,
+    /// Object mask (default: where the albedo is not black).
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// Output folder.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+}
+
+/// `photoform intrinsic decompose`.
+#[derive(Debug, ClapArgs)]
+pub struct IntrinsicDecomposeArgs {
+    /// Images (retinex: each separately; weiss: one stack), or one dataset folder (ps).
+    #[arg(required = true, value_name = "INPUT")]
+    pub inputs: Vec<PathBuf>,
+    /// retinex, weiss or ps.
+    #[arg(long, default_value = "retinex")]
+    pub method: String,
+    /// Output folder.
+    #[arg(long, short, value_name = "OUT")]
+    pub output: PathBuf,
+    /// Mask image (white = inside).
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// Retinex: log-grey steps above this are reflectance.
+    #[arg(long, default_value_t = photoform::intrinsic::RetinexOptions::default().grey_threshold)]
+    pub grey_threshold: f32,
+    /// Retinex: chromaticity steps above this are reflectance.
+    #[arg(long, default_value_t = photoform::intrinsic::RetinexOptions::default().chroma_threshold)]
+    pub chroma_threshold: f32,
+    /// Values at or below this are raised to it before the log.
+    #[arg(long, default_value_t = photoform::intrinsic::DEFAULT_LOG_FLOOR)]
+    pub log_floor: f32,
+}
+
+/// `photoform render`.
+#[derive(Debug, ClapArgs)]
+pub struct RenderArgs {
+    /// Output dataset folder (generic layout).
+    #[arg(long, short, value_name = "DIR")]
+    pub output: PathBuf,
+    /// Surface: sphere or bumps.
+    #[arg(long, default_value = "sphere")]
+    pub shape: String,
+    /// Image size WxH or a single number for a square.
+    #[arg(long, default_value = "256")]
+    pub size: String,
+    /// Number of lights on a ring around the view direction (plus one frontal light).
+    #[arg(long, default_value_t = 12)]
+    pub lights: usize,
+    /// Elevation of the ring lights above the image plane, degrees.
+    #[arg(long, default_value_t = 45.0)]
+    pub elevation: f64,
+    /// Albedo: a grey value, `r,g,b`, or `checker` (grey checkerboard).
+    #[arg(long, default_value = "0.8")]
+    pub albedo: String,
+    /// Zero the pixels the surface shadows itself.
+    #[arg(long)]
+    pub cast_shadows: bool,
+    /// Standard deviation of Gaussian noise.
+    #[arg(long, default_value_t = 0.0)]
+    pub noise: f32,
+    /// Bits per sample of the images: 8, 16 (PNG) or 32 (float EXR).
+    #[arg(long, default_value_t = 16)]
+    pub bits: u8,
+    /// Seed of the noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+/// `photoform demo`.
+#[derive(Debug, ClapArgs)]
+pub struct DemoArgs {
+    /// Output folder.
+    #[arg(long, short, default_value = "photoform-demo", value_name = "OUT")]
+    pub output: PathBuf,
+}

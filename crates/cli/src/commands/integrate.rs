@@ -1,0 +1,170 @@
+//! `photoform integrate`: a normal map to depth, a mesh and a shaded picture.
+
+use crate::{CameraArgs, IntegrateArgs, Status, say};
+use anyhow::{Context, Result, bail};
+use photoform::integrate::{Camera, IntegrateOptions, Integration, Intrinsics};
+use std::path::Path;
+
+impl CameraArgs {
+    pub(crate) fn camera(&self) -> Result<Camera> {
+        parse_camera(
+            self.intrinsics.as_deref(),
+            self.camera.as_deref(),
+            self.pitch,
+        )
+    }
+}
+
+pub(crate) fn run_integrate(a: &IntegrateArgs) -> Result<Status> {
+    use photoform::integrate::depth_from_normals;
+    use photoform::io::{ReadOptions, read_image, read_mask, read_normal_map};
+    let method: Integration = a.method.parse()?;
+    let camera = a.cam.camera()?;
+    if !(a.cam.k > 0.0 && a.cam.k.is_finite()) {
+        bail!("--k {}: expected a positive number", a.cam.k);
+    }
+    let t0 = std::time::Instant::now();
+    let normals = read_normal_map(&a.normals, a.directx)?;
+    let (h, w, _) = normals.dim();
+    let mask = match &a.mask {
+        Some(p) => {
+            let m = read_mask(p)?;
+            if m.dim() != (h, w) {
+                bail!(
+                    "{}: mask is {}x{}, the normal map {} is {w}x{h}",
+                    p.display(),
+                    m.ncols(),
+                    m.nrows(),
+                    a.normals.display()
+                );
+            }
+            Some(m)
+        }
+        None => None,
+    };
+    let colours = match &a.colours {
+        Some(p) => {
+            let img = read_image(p, &ReadOptions::default())?.data;
+            if (img.dim().0, img.dim().1) != (h, w) {
+                bail!(
+                    "{}: colours are {}x{}, the normal map is {w}x{h}",
+                    p.display(),
+                    img.dim().1,
+                    img.dim().0
+                );
+            }
+            Some(img)
+        }
+        None => None,
+    };
+    let opts = IntegrateOptions {
+        method,
+        camera,
+        k: a.cam.k,
+        ..Default::default()
+    };
+    let t = std::time::Instant::now();
+    let surface = depth_from_normals(normals.view(), mask.as_ref().map(|m| m.view()), &opts)?;
+    let t_integrate = t.elapsed().as_secs_f64() * 1e3;
+    let tmp = crate::commands::ps::staging_dir(&a.output)?;
+    crate::commands::ps::write_surface(
+        tmp.path(),
+        &surface,
+        Some(normals.view()),
+        colours.as_ref().map(|c| c.view()),
+        &camera,
+    )?;
+    let pixels = surface.mask.iter().filter(|&&m| m).count();
+    let summary = serde_json::json!({
+        "normals": a.normals.display().to_string(),
+        "width": w,
+        "height": h,
+        "method": method.name(),
+        "camera": match camera {
+            Camera::Orthographic { pixel_pitch } => serde_json::json!({"model": "orthographic", "pixel_pitch": pixel_pitch}),
+            Camera::Perspective(k) => serde_json::json!({"model": "perspective", "fx": k.fx, "fy": k.fy, "cx": k.cx, "cy": k.cy}),
+        },
+        "k": a.cam.k,
+        "pixels": pixels,
+        "components": surface.components,
+        "iterations": surface.iterations,
+        "timings_ms": {"integrate": t_integrate, "total": t0.elapsed().as_secs_f64() * 1e3},
+    });
+    std::fs::write(
+        tmp.path().join("summary.json"),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )
+    .context("cannot write summary.json")?;
+    if a.output.exists() {
+        std::fs::remove_dir_all(&a.output)
+            .with_context(|| format!("cannot replace {}", a.output.display()))?;
+    }
+    let kept = tmp.keep();
+    std::fs::rename(&kept, &a.output)
+        .with_context(|| format!("cannot move the outputs to {}", a.output.display()))?;
+    say(&format!(
+        "{}: {} pixels in {} component(s) integrated ({}, {:.0} ms) -> {}",
+        a.normals.display(),
+        pixels,
+        surface.components,
+        method.name(),
+        t_integrate,
+        a.output.display()
+    ));
+    Ok(Status::Success)
+}
+
+/// The camera from `--intrinsics fx,fy,cx,cy` or `--camera K.txt`, else
+/// orthographic with `pitch`.
+pub(crate) fn parse_camera(
+    intrinsics: Option<&str>,
+    k_file: Option<&Path>,
+    pitch: f64,
+) -> Result<Camera> {
+    if let Some(s) = intrinsics {
+        let v: Vec<f64> = s
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| {
+                anyhow::anyhow!("--intrinsics {s:?}: expected four numbers fx,fy,cx,cy")
+            })?;
+        let [fx, fy, cx, cy] = v.as_slice() else {
+            bail!(
+                "--intrinsics {s:?}: expected four numbers fx,fy,cx,cy, got {}",
+                v.len()
+            );
+        };
+        return Ok(Camera::Perspective(Intrinsics::from_matrix([
+            [*fx, 0.0, *cx],
+            [0.0, *fy, *cy],
+            [0.0, 0.0, 1.0],
+        ])?));
+    }
+    if let Some(path) = k_file {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        let v: Vec<f64> = text
+            .split_whitespace()
+            .map(|x| x.parse::<f64>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| anyhow::anyhow!("{}: expected a 3x3 matrix of numbers", path.display()))?;
+        if v.len() != 9 {
+            bail!(
+                "{}: expected a 3x3 matrix (9 numbers), got {}",
+                path.display(),
+                v.len()
+            );
+        }
+        let k = [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]];
+        return Ok(Camera::Perspective(
+            Intrinsics::from_matrix(k)
+                .with_context(|| format!("camera matrix in {}", path.display()))?,
+        ));
+    }
+    let cam = Camera::Orthographic { pixel_pitch: pitch };
+    if !(pitch > 0.0 && pitch.is_finite()) {
+        bail!("--pitch {pitch}: expected a positive number");
+    }
+    Ok(cam)
+}

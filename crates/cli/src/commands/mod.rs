@@ -1,0 +1,9 @@
+//! One file per command: each turns its arguments into a core
+//! configuration once, then runs.
+
+pub(crate) mod colour;
+pub(crate) mod constancy;
+pub(crate) mod integrate;
+pub(crate) mod intrinsic;
+pub(crate) mod ps;
+pub(crate) mod render;

@@ -1,0 +1,165 @@
+//! `photoform render` and `photoform demo`: synthetic datasets.
+
+use crate::commands::ps::{PsConfig, process_dataset};
+use crate::{RenderArgs, Status, say};
+use anyhow::{Context, Result, bail};
+use photoform::io::write_generic_dataset;
+use photoform::photometric::{
+    Albedo, Lights, Method, RenderOptions, Shape, SolveOptions, render, ring_lights,
+};
+use std::path::Path;
+
+fn parse_size(s: &str) -> Result<(usize, usize)> {
+    let bad = || anyhow::anyhow!("--size {s:?}: expected WxH or a single number");
+    let (w, h) = match s.split_once(['x', 'X']) {
+        Some((w, h)) => (
+            w.trim().parse().map_err(|_| bad())?,
+            h.trim().parse().map_err(|_| bad())?,
+        ),
+        None => {
+            let v: usize = s.trim().parse().map_err(|_| bad())?;
+            (v, v)
+        }
+    };
+    if w == 0 || h == 0 || w > 16384 || h > 16384 {
+        bail!("--size {s:?}: width and height must be in 1..=16384");
+    }
+    Ok((w, h))
+}
+
+fn parse_albedo(s: &str) -> Result<Albedo> {
+    if s == "checker" {
+        return Ok(Albedo::Checker {
+            cell: 16,
+            a: 0.85,
+            b: 0.45,
+        });
+    }
+    let vals: Vec<f32> = s
+        .split(',')
+        .map(|v| v.trim().parse::<f32>())
+        .collect::<std::result::Result<_, _>>()
+        .map_err(|_| anyhow::anyhow!("--albedo {s:?}: expected a number, r,g,b or checker"))?;
+    if vals.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+        bail!("--albedo {s:?}: values must be finite and >= 0");
+    }
+    match vals.as_slice() {
+        [v] => Ok(Albedo::Constant(*v)),
+        [r, g, b] => Ok(Albedo::Rgb([*r, *g, *b])),
+        _ => bail!("--albedo {s:?}: expected 1 or 3 values"),
+    }
+}
+
+pub(crate) fn run_render(r: &RenderArgs) -> Result<Status> {
+    let (w, h) = parse_size(&r.size)?;
+    if ![8, 16, 32].contains(&r.bits) {
+        bail!("--bits {}: expected 8, 16 or 32", r.bits);
+    }
+    if r.lights < 2 {
+        bail!(
+            "--lights {}: need at least 2 ring lights (plus the frontal one)",
+            r.lights
+        );
+    }
+    if !(r.elevation > 0.0 && r.elevation <= 90.0) {
+        bail!("--elevation {}: expected (0, 90] degrees", r.elevation);
+    }
+    let lights = ring_lights(r.lights, r.elevation, true)?;
+    let opts = RenderOptions {
+        height: h,
+        width: w,
+        shape: Shape::from_name(&r.shape)?,
+        albedo: parse_albedo(&r.albedo)?,
+        cast_shadows: r.cast_shadows,
+        noise: r.noise,
+        seed: r.seed,
+        bits: (r.bits != 32).then_some(r.bits),
+    };
+    let scene = render(&lights, &opts)?;
+    write_generic_dataset(
+        &r.output,
+        scene.images.view(),
+        &scene.lights,
+        Some(scene.mask.view()),
+        Some(scene.normals.view()),
+        r.bits,
+    )?;
+    say(&format!(
+        "rendered {} {w}x{h} under {} lights -> {}",
+        r.shape,
+        lights.len(),
+        r.output.display()
+    ));
+    Ok(Status::Success)
+}
+
+/// The demo scene: Gaussian bumps with a checker albedo under 13 lights,
+/// attached and cast shadows, 16-bit quantisation.
+pub fn demo_scene() -> Result<(Lights, RenderOptions)> {
+    let lights = ring_lights(12, 40.0, true)?;
+    let opts = RenderOptions {
+        height: 256,
+        width: 256,
+        shape: Shape::Bumps,
+        albedo: Albedo::Checker {
+            cell: 32,
+            a: 0.85,
+            b: 0.45,
+        },
+        cast_shadows: true,
+        noise: 0.0,
+        seed: 1,
+        bits: Some(16),
+    };
+    Ok((lights, opts))
+}
+
+pub(crate) fn run_demo(out: &Path, quiet: bool) -> Result<Status> {
+    let (lights, opts) = demo_scene()?;
+    let scene = render(&lights, &opts)?;
+    let data = out.join("scene");
+    write_generic_dataset(
+        &data,
+        scene.images.view(),
+        &scene.lights,
+        Some(scene.mask.view()),
+        Some(scene.normals.view()),
+        16,
+    )?;
+    say(&format!(
+        "demo: rendered {}x{} Gaussian bumps, checker albedo, {} lights, cast shadows, 16-bit -> {}",
+        opts.width,
+        opts.height,
+        lights.len(),
+        data.display()
+    ));
+    let results = out.join("results");
+    let mut status = Status::Success;
+    for method in Method::ALL {
+        let cfg = PsConfig {
+            solve: SolveOptions {
+                method,
+                ..Default::default()
+            },
+            ..PsConfig::default()
+        };
+        let dir = results.join(method.name());
+        let s =
+            process_dataset(&data, &dir, &cfg).with_context(|| format!("demo with {method}"))?;
+        let Some(err) = s.angular_error_deg else {
+            status = Status::PartialFailure;
+            continue;
+        };
+        say(&format!(
+            "  {:<14} mean angular error {:7.3} deg, median {:7.3} deg, {} integrability outliers, {:5.0} ms -> {}",
+            method.name(),
+            err.mean,
+            err.median,
+            s.integrability_outliers,
+            s.timings_ms.total,
+            dir.display()
+        ));
+    }
+    let _ = quiet;
+    Ok(status)
+}
