@@ -13,6 +13,11 @@ pub struct Args {
     /// Hide the progress bar.
     #[arg(long, short, global = true)]
     pub quiet: bool,
+    /// Write into an output folder that holds files photoform did not write
+    /// (they are kept; only files named like our outputs are replaced), or
+    /// replace an existing output file.
+    #[arg(long, global = true)]
+    pub force: bool,
     /// Worker threads (default: all cores).
     #[arg(long, short, global = true, value_name = "N")]
     pub jobs: Option<usize>,
@@ -88,6 +93,14 @@ pub struct PsArgs {
     /// Yale B: keep the ambient image in (default: subtracted).
     #[arg(long)]
     pub keep_ambient: bool,
+    /// Files to write, comma-separated: all, albedo, normals, normals-png,
+    /// normals-exr, integrability, depth, depth-exr, depth-png, mesh,
+    /// mesh-ply, mesh-obj (default: all; meshes up to 1,000,000 vertices).
+    #[arg(long, value_name = "LIST")]
+    pub outputs: Option<String>,
+    /// Write no mesh.
+    #[arg(long)]
+    pub no_mesh: bool,
 }
 
 /// `photoform integrate`.
@@ -114,6 +127,14 @@ pub struct IntegrateArgs {
     /// Image whose colours go on the mesh vertices (same size).
     #[arg(long)]
     pub colours: Option<PathBuf>,
+    /// Files to write, comma-separated: all, albedo, normals, normals-png,
+    /// normals-exr, integrability, depth, depth-exr, depth-png, mesh,
+    /// mesh-ply, mesh-obj (default: all; meshes up to 1,000,000 vertices).
+    #[arg(long, value_name = "LIST")]
+    pub outputs: Option<String>,
+    /// Write no mesh.
+    #[arg(long)]
+    pub no_mesh: bool,
 }
 
 /// The camera and integrator options shared by `ps` and `integrate`.

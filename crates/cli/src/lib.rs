@@ -9,6 +9,7 @@
 mod args;
 mod commands;
 mod font;
+mod output;
 
 pub use args::*;
 pub use commands::ps::{PsConfig, Summary, process_dataset};
@@ -16,6 +17,7 @@ pub use commands::ps::{PsConfig, Summary, process_dataset};
 use anyhow::{Context, Result, bail};
 use commands::{colour, constancy, integrate, intrinsic, ps, render};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use output::{OutDir, is_output_error, stem, unique_names};
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -38,37 +40,44 @@ impl From<Status> for ExitCode {
     }
 }
 
+/// The most worker threads `--jobs` may ask for (each reserves a stack).
+pub const MAX_JOBS: usize = 256;
+
 /// Runs the parsed command.
 ///
 /// # Errors
 /// Usage errors and fatal errors (exit 2). Failures of single datasets are
 /// reported on stderr and give [`Status::PartialFailure`].
 pub fn run(args: Args) -> Result<Status> {
+    output::handle_interrupts()?;
     if let Some(n) = args.jobs {
-        if n == 0 {
-            bail!("--jobs must be at least 1");
+        if n == 0 || n > MAX_JOBS {
+            bail!("--jobs {n}: expected 1 to {MAX_JOBS} worker threads");
         }
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build_global()
             .context("cannot start the worker threads")?;
     }
+    let (quiet, force) = (args.quiet, args.force);
     match args.command {
         Command::Ps(ps) => {
             let cfg = PsConfig::from_args(&ps)?;
-            ps::run_ps(&ps.datasets, &ps.output, &cfg, args.quiet)
+            ps::run_ps(&ps, &cfg, quiet, force)
         }
-        Command::Integrate(i) => integrate::run_integrate(&i),
-        Command::Constancy(ConstancyCommand::Correct(c)) => constancy::run_correct(&c, args.quiet),
-        Command::Constancy(ConstancyCommand::Evaluate(e)) => constancy::run_evaluate(&e),
-        Command::Colour(ColourCommand::Convert(c)) => colour::run_convert(&c, args.quiet),
-        Command::Intrinsic(IntrinsicCommand::Compose(c)) => intrinsic::run_compose(&c),
-        Command::Intrinsic(IntrinsicCommand::Recolour(c)) => intrinsic::run_recolour(&c),
+        Command::Integrate(i) => integrate::run_integrate(&i, force),
+        Command::Constancy(ConstancyCommand::Correct(c)) => {
+            constancy::run_correct(&c, quiet, force)
+        }
+        Command::Constancy(ConstancyCommand::Evaluate(e)) => constancy::run_evaluate(&e, force),
+        Command::Colour(ColourCommand::Convert(c)) => colour::run_convert(&c, quiet, force),
+        Command::Intrinsic(IntrinsicCommand::Compose(c)) => intrinsic::run_compose(&c, force),
+        Command::Intrinsic(IntrinsicCommand::Recolour(c)) => intrinsic::run_recolour(&c, force),
         Command::Intrinsic(IntrinsicCommand::Decompose(c)) => {
-            intrinsic::run_decompose(&c, args.quiet)
+            intrinsic::run_decompose(&c, quiet, force)
         }
-        Command::Render(r) => render::run_render(&r),
-        Command::Demo(d) => render::run_demo(&d.output, args.quiet),
+        Command::Render(r) => render::run_render(&r, force),
+        Command::Demo(d) => render::run_demo(&d.output, quiet, force),
     }
 }
 
@@ -89,19 +98,37 @@ pub(crate) fn say(line: &str) {
     let _ = writeln!(out, "{line}");
 }
 
-/// Runs `one` on every file with a progress bar: each success prints its
-/// line, each failure is reported with the file's name and the rest go on;
-/// [`Status::PartialFailure`] if any failed.
+/// Runs `one` on every input with a progress bar. Each input writes into a
+/// staging folder (`one` gets the input, the folder and the input's unique
+/// output name) whose files are moved into `out` when it succeeds (the
+/// line printed names them there); a failure is reported with the input's
+/// name and the rest go on.
+///
+/// # Errors
+/// An output error (the folder cannot be written): fatal, exit 2.
 pub(crate) fn batch(
-    files: &[PathBuf],
+    inputs: &[PathBuf],
+    out: &mut OutDir,
     quiet: bool,
-    mut one: impl FnMut(&Path) -> Result<String>,
-) -> Status {
-    let bar = progress(files.len(), quiet);
+    mut one: impl FnMut(&Path, &Path, &str) -> Result<String>,
+) -> Result<Status> {
+    let names = unique_names(inputs, stem);
+    let bar = progress(inputs.len(), quiet);
     let mut failed = 0;
-    for path in files {
-        match one(path) {
+    for (path, name) in inputs.iter().zip(&names) {
+        let stage = out.stage()?;
+        // The line names the staged files: show them where they end up.
+        let staged = stage.path().display().to_string();
+        let result = one(path, stage.path(), name).and_then(|line| {
+            out.commit_files(stage)?;
+            Ok(line.replace(&staged, &out.path().display().to_string()))
+        });
+        match result {
             Ok(line) => bar.suspend(|| say(&line)),
+            Err(e) if is_output_error(&e, out.path()) => {
+                bar.finish_and_clear();
+                return Err(e);
+            }
             Err(e) => {
                 failed += 1;
                 bar.suspend(|| eprintln!("photoform: error: {}: {e:#}", path.display()));
@@ -110,28 +137,21 @@ pub(crate) fn batch(
         bar.inc(1);
     }
     bar.finish_and_clear();
-    if failed == 0 {
+    Ok(if failed == 0 {
         Status::Success
     } else {
         Status::PartialFailure
-    }
+    })
 }
 
-/// Unique output names: the folder name, with `-2`, `-3` ... for repeats.
+/// Unique output names of datasets: the folder name, with `-2`, `-3` ...
+/// for repeats.
 pub(crate) fn output_names(datasets: &[PathBuf]) -> Vec<String> {
-    let mut seen = std::collections::HashMap::<String, usize>::new();
-    datasets
-        .iter()
-        .map(|d| {
-            let base = d
-                .canonicalize()
-                .unwrap_or_else(|_| d.clone())
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_else(|| "dataset".into());
-            let k = seen.entry(base.clone()).or_insert(0);
-            *k += 1;
-            if *k == 1 { base } else { format!("{base}-{k}") }
-        })
-        .collect()
+    unique_names(datasets, |d| {
+        d.canonicalize()
+            .unwrap_or_else(|_| d.to_path_buf())
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "dataset".into())
+    })
 }

@@ -1,8 +1,9 @@
 //! `photoform colour convert`: colour spaces for image files, with one
 //! picture per channel and a labelled contact sheet.
 
+use crate::output::{Kind, OutDir};
 use crate::{ColourConvertArgs, Status, batch, font};
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use ndarray::{Array2, Array3, ArrayView2, Axis};
 use photoform::colour::spaces::Grey;
 use photoform::colour::{
@@ -11,7 +12,7 @@ use photoform::colour::{
 };
 use photoform::io::write::write_rgb8;
 use photoform::io::{ReadOptions, read_image, write_exr, write_png};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// What `--to` / `--from` name: RGB, one space, or every grey variant.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -59,7 +60,7 @@ fn target(name: &str, a: &ColourConvertArgs) -> Result<Target> {
     })
 }
 
-pub(crate) fn run_convert(a: &ColourConvertArgs, quiet: bool) -> Result<Status> {
+pub(crate) fn run_convert(a: &ColourConvertArgs, quiet: bool, force: bool) -> Result<Status> {
     let preset: Preset = a.preset.parse()?;
     let encoding = match a.encoding.as_deref() {
         None => None,
@@ -89,23 +90,23 @@ pub(crate) fn run_convert(a: &ColourConvertArgs, quiet: bool) -> Result<Status> 
             a.to
         ),
     };
-    std::fs::create_dir_all(&a.output)
-        .with_context(|| format!("cannot create {}", a.output.display()))?;
-    Ok(batch(&a.images, quiet, |path| {
-        convert_one(path, &a.output, &job, a.no_sheet)
-    }))
+    let inputs: Vec<&Path> = a.images.iter().map(PathBuf::as_path).collect();
+    let mut out = OutDir::claim(
+        &a.output,
+        &inputs,
+        "colour convert",
+        Kind::Collection,
+        force,
+    )?;
+    batch(&a.images, &mut out, quiet, |path, dir, name| {
+        convert_one(path, dir, name, &job, a.no_sheet)
+    })
 }
 
 enum Job {
     Forward(Conversion),
     Greys(Preset),
     Back(Conversion),
-}
-
-fn stem(path: &Path) -> String {
-    path.file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "image".into())
 }
 
 /// Spaces whose values lie in [0, 1] for [0, 1] input (written as 16-bit PNG).
@@ -126,11 +127,10 @@ fn as_u16(data: &Array3<f32>) -> Array3<u16> {
     data.mapv(|v| (v.clamp(0.0, 1.0) * 65535.0).round() as u16)
 }
 
-fn convert_one(path: &Path, out: &Path, job: &Job, no_sheet: bool) -> Result<String> {
+fn convert_one(path: &Path, out: &Path, name: &str, job: &Job, no_sheet: bool) -> Result<String> {
     let img = read_image(path, &ReadOptions { srgb: false })?;
-    let name = stem(path);
     match job {
-        Job::Back(conv) => return convert_back_one(path, out, &name, &img.data, img.bits, conv),
+        Job::Back(conv) => return convert_back_one(path, out, name, &img.data, img.bits, conv),
         Job::Forward(_) | Job::Greys(_) => {}
     }
     if img.data.dim().2 != 3 {
@@ -138,7 +138,7 @@ fn convert_one(path: &Path, out: &Path, job: &Job, no_sheet: bool) -> Result<Str
     }
     let rgb = &img.data;
     let (outputs, tiles) = match job {
-        Job::Forward(conv) => forward_one(out, &name, rgb, conv)?,
+        Job::Forward(conv) => forward_one(out, name, rgb, conv)?,
         Job::Greys(preset) => {
             let mut written = Vec::new();
             let mut tiles = Vec::new();

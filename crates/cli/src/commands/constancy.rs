@@ -1,13 +1,14 @@
 //! `photoform constancy correct | evaluate`.
 
+use crate::output::{Kind, OutDir, OutFile};
 use crate::{ConstancyCorrectArgs, ConstancyEvaluateArgs, ConstancyMethodArgs, Status, batch, say};
-use anyhow::{Context, Result, bail};
+use anyhow::{Result, bail};
 use ndarray::{Array3, Axis, concatenate};
 use photoform::constancy::{
     Correction, EstimateOptions, Method, apply_gains, estimate, evaluate, gains, load_constancy_set,
 };
 use photoform::io::{ReadOptions, linear_to_srgb, read_image, write_exr, write_png};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 fn methods(a: &ConstancyMethodArgs, allow_all: bool) -> Result<Vec<Method>> {
     if a.method == "all" {
@@ -39,34 +40,49 @@ fn estimate_options(a: &ConstancyMethodArgs) -> Result<EstimateOptions> {
     })
 }
 
-pub(crate) fn run_correct(a: &ConstancyCorrectArgs, quiet: bool) -> Result<Status> {
+pub(crate) fn run_correct(a: &ConstancyCorrectArgs, quiet: bool, force: bool) -> Result<Status> {
     let method = methods(&a.method, false)?.remove(0);
     let opts = estimate_options(&a.method)?;
     let form: Correction = a.form.parse()?;
-    std::fs::create_dir_all(&a.output)
-        .with_context(|| format!("cannot create {}", a.output.display()))?;
-    Ok(batch(&a.images, quiet, |path| {
-        correct_one(
-            path,
-            &a.output,
-            &method,
-            &opts,
-            &form,
-            a.clip,
-            a.method.srgb,
-        )
-    }))
+    let inputs: Vec<&Path> = a.images.iter().map(PathBuf::as_path).collect();
+    let mut out = OutDir::claim(
+        &a.output,
+        &inputs,
+        "constancy correct",
+        Kind::Collection,
+        force,
+    )?;
+    let job = Job {
+        method,
+        opts,
+        form,
+        clip: a.clip,
+        srgb: a.method.srgb,
+    };
+    batch(&a.images, &mut out, quiet, |path, dir, stem| {
+        correct_one(path, dir, stem, &job)
+    })
 }
 
-fn correct_one(
-    path: &Path,
-    out: &Path,
-    method: &Method,
-    opts: &EstimateOptions,
-    form: &Correction,
+/// What `correct` does to each image.
+struct Job {
+    method: Method,
+    opts: EstimateOptions,
+    form: Correction,
     clip: bool,
     srgb: bool,
-) -> Result<String> {
+}
+
+/// Corrects `path`, writing into `dir` under the output name `stem`.
+fn correct_one(path: &Path, dir: &Path, stem: &str, job: &Job) -> Result<String> {
+    let Job {
+        method,
+        opts,
+        form,
+        clip,
+        srgb,
+    } = job;
+    let (clip, srgb) = (*clip, *srgb);
     let img = read_image(path, &ReadOptions { srgb })?;
     if img.data.dim().2 != 3 {
         bail!("expected an RGB image, got {} channel(s)", img.data.dim().2);
@@ -74,12 +90,8 @@ fn correct_one(
     let e = estimate(img.data.view(), method, opts)?;
     let g = gains(img.data.view(), e, form)?;
     let corrected = apply_gains(img.data.view(), g, clip);
-    let stem = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "image".into());
     write_exr(
-        &out.join(format!("{stem}_corrected.exr")),
+        &dir.join(format!("{stem}_corrected.exr")),
         corrected.view(),
         "Y",
     )?;
@@ -91,7 +103,7 @@ fn correct_one(
     };
     let bits = if img.bits == 16 { 16 } else { 8 };
     write_png(
-        &out.join(format!("{stem}_corrected.png")),
+        &dir.join(format!("{stem}_corrected.png")),
         view(&corrected).view(),
         bits,
     )?;
@@ -102,7 +114,7 @@ fn correct_one(
         &[view(&img.data).view(), gap.view(), view(&corrected).view()],
     )?;
     write_png(
-        &out.join(format!("{stem}_before_after.png")),
+        &dir.join(format!("{stem}_before_after.png")),
         pair.view(),
         8,
     )?;
@@ -125,13 +137,18 @@ fn correct_one(
         g[1],
         g[2],
         means.join(" "),
-        out.join(format!("{stem}_corrected.png")).display()
+        dir.join(format!("{stem}_corrected.png")).display()
     ))
 }
 
-pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs) -> Result<Status> {
+pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs, force: bool) -> Result<Status> {
     let ms = methods(&a.method, true)?;
     let opts = estimate_options(&a.method)?;
+    let mut json_out = a
+        .json
+        .as_deref()
+        .map(|p| OutFile::claim(p, &[a.dataset.as_path()], force))
+        .transpose()?;
     let set = load_constancy_set(&a.dataset)?;
     let results = evaluate(&set, &ms, &opts, a.method.srgb)?;
     say(&format!(
@@ -151,7 +168,7 @@ pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs) -> Result<Status> {
             r.method, s.mean, s.median, s.trimean, s.best25, s.worst25, s.max
         ));
     }
-    if let Some(path) = &a.json {
+    if let Some(file) = &mut json_out {
         let json = serde_json::json!({
             "dataset": a.dataset.display().to_string(),
             "layout": set.layout,
@@ -160,12 +177,9 @@ pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs) -> Result<Status> {
             "black": opts.black,
             "methods": results,
         });
-        photoform::io::write::atomic_write(path, |tmp| {
-            std::fs::write(
-                tmp,
-                serde_json::to_string_pretty(&json).unwrap_or_default() + "\n",
-            )
-            .map_err(|e| photoform::Error::io(path, e))
+        file.write(|tmp| {
+            std::fs::write(tmp, serde_json::to_string_pretty(&json)? + "\n")
+                .map_err(|e| photoform::Error::io(tmp, e).into())
         })?;
     }
     Ok(Status::Success)

@@ -1,5 +1,7 @@
 //! `photoform integrate`: a normal map to depth, a mesh and a shaded picture.
 
+use crate::commands::ps::{Outputs, mesh_pixels, write_surface};
+use crate::output::{Kind, OutDir};
 use crate::{CameraArgs, IntegrateArgs, Status, say};
 use anyhow::{Context, Result, bail};
 use photoform::integrate::{Camera, IntegrateOptions, Integration, Intrinsics};
@@ -15,7 +17,7 @@ impl CameraArgs {
     }
 }
 
-pub(crate) fn run_integrate(a: &IntegrateArgs) -> Result<Status> {
+pub(crate) fn run_integrate(a: &IntegrateArgs, force: bool) -> Result<Status> {
     use photoform::integrate::depth_from_normals;
     use photoform::io::{ReadOptions, read_image, read_mask, read_normal_map};
     let method: Integration = a.method.parse()?;
@@ -23,6 +25,12 @@ pub(crate) fn run_integrate(a: &IntegrateArgs) -> Result<Status> {
     if !(a.cam.k > 0.0 && a.cam.k.is_finite()) {
         bail!("--k {}: expected a positive number", a.cam.k);
     }
+    let outputs = Outputs::parse(a.outputs.as_deref(), a.no_mesh)?;
+    let mut inputs = vec![a.normals.as_path()];
+    inputs.extend(a.mask.as_deref());
+    inputs.extend(a.colours.as_deref());
+    inputs.extend(a.cam.camera.as_deref());
+    let mut out = OutDir::claim(&a.output, &inputs, "integrate", Kind::Result, force)?;
     let t0 = std::time::Instant::now();
     let normals = read_normal_map(&a.normals, a.directx)?;
     let (h, w, _) = normals.dim();
@@ -66,13 +74,14 @@ pub(crate) fn run_integrate(a: &IntegrateArgs) -> Result<Status> {
     let t = std::time::Instant::now();
     let surface = depth_from_normals(normals.view(), mask.as_ref().map(|m| m.view()), &opts)?;
     let t_integrate = t.elapsed().as_secs_f64() * 1e3;
-    let tmp = crate::commands::ps::staging_dir(&a.output)?;
-    crate::commands::ps::write_surface(
-        tmp.path(),
+    let stage = out.stage()?;
+    let note = write_surface(
+        stage.path(),
         &surface,
         Some(normals.view()),
         colours.as_ref().map(|c| c.view()),
         &camera,
+        &outputs,
     )?;
     let pixels = surface.mask.iter().filter(|&&m| m).count();
     let summary = serde_json::json!({
@@ -88,20 +97,13 @@ pub(crate) fn run_integrate(a: &IntegrateArgs) -> Result<Status> {
         "pixels": pixels,
         "components": surface.components,
         "iterations": surface.iterations,
+        "outputs": outputs.surface_names(mesh_pixels(&surface)).into_iter().chain(["summary.json".to_string()]).collect::<Vec<_>>(),
         "timings_ms": {"integrate": t_integrate, "total": t0.elapsed().as_secs_f64() * 1e3},
     });
-    std::fs::write(
-        tmp.path().join("summary.json"),
-        serde_json::to_string_pretty(&summary)? + "\n",
-    )
-    .context("cannot write summary.json")?;
-    if a.output.exists() {
-        std::fs::remove_dir_all(&a.output)
-            .with_context(|| format!("cannot replace {}", a.output.display()))?;
-    }
-    let kept = tmp.keep();
-    std::fs::rename(&kept, &a.output)
-        .with_context(|| format!("cannot move the outputs to {}", a.output.display()))?;
+    let path = stage.path().join("summary.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&summary)? + "\n")
+        .map_err(|e| photoform::Error::io(&path, e))?;
+    out.commit_files(stage)?;
     say(&format!(
         "{}: {} pixels in {} component(s) integrated ({}, {:.0} ms) -> {}",
         a.normals.display(),
@@ -111,6 +113,9 @@ pub(crate) fn run_integrate(a: &IntegrateArgs) -> Result<Status> {
         t_integrate,
         a.output.display()
     ));
+    if let Some(note) = note {
+        say(&format!("{}: {note}", a.normals.display()));
+    }
     Ok(Status::Success)
 }
 

@@ -1,5 +1,6 @@
 //! `photoform intrinsic compose | recolour | decompose`.
 
+use crate::output::{Kind, OutDir, OutFile, stem, unique_names};
 use crate::{
     IntrinsicComposeArgs, IntrinsicDecomposeArgs, IntrinsicRecolourArgs, Status, batch, say,
 };
@@ -12,7 +13,7 @@ use photoform::io::{
     LoadOptions, ReadOptions, load_dataset, read_image, read_mask, write_exr, write_png,
 };
 use photoform::photometric::{Method, SolveOptions};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 fn read(path: &Path) -> Result<(Array3<f32>, u8)> {
     let img = read_image(path, &ReadOptions { srgb: false })?;
@@ -28,7 +29,10 @@ fn write(path: &Path, data: ArrayView3<'_, f32>, bits: u8) -> Result<()> {
     Ok(())
 }
 
-pub(crate) fn run_compose(a: &IntrinsicComposeArgs) -> Result<Status> {
+pub(crate) fn run_compose(a: &IntrinsicComposeArgs, force: bool) -> Result<Status> {
+    let mut inputs = vec![a.albedo.as_path(), a.shading.as_path()];
+    inputs.extend(a.original.as_deref());
+    let mut out = OutFile::claim(&a.output, &inputs, force)?;
     let (albedo, ab) = read(&a.albedo)?;
     let (shading, sb) = read(&a.shading)?;
     let image = compose(albedo.view(), shading.view())
@@ -69,10 +73,7 @@ pub(crate) fn run_compose(a: &IntrinsicComposeArgs) -> Result<Status> {
             ));
         }
     }
-    if let Some(dir) = a.output.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    write(&a.output, image.view(), bits)?;
+    out.write(|tmp| write(tmp, image.view(), bits))?;
     say(&format!("wrote {} ({} bits)", a.output.display(), bits));
     Ok(Status::Success)
 }
@@ -90,8 +91,17 @@ fn parse_colour(s: &str) -> Result<[f32; 3]> {
     Ok([v[0] / 255.0, v[1] / 255.0, v[2] / 255.0])
 }
 
-pub(crate) fn run_recolour(a: &IntrinsicRecolourArgs) -> Result<Status> {
+pub(crate) fn run_recolour(a: &IntrinsicRecolourArgs, force: bool) -> Result<Status> {
     let colour = parse_colour(&a.colour)?;
+    let mut inputs = vec![a.albedo.as_path(), a.shading.as_path()];
+    inputs.extend(a.mask.as_deref());
+    let mut out = OutDir::claim(
+        &a.output,
+        &inputs,
+        "intrinsic recolour",
+        Kind::Collection,
+        force,
+    )?;
     let (albedo, bits) = read(&a.albedo)?;
     let (shading, _) = read(&a.shading)?;
     let mask = a.mask.as_ref().map(|m| read_mask(m)).transpose()?;
@@ -99,15 +109,11 @@ pub(crate) fn run_recolour(a: &IntrinsicRecolourArgs) -> Result<Status> {
         .with_context(|| a.albedo.display().to_string())?;
     let before = compose(albedo.view(), shading.view())?;
     let after = compose(new_albedo.view(), shading.view())?;
-    std::fs::create_dir_all(&a.output)
-        .with_context(|| format!("cannot create {}", a.output.display()))?;
+    let stage = out.stage()?;
+    let dir = stage.path();
     let bits = if bits == 16 { 16 } else { 8 };
-    write_png(
-        &a.output.join("albedo_recoloured.png"),
-        new_albedo.view(),
-        bits,
-    )?;
-    write_png(&a.output.join("recoloured.png"), after.view(), bits)?;
+    write_png(&dir.join("albedo_recoloured.png"), new_albedo.view(), bits)?;
+    write_png(&dir.join("recoloured.png"), after.view(), bits)?;
     // Side by side, each scaled by the same factor so the darker composition is visible.
     let top = before
         .iter()
@@ -124,8 +130,9 @@ pub(crate) fn run_recolour(a: &IntrinsicRecolourArgs) -> Result<Status> {
             after.mapv(|v| v * k).view(),
         ],
     )?;
+    write_png(&dir.join("side_by_side.png"), pair.view(), 8)?;
+    out.commit_files(stage)?;
     let side = a.output.join("side_by_side.png");
-    write_png(&side, pair.view(), 8)?;
     say(&format!(
         "{}: material colour {:.1} {:.1} {:.1} (0-255) -> {:.1} {:.1} {:.1}; wrote {}, {}",
         a.albedo.display(),
@@ -139,12 +146,6 @@ pub(crate) fn run_recolour(a: &IntrinsicRecolourArgs) -> Result<Status> {
         side.display()
     ));
     Ok(Status::Success)
-}
-
-fn stem(path: &Path) -> String {
-    path.file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "image".into())
 }
 
 fn write_pair(
@@ -171,9 +172,20 @@ fn write_pair(
     Ok(())
 }
 
-pub(crate) fn run_decompose(a: &IntrinsicDecomposeArgs, quiet: bool) -> Result<Status> {
-    std::fs::create_dir_all(&a.output)
-        .with_context(|| format!("cannot create {}", a.output.display()))?;
+pub(crate) fn run_decompose(
+    a: &IntrinsicDecomposeArgs,
+    quiet: bool,
+    force: bool,
+) -> Result<Status> {
+    let mut inputs: Vec<&Path> = a.inputs.iter().map(PathBuf::as_path).collect();
+    inputs.extend(a.mask.as_deref());
+    let mut out = OutDir::claim(
+        &a.output,
+        &inputs,
+        "intrinsic decompose",
+        Kind::Collection,
+        force,
+    )?;
     let mask = a.mask.as_ref().map(|m| read_mask(m)).transpose()?;
     let mv = mask.as_ref().map(|m| m.view());
     match a.method.as_str() {
@@ -183,19 +195,17 @@ pub(crate) fn run_decompose(a: &IntrinsicDecomposeArgs, quiet: bool) -> Result<S
                 chroma_threshold: a.chroma_threshold,
                 log_floor: a.log_floor,
             };
-            Ok(batch(&a.inputs, quiet, |path| -> Result<String> {
+            batch(&a.inputs, &mut out, quiet, |path, dir, name| {
                 let (img, _) = read(path)?;
                 let d = retinex(img.view(), mv, &opts)?;
                 let s = d.shading.into_dimensionality::<ndarray::Ix2>()?;
-                write_pair(&a.output, &stem(path), &d.albedo, s.view())?;
+                write_pair(dir, name, &d.albedo, s.view())?;
                 Ok(format!(
-                    "{}: retinex -> {}_albedo.exr/.png, {}_shading.png ({} samples raised to the log floor)",
+                    "{}: retinex -> {name}_albedo.exr/.png, {name}_shading.png ({} samples raised to the log floor)",
                     path.display(),
-                    stem(path),
-                    stem(path),
                     d.clamped
                 ))
-            }))
+            })
         }
         "weiss" => {
             if a.inputs.len() < 2 {
@@ -222,12 +232,7 @@ pub(crate) fn run_decompose(a: &IntrinsicDecomposeArgs, quiet: bool) -> Result<S
             let views: Vec<_> = imgs.iter().map(|i| i.view()).collect();
             let stack = ndarray::stack(Axis(0), &views)?;
             let d = weiss(stack.view(), mv, a.log_floor)?;
-            stack_outputs(
-                &a.output,
-                "weiss",
-                &a.inputs.iter().map(|p| stem(p)).collect::<Vec<_>>(),
-                &d,
-            )
+            stack_outputs(&mut out, "weiss", &unique_names(&a.inputs, stem), &d)
         }
         "ps" | "photometric-stereo" => {
             let [dir] = a.inputs.as_slice() else {
@@ -243,29 +248,31 @@ pub(crate) fn run_decompose(a: &IntrinsicDecomposeArgs, quiet: bool) -> Result<S
                 ..Default::default()
             };
             let d = from_photometric_stereo(ds.images.view(), &ds.lights, m, &opts)?;
-            let names: Vec<String> = ds.names.iter().map(|n| stem(Path::new(n))).collect();
-            stack_outputs(&a.output, "ps", &names, &d)
+            let files: Vec<PathBuf> = ds.names.iter().map(PathBuf::from).collect();
+            stack_outputs(&mut out, "ps", &unique_names(&files, stem), &d)
         }
         m => bail!("--method {m:?}: expected retinex, weiss or ps"),
     }
 }
 
 fn stack_outputs(
-    out: &Path,
+    out: &mut OutDir,
     method: &str,
     names: &[String],
     d: &photoform::intrinsic::Decomposition,
 ) -> Result<Status> {
+    let stage = out.stage()?;
+    let dir = stage.path();
     let sh = d.shading.view().into_dimensionality::<ndarray::Ix3>()?;
-    write_exr(&out.join("albedo.exr"), d.albedo.view(), "Y")?;
+    write_exr(&dir.join("albedo.exr"), d.albedo.view(), "Y")?;
     let top = d.albedo.iter().fold(0.0f32, |m, &v| m.max(v));
     let k = if top > 0.0 { 1.0 / top } else { 1.0 };
-    write_png(&out.join("albedo.png"), d.albedo.mapv(|v| v * k).view(), 16)?;
+    write_png(&dir.join("albedo.png"), d.albedo.mapv(|v| v * k).view(), 16)?;
     let stop = sh.iter().fold(0.0f32, |m, &v| m.max(v));
     let ks = if stop > 0.0 { 1.0 / stop } else { 1.0 };
     for (i, name) in names.iter().enumerate() {
         write_png(
-            &out.join(format!("{name}_shading.png")),
+            &dir.join(format!("{name}_shading.png")),
             sh.index_axis(Axis(0), i)
                 .mapv(|v| v * ks)
                 .insert_axis(Axis(2))
@@ -273,10 +280,11 @@ fn stack_outputs(
             16,
         )?;
     }
+    out.commit_files(stage)?;
     say(&format!(
         "{method}: {} images -> {} (albedo.exr/.png, <name>_shading.png)",
         names.len(),
-        out.display()
+        out.path().display()
     ));
     Ok(Status::Success)
 }

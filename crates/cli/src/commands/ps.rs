@@ -1,15 +1,16 @@
 //! `photoform ps`: batch photometric stereo. One dataset through the
 //! pipeline: load, solve, integrability, integrate, evaluate, write.
 
+use crate::output::{Kind, OutDir, is_output_error};
 use crate::{PsArgs, Status, output_names, progress, say};
-use anyhow::{Context, Result, bail};
-use ndarray::{Array3, Axis};
+use anyhow::{Result, bail};
+use ndarray::Axis;
 use photoform::integrate::Integration;
 use photoform::integrate::{Camera, IntegrateOptions, Surface, depth_from_normals};
 use photoform::io::Layout;
 use photoform::io::{
-    LoadOptions, load_dataset, mesh_from_depth, shaded_depth, write_colourmapped, write_exr,
-    write_exr_depth, write_obj, write_ply, write_png,
+    LoadOptions, encode_normal_map, load_dataset, mesh_from_depth, shaded_depth,
+    write_colourmapped, write_exr, write_exr_depth, write_obj, write_ply, write_png,
 };
 use photoform::photometric::{ColourMode, Method};
 use photoform::photometric::{
@@ -21,19 +22,28 @@ use std::path::Path;
 use std::path::PathBuf;
 use std::time::Instant;
 
-/// Batch photometric stereo: each dataset is processed and written to
-/// `out/<name>/`, or reported and skipped.
+/// Batch photometric stereo: each dataset is processed in a staging folder
+/// and renamed to `OUT/<name>/`, or reported and skipped.
 ///
 /// # Errors
-/// Only fatal errors; dataset failures give [`Status::PartialFailure`].
-pub fn run_ps(datasets: &[PathBuf], out: &Path, cfg: &PsConfig, quiet: bool) -> Result<Status> {
-    let names = output_names(datasets);
-    let bar = progress(datasets.len(), quiet);
+/// Usage and output errors (exit 2): an output that overlaps a dataset, a
+/// result folder holding files photoform did not write, an output that
+/// cannot be written. Dataset failures give [`Status::PartialFailure`].
+pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<Status> {
+    let names = output_names(&a.datasets);
+    let inputs: Vec<&Path> = a.datasets.iter().map(PathBuf::as_path).collect();
+    let mut out = OutDir::claim(&a.output, &inputs, "ps", Kind::Collection, force)?;
+    for name in &names {
+        out.check_folder(name)?;
+    }
+    let bar = progress(a.datasets.len(), quiet);
     let mut failed = 0usize;
-    for (dataset, name) in datasets.iter().zip(&names) {
+    for (dataset, name) in a.datasets.iter().zip(&names) {
         bar.set_message(name.clone());
-        match process_dataset(dataset, &out.join(name), cfg) {
+        let stage = out.stage()?;
+        match process_dataset(dataset, stage.path(), cfg) {
             Ok(s) => {
+                let dir = out.commit_folder(stage, name)?;
                 let err = s
                     .angular_error_deg
                     .map(|e| {
@@ -52,11 +62,19 @@ pub fn run_ps(datasets: &[PathBuf], out: &Path, cfg: &PsConfig, quiet: bool) -> 
                         s.pixels_solved,
                         s.method,
                         s.integrability_outliers,
-                        out.join(name).display()
-                    ))
+                        dir.display()
+                    ));
+                    if let Some(note) = &s.note {
+                        say(&format!("{name}: {note}"));
+                    }
                 });
             }
+            Err(e) if is_output_error(&e, out.path()) => {
+                bar.finish_and_clear();
+                return Err(e);
+            }
             Err(e) => {
+                drop(stage);
                 failed += 1;
                 bar.suspend(|| eprintln!("photoform: error: {}: {e:#}", dataset.display()));
             }
@@ -126,6 +144,7 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
         },
         integrability_threshold: a.integrability_threshold,
         directx: a.directx,
+        outputs: Outputs::parse(a.outputs.as_deref(), a.no_mesh)?,
     })
 }
 
@@ -142,6 +161,8 @@ pub struct PsConfig {
     pub integrability_threshold: f32,
     /// Write normal maps y-down.
     pub directx: bool,
+    /// The files to write.
+    pub outputs: Outputs,
 }
 
 impl Default for PsConfig {
@@ -152,6 +173,7 @@ impl Default for PsConfig {
             integrate: IntegrateOptions::default(),
             integrability_threshold: DEFAULT_INTEGRABILITY_THRESHOLD,
             directx: false,
+            outputs: Outputs::default(),
         }
     }
 }
@@ -228,20 +250,26 @@ pub struct Summary {
     pub normal_map: String,
     /// Angular error against ground truth, if the dataset has it.
     pub angular_error_deg: Option<ErrorStats>,
+    /// The files written.
+    pub outputs: Vec<String>,
     /// Stage timings.
     pub timings_ms: Timings,
+    /// A remark for the user (meshes skipped for their size).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
 }
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// Processes one dataset and writes its outputs to `out` (replaced if it
-/// exists). Nothing is left at `out` if any step fails.
+/// Processes one dataset and writes its outputs into the folder `dir`
+/// (a staging folder: the caller renames it into place).
 ///
 /// # Errors
-/// Any failure, with the file and reason.
-pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Summary> {
+/// Any failure, with the file and reason; a dataset where no pixel can be
+/// solved is an error too.
+pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Summary> {
     let t0 = Instant::now();
     let ds = load_dataset(dataset, &cfg.load)?;
     let t_load = ms(t0);
@@ -305,36 +333,52 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
         albedo_scale,
         normal_map: if cfg.directx { "directx" } else { "opengl" }.into(),
         angular_error_deg: angular,
+        outputs: Vec::new(),
         timings_ms: Timings::default(),
+        note: None,
     };
 
-    let t = Instant::now();
-    let tmp = staging_dir(out)?;
-    let dir = tmp.path();
-
-    let albedo = nm.albedo.mapv(|v| v / albedo_scale);
-    write_png(&dir.join("albedo.png"), albedo.view(), 16)?;
-    let mut normals = nm.normals.clone();
-    if cfg.directx {
-        normals.index_axis_mut(Axis(2), 1).mapv_inplace(|v| -v);
+    if nm.pixels_solved == 0 {
+        bail!(
+            "no pixel could be solved ({} pixels in the mask, {} images): the images are black, \
+             shadowed or saturated everywhere",
+            nm.pixels_unsolved,
+            ds.images.dim().0
+        );
     }
-    let encoded: Array3<f32> = normals.mapv(|v| if v.is_finite() { (v + 1.0) / 2.0 } else { 0.0 });
-    write_png(&dir.join("normals.png"), encoded.view(), 16)?;
-    write_exr(&dir.join("normals.exr"), normals.view(), "Y")?;
-    write_colourmapped(
-        &dir.join("integrability.png"),
-        integ.se.view(),
-        2.0 * cfg.integrability_threshold.max(1e-12),
-    )?;
+    let t = Instant::now();
+    let albedo = nm.albedo.mapv(|v| v / albedo_scale);
+    let o = &cfg.outputs;
+    if o.albedo {
+        write_png(&dir.join("albedo.png"), albedo.view(), 16)?;
+    }
+    if o.normals_png || o.normals_exr {
+        let (encoded, normals) = encode_normal_map(nm.normals.view(), cfg.directx);
+        if o.normals_png {
+            write_png(&dir.join("normals.png"), encoded.view(), 16)?;
+        }
+        if o.normals_exr {
+            write_exr(&dir.join("normals.exr"), normals.view(), "Y")?;
+        }
+    }
+    if o.integrability {
+        write_colourmapped(
+            &dir.join("integrability.png"),
+            integ.se.view(),
+            2.0 * cfg.integrability_threshold.max(1e-12),
+        )?;
+    }
     if let Some(surface) = &surface {
-        write_surface(
+        summary.note = write_surface(
             dir,
             surface,
             Some(nm.normals.view()),
             Some(albedo.view()),
             &cfg.integrate.camera,
+            o,
         )?;
     }
+    summary.outputs = o.names(surface.as_ref().map(mesh_pixels));
     summary.timings_ms = Timings {
         load: t_load,
         solve: t_solve,
@@ -344,54 +388,203 @@ pub fn process_dataset(dataset: &Path, out: &Path, cfg: &PsConfig) -> Result<Sum
         total: ms(t0),
     };
     let json = serde_json::to_string_pretty(&summary)?;
-    std::fs::write(dir.join("summary.json"), json + "\n").context("cannot write summary.json")?;
-
-    if out.exists() {
-        std::fs::remove_dir_all(out)
-            .with_context(|| format!("cannot replace {}", out.display()))?;
-    }
-    let kept = tmp.keep();
-    if let Err(e) = std::fs::rename(&kept, out) {
-        let _ = std::fs::remove_dir_all(&kept);
-        return Err(e).with_context(|| format!("cannot move the outputs to {}", out.display()));
-    }
+    let path = dir.join("summary.json");
+    std::fs::write(&path, json + "\n").map_err(|e| photoform::Error::io(&path, e))?;
     Ok(summary)
 }
 
-/// Writes `depth.exr`, `depth.png` (a shaded rendering), `mesh.ply` and
-/// `mesh.obj` for an integrated surface.
+/// Writes what `outputs` asks of an integrated surface: `depth.exr`,
+/// `depth.png` (a shaded rendering), `mesh.ply` and `mesh.obj`. Returns a
+/// note when meshes were skipped because of their size.
 ///
 /// # Errors
 /// Any write failure, naming the file.
-/// A temporary folder beside `out` (its parent created), where outputs are
-/// written before they are renamed into place.
-pub(crate) fn staging_dir(out: &Path) -> Result<tempfile::TempDir> {
-    let parent = out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent)
-        .with_context(|| format!("cannot create {}", parent.display()))?;
-    tempfile::Builder::new()
-        .prefix(".photoform-")
-        .tempdir_in(parent)
-        .with_context(|| format!("cannot create a temporary folder in {}", parent.display()))
-}
-
-pub fn write_surface(
+pub(crate) fn write_surface(
     dir: &Path,
     surface: &Surface,
     normals: Option<ndarray::ArrayView3<'_, f32>>,
     colours: Option<ndarray::ArrayView3<'_, f32>>,
     camera: &Camera,
-) -> Result<()> {
-    write_exr_depth(&dir.join("depth.exr"), surface.depth.view())?;
-    let shade = shaded_depth(surface.depth.view(), camera);
-    write_png(&dir.join("depth.png"), shade.insert_axis(Axis(2)).view(), 8)?;
-    let mesh = mesh_from_depth(surface.depth.view(), normals, colours, camera)?;
-    write_ply(&dir.join("mesh.ply"), &mesh)?;
-    write_obj(&dir.join("mesh.obj"), &mesh)?;
-    Ok(())
+    outputs: &Outputs,
+) -> Result<Option<String>> {
+    if outputs.depth_exr {
+        write_exr_depth(&dir.join("depth.exr"), surface.depth.view())?;
+    }
+    if outputs.depth_png {
+        let shade = shaded_depth(surface.depth.view(), camera);
+        write_png(&dir.join("depth.png"), shade.insert_axis(Axis(2)).view(), 8)?;
+    }
+    let pixels = mesh_pixels(surface);
+    let (ply, obj) = outputs.meshes(pixels);
+    if ply || obj {
+        let mesh = mesh_from_depth(surface.depth.view(), normals, colours, camera)?;
+        if ply {
+            write_ply(&dir.join("mesh.ply"), &mesh)?;
+        }
+        if obj {
+            write_obj(&dir.join("mesh.obj"), &mesh)?;
+        }
+    }
+    Ok((outputs.mesh_auto && !ply && !obj).then(|| {
+        format!(
+            "meshes not written: {pixels} vertices is above the default limit of {MESH_AUTO_LIMIT} \
+             (--outputs all,mesh writes them)"
+        )
+    }))
+}
+
+/// The vertices a mesh of `surface` would have.
+pub(crate) fn mesh_pixels(surface: &Surface) -> usize {
+    surface.depth.iter().filter(|v| v.is_finite()).count()
+}
+
+/// Meshes are written by default up to this many vertices (about 140 MB of
+/// OBJ); above it only when `--outputs` names them.
+pub const MESH_AUTO_LIMIT: usize = 1_000_000;
+
+/// Which files `ps` and `integrate` write (`--outputs`, `--no-mesh`);
+/// `summary.json` is always written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Outputs {
+    /// `albedo.png`.
+    pub albedo: bool,
+    /// `normals.png`.
+    pub normals_png: bool,
+    /// `normals.exr`.
+    pub normals_exr: bool,
+    /// `integrability.png`.
+    pub integrability: bool,
+    /// `depth.exr`.
+    pub depth_exr: bool,
+    /// `depth.png`.
+    pub depth_png: bool,
+    /// `mesh.ply`, asked for.
+    pub mesh_ply: bool,
+    /// `mesh.obj`, asked for.
+    pub mesh_obj: bool,
+    /// Meshes by default: both written up to [`MESH_AUTO_LIMIT`] vertices.
+    pub mesh_auto: bool,
+}
+
+impl Default for Outputs {
+    fn default() -> Self {
+        Outputs {
+            albedo: true,
+            normals_png: true,
+            normals_exr: true,
+            integrability: true,
+            depth_exr: true,
+            depth_png: true,
+            mesh_ply: false,
+            mesh_obj: false,
+            mesh_auto: true,
+        }
+    }
+}
+
+/// The names `--outputs` accepts.
+pub const OUTPUT_NAMES: &str = "all, albedo, normals, normals-png, normals-exr, integrability, \
+     depth, depth-exr, depth-png, mesh, mesh-ply, mesh-obj";
+
+impl Outputs {
+    /// `--outputs LIST` (comma-separated names; `all` is the default set,
+    /// meshes up to the size limit) and `--no-mesh`.
+    ///
+    /// # Errors
+    /// An unknown name, naming it and the accepted ones.
+    pub fn parse(list: Option<&str>, no_mesh: bool) -> Result<Outputs> {
+        let mut o = Outputs::default();
+        if let Some(list) = list {
+            o = Outputs {
+                albedo: false,
+                normals_png: false,
+                normals_exr: false,
+                integrability: false,
+                depth_exr: false,
+                depth_png: false,
+                mesh_ply: false,
+                mesh_obj: false,
+                mesh_auto: false,
+            };
+            for name in list.split(',').map(str::trim).filter(|n| !n.is_empty()) {
+                match name.to_ascii_lowercase().as_str() {
+                    "all" => {
+                        let (ply, obj) = (o.mesh_ply, o.mesh_obj);
+                        o = Outputs {
+                            mesh_ply: ply,
+                            mesh_obj: obj,
+                            ..Outputs::default()
+                        };
+                    }
+                    "albedo" => o.albedo = true,
+                    "normals" => (o.normals_png, o.normals_exr) = (true, true),
+                    "normals-png" => o.normals_png = true,
+                    "normals-exr" => o.normals_exr = true,
+                    "integrability" => o.integrability = true,
+                    "depth" => (o.depth_exr, o.depth_png) = (true, true),
+                    "depth-exr" => o.depth_exr = true,
+                    "depth-png" => o.depth_png = true,
+                    "mesh" | "meshes" => (o.mesh_ply, o.mesh_obj) = (true, true),
+                    "mesh-ply" | "ply" => o.mesh_ply = true,
+                    "mesh-obj" | "obj" => o.mesh_obj = true,
+                    other => {
+                        bail!("--outputs: unknown output {other:?}; expected {OUTPUT_NAMES}")
+                    }
+                }
+            }
+            if o.mesh_ply || o.mesh_obj {
+                o.mesh_auto = false;
+            }
+        }
+        if no_mesh {
+            if o.mesh_ply || o.mesh_obj {
+                bail!("--no-mesh and --outputs naming a mesh contradict each other");
+            }
+            o.mesh_auto = false;
+        }
+        Ok(o)
+    }
+
+    /// `(ply, obj)` for a mesh of `pixels` vertices.
+    fn meshes(&self, pixels: usize) -> (bool, bool) {
+        let auto = self.mesh_auto && pixels <= MESH_AUTO_LIMIT;
+        (self.mesh_ply || auto, self.mesh_obj || auto)
+    }
+
+    /// The files written, for `summary.json` (`pixels`: the mesh's
+    /// vertices, if a surface was integrated).
+    pub fn names(&self, pixels: Option<usize>) -> Vec<String> {
+        let mut names: Vec<String> = [
+            (self.albedo, "albedo.png"),
+            (self.normals_png, "normals.png"),
+            (self.normals_exr, "normals.exr"),
+            (self.integrability, "integrability.png"),
+        ]
+        .iter()
+        .filter(|(on, _)| *on)
+        .map(|(_, n)| (*n).to_string())
+        .collect();
+        if let Some(p) = pixels {
+            names.extend(self.surface_names(p));
+        }
+        names.push("summary.json".into());
+        names
+    }
+
+    /// The surface files written for a mesh of `pixels` vertices.
+    pub fn surface_names(&self, pixels: usize) -> Vec<String> {
+        let (ply, obj) = self.meshes(pixels);
+        [
+            (self.depth_exr, "depth.exr"),
+            (self.depth_png, "depth.png"),
+            (ply, "mesh.ply"),
+            (obj, "mesh.obj"),
+        ]
+        .iter()
+        .filter(|(on, _)| *on)
+        .map(|(_, n)| (*n).to_string())
+        .collect()
+    }
 }
 
 /// The albedo's maximum over solved pixels (1 if none), so albedo.png uses

@@ -1,6 +1,7 @@
 //! `photoform render` and `photoform demo`: synthetic datasets.
 
 use crate::commands::ps::{PsConfig, process_dataset};
+use crate::output::{Kind, OutDir};
 use crate::{RenderArgs, Status, say};
 use anyhow::{Context, Result, bail};
 use photoform::io::write_generic_dataset;
@@ -50,7 +51,7 @@ fn parse_albedo(s: &str) -> Result<Albedo> {
     }
 }
 
-pub(crate) fn run_render(r: &RenderArgs) -> Result<Status> {
+pub(crate) fn run_render(r: &RenderArgs, force: bool) -> Result<Status> {
     let (w, h) = parse_size(&r.size)?;
     if ![8, 16, 32].contains(&r.bits) {
         bail!("--bits {}: expected 8, 16 or 32", r.bits);
@@ -75,15 +76,18 @@ pub(crate) fn run_render(r: &RenderArgs) -> Result<Status> {
         seed: r.seed,
         bits: (r.bits != 32).then_some(r.bits),
     };
+    let mut out = OutDir::claim(&r.output, &[], "render", Kind::Result, force)?;
     let scene = render(&lights, &opts)?;
+    let stage = out.stage()?;
     write_generic_dataset(
-        &r.output,
+        stage.path(),
         scene.images.view(),
         &scene.lights,
         Some(scene.mask.view()),
         Some(scene.normals.view()),
         r.bits,
     )?;
+    out.commit_files(stage)?;
     say(&format!(
         "rendered {} {w}x{h} under {} lights -> {}",
         r.shape,
@@ -114,18 +118,22 @@ pub fn demo_scene() -> Result<(Lights, RenderOptions)> {
     Ok((lights, opts))
 }
 
-pub(crate) fn run_demo(out: &Path, quiet: bool) -> Result<Status> {
+pub(crate) fn run_demo(path: &Path, quiet: bool, force: bool) -> Result<Status> {
+    let mut out = OutDir::claim(path, &[], "demo", Kind::Collection, force)?;
+    out.check_folder("scene")?;
+    out.check_folder("results")?;
     let (lights, opts) = demo_scene()?;
     let scene = render(&lights, &opts)?;
-    let data = out.join("scene");
+    let stage = out.stage()?;
     write_generic_dataset(
-        &data,
+        stage.path(),
         scene.images.view(),
         &scene.lights,
         Some(scene.mask.view()),
         Some(scene.normals.view()),
         16,
     )?;
+    let data = out.commit_folder(stage, "scene")?;
     say(&format!(
         "demo: rendered {}x{} Gaussian bumps, checker albedo, {} lights, cast shadows, 16-bit -> {}",
         opts.width,
@@ -133,8 +141,10 @@ pub(crate) fn run_demo(out: &Path, quiet: bool) -> Result<Status> {
         lights.len(),
         data.display()
     ));
-    let results = out.join("results");
+    let results = path.join("results");
+    let stage = out.stage()?;
     let mut status = Status::Success;
+    let mut lines = Vec::new();
     for method in Method::ALL {
         let cfg = PsConfig {
             solve: SolveOptions {
@@ -143,22 +153,27 @@ pub(crate) fn run_demo(out: &Path, quiet: bool) -> Result<Status> {
             },
             ..PsConfig::default()
         };
-        let dir = results.join(method.name());
+        let dir = stage.path().join(method.name());
+        std::fs::create_dir(&dir).map_err(|e| photoform::Error::io(&dir, e))?;
         let s =
             process_dataset(&data, &dir, &cfg).with_context(|| format!("demo with {method}"))?;
         let Some(err) = s.angular_error_deg else {
             status = Status::PartialFailure;
             continue;
         };
-        say(&format!(
+        lines.push(format!(
             "  {:<14} mean angular error {:7.3} deg, median {:7.3} deg, {} integrability outliers, {:5.0} ms -> {}",
             method.name(),
             err.mean,
             err.median,
             s.integrability_outliers,
             s.timings_ms.total,
-            dir.display()
+            results.join(method.name()).display()
         ));
+    }
+    out.commit_folder(stage, "results")?;
+    for l in lines {
+        say(&l);
     }
     let _ = quiet;
     Ok(status)

@@ -662,7 +662,9 @@ pub fn load_stack(paths: &[PathBuf], read: &ReadOptions) -> Result<(Array4<f32>,
 /// or float EXR when `bits` is 32), `lights.txt`, and optionally `mask.png`
 /// and `normals_gt.png` (16-bit, `(n + 1) / 2`, (0, 0, 0) outside the mask).
 ///
-/// The folder is written under a temporary name and renamed when complete.
+/// The files are written into `dir` (created if missing; files of the same
+/// names are replaced, nothing else is touched). Write into a staging folder
+/// and rename it if the dataset must appear complete or not at all.
 ///
 /// # Errors
 /// [`Error::Shape`] for inconsistent inputs, [`Error::Io`] for the files.
@@ -682,15 +684,16 @@ pub fn write_generic_dataset(
             format!("{}", lights.len()),
         ));
     }
-    let parent = dir
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
-    let tmp = tempfile::Builder::new()
-        .prefix(".photoform-")
-        .tempdir_in(parent)
-        .map_err(|e| Error::io(parent, e))?;
+    if let Some(nrm) = normals_gt
+        && nrm.dim() != (h, w, 3)
+    {
+        return Err(Error::shape(
+            "normals_gt",
+            format!("({h}, {w}, 3)"),
+            format!("{:?}", nrm.shape()),
+        ));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let ext = if bits == 32 { "exr" } else { "png" };
     let mut text =
         String::from("# photoform generic layout: <file> <x> <y> <z> [intensity | r g b]\n");
@@ -704,7 +707,7 @@ pub fn write_generic_dataset(
         text.push('\n');
     }
     (0..n).into_par_iter().try_for_each(|k| {
-        let p = tmp.path().join(&names[k]);
+        let p = dir.join(&names[k]);
         let img = images.index_axis(Axis(0), k);
         if bits == 32 {
             write_exr(&p, img, "Y")
@@ -712,7 +715,7 @@ pub fn write_generic_dataset(
             write_png(&p, img, bits.max(8))
         }
     })?;
-    let lp = tmp.path().join("lights.txt");
+    let lp = dir.join("lights.txt");
     atomic_write(&lp, |t| {
         std::fs::write(t, &text).map_err(|e| Error::io(&lp, e))
     })?;
@@ -720,24 +723,12 @@ pub fn write_generic_dataset(
         let img = m
             .mapv(|v| if v { 1.0f32 } else { 0.0 })
             .insert_axis(Axis(2));
-        write_png(&tmp.path().join("mask.png"), img.view(), 8)?;
+        write_png(&dir.join("mask.png"), img.view(), 8)?;
     }
     if let Some(nrm) = normals_gt {
-        if nrm.dim() != (h, w, 3) {
-            return Err(Error::shape(
-                "normals_gt",
-                format!("({h}, {w}, 3)"),
-                format!("{:?}", nrm.shape()),
-            ));
-        }
-        let enc = nrm.mapv(|v| if v.is_finite() { (v + 1.0) / 2.0 } else { 0.0 });
-        write_png(&tmp.path().join("normals_gt.png"), enc.view(), 16)?;
+        let (enc, _) = crate::io::image::encode_normal_map(nrm, false);
+        write_png(&dir.join("normals_gt.png"), enc.view(), 16)?;
     }
-    if dir.exists() {
-        std::fs::remove_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    }
-    let kept = tmp.keep();
-    std::fs::rename(&kept, dir).map_err(|e| Error::io(dir, e))?;
     Ok(())
 }
 

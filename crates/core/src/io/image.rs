@@ -228,6 +228,22 @@ pub fn read_normal_map(path: &Path, directx: bool) -> Result<Array3<f32>> {
     Ok(n)
 }
 
+/// Encodes normals `(h, w, 3)` for an integer normal map: `(n + 1) / 2`
+/// per channel, 0 where unsolved (NaN); `directx` flips y first (a y-down
+/// map, as [`read_normal_map`] reads back with the same flag). Returns the
+/// encoded map and the normals in the map's frame.
+pub fn encode_normal_map(
+    normals: ArrayView3<'_, f32>,
+    directx: bool,
+) -> (Array3<f32>, Array3<f32>) {
+    let mut n = normals.to_owned();
+    if directx {
+        n.index_axis_mut(ndarray::Axis(2), 1).mapv_inplace(|v| -v);
+    }
+    let encoded = n.mapv(|v| if v.is_finite() { (v + 1.0) / 2.0 } else { 0.0 });
+    (encoded, n)
+}
+
 /// True if every pixel of `(h, w, 3)` data has R = G = B.
 pub fn is_grey(data: ArrayView3<'_, f32>) -> bool {
     data.dim().2 == 3

@@ -1,0 +1,965 @@
+//! The output rule of every command, in one place.
+//!
+//! - A command writes into a staging folder of its own
+//!   (`.photoform-staging-<pid>-<random>`, inside the output folder or beside
+//!   an output file) and renames the finished results into place, so a
+//!   failed or interrupted input leaves nothing behind.
+//! - It never deletes anything it did not create. Every folder photoform
+//!   writes holds a manifest, [`MARKER`] (`.photoform`), listing the entries
+//!   it wrote there. An earlier result is replaced only when its folder is
+//!   recognisably ours (a manifest) and holds nothing else; otherwise the
+//!   command refuses (exit 2) and says how to proceed: `--force` (write into
+//!   it anyway: files of the user are kept, only files named like our
+//!   outputs are replaced) or another `-o`.
+//! - An output that is, contains or lies inside an input is refused before
+//!   any work, `--force` or not. So is a non-empty `-o` that is the working
+//!   folder, one of its parents, or the home folder.
+//! - A single output file (`intrinsic compose -o FILE`, `--json FILE`) that
+//!   exists is replaced only with `--force`.
+//! - SIGINT, SIGTERM and SIGHUP: the staging folders of the input in
+//!   progress are removed, folders this run created and left empty too, and
+//!   the process exits with 128 + the signal (130, 143, 129); what was
+//!   finished stays. A later run removes stale staging folders of ours that
+//!   it finds (their process is gone).
+//! - One run at a time per output folder: a second run on the same `-o`
+//!   while the first is working is refused (an advisory lock on the folder).
+
+use anyhow::{Context, Result, anyhow, bail};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeSet;
+use std::fs::File;
+use std::io::ErrorKind;
+use std::path::{Component, Path, PathBuf};
+use std::sync::{Mutex, MutexGuard};
+
+/// The manifest photoform writes into every folder it creates or writes into.
+pub const MARKER: &str = ".photoform";
+/// Prefix of staging folders (followed by `<pid>-<random>`).
+const STAGING: &str = ".photoform-staging-";
+/// Prefix of a replaced result on its way out (followed by `<pid>-<random>`).
+const OLD: &str = ".photoform-old-";
+/// Numbers the replaced results of this process.
+static OLD_COUNT: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+/// The `generator` field of a manifest.
+const GENERATOR: &str = "photoform";
+
+/// The `.photoform` manifest (JSON, documented in the README).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct Manifest {
+    /// Always `"photoform"`.
+    generator: String,
+    /// The version that last wrote the folder.
+    version: String,
+    /// The command that last wrote it (`ps`, `render`, ...).
+    command: String,
+    /// The entries (file and folder names) photoform wrote in this folder.
+    entries: BTreeSet<String>,
+}
+
+impl Manifest {
+    fn new(command: &str) -> Self {
+        Manifest {
+            generator: GENERATOR.into(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            command: command.into(),
+            entries: BTreeSet::new(),
+        }
+    }
+
+    /// The manifest of `dir`, if it holds a readable one of ours.
+    fn read(dir: &Path) -> Option<Manifest> {
+        let text = std::fs::read_to_string(dir.join(MARKER)).ok()?;
+        let m: Manifest = serde_json::from_str(&text).ok()?;
+        (m.generator == GENERATOR).then_some(m)
+    }
+
+    /// Writes the manifest into `dir` (temporary file, renamed).
+    fn write(&self, dir: &Path) -> Result<()> {
+        let path = dir.join(MARKER);
+        let tmp = dir.join(format!("{MARKER}.{}.tmp", std::process::id()));
+        let text = serde_json::to_string_pretty(self)? + "\n";
+        std::fs::write(&tmp, text)
+            .and_then(|()| std::fs::rename(&tmp, &path))
+            .map_err(|e| {
+                let _ = std::fs::remove_file(&tmp);
+                anyhow!(OutputError(format!(
+                    "cannot write {}: {}",
+                    path.display(),
+                    io_text(&e)
+                )))
+            })
+    }
+}
+
+/// An error writing the outputs: fatal for a batch (exit 2), since the
+/// next input would fail the same way.
+#[derive(Debug)]
+pub struct OutputError(pub String);
+
+impl std::fmt::Display for OutputError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for OutputError {}
+
+/// True if `e` is an error writing into `dir` (or an [`OutputError`]).
+pub fn is_output_error(e: &anyhow::Error, dir: &Path) -> bool {
+    e.chain().any(|c| {
+        c.is::<OutputError>()
+            || matches!(c.downcast_ref::<photoform::Error>(),
+                Some(photoform::Error::Io { path, .. }) if path.starts_with(dir))
+    })
+}
+
+/// An OS error in words, with a symbolic-link loop named as such.
+pub fn io_text(e: &std::io::Error) -> String {
+    if e.raw_os_error() == Some(ELOOP) {
+        format!("a symbolic-link loop ({e})")
+    } else {
+        e.to_string()
+    }
+}
+
+/// `ELOOP` on Linux and the BSDs / macOS.
+#[cfg(target_os = "linux")]
+const ELOOP: i32 = 40;
+#[cfg(not(target_os = "linux"))]
+const ELOOP: i32 = 62;
+
+// ---------------------------------------------------------------------------
+// Interrupts
+
+/// What an interrupt must remove: staging folders in use, and folders this
+/// run created that hold nothing of ours yet (deepest last).
+struct Registry {
+    staging: Vec<PathBuf>,
+    created: Vec<PathBuf>,
+}
+
+static REGISTRY: Mutex<Registry> = Mutex::new(Registry {
+    staging: Vec::new(),
+    created: Vec::new(),
+});
+
+fn registry() -> MutexGuard<'static, Registry> {
+    REGISTRY.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// Installs the SIGINT / SIGTERM / SIGHUP handler: a thread that waits for
+/// the signal, takes the registry lock (so a rename into place in progress
+/// completes first), removes what is registered and exits with 128 + signal.
+///
+/// # Errors
+/// If the handler cannot be installed.
+#[cfg(unix)]
+pub fn handle_interrupts() -> Result<()> {
+    use signal_hook::consts::{SIGHUP, SIGINT, SIGTERM};
+    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM, SIGHUP])
+        .context("cannot install the interrupt handler")?;
+    std::thread::Builder::new()
+        .name("photoform-signals".into())
+        .spawn(move || {
+            if let Some(sig) = signals.forever().next() {
+                let reg = registry();
+                for dir in reg.staging.iter().rev() {
+                    remove_staging(dir);
+                }
+                for dir in reg.created.iter().rev() {
+                    let _ = std::fs::remove_dir(dir);
+                }
+                let name = match sig {
+                    SIGINT => "SIGINT",
+                    SIGTERM => "SIGTERM",
+                    _ => "SIGHUP",
+                };
+                eprintln!(
+                    "photoform: interrupted ({name}): finished outputs kept, the one in progress removed"
+                );
+                std::process::exit(128 + sig);
+            }
+        })
+        .context("cannot start the interrupt handler")?;
+    Ok(())
+}
+
+/// No signals to handle here.
+#[cfg(not(unix))]
+pub fn handle_interrupts() -> Result<()> {
+    Ok(())
+}
+
+/// Removes a staging folder, retrying while worker threads still create
+/// files in it.
+fn remove_staging(dir: &Path) {
+    for _ in 0..50 {
+        match std::fs::remove_dir_all(dir) {
+            Err(e) if e.kind() != ErrorKind::NotFound => {
+                std::thread::sleep(std::time::Duration::from_millis(2));
+            }
+            _ => return,
+        }
+    }
+}
+
+/// A staging folder: removed when dropped unless committed.
+pub struct Stage {
+    dir: Option<tempfile::TempDir>,
+}
+
+impl Stage {
+    fn new(parent: &Path) -> Result<Stage> {
+        let dir = tempfile::Builder::new()
+            .prefix(&format!("{STAGING}{}-", std::process::id()))
+            .tempdir_in(parent)
+            .map_err(|e| {
+                anyhow!(OutputError(format!(
+                    "cannot create a staging folder in {}: {}",
+                    parent.display(),
+                    io_text(&e)
+                )))
+            })?;
+        registry().staging.push(dir.path().to_path_buf());
+        Ok(Stage { dir: Some(dir) })
+    }
+
+    /// The folder to write into.
+    pub fn path(&self) -> &Path {
+        self.dir.as_ref().map(|d| d.path()).unwrap_or(Path::new(""))
+    }
+
+    /// Forgets the folder (after it was renamed into place); the caller holds the registry lock.
+    fn disarm(mut self, reg: &mut Registry) {
+        if let Some(d) = self.dir.take() {
+            let p = d.keep();
+            reg.staging.retain(|s| *s != p);
+        }
+    }
+}
+
+impl Drop for Stage {
+    fn drop(&mut self) {
+        if let Some(d) = self.dir.take() {
+            let p = d.path().to_path_buf();
+            let mut reg = registry();
+            remove_staging(&p);
+            let _ = d.keep();
+            reg.staging.retain(|s| *s != p);
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Paths
+
+/// The absolute, symlink-resolved form of `p`, which need not exist: its
+/// existing part canonicalised, the rest appended (`.` and `..` applied).
+///
+/// # Errors
+/// A path that cannot be resolved (a symbolic-link loop, no permission).
+pub fn resolve(p: &Path) -> Result<PathBuf> {
+    let abs = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        std::env::current_dir()
+            .context("cannot read the working folder")?
+            .join(p)
+    };
+    let mut cur = PathBuf::new();
+    let mut exists = true;
+    for comp in abs.components() {
+        match comp {
+            Component::Prefix(_) | Component::RootDir => cur.push(comp.as_os_str()),
+            Component::CurDir => {}
+            Component::ParentDir => {
+                cur.pop();
+            }
+            Component::Normal(name) => {
+                cur.push(name);
+                if exists {
+                    match cur.canonicalize() {
+                        Ok(c) => cur = c,
+                        Err(e) if e.kind() == ErrorKind::NotFound => exists = false,
+                        Err(e) => {
+                            bail!("{}: {}", p.display(), io_text(&e));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(cur)
+}
+
+/// Refuses an output `out` that is, contains or lies inside one of `inputs`.
+fn refuse_overlap(out: &Path, resolved: &Path, inputs: &[&Path]) -> Result<()> {
+    for input in inputs {
+        let r = resolve(input)?;
+        let (o, i) = (out.display(), input.display());
+        if r == resolved {
+            bail!("-o {o} is the input {i}: choose another output");
+        }
+        if r.starts_with(resolved) {
+            bail!("-o {o} contains the input {i}: choose an output outside the inputs");
+        }
+        if resolved.starts_with(&r) {
+            bail!("-o {o} lies inside the input {i}: choose an output outside the inputs");
+        }
+    }
+    Ok(())
+}
+
+/// Refuses a non-empty `-o` that is the working folder, one of its parents,
+/// or the home folder.
+fn refuse_working_folder(out: &Path, resolved: &Path) -> Result<()> {
+    let cwd = std::env::current_dir()
+        .ok()
+        .and_then(|c| c.canonicalize().ok());
+    let home = std::env::var_os("HOME").and_then(|h| PathBuf::from(h).canonicalize().ok());
+    let what = if cwd.as_deref() == Some(resolved) {
+        "the working folder"
+    } else if cwd.as_ref().is_some_and(|c| c.starts_with(resolved)) {
+        "a parent of the working folder"
+    } else if home.as_deref() == Some(resolved) {
+        "the home folder"
+    } else {
+        return Ok(());
+    };
+    let n = entries(resolved)?.len();
+    if n > 0 {
+        bail!(
+            "-o {}: {what} holds {n} entr{}; photoform writes only into a new, empty or earlier photoform folder: \
+             name one, e.g. -o results",
+            out.display(),
+            if n == 1 { "y" } else { "ies" }
+        );
+    }
+    Ok(())
+}
+
+/// The names in `dir`, without our manifest and staging folders.
+fn entries(dir: &Path) -> Result<Vec<String>> {
+    let mut out = Vec::new();
+    let rd = std::fs::read_dir(dir).with_context(|| format!("cannot list {}", dir.display()))?;
+    for e in rd {
+        let e = e.with_context(|| format!("cannot list {}", dir.display()))?;
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name == MARKER
+            || name.starts_with(&format!("{MARKER}."))
+            || name.starts_with(STAGING)
+            || name.starts_with(OLD)
+        {
+            continue;
+        }
+        out.push(name);
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// The entries of `dir` that photoform did not write (recursively, as
+/// `sub/name`): empty when the folder is ours and holds nothing else.
+fn foreign(dir: &Path) -> Result<Vec<String>> {
+    let names = entries(dir)?;
+    let Some(m) = Manifest::read(dir) else {
+        return Ok(names);
+    };
+    let mut out = Vec::new();
+    for n in names {
+        let p = dir.join(&n);
+        let meta = p
+            .symlink_metadata()
+            .with_context(|| format!("cannot inspect {}", p.display()))?;
+        if !m.entries.contains(&n) || meta.file_type().is_symlink() {
+            out.push(n);
+        } else if meta.is_dir() {
+            out.extend(foreign(&p)?.into_iter().map(|s| format!("{n}/{s}")));
+        }
+    }
+    Ok(out)
+}
+
+/// Removes what photoform wrote in `dir` (as its manifest lists), then the
+/// manifest and the folder if that left it empty. Nothing else is touched.
+fn remove_ours(dir: &Path) -> Result<()> {
+    if let Some(m) = Manifest::read(dir) {
+        for n in &m.entries {
+            remove_entry(&dir.join(n))?;
+        }
+    }
+    let _ = std::fs::remove_file(dir.join(MARKER));
+    let _ = std::fs::remove_dir(dir);
+    Ok(())
+}
+
+/// Removes one entry photoform wrote: a file, or a folder of ours.
+fn remove_entry(p: &Path) -> Result<()> {
+    match p.symlink_metadata() {
+        Ok(m) if m.is_dir() => remove_ours(p),
+        Ok(_) => std::fs::remove_file(p)
+            .or_else(|e| {
+                if e.kind() == ErrorKind::NotFound {
+                    Ok(())
+                } else {
+                    Err(e)
+                }
+            })
+            .with_context(|| format!("cannot remove the earlier output {}", p.display())),
+        Err(_) => Ok(()),
+    }
+}
+
+/// Removes staging and replaced folders of ours in `dir` whose process is gone.
+fn remove_stale(dir: &Path) {
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in rd.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(rest) = name
+            .strip_prefix(STAGING)
+            .or_else(|| name.strip_prefix(OLD))
+        else {
+            continue;
+        };
+        let pid: Option<u32> = rest.split('-').next().and_then(|p| p.parse().ok());
+        if pid.is_some_and(|p| p != std::process::id() && !alive(p))
+            && e.file_type().is_ok_and(|t| t.is_dir())
+        {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
+/// Whether process `pid` exists (Linux: `/proc`; elsewhere assumed alive).
+fn alive(pid: u32) -> bool {
+    if cfg!(target_os = "linux") {
+        Path::new("/proc").join(pid.to_string()).exists()
+    } else {
+        true
+    }
+}
+
+/// Creates `dir` and its missing parents; returns those created (outermost first).
+fn create_dirs(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut missing = Vec::new();
+    let mut p = dir.to_path_buf();
+    while !p.as_os_str().is_empty() && p.symlink_metadata().is_err() {
+        missing.push(p.clone());
+        if !p.pop() {
+            break;
+        }
+    }
+    missing.reverse();
+    for d in &missing {
+        match std::fs::create_dir(d) {
+            Ok(()) => {}
+            Err(e) if e.kind() == ErrorKind::AlreadyExists => {}
+            Err(e) => {
+                for c in missing.iter().rev() {
+                    let _ = std::fs::remove_dir(c);
+                }
+                bail!(OutputError(format!(
+                    "cannot create {}: {}",
+                    d.display(),
+                    io_text(&e)
+                )));
+            }
+        }
+    }
+    Ok(missing)
+}
+
+/// Renames `from` to `to`, as an output error naming `to`.
+fn rename(from: &Path, to: &Path) -> Result<()> {
+    std::fs::rename(from, to).map_err(|e| {
+        anyhow!(OutputError(format!(
+            "cannot move the outputs to {}: {}",
+            to.display(),
+            io_text(&e)
+        )))
+    })
+}
+
+/// The refusal for a folder with entries photoform did not write.
+fn refusal(dir: &Path, foreign: &[String]) -> anyhow::Error {
+    let shown: Vec<&str> = foreign.iter().take(3).map(String::as_str).collect();
+    let more = if foreign.len() > 3 {
+        format!(" and {} more", foreign.len() - 3)
+    } else {
+        String::new()
+    };
+    anyhow!(
+        "{} holds {} entr{} photoform did not write ({}{more}); it is never deleted or overwritten: \
+         choose another -o, or pass --force to write into it (your files are kept, only those named \
+         like our outputs are replaced)",
+        dir.display(),
+        foreign.len(),
+        if foreign.len() == 1 { "y" } else { "ies" },
+        shown.join(", ")
+    )
+}
+
+// ---------------------------------------------------------------------------
+// Output folders
+
+/// What a command writes into its `-o` folder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// The folder is the result (render, integrate): it must be new, empty
+    /// or an earlier result of ours holding nothing else; a new result
+    /// replaces it.
+    Result,
+    /// The folder collects results (ps, demo: a folder per input; colour,
+    /// constancy, intrinsic: files per input): other entries are left alone,
+    /// ours are replaced, a name of somebody else's is refused.
+    Collection,
+}
+
+/// A claimed `-o` folder: checked, created if missing, locked for this run.
+pub struct OutDir {
+    path: PathBuf,
+    kind: Kind,
+    force: bool,
+    manifest: Manifest,
+    created: Vec<PathBuf>,
+    committed: bool,
+    _lock: File,
+}
+
+impl OutDir {
+    /// Claims `path` for `command`: every check happens here, before any work.
+    ///
+    /// # Errors
+    /// An output that overlaps an input, a non-empty working folder, a file
+    /// where a folder is expected, a [`Kind::Result`] folder with entries
+    /// photoform did not write (unless `force`), a folder in use by another
+    /// run, or one that cannot be created.
+    pub fn claim(
+        path: &Path,
+        inputs: &[&Path],
+        command: &str,
+        kind: Kind,
+        force: bool,
+    ) -> Result<OutDir> {
+        let resolved = resolve(path)?;
+        refuse_overlap(path, &resolved, inputs)?;
+        let created = match path.symlink_metadata() {
+            Ok(_) if !path.is_dir() => {
+                bail!(
+                    "-o {}: exists and is not a folder; choose a folder name",
+                    path.display()
+                )
+            }
+            Ok(_) => {
+                refuse_working_folder(path, &resolved)?;
+                if kind == Kind::Result && !force {
+                    let f = foreign(path)?;
+                    if !f.is_empty() {
+                        return Err(refusal(path, &f));
+                    }
+                }
+                Vec::new()
+            }
+            Err(_) => create_dirs(path)?,
+        };
+        let lock = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+        if let Err(e) = lock.try_lock() {
+            for d in created.iter().rev() {
+                let _ = std::fs::remove_dir(d);
+            }
+            return Err(match e {
+                std::fs::TryLockError::WouldBlock => anyhow!(
+                    "{} is in use by another photoform run: wait for it to finish or choose another -o",
+                    path.display()
+                ),
+                std::fs::TryLockError::Error(e) => {
+                    anyhow!("cannot lock {}: {}", path.display(), io_text(&e))
+                }
+            });
+        }
+        remove_stale(path);
+        registry().created.extend(created.iter().cloned());
+        let mut manifest = Manifest::read(path).unwrap_or_else(|| Manifest::new(command));
+        command.clone_into(&mut manifest.command);
+        env!("CARGO_PKG_VERSION").clone_into(&mut manifest.version);
+        Ok(OutDir {
+            path: path.to_path_buf(),
+            kind,
+            force,
+            manifest,
+            created,
+            committed: false,
+            _lock: lock,
+        })
+    }
+
+    /// The folder, as the user named it.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Checks, before any work, that the result folder `name` may be
+    /// written: new, or ours and holding nothing else (or `--force`).
+    ///
+    /// # Errors
+    /// The refusal, naming the folder and what is in it.
+    pub fn check_folder(&self, name: &str) -> Result<()> {
+        let target = self.path.join(name);
+        match target.symlink_metadata() {
+            Err(_) => Ok(()),
+            Ok(m) if !m.is_dir() => bail!(
+                "{} exists and is not a folder photoform wrote; choose another -o",
+                target.display()
+            ),
+            Ok(_) if self.force => Ok(()),
+            Ok(_) => {
+                let f = foreign(&target)?;
+                if f.is_empty() {
+                    Ok(())
+                } else {
+                    Err(refusal(&target, &f))
+                }
+            }
+        }
+    }
+
+    /// A new staging folder inside the output folder.
+    ///
+    /// # Errors
+    /// An [`OutputError`] if it cannot be created.
+    pub fn stage(&self) -> Result<Stage> {
+        Stage::new(&self.path)
+    }
+
+    /// Renames the staged folder into place as `name`, replacing an earlier
+    /// result of ours (with `--force`, merging into somebody else's folder).
+    ///
+    /// # Errors
+    /// A refusal or an [`OutputError`]; nothing of the earlier result is
+    /// lost on error.
+    pub fn commit_folder(&mut self, stage: Stage, name: &str) -> Result<PathBuf> {
+        mark_tree(stage.path(), &self.manifest.command)?;
+        let target = self.path.join(name);
+        let mut reg = registry();
+        match target.symlink_metadata() {
+            Err(_) => rename(stage.path(), &target)?,
+            Ok(m) if !m.is_dir() => bail!(
+                "{} exists and is not a folder photoform wrote",
+                target.display()
+            ),
+            Ok(_) => {
+                let f = foreign(&target)?;
+                if f.is_empty() {
+                    let old = self.path.join(format!(
+                        "{OLD}{}-{}",
+                        std::process::id(),
+                        OLD_COUNT.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+                    ));
+                    std::fs::rename(&target, &old).map_err(|e| {
+                        anyhow!(OutputError(format!(
+                            "cannot move the earlier {} aside: {}",
+                            target.display(),
+                            io_text(&e)
+                        )))
+                    })?;
+                    if let Err(e) = rename(stage.path(), &target) {
+                        let _ = std::fs::rename(&old, &target);
+                        return Err(e);
+                    }
+                    remove_ours(&old)?;
+                } else if self.force {
+                    merge(stage.path(), &target)?;
+                    remove_staging(stage.path());
+                } else {
+                    return Err(refusal(&target, &f));
+                }
+            }
+        }
+        stage.disarm(&mut reg);
+        self.manifest.entries.insert(name.to_string());
+        self.note_commit(&mut reg)?;
+        Ok(target)
+    }
+
+    /// Moves the staged files into the output folder. With `replace`
+    /// (a [`Kind::Result`] folder) the earlier result's other files go;
+    /// otherwise they stay.
+    ///
+    /// # Errors
+    /// A name that exists and is not ours (unless `--force`), or an
+    /// [`OutputError`]; checked before anything is moved.
+    pub fn commit_files(&mut self, stage: Stage) -> Result<Vec<PathBuf>> {
+        let new = entries(stage.path())?;
+        for n in &new {
+            let t = self.path.join(n);
+            if t.symlink_metadata().is_ok() && !self.manifest.entries.contains(n) && !self.force {
+                bail!(
+                    "{} exists and photoform did not write it; it is never overwritten: choose another -o, \
+                     or pass --force to replace it",
+                    t.display()
+                );
+            }
+        }
+        mark_subfolders(stage.path(), &self.manifest.command)?;
+        let mut reg = registry();
+        let mut moved = Vec::new();
+        for n in &new {
+            let (from, to) = (stage.path().join(n), self.path.join(n));
+            if to.symlink_metadata().is_ok_and(|m| m.is_dir()) {
+                remove_entry(&to)?;
+            }
+            rename(&from, &to)?;
+            self.manifest.entries.insert(n.clone());
+            moved.push(to);
+        }
+        if self.kind == Kind::Result {
+            let stale: Vec<String> = self
+                .manifest
+                .entries
+                .iter()
+                .filter(|e| !new.contains(e))
+                .cloned()
+                .collect();
+            for e in stale {
+                remove_entry(&self.path.join(&e))?;
+                self.manifest.entries.remove(&e);
+            }
+        }
+        remove_staging(stage.path());
+        stage.disarm(&mut reg);
+        self.note_commit(&mut reg)?;
+        Ok(moved)
+    }
+
+    /// Writes the manifest; the folders this run created now hold results.
+    fn note_commit(&mut self, reg: &mut Registry) -> Result<()> {
+        self.manifest.write(&self.path)?;
+        if !self.committed {
+            self.committed = true;
+            reg.created.retain(|c| !self.created.contains(c));
+        }
+        Ok(())
+    }
+}
+
+impl Drop for OutDir {
+    /// A run that wrote nothing leaves no folder behind that it created.
+    fn drop(&mut self) {
+        if !self.committed {
+            let mut reg = registry();
+            for d in self.created.iter().rev() {
+                let _ = std::fs::remove_dir(d);
+            }
+            reg.created.retain(|c| !self.created.contains(c));
+        }
+    }
+}
+
+/// Writes the manifest of `dir` (its current entries) and of every subfolder.
+fn mark_tree(dir: &Path, command: &str) -> Result<()> {
+    mark_subfolders(dir, command)?;
+    let mut m = Manifest::new(command);
+    m.entries = entries(dir)?.into_iter().collect();
+    m.write(dir)
+}
+
+/// Writes the manifest of every subfolder of `dir`.
+fn mark_subfolders(dir: &Path, command: &str) -> Result<()> {
+    for n in entries(dir)? {
+        let p = dir.join(&n);
+        if p.symlink_metadata().is_ok_and(|m| m.is_dir()) {
+            mark_tree(&p, command)?;
+        }
+    }
+    Ok(())
+}
+
+/// `--force` into somebody else's folder: moves the staged entries over,
+/// replaces our earlier files that the new result does not have, keeps
+/// everything else, and records what is ours.
+fn merge(stage: &Path, target: &Path) -> Result<()> {
+    let new = Manifest::read(stage).unwrap_or_else(|| Manifest::new(""));
+    let old = Manifest::read(target);
+    if let Some(old) = &old {
+        for e in old.entries.iter().filter(|e| !new.entries.contains(*e)) {
+            remove_entry(&target.join(e))?;
+        }
+    }
+    for n in &new.entries {
+        let to = target.join(n);
+        if to.symlink_metadata().is_ok_and(|m| m.is_dir()) {
+            let f = foreign(&to)?;
+            if f.is_empty() {
+                remove_entry(&to)?;
+            } else {
+                merge(&stage.join(n), &to)?;
+                continue;
+            }
+        }
+        rename(&stage.join(n), &to)?;
+    }
+    new.write(target)
+}
+
+// ---------------------------------------------------------------------------
+// Single output files
+
+/// A claimed output file (`intrinsic compose -o FILE`, `--json FILE`).
+pub struct OutFile {
+    path: PathBuf,
+    parent: PathBuf,
+    created: Vec<PathBuf>,
+    written: bool,
+}
+
+impl OutFile {
+    /// Claims `path`: not an input, not a folder, and replaced only with `force`.
+    ///
+    /// # Errors
+    /// The refusal, or a parent folder that cannot be created.
+    pub fn claim(path: &Path, inputs: &[&Path], force: bool) -> Result<OutFile> {
+        let resolved = resolve(path)?;
+        for input in inputs {
+            if resolve(input)? == resolved {
+                bail!(
+                    "{} is also an input: choose another output file",
+                    path.display()
+                );
+            }
+        }
+        if path.is_dir() {
+            bail!("{}: is a folder; name a file", path.display());
+        }
+        if path.symlink_metadata().is_ok() && !force {
+            bail!(
+                "{} exists; photoform replaces a file only when asked: pass --force, or choose another name",
+                path.display()
+            );
+        }
+        let parent = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."))
+            .to_path_buf();
+        let created = create_dirs(&parent)?;
+        registry().created.extend(created.iter().cloned());
+        remove_stale(&parent);
+        Ok(OutFile {
+            path: path.to_path_buf(),
+            parent,
+            created,
+            written: false,
+        })
+    }
+
+    /// Writes the file through a staging folder beside it: `write` gets the
+    /// staged path, which is renamed into place when it succeeds.
+    ///
+    /// # Errors
+    /// Whatever `write` returns, or an [`OutputError`].
+    pub fn write(&mut self, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+        let stage = Stage::new(&self.parent)?;
+        let name = self.path.file_name().unwrap_or(std::ffi::OsStr::new("out"));
+        let staged = stage.path().join(name);
+        write(&staged)?;
+        let mut reg = registry();
+        rename(&staged, &self.path)?;
+        remove_staging(stage.path());
+        stage.disarm(&mut reg);
+        if !self.written {
+            self.written = true;
+            reg.created.retain(|c| !self.created.contains(c));
+        }
+        Ok(())
+    }
+}
+
+impl Drop for OutFile {
+    fn drop(&mut self) {
+        if !self.written {
+            let mut reg = registry();
+            for d in self.created.iter().rev() {
+                let _ = std::fs::remove_dir(d);
+            }
+            reg.created.retain(|c| !self.created.contains(c));
+        }
+    }
+}
+
+/// Unique output names for `inputs`: `name(input)`, with `-2`, `-3` ... for
+/// repeats, so two inputs never write the same outputs.
+pub fn unique_names(inputs: &[PathBuf], name: impl Fn(&Path) -> String) -> Vec<String> {
+    let mut seen = std::collections::HashMap::<String, usize>::new();
+    let mut taken = std::collections::HashSet::<String>::new();
+    inputs
+        .iter()
+        .map(|p| {
+            let base = name(p);
+            let k = seen.entry(base.clone()).or_insert(0);
+            loop {
+                *k += 1;
+                let cand = if *k == 1 {
+                    base.clone()
+                } else {
+                    format!("{base}-{k}")
+                };
+                if taken.insert(cand.clone()) {
+                    return cand;
+                }
+            }
+        })
+        .collect()
+}
+
+/// The file stem of `p` as an output name (`image` if it has none).
+pub fn stem(p: &Path) -> String {
+    p.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "image".into())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn unique_names_suffix_repeats_and_avoid_clashes() {
+        let p: Vec<PathBuf> = ["a/x.png", "b/x.png", "x-2.png", "c/x.jpg"]
+            .iter()
+            .map(PathBuf::from)
+            .collect();
+        assert_eq!(unique_names(&p, stem), ["x", "x-2", "x-2-2", "x-3"]);
+    }
+
+    #[test]
+    fn resolve_handles_missing_tails_and_dots() {
+        let tmp = tempfile::tempdir().unwrap();
+        let base = tmp.path().canonicalize().unwrap();
+        assert_eq!(
+            resolve(&tmp.path().join("new/./deeper/../x")).unwrap(),
+            base.join("new/x")
+        );
+    }
+
+    #[test]
+    fn foreign_entries_are_found_recursively() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = tmp.path();
+        std::fs::write(d.join("a.png"), b"x").unwrap();
+        std::fs::create_dir(d.join("sub")).unwrap();
+        std::fs::write(d.join("sub/b.png"), b"x").unwrap();
+        assert_eq!(foreign(d).unwrap(), ["a.png", "sub"]);
+        mark_tree(d, "test").unwrap();
+        assert!(foreign(d).unwrap().is_empty());
+        std::fs::write(d.join("sub/mine.txt"), b"x").unwrap();
+        assert_eq!(foreign(d).unwrap(), ["sub/mine.txt"]);
+        remove_ours(d).unwrap();
+        // Only the user's file and the folders holding it are left.
+        assert!(d.join("sub/mine.txt").is_file());
+        assert!(!d.join("a.png").exists() && !d.join("sub/b.png").exists());
+    }
+}
