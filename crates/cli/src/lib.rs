@@ -92,6 +92,47 @@ pub(crate) fn progress(n: usize, quiet: bool) -> ProgressBar {
     bar
 }
 
+/// A core parameter error in the words of the command line: the option's
+/// name (`shadow_threshold`) replaced by its flag (`--threshold`).
+pub(crate) fn flag(e: photoform::Error, names: &[(&str, &str)]) -> anyhow::Error {
+    match e {
+        photoform::Error::Parameter { name, message } => {
+            let shown = names
+                .iter()
+                .find(|(n, _)| *n == name)
+                .map_or(name.as_str(), |(_, f)| f);
+            // Other options named in the message (`shadow_threshold`), as flags too.
+            let message = names
+                .iter()
+                .filter(|(n, _)| n.contains('_'))
+                .fold(message, |m, (n, f)| m.replace(n, f));
+            anyhow::anyhow!("{shown} {message}")
+        }
+        e => e.into(),
+    }
+}
+
+/// An error in one line: the chain of causes joined by `: `, each OS error
+/// once (a cause already in the text is not repeated), prefixed with
+/// `input` unless the message already starts with it.
+pub fn error_line(input: Option<&Path>, e: &anyhow::Error) -> String {
+    let mut text = String::new();
+    for cause in e.chain() {
+        let c = cause.to_string();
+        if text.contains(&c) {
+            continue;
+        }
+        if !text.is_empty() {
+            text.push_str(": ");
+        }
+        text.push_str(&c);
+    }
+    match input.map(|p| p.display().to_string()) {
+        Some(p) if !text.starts_with(&p) => format!("{p}: {text}"),
+        _ => text,
+    }
+}
+
 /// Prints a line to stdout; a closed pipe is not an error.
 pub(crate) fn say(line: &str) {
     let mut out = std::io::stdout().lock();
@@ -131,7 +172,7 @@ pub(crate) fn batch(
             }
             Err(e) => {
                 failed += 1;
-                bar.suspend(|| eprintln!("photoform: error: {}: {e:#}", path.display()));
+                bar.suspend(|| eprintln!("photoform: error: {}", error_line(Some(path), &e)));
             }
         }
         bar.inc(1);

@@ -113,20 +113,7 @@ pub fn is_output_error(e: &anyhow::Error, dir: &Path) -> bool {
     })
 }
 
-/// An OS error in words, with a symbolic-link loop named as such.
-pub fn io_text(e: &std::io::Error) -> String {
-    if e.raw_os_error() == Some(ELOOP) {
-        format!("a symbolic-link loop ({e})")
-    } else {
-        e.to_string()
-    }
-}
-
-/// `ELOOP` on Linux and the BSDs / macOS.
-#[cfg(target_os = "linux")]
-const ELOOP: i32 = 40;
-#[cfg(not(target_os = "linux"))]
-const ELOOP: i32 = 62;
+pub use photoform::error::io_text;
 
 // ---------------------------------------------------------------------------
 // Interrupts

@@ -48,7 +48,7 @@ pub enum Error {
         message: String,
     },
     /// A file could not be opened, read or written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {}", path.display(), io_text(source))]
     Io {
         /// The file.
         path: PathBuf,
@@ -59,6 +59,15 @@ pub enum Error {
     /// Nothing usable is left (an empty mask, no valid pixel).
     #[error("{0}")]
     Empty(String),
+    /// A request or file would allocate more than the limits allow (see
+    /// [`crate::limits`]), or the allocator refused.
+    #[error("{what}: {message}")]
+    TooLarge {
+        /// What was asked for (the parameter or file).
+        what: String,
+        /// The size and the limit, in words.
+        message: String,
+    },
 }
 
 impl Error {
@@ -72,6 +81,19 @@ impl Error {
             what: what.into(),
             expected: expected.into(),
             got: got.into(),
+        }
+    }
+
+    /// The same error with a parameter named `from` renamed `to` (a front
+    /// end naming its own argument: `source=`, `--from`).
+    #[must_use]
+    pub fn renamed(self, from: &str, to: &str) -> Self {
+        match self {
+            Error::Parameter { name, message } if name == from => Error::Parameter {
+                name: to.into(),
+                message,
+            },
+            e => e,
         }
     }
 
@@ -105,6 +127,17 @@ impl Error {
             path: path.into(),
             source,
         }
+    }
+}
+
+/// An OS error in words, a symbolic-link loop named as such.
+pub fn io_text(e: &std::io::Error) -> String {
+    // ELOOP: Linux 40, the BSDs and macOS 62.
+    let eloop = if cfg!(target_os = "linux") { 40 } else { 62 };
+    if e.raw_os_error() == Some(eloop) {
+        format!("a symbolic-link loop ({e})")
+    } else {
+        e.to_string()
     }
 }
 

@@ -28,6 +28,7 @@ pub mod error;
 pub mod integrate;
 pub mod intrinsic;
 pub mod io;
+pub mod limits;
 pub mod photometric;
 
 pub use error::{Error, Result};

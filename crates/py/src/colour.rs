@@ -93,8 +93,8 @@ pub fn convert<'py>(
             )));
         }
     };
-    let space_of = |name: &str| -> PyResult<Space> {
-        let mut s: Space = core(name.parse())?;
+    let space_of = |name: &str, arg: &str| -> PyResult<Space> {
+        let mut s: Space = core(name.parse::<Space>().map_err(|e| e.renamed("space", arg)))?;
         if let Space::YCbCr {
             standard: st,
             range: rg,
@@ -113,11 +113,11 @@ pub fn convert<'py>(
     };
     // The steps: back from a source space, forward to a target space.
     let (back, fwd) = match (order_of(source), order_of(to)) {
-        (Some(o), None) => (None, Some(conv(space_of(to)?, o))),
-        (None, Some(o)) => (Some(conv(space_of(source)?, o)), None),
+        (Some(o), None) => (None, Some(conv(space_of(to, "to")?, o))),
+        (None, Some(o)) => (Some(conv(space_of(source, "source")?, o)), None),
         (None, None) => (
-            Some(conv(space_of(source)?, Order::Rgb)),
-            Some(conv(space_of(to)?, Order::Rgb)),
+            Some(conv(space_of(source, "source")?, Order::Rgb)),
+            Some(conv(space_of(to, "to")?, Order::Rgb)),
         ),
         (Some(a), Some(b)) => {
             // RGB <-> BGR: a channel swap (a copy either way).

@@ -191,7 +191,20 @@ pub fn evaluate<'py>(
                 if let Ok(name) = item.extract::<String>() {
                     out.push(core(name.parse())?);
                 } else {
-                    let (name, params): (String, Bound<'py, PyDict>) = item.extract()?;
+                    let (name, params): (String, Bound<'py, PyDict>) =
+                        item.extract().map_err(|_| {
+                            crate::error::ParameterError::new_err(format!(
+                                "methods: expected a name or a (name, {{parameters}}) pair, got {item}"
+                            ))
+                        })?;
+                    for key in params.keys() {
+                        let k: String = key.extract()?;
+                        if !["p", "sigma", "percentile"].contains(&k.as_str()) {
+                            return Err(crate::error::ParameterError::new_err(format!(
+                                "methods: unknown parameter {k:?} of {name}; expected p, sigma or percentile"
+                            )));
+                        }
+                    }
                     let get = |k: &str| -> PyResult<Option<f64>> {
                         Ok(match params.get_item(k)? {
                             Some(v) => Some(v.extract::<f64>()?),

@@ -12,6 +12,30 @@ use numpy::{
 };
 use pyo3::prelude::*;
 
+/// A non-negative integer argument: a negative or huge value raises
+/// `ParameterError` naming the argument (not pyo3's `OverflowError`); a
+/// non-integer raises `TypeError`.
+pub fn count(v: &Bound<'_, PyAny>, name: &str) -> PyResult<usize> {
+    use pyo3::types::{PyBool, PyInt};
+    if v.is_instance_of::<PyBool>() || !v.is_instance_of::<PyInt>() {
+        return Err(pyo3::exceptions::PyTypeError::new_err(format!(
+            "{name}: expected an int, got {}",
+            v.get_type().name()?
+        )));
+    }
+    match v.extract::<i64>() {
+        Ok(n) if n >= 0 => usize::try_from(n).map_err(|_| {
+            crate::error::ParameterError::new_err(format!("{name}: {n} is too large"))
+        }),
+        Ok(n) => Err(crate::error::ParameterError::new_err(format!(
+            "{name}: {n} must be >= 0"
+        ))),
+        Err(_) => Err(crate::error::ParameterError::new_err(format!(
+            "{name}: {v} is out of range"
+        ))),
+    }
+}
+
 /// A numpy array of one of the accepted dtypes, borrowed.
 pub enum Input<'py> {
     F32(PyReadonlyArrayDyn<'py, f32>),

@@ -5,8 +5,10 @@
 // `create_exception!` expands to the type-object boilerplate, which uses unsafe.
 #![allow(unsafe_code)]
 
-use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
+use pyo3::exceptions::{PyFileNotFoundError, PyMemoryError, PyOSError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::sync::PyOnceLock;
+use pyo3::types::{PyDict, PyTuple, PyType};
 
 pyo3::create_exception!(
     photoform,
@@ -45,6 +47,37 @@ pyo3::create_exception!(
     "A dataset folder or one of its files cannot be used (layout, light files, decoding)."
 );
 
+static TOO_LARGE: PyOnceLock<Py<PyType>> = PyOnceLock::new();
+
+/// `TooLargeError(PhotoformError, MemoryError)`: a request or file over the
+/// memory limits (as numpy raises MemoryError for arrays it cannot allocate).
+/// Made with `type(...)`, since the exception macro takes one base.
+pub fn too_large_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
+    TOO_LARGE
+        .get_or_try_init(py, || -> PyResult<Py<PyType>> {
+            let bases = PyTuple::new(
+                py,
+                [
+                    py.get_type::<PhotoformError>().into_any(),
+                    py.get_type::<PyMemoryError>().into_any(),
+                ],
+            )?;
+            let ns = PyDict::new(py);
+            ns.set_item("__module__", "photoform")?;
+            ns.set_item(
+                "__doc__",
+                "A request or file would allocate more than the limits allow \
+                 (PHOTOFORM_MAX_MEMORY); a PhotoformError and a MemoryError.",
+            )?;
+            let ty = py
+                .get_type::<PyType>()
+                .call1(("TooLargeError", bases, ns))?
+                .cast_into::<PyType>()?;
+            Ok(ty.unbind())
+        })
+        .map(|t| t.bind(py))
+}
+
 /// A core error on its way to Python.
 pub struct PyPhotoformError(photoform::Error);
 
@@ -67,6 +100,10 @@ impl From<PyPhotoformError> for PyErr {
                 PyFileNotFoundError::new_err(msg)
             }
             E::Io { .. } => PyOSError::new_err(msg),
+            E::TooLarge { .. } => Python::attach(|py| match too_large_error(py) {
+                Ok(ty) => PyErr::from_type(ty.clone(), msg),
+                Err(e) => e,
+            }),
             _ => PhotoformError::new_err(msg),
         }
     }
@@ -86,5 +123,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("LightsError", py.get_type::<LightsError>())?;
     m.add("ParameterError", py.get_type::<ParameterError>())?;
     m.add("DatasetError", py.get_type::<DatasetError>())?;
+    m.add("TooLargeError", too_large_error(py)?)?;
     Ok(())
 }

@@ -265,15 +265,20 @@ pub fn decompose<'py>(
 ///     correct, estimate: ``(h, w)`` or ``(h, w, c)``, the same shape.
 ///     mask: ``(h, w)`` (default: everything).
 #[pyfunction]
-#[pyo3(signature = (correct, estimate, *, mask = None, window = 20, step = 10))]
+#[pyo3(
+    signature = (correct, estimate, *, mask = None, window = None, step = None),
+    text_signature = "(correct, estimate, *, mask=None, window=20, step=10)"
+)]
 pub fn lmse<'py>(
     py: Python<'py>,
     correct: &Bound<'py, PyAny>,
     estimate: &Bound<'py, PyAny>,
     mask: Option<&Bound<'py, PyAny>>,
-    window: usize,
-    step: usize,
+    window: Option<&Bound<'py, PyAny>>,
+    step: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<f64> {
+    let window = window.map_or(Ok(20), |v| crate::convert::count(v, "window"))?;
+    let step = step.map_or(Ok(10), |v| crate::convert::count(v, "step"))?;
     let (ci, ei) = (
         Input::extract(correct, "correct")?,
         Input::extract(estimate, "estimate")?,

@@ -1,7 +1,8 @@
 //! Photometric stereo, integrability, integration, rendering, evaluation.
 
 use crate::convert::{
-    Input, intensity_rows, lights_rows, non_empty, shape_str, squeeze_channel, stack_view, view2,
+    Input, count, intensity_rows, lights_rows, non_empty, shape_str, squeeze_channel, stack_view,
+    view2,
 };
 use crate::error::{ParameterError, ShapeError, core};
 use ndarray::{Array2, Axis, Ix3};
@@ -405,11 +406,12 @@ impl Scene {
 }
 
 fn parse_size(size: &Bound<'_, PyAny>) -> PyResult<(usize, usize)> {
-    if let Ok(s) = size.extract::<usize>() {
-        return Ok((s, s));
+    if let Ok((h, w)) = size.extract::<(Bound<'_, PyAny>, Bound<'_, PyAny>)>() {
+        return Ok((count(&h, "size")?, count(&w, "size")?));
     }
-    if let Ok((h, w)) = size.extract::<(usize, usize)>() {
-        return Ok((h, w));
+    if size.is_instance_of::<pyo3::types::PyInt>() {
+        let s = count(size, "size")?;
+        return Ok((s, s));
     }
     Err(ParameterError::new_err(
         "size: expected an int or a (height, width) tuple",
@@ -452,22 +454,34 @@ fn parse_albedo(albedo: &Bound<'_, PyAny>) -> PyResult<Albedo> {
 ///         ``bits`` is ``None``, 8 or 16.
 ///     intensities: optional per-light intensities multiplying the images.
 #[pyfunction]
-#[pyo3(signature = (shape = "sphere", *, lights = None, n_lights = 12, elevation = 45.0, size = None, albedo = None, cast_shadows = false, noise = 0.0, seed = 1, bits = None, intensities = None))]
+#[pyo3(
+    signature = (shape = "sphere", *, lights = None, n_lights = None, elevation = 45.0, size = None, albedo = None, cast_shadows = false, noise = 0.0, seed = None, bits = None, intensities = None),
+    text_signature = "(shape='sphere', *, lights=None, n_lights=12, elevation=45.0, size=None, albedo=None, cast_shadows=False, noise=0.0, seed=1, bits=None, intensities=None)"
+)]
 #[allow(clippy::too_many_arguments)]
 pub fn render(
     py: Python<'_>,
     shape: &str,
     lights: Option<&Bound<'_, PyAny>>,
-    n_lights: usize,
+    n_lights: Option<&Bound<'_, PyAny>>,
     elevation: f64,
     size: Option<&Bound<'_, PyAny>>,
     albedo: Option<&Bound<'_, PyAny>>,
     cast_shadows: bool,
     noise: f32,
-    seed: u64,
-    bits: Option<u8>,
+    seed: Option<&Bound<'_, PyAny>>,
+    bits: Option<&Bound<'_, PyAny>>,
     intensities: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<Scene> {
+    let n_lights = n_lights.map_or(Ok(12), |v| count(v, "n_lights"))?;
+    let seed = seed.map_or(Ok(1), |v| count(v, "seed"))? as u64;
+    let bits = bits
+        .map(|b| {
+            let b = count(b, "bits")?;
+            u8::try_from(b)
+                .map_err(|_| ParameterError::new_err(format!("bits: {b}; expected 8 or 16")))
+        })
+        .transpose()?;
     let lights = match lights {
         Some(l) => make_lights(l, intensities)?,
         None => {

@@ -2,7 +2,7 @@
 //! picture per channel and a labelled contact sheet.
 
 use crate::output::{Kind, OutDir};
-use crate::{ColourConvertArgs, Status, batch, font};
+use crate::{ColourConvertArgs, Status, batch, flag, font};
 use anyhow::{Result, bail};
 use ndarray::{Array2, Array3, ArrayView2, Axis};
 use photoform::colour::spaces::Grey;
@@ -33,12 +33,14 @@ const GREYS: [(Grey, &str); 5] = [
     (Grey::Bt709, "grey-bt709"),
 ];
 
-fn target(name: &str, a: &ColourConvertArgs) -> Result<Target> {
+fn target(name: &str, a: &ColourConvertArgs, flag_name: &str) -> Result<Target> {
     Ok(match name.to_ascii_lowercase().as_str() {
         "rgb" => Target::Rgb,
         "greys" | "grays" | "grey-variants" | "gray-variants" => Target::Greys,
         _ => {
-            let mut s: Space = name.parse()?;
+            let mut s: Space = name
+                .parse()
+                .map_err(|e: photoform::Error| flag(e, &[("space", flag_name)]))?;
             if let Space::YCbCr { standard, range } = &mut s {
                 if let Some(st) = &a.standard {
                     *standard = Some(match st.as_str() {
@@ -68,7 +70,7 @@ pub(crate) fn run_convert(a: &ColourConvertArgs, quiet: bool, force: bool) -> Re
         Some("srgb") => Some(Encoding::Srgb),
         Some(e) => bail!("--encoding {e:?}: expected linear or srgb"),
     };
-    let (from, to) = (target(&a.from, a)?, target(&a.to, a)?);
+    let (from, to) = (target(&a.from, a, "--from")?, target(&a.to, a, "--to")?);
     let conv = |space| Conversion {
         space,
         preset,

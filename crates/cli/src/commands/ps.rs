@@ -2,7 +2,7 @@
 //! pipeline: load, solve, integrability, integrate, evaluate, write.
 
 use crate::output::{Kind, OutDir, is_output_error};
-use crate::{PsArgs, Status, output_names, progress, say};
+use crate::{PsArgs, Status, error_line, flag, output_names, progress, say};
 use anyhow::{Result, bail};
 use ndarray::Axis;
 use photoform::integrate::Integration;
@@ -76,7 +76,7 @@ pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<St
             Err(e) => {
                 drop(stage);
                 failed += 1;
-                bar.suspend(|| eprintln!("photoform: error: {}: {e:#}", dataset.display()));
+                bar.suspend(|| eprintln!("photoform: error: {}", error_line(Some(dataset), &e)));
             }
         }
         bar.inc(1);
@@ -100,42 +100,44 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
     };
     let saturation = match a.saturation.as_str() {
         "none" => None,
-        s => Some(
-            s.parse::<f32>()
-                .ok()
-                .filter(|v| v.is_finite() && *v > 0.0)
-                .ok_or_else(|| {
-                    anyhow::anyhow!("--saturation {s:?}: expected a positive number or none")
-                })?,
-        ),
+        s => Some(s.parse::<f32>().map_err(|_| {
+            anyhow::anyhow!("--saturation {s:?}: expected a positive number or none")
+        })?),
     };
-    if !(a.threshold.is_finite() && a.threshold >= 0.0) {
-        bail!("--threshold {}: expected a number >= 0", a.threshold);
-    }
-    if !(a.light_z.is_finite() && a.light_z > 0.0) {
-        bail!("--light-z {}: expected a positive number", a.light_z);
-    }
     if !(a.integrability_threshold.is_finite() && a.integrability_threshold >= 0.0) {
         bail!(
             "--integrability-threshold {}: expected a number >= 0",
             a.integrability_threshold
         );
     }
+    let load = LoadOptions {
+        layout,
+        srgb: a.srgb,
+        light_z: a.light_z,
+        subtract_ambient: !a.keep_ambient,
+        directx: a.directx,
+    };
+    load.check()
+        .map_err(|e| flag(e, &[("light_z", "--light-z")]))?;
+    let solve = SolveOptions {
+        method,
+        shadow_threshold: a.threshold,
+        saturation,
+        colour,
+        ..Default::default()
+    };
+    solve.check().map_err(|e| {
+        flag(
+            e,
+            &[
+                ("shadow_threshold", "--threshold"),
+                ("saturation", "--saturation"),
+            ],
+        )
+    })?;
     Ok(PsConfig {
-        load: LoadOptions {
-            layout,
-            srgb: a.srgb,
-            light_z: a.light_z,
-            subtract_ambient: !a.keep_ambient,
-            directx: a.directx,
-        },
-        solve: SolveOptions {
-            method,
-            shadow_threshold: a.threshold,
-            saturation,
-            colour,
-            ..Default::default()
-        },
+        load,
+        solve,
         integrate: IntegrateOptions {
             method: integration,
             camera: a.cam.camera()?,

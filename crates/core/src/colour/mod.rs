@@ -210,9 +210,9 @@ impl FromStr for Space {
             "lab" => Space::Lab,
             _ => {
                 return Err(Error::parameter(
-                    "to",
+                    "space",
                     format!(
-                        "unknown colour space {s:?}; expected hsv, hsl, ycbcr, ycbcr-709, opponent, normalised-rgb, \
+                        "{s:?}: unknown colour space; expected hsv, hsl, ycbcr, ycbcr-709, opponent, normalised-rgb, \
                          grey, grey-lightness, grey-average, grey-luminosity, grey-bt709, linear, srgb, xyz or lab"
                     ),
                 ));

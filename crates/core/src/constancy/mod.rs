@@ -398,8 +398,11 @@ pub fn estimate(
     unit(e)
 }
 
-/// The pointwise members (n = 0, σ = 0): one parallel pass over the rows
+/// The pointwise members (n = 0, σ = 0): a parallel pass over the rows
 /// accumulating `Σ |v|^p` (or the maximum) of the usable pixels per channel.
+/// For `p` other than 1 and ∞ a first pass finds each channel's maximum and
+/// the powers are taken of `v / max` (in [0, 1]), so no `p` under- or
+/// overflows: `e = max · (Σ (v / max)^p / N)^(1/p)`.
 fn estimate_pointwise(
     image: ArrayView3<'_, f32>,
     p: f64,
@@ -407,42 +410,53 @@ fn estimate_pointwise(
     method: &Method,
 ) -> Result<[f64; 3]> {
     let (h, w, _) = image.dim();
-    let acc = image
-        .axis_iter(Axis(0))
-        .into_par_iter()
-        .map(|row| {
-            let mut a = [0.0f64; 5];
-            match row.as_slice() {
-                Some(sl) => pointwise_row(sl, p, opts.saturation, opts.black, &mut a),
-                None => {
-                    let v: Vec<f32> = row.iter().copied().collect();
-                    pointwise_row(&v, p, opts.saturation, opts.black, &mut a);
+    let pass = |p: f64, inv: [f32; 3]| -> [f64; 5] {
+        image
+            .axis_iter(Axis(0))
+            .into_par_iter()
+            .map(|row| {
+                let mut a = [0.0f64; 5];
+                match row.as_slice() {
+                    Some(sl) => pointwise_row(sl, p, opts.saturation, opts.black, inv, &mut a),
+                    None => {
+                        let v: Vec<f32> = row.iter().copied().collect();
+                        pointwise_row(&v, p, opts.saturation, opts.black, inv, &mut a);
+                    }
                 }
-            }
-            a
-        })
-        .reduce(
-            || [0.0f64; 5],
-            |x, y| {
-                if p.is_infinite() {
-                    [
-                        x[0].max(y[0]),
-                        x[1].max(y[1]),
-                        x[2].max(y[2]),
-                        x[3] + y[3],
-                        x[4].max(y[4]),
-                    ]
-                } else {
-                    [
-                        x[0] + y[0],
-                        x[1] + y[1],
-                        x[2] + y[2],
-                        x[3] + y[3],
-                        x[4].max(y[4]),
-                    ]
-                }
-            },
-        );
+                a
+            })
+            .reduce(
+                || [0.0f64; 5],
+                |x, y| {
+                    if p.is_infinite() {
+                        [
+                            x[0].max(y[0]),
+                            x[1].max(y[1]),
+                            x[2].max(y[2]),
+                            x[3] + y[3],
+                            x[4].max(y[4]),
+                        ]
+                    } else {
+                        [
+                            x[0] + y[0],
+                            x[1] + y[1],
+                            x[2] + y[2],
+                            x[3] + y[3],
+                            x[4].max(y[4]),
+                        ]
+                    }
+                },
+            )
+    };
+    let normalise = p != 1.0 && p.is_finite();
+    let (acc, scale) = if normalise {
+        let max = pass(f64::INFINITY, [1.0; 3]);
+        let m = [max[0], max[1], max[2]];
+        let inv = m.map(|v| if v > 0.0 { (1.0 / v) as f32 } else { 0.0 });
+        (pass(p, inv), m)
+    } else {
+        (pass(p, [1.0; 3]), [1.0; 3])
+    };
     if acc[3] == 0.0 {
         return Err(Error::Empty(format!(
             "image: no usable pixel (all {} pixels are black, at or below {}, or saturated, at or above {})",
@@ -454,7 +468,7 @@ fn estimate_pointwise(
     let e = if p.is_infinite() {
         [acc[0], acc[1], acc[2]]
     } else {
-        [0, 1, 2].map(|c| (acc[c] / acc[3]).powf(1.0 / p))
+        [0, 1, 2].map(|c| scale[c] * (acc[c] / acc[3]).powf(1.0 / p))
     };
     if e.iter().all(|&v| v <= 1e-5 * acc[4]) {
         return Err(Error::Empty(format!(
@@ -464,10 +478,10 @@ fn estimate_pointwise(
     unit(e)
 }
 
-/// One row of RGB triples: `a = [Σ|r|^p, Σ|g|^p, Σ|b|^p, count, max |v|]`
-/// (p = ∞: maxima instead of sums).
+/// One row of RGB triples: `a = [Σ|r·inv_r|^p, Σ|g·inv_g|^p, Σ|b·inv_b|^p,
+/// count, max |v|]` (p = ∞: maxima of `|v|` instead of sums).
 #[multiversion::multiversion(targets = "simd")]
-fn pointwise_row(px: &[f32], p: f64, saturation: f32, black: f32, a: &mut [f64; 5]) {
+fn pointwise_row(px: &[f32], p: f64, saturation: f32, black: f32, inv: [f32; 3], a: &mut [f64; 5]) {
     let ok = |q: &[f32]| {
         let m = q[0].max(q[1]).max(q[2]);
         m < saturation && m > black && q.iter().all(|v| v.is_finite())
@@ -497,7 +511,7 @@ fn pointwise_row(px: &[f32], p: f64, saturation: f32, black: f32, a: &mut [f64; 
             let keep = m < saturation && m > black;
             let f = if keep { 1.0f32 } else { 0.0 };
             for c in 0..3 {
-                let v = if keep { q[c].abs() } else { 0.0 };
+                let v = if keep { q[c].abs() * inv[c] } else { 0.0 };
                 s[c] += match ip {
                     1 => v,
                     0 => v.powf(p as f32),
@@ -516,30 +530,32 @@ fn pointwise_row(px: &[f32], p: f64, saturation: f32, black: f32, a: &mut [f64; 
     let _ = ok;
 }
 
-/// `(Σ x^p / N)^(1/p)` (p = ∞: max).
+/// `(Σ x^p / N)^(1/p)` (p = ∞: max), the powers taken of `x / max x` so
+/// that no `p` under- or overflows.
 fn minkowski(values: impl Iterator<Item = f32>, p: f64) -> f64 {
     if p.is_infinite() {
         return values.fold(0.0f32, f32::max) as f64;
     }
-    let (mut sum, mut n) = (0.0f64, 0usize);
     if p == 1.0 {
+        let (mut sum, mut n) = (0.0f64, 0usize);
         for v in values {
             sum += v as f64;
             n += 1;
         }
-    } else if p.fract() == 0.0 && p <= 16.0 {
-        let k = p as i32;
-        for v in values {
-            sum += (v as f64).powi(k);
-            n += 1;
-        }
-    } else {
-        for v in values {
-            sum += (v as f64).powf(p);
-            n += 1;
-        }
+        return sum / n.max(1) as f64;
     }
-    (sum / n.max(1) as f64).powf(1.0 / p)
+    let v: Vec<f32> = values.collect();
+    let m = v.iter().fold(0.0f32, |a, &b| a.max(b.abs())) as f64;
+    if !(m > 0.0) {
+        return 0.0;
+    }
+    let sum: f64 = if p.fract() == 0.0 && p <= 16.0 {
+        let k = p as i32;
+        v.iter().map(|&x| (x as f64 / m).powi(k)).sum()
+    } else {
+        v.iter().map(|&x| (x as f64 / m).abs().powf(p)).sum()
+    };
+    m * (sum / v.len().max(1) as f64).powf(1.0 / p)
 }
 
 /// The `q`-th percentile (linear interpolation between order statistics).
@@ -836,6 +852,72 @@ mod tests {
         )
         .unwrap();
         assert!(angle(e, light.map(f64::from)) < 0.1, "{e:?}");
+    }
+
+    /// The Minkowski statistic in f64 by the plain formula, the reference
+    /// for any p where it does not underflow.
+    fn reference(img: &Array3<f32>, p: f64) -> [f64; 3] {
+        let mut e = [0.0f64; 3];
+        let mut n = 0.0;
+        for px in img.lanes(Axis(2)) {
+            let m = px[0].max(px[1]).max(px[2]);
+            if m < 0.95 && m > 0.0 {
+                for c in 0..3 {
+                    e[c] += (px[c] as f64).powf(p);
+                }
+                n += 1.0;
+            }
+        }
+        unit(e.map(|v| (v / n).powf(1.0 / p))).unwrap()
+    }
+
+    #[test]
+    fn shades_of_grey_is_right_for_any_p() {
+        let light = [0.9f32, 0.6, 0.3];
+        let img = scene(24, 24, light).mapv(|v| v * 0.8);
+        let opts = EstimateOptions::default();
+        // Large p tends to White-Patch (the per-channel maxima).
+        let wp = estimate(img.view(), &Method::WhitePatch { percentile: None }, &opts).unwrap();
+        let big = estimate(img.view(), &Method::ShadesOfGrey { p: 1000.0 }, &opts).unwrap();
+        let d = recovery_error(wp, big).unwrap();
+        assert!(
+            d < 0.5,
+            "p = 1000 is {d} deg from White-Patch: {big:?} vs {wp:?}"
+        );
+        // Where the plain formula is exact, both paths agree with it.
+        for p in [1.5, 2.0, 6.0, 13.0, 40.0] {
+            let want = reference(&img, p);
+            let sog = estimate(img.view(), &Method::ShadesOfGrey { p }, &opts).unwrap();
+            assert!(
+                recovery_error(want, sog).unwrap() < 1e-3,
+                "p = {p}: {sog:?} vs {want:?}"
+            );
+            // The general (filtered) path with sigma = 0 through `minkowski`.
+            let ggw = estimate(
+                img.view(),
+                &Method::GeneralGreyWorld { p, sigma: 0.0 },
+                &opts,
+            )
+            .unwrap();
+            assert!(recovery_error(want, ggw).unwrap() < 1e-3, "ggw p = {p}");
+        }
+        // A dim image: the same estimate as the bright one at p = 50 (the
+        // powers of values near 0.004 underflow f32 without normalising).
+        let dim = img.mapv(|v| v / 200.0);
+        let a = estimate(img.view(), &Method::ShadesOfGrey { p: 50.0 }, &opts).unwrap();
+        let b = estimate(dim.view(), &Method::ShadesOfGrey { p: 50.0 }, &opts).unwrap();
+        assert!(recovery_error(a, b).unwrap() < 1e-3, "{a:?} vs {b:?}");
+        let g = estimate(
+            dim.view(),
+            &Method::GreyEdge {
+                order: 1,
+                p: 400.0,
+                sigma: 1.0,
+            },
+            &opts,
+        )
+        .unwrap();
+        assert!(g.iter().all(|v| v.is_finite() && *v > 0.0), "{g:?}");
     }
 
     #[test]

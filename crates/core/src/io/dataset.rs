@@ -102,6 +102,23 @@ impl Default for LoadOptions {
     }
 }
 
+impl LoadOptions {
+    /// Checks the options once, before any dataset is read: `light_z`
+    /// finite and positive.
+    ///
+    /// # Errors
+    /// [`Error::Parameter`] naming the option and value.
+    pub fn check(&self) -> Result<()> {
+        if !(self.light_z.is_finite() && self.light_z > 0.0) {
+            return Err(Error::parameter(
+                "light_z",
+                format!("{}: expected a positive number", self.light_z),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A loaded dataset.
 #[derive(Debug, Clone)]
 pub struct Dataset {
@@ -164,6 +181,35 @@ fn exercise_light(name: &str) -> Option<(f64, f64)> {
     let x: f64 = parts.next()?.parse().ok()?;
     let prefix = parts.next()?;
     (!prefix.is_empty() && x.is_finite() && y.is_finite()).then_some((x, y))
+}
+
+/// The object of an exercise file name: `Sphere` of `Sphere_0.5_1.0.png`.
+fn exercise_object(name: &str) -> String {
+    let stem = Path::new(name)
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    stem.rsplitn(3, '_').nth(2).unwrap_or("").to_string()
+}
+
+/// The subject of a Yale B file name: `yaleB02` of `yaleB02_P00A+000E+00.pgm`.
+fn yale_subject(name: &str) -> String {
+    name.find("_P00").map_or(name, |i| &name[..i]).to_string()
+}
+
+/// A mask or ground truth beside the images, not an image of the stack.
+fn is_side_file(name: &str) -> bool {
+    let lower = name.to_ascii_lowercase();
+    lower.starts_with("mask.") || lower.starts_with("normals_gt.") || lower.contains(".mask.")
+}
+
+/// Up to five names, then a count.
+fn shortlist(names: &[String]) -> String {
+    let mut s = names.iter().take(5).cloned().collect::<Vec<_>>().join(", ");
+    if names.len() > 5 {
+        s += &format!(" and {} more", names.len() - 5);
+    }
+    s
 }
 
 /// Yale B file names: `<subject>_P00A<±aaa>E<±ee>.pgm` -> (azimuth, elevation) in degrees.
@@ -232,6 +278,7 @@ pub fn detect_layout(dir: &Path) -> Result<Layout> {
 /// [`Error::Format`] for an image that cannot be read; [`Error::Shape`] for
 /// images, masks or ground truth of different sizes.
 pub fn load_dataset(dir: &Path, opts: &LoadOptions) -> Result<Dataset> {
+    opts.check()?;
     let layout = match opts.layout {
         Some(l) => {
             if !dir.is_dir() {
@@ -523,20 +570,49 @@ fn load_diligent(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
 }
 
 fn load_exercise(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result<Dataset> {
-    if !(opts.light_z.is_finite() && opts.light_z > 0.0) {
-        return Err(Error::parameter(
-            "light_z",
-            format!("{} must be a positive number", opts.light_z),
-        ));
+    let mut entries: Vec<(String, f64, f64)> = Vec::new();
+    let mut bad = Vec::new();
+    let mut objects = std::collections::BTreeMap::<String, usize>::new();
+    for f in list_files(dir)? {
+        if !is_image(Path::new(&f)) || is_side_file(&f) {
+            continue;
+        }
+        match exercise_light(&f) {
+            Some((x, y)) => {
+                *objects.entry(exercise_object(&f)).or_default() += 1;
+                entries.push((f, x, y));
+            }
+            None => bad.push(f),
+        }
     }
-    let mut entries: Vec<(String, f64, f64)> = list_files(dir)?
-        .into_iter()
-        .filter_map(|f| exercise_light(&f).map(|(x, y)| (f, x, y)))
-        .collect();
     if entries.is_empty() {
         return Err(Error::dataset(
             dir,
             "no <Name>_<X>_<Y> images (exercise layout)",
+        ));
+    }
+    if !bad.is_empty() {
+        return Err(Error::dataset(
+            dir,
+            format!(
+                "{} image(s) whose names do not parse as <Name>_<X>_<Y> with numbers X and Y (exercise layout): {}",
+                bad.len(),
+                shortlist(&bad)
+            ),
+        ));
+    }
+    if objects.len() > 1 {
+        let list: Vec<String> = objects
+            .iter()
+            .map(|(o, n)| format!("{o} ({n} images)"))
+            .collect();
+        return Err(Error::dataset(
+            dir,
+            format!(
+                "images of {} objects in one folder: {}; put each object in its own folder",
+                objects.len(),
+                list.join(", ")
+            ),
         ));
     }
     entries.sort_by(|a, b| a.0.cmp(&b.0));
@@ -553,14 +629,51 @@ fn load_exercise(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result<D
 
 fn load_yale(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result<Dataset> {
     let files = list_files(dir)?;
-    let mut entries: Vec<(String, f64, f64)> = files
-        .iter()
-        .filter_map(|f| yale_angles(f).map(|(a, e)| (f.clone(), a, e)))
-        .collect();
+    let mut entries: Vec<(String, f64, f64)> = Vec::new();
+    let mut bad = Vec::new();
+    let mut subjects = std::collections::BTreeMap::<String, usize>::new();
+    for f in &files {
+        let lower = f.to_ascii_lowercase();
+        if !lower.ends_with(".pgm") || lower.ends_with("_ambient.pgm") {
+            continue;
+        }
+        match yale_angles(f) {
+            Some((a, e)) if a.abs() <= 180.0 && e.abs() <= 90.0 => {
+                *subjects.entry(yale_subject(f)).or_default() += 1;
+                entries.push((f.clone(), a, e));
+            }
+            _ => bad.push(f.clone()),
+        }
+    }
     if entries.is_empty() {
         return Err(Error::dataset(
             dir,
             "no <subject>_P00A<az>E<el>.pgm images (Yale B layout)",
+        ));
+    }
+    if !bad.is_empty() {
+        return Err(Error::dataset(
+            dir,
+            format!(
+                "{} PGM image(s) whose names do not parse as <subject>_P00A<az>E<el>.pgm with azimuth in \
+                 [-180, 180] and elevation in [-90, 90] degrees (Yale B layout): {}",
+                bad.len(),
+                shortlist(&bad)
+            ),
+        ));
+    }
+    if subjects.len() > 1 {
+        let list: Vec<String> = subjects
+            .iter()
+            .map(|(o, n)| format!("{o} ({n} images)"))
+            .collect();
+        return Err(Error::dataset(
+            dir,
+            format!(
+                "images of {} subjects in one folder: {}; put each subject in its own folder",
+                subjects.len(),
+                list.join(", ")
+            ),
         ));
     }
     entries.sort_by(|a, b| a.0.cmp(&b.0));
@@ -610,6 +723,34 @@ pub fn load_stack(paths: &[PathBuf], read: &ReadOptions) -> Result<(Array4<f32>,
     if paths.is_empty() {
         return Err(Error::Empty("no images to read".into()));
     }
+    if paths.len() > crate::limits::MAX_IMAGES {
+        return Err(Error::TooLarge {
+            what: "images".into(),
+            message: format!(
+                "{} images; at most {} are read into one stack",
+                paths.len(),
+                crate::limits::MAX_IMAGES
+            ),
+        });
+    }
+    // The headers first: the stack and the decoded images (each held until
+    // it is copied in) must fit in the memory limit before any is decoded.
+    let infos: Vec<crate::io::image::ImageInfo> = paths
+        .par_iter()
+        .map(|p| crate::io::image::read_image_info(p))
+        .collect::<Result<_>>()?;
+    let stack_bytes: u128 = infos
+        .iter()
+        .map(|i| crate::limits::bytes_of(&[i.width, i.height, 3], 4))
+        .sum();
+    let decoded_bytes: u128 = infos
+        .iter()
+        .map(|i| i.decoded_bytes() + i.native_bytes as u128)
+        .sum();
+    crate::limits::check_memory(
+        &format!("the stack of {} images", paths.len()),
+        stack_bytes + decoded_bytes,
+    )?;
     let decoded: Vec<Result<(DecodedImage, bool)>> = paths
         .par_iter()
         .map(|p| {
@@ -639,7 +780,7 @@ pub fn load_stack(paths: &[PathBuf], read: &ReadOptions) -> Result<(Array4<f32>,
         }
     }
     let bits = imgs.iter().map(|(i, _)| i.bits).max().unwrap_or(8);
-    let mut stack = Array4::<f32>::zeros((imgs.len(), h, w, c));
+    let mut stack: Array4<f32> = crate::limits::try_zeros("images", (imgs.len(), h, w, c))?;
     stack
         .outer_iter_mut()
         .into_par_iter()

@@ -71,26 +71,123 @@ fn lut16_srgb() -> &'static [f32] {
     })
 }
 
-/// Reads an image file (PNG, JPEG, PGM/PPM, TIFF, EXR, ...) as linear f32.
+/// What an image file's header says, read without decoding the pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageInfo {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Channels as [`read_image`] returns them (1 or 3).
+    pub channels: usize,
+    /// Bytes the decoder needs for the file's own pixel format.
+    pub native_bytes: u64,
+}
+
+impl ImageInfo {
+    /// Bytes of the decoded `f32` image.
+    pub fn decoded_bytes(&self) -> u128 {
+        crate::limits::bytes_of(&[self.width, self.height, self.channels], 4)
+    }
+}
+
+/// Reads the header of an image file and checks it against the limits
+/// ([`crate::limits`]): at most 65535 pixels a side, and decoding it must
+/// fit in the memory limit.
+///
+/// # Errors
+/// [`Error::Io`] if the file cannot be opened; [`Error::Format`] if the
+/// header cannot be decoded; [`Error::TooLarge`] over the limits.
+pub fn read_image_info(path: &Path) -> Result<ImageInfo> {
+    let info = if is_exr(path)? {
+        let meta = exr::meta::MetaData::read_from_file(path, false)
+            .map_err(|e| Error::format(path, format!("cannot decode EXR header: {e}")))?;
+        let header = meta
+            .headers
+            .first()
+            .ok_or_else(|| Error::format(path, "EXR file without a layer"))?;
+        let (w, h) = (header.layer_size.width(), header.layer_size.height());
+        let n = header.channels.list.len();
+        ImageInfo {
+            width: w,
+            height: h,
+            channels: if n >= 3 { 3 } else { 1 },
+            native_bytes: crate::limits::bytes_of(&[w, h, n.max(1)], 4).min(u64::MAX as u128)
+                as u64,
+        }
+    } else {
+        let decoder = decoder(path)?;
+        image_info(&decoder)
+    };
+    check_info(path, &info)?;
+    Ok(info)
+}
+
+fn image_info(decoder: &impl image::ImageDecoder) -> ImageInfo {
+    let (w, h) = decoder.dimensions();
+    let ct = decoder.color_type();
+    ImageInfo {
+        width: w as usize,
+        height: h as usize,
+        channels: if ct.has_color() { 3 } else { 1 },
+        native_bytes: decoder.total_bytes(),
+    }
+}
+
+fn check_info(path: &Path, info: &ImageInfo) -> Result<()> {
+    let what = path.display().to_string();
+    crate::limits::check_dimensions(&what, info.width, info.height)?;
+    crate::limits::check_memory(&what, info.decoded_bytes() + info.native_bytes as u128)
+}
+
+/// The decoder of a non-EXR image, its format guessed from the content,
+/// with the decoder's own limits raised to ours.
+fn decoder(path: &Path) -> Result<impl image::ImageDecoder> {
+    let mut reader = ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(crate::limits::MAX_DIMENSION as u32);
+    limits.max_image_height = Some(crate::limits::MAX_DIMENSION as u32);
+    limits.max_alloc = Some(crate::limits::max_memory());
+    reader.limits(limits);
+    reader.into_decoder().map_err(|e| decode_error(path, e))
+}
+
+fn decode_error(path: &Path, e: image::ImageError) -> Error {
+    match e {
+        image::ImageError::IoError(io) if io.kind() != std::io::ErrorKind::UnexpectedEof => {
+            Error::io(path, io)
+        }
+        image::ImageError::Limits(l) => Error::TooLarge {
+            what: path.display().to_string(),
+            message: format!("the decoder's limits: {l}"),
+        },
+        e => Error::format(path, format!("cannot decode image: {e}")),
+    }
+}
+
+/// Reads an image file (PNG, JPEG, PGM/PPM, TIFF, TGA, EXR, ...) as linear
+/// f32. The header is checked against the limits before any pixel is
+/// decoded (see [`read_image_info`]).
 ///
 /// # Errors
 /// [`Error::Io`] if the file cannot be opened; [`Error::Format`] if it cannot
-/// be decoded (naming the file and the decoder's reason).
+/// be decoded (naming the file and the decoder's reason); [`Error::TooLarge`]
+/// for a header over the limits.
 pub fn read_image(path: &Path, opts: &ReadOptions) -> Result<DecodedImage> {
     if is_exr(path)? {
+        read_image_info(path)?;
         let mut img = read_exr(path)?;
         if opts.srgb {
             img.data.mapv_inplace(srgb_to_linear);
         }
         return Ok(img);
     }
-    let reader = ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?;
-    let img = reader
-        .decode()
-        .map_err(|e| Error::format(path, format!("cannot decode image: {e}")))?;
+    let decoder = decoder(path)?;
+    check_info(path, &image_info(&decoder))?;
+    let img = DynamicImage::from_decoder(decoder).map_err(|e| decode_error(path, e))?;
     Ok(from_dynamic(img, opts.srgb))
 }
 

@@ -11,8 +11,8 @@ pub use dataset::{
     Dataset, Layout, LoadOptions, detect_layout, load_dataset, load_stack, write_generic_dataset,
 };
 pub use image::{
-    DecodedImage, ReadOptions, encode_normal_map, linear_to_srgb, read_image, read_mask,
-    read_normal_map, srgb_to_linear,
+    DecodedImage, ImageInfo, ReadOptions, encode_normal_map, linear_to_srgb, read_image,
+    read_image_info, read_mask, read_normal_map, srgb_to_linear,
 };
 pub use mat::{MatArray, read_mat, read_mat_variable};
 pub use mesh::{Mesh, mesh_from_depth, normals_from_depth, shaded_depth, write_obj, write_ply};

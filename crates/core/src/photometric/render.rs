@@ -187,13 +187,19 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
     {
         return Err(Error::parameter("bits", format!("{b}; expected 8 or 16")));
     }
-    let (depth, normals, mask) = geometry(&opts.shape, h, w)?;
+    crate::limits::check_dimensions("size", w, h)?;
     let c = opts.albedo.channels();
-    let albedo = Array3::from_shape_fn((h, w, c), |(r, col, ch)| opts.albedo.at(r, col, ch));
     let n = lights.len();
+    // The images, plus depth, normals, albedo and mask of the scene.
+    crate::limits::check_memory(
+        &format!("render of {n} images of {w}x{h}"),
+        crate::limits::bytes_of(&[n + 2 * c + 5, h, w], 4),
+    )?;
+    let (depth, normals, mask) = geometry(&opts.shape, h, w)?;
+    let albedo = Array3::from_shape_fn((h, w, c), |(r, col, ch)| opts.albedo.at(r, col, ch));
     let ones = vec![[1.0f64; 3]; n];
     let e = lights.intensities().unwrap_or(&ones);
-    let mut images = Array4::<f32>::zeros((n, h, w, c));
+    let mut images: Array4<f32> = crate::limits::try_zeros("images", (n, h, w, c))?;
     let zmax = depth
         .iter()
         .filter(|v| v.is_finite())
@@ -439,6 +445,18 @@ impl Rng {
 /// `elevation_deg` above the image plane, evenly spread in azimuth, plus one
 /// from the camera direction when `with_frontal`.
 pub fn ring_lights(n: usize, elevation_deg: f64, with_frontal: bool) -> Result<Lights> {
+    if n > crate::limits::MAX_IMAGES {
+        return Err(Error::TooLarge {
+            what: "n_lights".into(),
+            message: format!("{n}; at most {} lights", crate::limits::MAX_IMAGES),
+        });
+    }
+    if !(elevation_deg.is_finite() && elevation_deg > 0.0 && elevation_deg <= 90.0) {
+        return Err(Error::parameter(
+            "elevation",
+            format!("{elevation_deg}: expected (0, 90] degrees"),
+        ));
+    }
     let mut dirs = Vec::with_capacity(n + 1);
     if with_frontal {
         dirs.push([0.0, 0.0, 1.0]);

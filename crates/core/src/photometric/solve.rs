@@ -144,6 +144,40 @@ impl Default for SolveOptions {
     }
 }
 
+impl SolveOptions {
+    /// Checks the options (the CLI and Python both call this, and
+    /// [`solve`] does): `shadow_threshold` finite and `>= 0`, `saturation`
+    /// (if any) above it, grey weights finite, `>= 0`, not all zero.
+    ///
+    /// # Errors
+    /// [`Error::Parameter`] naming the option and value.
+    pub fn check(&self) -> Result<()> {
+        let t = self.shadow_threshold;
+        if !(t.is_finite() && t >= 0.0) {
+            return Err(Error::parameter(
+                "shadow_threshold",
+                format!("{t}: expected a finite number >= 0"),
+            ));
+        }
+        if let Some(s) = self.saturation
+            && !(s > t)
+        {
+            return Err(Error::parameter(
+                "saturation",
+                format!("{s}: expected a number above shadow_threshold ({t}), or none"),
+            ));
+        }
+        let g = self.grey_weights;
+        if g.iter().any(|v| !(v.is_finite() && *v >= 0.0)) || g.iter().sum::<f32>() <= 0.0 {
+            return Err(Error::parameter(
+                "grey_weights",
+                format!("{g:?}: expected finite weights >= 0, not all zero"),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The result of [`solve`]. Arrays are indexed `[row, column, ...]`, row 0 at
 /// the image top.
 #[derive(Debug, Clone)]
@@ -243,18 +277,8 @@ pub fn solve(
     mask: Option<ArrayView2<'_, bool>>,
     opts: &SolveOptions,
 ) -> Result<NormalMap> {
+    opts.check()?;
     let (_, h, w, c) = check_inputs(&images, lights, mask.as_ref())?;
-    if let Some(s) = opts.saturation
-        && s.is_nan()
-    {
-        return Err(Error::parameter("saturation", "is NaN"));
-    }
-    if !opts.shadow_threshold.is_finite() {
-        return Err(Error::parameter(
-            "shadow_threshold",
-            format!("{} is not finite", opts.shadow_threshold),
-        ));
-    }
     let albedo_channels = match opts.colour {
         ColourMode::Grey => 1,
         ColourMode::PerChannel => c,
