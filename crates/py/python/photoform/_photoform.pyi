@@ -18,6 +18,7 @@ __all__ = [
     "PhotoformError",
     "Scene",
     "ShapeError",
+    "TooLargeError",
     "__version__",
     "angular_error",
     "compose",
@@ -48,7 +49,6 @@ class LightsError(PhotoformError): ...
 class ParameterError(PhotoformError): ...
 class DatasetError(PhotoformError): ...
 class TooLargeError(PhotoformError, MemoryError): ...
-
 
 class _ErrorStats(TypedDict):
     mean: float

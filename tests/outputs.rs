@@ -1,0 +1,620 @@
+//! The output rule, end to end: no command deletes or overwrites what it did
+//! not write, outputs never overlap inputs, interrupted runs leave nothing
+//! behind, two inputs of the same name never share outputs.
+
+#![allow(clippy::unwrap_used)]
+
+use assert_cmd::Command;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+fn cli() -> Command {
+    Command::cargo_bin("photoform").unwrap()
+}
+
+fn bin() -> PathBuf {
+    assert_cmd::cargo::cargo_bin("photoform")
+}
+
+/// Every file under `dir` (relative path -> bytes), to compare byte for byte.
+fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<PathBuf, Vec<u8>>) {
+        for e in std::fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                walk(root, &p, out);
+            } else {
+                out.insert(
+                    p.strip_prefix(root).unwrap().to_path_buf(),
+                    std::fs::read(&p).unwrap(),
+                );
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(dir, dir, &mut out);
+    out
+}
+
+fn render_to(dir: &Path, extra: &[&str]) {
+    let mut c = cli();
+    c.args(["render", "--size", "40x32", "-o"])
+        .arg(dir)
+        .args(extra);
+    if !extra.contains(&"--lights") {
+        c.args(["--lights", "6"]);
+    }
+    c.assert().success();
+}
+
+/// Runs and returns (exit code, stderr).
+fn run(cmd: &mut Command) -> (i32, String) {
+    let out = cmd.output().unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// A user's folder: a dataset, a normal map and files of their own.
+fn user_folder() -> (tempfile::TempDir, BTreeMap<PathBuf, Vec<u8>>) {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    render_to(&d.join("scan"), &[]);
+    std::fs::copy(d.join("scan/normals_gt.png"), d.join("normal_map.png")).unwrap();
+    std::fs::write(d.join("notes.txt"), b"my notes, not photoform's").unwrap();
+    std::fs::create_dir(d.join("thesis")).unwrap();
+    std::fs::write(d.join("thesis/chapter1.tex"), b"\\chapter{One}").unwrap();
+    let before = snapshot(d);
+    (tmp, before)
+}
+
+#[test]
+fn integrate_into_the_working_folder_is_refused() {
+    let (tmp, before) = user_folder();
+    let (code, err) =
+        run(cli()
+            .current_dir(tmp.path())
+            .args(["integrate", "normal_map.png", "-o", "."]));
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("-o ."), "{err}");
+    assert_eq!(snapshot(tmp.path()), before, "the folder changed");
+}
+
+#[test]
+fn the_parent_folder_is_refused_unless_empty() {
+    let (tmp, before) = user_folder();
+    let (code, err) = run(cli()
+        .current_dir(tmp.path().join("thesis"))
+        .args(["render", "--size", "16", "-o", ".."]));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("-o ..") && err.contains("parent of the working folder"),
+        "{err}"
+    );
+    assert_eq!(snapshot(tmp.path()), before);
+    // An empty working folder is fine.
+    let empty = tempfile::tempdir().unwrap();
+    cli()
+        .current_dir(empty.path())
+        .args(["render", "--size", "16", "--lights", "3", "-o", "."])
+        .assert()
+        .success();
+    assert!(empty.path().join("lights.txt").is_file());
+}
+
+#[test]
+fn render_and_integrate_never_wipe_a_users_folder() {
+    let (tmp, before) = user_folder();
+    let d = tmp.path();
+    for args in [
+        vec!["render", "--size", "16", "-o"],
+        vec!["integrate", "normal_map.png", "-o"],
+    ] {
+        let (code, err) = run(cli().current_dir(d).args(&args).arg("thesis"));
+        assert_eq!(code, 2, "{args:?}: {err}");
+        assert!(
+            err.contains("thesis") && err.contains("chapter1.tex") && err.contains("--force"),
+            "{err}"
+        );
+        assert_eq!(snapshot(d), before, "{args:?} changed the folder");
+    }
+    // --force writes beside the user's files and keeps them.
+    cli()
+        .current_dir(d)
+        .args(["integrate", "normal_map.png", "-o", "thesis", "--force"])
+        .assert()
+        .success();
+    assert_eq!(
+        std::fs::read(d.join("thesis/chapter1.tex")).unwrap(),
+        b"\\chapter{One}"
+    );
+    assert!(d.join("thesis/depth.exr").is_file());
+    // Still not ours: without --force it is refused again.
+    let (code, err) =
+        run(cli()
+            .current_dir(d)
+            .args(["integrate", "normal_map.png", "-o", "thesis"]));
+    assert_eq!(code, 2, "{err}");
+}
+
+#[test]
+fn an_output_that_is_contains_or_lies_in_an_input_is_refused() {
+    let (tmp, before) = user_folder();
+    let d = tmp.path();
+    for (out, words) in [
+        (".", "contains the input"),
+        ("scan", "is the input"),
+        ("scan/results", "lies inside the input"),
+    ] {
+        let (code, err) = run(cli().current_dir(d).args(["ps", "scan", "-o", out]));
+        assert_eq!(code, 2, "-o {out}: {err}");
+        assert!(
+            err.contains(words) && err.contains("scan"),
+            "-o {out}: {err}"
+        );
+        assert_eq!(snapshot(d), before, "-o {out} changed the folder");
+    }
+    // `ps data/scan -o data`, the issue's case, with --force too.
+    let data = tempfile::tempdir().unwrap();
+    render_to(&data.path().join("scan"), &[]);
+    let before = snapshot(data.path());
+    let (code, err) = run(cli()
+        .arg("ps")
+        .arg(data.path().join("scan"))
+        .arg("-o")
+        .arg(data.path())
+        .arg("--force"));
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("contains the input"), "{err}");
+    assert_eq!(snapshot(data.path()), before);
+    // Symbolic links resolve: an output reached through a link to the input.
+    std::os::unix::fs::symlink(data.path().join("scan"), d.join("link")).unwrap();
+    let (code, err) = run(cli()
+        .current_dir(d)
+        .arg("ps")
+        .arg(data.path().join("scan"))
+        .args(["-o", "link/out"]));
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("lies inside the input"), "{err}");
+    assert_eq!(snapshot(data.path()), before);
+}
+
+#[test]
+fn a_result_folder_holding_user_files_is_never_deleted() {
+    let (tmp, _) = user_folder();
+    let d = tmp.path();
+    let out = d.join("out");
+    std::fs::create_dir_all(out.join("scan")).unwrap();
+    std::fs::write(out.join("scan/my_own.txt"), b"keep me").unwrap();
+    let before = snapshot(&out);
+    let (code, err) = run(cli().arg("ps").arg(d.join("scan")).arg("-o").arg(&out));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("my_own.txt") && err.contains("--force"),
+        "{err}"
+    );
+    assert_eq!(snapshot(&out), before);
+    // With --force the results go beside the user's file.
+    cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .arg("-o")
+        .arg(&out)
+        .args(["--force", "-q"])
+        .assert()
+        .success();
+    assert_eq!(
+        std::fs::read(out.join("scan/my_own.txt")).unwrap(),
+        b"keep me"
+    );
+    assert!(out.join("scan/summary.json").is_file());
+}
+
+#[test]
+fn our_own_result_is_replaced_and_nothing_is_left_over() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    render_to(&d.join("scan"), &[]);
+    let out = d.join("out");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("readme.txt"), b"the user's").unwrap();
+    for method in ["least-squares", "threshold"] {
+        cli()
+            .arg("ps")
+            .arg(d.join("scan"))
+            .arg("-o")
+            .arg(&out)
+            .args(["--method", method, "-q"])
+            .assert()
+            .success();
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("scan/summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(s["method"], method);
+    }
+    // The collection folder's other entries are untouched; no staging left.
+    assert_eq!(
+        std::fs::read(out.join("readme.txt")).unwrap(),
+        b"the user's"
+    );
+    let names: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        names.iter().all(|n| !n.starts_with(".photoform-")),
+        "{names:?}"
+    );
+    // A render replaced by a smaller one loses its extra images, so the
+    // folder is a valid dataset again.
+    render_to(&d.join("r"), &["--lights", "12"]);
+    render_to(&d.join("r"), &["--lights", "4"]);
+    assert!(!d.join("r/006.png").exists() && d.join("r/005.png").exists());
+    cli()
+        .arg("ps")
+        .arg(d.join("r"))
+        .arg("-o")
+        .arg(d.join("out2"))
+        .arg("-q")
+        .assert()
+        .success();
+}
+
+#[test]
+fn a_failed_run_leaves_no_folder_it_created() {
+    let tmp = tempfile::tempdir().unwrap();
+    let empty = tmp.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let out = tmp.path().join("new/deeper/out");
+    let (code, _) = run(cli().arg("ps").arg(&empty).arg("-o").arg(&out).arg("-q"));
+    assert_eq!(code, 1);
+    assert!(
+        !tmp.path().join("new").exists(),
+        "created folders left behind"
+    );
+}
+
+#[test]
+fn stale_staging_folders_of_ours_are_removed() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    render_to(&d.join("scan"), &[]);
+    let out = d.join("out");
+    // A staging folder of a process that no longer exists (pid above pid_max).
+    let stale = out.join(".photoform-staging-4294967000-abc");
+    std::fs::create_dir_all(&stale).unwrap();
+    std::fs::write(stale.join("albedo.png"), b"half").unwrap();
+    cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .arg("-o")
+        .arg(&out)
+        .arg("-q")
+        .assert()
+        .success();
+    assert!(!stale.exists(), "stale staging folder kept");
+}
+
+/// Renders a dataset big enough that `ps` on it takes a while.
+fn slow_dataset(dir: &Path) {
+    cli()
+        .args([
+            "render", "--shape", "bumps", "--size", "900", "--lights", "24", "-o",
+        ])
+        .arg(dir)
+        .assert()
+        .success();
+}
+
+/// Waits until `cond` holds (or fails after 60 s).
+fn wait_for(what: &str, mut cond: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !cond() {
+        assert!(t.elapsed() < Duration::from_secs(60), "timed out: {what}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn staging_in(dir: &Path) -> bool {
+    std::fs::read_dir(dir).is_ok_and(|rd| {
+        rd.flatten().any(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with(".photoform-staging-")
+        })
+    })
+}
+
+#[test]
+fn interrupts_keep_finished_datasets_and_remove_the_one_in_progress() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    render_to(&d.join("small"), &[]);
+    slow_dataset(&d.join("big"));
+    for (signal, code) in [("INT", 130), ("TERM", 143)] {
+        let out = d.join(format!("out-{signal}"));
+        let mut child = std::process::Command::new(bin())
+            .arg("ps")
+            .arg(d.join("small"))
+            .arg(d.join("big"))
+            .arg(d.join("small"))
+            .args(["--integrate", "masked", "-q", "-o"])
+            .arg(&out)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        wait_for("the first dataset", || {
+            out.join("small/summary.json").is_file()
+        });
+        wait_for("the second dataset's staging", || staging_in(&out));
+        let first = snapshot(&out.join("small"));
+        std::process::Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(child.id().to_string())
+            .status()
+            .unwrap();
+        let status = child.wait().unwrap();
+        let mut err = String::new();
+        std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+        assert_eq!(status.code(), Some(code), "SIG{signal}: {err}");
+        assert!(err.contains("interrupted"), "{err}");
+        assert_eq!(
+            snapshot(&out.join("small")),
+            first,
+            "finished dataset changed"
+        );
+        assert!(!out.join("big").exists() && !out.join("small-2").exists());
+        assert!(!staging_in(&out), "staging folder left behind");
+        let tmp_files: Vec<String> = std::fs::read_dir(&out)
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".tmp"))
+            .collect();
+        assert!(tmp_files.is_empty(), "{tmp_files:?}");
+    }
+}
+
+#[test]
+fn a_second_run_on_the_same_output_is_refused_while_the_first_works() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    slow_dataset(&d.join("big"));
+    render_to(&d.join("small"), &[]);
+    let out = d.join("out");
+    let mut first = std::process::Command::new(bin())
+        .arg("ps")
+        .arg(d.join("big"))
+        .args(["--integrate", "masked", "-q", "-o"])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for("the first run's staging", || staging_in(&out));
+    let (code, err) = run(cli().arg("ps").arg(d.join("small")).arg("-o").arg(&out));
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("in use by another photoform run"), "{err}");
+    assert!(first.wait().unwrap().success());
+    assert!(out.join("big/summary.json").is_file() && !out.join("small").exists());
+    // Once the first run is done the second goes through.
+    cli()
+        .arg("ps")
+        .arg(d.join("small"))
+        .arg("-o")
+        .arg(&out)
+        .arg("-q")
+        .assert()
+        .success();
+}
+
+#[test]
+fn inputs_with_the_same_name_never_share_outputs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    for (sub, v) in [("a", "0.2"), ("b", "0.8")] {
+        render_to(&d.join(sub).join("scan"), &["--albedo", v]);
+    }
+    // An RGB image per folder, different content, the same name.
+    for (sub, rgb) in [("a", "0.9,0.2,0.1"), ("b", "0.1,0.3,0.9")] {
+        render_to(&d.join(sub).join("c"), &["--albedo", rgb, "--lights", "3"]);
+        std::fs::copy(d.join(sub).join("c/001.png"), d.join(sub).join("x.png")).unwrap();
+    }
+    let (a, b) = (d.join("a/x.png"), d.join("b/x.png"));
+    cli()
+        .args(["colour", "convert"])
+        .arg(&a)
+        .arg(&b)
+        .args(["--to", "hsv", "--no-sheet", "-q", "-o"])
+        .arg(d.join("hsv"))
+        .assert()
+        .success();
+    let h1 = std::fs::read(d.join("hsv/x_hsv.png")).unwrap();
+    let h2 = std::fs::read(d.join("hsv/x-2_hsv.png")).unwrap();
+    assert_ne!(h1, h2);
+    cli()
+        .args(["constancy", "correct"])
+        .arg(&a)
+        .arg(&b)
+        .args(["-q", "-o"])
+        .arg(d.join("cc"))
+        .assert()
+        .success();
+    assert!(d.join("cc/x_corrected.png").is_file() && d.join("cc/x-2_corrected.png").is_file());
+    cli()
+        .args(["intrinsic", "decompose"])
+        .arg(&a)
+        .arg(&b)
+        .args(["-q", "-o"])
+        .arg(d.join("ii"))
+        .assert()
+        .success();
+    assert!(d.join("ii/x_albedo.exr").is_file() && d.join("ii/x-2_albedo.exr").is_file());
+    cli()
+        .arg("ps")
+        .arg(d.join("a/scan"))
+        .arg(d.join("b/scan"))
+        .args(["-q", "-o"])
+        .arg(d.join("ps"))
+        .assert()
+        .success();
+    let s = |n: &str| -> serde_json::Value {
+        serde_json::from_str(
+            &std::fs::read_to_string(d.join("ps").join(n).join("summary.json")).unwrap(),
+        )
+        .unwrap()
+    };
+    assert_eq!(s("scan")["albedo_scale"].as_f64().unwrap().round(), 0.0);
+    assert_eq!(s("scan-2")["albedo_scale"].as_f64().unwrap().round(), 1.0);
+}
+
+#[test]
+fn single_output_files_are_replaced_only_with_force() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    render_to(&d.join("c"), &["--albedo", "0.5,0.6,0.7", "--lights", "3"]);
+    let albedo = d.join("c/001.png");
+    let shading = d.join("c/mask.png");
+    std::fs::write(d.join("mine.png"), b"the user's picture").unwrap();
+    let compose = |out: &Path, force: bool| {
+        let mut c = cli();
+        c.args(["intrinsic", "compose", "--albedo"])
+            .arg(&albedo)
+            .arg("--shading")
+            .arg(&shading)
+            .arg("-o")
+            .arg(out);
+        if force {
+            c.arg("--force");
+        }
+        run(&mut c)
+    };
+    let (code, err) = compose(&d.join("mine.png"), false);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("mine.png") && err.contains("--force"), "{err}");
+    assert_eq!(
+        std::fs::read(d.join("mine.png")).unwrap(),
+        b"the user's picture"
+    );
+    let (code, err) = compose(&albedo, true);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("is also an input"), "{err}");
+    let (code, err) = compose(&d.join("mine.png"), true);
+    assert_eq!(code, 0, "{err}");
+    assert_ne!(
+        std::fs::read(d.join("mine.png")).unwrap(),
+        b"the user's picture"
+    );
+    // No staging folder or temporary file beside it.
+    let names: Vec<String> = std::fs::read_dir(d)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(names.iter().all(|n| !n.starts_with('.')), "{names:?}");
+}
+
+#[test]
+fn an_output_that_cannot_be_written_is_fatal() {
+    let tmp = tempfile::tempdir().unwrap();
+    render_to(&tmp.path().join("scan"), &[]);
+    let (code, err) = run(cli()
+        .arg("ps")
+        .arg(tmp.path().join("scan"))
+        .args(["-o", "/dev/null/out"]));
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("/dev/null"), "{err}");
+}
+
+#[test]
+fn outputs_and_no_mesh_choose_the_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    render_to(&d.join("scan"), &[]);
+    cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .args(["--no-mesh", "-q", "-o"])
+        .arg(d.join("a"))
+        .assert()
+        .success();
+    assert!(!d.join("a/scan/mesh.obj").exists() && !d.join("a/scan/mesh.ply").exists());
+    assert!(d.join("a/scan/depth.exr").is_file());
+    cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .args(["--outputs", "normals-exr,mesh-ply", "-q", "-o"])
+        .arg(d.join("b"))
+        .assert()
+        .success();
+    let mut files: Vec<String> = std::fs::read_dir(d.join("b/scan"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| !n.starts_with('.'))
+        .collect();
+    files.sort();
+    assert_eq!(files, ["mesh.ply", "normals.exr", "summary.json"]);
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("b/scan/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        s["outputs"],
+        serde_json::json!(["normals.exr", "mesh.ply", "summary.json"])
+    );
+    let (code, err) = run(cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .args(["--outputs", "albedo,pointcloud", "-o"])
+        .arg(d.join("c")));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("pointcloud") && err.contains("mesh-ply"),
+        "{err}"
+    );
+    assert!(!d.join("c").exists());
+}
+
+#[test]
+fn large_meshes_are_written_only_when_asked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    // A full-frame normal map of 1.1 million pixels.
+    cli()
+        .args([
+            "render",
+            "--shape",
+            "bumps",
+            "--size",
+            "1100x1000",
+            "--lights",
+            "3",
+            "-o",
+        ])
+        .arg(d.join("r"))
+        .assert()
+        .success();
+    let nm = d.join("r/normals_gt.png");
+    let out = cli()
+        .arg("integrate")
+        .arg(&nm)
+        .args(["--method", "poisson", "-o"])
+        .arg(d.join("i"))
+        .assert()
+        .success();
+    let stdout = String::from_utf8_lossy(&out.get_output().stdout).into_owned();
+    assert!(stdout.contains("meshes not written"), "{stdout}");
+    assert!(!d.join("i/mesh.obj").exists() && d.join("i/depth.exr").is_file());
+    cli()
+        .arg("integrate")
+        .arg(&nm)
+        .args(["--method", "poisson", "--outputs", "depth,mesh-ply", "-o"])
+        .arg(d.join("j"))
+        .assert()
+        .success();
+    assert!(d.join("j/mesh.ply").is_file() && !d.join("j/mesh.obj").exists());
+}
