@@ -22,6 +22,7 @@
 //! assert!(error_stats(err.iter()).unwrap().mean < 0.01);
 //! ```
 
+pub mod camera;
 pub mod colour;
 pub mod constancy;
 pub mod error;

@@ -9,7 +9,7 @@
 //!   file) may allocate at most [`max_memory`] bytes: the environment
 //!   variable `PHOTOFORM_MAX_MEMORY` (bytes, or with a suffix `K`, `M`, `G`,
 //!   `T`, powers of 1024), else half of the physical memory (8 GiB if that
-//!   cannot be read);
+//!   cannot be read); [`set_max_memory`] overrides both for the process;
 //! - images at most [`MAX_DIMENSION`] pixels on a side, stacks and renders
 //!   at most [`MAX_IMAGES`] images.
 
@@ -27,8 +27,24 @@ pub const MAX_IMAGES: usize = 100_000;
 /// Used when the physical memory cannot be read.
 const FALLBACK_MEMORY: u64 = 8 << 30;
 
+/// A limit set by [`set_max_memory`] (0: none).
+static OVERRIDE: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Sets the limit for this process (`None`: back to the environment
+/// variable or the default). Front ends and tests use it.
+pub fn set_max_memory(bytes: Option<u64>) {
+    OVERRIDE.store(
+        bytes.unwrap_or(0).max(u64::from(bytes.is_some())),
+        std::sync::atomic::Ordering::Relaxed,
+    );
+}
+
 /// The most bytes one request may allocate (see the module docs).
 pub fn max_memory() -> u64 {
+    let set = OVERRIDE.load(std::sync::atomic::Ordering::Relaxed);
+    if set > 0 {
+        return set;
+    }
     if let Some(v) = std::env::var_os(MEMORY_ENV)
         && let Some(b) = v.to_str().and_then(parse_size)
     {

@@ -2,8 +2,8 @@
 
 use crate::commands::ps::{Outputs, mesh_pixels, write_surface};
 use crate::output::{Kind, OutDir};
-use crate::{CameraArgs, IntegrateArgs, Status, say};
-use anyhow::{Context, Result, bail};
+use crate::{CameraArgs, IntegrateArgs, Status, flag, say};
+use anyhow::{Result, bail};
 use photoform::integrate::{Camera, IntegrateOptions, Integration, Intrinsics};
 use std::path::Path;
 
@@ -127,45 +127,13 @@ pub(crate) fn parse_camera(
     pitch: f64,
 ) -> Result<Camera> {
     if let Some(s) = intrinsics {
-        let v: Vec<f64> = s
-            .split(',')
-            .map(|x| x.trim().parse::<f64>())
-            .collect::<std::result::Result<_, _>>()
-            .map_err(|_| {
-                anyhow::anyhow!("--intrinsics {s:?}: expected four numbers fx,fy,cx,cy")
-            })?;
-        let [fx, fy, cx, cy] = v.as_slice() else {
-            bail!(
-                "--intrinsics {s:?}: expected four numbers fx,fy,cx,cy, got {}",
-                v.len()
-            );
-        };
-        return Ok(Camera::Perspective(Intrinsics::from_matrix([
-            [*fx, 0.0, *cx],
-            [0.0, *fy, *cy],
-            [0.0, 0.0, 1.0],
-        ])?));
+        return Ok(Camera::Perspective(
+            Intrinsics::from_list(s).map_err(|e| flag(e, &[("intrinsics", "--intrinsics")]))?,
+        ));
     }
     if let Some(path) = k_file {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read {}", path.display()))?;
-        let v: Vec<f64> = text
-            .split_whitespace()
-            .map(|x| x.parse::<f64>())
-            .collect::<std::result::Result<_, _>>()
-            .map_err(|_| anyhow::anyhow!("{}: expected a 3x3 matrix of numbers", path.display()))?;
-        if v.len() != 9 {
-            bail!(
-                "{}: expected a 3x3 matrix (9 numbers), got {}",
-                path.display(),
-                v.len()
-            );
-        }
-        let k = [[v[0], v[1], v[2]], [v[3], v[4], v[5]], [v[6], v[7], v[8]]];
-        return Ok(Camera::Perspective(
-            Intrinsics::from_matrix(k)
-                .with_context(|| format!("camera matrix in {}", path.display()))?,
-        ));
+        let text = std::fs::read_to_string(path).map_err(|e| photoform::Error::io(path, e))?;
+        return Ok(Camera::Perspective(Intrinsics::from_text(&text, path)?));
     }
     let cam = Camera::Orthographic { pixel_pitch: pitch };
     if !(pitch > 0.0 && pitch.is_finite()) {

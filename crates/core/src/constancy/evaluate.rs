@@ -1,6 +1,10 @@
 //! Recovery angular error and the statistics colour-constancy papers report.
 
+use super::{EstimateOptions, Method, estimate};
 use crate::error::{Error, Result};
+use crate::io::constancy_set::{ConstancySet, read_item};
+use ndarray::Array3;
+use rayon::prelude::*;
 use serde::Serialize;
 
 /// Angle in degrees between an estimated and a true illuminant (any scale).
@@ -66,6 +70,58 @@ pub fn recovery_stats(errors: &[f64]) -> Option<AngularStats> {
         max: v[n - 1],
         count: n,
     })
+}
+
+/// One method's results over a dataset.
+#[derive(Debug, Clone, Serialize)]
+pub struct MethodResult {
+    /// The method with its parameters.
+    pub method: String,
+    /// Statistics of the recovery errors (degrees).
+    pub stats: AngularStats,
+    /// Per image: name, estimate, error (degrees).
+    pub images: Vec<(String, [f64; 3], f64)>,
+}
+
+/// Estimates every image with every method and measures against the truth.
+/// Images are read once and processed in parallel.
+///
+/// # Errors
+/// The first unreadable image, or an image no method can estimate.
+pub fn evaluate(
+    set: &ConstancySet,
+    methods: &[Method],
+    opts: &EstimateOptions,
+    srgb: bool,
+) -> Result<Vec<MethodResult>> {
+    let images: Vec<Array3<f32>> = set
+        .items
+        .par_iter()
+        .map(|it| read_item(it, srgb))
+        .collect::<Result<_>>()?;
+    methods
+        .iter()
+        .map(|m| {
+            let per: Vec<(String, [f64; 3], f64)> = set
+                .items
+                .par_iter()
+                .zip(images.par_iter())
+                .map(|(it, img)| {
+                    let e = estimate(img.view(), m, opts)
+                        .map_err(|err| Error::dataset(&it.path, err.to_string()))?;
+                    Ok((it.name.clone(), e, recovery_error(e, it.truth)?))
+                })
+                .collect::<Result<_>>()?;
+            let errs: Vec<f64> = per.iter().map(|p| p.2).collect();
+            let stats =
+                recovery_stats(&errs).ok_or_else(|| Error::Empty("evaluate: no image".into()))?;
+            Ok(MethodResult {
+                method: m.label(),
+                stats,
+                images: per,
+            })
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -24,12 +24,11 @@
 //! or below [`EstimateOptions::black`]) are excluded, and for σ > 0 or n > 0
 //! so is every pixel whose filter support reaches one of them.
 
-mod dataset;
 mod evaluate;
 mod filter;
 
-pub use dataset::{ConstancySet, Item, MethodResult, evaluate, load_constancy_set, read_item};
-pub use evaluate::{AngularStats, recovery_error, recovery_stats};
+pub use crate::io::constancy_set::{ConstancySet, Item, load_constancy_set, read_item};
+pub use evaluate::{AngularStats, MethodResult, evaluate, recovery_error, recovery_stats};
 
 use crate::error::{Error, Result};
 use ndarray::{Array2, Array3, ArrayView3, Axis, Zip};

@@ -25,8 +25,8 @@ mod poisson;
 mod sparse;
 mod system;
 
+pub use crate::camera::{Camera, Intrinsics};
 pub(crate) use poisson::solve_edges;
-pub use system::{Camera, Intrinsics};
 
 use crate::error::{Error, Result};
 use crate::photometric::Gradients;

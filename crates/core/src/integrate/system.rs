@@ -23,99 +23,11 @@
 //! `r = ((u-cx)/fx, (v-cy)/fy, 1)` in camera coordinates (y down, z
 //! forward), the normal there is `N = (nx, -ny, -nz)`, and `N · ∂(Z r)/∂u = 0`.
 
+use crate::camera::Camera;
 use crate::error::{Error, Result};
 use crate::photometric::{Gradients, MIN_NZ};
 use ndarray::{Array2, ArrayView2, ArrayView3, Axis, Zip};
 use rayon::prelude::*;
-
-/// Pinhole intrinsics in pixels (OpenCV convention: pixel centres at
-/// integer coordinates, `u` = column, `v` = row).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Intrinsics {
-    /// Focal length along x.
-    pub fx: f64,
-    /// Focal length along y.
-    pub fy: f64,
-    /// Principal point, column.
-    pub cx: f64,
-    /// Principal point, row.
-    pub cy: f64,
-}
-
-impl Intrinsics {
-    /// From a 3x3 camera matrix `K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`.
-    ///
-    /// # Errors
-    /// [`Error::Parameter`] if `K` is not of that form.
-    pub fn from_matrix(k: [[f64; 3]; 3]) -> Result<Self> {
-        let ok = k[1][0] == 0.0 && k[2][0] == 0.0 && k[2][1] == 0.0 && (k[2][2] - 1.0).abs() < 1e-9;
-        if !ok {
-            return Err(Error::parameter(
-                "K",
-                format!("{k:?} is not a camera matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]]"),
-            ));
-        }
-        let i = Intrinsics {
-            fx: k[0][0],
-            fy: k[1][1],
-            cx: k[0][2],
-            cy: k[1][2],
-        };
-        Camera::Perspective(i).check()?;
-        Ok(i)
-    }
-}
-
-/// The camera model of an integration.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Camera {
-    /// Parallel projection; `pixel_pitch` is a pixel's size in depth units.
-    Orthographic {
-        /// Pixel size in depth units.
-        pixel_pitch: f64,
-    },
-    /// Pinhole projection.
-    Perspective(Intrinsics),
-}
-
-impl Default for Camera {
-    fn default() -> Self {
-        Camera::Orthographic { pixel_pitch: 1.0 }
-    }
-}
-
-impl Camera {
-    pub(crate) fn check(&self) -> Result<()> {
-        match *self {
-            Camera::Orthographic { pixel_pitch } => {
-                if !(pixel_pitch > 0.0 && pixel_pitch.is_finite()) {
-                    return Err(Error::parameter(
-                        "pixel_pitch",
-                        format!("{pixel_pitch} must be a positive number"),
-                    ));
-                }
-            }
-            Camera::Perspective(i) => {
-                if !(i.fx > 0.0
-                    && i.fy > 0.0
-                    && i.fx.is_finite()
-                    && i.fy.is_finite()
-                    && i.cx.is_finite()
-                    && i.cy.is_finite())
-                {
-                    return Err(Error::parameter(
-                        "intrinsics",
-                        format!(
-                            "fx {} fy {} must be positive and cx {} cy {} finite",
-                            i.fx, i.fy, i.cx, i.cy
-                        ),
-                    ));
-                }
-            }
-        }
-        Ok(())
-    }
-}
 
 /// Which multiplier the equations carry.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -102,25 +102,28 @@ pub fn read_image_info(path: &Path) -> Result<ImageInfo> {
     let info = if is_exr(path)? {
         let meta = exr::meta::MetaData::read_from_file(path, false)
             .map_err(|e| Error::format(path, format!("cannot decode EXR header: {e}")))?;
-        let header = meta
-            .headers
-            .first()
-            .ok_or_else(|| Error::format(path, "EXR file without a layer"))?;
-        let (w, h) = (header.layer_size.width(), header.layer_size.height());
-        let n = header.channels.list.len();
-        ImageInfo {
-            width: w,
-            height: h,
-            channels: if n >= 3 { 3 } else { 1 },
-            native_bytes: crate::limits::bytes_of(&[w, h, n.max(1)], 4).min(u64::MAX as u128)
-                as u64,
-        }
+        exr_info(&meta, path)?
     } else {
         let decoder = decoder(path)?;
         image_info(&decoder)
     };
     check_info(path, &info)?;
     Ok(info)
+}
+
+fn exr_info(meta: &exr::meta::MetaData, path: &Path) -> Result<ImageInfo> {
+    let header = meta
+        .headers
+        .first()
+        .ok_or_else(|| Error::format(path, "EXR file without a layer"))?;
+    let (w, h) = (header.layer_size.width(), header.layer_size.height());
+    let n = header.channels.list.len();
+    Ok(ImageInfo {
+        width: w,
+        height: h,
+        channels: if n >= 3 { 3 } else { 1 },
+        native_bytes: crate::limits::bytes_of(&[w, h, n.max(1)], 4).min(u64::MAX as u128) as u64,
+    })
 }
 
 fn image_info(decoder: &impl image::ImageDecoder) -> ImageInfo {
@@ -135,6 +138,12 @@ fn image_info(decoder: &impl image::ImageDecoder) -> ImageInfo {
 }
 
 fn check_info(path: &Path, info: &ImageInfo) -> Result<()> {
+    if info.width == 0 || info.height == 0 {
+        return Err(Error::format(
+            path,
+            format!("the image is empty ({}x{} pixels)", info.width, info.height),
+        ));
+    }
     let what = path.display().to_string();
     crate::limits::check_dimensions(&what, info.width, info.height)?;
     crate::limits::check_memory(&what, info.decoded_bytes() + info.native_bytes as u128)
@@ -147,12 +156,17 @@ fn decoder(path: &Path) -> Result<impl image::ImageDecoder> {
         .map_err(|e| Error::io(path, e))?
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
+    reader.limits(decoder_limits());
+    reader.into_decoder().map_err(|e| decode_error(path, e))
+}
+
+/// The image crate's limits raised to ours (its default caps decoding at 512 MiB).
+fn decoder_limits() -> image::Limits {
     let mut limits = image::Limits::default();
     limits.max_image_width = Some(crate::limits::MAX_DIMENSION as u32);
     limits.max_image_height = Some(crate::limits::MAX_DIMENSION as u32);
     limits.max_alloc = Some(crate::limits::max_memory());
-    reader.limits(limits);
-    reader.into_decoder().map_err(|e| decode_error(path, e))
+    limits
 }
 
 fn decode_error(path: &Path, e: image::ImageError) -> Error {
@@ -177,26 +191,48 @@ fn decode_error(path: &Path, e: image::ImageError) -> Error {
 /// be decoded (naming the file and the decoder's reason); [`Error::TooLarge`]
 /// for a header over the limits.
 pub fn read_image(path: &Path, opts: &ReadOptions) -> Result<DecodedImage> {
-    if is_exr(path)? {
-        read_image_info(path)?;
-        let mut img = read_exr(path)?;
+    // The header first, so a file that claims a huge size is refused
+    // before anything is read or allocated.
+    read_image_info(path)?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    decode_image(&bytes, path, opts)
+}
+
+/// Decodes an image file held in memory (format from the content), exactly
+/// as [`read_image`] reads it from disk; `path` names it in errors.
+///
+/// # Errors
+/// As [`read_image`].
+pub fn decode_image(bytes: &[u8], path: &Path, opts: &ReadOptions) -> Result<DecodedImage> {
+    if bytes.starts_with(&EXR_MAGIC) {
+        let meta = exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
+            .map_err(|e| Error::format(path, format!("cannot decode EXR header: {e}")))?;
+        check_info(path, &exr_info(&meta, path)?)?;
+        let mut img = decode_exr(bytes, path)?;
         if opts.srgb {
             img.data.mapv_inplace(srgb_to_linear);
         }
         return Ok(img);
     }
-    let decoder = decoder(path)?;
+    let mut reader = ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?;
+    reader.limits(decoder_limits());
+    let decoder = reader.into_decoder().map_err(|e| decode_error(path, e))?;
     check_info(path, &image_info(&decoder))?;
     let img = DynamicImage::from_decoder(decoder).map_err(|e| decode_error(path, e))?;
     Ok(from_dynamic(img, opts.srgb))
 }
+
+/// The first four bytes of an OpenEXR file.
+const EXR_MAGIC: [u8; 4] = [0x76, 0x2f, 0x31, 0x01];
 
 fn is_exr(path: &Path) -> Result<bool> {
     use std::io::Read;
     let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let mut magic = [0u8; 4];
     let n = f.read(&mut magic).map_err(|e| Error::io(path, e))?;
-    Ok(n == 4 && magic == [0x76, 0x2f, 0x31, 0x01])
+    Ok(n == 4 && magic == EXR_MAGIC)
 }
 
 fn from_dynamic(img: DynamicImage, srgb: bool) -> DecodedImage {
@@ -245,14 +281,23 @@ fn from_dynamic(img: DynamicImage, srgb: bool) -> DecodedImage {
     DecodedImage { data, bits }
 }
 
-/// Reads the first layer of an EXR file: R, G, B channels, or a single
-/// channel of any name (Y, Z, depth ...).
-fn read_exr(path: &Path) -> Result<DecodedImage> {
+/// Decodes the first layer of an EXR file held in `bytes`: R, G, B
+/// channels, or a single channel of any name (Y, Z, depth ...).
+fn decode_exr(bytes: &[u8], path: &Path) -> Result<DecodedImage> {
     use exr::prelude::*;
-    let image = read_first_flat_layer_from_file(path)
+    let image = read()
+        .no_deep_data()
+        .largest_resolution_level()
+        .all_channels()
+        .first_valid_layer()
+        .all_attributes()
+        .from_buffered(std::io::Cursor::new(bytes))
         .map_err(|e| crate::Error::format(path, format!("cannot decode EXR: {e}")))?;
     let layer = &image.layer_data;
     let (w, h) = (layer.size.width(), layer.size.height());
+    if w == 0 || h == 0 {
+        return Err(crate::Error::format(path, "EXR layer of zero size"));
+    }
     let channels = &layer.channel_data.list;
     let find = |name: &str| channels.iter().find(|c| c.name.eq_case_insensitive(name));
     let picked: Vec<&AnyChannel<FlatSamples>> = match (find("R"), find("G"), find("B")) {
@@ -270,10 +315,24 @@ fn read_exr(path: &Path) -> Result<DecodedImage> {
         },
     };
     let c = picked.len();
-    let mut data = Array3::<f32>::zeros((h, w, c));
+    let mut data: Array3<f32> = crate::limits::try_zeros(&path.display().to_string(), (h, w, c))?;
     for (ch, chan) in picked.iter().enumerate() {
-        for (i, v) in chan.sample_data.values_as_f32().enumerate() {
-            data[[i / w, i % w, ch]] = v;
+        if chan.sample_data.len() != w * h {
+            return Err(crate::Error::format(
+                path,
+                format!(
+                    "EXR channel {} holds {} samples for a {w}x{h} layer",
+                    chan.name,
+                    chan.sample_data.len()
+                ),
+            ));
+        }
+        for (dst, v) in data
+            .index_axis_mut(ndarray::Axis(2), ch)
+            .iter_mut()
+            .zip(chan.sample_data.values_as_f32())
+        {
+            *dst = v;
         }
     }
     Ok(DecodedImage { data, bits: 32 })

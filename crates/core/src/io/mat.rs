@@ -39,15 +39,19 @@ pub struct MatArray {
 }
 
 impl MatArray {
-    /// The value at a MATLAB subscript (0-based), column-major.
+    /// The value at a MATLAB subscript (0-based), column-major; NaN outside
+    /// the array.
     pub fn at(&self, index: &[usize]) -> f64 {
         let mut offset = 0;
         let mut stride = 1;
         for (i, &d) in index.iter().zip(&self.dims) {
+            if *i >= d {
+                return f64::NAN;
+            }
             offset += i * stride;
             stride *= d;
         }
-        self.data[offset]
+        self.data.get(offset).copied().unwrap_or(f64::NAN)
     }
 }
 
@@ -77,7 +81,7 @@ pub fn read_mat_variable(path: &Path, name: &str) -> Result<MatArray> {
 }
 
 /// Parses MAT-file bytes.
-pub(crate) fn parse_mat(bytes: &[u8]) -> std::result::Result<Vec<MatArray>, String> {
+pub fn parse_mat(bytes: &[u8]) -> std::result::Result<Vec<MatArray>, String> {
     if bytes.len() < 128 {
         return Err("not a MAT-file: shorter than the 128-byte header".into());
     }
@@ -101,10 +105,20 @@ pub(crate) fn parse_mat(bytes: &[u8]) -> std::result::Result<Vec<MatArray>, Stri
                 }
             }
             MI_COMPRESSED => {
+                // Inflated at most to the memory limit: a small element that
+                // claims gigabytes (a zip bomb) is an error, not an allocation.
+                let limit = crate::limits::max_memory();
                 let mut inflated = Vec::new();
                 flate2::read::ZlibDecoder::new(data)
+                    .take(limit.saturating_add(1))
                     .read_to_end(&mut inflated)
                     .map_err(|e| format!("corrupt compressed element: {e}"))?;
+                if inflated.len() as u64 > limit {
+                    return Err(format!(
+                        "a compressed element inflates to more than the memory limit of {}",
+                        crate::limits::human(limit as u128)
+                    ));
+                }
                 let mut inner = Cursor {
                     b: &inflated,
                     pos: 0,
@@ -231,8 +245,8 @@ fn parse_matrix(data: &[u8], big: bool) -> std::result::Result<Option<MatArray>,
     }
     let (rty, real) = c.element()?;
     let values = numbers(rty, real, big)?;
-    let count: usize = dims.iter().product();
-    if values.len() != count {
+    let count = dims.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+    if count != Some(values.len()) {
         return Err(format!(
             "variable {name:?}: {} values for dimensions {dims:?}",
             values.len()

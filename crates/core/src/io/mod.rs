@@ -1,5 +1,6 @@
 //! Readers and writers: images, datasets, MAT-files, meshes.
 
+pub mod constancy_set;
 pub mod dataset;
 pub mod image;
 pub mod mat;
@@ -11,8 +12,8 @@ pub use dataset::{
     Dataset, Layout, LoadOptions, detect_layout, load_dataset, load_stack, write_generic_dataset,
 };
 pub use image::{
-    DecodedImage, ImageInfo, ReadOptions, encode_normal_map, linear_to_srgb, read_image,
-    read_image_info, read_mask, read_normal_map, srgb_to_linear,
+    DecodedImage, ImageInfo, ReadOptions, decode_image, encode_normal_map, linear_to_srgb,
+    read_image, read_image_info, read_mask, read_normal_map, srgb_to_linear,
 };
 pub use mat::{MatArray, read_mat, read_mat_variable};
 pub use mesh::{Mesh, mesh_from_depth, normals_from_depth, shaded_depth, write_obj, write_ply};

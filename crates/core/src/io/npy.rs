@@ -15,7 +15,12 @@ pub fn read_npy(path: &Path) -> Result<ArrayD<f64>> {
     parse_npy(&bytes).map_err(|m| Error::format(path, m))
 }
 
-pub(crate) fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
+/// Parses `.npy` bytes (version 1-3, little- or big-endian numeric, C or
+/// Fortran order) into float64.
+///
+/// # Errors
+/// A message for a malformed or unsupported file.
+pub fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
     if b.len() < 10 || &b[..6] != b"\x93NUMPY" {
         return Err("not a .npy file (bad magic)".into());
     }
@@ -56,7 +61,10 @@ pub(crate) fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
                 .map_err(|_| format!("bad shape entry {s:?}"))
         })
         .collect::<std::result::Result<_, _>>()?;
-    let count: usize = shape.iter().product();
+    let count = shape
+        .iter()
+        .try_fold(1usize, |a, &d| a.checked_mul(d))
+        .ok_or_else(|| format!("shape {shape:?} overflows"))?;
     let data = &b[start + header_len..];
     let (big, kind) = match descr.as_bytes().first() {
         Some(b'<') | Some(b'|') | Some(b'=') => (false, &descr[1..]),
@@ -65,7 +73,7 @@ pub(crate) fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
     };
     macro_rules! read {
         ($t:ty, $n:expr) => {{
-            if data.len() < count * $n {
+            if count.checked_mul($n).is_none_or(|n| data.len() < n) {
                 return Err(format!(
                     "truncated .npy data: {} bytes for {count} values",
                     data.len()
@@ -85,6 +93,9 @@ pub(crate) fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
                 .collect::<Vec<f64>>()
         }};
     }
+    // Each value becomes a float64: bounded by the data the file holds.
+    crate::limits::check_memory("the .npy array", crate::limits::bytes_of(&[count], 8))
+        .map_err(|e| e.to_string())?;
     let values = match kind {
         "f4" => read!(f32, 4),
         "f8" => read!(f64, 8),

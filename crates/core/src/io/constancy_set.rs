@@ -1,0 +1,206 @@
+//! Colour-constancy datasets on disk: images with ground-truth illuminants.
+//!
+//! | layout | recognised by | content |
+//! |---|---|---|
+//! | `cc2018` | `data/` and `labels/` folders | `data/<name>.npy` float (h, w, 3) linear RGB, `labels/<name>.npy` (3,) illuminant |
+//! | `generic` | one `.csv` file (`illuminants.csv` preferred) | rows `file,r,g,b` (a header line is allowed); the images beside it |
+
+use crate::error::{Error, Result};
+use crate::io::{ReadOptions, read_image, read_npy};
+use ndarray::{Array3, Ix3};
+use std::path::{Path, PathBuf};
+
+/// One image and its true illuminant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Item {
+    /// Display name.
+    pub name: String,
+    /// Image file.
+    pub path: PathBuf,
+    /// Ground-truth illuminant (any scale).
+    pub truth: [f64; 3],
+}
+
+/// A dataset: its layout and items, sorted by name.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConstancySet {
+    /// The folder.
+    pub path: PathBuf,
+    /// `cc2018` or `generic`.
+    pub layout: &'static str,
+    /// The images.
+    pub items: Vec<Item>,
+}
+
+fn three(path: &Path, v: &[f64]) -> Result<[f64; 3]> {
+    match v {
+        [r, g, b] if [r, g, b].iter().all(|x| x.is_finite()) => Ok([*r, *g, *b]),
+        _ => Err(Error::format(
+            path,
+            format!("expected three finite numbers (r, g, b), got {v:?}"),
+        )),
+    }
+}
+
+/// Loads the item list of a dataset folder (images are read on demand).
+///
+/// # Errors
+/// [`Error::Io`] for a missing folder, [`Error::Dataset`] naming the file
+/// (and line) for anything inconsistent.
+pub fn load_constancy_set(dir: &Path) -> Result<ConstancySet> {
+    if !dir.is_dir() {
+        return Err(Error::io(
+            dir,
+            std::io::Error::new(std::io::ErrorKind::NotFound, "no such folder"),
+        ));
+    }
+    let list = |d: &Path| -> Result<Vec<PathBuf>> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(d)
+            .map_err(|e| Error::io(d, e))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.is_file())
+            .collect();
+        v.sort();
+        Ok(v)
+    };
+    if dir.join("data").is_dir() && dir.join("labels").is_dir() {
+        let mut items = Vec::new();
+        for p in list(&dir.join("data"))? {
+            if p.extension().and_then(|e| e.to_str()) != Some("npy") {
+                continue;
+            }
+            let name = p
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let label = dir.join("labels").join(&name);
+            if !label.is_file() {
+                return Err(Error::dataset(&label, format!("no label for data/{name}")));
+            }
+            let v = read_npy(&label)?;
+            let truth = three(&label, v.as_slice().unwrap_or(&[]))?;
+            items.push(Item {
+                name: name.trim_end_matches(".npy").to_string(),
+                path: p,
+                truth,
+            });
+        }
+        if items.is_empty() {
+            return Err(Error::dataset(dir.join("data"), "no .npy images"));
+        }
+        return Ok(ConstancySet {
+            path: dir.to_path_buf(),
+            layout: "cc2018",
+            items,
+        });
+    }
+    let files = list(dir)?;
+    let csvs: Vec<&PathBuf> = files
+        .iter()
+        .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("csv"))
+        .collect();
+    let csv = match csvs
+        .iter()
+        .find(|p| p.file_name().is_some_and(|n| n == "illuminants.csv"))
+    {
+        Some(p) => (*p).clone(),
+        None if csvs.len() == 1 => csvs[0].clone(),
+        None if csvs.is_empty() => {
+            return Err(Error::dataset(
+                dir,
+                "no constancy dataset: expected data/ and labels/ folders (cc2018) or a CSV of `file,r,g,b` (generic)",
+            ));
+        }
+        None => {
+            return Err(Error::dataset(
+                dir,
+                "several .csv files; name the ground truth illuminants.csv",
+            ));
+        }
+    };
+    let text = std::fs::read_to_string(&csv).map_err(|e| Error::io(&csv, e))?;
+    let items = parse_illuminants_csv(&text, dir, &csv)?;
+    Ok(ConstancySet {
+        path: dir.to_path_buf(),
+        layout: "generic",
+        items,
+    })
+}
+
+/// Parses the text of a generic layout's CSV (rows `file,r,g,b`, `,` `;`
+/// or tab separated, `#` comments, one header line allowed); the images
+/// are in `dir`, `csv` names the file in errors.
+///
+/// # Errors
+/// [`Error::Dataset`] naming the file and line: a wrong field count,
+/// values that are not three finite numbers, a zero illuminant, no rows.
+pub fn parse_illuminants_csv(text: &str, dir: &Path, csv: &Path) -> Result<Vec<Item>> {
+    let mut items = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.split('#').next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        let f: Vec<&str> = line.split([',', ';', '\t']).map(str::trim).collect();
+        if f.len() != 4 {
+            return Err(Error::dataset(
+                csv,
+                format!(
+                    "line {}: expected `file,r,g,b`, got {} fields",
+                    i + 1,
+                    f.len()
+                ),
+            ));
+        }
+        let nums: std::result::Result<Vec<f64>, _> =
+            f[1..].iter().map(|v| v.parse::<f64>()).collect();
+        let Ok(nums) = nums else {
+            if items.is_empty() {
+                continue; // a header line
+            }
+            return Err(Error::dataset(
+                csv,
+                format!("line {}: {:?} are not three numbers", i + 1, &f[1..]),
+            ));
+        };
+        let truth =
+            three(csv, &nums).map_err(|e| Error::dataset(csv, format!("line {}: {e}", i + 1)))?;
+        if truth.iter().all(|&v| v == 0.0) {
+            return Err(Error::dataset(
+                csv,
+                format!("line {}: the illuminant is zero", i + 1),
+            ));
+        }
+        items.push(Item {
+            name: f[0].to_string(),
+            path: dir.join(f[0]),
+            truth,
+        });
+    }
+    if items.is_empty() {
+        return Err(Error::dataset(csv, "no rows"));
+    }
+    Ok(items)
+}
+
+/// Reads an item's image as linear `(h, w, 3)` f32.
+///
+/// # Errors
+/// As [`read_image`] / [`read_npy`]; [`Error::Shape`] if not RGB.
+pub fn read_item(item: &Item, srgb: bool) -> Result<Array3<f32>> {
+    let img = if item.path.extension().and_then(|e| e.to_str()) == Some("npy") {
+        read_npy(&item.path)?
+            .mapv(|v| v as f32)
+            .into_dimensionality::<Ix3>()
+            .map_err(|_| Error::format(&item.path, "expected an (h, w, 3) array"))?
+    } else {
+        read_image(&item.path, &ReadOptions { srgb })?.data
+    };
+    if img.dim().2 != 3 {
+        return Err(Error::format(
+            &item.path,
+            format!("expected 3 channels, got {}", img.dim().2),
+        ));
+    }
+    Ok(img)
+}

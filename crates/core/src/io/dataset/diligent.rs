@@ -1,0 +1,118 @@
+//! The DiLiGenT layout: `filenames.txt`, `light_directions.txt` (rows
+//! `x y z`), optional `light_intensities.txt` (rows `r g b`), `mask.png`,
+//! `Normal_gt.mat`.
+
+use super::{
+    Dataset, Layout, check_direction, data_lines, empty, lights_with_context, load_stack, number,
+    read_text,
+};
+use crate::error::{Error, Result};
+use crate::io::image::{ReadOptions, read_mask};
+use crate::io::mat::read_mat_variable;
+use ndarray::{Array3, Axis};
+use std::path::{Path, PathBuf};
+
+/// The names of `filenames.txt`, one per non-blank line.
+pub fn parse_filenames(text: &str) -> Vec<String> {
+    text.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(String::from)
+        .collect()
+}
+
+/// Rows of three numbers (`light_directions.txt`, `light_intensities.txt`):
+/// `(line, [a, b, c])`; `#` comments and blank lines skipped.
+///
+/// # Errors
+/// [`Error::Dataset`] naming `file` and the line: not three fields, or not numbers.
+pub fn parse_rows_of_three(text: &str, file: &Path) -> Result<Vec<(usize, [f64; 3])>> {
+    let mut out = Vec::new();
+    for (line, f) in data_lines(text) {
+        if f.len() != 3 {
+            return Err(Error::dataset(
+                file,
+                format!("line {line}: expected 3 numbers, got {}", f.len()),
+            ));
+        }
+        out.push((
+            line,
+            [
+                number(f[0], file, line)?,
+                number(f[1], file, line)?,
+                number(f[2], file, line)?,
+            ],
+        ));
+    }
+    Ok(out)
+}
+
+/// Loads a DiLiGenT-layout folder.
+pub(super) fn load(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
+    let names_file = dir.join("filenames.txt");
+    let names = parse_filenames(&read_text(&names_file)?);
+    let dir_file = dir.join("light_directions.txt");
+    let rows = parse_rows_of_three(&read_text(&dir_file)?, &dir_file)?;
+    let dirs: Vec<[f64; 3]> = rows.iter().map(|r| r.1).collect();
+    if dirs.len() != names.len() {
+        return Err(Error::dataset(
+            &dir_file,
+            format!(
+                "{} light directions but filenames.txt lists {} images",
+                dirs.len(),
+                names.len()
+            ),
+        ));
+    }
+    for (line, d) in &rows {
+        check_direction(*d, &dir_file, *line)?;
+    }
+    let mut lights = lights_with_context(&dirs, &dir_file)?;
+    let int_file = dir.join("light_intensities.txt");
+    if int_file.is_file() {
+        let e: Vec<[f64; 3]> = parse_rows_of_three(&read_text(&int_file)?, &int_file)?
+            .into_iter()
+            .map(|r| r.1)
+            .collect();
+        if e.len() != names.len() {
+            return Err(Error::dataset(
+                &int_file,
+                format!(
+                    "{} intensities but filenames.txt lists {} images",
+                    e.len(),
+                    names.len()
+                ),
+            ));
+        }
+        let rows: Vec<Vec<f64>> = e.iter().map(|r| r.to_vec()).collect();
+        lights = lights
+            .with_intensities(&rows)
+            .map_err(|e| Error::dataset(&int_file, e.to_string()))?;
+    }
+    let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
+    let (images, bits) = load_stack(&paths, read)?;
+    let mut ds = empty(Layout::Diligent, lights, images, names, bits);
+    if dir.join("mask.png").is_file() {
+        ds.mask = Some(read_mask(&dir.join("mask.png"))?);
+    }
+    let gt = dir.join("Normal_gt.mat");
+    if gt.is_file() {
+        let m = read_mat_variable(&gt, "Normal_gt")?;
+        if m.dims.len() != 3 || m.dims[2] != 3 {
+            return Err(Error::format(
+                &gt,
+                format!("Normal_gt has dimensions {:?}; expected h x w x 3", m.dims),
+            ));
+        }
+        let (h, w) = (m.dims[0], m.dims[1]);
+        let mut n = Array3::from_shape_fn((h, w, 3), |(r, c, ch)| m.at(&[r, c, ch]) as f32);
+        for mut px in n.lanes_mut(Axis(2)) {
+            let len = px.dot(&px).sqrt();
+            if !(len > 0.5) {
+                px.fill(f32::NAN);
+            }
+        }
+        ds.normals_gt = Some(n);
+    }
+    Ok(ds)
+}

@@ -1,0 +1,561 @@
+//! Photometric-stereo datasets on disk: the generic layout, DiLiGenT, the
+//! UvA exercise sets and Yale Face B.
+//!
+//! | layout | recognised by | lights |
+//! |---|---|---|
+//! | `generic` | `lights.txt` | `<file> <x> <y> <z> [e \| r g b]` per line |
+//! | `diligent` | `filenames.txt` + `light_directions.txt` | rows `x y z`, `light_intensities.txt` rows `r g b` |
+//! | `exercise` | `<Name>_<X>_<Y>.png` | `normalise([X, Y, z])`, z = 0.5 by default |
+//! | `yale` | `<subject>_P00A<±aaa>E<±ee>.pgm` | `[-cos e sin a, sin e, cos e cos a]` |
+
+mod diligent;
+mod exercise;
+mod generic;
+mod yale;
+
+pub use diligent::{parse_filenames, parse_rows_of_three};
+pub use exercise::{exercise_light, exercise_object};
+pub use generic::{GenericLights, parse_lights_txt};
+pub use yale::{yale_angles, yale_subject};
+
+use crate::error::{Error, Result};
+use crate::io::image::{DecodedImage, ReadOptions, read_image};
+use crate::io::write::{atomic_write, write_exr, write_png};
+use crate::photometric::Lights;
+use ndarray::{Array2, Array3, Array4, ArrayView2, ArrayView3, ArrayView4, Axis, s};
+use rayon::prelude::*;
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+/// The exercise's light elevation: `normalise([X, Y, 0.5])`.
+pub const EXERCISE_LIGHT_Z: f64 = 0.5;
+
+/// File extensions read as images.
+const IMAGE_EXTENSIONS: [&str; 10] = [
+    "png", "jpg", "jpeg", "pgm", "ppm", "pnm", "pbm", "tif", "tiff", "exr",
+];
+
+/// A dataset layout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Layout {
+    /// Images plus `lights.txt`.
+    Generic,
+    /// The DiLiGenT benchmark's folders.
+    Diligent,
+    /// The UvA exercise sets, lights in the file names.
+    Exercise,
+    /// Yale Face Database B, lights in the file names.
+    Yale,
+}
+
+impl Layout {
+    /// Canonical name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Layout::Generic => "generic",
+            Layout::Diligent => "diligent",
+            Layout::Exercise => "exercise",
+            Layout::Yale => "yale",
+        }
+    }
+}
+
+impl fmt::Display for Layout {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Layout {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "generic" => Ok(Layout::Generic),
+            "diligent" => Ok(Layout::Diligent),
+            "exercise" | "uva" => Ok(Layout::Exercise),
+            "yale" | "yaleb" => Ok(Layout::Yale),
+            _ => Err(Error::parameter(
+                "layout",
+                format!("unknown layout {s:?}; expected auto, generic, diligent, exercise or yale"),
+            )),
+        }
+    }
+}
+
+/// Options of [`load_dataset`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LoadOptions {
+    /// Force a layout; `None` detects it.
+    pub layout: Option<Layout>,
+    /// Decode sRGB to linear (off: values as stored).
+    pub srgb: bool,
+    /// z of the exercise's light `[X, Y, z]`.
+    pub light_z: f64,
+    /// Yale B: subtract the ambient image and clip at 0.
+    pub subtract_ambient: bool,
+    /// Ground-truth normal maps are y-down (DirectX).
+    pub directx: bool,
+}
+
+impl Default for LoadOptions {
+    fn default() -> Self {
+        LoadOptions {
+            layout: None,
+            srgb: false,
+            light_z: EXERCISE_LIGHT_Z,
+            subtract_ambient: true,
+            directx: false,
+        }
+    }
+}
+
+impl LoadOptions {
+    /// Checks the options once, before any dataset is read: `light_z`
+    /// finite and positive.
+    ///
+    /// # Errors
+    /// [`Error::Parameter`] naming the option and value.
+    pub fn check(&self) -> Result<()> {
+        if !(self.light_z.is_finite() && self.light_z > 0.0) {
+            return Err(Error::parameter(
+                "light_z",
+                format!("{}: expected a positive number", self.light_z),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A loaded dataset.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    /// The folder's name.
+    pub name: String,
+    /// The folder.
+    pub path: PathBuf,
+    /// Its layout.
+    pub layout: Layout,
+    /// `(n, h, w, c)` linear images; grey sets stored as RGB are read with c = 1.
+    pub images: Array4<f32>,
+    /// The image file names, in the order of `images` and the lights.
+    pub names: Vec<String>,
+    /// Directions and intensities.
+    pub lights: Lights,
+    /// The object mask, if the dataset has one.
+    pub mask: Option<Array2<bool>>,
+    /// Ground-truth normals `(h, w, 3)`, NaN where unknown.
+    pub normals_gt: Option<Array3<f32>>,
+    /// Bits per sample of the image files (8, 16, 32).
+    pub bits: u8,
+}
+
+impl Dataset {
+    /// `(h, w)`.
+    pub fn size(&self) -> (usize, usize) {
+        let (_, h, w, _) = self.images.dim();
+        (h, w)
+    }
+}
+
+pub(super) fn is_image(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
+}
+
+pub(super) fn list_files(dir: &Path) -> Result<Vec<String>> {
+    let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut names = Vec::new();
+    for entry in rd {
+        let entry = entry.map_err(|e| Error::io(dir, e))?;
+        if entry.file_type().map(|t| t.is_file()).unwrap_or(false) {
+            names.push(entry.file_name().to_string_lossy().into_owned());
+        }
+    }
+    names.sort();
+    Ok(names)
+}
+
+/// A mask or ground truth beside the images, not an image of the stack.
+pub(super) fn is_side_file(name: &str) -> bool {
+    let lower = name.to_ascii_lowercase();
+    lower.starts_with("mask.") || lower.starts_with("normals_gt.") || lower.contains(".mask.")
+}
+
+/// Up to five names, then a count.
+pub(super) fn shortlist(names: &[String]) -> String {
+    let mut s = names.iter().take(5).cloned().collect::<Vec<_>>().join(", ");
+    if names.len() > 5 {
+        s += &format!(" and {} more", names.len() - 5);
+    }
+    s
+}
+
+/// Detects the layout of `dir`.
+///
+/// # Errors
+/// [`Error::Io`] if it cannot be listed, [`Error::Dataset`] if it is empty
+/// or matches no layout.
+pub fn detect_layout(dir: &Path) -> Result<Layout> {
+    if !dir.is_dir() {
+        return Err(if dir.exists() {
+            Error::dataset(dir, "not a folder")
+        } else {
+            Error::io(
+                dir,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "no such folder"),
+            )
+        });
+    }
+    let files = list_files(dir)?;
+    if files.is_empty() {
+        return Err(Error::dataset(
+            dir,
+            "the folder is empty: no images and no lights.txt",
+        ));
+    }
+    layout_of_names(&files).ok_or_else(|| {
+        Error::dataset(
+            dir,
+            "no dataset layout matches: expected lights.txt (generic), filenames.txt with light_directions.txt (DiLiGenT), \
+             <Name>_<X>_<Y>.png (exercise) or <subject>_P00A<az>E<el>.pgm (Yale B)",
+        )
+    })
+}
+
+/// The layout a folder holding the files `names` is in, if any:
+/// `lights.txt` (generic), then `filenames.txt` with `light_directions.txt`
+/// (DiLiGenT), then any Yale B name, then any exercise name.
+pub fn layout_of_names(names: &[String]) -> Option<Layout> {
+    let has = |n: &str| names.iter().any(|f| f == n);
+    if has("lights.txt") {
+        Some(Layout::Generic)
+    } else if has("filenames.txt") && has("light_directions.txt") {
+        Some(Layout::Diligent)
+    } else if names.iter().any(|f| yale_angles(f).is_some()) {
+        Some(Layout::Yale)
+    } else if names.iter().any(|f| exercise_light(f).is_some()) {
+        Some(Layout::Exercise)
+    } else {
+        None
+    }
+}
+
+/// Loads the dataset in `dir`.
+///
+/// Everything that can be checked before decoding the images (the light
+/// files, counts, coplanarity) is checked first.
+///
+/// # Errors
+/// [`Error::Dataset`] naming the file (and line) at fault; [`Error::Io`] or
+/// [`Error::Format`] for an image that cannot be read; [`Error::Shape`] for
+/// images, masks or ground truth of different sizes.
+pub fn load_dataset(dir: &Path, opts: &LoadOptions) -> Result<Dataset> {
+    opts.check()?;
+    let layout = match opts.layout {
+        Some(l) => {
+            if !dir.is_dir() {
+                detect_layout(dir)?;
+            }
+            l
+        }
+        None => detect_layout(dir)?,
+    };
+    let read = ReadOptions { srgb: opts.srgb };
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| dir.display().to_string());
+    let mut ds = match layout {
+        Layout::Generic => generic::load(dir, &read, opts)?,
+        Layout::Diligent => diligent::load(dir, &read)?,
+        Layout::Exercise => exercise::load(dir, &read, opts)?,
+        Layout::Yale => yale::load(dir, &read, opts)?,
+    };
+    ds.name = name;
+    ds.path = dir.to_path_buf();
+    ds.layout = layout;
+    let (h, w) = ds.size();
+    if let Some(m) = &ds.mask
+        && m.dim() != (h, w)
+    {
+        return Err(Error::shape(
+            format!("mask {}", ds.path.join("mask.png").display()),
+            format!("the images' size {w}x{h}"),
+            format!("{}x{}", m.ncols(), m.nrows()),
+        ));
+    }
+    if let Some(m) = &ds.mask
+        && !m.iter().any(|&v| v)
+    {
+        return Err(Error::dataset(
+            ds.path.join("mask.png"),
+            "the mask is empty (no pixel > 0)",
+        ));
+    }
+    if let Some(n) = &ds.normals_gt
+        && (n.dim().0, n.dim().1) != (h, w)
+    {
+        return Err(Error::shape(
+            "ground-truth normals",
+            format!("the images' size {w}x{h}"),
+            format!("{}x{}", n.dim().1, n.dim().0),
+        ));
+    }
+    Ok(ds)
+}
+
+pub(super) fn empty(
+    layout: Layout,
+    lights: Lights,
+    images: Array4<f32>,
+    names: Vec<String>,
+    bits: u8,
+) -> Dataset {
+    Dataset {
+        name: String::new(),
+        path: PathBuf::new(),
+        layout,
+        images,
+        names,
+        lights,
+        mask: None,
+        normals_gt: None,
+        bits,
+    }
+}
+
+/// Parses a whitespace-separated number with file and line context.
+pub(super) fn number(tok: &str, file: &Path, line: usize) -> Result<f64> {
+    tok.parse::<f64>()
+        .map_err(|_| Error::dataset(file, format!("line {line}: {tok:?} is not a number")))
+}
+
+pub(super) fn check_direction(d: [f64; 3], file: &Path, line: usize) -> Result<()> {
+    if d.iter().any(|v| !v.is_finite()) {
+        return Err(Error::dataset(
+            file,
+            format!("line {line}: light direction {d:?} is not finite"),
+        ));
+    }
+    if d.iter().all(|&v| v == 0.0) {
+        return Err(Error::dataset(
+            file,
+            format!("line {line}: light direction is zero"),
+        ));
+    }
+    Ok(())
+}
+
+pub(super) fn lights_with_context(dirs: &[[f64; 3]], file: &Path) -> Result<Lights> {
+    Lights::new(dirs).map_err(|e| match e {
+        Error::Lights(m) => Error::dataset(file, m),
+        other => other,
+    })
+}
+
+pub(super) fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
+}
+
+/// Data lines of a text file: `(line number, fields)`, `#` comments and blank lines skipped.
+pub(super) fn data_lines(text: &str) -> impl Iterator<Item = (usize, Vec<&str>)> {
+    text.lines().enumerate().filter_map(|(i, l)| {
+        let l = l.split('#').next().unwrap_or("").trim();
+        (!l.is_empty()).then(|| (i + 1, l.split_whitespace().collect()))
+    })
+}
+
+/// Decodes `paths` in parallel into one `(n, h, w, c)` stack.
+///
+/// Images whose channels are all equal (grey stored as RGB) are kept with
+/// one channel if every image of the stack is grey.
+///
+/// # Errors
+/// The first unreadable file (in order); [`Error::Shape`] naming the first
+/// image whose size or channel count differs from the first image's.
+pub fn load_stack(paths: &[PathBuf], read: &ReadOptions) -> Result<(Array4<f32>, u8)> {
+    if paths.is_empty() {
+        return Err(Error::Empty("no images to read".into()));
+    }
+    if paths.len() > crate::limits::MAX_IMAGES {
+        return Err(Error::TooLarge {
+            what: "images".into(),
+            message: format!(
+                "{} images; at most {} are read into one stack",
+                paths.len(),
+                crate::limits::MAX_IMAGES
+            ),
+        });
+    }
+    // The headers first: the stack and the decoded images (each held until
+    // it is copied in) must fit in the memory limit before any is decoded.
+    let infos: Vec<crate::io::image::ImageInfo> = paths
+        .par_iter()
+        .map(|p| crate::io::image::read_image_info(p))
+        .collect::<Result<_>>()?;
+    let stack_bytes: u128 = infos
+        .iter()
+        .map(|i| crate::limits::bytes_of(&[i.width, i.height, 3], 4))
+        .sum();
+    let decoded_bytes: u128 = infos
+        .iter()
+        .map(|i| i.decoded_bytes() + i.native_bytes as u128)
+        .sum();
+    crate::limits::check_memory(
+        &format!("the stack of {} images", paths.len()),
+        stack_bytes + decoded_bytes,
+    )?;
+    let decoded: Vec<Result<(DecodedImage, bool)>> = paths
+        .par_iter()
+        .map(|p| {
+            let mut img = read_image(p, read)?;
+            if crate::io::image::is_grey(img.data.view()) {
+                img.data = img.data.slice(s![.., .., 0..1]).to_owned();
+            }
+            let one = img.data.dim().2 == 1;
+            Ok((img, one))
+        })
+        .collect();
+    let mut imgs = Vec::with_capacity(paths.len());
+    for r in decoded {
+        imgs.push(r?);
+    }
+    let all_grey = imgs.iter().all(|(_, g)| *g);
+    let (h, w, _) = imgs[0].0.data.dim();
+    let c = if all_grey { 1 } else { 3 };
+    for (i, (img, _)) in imgs.iter().enumerate() {
+        let (hi, wi, _) = img.data.dim();
+        if (hi, wi) != (h, w) {
+            return Err(Error::shape(
+                format!("image {}", paths[i].display()),
+                format!("the size of {} ({w}x{h})", paths[0].display()),
+                format!("{wi}x{hi}"),
+            ));
+        }
+    }
+    let bits = imgs.iter().map(|(i, _)| i.bits).max().unwrap_or(8);
+    let mut stack: Array4<f32> = crate::limits::try_zeros("images", (imgs.len(), h, w, c))?;
+    stack
+        .outer_iter_mut()
+        .into_par_iter()
+        .zip(imgs.par_iter())
+        .for_each(|(mut dst, (img, _))| {
+            if img.data.dim().2 == c {
+                dst.assign(&img.data);
+            } else {
+                // A grey image in a colour stack: replicate.
+                for ch in 0..c {
+                    dst.slice_mut(s![.., .., ch])
+                        .assign(&img.data.slice(s![.., .., 0]));
+                }
+            }
+        });
+    Ok((stack, bits))
+}
+
+/// Writes a dataset in the generic layout: one image per light (16-bit PNG,
+/// or float EXR when `bits` is 32), `lights.txt`, and optionally `mask.png`
+/// and `normals_gt.png` (16-bit, `(n + 1) / 2`, (0, 0, 0) outside the mask).
+///
+/// The files are written into `dir` (created if missing; files of the same
+/// names are replaced, nothing else is touched). Write into a staging folder
+/// and rename it if the dataset must appear complete or not at all.
+///
+/// # Errors
+/// [`Error::Shape`] for inconsistent inputs, [`Error::Io`] for the files.
+pub fn write_generic_dataset(
+    dir: &Path,
+    images: ArrayView4<'_, f32>,
+    lights: &Lights,
+    mask: Option<ArrayView2<'_, bool>>,
+    normals_gt: Option<ArrayView3<'_, f32>>,
+    bits: u8,
+) -> Result<()> {
+    let (n, h, w, _) = images.dim();
+    if n != lights.len() {
+        return Err(Error::shape(
+            "lights",
+            format!("{n} lights"),
+            format!("{}", lights.len()),
+        ));
+    }
+    if let Some(nrm) = normals_gt
+        && nrm.dim() != (h, w, 3)
+    {
+        return Err(Error::shape(
+            "normals_gt",
+            format!("({h}, {w}, 3)"),
+            format!("{:?}", nrm.shape()),
+        ));
+    }
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let ext = if bits == 32 { "exr" } else { "png" };
+    let mut text =
+        String::from("# photoform generic layout: <file> <x> <y> <z> [intensity | r g b]\n");
+    let names: Vec<String> = (0..n).map(|k| format!("{:03}.{ext}", k + 1)).collect();
+    for k in 0..n {
+        let d = lights.directions()[k];
+        text.push_str(&format!("{} {:.9} {:.9} {:.9}", names[k], d[0], d[1], d[2]));
+        if let Some(e) = lights.intensities() {
+            text.push_str(&format!(" {} {} {}", e[k][0], e[k][1], e[k][2]));
+        }
+        text.push('\n');
+    }
+    (0..n).into_par_iter().try_for_each(|k| {
+        let p = dir.join(&names[k]);
+        let img = images.index_axis(Axis(0), k);
+        if bits == 32 {
+            write_exr(&p, img, "Y")
+        } else {
+            write_png(&p, img, bits.max(8))
+        }
+    })?;
+    let lp = dir.join("lights.txt");
+    atomic_write(&lp, |t| {
+        std::fs::write(t, &text).map_err(|e| Error::io(&lp, e))
+    })?;
+    if let Some(m) = mask {
+        let img = m
+            .mapv(|v| if v { 1.0f32 } else { 0.0 })
+            .insert_axis(Axis(2));
+        write_png(&dir.join("mask.png"), img.view(), 8)?;
+    }
+    if let Some(nrm) = normals_gt {
+        let (enc, _) = crate::io::image::encode_normal_map(nrm, false);
+        write_png(&dir.join("normals_gt.png"), enc.view(), 16)?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_names() {
+        assert_eq!(exercise_light("Sphere_-1.0_0.5.png"), Some((-1.0, 0.5)));
+        assert_eq!(exercise_light("Monkey_0_0.png"), Some((0.0, 0.0)));
+        assert_eq!(exercise_light("mask.png"), None);
+        assert_eq!(exercise_light("Sphere_1_x.png"), None);
+        assert_eq!(yale_angles("yaleB02_P00A+000E+00.pgm"), Some((0.0, 0.0)));
+        assert_eq!(yale_angles("yaleB02_P00A-035E+40.pgm"), Some((-35.0, 40.0)));
+        assert_eq!(yale_angles("yaleB02_P00_Ambient.pgm"), None);
+        assert_eq!(yale_angles("yaleB02_P00A+000E+00.pgm.bad"), None);
+    }
+
+    #[test]
+    fn layout_names() {
+        for l in [
+            Layout::Generic,
+            Layout::Diligent,
+            Layout::Exercise,
+            Layout::Yale,
+        ] {
+            assert_eq!(l.name().parse::<Layout>().unwrap(), l);
+        }
+        assert!("x".parse::<Layout>().is_err());
+    }
+}

@@ -1,0 +1,114 @@
+//! The fuzz harnesses (`fuzz/harness.rs`) on stable Rust, as a regression
+//! test: every input of the fuzz corpora and of `fuzz/regressions/` (the
+//! inputs that once crashed a target), and a few thousand deterministic
+//! mutations of them (bit flips, truncations, insertions, splices), must
+//! give an error or a result that keeps its promises — never a panic.
+//! The coverage-guided campaigns themselves run with `scripts/fuzz`.
+
+#![allow(clippy::unwrap_used)]
+
+#[path = "../fuzz/harness.rs"]
+mod harness;
+
+use std::path::{Path, PathBuf};
+
+/// Mutations per corpus file and target (deterministic).
+const MUTATIONS: usize = 24;
+
+fn inputs(target: &str) -> Vec<(PathBuf, Vec<u8>)> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz");
+    let mut out = Vec::new();
+    for dir in ["corpus", "regressions"] {
+        let Ok(rd) = std::fs::read_dir(root.join(dir).join(target)) else {
+            continue;
+        };
+        for e in rd.flatten() {
+            let p = e.path();
+            if p.is_file() {
+                let data = std::fs::read(&p).unwrap();
+                out.push((p, data));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// xorshift64*: the same mutations on every run.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() % n.max(1) as u64) as usize
+    }
+}
+
+fn mutate(data: &[u8], other: &[u8], rng: &mut Rng) -> Vec<u8> {
+    let mut d = data.to_vec();
+    for _ in 0..1 + rng.below(4) {
+        match rng.below(6) {
+            0 if !d.is_empty() => {
+                let i = rng.below(d.len());
+                d[i] ^= 1 << rng.below(8);
+            }
+            1 if !d.is_empty() => {
+                let i = rng.below(d.len());
+                d[i] = [0, 0xff, b'0', b'-', b' ', b'\n', 0x7f, b'9'][rng.below(8)];
+            }
+            2 => d.truncate(rng.below(d.len() + 1)),
+            3 => {
+                let i = rng.below(d.len() + 1);
+                let n = 1 + rng.below(16);
+                let bytes: Vec<u8> = (0..n).map(|_| rng.next() as u8).collect();
+                d.splice(i..i, bytes);
+            }
+            4 if !other.is_empty() => {
+                let i = rng.below(d.len() + 1);
+                let j = rng.below(other.len());
+                d.truncate(i);
+                d.extend_from_slice(&other[j..]);
+            }
+            _ if d.len() >= 4 => {
+                // An interesting integer where a size field may be.
+                let i = rng.below(d.len() - 3);
+                let v = [0u32, 1, 0x7fff_ffff, 0xffff_ffff, 65535, 65536][rng.below(6)];
+                d[i..i + 4].copy_from_slice(&v.to_le_bytes());
+            }
+            _ => {}
+        }
+    }
+    d
+}
+
+#[test]
+fn every_fuzz_target_survives_its_corpus_and_mutations() {
+    let mut total = 0usize;
+    for &(name, run) in harness::TARGETS {
+        let files = inputs(name);
+        assert!(!files.is_empty(), "no corpus for the fuzz target {name}");
+        let mut rng = Rng(0x9E37_79B9_7F4A_7C15 ^ name.len() as u64);
+        for (i, (path, data)) in files.iter().enumerate() {
+            let caught = std::panic::catch_unwind(|| run(data));
+            assert!(caught.is_ok(), "{name}: {} panics", path.display());
+            let other = &files[(i + 1) % files.len()].1;
+            for k in 0..MUTATIONS {
+                let m = mutate(data, other, &mut rng);
+                let caught = std::panic::catch_unwind(|| run(&m));
+                assert!(
+                    caught.is_ok(),
+                    "{name}: mutation {k} of {} panics; input (hex): {}",
+                    path.display(),
+                    m.iter().map(|b| format!("{b:02x}")).collect::<String>()
+                );
+                total += 1;
+            }
+        }
+    }
+    assert!(total > 1000, "only {total} mutations ran");
+}
