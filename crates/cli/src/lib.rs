@@ -108,6 +108,13 @@ pub(crate) fn flag(e: photoform::Error, names: &[(&str, &str)]) -> anyhow::Error
                 .fold(message, |m, (n, f)| m.replace(n, f));
             anyhow::anyhow!("{shown} {message}")
         }
+        photoform::Error::TooLarge { what, message } => {
+            let shown = names
+                .iter()
+                .find(|(n, _)| *n == what)
+                .map_or(what.as_str(), |(_, f)| f);
+            anyhow::anyhow!("{shown}: {message}")
+        }
         e => e.into(),
     }
 }

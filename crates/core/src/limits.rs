@@ -53,6 +53,20 @@ pub fn max_memory() -> u64 {
     physical_memory().map_or(FALLBACK_MEMORY, |m| m / 2)
 }
 
+/// Where the limit comes from, in words.
+fn limit_source() -> String {
+    if OVERRIDE.load(std::sync::atomic::Ordering::Relaxed) > 0 {
+        "set by the program".into()
+    } else if std::env::var_os(MEMORY_ENV)
+        .and_then(|v| v.to_str().and_then(parse_size))
+        .is_some()
+    {
+        format!("set by {MEMORY_ENV}")
+    } else {
+        format!("half the physical memory; {MEMORY_ENV} changes it")
+    }
+}
+
 /// `123`, `512M`, `4G`, `1.5G` (powers of 1024) as bytes.
 pub fn parse_size(s: &str) -> Option<u64> {
     let s = s.trim();
@@ -114,9 +128,10 @@ pub fn check_memory(what: &str, bytes: u128) -> Result<()> {
         return Err(Error::TooLarge {
             what: what.into(),
             message: format!(
-                "needs {}, above the memory limit of {} (half the physical memory, or {MEMORY_ENV})",
+                "needs {}, above the memory limit of {} ({})",
                 human(bytes),
-                human(limit as u128)
+                human(limit as u128),
+                limit_source()
             ),
         });
     }

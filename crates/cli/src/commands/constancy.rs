@@ -1,7 +1,9 @@
 //! `photoform constancy correct | evaluate`.
 
 use crate::output::{Kind, OutDir, OutFile};
-use crate::{ConstancyCorrectArgs, ConstancyEvaluateArgs, ConstancyMethodArgs, Status, batch, say};
+use crate::{
+    ConstancyCorrectArgs, ConstancyEvaluateArgs, ConstancyMethodArgs, Status, batch, flag, say,
+};
 use anyhow::{Result, bail};
 use ndarray::{Array3, Axis, concatenate};
 use photoform::constancy::{
@@ -17,12 +19,18 @@ fn methods(a: &ConstancyMethodArgs, allow_all: bool) -> Result<Vec<Method>> {
         }
         return Ok(Method::all());
     }
-    Ok(vec![Method::from_parts(
-        &a.method,
-        a.p,
-        a.sigma,
-        a.percentile,
-    )?])
+    let m = Method::from_parts(&a.method, a.p, a.sigma, a.percentile).map_err(|e| {
+        flag(
+            e,
+            &[
+                ("p", "--p"),
+                ("sigma", "--sigma"),
+                ("percentile", "--percentile"),
+                ("method", "--method"),
+            ],
+        )
+    })?;
+    Ok(vec![m])
 }
 
 fn estimate_options(a: &ConstancyMethodArgs) -> Result<EstimateOptions> {

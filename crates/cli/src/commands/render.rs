@@ -2,7 +2,7 @@
 
 use crate::commands::ps::{PsConfig, process_dataset};
 use crate::output::{Kind, OutDir};
-use crate::{RenderArgs, Status, say};
+use crate::{RenderArgs, Status, flag, say};
 use anyhow::{Context, Result, bail};
 use photoform::io::write_generic_dataset;
 use photoform::photometric::{
@@ -65,7 +65,14 @@ pub(crate) fn run_render(r: &RenderArgs, force: bool) -> Result<Status> {
     if !(r.elevation > 0.0 && r.elevation <= 90.0) {
         bail!("--elevation {}: expected (0, 90] degrees", r.elevation);
     }
-    let lights = ring_lights(r.lights, r.elevation, true)?;
+    let names = [
+        ("noise", "--noise"),
+        ("size", "--size"),
+        ("n_lights", "--lights"),
+        ("elevation", "--elevation"),
+        ("bits", "--bits"),
+    ];
+    let lights = ring_lights(r.lights, r.elevation, true).map_err(|e| flag(e, &names))?;
     let opts = RenderOptions {
         height: h,
         width: w,
@@ -77,7 +84,7 @@ pub(crate) fn run_render(r: &RenderArgs, force: bool) -> Result<Status> {
         bits: (r.bits != 32).then_some(r.bits),
     };
     let mut out = OutDir::claim(&r.output, &[], "render", Kind::Result, force)?;
-    let scene = render(&lights, &opts)?;
+    let scene = render(&lights, &opts).map_err(|e| flag(e, &names))?;
     let stage = out.stage()?;
     write_generic_dataset(
         stage.path(),

@@ -79,6 +79,9 @@ pub fn load_constancy_set(dir: &Path) -> Result<ConstancySet> {
             }
             let v = read_npy(&label)?;
             let truth = three(&label, v.as_slice().unwrap_or(&[]))?;
+            if truth.iter().all(|&x| x == 0.0) {
+                return Err(Error::dataset(&label, "the illuminant is zero"));
+            }
             items.push(Item {
                 name: name.trim_end_matches(".npy").to_string(),
                 path: p,
@@ -135,6 +138,7 @@ pub fn load_constancy_set(dir: &Path) -> Result<ConstancySet> {
 /// [`Error::Dataset`] naming the file and line: a wrong field count,
 /// values that are not three finite numbers, a zero illuminant, no rows.
 pub fn parse_illuminants_csv(text: &str, dir: &Path, csv: &Path) -> Result<Vec<Item>> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut items = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.split('#').next().unwrap_or("").trim();

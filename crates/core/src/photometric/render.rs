@@ -178,7 +178,7 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
     if !(opts.noise >= 0.0 && opts.noise.is_finite()) {
         return Err(Error::parameter(
             "noise",
-            format!("{} must be >= 0", opts.noise),
+            format!("{}: expected a finite number >= 0", opts.noise),
         ));
     }
     if let Some(b) = opts.bits
@@ -448,7 +448,10 @@ pub fn ring_lights(n: usize, elevation_deg: f64, with_frontal: bool) -> Result<L
     if n > crate::limits::MAX_IMAGES {
         return Err(Error::TooLarge {
             what: "n_lights".into(),
-            message: format!("{n}; at most {} lights", crate::limits::MAX_IMAGES),
+            message: format!(
+                "{n} lights; at most {} are rendered",
+                crate::limits::MAX_IMAGES
+            ),
         });
     }
     if !(elevation_deg.is_finite() && elevation_deg > 0.0 && elevation_deg <= 90.0) {

@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 
 /// The names of `filenames.txt`, one per non-blank line.
 pub fn parse_filenames(text: &str) -> Vec<String> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     text.lines()
         .map(str::trim)
         .filter(|l| !l.is_empty())

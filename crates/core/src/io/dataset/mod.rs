@@ -361,7 +361,9 @@ pub(super) fn read_text(path: &Path) -> Result<String> {
 }
 
 /// Data lines of a text file: `(line number, fields)`, `#` comments and blank lines skipped.
+/// A leading byte-order mark (as Windows editors write) is ignored.
 pub(super) fn data_lines(text: &str) -> impl Iterator<Item = (usize, Vec<&str>)> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     text.lines().enumerate().filter_map(|(i, l)| {
         let l = l.split('#').next().unwrap_or("").trim();
         (!l.is_empty()).then(|| (i + 1, l.split_whitespace().collect()))
