@@ -895,6 +895,16 @@ const CASES: &[Case] = &[
         needles: &["--pitch"],
     },
     Case {
+        name: "ps --k 0 is refused once, before any dataset (not per dataset)",
+        setup: |d| {
+            let mut a = ps_with(d, |_| {});
+            a.extend(args(&["--k", "0", "--integrate", "average"]));
+            a
+        },
+        code: 2,
+        needles: &["--k 0"],
+    },
+    Case {
         name: "integrate --camera with a garbage K.txt",
         setup: |d| {
             let p = d.join("n.exr");

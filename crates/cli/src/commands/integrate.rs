@@ -1,6 +1,6 @@
 //! `photoform integrate`: a normal map to depth, a mesh and a shaded picture.
 
-use crate::commands::ps::{Outputs, mesh_pixels, write_surface};
+use crate::commands::ps::{CAMERA_FLAGS, Outputs, mesh_pixels, write_surface};
 use crate::output::{Kind, OutDir};
 use crate::{CameraArgs, IntegrateArgs, Status, flag, say};
 use anyhow::{Result, bail};
@@ -22,9 +22,13 @@ pub(crate) fn run_integrate(a: &IntegrateArgs, force: bool) -> Result<Status> {
     use photoform::io::{ReadOptions, read_image, read_mask, read_normal_map};
     let method: Integration = a.method.parse()?;
     let camera = a.cam.camera()?;
-    if !(a.cam.k > 0.0 && a.cam.k.is_finite()) {
-        bail!("--k {}: expected a positive number", a.cam.k);
-    }
+    let opts = IntegrateOptions {
+        method,
+        camera,
+        k: a.cam.k,
+        ..Default::default()
+    };
+    opts.check().map_err(|e| flag(e, CAMERA_FLAGS))?;
     let outputs = Outputs::parse(a.outputs.as_deref(), a.no_mesh)?;
     let mut inputs = vec![a.normals.as_path()];
     inputs.extend(a.mask.as_deref());
@@ -64,12 +68,6 @@ pub(crate) fn run_integrate(a: &IntegrateArgs, force: bool) -> Result<Status> {
             Some(img)
         }
         None => None,
-    };
-    let opts = IntegrateOptions {
-        method,
-        camera,
-        k: a.cam.k,
-        ..Default::default()
     };
     let t = std::time::Instant::now();
     let surface = depth_from_normals(normals.view(), mask.as_ref().map(|m| m.view()), &opts)?;

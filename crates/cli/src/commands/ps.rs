@@ -89,6 +89,13 @@ pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<St
     })
 }
 
+/// The integration options' names as flags.
+pub(crate) const CAMERA_FLAGS: &[(&str, &str)] = &[
+    ("k", "--k"),
+    ("pixel_pitch", "--pitch"),
+    ("intrinsics", "--intrinsics"),
+];
+
 /// Parses the `ps` flags shared with other front ends.
 pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
     let method: Method = a.method.parse()?;
@@ -135,15 +142,17 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
             ],
         )
     })?;
+    let integrate = IntegrateOptions {
+        method: integration,
+        camera: a.cam.camera()?,
+        k: a.cam.k,
+        ..Default::default()
+    };
+    integrate.check().map_err(|e| flag(e, CAMERA_FLAGS))?;
     Ok(PsConfig {
         load,
         solve,
-        integrate: IntegrateOptions {
-            method: integration,
-            camera: a.cam.camera()?,
-            k: a.cam.k,
-            ..Default::default()
-        },
+        integrate,
         integrability_threshold: a.integrability_threshold,
         directx: a.directx,
         outputs: Outputs::parse(a.outputs.as_deref(), a.no_mesh)?,

@@ -164,12 +164,18 @@ impl IntegrateOptions {
         }
     }
 
-    fn check(&self) -> Result<()> {
+    /// Checks the options (the CLI checks them once before any dataset,
+    /// [`depth_from_normals`] on every call): the camera, `k` positive and
+    /// finite, the tolerances in range.
+    ///
+    /// # Errors
+    /// [`Error::Parameter`] naming the option and value.
+    pub fn check(&self) -> Result<()> {
         self.camera.check()?;
         if !(self.k > 0.0 && self.k.is_finite()) {
             return Err(Error::parameter(
                 "k",
-                format!("{} must be a positive number", self.k),
+                format!("{}: expected a positive number", self.k),
             ));
         }
         if !(self.tolerance >= 0.0 && self.cg_tolerance > 0.0 && self.cg_tolerance < 1.0) {
