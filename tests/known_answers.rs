@@ -5,10 +5,12 @@
 #![allow(clippy::unwrap_used)]
 
 use ndarray::{Array2, Zip};
-use photoform::integrate::{IntegrateOptions, Integration, depth_from_gradients};
+use photoform::integrate::{
+    IntegrateOptions, Integration, depth_from_gradients, gradients_from_normals, integrability,
+};
 use photoform::photometric::{
     Albedo, Lights, Method, RenderOptions, Scene, Shape, SolveOptions, angular_error, error_stats,
-    gradients_from_normals, integrability, render, ring_lights, solve,
+    render, ring_lights, solve,
 };
 
 fn solve_with(scene: &Scene, method: Method) -> photoform::photometric::NormalMap {

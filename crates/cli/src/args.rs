@@ -3,7 +3,7 @@
 //! once, in `commands/`.
 
 use clap::{Args as ClapArgs, Parser, Subcommand};
-use photoform::photometric::DEFAULT_INTEGRABILITY_THRESHOLD;
+use photoform::integrate::DEFAULT_INTEGRABILITY_THRESHOLD;
 use std::path::PathBuf;
 
 /// photoform: image formation from the command line.

@@ -8,10 +8,10 @@ use crate::error::{ParameterError, ShapeError, core};
 use ndarray::{Array2, Axis, Ix3};
 use numpy::IntoPyArray;
 use photoform::integrate::{
-    Camera, IntegrateOptions, Intrinsics, depth_from_gradients, depth_from_normals,
+    Camera, Gradients, IntegrateOptions, Intrinsics, depth_from_gradients, depth_from_normals,
 };
 use photoform::photometric::{
-    self as ps, Albedo, ColourMode, Gradients, Lights, Method, RenderOptions, Shape, SolveOptions,
+    self as ps, Albedo, ColourMode, Lights, Method, RenderOptions, Shape, SolveOptions,
 };
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
@@ -221,8 +221,8 @@ pub fn integrability(
             .as_ref()
             .map(|m| view2(m, "mask", "(h, w)"))
             .transpose()?;
-        let g = core(ps::gradients_from_normals(n, m))?;
-        let res = core(ps::integrability(&g, threshold))?;
+        let g = core(photoform::integrate::gradients_from_normals(n, m))?;
+        let res = core(photoform::integrate::integrability(&g, threshold))?;
         Ok((g, res))
     })?;
     Ok(Integrability {

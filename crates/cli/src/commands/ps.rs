@@ -7,6 +7,9 @@ use anyhow::{Result, bail};
 use ndarray::Axis;
 use photoform::integrate::Integration;
 use photoform::integrate::{Camera, IntegrateOptions, Surface, depth_from_normals};
+use photoform::integrate::{
+    DEFAULT_INTEGRABILITY_THRESHOLD, gradients_from_normals, integrability,
+};
 use photoform::io::Layout;
 use photoform::io::{
     LoadOptions, encode_normal_map, load_dataset, mesh_from_depth, shaded_depth,
@@ -14,8 +17,7 @@ use photoform::io::{
 };
 use photoform::photometric::{ColourMode, Method};
 use photoform::photometric::{
-    DEFAULT_INTEGRABILITY_THRESHOLD, ErrorStats, NormalMap, SolveOptions, angular_error,
-    error_stats, gradients_from_normals, integrability, solve,
+    ErrorStats, NormalMap, SolveOptions, angular_error, error_stats, solve,
 };
 use serde::Serialize;
 use std::path::Path;

@@ -6,7 +6,7 @@
 //! gradients outside the mask count as 0.
 
 use super::poisson::transpose;
-use crate::photometric::Gradients;
+use crate::integrate::Gradients;
 use ndarray::Array2;
 use rayon::prelude::*;
 use rustfft::FftPlanner;

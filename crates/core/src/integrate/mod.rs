@@ -20,16 +20,20 @@
 
 mod bilateral;
 mod fourier;
+mod gradients;
 mod paths;
 mod poisson;
 mod sparse;
 mod system;
 
 pub use crate::camera::{Camera, Intrinsics};
+pub use gradients::{
+    DEFAULT_INTEGRABILITY_THRESHOLD, Integrability, MIN_NZ, gradients_from_normals, integrability,
+};
 pub(crate) use poisson::solve_edges;
 
 use crate::error::{Error, Result};
-use crate::photometric::Gradients;
+pub use gradients::Gradients;
 use ndarray::{Array2, ArrayView2, ArrayView3};
 use std::fmt;
 use std::str::FromStr;
@@ -217,7 +221,7 @@ pub struct Surface {
 /// # Examples
 /// ```
 /// use photoform::integrate::{depth_from_gradients, IntegrateOptions};
-/// use photoform::photometric::Gradients;
+/// use photoform::integrate::Gradients;
 /// use ndarray::Array2;
 /// // z = 2 x: p = 2, q = 0.
 /// let g = Gradients::new(Array2::from_elem((4, 5), 2.0), Array2::zeros((4, 5))).unwrap();
@@ -276,7 +280,7 @@ pub fn depth_from_gradients(
 /// Integrates a normal map `(h, w, 3)` (x right, y up, z towards the camera).
 ///
 /// Pixels outside `mask`, with non-finite normals, or facing away from the
-/// camera (`nz` below [`crate::photometric::MIN_NZ`], or behind the viewing
+/// camera (`nz` below [`MIN_NZ`], or behind the viewing
 /// ray in perspective) leave the mask and are NaN in the output.
 ///
 /// # Errors

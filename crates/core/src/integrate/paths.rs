@@ -3,7 +3,7 @@
 //! Each step uses the trapezoid rule on the two pixels' gradients. Steps down
 //! a column subtract `q`, since y points to the image top.
 
-use crate::photometric::Gradients;
+use crate::integrate::Gradients;
 use ndarray::{Array2, Axis};
 use rayon::prelude::*;
 

@@ -10,7 +10,7 @@
 //! a division and one inverse DCT solve it exactly — the same solution as the
 //! masked sparse solver on a full mask. Gradients outside the mask count as 0.
 
-use crate::photometric::Gradients;
+use crate::integrate::Gradients;
 use ndarray::{Array2, ArrayView2};
 use rayon::prelude::*;
 use rustdct::DctPlanner;

@@ -25,7 +25,7 @@
 
 use crate::camera::Camera;
 use crate::error::{Error, Result};
-use crate::photometric::{Gradients, MIN_NZ};
+use crate::integrate::{Gradients, MIN_NZ};
 use ndarray::{Array2, ArrayView2, ArrayView3, Axis, Zip};
 use rayon::prelude::*;
 

@@ -62,7 +62,7 @@ impl Gradients {
 ///
 /// # Examples
 /// ```
-/// use photoform::photometric::gradients_from_normals;
+/// use photoform::integrate::gradients_from_normals;
 /// use ndarray::Array3;
 /// // A plane z = 0.5 x: normal (-0.5, 0, 1) / |.|.
 /// let n = Array3::from_shape_fn((2, 2, 3), |(_, _, c)| [-0.5f32, 0.0, 1.0][c] / 1.25f32.sqrt());

@@ -1,6 +1,6 @@
 //! Integrators on analytic surfaces with exact normals: RMS depth error after
 //! removing the best constant offset, per method, with the tolerances stated
-//! here. `cargo test --release --test integration -- --nocapture` prints the
+//! here. `cargo test --release --test integrate -- --nocapture` prints the
 //! table.
 
 #![allow(clippy::unwrap_used)]
