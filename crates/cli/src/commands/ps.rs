@@ -8,12 +8,12 @@ use ndarray::Axis;
 use photoform::integrate::Integration;
 use photoform::integrate::{Camera, IntegrateOptions, Surface, depth_from_normals};
 use photoform::integrate::{
-    DEFAULT_INTEGRABILITY_THRESHOLD, gradients_from_normals, integrability,
+    DEFAULT_INTEGRABILITY_THRESHOLD, gradients_from_normals, integrability, mesh_from_depth,
+    shaded_depth,
 };
-use photoform::io::Layout;
 use photoform::io::{
-    LoadOptions, encode_normal_map, load_dataset, mesh_from_depth, shaded_depth,
-    write_colourmapped, write_exr, write_exr_depth, write_obj, write_ply, write_png,
+    Layout, LoadOptions, encode_normal_map, load_dataset, write_colourmapped, write_exr,
+    write_exr_depth, write_obj, write_ply, write_png,
 };
 use photoform::photometric::{ColourMode, Method};
 use photoform::photometric::{

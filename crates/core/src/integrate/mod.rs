@@ -24,6 +24,7 @@ mod gradients;
 mod paths;
 mod poisson;
 mod sparse;
+mod surface;
 mod system;
 
 pub use crate::camera::{Camera, Intrinsics};
@@ -37,6 +38,7 @@ pub use gradients::Gradients;
 use ndarray::{Array2, ArrayView2, ArrayView3};
 use std::fmt;
 use std::str::FromStr;
+pub use surface::{Mesh, mesh_from_depth, normals_from_depth, point, shaded_depth};
 
 /// How to integrate.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

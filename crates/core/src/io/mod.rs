@@ -16,6 +16,6 @@ pub use image::{
     read_image, read_image_info, read_mask, read_normal_map, srgb_to_linear,
 };
 pub use mat::{MatArray, read_mat, read_mat_variable};
-pub use mesh::{Mesh, mesh_from_depth, normals_from_depth, shaded_depth, write_obj, write_ply};
+pub use mesh::{write_obj, write_ply};
 pub use npy::read_npy;
 pub use write::{colourmap, write_colourmapped, write_exr, write_exr_depth, write_png, write_rgb8};
