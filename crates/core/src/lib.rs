@@ -31,5 +31,6 @@ pub mod intrinsic;
 pub mod io;
 pub mod limits;
 pub mod photometric;
+pub mod standards;
 
 pub use error::{Error, Result};

@@ -383,8 +383,8 @@ impl Conversion {
             Range::Full
         });
         let (kr, kb) = match standard {
-            Standard::Bt601 => (0.299, 0.114),
-            Standard::Bt709 => (0.2126, 0.0722),
+            Standard::Bt601 => (crate::standards::BT601[0], crate::standards::BT601[2]),
+            Standard::Bt709 => (crate::standards::BT709[0], crate::standards::BT709[2]),
         };
         let a = match (self.preset, standard, range) {
             (Preset::OpenCv, Standard::Bt601, Range::Full) => spaces::ycbcr_opencv(),

@@ -216,7 +216,7 @@ pub fn ycbcr(kr: f32, kb: f32, studio: bool) -> Affine {
 /// OpenCV's YCrCb (BT.601 full range) with its rounded constants
 /// `Cr = 0.713 (R - Y) + ½`, `Cb = 0.564 (B - Y) + ½`, in the order Y Cb Cr.
 pub fn ycbcr_opencv() -> Affine {
-    let (kr, kg, kb) = (0.299f32, 0.587f32, 0.114f32);
+    let [kr, kg, kb] = crate::standards::BT601;
     Affine {
         m: [
             [kr, kg, kb],
@@ -334,28 +334,12 @@ pub fn normalised_rgb(r: f32, g: f32, b: f32) -> [f32; 3] {
     }
 }
 
-/// sRGB transfer (IEC 61966-2-1), extended to negatives by symmetry.
-#[inline(always)]
-pub fn srgb_decode(v: f32) -> f32 {
-    let a = v.abs();
-    let l = if a <= 0.04045 {
-        a / 12.92
-    } else {
-        ((a + 0.055) / 1.055).powf(2.4)
-    };
-    l.copysign(v)
-}
+pub use crate::standards::{linear_to_srgb as srgb_encode, srgb_to_linear as srgb_decode};
 
-/// Inverse of [`srgb_decode`].
+/// `w · v`.
 #[inline(always)]
-pub fn srgb_encode(v: f32) -> f32 {
-    let a = v.abs();
-    let e = if a <= 0.003_130_8 {
-        a * 12.92
-    } else {
-        1.055 * a.powf(1.0 / 2.4) - 0.055
-    };
-    e.copysign(v)
+fn dot(w: [f32; 3], v: [f32; 3]) -> f32 {
+    w[0] * v[0] + w[1] * v[1] + w[2] * v[2]
 }
 
 /// Grey conversions.
@@ -402,8 +386,8 @@ impl Grey {
             Grey::Lightness => 0.5 * (r.max(g).max(b) + r.min(g).min(b)),
             Grey::Average => (r + g + b) / 3.0,
             Grey::Luminosity => 0.21 * r + 0.72 * g + 0.07 * b,
-            Grey::Bt601 => 0.299 * r + 0.587 * g + 0.114 * b,
-            Grey::Bt709 => 0.2126 * r + 0.7152 * g + 0.0722 * b,
+            Grey::Bt601 => dot(crate::standards::BT601, [r, g, b]),
+            Grey::Bt709 => dot(crate::standards::BT709, [r, g, b]),
         }
     }
 }

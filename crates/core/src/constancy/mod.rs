@@ -656,7 +656,7 @@ pub enum Correction {
 pub const EXERCISE_TARGET: f32 = 128.0 / 255.0;
 
 /// BT.709 luminance weights.
-const LUMA: [f64; 3] = [0.2126, 0.7152, 0.0722];
+const LUMA: [f32; 3] = crate::standards::BT709;
 
 impl FromStr for Correction {
     type Err = Error;
@@ -693,7 +693,7 @@ pub fn gains(
                     format!("{illuminant:?}: every component must be positive and finite"),
                 ));
             }
-            let y: f64 = (0..3).map(|c| LUMA[c] * illuminant[c]).sum();
+            let y: f64 = (0..3).map(|c| LUMA[c] as f64 * illuminant[c]).sum();
             Ok([0, 1, 2].map(|c| (y / illuminant[c]) as f32))
         }
         Correction::TargetMean { target } => {

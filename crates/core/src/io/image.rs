@@ -26,23 +26,7 @@ pub struct DecodedImage {
     pub bits: u8,
 }
 
-/// The sRGB transfer function's inverse: encoded `v` in [0, 1] to linear.
-pub fn srgb_to_linear(v: f32) -> f32 {
-    if v <= 0.04045 {
-        v / 12.92
-    } else {
-        ((v + 0.055) / 1.055).powf(2.4)
-    }
-}
-
-/// Linear to sRGB-encoded.
-pub fn linear_to_srgb(v: f32) -> f32 {
-    if v <= 0.003_130_8 {
-        v * 12.92
-    } else {
-        1.055 * v.powf(1.0 / 2.4) - 0.055
-    }
-}
+pub use crate::standards::{linear_to_srgb, srgb_to_linear};
 
 fn lut8(srgb: bool) -> &'static [f32; 256] {
     static LINEAR: OnceLock<[f32; 256]> = OnceLock::new();

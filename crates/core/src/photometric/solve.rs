@@ -25,7 +25,7 @@ use std::fmt;
 use std::str::FromStr;
 
 /// ITU-R BT.601 luma weights (R, G, B), what OpenCV's `COLOR_RGB2GRAY` uses.
-pub const BT601: [f32; 3] = [0.299, 0.587, 0.114];
+pub use crate::standards::BT601;
 
 /// A 3x3 system is treated as singular when `det(A) <= SINGULAR * (tr(A)/3)³`,
 /// i.e. when its eigenvalues are very unequal (condition number beyond ~1e6)
