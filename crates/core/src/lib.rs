@@ -23,6 +23,7 @@
 //! ```
 
 pub mod camera;
+pub mod check;
 pub mod colour;
 pub mod constancy;
 pub mod error;

@@ -260,22 +260,7 @@ pub fn valid_pixels(image: ArrayView3<'_, f32>, opts: &EstimateOptions) -> Array
 }
 
 fn check_image(image: &ArrayView3<'_, f32>) -> Result<()> {
-    let (h, w, c) = image.dim();
-    if c != 3 {
-        return Err(Error::shape(
-            "image",
-            "an (h, w, 3) RGB image",
-            format!("{:?}", image.shape()),
-        ));
-    }
-    if h == 0 || w == 0 {
-        return Err(Error::shape(
-            "image",
-            "a non-empty (h, w, 3) image",
-            format!("{:?}", image.shape()),
-        ));
-    }
-    Ok(())
+    crate::check::rgb(image, "image").map(|_| ())
 }
 
 /// Normalises to unit length.

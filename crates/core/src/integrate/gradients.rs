@@ -73,23 +73,8 @@ pub fn gradients_from_normals(
     normals: ArrayView3<'_, f32>,
     mask: Option<ArrayView2<'_, bool>>,
 ) -> Result<Gradients> {
-    let (h, w, c) = normals.dim();
-    if c != 3 {
-        return Err(Error::shape(
-            "normals",
-            "an (h, w, 3) array",
-            format!("{:?}", normals.shape()),
-        ));
-    }
-    if let Some(m) = &mask
-        && m.dim() != (h, w)
-    {
-        return Err(Error::shape(
-            "mask",
-            format!("the normals' size ({h}, {w})"),
-            format!("{:?}", m.shape()),
-        ));
-    }
+    let (h, w) = crate::check::vectors(&normals, "normals")?;
+    crate::check::mask(mask.as_ref(), h, w, "the normals'")?;
     let mut p = Array2::from_elem((h, w), f32::NAN);
     let mut q = Array2::from_elem((h, w), f32::NAN);
     for r in 0..h {

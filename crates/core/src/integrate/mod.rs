@@ -248,15 +248,7 @@ pub fn depth_from_gradients(
     ) {
         // The rectangle solvers read the gradients directly: no per-pixel system.
         let (h, w) = gradients.dim();
-        if let Some(m) = &mask
-            && m.dim() != (h, w)
-        {
-            return Err(Error::shape(
-                "mask",
-                format!("the gradients' size ({h}, {w})"),
-                format!("{:?}", m.shape()),
-            ));
-        }
+        crate::check::mask(mask.as_ref(), h, w, "the gradients'")?;
         let valid = ndarray::Zip::indexed(&gradients.p)
             .and(&gradients.q)
             .par_map_collect(|(r, c), p, q| {

@@ -60,19 +60,6 @@ pub(crate) struct System {
     pub components: usize,
 }
 
-fn check_mask(mask: Option<&ArrayView2<'_, bool>>, h: usize, w: usize, what: &str) -> Result<()> {
-    if let Some(m) = mask
-        && m.dim() != (h, w)
-    {
-        return Err(Error::shape(
-            "mask",
-            format!("the {what}' size ({h}, {w})"),
-            format!("{:?}", m.shape()),
-        ));
-    }
-    Ok(())
-}
-
 /// The integrated field to output units: NaN outside the mask; zero mean
 /// (orthographic) or `exp` of the zero-mean log depth (perspective).
 pub(crate) fn finish(z: &mut Array2<f64>, mask: &Array2<bool>, perspective: bool) -> Array2<f32> {
@@ -201,7 +188,7 @@ impl Equations {
         pitch: f64,
     ) -> Result<Self> {
         let (h, w) = g.dim();
-        check_mask(mask.as_ref(), h, w, "gradients")?;
+        crate::check::mask(mask.as_ref(), h, w, "the gradients'")?;
         let pitch = pitch as f32;
         let per = Zip::indexed(&g.p)
             .and(&g.q)
@@ -223,22 +210,8 @@ impl Equations {
         camera: &Camera,
         form: Form,
     ) -> Result<Self> {
-        let (h, w, ch) = normals.dim();
-        if ch != 3 {
-            return Err(Error::shape(
-                "normals",
-                "an (h, w, 3) array",
-                format!("{:?}", normals.shape()),
-            ));
-        }
-        if h == 0 || w == 0 {
-            return Err(Error::shape(
-                "normals",
-                "a non-empty (h, w, 3) array",
-                format!("{:?}", normals.shape()),
-            ));
-        }
-        check_mask(mask.as_ref(), h, w, "normals")?;
+        let (h, w) = crate::check::vectors(&normals, "normals")?;
+        crate::check::mask(mask.as_ref(), h, w, "the normals'")?;
         let camera = *camera;
         let per: Vec<[f32; 4]> = (0..h * w)
             .into_par_iter()

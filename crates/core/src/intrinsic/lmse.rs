@@ -31,23 +31,9 @@ pub fn lmse(
     window: usize,
     step: usize,
 ) -> Result<f64> {
-    if correct.dim() != estimate.dim() {
-        return Err(Error::shape(
-            "estimate",
-            format!("{:?} like the truth", correct.dim()),
-            format!("{:?}", estimate.dim()),
-        ));
-    }
+    crate::check::same_shape(correct.shape(), estimate.shape(), "estimate", "the truth's")?;
     let (h, w, c) = correct.dim();
-    if let Some(m) = &mask
-        && m.dim() != (h, w)
-    {
-        return Err(Error::shape(
-            "mask",
-            format!("({h}, {w})"),
-            format!("{:?}", m.dim()),
-        ));
-    }
+    crate::check::mask(mask.as_ref(), h, w, "the images'")?;
     if window == 0 || step == 0 {
         return Err(Error::parameter(
             "window",

@@ -1,6 +1,6 @@
 //! Angular error against ground-truth normals.
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use ndarray::{Array2, ArrayView2, ArrayView3};
 use serde::Serialize;
 
@@ -25,30 +25,14 @@ pub fn angular_error(
     normals_gt: ArrayView3<'_, f32>,
     mask: Option<ArrayView2<'_, bool>>,
 ) -> Result<Array2<f32>> {
-    let (h, w, c) = normals.dim();
-    if c != 3 {
-        return Err(Error::shape(
-            "normals",
-            "an (h, w, 3) array",
-            format!("{:?}", normals.shape()),
-        ));
-    }
-    if normals_gt.dim() != (h, w, 3) {
-        return Err(Error::shape(
-            "normals_gt",
-            format!("the normals' shape ({h}, {w}, 3)"),
-            format!("{:?}", normals_gt.shape()),
-        ));
-    }
-    if let Some(m) = &mask
-        && m.dim() != (h, w)
-    {
-        return Err(Error::shape(
-            "mask",
-            format!("the normals' size ({h}, {w})"),
-            format!("{:?}", m.shape()),
-        ));
-    }
+    let (h, w) = crate::check::vectors(&normals, "normals")?;
+    crate::check::same_shape(
+        normals.shape(),
+        normals_gt.shape(),
+        "normals_gt",
+        "the normals'",
+    )?;
+    crate::check::mask(mask.as_ref(), h, w, "the normals'")?;
     Ok(Array2::from_shape_fn((h, w), |(r, col)| {
         if mask.as_ref().is_some_and(|m| !m[[r, col]]) {
             return f32::NAN;

@@ -238,15 +238,7 @@ pub(crate) fn check_inputs(
             format!("{} lights", lights.len()),
         ));
     }
-    if let Some(m) = mask
-        && m.dim() != (h, w)
-    {
-        return Err(Error::shape(
-            "mask",
-            format!("the images' size ({h}, {w})"),
-            format!("{:?}", m.shape()),
-        ));
-    }
+    crate::check::mask(mask, h, w, "the images'")?;
     Ok((n, h, w, c))
 }
 
