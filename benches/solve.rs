@@ -3,10 +3,11 @@
 #![allow(clippy::unwrap_used)]
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
-use photoform::integrate::{IntegrateOptions, depth_from_gradients};
+use photoform::integrate::{
+    IntegrateOptions, depth_from_gradients, gradients_from_normals, integrability,
+};
 use photoform::photometric::{
-    Method, RenderOptions, Shape, SolveOptions, gradients_from_normals, integrability, render,
-    ring_lights, solve,
+    Method, RenderOptions, Shape, SolveOptions, render, ring_lights, solve,
 };
 use std::hint::black_box;
 

@@ -1,0 +1,406 @@
+//! The plan of a solve (lights and options precomputed) and the chunk
+//! pipeline: gather the masked pixels of a chunk of rows into a blocked
+//! buffer, run the method's kernels, scatter the results.
+
+use super::kernels::*;
+use super::*;
+
+/// Everything about the lights and options the kernels need, precomputed.
+pub(super) struct Plan {
+    pub(super) method: Method,
+    pub(super) channels: usize,
+    pub(super) per_channel: bool,
+    /// Light directions as f32.
+    pub(super) v: Vec<[f32; 3]>,
+    /// Outer products `v vᵀ` (xx, xy, xz, yy, yz, zz) per light.
+    pub(super) vv: Vec<[f32; 6]>,
+    /// `(vx, vy, vz, 1)` as f64 for the least-squares kernel.
+    pub(super) coef64: Vec<[f64; 4]>,
+    /// `1 / e_kc`, per light and channel (1 where no intensities are given).
+    pub(super) inv: Vec<[f32; 3]>,
+    /// `1 / Σ_c w_c e_kc / Σ_c w_c` for grey input.
+    pub(super) inv_grey: Vec<f32>,
+    /// Grey weights.
+    pub(super) weights: [f32; 3],
+    pub(super) shadow: f32,
+    pub(super) saturation: f32,
+    /// `(VᵀV)⁻¹` for least squares.
+    pub(super) gram_inv: Matrix3<f64>,
+}
+
+impl Plan {
+    pub(super) fn new(lights: &Lights, channels: usize, opts: &SolveOptions) -> Self {
+        let n = lights.len();
+        let v: Vec<[f32; 3]> = lights
+            .directions()
+            .iter()
+            .map(|d| [d[0] as f32, d[1] as f32, d[2] as f32])
+            .collect();
+        let vv = v
+            .iter()
+            .map(|&[x, y, z]| [x * x, x * y, x * z, y * y, y * z, z * z])
+            .collect();
+        let coef64 = lights
+            .directions()
+            .iter()
+            .map(|d| [d[0], d[1], d[2], 1.0])
+            .collect();
+        let ones = vec![[1.0f64; 3]; n];
+        let e = lights.intensities().unwrap_or(&ones);
+        let weights = opts.grey_weights;
+        let inv = e
+            .iter()
+            .map(|e| {
+                [
+                    (1.0 / e[0]) as f32,
+                    (1.0 / e[1]) as f32,
+                    (1.0 / e[2]) as f32,
+                ]
+            })
+            .collect();
+        let wsum: f64 = weights.iter().map(|&w| w as f64).sum();
+        let inv_grey = e
+            .iter()
+            .map(|e| {
+                let g: f64 = (0..3).map(|c| weights[c] as f64 * e[c]).sum::<f64>() / wsum;
+                (1.0 / g) as f32
+            })
+            .collect();
+        let gram = crate::photometric::lights::gram(lights.directions(), None);
+        // Lights are validated to rank 3, so the inverse exists.
+        let gram_inv = gram.try_inverse().unwrap_or_else(Matrix3::zeros);
+        Plan {
+            method: opts.method,
+            channels,
+            per_channel: opts.colour == ColourMode::PerChannel && channels == 3,
+            v,
+            vv,
+            coef64,
+            inv,
+            inv_grey,
+            weights,
+            shadow: opts.shadow_threshold,
+            saturation: opts.saturation.unwrap_or(f32::INFINITY),
+            gram_inv,
+        }
+    }
+
+    pub(super) fn n(&self) -> usize {
+        self.v.len()
+    }
+}
+
+/// Pixels per register block: the gathered intensities are stored
+/// `[block][light][lane]`, so every kernel reads them sequentially and keeps
+/// a block's accumulators in registers.
+pub(super) const LANES: usize = 8;
+
+/// The column of a padding lane.
+pub(super) const PADDING: usize = usize::MAX;
+
+/// Index of pixel `j`, light `k` in the blocked layout of `n` lights.
+#[inline(always)]
+pub(super) fn at(n: usize, k: usize, j: usize) -> usize {
+    (j / LANES) * n * LANES + k * LANES + j % LANES
+}
+
+/// Per-thread buffers, sized for one chunk, reused across chunks.
+#[derive(Default)]
+pub(super) struct Scratch {
+    /// Active pixel positions of the chunk: (row offset, column).
+    pub(super) pixels: Vec<(usize, usize)>,
+    /// Runs of active pixels on one image row: (absolute row, first j, end j, whole row).
+    pub(super) spans: Vec<(usize, usize, usize, bool)>,
+    /// Grey intensities after the light-intensity division, blocked layout.
+    pub(super) grey: Vec<f32>,
+    /// 0/1 weights for `threshold`, blocked layout.
+    pub(super) flags: Vec<f32>,
+    /// Per-channel intensities for the per-channel albedo: three blocked buffers.
+    pub(super) chan: Vec<f32>,
+    /// f32 accumulators `[q][j]`: a00 a01 a02 a11 a12 a22 b0 b1 b2 count.
+    pub(super) acc: Vec<f32>,
+    /// Least-squares accumulators in f64 `[q][j]`: b0 b1 b2 Σi².
+    pub(super) acc64: Vec<f64>,
+    pub(super) gx: Vec<f32>,
+    pub(super) gy: Vec<f32>,
+    pub(super) gz: Vec<f32>,
+    pub(super) count: Vec<f32>,
+    pub(super) ok: Vec<bool>,
+    pub(super) sq: Vec<f32>,
+}
+
+/// Resizes without caring about old contents (every slot is rewritten).
+pub(super) fn fit<T: Clone + Default>(v: &mut Vec<T>, len: usize) {
+    if v.len() != len {
+        v.resize(len, T::default());
+    }
+}
+
+pub(super) struct ChunkOut<'a> {
+    pub(super) normals: &'a mut [f32],
+    pub(super) albedo: &'a mut [f32],
+    pub(super) solved: &'a mut [bool],
+    pub(super) used: &'a mut [u16],
+    pub(super) residual: &'a mut [f32],
+}
+
+#[allow(clippy::too_many_arguments)]
+pub(super) fn solve_chunk(
+    plan: &Plan,
+    images: &ArrayView4<'_, f32>,
+    mask: Option<&ArrayView2<'_, bool>>,
+    r0: usize,
+    r1: usize,
+    w: usize,
+    s: &mut Scratch,
+    out: ChunkOut<'_>,
+) {
+    s.pixels.clear();
+    s.spans.clear();
+    for r in r0..r1 {
+        // Every row starts a new block; the padding lanes carry no pixel.
+        let j0 = s.pixels.len();
+        match mask {
+            None => s.pixels.extend((0..w).map(|col| (r - r0, col))),
+            Some(mk) => s
+                .pixels
+                .extend((0..w).filter(|&col| mk[[r, col]]).map(|col| (r - r0, col))),
+        }
+        let j1 = s.pixels.len();
+        if j1 > j0 {
+            s.spans.push((r, j0, j1, j1 - j0 == w));
+            s.pixels.resize(j1.div_ceil(LANES) * LANES, (0, PADDING));
+        }
+    }
+    let m = s.pixels.len();
+    if m == 0 {
+        return;
+    }
+    let mp = m;
+    gather(plan, images, s, mp);
+    if plan.method == Method::LeastSquares {
+        least_squares(plan, s, mp);
+    } else {
+        accumulate(plan, s, mp);
+        solve_pixels(plan, s, mp);
+        residuals(plan, s, mp);
+    }
+    let per_channel = plan.per_channel;
+    if per_channel {
+        per_channel_albedo(plan, s, mp);
+    }
+    let ca = if per_channel { 3 } else { 1 };
+    for j in 0..m {
+        let (dr, col) = s.pixels[j];
+        if col == PADDING {
+            continue;
+        }
+        let p = dr * w + col;
+        out.used[p] = s.count[j].min(u16::MAX as f32) as u16;
+        if !s.ok[j] {
+            continue;
+        }
+        let (x, y, z) = (s.gx[j], s.gy[j], s.gz[j]);
+        let rho = (x * x + y * y + z * z).sqrt();
+        out.normals[p * 3] = x / rho;
+        out.normals[p * 3 + 1] = y / rho;
+        out.normals[p * 3 + 2] = z / rho;
+        out.solved[p] = true;
+        out.residual[p] = s.sq[j];
+        if per_channel {
+            out.albedo[p * ca..p * ca + ca].copy_from_slice(&s.acc[j * 3..j * 3 + 3]);
+        } else {
+            out.albedo[p] = rho;
+        }
+    }
+}
+
+/// Writes `value(t)` for pixels `j0 + t`, `t < len`, of light `k` into a
+/// blocked buffer; `j0` starts a block and the lanes past `len` get 0.
+#[inline(always)]
+pub(super) fn scatter(
+    buf: &mut [f32],
+    n: usize,
+    k: usize,
+    j0: usize,
+    len: usize,
+    value: impl Fn(usize) -> f32,
+) {
+    for bi in 0..len.div_ceil(LANES) {
+        let base = (j0 / LANES + bi) * n * LANES + k * LANES;
+        let Some(dst) = buf.get_mut(base..base + LANES) else {
+            continue;
+        };
+        let t0 = bi * LANES;
+        if t0 + LANES <= len {
+            for (q, d) in dst.iter_mut().enumerate() {
+                *d = value(t0 + q);
+            }
+        } else {
+            for (q, d) in dst.iter_mut().enumerate() {
+                *d = if t0 + q < len { value(t0 + q) } else { 0.0 };
+            }
+        }
+    }
+}
+
+/// [`scatter`] of `src[t] * scale`: the contiguous grey fast path.
+#[multiversion::multiversion(targets = "simd")]
+pub(super) fn scatter_scaled(
+    buf: &mut [f32],
+    n: usize,
+    k: usize,
+    j0: usize,
+    src: &[f32],
+    scale: f32,
+) {
+    let stride = n * LANES;
+    let start = (j0 / LANES) * stride + k * LANES;
+    let mut blocks = src.chunks_exact(LANES);
+    for (bi, x) in blocks.by_ref().enumerate() {
+        let base = start + bi * stride;
+        if let Some(dst) = buf.get_mut(base..base + LANES) {
+            for (d, &v) in dst.iter_mut().zip(x) {
+                *d = v * scale;
+            }
+        }
+    }
+    let tail = blocks.remainder();
+    if !tail.is_empty() {
+        let base = start + (src.len() / LANES) * stride;
+        if let Some(dst) = buf.get_mut(base..base + LANES) {
+            dst.fill(0.0);
+            for (d, &v) in dst.iter_mut().zip(tail) {
+                *d = v * scale;
+            }
+        }
+    }
+}
+
+/// [`scatter`] of the 0/1 threshold flags of contiguous grey values.
+#[multiversion::multiversion(targets = "simd")]
+pub(super) fn scatter_flags(
+    buf: &mut [f32],
+    n: usize,
+    k: usize,
+    j0: usize,
+    src: &[f32],
+    shadow: f32,
+    saturation: f32,
+) {
+    let stride = n * LANES;
+    let start = (j0 / LANES) * stride + k * LANES;
+    for (bi, x) in src.chunks(LANES).enumerate() {
+        let base = start + bi * stride;
+        if let Some(dst) = buf.get_mut(base..base + LANES) {
+            if x.len() < LANES {
+                dst.fill(0.0);
+            }
+            for (d, &v) in dst.iter_mut().zip(x) {
+                *d = if v > shadow && v < saturation {
+                    1.0
+                } else {
+                    0.0
+                };
+            }
+        }
+    }
+}
+
+/// Copies the chunk's active pixels of every image into the blocked buffers.
+pub(super) fn gather(plan: &Plan, images: &ArrayView4<'_, f32>, s: &mut Scratch, mp: usize) {
+    let n = plan.n();
+    let c = plan.channels;
+    let thresholds = plan.method == Method::Threshold;
+    fit(&mut s.grey, n * mp);
+    if thresholds {
+        fit(&mut s.flags, n * mp);
+    }
+    if plan.per_channel {
+        fit(&mut s.chan, 3 * n * mp);
+    }
+    let mut bufs = Bufs {
+        grey: &mut s.grey,
+        flags: &mut s.flags,
+        chan: &mut s.chan,
+        mp,
+    };
+    for k in 0..n {
+        let img = images.index_axis(Axis(0), k);
+        for &(r, j0, j1, full) in &s.spans {
+            let row = img.index_axis(Axis(0), r);
+            let cols = &s.pixels[j0..j1];
+            match (row.as_slice(), full) {
+                (Some(sl), true) if c == 1 => {
+                    scatter_scaled(bufs.grey, n, k, j0, sl, plan.inv_grey[k]);
+                    if thresholds {
+                        scatter_flags(bufs.flags, n, k, j0, sl, plan.shadow, plan.saturation);
+                    }
+                }
+                (Some(sl), true) => {
+                    fill_span(plan, &mut bufs, k, j0, j1 - j0, |t, ch| sl[t * c + ch])
+                }
+                (Some(sl), false) => fill_span(plan, &mut bufs, k, j0, j1 - j0, |t, ch| {
+                    sl[cols[t].1 * c + ch]
+                }),
+                (None, _) => fill_span(plan, &mut bufs, k, j0, j1 - j0, |t, ch| {
+                    row[[cols[t].1, ch]]
+                }),
+            }
+        }
+    }
+}
+
+/// The gather's destination buffers.
+pub(super) struct Bufs<'a> {
+    pub(super) grey: &'a mut [f32],
+    pub(super) flags: &'a mut [f32],
+    pub(super) chan: &'a mut [f32],
+    pub(super) mp: usize,
+}
+
+/// Fills one span of light `k` from `get(t, channel)`.
+#[inline(always)]
+pub(super) fn fill_span(
+    plan: &Plan,
+    b: &mut Bufs<'_>,
+    k: usize,
+    j0: usize,
+    len: usize,
+    get: impl Fn(usize, usize) -> f32,
+) {
+    let n = plan.n();
+    let inv = plan.inv[k];
+    let wt = plan.weights;
+    if plan.channels == 1 {
+        let ig = plan.inv_grey[k];
+        scatter(b.grey, n, k, j0, len, |t| get(t, 0) * ig);
+    } else {
+        let (x, y, z) = (wt[0] * inv[0], wt[1] * inv[1], wt[2] * inv[2]);
+        scatter(b.grey, n, k, j0, len, |t| {
+            x * get(t, 0) + y * get(t, 1) + z * get(t, 2)
+        });
+    }
+    if plan.method == Method::Threshold {
+        let (shadow, sat) = (plan.shadow, plan.saturation);
+        let keep = |grey: f32, max: f32| if grey > shadow && max < sat { 1.0 } else { 0.0 };
+        if plan.channels == 1 {
+            scatter(b.flags, n, k, j0, len, |t| {
+                let v = get(t, 0);
+                keep(v, v)
+            });
+        } else {
+            scatter(b.flags, n, k, j0, len, |t| {
+                let (r, g, bl) = (get(t, 0), get(t, 1), get(t, 2));
+                keep(wt[0] * r + wt[1] * g + wt[2] * bl, r.max(g).max(bl))
+            });
+        }
+    }
+    if plan.per_channel {
+        let mp = b.mp;
+        for ch in 0..3 {
+            let buf = &mut b.chan[ch * n * mp..(ch + 1) * n * mp];
+            scatter(buf, n, k, j0, len, |t| get(t, ch) * inv[ch]);
+        }
+    }
+}
