@@ -101,11 +101,12 @@ pub(crate) fn flag(e: photoform::Error, names: &[(&str, &str)]) -> anyhow::Error
                 .iter()
                 .find(|(n, _)| *n == name)
                 .map_or(name.as_str(), |(_, f)| f);
-            // Other options named in the message (`shadow_threshold`), as flags too.
+            // Other options named in the message (`shadow_threshold`,
+            // `black`), as flags too: whole words of four letters or more.
             let message = names
                 .iter()
-                .filter(|(n, _)| n.contains('_'))
-                .fold(message, |m, (n, f)| m.replace(n, f));
+                .filter(|(n, _)| n.len() >= 4)
+                .fold(message, |m, (n, f)| replace_word(&m, n, f));
             anyhow::anyhow!("{shown} {message}")
         }
         photoform::Error::TooLarge { what, message } => {
@@ -138,6 +139,30 @@ pub fn error_line(input: Option<&Path>, e: &anyhow::Error) -> String {
         Some(p) if !text.starts_with(&p) => format!("{p}: {text}"),
         _ => text,
     }
+}
+
+/// `text` with every whole-word `word` replaced by `by`.
+fn replace_word(text: &str, word: &str, by: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let mut rest = text;
+    let is_word = |c: Option<char>| c.is_some_and(|c| c.is_alphanumeric() || c == '_' || c == '-');
+    while let Some(i) = rest.find(word) {
+        let before = if i > 0 {
+            rest[..i].chars().last()
+        } else {
+            out.chars().last()
+        };
+        let after = rest[i + word.len()..].chars().next();
+        out.push_str(&rest[..i]);
+        if is_word(before) || is_word(after) {
+            out.push_str(word);
+        } else {
+            out.push_str(by);
+        }
+        rest = &rest[i + word.len()..];
+    }
+    out.push_str(rest);
+    out
 }
 
 /// Prints a line to stdout; a closed pipe is not an error.

@@ -34,18 +34,13 @@ fn methods(a: &ConstancyMethodArgs, allow_all: bool) -> Result<Vec<Method>> {
 }
 
 fn estimate_options(a: &ConstancyMethodArgs) -> Result<EstimateOptions> {
-    if !(a.saturation > 0.0 && a.saturation.is_finite() && a.black >= 0.0 && a.black < a.saturation)
-    {
-        bail!(
-            "--saturation {} and --black {}: expected 0 <= black < saturation",
-            a.saturation,
-            a.black
-        );
-    }
-    Ok(EstimateOptions {
+    let opts = EstimateOptions {
         saturation: a.saturation,
         black: a.black,
-    })
+    };
+    opts.check()
+        .map_err(|e| flag(e, &[("saturation", "--saturation"), ("black", "--black")]))?;
+    Ok(opts)
 }
 
 pub(crate) fn run_correct(a: &ConstancyCorrectArgs, quiet: bool, force: bool) -> Result<Status> {

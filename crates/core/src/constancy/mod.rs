@@ -24,15 +24,20 @@
 //! or below [`EstimateOptions::black`]) are excluded, and for σ > 0 or n > 0
 //! so is every pixel whose filter support reaches one of them.
 
+mod correct;
+mod estimate;
 mod evaluate;
 mod filter;
+mod u8;
 
 pub use crate::io::constancy_set::{ConstancySet, Item, load_constancy_set, read_item};
+pub use correct::{Correction, EXERCISE_TARGET, apply_gains, correct, gains};
+pub use estimate::estimate;
 pub use evaluate::{AngularStats, MethodResult, evaluate, recovery_error, recovery_stats};
+pub use u8::{apply_gains_u8, estimate_grey_world_u8};
 
 use crate::error::{Error, Result};
-use ndarray::{Array2, Array3, ArrayView3, Axis, Zip};
-use rayon::prelude::*;
+use ndarray::{Array2, ArrayView3, Axis, Zip};
 use serde::Serialize;
 use std::fmt;
 use std::str::FromStr;
@@ -250,6 +255,24 @@ impl Default for EstimateOptions {
     }
 }
 
+impl EstimateOptions {
+    /// Checks the options (the CLI and Python both call this, and
+    /// [`estimate`] does): `0 <= black < saturation`, both finite.
+    ///
+    /// # Errors
+    /// [`Error::Parameter`] naming both values.
+    pub fn check(&self) -> Result<()> {
+        let (s, b) = (self.saturation, self.black);
+        if !(s.is_finite() && b.is_finite() && b >= 0.0 && b < s) {
+            return Err(Error::parameter(
+                "saturation",
+                format!("{s} and black {b}: expected 0 <= black < saturation"),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// The pixels used for estimation: not saturated, not black.
 pub fn valid_pixels(image: ArrayView3<'_, f32>, opts: &EstimateOptions) -> Array2<bool> {
     Zip::from(image.lanes(Axis(2))).par_map_collect(|px| {
@@ -259,12 +282,12 @@ pub fn valid_pixels(image: ArrayView3<'_, f32>, opts: &EstimateOptions) -> Array
     })
 }
 
-fn check_image(image: &ArrayView3<'_, f32>) -> Result<()> {
+pub(crate) fn check_image(image: &ArrayView3<'_, f32>) -> Result<()> {
     crate::check::rgb(image, "image").map(|_| ())
 }
 
 /// Normalises to unit length.
-fn unit(e: [f64; 3]) -> Result<[f64; 3]> {
+pub(crate) fn unit(e: [f64; 3]) -> Result<[f64; 3]> {
     let n = (e[0] * e[0] + e[1] * e[1] + e[2] * e[2]).sqrt();
     if !(n > 0.0 && n.is_finite()) {
         return Err(Error::Empty(format!(
@@ -274,529 +297,10 @@ fn unit(e: [f64; 3]) -> Result<[f64; 3]> {
     Ok(e.map(|v| v / n))
 }
 
-/// Estimates the illuminant colour of a linear RGB image `(h, w, 3)` (any
-/// strides): a unit RGB vector.
-///
-/// # Errors
-/// [`Error::Shape`] for a non-RGB or empty image; [`Error::Empty`] when no
-/// pixel is usable (all black or saturated) or the statistic is zero.
-///
-/// # Examples
-/// ```
-/// use photoform::constancy::{estimate, EstimateOptions, Method};
-/// use ndarray::Array3;
-/// // A grey world under a reddish light.
-/// let img = Array3::from_shape_fn((4, 4, 3), |(r, c, ch)| [0.6f32, 0.4, 0.2][ch] * (0.5 + 0.1 * ((r + c) % 3) as f32));
-/// let e = estimate(img.view(), &Method::GreyWorld, &EstimateOptions::default()).unwrap();
-/// let want = [0.6, 0.4, 0.2].map(|v: f64| v / (0.56f64).sqrt());
-/// assert!((0..3).all(|c| (e[c] - want[c]).abs() < 1e-4));
-/// ```
-pub fn estimate(
-    image: ArrayView3<'_, f32>,
-    method: &Method,
-    opts: &EstimateOptions,
-) -> Result<[f64; 3]> {
-    check_image(&image)?;
-    method.check()?;
-    let (n0, p0, s0) = method.parameters();
-    if n0 == 0
-        && s0 == 0.0
-        && !matches!(
-            method,
-            Method::WhitePatch {
-                percentile: Some(_)
-            }
-        )
-    {
-        return estimate_pointwise(image, p0, opts, method);
-    }
-    let mut valid = valid_pixels(image, opts);
-    let (n, p, sigma) = method.parameters();
-    if n > 0 || sigma > 0.0 {
-        let radius = filter::radius(sigma) + n as usize;
-        valid = filter::erode(&valid, radius);
-    }
-    if !valid.iter().any(|&v| v) {
-        return Err(Error::Empty(format!(
-            "image: no usable pixel (all {} pixels are black, at or below {}, or saturated, at or above {}{})",
-            valid.len(),
-            opts.black,
-            opts.saturation,
-            if n > 0 || sigma > 0.0 {
-                ", or too close to such pixels for the filter"
-            } else {
-                ""
-            }
-        )));
-    }
-    let mut e = [0.0f64; 3];
-    // The image's own scale, to tell a zero statistic from rounding noise.
-    let scale = image
-        .lanes(Axis(2))
-        .into_iter()
-        .zip(valid.iter())
-        .filter(|(_, v)| **v)
-        .map(|(px, _)| (px[0].abs() + px[1].abs() + px[2].abs()) as f64 / 3.0)
-        .fold(0.0f64, f64::max);
-    for (c, ec) in e.iter_mut().enumerate() {
-        let chan = image.index_axis(Axis(2), c);
-        *ec = if n == 0 && sigma == 0.0 {
-            if let Method::WhitePatch {
-                percentile: Some(q),
-            } = *method
-            {
-                percentile_of(
-                    chan.iter()
-                        .zip(valid.iter())
-                        .filter(|(_, v)| **v)
-                        .map(|(x, _)| *x),
-                    q,
-                )
-            } else {
-                minkowski(
-                    chan.iter()
-                        .zip(valid.iter())
-                        .filter(|(_, v)| **v)
-                        .map(|(x, _)| x.abs()),
-                    p,
-                )
-            }
-        } else {
-            let plane = chan.to_owned();
-            let response = filter::response(&plane, n, sigma);
-            minkowski(
-                response
-                    .iter()
-                    .zip(valid.iter())
-                    .filter(|(_, v)| **v)
-                    .map(|(x, _)| *x),
-                p,
-            )
-        };
-    }
-    if e.iter().all(|&v| v <= 1e-5 * scale) {
-        return Err(Error::Empty(format!(
-            "image: the estimate {e:?} is zero: the usable pixels carry no signal for {method} (no edges?)"
-        )));
-    }
-    unit(e)
-}
-
-/// The pointwise members (n = 0, σ = 0): a parallel pass over the rows
-/// accumulating `Σ |v|^p` (or the maximum) of the usable pixels per channel.
-/// For `p` other than 1 and ∞ a first pass finds each channel's maximum and
-/// the powers are taken of `v / max` (in [0, 1]), so no `p` under- or
-/// overflows: `e = max · (Σ (v / max)^p / N)^(1/p)`.
-fn estimate_pointwise(
-    image: ArrayView3<'_, f32>,
-    p: f64,
-    opts: &EstimateOptions,
-    method: &Method,
-) -> Result<[f64; 3]> {
-    let (h, w, _) = image.dim();
-    let pass = |p: f64, inv: [f32; 3]| -> [f64; 5] {
-        image
-            .axis_iter(Axis(0))
-            .into_par_iter()
-            .map(|row| {
-                let mut a = [0.0f64; 5];
-                match row.as_slice() {
-                    Some(sl) => pointwise_row(sl, p, opts.saturation, opts.black, inv, &mut a),
-                    None => {
-                        let v: Vec<f32> = row.iter().copied().collect();
-                        pointwise_row(&v, p, opts.saturation, opts.black, inv, &mut a);
-                    }
-                }
-                a
-            })
-            .reduce(
-                || [0.0f64; 5],
-                |x, y| {
-                    if p.is_infinite() {
-                        [
-                            x[0].max(y[0]),
-                            x[1].max(y[1]),
-                            x[2].max(y[2]),
-                            x[3] + y[3],
-                            x[4].max(y[4]),
-                        ]
-                    } else {
-                        [
-                            x[0] + y[0],
-                            x[1] + y[1],
-                            x[2] + y[2],
-                            x[3] + y[3],
-                            x[4].max(y[4]),
-                        ]
-                    }
-                },
-            )
-    };
-    let normalise = p != 1.0 && p.is_finite();
-    let (acc, scale) = if normalise {
-        let max = pass(f64::INFINITY, [1.0; 3]);
-        let m = [max[0], max[1], max[2]];
-        let inv = m.map(|v| if v > 0.0 { (1.0 / v) as f32 } else { 0.0 });
-        (pass(p, inv), m)
-    } else {
-        (pass(p, [1.0; 3]), [1.0; 3])
-    };
-    if acc[3] == 0.0 {
-        return Err(Error::Empty(format!(
-            "image: no usable pixel (all {} pixels are black, at or below {}, or saturated, at or above {})",
-            h * w,
-            opts.black,
-            opts.saturation
-        )));
-    }
-    let e = if p.is_infinite() {
-        [acc[0], acc[1], acc[2]]
-    } else {
-        [0, 1, 2].map(|c| scale[c] * (acc[c] / acc[3]).powf(1.0 / p))
-    };
-    if e.iter().all(|&v| v <= 1e-5 * acc[4]) {
-        return Err(Error::Empty(format!(
-            "image: the estimate {e:?} is zero: the usable pixels carry no signal for {method}"
-        )));
-    }
-    unit(e)
-}
-
-/// One row of RGB triples: `a = [Σ|r·inv_r|^p, Σ|g·inv_g|^p, Σ|b·inv_b|^p,
-/// count, max |v|]` (p = ∞: maxima of `|v|` instead of sums).
-#[multiversion::multiversion(targets = "simd")]
-fn pointwise_row(px: &[f32], p: f64, saturation: f32, black: f32, inv: [f32; 3], a: &mut [f64; 5]) {
-    let ok = |q: &[f32]| {
-        let m = q[0].max(q[1]).max(q[2]);
-        m < saturation && m > black && q.iter().all(|v| v.is_finite())
-    };
-    if p.is_infinite() {
-        for q in px.chunks_exact(3) {
-            if ok(q) {
-                for c in 0..3 {
-                    a[c] = a[c].max(q[c].abs() as f64);
-                }
-                a[3] += 1.0;
-                a[4] = a[4].max(q[0].abs().max(q[1].abs()).max(q[2].abs()) as f64);
-            }
-        }
-        return;
-    }
-    // Blocks of f32 partial sums, flushed to f64.
-    let ip = if p.fract() == 0.0 && p <= 16.0 {
-        p as i32
-    } else {
-        0
-    };
-    for block in px.chunks(3 * 256) {
-        let (mut s, mut n, mut mx) = ([0.0f32; 3], 0.0f32, 0.0f32);
-        for q in block.chunks_exact(3) {
-            let m = q[0].max(q[1]).max(q[2]);
-            let keep = m < saturation && m > black;
-            let f = if keep { 1.0f32 } else { 0.0 };
-            for c in 0..3 {
-                let v = if keep { q[c].abs() * inv[c] } else { 0.0 };
-                s[c] += match ip {
-                    1 => v,
-                    0 => v.powf(p as f32),
-                    k => v.powi(k),
-                };
-            }
-            n += f;
-            mx = mx.max(if keep { m.abs() } else { 0.0 });
-        }
-        for c in 0..3 {
-            a[c] += s[c] as f64;
-        }
-        a[3] += n as f64;
-        a[4] = a[4].max(mx as f64);
-    }
-    let _ = ok;
-}
-
-/// `(Σ x^p / N)^(1/p)` (p = ∞: max), the powers taken of `x / max x` so
-/// that no `p` under- or overflows.
-fn minkowski(values: impl Iterator<Item = f32>, p: f64) -> f64 {
-    if p.is_infinite() {
-        return values.fold(0.0f32, f32::max) as f64;
-    }
-    if p == 1.0 {
-        let (mut sum, mut n) = (0.0f64, 0usize);
-        for v in values {
-            sum += v as f64;
-            n += 1;
-        }
-        return sum / n.max(1) as f64;
-    }
-    let v: Vec<f32> = values.collect();
-    let m = v.iter().fold(0.0f32, |a, &b| a.max(b.abs())) as f64;
-    if !(m > 0.0) {
-        return 0.0;
-    }
-    let sum: f64 = if p.fract() == 0.0 && p <= 16.0 {
-        let k = p as i32;
-        v.iter().map(|&x| (x as f64 / m).powi(k)).sum()
-    } else {
-        v.iter().map(|&x| (x as f64 / m).abs().powf(p)).sum()
-    };
-    m * (sum / v.len().max(1) as f64).powf(1.0 / p)
-}
-
-/// The `q`-th percentile (linear interpolation between order statistics).
-fn percentile_of(values: impl Iterator<Item = f32>, q: f64) -> f64 {
-    let mut v: Vec<f32> = values.collect();
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(f32::total_cmp);
-    let pos = q / 100.0 * (v.len() - 1) as f64;
-    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
-    let f = pos - lo as f64;
-    v[lo] as f64 * (1.0 - f) + v[hi] as f64 * f
-}
-
-/// Grey-World on 8-bit data without conversion: the channel means over the
-/// usable pixels (thresholds in [0, 1] units, applied as 8-bit levels).
-///
-/// # Errors
-/// As [`estimate`].
-pub fn estimate_grey_world_u8(
-    image: ArrayView3<'_, u8>,
-    opts: &EstimateOptions,
-) -> Result<[f64; 3]> {
-    let (h, w, c) = image.dim();
-    if c != 3 || h == 0 || w == 0 {
-        return Err(Error::shape(
-            "image",
-            "a non-empty (h, w, 3) RGB image",
-            format!("{:?}", image.shape()),
-        ));
-    }
-    let sat = (opts.saturation * 255.0).ceil().clamp(0.0, 256.0) as u16;
-    let black = (opts.black * 255.0).floor().clamp(-1.0, 255.0) as i16;
-    let sums = image
-        .axis_iter(Axis(0))
-        .into_par_iter()
-        .map(|row| {
-            let mut s = [0u64; 4];
-            match row.as_slice() {
-                Some(sl) => sum_rgb_u8(sl, sat, black, &mut s),
-                None => {
-                    let v: Vec<u8> = row.iter().copied().collect();
-                    sum_rgb_u8(&v, sat, black, &mut s);
-                }
-            }
-            s
-        })
-        .reduce(
-            || [0u64; 4],
-            |a, b| [a[0] + b[0], a[1] + b[1], a[2] + b[2], a[3] + b[3]],
-        );
-    if sums[3] == 0 {
-        return Err(Error::Empty(format!(
-            "image: no usable pixel (all {} pixels are black or saturated)",
-            h * w
-        )));
-    }
-    unit([sums[0] as f64, sums[1] as f64, sums[2] as f64])
-}
-
-#[multiversion::multiversion(targets = "simd")]
-fn sum_rgb_u8(px: &[u8], sat: u16, black: i16, out: &mut [u64; 4]) {
-    let (mut r, mut g, mut b, mut n) = (0u32, 0u32, 0u32, 0u32);
-    for chunk in px.chunks(3 * 4096) {
-        for p in chunk.chunks_exact(3) {
-            let m = p[0].max(p[1]).max(p[2]);
-            let ok = ((m as u16) < sat && (m as i16) > black) as u32;
-            r += ok * p[0] as u32;
-            g += ok * p[1] as u32;
-            b += ok * p[2] as u32;
-            n += ok;
-        }
-        out[0] += r as u64;
-        out[1] += g as u64;
-        out[2] += b as u64;
-        out[3] += n as u64;
-        (r, g, b, n) = (0, 0, 0, 0);
-    }
-}
-
-/// How to apply the von Kries correction.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-#[non_exhaustive]
-pub enum Correction {
-    /// Map the illuminant to a neutral grey of the same luminance (BT.709
-    /// weights): gain `g_c = Y(e) / e_c`.
-    Neutral,
-    /// The exercise's form: scale each channel so its mean over the whole
-    /// image becomes `target` (128/255 for 8-bit data in [0, 1] units). The
-    /// illuminant is not used.
-    TargetMean {
-        /// The mean every channel gets.
-        target: f32,
-    },
-}
-
-/// The exercise's target: 128 of 255.
-pub const EXERCISE_TARGET: f32 = 128.0 / 255.0;
-
-/// BT.709 luminance weights.
-const LUMA: [f32; 3] = crate::standards::BT709;
-
-impl FromStr for Correction {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "neutral" => Ok(Correction::Neutral),
-            "exercise" | "mean-128" => Ok(Correction::TargetMean {
-                target: EXERCISE_TARGET,
-            }),
-            _ => Err(Error::parameter(
-                "form",
-                format!("unknown correction {s:?}; expected neutral or exercise"),
-            )),
-        }
-    }
-}
-
-/// The per-channel gains of a correction.
-///
-/// # Errors
-/// [`Error::Parameter`] for a non-positive or non-finite illuminant;
-/// [`Error::Empty`] for a channel whose mean is zero in the exercise form.
-pub fn gains(
-    image: ArrayView3<'_, f32>,
-    illuminant: [f64; 3],
-    form: &Correction,
-) -> Result<[f32; 3]> {
-    check_image(&image)?;
-    match *form {
-        Correction::Neutral => {
-            if illuminant.iter().any(|&v| !(v > 0.0 && v.is_finite())) {
-                return Err(Error::parameter(
-                    "illuminant",
-                    format!("{illuminant:?}: every component must be positive and finite"),
-                ));
-            }
-            let y: f64 = (0..3).map(|c| LUMA[c] as f64 * illuminant[c]).sum();
-            Ok([0, 1, 2].map(|c| (y / illuminant[c]) as f32))
-        }
-        Correction::TargetMean { target } => {
-            let n = (image.dim().0 * image.dim().1) as f64;
-            let mut g = [0.0f32; 3];
-            for (c, gc) in g.iter_mut().enumerate() {
-                let mean = image
-                    .index_axis(Axis(2), c)
-                    .iter()
-                    .map(|&v| v as f64)
-                    .sum::<f64>()
-                    / n;
-                if !(mean > 0.0) {
-                    return Err(Error::Empty(format!(
-                        "image: channel {c} has mean {mean}; cannot scale it to {target}"
-                    )));
-                }
-                *gc = (target as f64 / mean) as f32;
-            }
-            Ok(g)
-        }
-    }
-}
-
-/// Applies per-channel gains; with `clip`, values end in [0, 1].
-pub fn apply_gains(image: ArrayView3<'_, f32>, gains: [f32; 3], clip: bool) -> Array3<f32> {
-    let (h, w, _) = image.dim();
-    let mut out = Array3::<f32>::zeros((h, w, 3));
-    out.axis_iter_mut(Axis(0))
-        .into_par_iter()
-        .zip(image.axis_iter(Axis(0)).into_par_iter())
-        .for_each(|(mut o, i)| match (o.as_slice_mut(), i.as_slice()) {
-            (Some(os), Some(is)) => gains_row(os, is, gains, clip),
-            (Some(os), None) => {
-                let v: Vec<f32> = i.iter().copied().collect();
-                gains_row(os, &v, gains, clip);
-            }
-            _ => {}
-        });
-    out
-}
-
-#[multiversion::multiversion(targets = "simd")]
-fn gains_row(out: &mut [f32], px: &[f32], g: [f32; 3], clip: bool) {
-    // Twelve values (four pixels) at a time with the gains repeated, so the
-    // loop vectorises despite the interleaved channels.
-    let g12 = [
-        g[0], g[1], g[2], g[0], g[1], g[2], g[0], g[1], g[2], g[0], g[1], g[2],
-    ];
-    let full = px.len() - px.len() % 12;
-    for (o, i) in out[..full]
-        .chunks_exact_mut(12)
-        .zip(px[..full].chunks_exact(12))
-    {
-        for k in 0..12 {
-            let v = i[k] * g12[k];
-            o[k] = if clip { v.clamp(0.0, 1.0) } else { v };
-        }
-    }
-    for k in full..px.len().min(out.len()) {
-        let v = px[k] * g[k % 3];
-        out[k] = if clip { v.clamp(0.0, 1.0) } else { v };
-    }
-}
-
-/// Corrects an image: [`gains`] then [`apply_gains`].
-///
-/// # Errors
-/// As [`gains`].
-pub fn correct(
-    image: ArrayView3<'_, f32>,
-    illuminant: [f64; 3],
-    form: &Correction,
-    clip: bool,
-) -> Result<Array3<f32>> {
-    let g = gains(image, illuminant, form)?;
-    Ok(apply_gains(image, g, clip))
-}
-
-/// 8-bit correction through one lookup table per channel (rounded, clipped
-/// to 0..=255 by nature of the output type).
-pub fn apply_gains_u8(image: ArrayView3<'_, u8>, gains: [f32; 3]) -> Array3<u8> {
-    let lut: [[u8; 256]; 3] = [0, 1, 2].map(|c| {
-        let mut t = [0u8; 256];
-        for (v, o) in t.iter_mut().enumerate() {
-            *o = (v as f32 * gains[c]).round().clamp(0.0, 255.0) as u8;
-        }
-        t
-    });
-    let (h, w, _) = image.dim();
-    let mut out = Array3::<u8>::zeros((h, w, 3));
-    out.axis_iter_mut(Axis(0))
-        .into_par_iter()
-        .zip(image.axis_iter(Axis(0)).into_par_iter())
-        .for_each(|(mut o, i)| match (o.as_slice_mut(), i.as_slice()) {
-            (Some(os), Some(is)) => {
-                for (op, ip) in os.chunks_exact_mut(3).zip(is.chunks_exact(3)) {
-                    op[0] = lut[0][ip[0] as usize];
-                    op[1] = lut[1][ip[1] as usize];
-                    op[2] = lut[2][ip[2] as usize];
-                }
-            }
-            _ => {
-                Zip::from(o.lanes_mut(Axis(1)))
-                    .and(i.lanes(Axis(1)))
-                    .for_each(|mut op, ip| {
-                        for c in 0..3 {
-                            op[c] = lut[c][ip[c] as usize];
-                        }
-                    });
-            }
-        });
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ndarray::Array3;
 
     fn scene(h: usize, w: usize, light: [f32; 3]) -> Array3<f32> {
         // Random reflectances whose mean is grey (each channel's mean 0.5).
