@@ -5,7 +5,7 @@ use crate::output::{Kind, OutDir};
 use crate::{ColourConvertArgs, Status, batch, flag, font};
 use anyhow::{Result, bail};
 use ndarray::{Array2, Array3, ArrayView2, Axis};
-use photoform::colour::spaces::Grey;
+use photoform::colour::Grey;
 use photoform::colour::{
     Conversion, Encoding, Image, ImageView, Order, Preset, Range, Space, Standard, convert,
     convert_back,

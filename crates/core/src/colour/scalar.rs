@@ -5,6 +5,10 @@
 //! documented: hue of a grey is 0, saturation of black is 0, the
 //! chromaticity of black is (1/3, 1/3, 1/3).
 
+use super::types::{Conversion, Encoding, Image, ImageView, Order, Preset, Space};
+use crate::error::{Error, Result};
+use ndarray::{Array3, Axis};
+use rayon::prelude::*;
 use std::f32::consts::FRAC_1_SQRT_2;
 
 const SQRT_3: f32 = 1.732_050_8;
@@ -388,6 +392,182 @@ impl Grey {
             Grey::Luminosity => 0.21 * r + 0.72 * g + 0.07 * b,
             Grey::Bt601 => dot(crate::standards::BT601, [r, g, b]),
             Grey::Bt709 => dot(crate::standards::BT709, [r, g, b]),
+        }
+    }
+}
+
+// ---- The per-pixel reference path of every conversion --------------------
+
+/// The hue's wrap of an integer form with hue factor `scale` and maximum
+/// `top`: OpenCV's 8-bit hue (H / 2) wraps at 180, the others at `top + 1`.
+pub(crate) fn hue_period(scale: f32, top: f32) -> f32 {
+    if scale == 0.5 { 180.0 } else { top + 1.0 }
+}
+
+pub(crate) type PixelFn = Box<dyn Fn([f32; 3]) -> [f32; 3] + Send + Sync>;
+
+/// Integer output: the type's maximum, then per-channel scale and offset.
+pub(crate) type IntegerOut = (f32, ([f32; 3], [f32; 3]));
+
+/// RGB in [0, 1] (RGB order) -> the float representation (hue in degrees
+/// for the default and OpenCV presets).
+pub(crate) fn forward(conv: &Conversion) -> Result<PixelFn> {
+    let preset = conv.preset;
+    let decode = conv.encoding() == Encoding::Srgb;
+    let white = conv.white();
+    let lk = conv.lab_constants();
+    let hue_scale = if preset == Preset::Skimage {
+        1.0 / 360.0
+    } else {
+        1.0
+    };
+    Ok(match conv.space {
+        Space::Hsv if preset == Preset::OpenCv => {
+            Box::new(|[r, g, b]| hsv_from_rgb_opencv(r, g, b))
+        }
+        Space::Hsv => Box::new(move |[r, g, b]| {
+            let [h, s, v] = hsv_from_rgb(r, g, b);
+            [h * hue_scale, s, v]
+        }),
+        Space::Hsl => {
+            let hls = preset == Preset::OpenCv;
+            Box::new(move |[r, g, b]| {
+                let [h, s, l] = hsl_from_rgb(r, g, b);
+                if hls {
+                    [h, l, s]
+                } else {
+                    [h * hue_scale, s, l]
+                }
+            })
+        }
+        Space::YCbCr { .. } => {
+            let a = conv.ycbcr_affine()?;
+            Box::new(move |v| a.apply(v))
+        }
+        Space::Opponent => Box::new(|v| OPPONENT.apply(v)),
+        Space::NormalisedRgb => Box::new(|[r, g, b]| normalised_rgb(r, g, b)),
+        Space::Grey(kind) => Box::new(move |[r, g, b]| [kind.apply(r, g, b), 0.0, 0.0]),
+        Space::LinearRgb => Box::new(|v| v.map(srgb_decode)),
+        Space::Srgb => Box::new(|v| v.map(srgb_encode)),
+        Space::Xyz => Box::new(move |v| {
+            let v = if decode { v.map(srgb_decode) } else { v };
+            XYZ_FROM_RGB.apply(v)
+        }),
+        Space::Lab => Box::new(move |v| {
+            let v = if decode { v.map(srgb_decode) } else { v };
+            lab_from_xyz(XYZ_FROM_RGB.apply(v), &white, &lk)
+        }),
+    })
+}
+
+/// The float representation -> RGB in [0, 1] (RGB order).
+pub(crate) fn inverse(conv: &Conversion) -> Result<PixelFn> {
+    let preset = conv.preset;
+    let encode = conv.encoding() == Encoding::Srgb;
+    let white = conv.white();
+    let lk = conv.lab_constants();
+    let hue_scale = if preset == Preset::Skimage {
+        360.0
+    } else {
+        1.0
+    };
+    Ok(match conv.space {
+        Space::Hsv => Box::new(move |[h, s, v]| rgb_from_hsv(h * hue_scale, s, v)),
+        Space::Hsl => {
+            let hls = preset == Preset::OpenCv;
+            Box::new(move |[h, a, b]| {
+                if hls {
+                    rgb_from_hsl(h, b, a)
+                } else {
+                    rgb_from_hsl(h * hue_scale, a, b)
+                }
+            })
+        }
+        Space::YCbCr { .. } => {
+            let a = conv.ycbcr_affine()?.inverse();
+            Box::new(move |v| a.apply(v))
+        }
+        Space::Opponent => Box::new(|v| OPPONENT.inverse().apply(v)),
+        Space::LinearRgb => Box::new(|v| v.map(srgb_encode)),
+        Space::Srgb => Box::new(|v| v.map(srgb_decode)),
+        Space::Xyz => {
+            let m = XYZ_FROM_RGB.inverse();
+            Box::new(move |v| {
+                let rgb = m.apply(v);
+                if encode { rgb.map(srgb_encode) } else { rgb }
+            })
+        }
+        Space::Lab => {
+            let m = XYZ_FROM_RGB.inverse();
+            Box::new(move |v| {
+                let rgb = m.apply(xyz_from_lab(v, &white, &lk));
+                if encode { rgb.map(srgb_encode) } else { rgb }
+            })
+        }
+        Space::NormalisedRgb | Space::Grey(_) => {
+            return Err(Error::parameter(
+                "source",
+                format!("{} has no inverse", conv.space),
+            ));
+        }
+    })
+}
+
+/// Runs `f` over every pixel (rows in parallel), decoding the input to
+/// [0, 1] RGB and encoding the output per `scale` (integer type of maximum
+/// `t` with per-channel factors) or as float.
+pub(crate) fn drive(
+    image: ImageView<'_>,
+    order: Order,
+    out_c: usize,
+    f: &PixelFn,
+    scale: Option<IntegerOut>,
+    hue: bool,
+) -> Image {
+    let (h, w, _) = image.dim();
+    let mut out = Array3::<f32>::zeros((h, w, out_c));
+    let bgr = order == Order::Bgr;
+    out.axis_iter_mut(Axis(0))
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(r, mut row)| {
+            for c in 0..w {
+                let mut v = match &image {
+                    ImageView::U8(a) => [0, 1, 2].map(|k| a[[r, c, k]] as f32 / 255.0),
+                    ImageView::U16(a) => [0, 1, 2].map(|k| a[[r, c, k]] as f32 / 65535.0),
+                    ImageView::F32(a) => [0, 1, 2].map(|k| a[[r, c, k]]),
+                };
+                if bgr {
+                    v.swap(0, 2);
+                }
+                let o = f(v);
+                for k in 0..out_c {
+                    row[[c, k]] = o[k];
+                }
+            }
+        });
+    match scale {
+        None => Image::F32(out),
+        Some((t, (s, off))) => {
+            // Hue wraps around (the circle), the rest saturates.
+            let period = hue_period(s[0], t);
+            let enc = |x: f32, k: usize| -> f32 {
+                let v = (x * s[k] + off[k]).round();
+                if k == 0 && hue {
+                    v.rem_euclid(period)
+                } else {
+                    v.clamp(0.0, t)
+                }
+            };
+            let mut q = Array3::<f32>::zeros((h, w, out_c));
+            ndarray::Zip::indexed(&mut q)
+                .and(&out)
+                .par_for_each(|(_, _, k), d, &x| *d = enc(x, k));
+            if t == 255.0 {
+                Image::U8(q.mapv(|v| v as u8))
+            } else {
+                Image::U16(q.mapv(|v| v as u16))
+            }
         }
     }
 }

@@ -21,10 +21,9 @@
 //! call of a `#[target_feature]` function after the CPU was checked (by the
 //! caller) and the uninitialised output; loads and ordinary stores are
 //! `bytemuck` casts.
-#![allow(unsafe_code)]
 
-use super::avx2::{F32Kernel, U8Kernel};
-use super::spaces::Affine;
+use super::{F32Kernel, LabKernel, U8Kernel};
+use crate::colour::scalar::Affine;
 use std::arch::x86_64::*;
 use std::mem::MaybeUninit;
 
@@ -638,20 +637,6 @@ pub(super) fn task_f32(
 
 // ---- float32 XYZ and L*a*b* ----------------------------------------------
 
-/// Linear or sRGB-encoded float RGB -> CIE XYZ, or on to L*a*b*: the
-/// formulas of [`super::spaces`] with the powers (the sRGB decode's 2.4 and
-/// the cube root) from vector `log2` / `exp2` (relative error ~2e-7), so
-/// within ~1e-5 of the scalar path (tested), not bit-identical.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct LabKernel {
-    /// sRGB-decode the input first.
-    pub decode: bool,
-    /// Linear RGB -> XYZ.
-    pub xyz: Affine,
-    /// For L*a*b*: the white and the companding constants.
-    pub lab: Option<(super::spaces::White, super::spaces::LabConstants)>,
-}
-
 /// `log2 x` for finite `x > 0`: exponent and mantissa in [√½, √2), then
 /// `ln m = 2 atanh((m - 1)/(m + 1))` by its series to s⁹ (|s| <= 0.172,
 /// truncation 4e-10).
@@ -713,7 +698,7 @@ fn copysign(x: __m512, sign: __m512) -> __m512 {
     _mm512_castsi512_ps(_mm512_or_si512(m, s))
 }
 
-/// [`super::spaces::srgb_decode`] on 16 lanes.
+/// [`crate::colour::scalar::srgb_decode`] on 16 lanes.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
 fn srgb_decode(v: __m512) -> __m512 {
@@ -731,7 +716,7 @@ fn srgb_decode(v: __m512) -> __m512 {
 /// The L*a*b* companding `f(t)`: the cube root above ε, the line below.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
-fn lab_f(t: __m512, k: &super::spaces::LabConstants) -> __m512 {
+fn lab_f(t: __m512, k: &crate::colour::scalar::LabConstants) -> __m512 {
     let root = exp2(_mm512_mul_ps(log2(t), _mm512_set1_ps(1.0 / 3.0)));
     let line = _mm512_fmadd_ps(_mm512_set1_ps(k.slope), t, _mm512_set1_ps(16.0 / 116.0));
     let above = _mm512_cmp_ps_mask::<_CMP_GT_OQ>(t, _mm512_set1_ps(k.epsilon));
@@ -775,139 +760,5 @@ pub(super) fn task_lab(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn permutation_tables_are_consistent() {
-        // Gather: channel c, pixel i comes from byte 3i + c.
-        for c in 0..3 {
-            for i in 0..64 {
-                let p = 3 * i + c;
-                let [f, s] = GATHER[c];
-                let from = if s[i] >= 64 {
-                    128 + (s[i] - 64) as usize
-                } else {
-                    f[s[i] as usize] as usize
-                };
-                assert_eq!(from, p);
-            }
-        }
-        // The packed positions are a permutation of 0..64.
-        let mut seen = [false; 64];
-        for p in 0..64 {
-            seen[packed_position(p)] = true;
-        }
-        assert!(seen.iter().all(|&x| x));
-    }
-
-    /// Streamed and ordinary stores give the same output for every start
-    /// alignment of the destination and lengths with heads, full steps and tails.
-    #[test]
-    fn streamed_stores_equal_ordinary_ones() {
-        if !available() {
-            eprintln!("skipping: no AVX-512 here");
-            return;
-        }
-        let n = 3 * 1000;
-        let src8: Vec<u8> = (0..n).map(|i| ((i * 7919 + i / 3) % 256) as u8).collect();
-        let srcf: Vec<f32> = src8.iter().map(|&v| v as f32 / 255.0 - 0.01).collect();
-        let k8 = [
-            U8Kernel::Hsv {
-                hue_factor: 0.5,
-                period: 180.0,
-            },
-            U8Kernel::Hsl {
-                hue_factor: 0.5,
-                period: 180.0,
-                hls: true,
-            },
-            U8Kernel::Affine {
-                m: [[0.3, 0.5, 0.2], [-0.1, -0.3, 0.4], [0.5, -0.4, -0.1]],
-                o: [0.0, 128.0, 128.0],
-            },
-        ];
-        let kf = [
-            F32Kernel::Hsv {
-                opencv: true,
-                hue_scale: 1.0,
-            },
-            F32Kernel::Hsl {
-                hls: false,
-                hue_scale: 1.0,
-            },
-        ];
-        for off in 0..64 {
-            for len in [
-                0,
-                3,
-                3 * 17,
-                3 * 63,
-                3 * 64,
-                3 * 65,
-                3 * 200,
-                n - 3 * off.min(300),
-            ] {
-                for k in &k8 {
-                    let mut a = vec![MaybeUninit::new(0u8); n + 64];
-                    let mut b = vec![MaybeUninit::new(1u8); n + 64];
-                    // SAFETY: the test machine has the features (checked above).
-                    unsafe {
-                        task_u8(&src8[..len], &mut a[off..off + len], k, false, false);
-                        task_u8(&src8[..len], &mut b[off..off + len], k, false, true);
-                    }
-                    let a: Vec<u8> = a[off..off + len]
-                        .iter()
-                        .map(|v| unsafe { v.assume_init() })
-                        .collect();
-                    let b: Vec<u8> = b[off..off + len]
-                        .iter()
-                        .map(|v| unsafe { v.assume_init() })
-                        .collect();
-                    assert_eq!(a, b, "u8 {k:?} offset {off} length {len}");
-                }
-                let lab = LabKernel {
-                    decode: true,
-                    xyz: super::super::spaces::XYZ_FROM_RGB,
-                    lab: Some((super::super::spaces::D65, super::super::spaces::LAB_EXACT)),
-                };
-                {
-                    let mut a = vec![MaybeUninit::new(0f32); n + 64];
-                    let mut b = vec![MaybeUninit::new(1f32); n + 64];
-                    // SAFETY: as above.
-                    unsafe {
-                        task_lab(&srcf[..len], &mut a[off..off + len], &lab, false, false);
-                        task_lab(&srcf[..len], &mut b[off..off + len], &lab, false, true);
-                    }
-                    let a: Vec<u32> = a[off..off + len]
-                        .iter()
-                        .map(|v| unsafe { v.assume_init() }.to_bits())
-                        .collect();
-                    let b: Vec<u32> = b[off..off + len]
-                        .iter()
-                        .map(|v| unsafe { v.assume_init() }.to_bits())
-                        .collect();
-                    assert_eq!(a, b, "lab offset {off} length {len}");
-                }
-                for k in &kf {
-                    let mut a = vec![MaybeUninit::new(0f32); n + 64];
-                    let mut b = vec![MaybeUninit::new(1f32); n + 64];
-                    // SAFETY: as above.
-                    unsafe {
-                        task_f32(&srcf[..len], &mut a[off..off + len], k, true, false);
-                        task_f32(&srcf[..len], &mut b[off..off + len], k, true, true);
-                    }
-                    let a: Vec<u32> = a[off..off + len]
-                        .iter()
-                        .map(|v| unsafe { v.assume_init() }.to_bits())
-                        .collect();
-                    let b: Vec<u32> = b[off..off + len]
-                        .iter()
-                        .map(|v| unsafe { v.assume_init() }.to_bits())
-                        .collect();
-                    assert_eq!(a, b, "f32 {k:?} offset {off} length {len}");
-                }
-            }
-        }
-    }
-}
+#[path = "avx512_tests.rs"]
+mod tests;

@@ -1,7 +1,7 @@
 //! AVX2 kernels for the hot conversions on interleaved RGB: HSV and
 //! Y'CbCr for 8-bit (16 pixels per step) and float32 (8 pixels per step).
 //!
-//! The only `unsafe` in the crate's colour code lives here, in two forms,
+//! The `unsafe` in the crate's colour code lives here, in two forms,
 //! each with its reason: calling a `#[target_feature]` function after the
 //! CPU was checked at run time, and `Vec::set_len` after every element of
 //! the output was written (outputs are not zeroed first: for 8-bit images
@@ -13,212 +13,15 @@
 //! The 8-bit kernels work on 0..255 values with the scale folded into the
 //! coefficients; they agree with the scalar path except where a value is
 //! within rounding noise of a half level (tested: at most 1 level).
-#![allow(unsafe_code)]
 
-use super::spaces::Affine;
-use rayon::prelude::*;
+use super::{F32Kernel, U8Kernel};
+use crate::colour::scalar::Affine;
 use std::arch::x86_64::*;
 use std::mem::MaybeUninit;
-
-/// Pixels per parallel task.
-const TASK: usize = 16 * 2048;
 
 /// Whether the kernels can run here.
 pub(super) fn available() -> bool {
     is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")
-}
-
-/// An 8-bit kernel: the output is `round(f(rgb))` per channel, saturated
-/// to 0..255 (the hue wrapped by its period instead).
-#[derive(Debug, Clone, Copy)]
-pub(super) enum U8Kernel {
-    /// HSV; hue in degrees times `hue_factor`, wrapped at `period`.
-    Hsv { hue_factor: f32, period: f32 },
-    /// HSL (`hls`: OpenCV's H L S order), the hue as for HSV.
-    Hsl {
-        hue_factor: f32,
-        period: f32,
-        hls: bool,
-    },
-    /// `m · rgb + o` with `rgb` in 0..255 and the output scale folded in.
-    Affine { m: [[f32; 3]; 3], o: [f32; 3] },
-}
-
-/// A float kernel.
-#[derive(Debug, Clone, Copy)]
-pub(super) enum F32Kernel {
-    /// HSV exactly as `fast::compute` (OpenCV's ε-guarded variant or not).
-    Hsv { opencv: bool, hue_scale: f32 },
-    /// HSL exactly as `spaces::hsl_from_rgb` (`hls`: H L S order).
-    Hsl { hls: bool, hue_scale: f32 },
-    /// An affine transform, `m · rgb + o` as separate multiplies and adds.
-    Affine(Affine),
-}
-
-/// A vector of `n` elements' capacity whose pages the kernel may back with
-/// transparent huge pages (as numpy does for its arrays): for a 100 MB
-/// output that turns ~25,000 page faults into ~50, which otherwise cost more
-/// than the conversion.
-fn output<T>(n: usize) -> Vec<T> {
-    let mut v: Vec<T> = Vec::with_capacity(n);
-    #[cfg(target_os = "linux")]
-    {
-        let bytes = n * std::mem::size_of::<T>();
-        if bytes >= 4 << 20 {
-            let start = v.as_mut_ptr() as usize;
-            // madvise wants page alignment: the whole pages inside the buffer.
-            let page = 4096;
-            let lo = start.div_ceil(page) * page;
-            let hi = (start + bytes) / page * page;
-            if hi > lo {
-                // SAFETY: [lo, hi) lies inside this vector's allocation; MADV_HUGEPAGE
-                // is only a hint and changes no contents or mappings we rely on.
-                unsafe { libc::madvise(lo as *mut libc::c_void, hi - lo, libc::MADV_HUGEPAGE) };
-            }
-        }
-    }
-    v
-}
-
-/// The instruction set the 8-bit kernels run with.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(super) enum Level {
-    /// AVX2 and FMA, 32 pixels per step.
-    Avx2,
-    /// AVX-512 F, BW and VBMI, 64 pixels per step.
-    Avx512,
-}
-
-impl Level {
-    /// The widest level this CPU runs (call only when [`available`]).
-    pub(super) fn best() -> Level {
-        if super::avx512::available() {
-            Level::Avx512
-        } else {
-            Level::Avx2
-        }
-    }
-}
-
-/// Runs `kernel` over interleaved RGB `src` (length a multiple of 3) into a
-/// new vector of the same length. Call only when [`available`], and with
-/// [`Level::Avx512`] only when `avx512::available()`.
-pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool, level: Level) -> Vec<u8> {
-    let mut out: Vec<u8> = output(src.len());
-    fill_u8(
-        src,
-        &mut out.spare_capacity_mut()[..src.len()],
-        kernel,
-        bgr,
-        level,
-    );
-    // SAFETY: `fill_u8` wrote every one of the first `src.len()` elements.
-    unsafe { out.set_len(src.len()) };
-    out
-}
-
-/// As [`run_u8`] into `dst` (the length of `src`).
-pub(super) fn run_u8_into(src: &[u8], dst: &mut [u8], kernel: &U8Kernel, bgr: bool, level: Level) {
-    fill_u8(src, as_uninit(dst), kernel, bgr, level);
-}
-
-/// As [`run_u8`] for float32.
-pub(super) fn run_f32(src: &[f32], kernel: &F32Kernel, bgr: bool, level: Level) -> Vec<f32> {
-    let mut out: Vec<f32> = output(src.len());
-    fill_f32(
-        src,
-        &mut out.spare_capacity_mut()[..src.len()],
-        kernel,
-        bgr,
-        level,
-    );
-    // SAFETY: `fill_f32` wrote every one of the first `src.len()` elements.
-    unsafe { out.set_len(src.len()) };
-    out
-}
-
-/// As [`run_f32`] into `dst` (the length of `src`).
-pub(super) fn run_f32_into(
-    src: &[f32],
-    dst: &mut [f32],
-    kernel: &F32Kernel,
-    bgr: bool,
-    level: Level,
-) {
-    fill_f32(src, as_uninit(dst), kernel, bgr, level);
-}
-
-/// XYZ / L*a*b* of float RGB into a new vector (call only when
-/// `avx512::available()`).
-pub(super) fn run_lab(src: &[f32], kernel: &super::avx512::LabKernel, bgr: bool) -> Vec<f32> {
-    let mut out: Vec<f32> = output(src.len());
-    fill_lab(src, &mut out.spare_capacity_mut()[..src.len()], kernel, bgr);
-    // SAFETY: `fill_lab` wrote every one of the first `src.len()` elements.
-    unsafe { out.set_len(src.len()) };
-    out
-}
-
-/// As [`run_lab`] into `dst` (the length of `src`).
-pub(super) fn run_lab_into(
-    src: &[f32],
-    dst: &mut [f32],
-    kernel: &super::avx512::LabKernel,
-    bgr: bool,
-) {
-    fill_lab(src, as_uninit(dst), kernel, bgr);
-}
-
-fn fill_lab(
-    src: &[f32],
-    dst: &mut [MaybeUninit<f32>],
-    kernel: &super::avx512::LabKernel,
-    bgr: bool,
-) {
-    let stream = 4 * src.len() >= super::avx512::STREAM_MIN;
-    dst.par_chunks_mut(3 * TASK)
-        .zip(src.par_chunks(3 * TASK))
-        // SAFETY: the caller checked `avx512::available()`.
-        .for_each(|(d, s)| unsafe { super::avx512::task_lab(s, d, kernel, bgr, stream) });
-}
-
-/// An initialised slice seen as the kernels' destination type.
-fn as_uninit<T>(s: &mut [T]) -> &mut [MaybeUninit<T>] {
-    // SAFETY: `MaybeUninit<T>` has the layout of `T`; the slice is only
-    // passed to `fill_*`, whose kernels write initialised values only, so it
-    // stays initialised.
-    unsafe { &mut *(s as *mut [T] as *mut [MaybeUninit<T>]) }
-}
-
-/// Writes every element of `dst` (the length of `src`) in parallel tasks.
-fn fill_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], kernel: &U8Kernel, bgr: bool, level: Level) {
-    let stream = src.len() >= super::avx512::STREAM_MIN;
-    dst.par_chunks_mut(3 * TASK)
-        .zip(src.par_chunks(3 * TASK))
-        .for_each(|(d, s)| match level {
-            // SAFETY: the caller checked the CPU has the level's features.
-            Level::Avx2 => unsafe { task_u8(s, d, kernel, bgr) },
-            // SAFETY: as above.
-            Level::Avx512 => unsafe { super::avx512::task_u8(s, d, kernel, bgr, stream) },
-        });
-}
-
-/// As [`fill_u8`] for float32.
-fn fill_f32(
-    src: &[f32],
-    dst: &mut [MaybeUninit<f32>],
-    kernel: &F32Kernel,
-    bgr: bool,
-    level: Level,
-) {
-    let stream = 4 * src.len() >= super::avx512::STREAM_MIN;
-    dst.par_chunks_mut(3 * TASK)
-        .zip(src.par_chunks(3 * TASK))
-        .for_each(|(d, s)| match level {
-            // SAFETY: the caller checked the CPU has the level's features.
-            Level::Avx2 => unsafe { task_f32(s, d, kernel, bgr) },
-            // SAFETY: as above.
-            Level::Avx512 => unsafe { super::avx512::task_f32(s, d, kernel, bgr, stream) },
-        });
 }
 
 // ---- 8-bit ----------------------------------------------------------------
@@ -467,7 +270,7 @@ fn block_hsv(block: &[u8; 96], bgr: bool, c: &HsvConst, mode: u8) -> [u8; 96] {
 }
 
 #[target_feature(enable = "avx2,fma")]
-fn task_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], k: &U8Kernel, bgr: bool) {
+pub(super) fn task_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], k: &U8Kernel, bgr: bool) {
     match *k {
         U8Kernel::Hsv { hue_factor, period } => {
             let c = HsvConst {
@@ -688,7 +491,7 @@ fn block_f32(block: &[f32; 24], k: &F32Kernel, bgr: bool) -> [f32; 24] {
 }
 
 #[target_feature(enable = "avx2,fma")]
-fn task_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &F32Kernel, bgr: bool) {
+pub(super) fn task_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &F32Kernel, bgr: bool) {
     per_f32_variant!(k, |k| for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(
         s, &k, bgr
     )));

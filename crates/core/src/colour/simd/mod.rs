@@ -1,0 +1,552 @@
+//! The SIMD paths of the hot conversions (HSV, HSL, Y'CbCr; XYZ and
+//! L*a*b* on AVX-512) on contiguous 8-bit and float32 images: the kernel
+//! descriptions, the choice of level (AVX-512, AVX2, or the portable
+//! lane-blocked path), the output buffers and the parallel dispatch. The
+//! kernels themselves are in `portable.rs`, `avx2.rs` and `avx512.rs`,
+//! which depend on this module only, not on each other.
+//!
+//! Every path performs the scalar reference's operations ([`super::scalar`])
+//! in the same order, so float results are bit-identical to it; the 8-bit
+//! kernels work on 0..255 values and differ from it by at most one level,
+//! at rounding ties.
+//!
+//! The `unsafe` of the colour code is confined to these modules: calling a
+//! `#[target_feature]` function after the CPU was checked at run time,
+//! `Vec::set_len` after every element of an output was written, and the
+//! huge-page hint on large outputs. Loads and stores go through `bytemuck`
+//! casts of arrays.
+#![allow(unsafe_code)]
+
+/// Expands to the block loop over `$src` / `$dst` (blocks of `$n` samples,
+/// the tail padded with zeros) with `$block` applied to each block, inline.
+macro_rules! for_blocks {
+    ($src:expr, $dst:expr, $n:expr, $zero:expr, |$s:ident| $block:expr) => {{
+        let mut sc = $src.chunks_exact($n);
+        let mut dc = $dst.chunks_exact_mut($n);
+        for (s, d) in (&mut sc).zip(&mut dc) {
+            let Ok($s) = <&[_; $n]>::try_from(s) else {
+                continue;
+            };
+            let out = $block;
+            for (d, v) in d.iter_mut().zip(out) {
+                d.write(v);
+            }
+        }
+        let (s, d) = (sc.remainder(), dc.into_remainder());
+        if !s.is_empty() {
+            let mut padded = [$zero; $n];
+            padded[..s.len()].copy_from_slice(s);
+            let $s = &padded;
+            let out = $block;
+            for (d, v) in d.iter_mut().zip(out) {
+                d.write(v);
+            }
+        }
+    }};
+}
+
+/// Expands `$body` once per float-kernel variant with `$k` bound to a copy
+/// of `$kernel` whose boolean choices are literals, so each expansion's loop
+/// has its kernel's choices folded into constants. For the SIMD modules.
+#[cfg(target_arch = "x86_64")]
+macro_rules! per_f32_variant {
+    ($kernel:expr, |$k:ident| $body:expr) => {{
+        use super::F32Kernel as K;
+        match *$kernel {
+            K::Hsv {
+                opencv: true,
+                hue_scale,
+            } => {
+                let $k = K::Hsv {
+                    opencv: true,
+                    hue_scale,
+                };
+                $body
+            }
+            K::Hsv {
+                opencv: false,
+                hue_scale,
+            } => {
+                let $k = K::Hsv {
+                    opencv: false,
+                    hue_scale,
+                };
+                $body
+            }
+            K::Hsl {
+                hls: true,
+                hue_scale,
+            } => {
+                let $k = K::Hsl {
+                    hls: true,
+                    hue_scale,
+                };
+                $body
+            }
+            K::Hsl {
+                hls: false,
+                hue_scale,
+            } => {
+                let $k = K::Hsl {
+                    hls: false,
+                    hue_scale,
+                };
+                $body
+            }
+            K::Affine(a) => {
+                let $k = K::Affine(a);
+                $body
+            }
+        }
+    }};
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+#[cfg(target_arch = "x86_64")]
+mod avx512;
+mod portable;
+
+use super::scalar::{Affine, hue_period};
+use super::{Conversion, Image, ImageView, ImageViewMut, Order, Preset, Space};
+use crate::error::Result;
+use ndarray::Array3;
+#[cfg(target_arch = "x86_64")]
+use rayon::prelude::*;
+#[cfg(target_arch = "x86_64")]
+use std::mem::MaybeUninit;
+
+/// Pixels per parallel task of the x86 kernels.
+#[cfg(target_arch = "x86_64")]
+const TASK: usize = 16 * 2048;
+
+#[derive(Debug, Clone, Copy)]
+pub(super) enum Kernel {
+    /// HSV; `opencv`: OpenCV's ε-guarded formula; hue multiplied by `hue_scale`.
+    Hsv { opencv: bool, hue_scale: f32 },
+    /// HSL; `hls`: OpenCV's H L S order; hue multiplied by `hue_scale`
+    /// (float only, AVX2 only: other paths take the scalar formulas).
+    Hsl { hls: bool, hue_scale: f32 },
+    /// An affine transform (Y'CbCr).
+    Affine(Affine),
+}
+
+/// Integer output: `round(x * scale[c] + offset[c])`, hue wrapped by `period`,
+/// the rest clamped to `0..=top`.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Encode {
+    pub(super) top: f32,
+    pub(super) scale: [f32; 3],
+    pub(super) offset: [f32; 3],
+    pub(super) hue_period: Option<f32>,
+}
+
+/// The kernel for `conv`, if it has one.
+fn kernel_for(conv: &Conversion) -> Result<Option<Kernel>> {
+    let hue_scale = if conv.preset == Preset::Skimage {
+        1.0 / 360.0
+    } else {
+        1.0
+    };
+    Ok(Some(match conv.space {
+        Space::Hsv => Kernel::Hsv {
+            opencv: conv.preset == Preset::OpenCv,
+            hue_scale,
+        },
+        Space::Hsl => Kernel::Hsl {
+            hls: conv.preset == Preset::OpenCv,
+            hue_scale,
+        },
+        Space::YCbCr { .. } => Kernel::Affine(conv.ycbcr_affine()?),
+        _ => return Ok(None),
+    }))
+}
+
+/// The XYZ / L*a*b* kernel for `conv` (float input, AVX-512 only).
+#[cfg(target_arch = "x86_64")]
+fn lab_kernel(conv: &Conversion) -> Option<LabKernel> {
+    let lab = match conv.space {
+        Space::Xyz => None,
+        Space::Lab => Some((conv.white(), conv.lab_constants())),
+        _ => return None,
+    };
+    avx512::available().then_some(LabKernel {
+        decode: conv.encoding() == super::Encoding::Srgb,
+        xyz: super::scalar::XYZ_FROM_RGB,
+        lab,
+    })
+}
+
+/// `Some` when a fast path applies.
+pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
+    let bgr = conv.order == Order::Bgr;
+    let (h, w, _) = image.dim();
+    #[cfg(target_arch = "x86_64")]
+    if let (ImageView::F32(a), Some(k)) = (image, lab_kernel(conv))
+        && let Some(src) = a.as_slice()
+    {
+        let out = run_lab(src, &k, bgr);
+        return Ok(Some(Image::F32(shaped(out, h, w))));
+    }
+    let Some(kernel) = kernel_for(conv)? else {
+        return Ok(None);
+    };
+    #[cfg(target_arch = "x86_64")]
+    if avx2::available()
+        && let Some(out) = avx2_convert(image, conv, &kernel, bgr, h, w)
+    {
+        return Ok(Some(out));
+    }
+    Ok(portable::portable(image, conv, &kernel, bgr, h, w))
+}
+
+/// `true` when a fast path wrote `out`: both contiguous, of one shape, and
+/// `out` of the element type [`convert`] would return.
+pub(super) fn convert_into(
+    image: &ImageView<'_>,
+    conv: &Conversion,
+    out: &mut ImageViewMut<'_>,
+) -> Result<bool> {
+    if image.dim() != out.dim() {
+        return Ok(false);
+    }
+    let bgr = conv.order == Order::Bgr;
+    #[cfg(target_arch = "x86_64")]
+    if let (ImageView::F32(a), ImageViewMut::F32(o), Some(k)) = (image, &mut *out, lab_kernel(conv))
+        && let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut())
+    {
+        run_lab_into(src, dst, &k, bgr);
+        return Ok(true);
+    }
+    let Some(kernel) = kernel_for(conv)? else {
+        return Ok(false);
+    };
+    let written = match (image, out) {
+        (ImageView::F32(a), ImageViewMut::F32(o)) => {
+            let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut()) else {
+                return Ok(false);
+            };
+            #[cfg(target_arch = "x86_64")]
+            if avx2::available() {
+                let level = Level::best();
+                run_f32_into(src, dst, &f32_kernel(&kernel), bgr, level);
+                return Ok(true);
+            }
+            portable::portable_f32(src, dst, &kernel, bgr)
+        }
+        (ImageView::U8(a), ImageViewMut::U8(o)) => {
+            let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut()) else {
+                return Ok(false);
+            };
+            #[cfg(target_arch = "x86_64")]
+            if avx2::available()
+                && let Some(k) = u8_kernel(conv, &kernel)
+            {
+                let level = Level::best();
+                run_u8_into(src, dst, &k, bgr, level);
+                return Ok(true);
+            }
+            portable::portable_u8(src, dst, conv, &kernel, bgr)
+        }
+        _ => None,
+    };
+    Ok(written.is_some())
+}
+
+/// The SIMD kernels for contiguous images at the widest level this CPU has
+/// (`None`: not contiguous, or no integer form).
+#[cfg(target_arch = "x86_64")]
+fn avx2_convert(
+    image: &ImageView<'_>,
+    conv: &Conversion,
+    kernel: &Kernel,
+    bgr: bool,
+    h: usize,
+    w: usize,
+) -> Option<Image> {
+    simd_convert(image, conv, kernel, bgr, (h, w), Level::best())
+}
+
+/// The SIMD form of a float kernel.
+#[cfg(target_arch = "x86_64")]
+fn f32_kernel(kernel: &Kernel) -> F32Kernel {
+    match *kernel {
+        Kernel::Hsv { opencv, hue_scale } => F32Kernel::Hsv { opencv, hue_scale },
+        Kernel::Hsl { hls, hue_scale } => F32Kernel::Hsl { hls, hue_scale },
+        Kernel::Affine(a) => F32Kernel::Affine(a),
+    }
+}
+
+/// The SIMD form of an 8-bit kernel, the output scale folded in (`None`:
+/// no integer form, or no 8-bit kernel).
+#[cfg(target_arch = "x86_64")]
+fn u8_kernel(conv: &Conversion, kernel: &Kernel) -> Option<U8Kernel> {
+    let (scale, offset) = conv.integer_scale(255.0)?;
+    Some(match *kernel {
+        Kernel::Hsv { .. } => U8Kernel::Hsv {
+            hue_factor: scale[0],
+            period: hue_period(scale[0], 255.0),
+        },
+        Kernel::Hsl { hls, .. } => U8Kernel::Hsl {
+            hue_factor: scale[0],
+            period: hue_period(scale[0], 255.0),
+            hls,
+        },
+        Kernel::Affine(a) => U8Kernel::Affine {
+            m: [0, 1, 2].map(|c| a.m[c].map(|v| v * scale[c] / 255.0)),
+            o: [0, 1, 2].map(|c| a.offset[c] * scale[c] + offset[c]),
+        },
+    })
+}
+
+/// As [`avx2_convert`] at `level`.
+#[cfg(target_arch = "x86_64")]
+fn simd_convert(
+    image: &ImageView<'_>,
+    conv: &Conversion,
+    kernel: &Kernel,
+    bgr: bool,
+    (h, w): (usize, usize),
+    level: Level,
+) -> Option<Image> {
+    match image {
+        ImageView::F32(a) => {
+            let src = a.as_slice()?;
+            let k = f32_kernel(kernel);
+            Some(Image::F32(shaped(run_f32(src, &k, bgr, level), h, w)))
+        }
+        ImageView::U8(a) => {
+            let src = a.as_slice()?;
+            let k = u8_kernel(conv, kernel)?;
+            Some(Image::U8(shaped(run_u8(src, &k, bgr, level), h, w)))
+        }
+        ImageView::U16(_) => None,
+    }
+}
+
+pub(super) fn shaped<T>(v: Vec<T>, h: usize, w: usize) -> Array3<T> {
+    Array3::from_shape_vec((h, w, 3), v).unwrap_or_else(|_| unreachable!("length is h * w * 3"))
+}
+
+/// The x86 levels, kernel descriptions, buffers and parallel runners.
+#[cfg(target_arch = "x86_64")]
+mod level {
+    use super::*;
+
+    /// An 8-bit kernel: the output is `round(f(rgb))` per channel, saturated
+    /// to 0..255 (the hue wrapped by its period instead).
+    #[derive(Debug, Clone, Copy)]
+    pub(super) enum U8Kernel {
+        /// HSV; hue in degrees times `hue_factor`, wrapped at `period`.
+        Hsv { hue_factor: f32, period: f32 },
+        /// HSL (`hls`: OpenCV's H L S order), the hue as for HSV.
+        Hsl {
+            hue_factor: f32,
+            period: f32,
+            hls: bool,
+        },
+        /// `m · rgb + o` with `rgb` in 0..255 and the output scale folded in.
+        Affine { m: [[f32; 3]; 3], o: [f32; 3] },
+    }
+
+    /// A float kernel.
+    #[derive(Debug, Clone, Copy)]
+    pub(super) enum F32Kernel {
+        /// HSV exactly as `fast::compute` (OpenCV's ε-guarded variant or not).
+        Hsv { opencv: bool, hue_scale: f32 },
+        /// HSL exactly as `spaces::hsl_from_rgb` (`hls`: H L S order).
+        Hsl { hls: bool, hue_scale: f32 },
+        /// An affine transform, `m · rgb + o` as separate multiplies and adds.
+        Affine(Affine),
+    }
+
+    /// A vector of `n` elements' capacity whose pages the kernel may back with
+    /// transparent huge pages (as numpy does for its arrays): for a 100 MB
+    /// output that turns ~25,000 page faults into ~50, which otherwise cost more
+    /// than the conversion.
+    fn output<T>(n: usize) -> Vec<T> {
+        let mut v: Vec<T> = Vec::with_capacity(n);
+        #[cfg(target_os = "linux")]
+        {
+            let bytes = n * std::mem::size_of::<T>();
+            if bytes >= 4 << 20 {
+                let start = v.as_mut_ptr() as usize;
+                // madvise wants page alignment: the whole pages inside the buffer.
+                let page = 4096;
+                let lo = start.div_ceil(page) * page;
+                let hi = (start + bytes) / page * page;
+                if hi > lo {
+                    // SAFETY: [lo, hi) lies inside this vector's allocation; MADV_HUGEPAGE
+                    // is only a hint and changes no contents or mappings we rely on.
+                    unsafe { libc::madvise(lo as *mut libc::c_void, hi - lo, libc::MADV_HUGEPAGE) };
+                }
+            }
+        }
+        v
+    }
+
+    /// The instruction set the 8-bit kernels run with.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub(super) enum Level {
+        /// AVX2 and FMA, 32 pixels per step.
+        Avx2,
+        /// AVX-512 F, BW and VBMI, 64 pixels per step.
+        Avx512,
+    }
+
+    impl Level {
+        /// The widest level this CPU runs (call only when [`available`]).
+        pub(super) fn best() -> Level {
+            if super::avx512::available() {
+                Level::Avx512
+            } else {
+                Level::Avx2
+            }
+        }
+    }
+
+    /// Runs `kernel` over interleaved RGB `src` (length a multiple of 3) into a
+    /// new vector of the same length. Call only when [`available`], and with
+    /// [`Level::Avx512`] only when `avx512::available()`.
+    pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool, level: Level) -> Vec<u8> {
+        let mut out: Vec<u8> = output(src.len());
+        fill_u8(
+            src,
+            &mut out.spare_capacity_mut()[..src.len()],
+            kernel,
+            bgr,
+            level,
+        );
+        // SAFETY: `fill_u8` wrote every one of the first `src.len()` elements.
+        unsafe { out.set_len(src.len()) };
+        out
+    }
+
+    /// As [`run_u8`] into `dst` (the length of `src`).
+    pub(super) fn run_u8_into(
+        src: &[u8],
+        dst: &mut [u8],
+        kernel: &U8Kernel,
+        bgr: bool,
+        level: Level,
+    ) {
+        fill_u8(src, as_uninit(dst), kernel, bgr, level);
+    }
+
+    /// As [`run_u8`] for float32.
+    pub(super) fn run_f32(src: &[f32], kernel: &F32Kernel, bgr: bool, level: Level) -> Vec<f32> {
+        let mut out: Vec<f32> = output(src.len());
+        fill_f32(
+            src,
+            &mut out.spare_capacity_mut()[..src.len()],
+            kernel,
+            bgr,
+            level,
+        );
+        // SAFETY: `fill_f32` wrote every one of the first `src.len()` elements.
+        unsafe { out.set_len(src.len()) };
+        out
+    }
+
+    /// As [`run_f32`] into `dst` (the length of `src`).
+    pub(super) fn run_f32_into(
+        src: &[f32],
+        dst: &mut [f32],
+        kernel: &F32Kernel,
+        bgr: bool,
+        level: Level,
+    ) {
+        fill_f32(src, as_uninit(dst), kernel, bgr, level);
+    }
+
+    /// XYZ / L*a*b* of float RGB into a new vector (call only when
+    /// `avx512::available()`).
+    pub(super) fn run_lab(src: &[f32], kernel: &LabKernel, bgr: bool) -> Vec<f32> {
+        let mut out: Vec<f32> = output(src.len());
+        fill_lab(src, &mut out.spare_capacity_mut()[..src.len()], kernel, bgr);
+        // SAFETY: `fill_lab` wrote every one of the first `src.len()` elements.
+        unsafe { out.set_len(src.len()) };
+        out
+    }
+
+    /// As [`run_lab`] into `dst` (the length of `src`).
+    pub(super) fn run_lab_into(src: &[f32], dst: &mut [f32], kernel: &LabKernel, bgr: bool) {
+        fill_lab(src, as_uninit(dst), kernel, bgr);
+    }
+
+    fn fill_lab(src: &[f32], dst: &mut [MaybeUninit<f32>], kernel: &LabKernel, bgr: bool) {
+        let stream = 4 * src.len() >= super::avx512::STREAM_MIN;
+        dst.par_chunks_mut(3 * TASK)
+            .zip(src.par_chunks(3 * TASK))
+            // SAFETY: the caller checked `avx512::available()`.
+            .for_each(|(d, s)| unsafe { super::avx512::task_lab(s, d, kernel, bgr, stream) });
+    }
+
+    /// An initialised slice seen as the kernels' destination type.
+    fn as_uninit<T>(s: &mut [T]) -> &mut [MaybeUninit<T>] {
+        // SAFETY: `MaybeUninit<T>` has the layout of `T`; the slice is only
+        // passed to `fill_*`, whose kernels write initialised values only, so it
+        // stays initialised.
+        unsafe { &mut *(s as *mut [T] as *mut [MaybeUninit<T>]) }
+    }
+
+    /// Writes every element of `dst` (the length of `src`) in parallel tasks.
+    fn fill_u8(
+        src: &[u8],
+        dst: &mut [MaybeUninit<u8>],
+        kernel: &U8Kernel,
+        bgr: bool,
+        level: Level,
+    ) {
+        let stream = src.len() >= super::avx512::STREAM_MIN;
+        dst.par_chunks_mut(3 * TASK)
+            .zip(src.par_chunks(3 * TASK))
+            .for_each(|(d, s)| match level {
+                // SAFETY: the caller checked the CPU has the level's features.
+                Level::Avx2 => unsafe { super::avx2::task_u8(s, d, kernel, bgr) },
+                // SAFETY: as above.
+                Level::Avx512 => unsafe { super::avx512::task_u8(s, d, kernel, bgr, stream) },
+            });
+    }
+
+    /// As [`fill_u8`] for float32.
+    fn fill_f32(
+        src: &[f32],
+        dst: &mut [MaybeUninit<f32>],
+        kernel: &F32Kernel,
+        bgr: bool,
+        level: Level,
+    ) {
+        let stream = 4 * src.len() >= super::avx512::STREAM_MIN;
+        dst.par_chunks_mut(3 * TASK)
+            .zip(src.par_chunks(3 * TASK))
+            .for_each(|(d, s)| match level {
+                // SAFETY: the caller checked the CPU has the level's features.
+                Level::Avx2 => unsafe { super::avx2::task_f32(s, d, kernel, bgr) },
+                // SAFETY: as above.
+                Level::Avx512 => unsafe { super::avx512::task_f32(s, d, kernel, bgr, stream) },
+            });
+    }
+
+    /// Linear or sRGB-encoded float RGB -> CIE XYZ, or on to L*a*b*: the
+    /// formulas of [`crate::colour::scalar`] with the powers (the sRGB decode's 2.4 and
+    /// the cube root) from vector `log2` / `exp2` (relative error ~2e-7), so
+    /// within ~1e-5 of the scalar path (tested), not bit-identical.
+    #[derive(Debug, Clone, Copy)]
+    pub(super) struct LabKernel {
+        /// sRGB-decode the input first.
+        pub decode: bool,
+        /// Linear RGB -> XYZ.
+        pub xyz: Affine,
+        /// For L*a*b*: the white and the companding constants.
+        pub lab: Option<(
+            crate::colour::scalar::White,
+            crate::colour::scalar::LabConstants,
+        )>,
+    }
+}
+#[cfg(target_arch = "x86_64")]
+use level::*;
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,223 @@
+//! Every SIMD path against the scalar reference: bit-identical floats,
+//! 8-bit within one level at rounding ties, every preset, order, length
+//! and alignment.
+
+#![allow(clippy::unwrap_used)]
+
+use super::*;
+use crate::colour::scalar::{drive, forward};
+use crate::colour::{Encoding, Image};
+
+/// The scalar path, bypassing the fast one.
+fn slow(image: ImageView<'_>, conv: &Conversion) -> Image {
+    let f = forward(conv).unwrap();
+    let scale = match image {
+        ImageView::U8(_) => conv.integer_scale(255.0).map(|s| (255.0, s)),
+        _ => None,
+    };
+    drive(
+        image,
+        conv.order,
+        3,
+        &f,
+        scale,
+        matches!(conv.space, Space::Hsv),
+    )
+}
+
+fn lattice(step: usize) -> (Array3<u8>, Array3<f32>) {
+    // An 8-bit colour lattice plus greys, blacks and an odd tail.
+    let k = 255 / step + 1;
+    let n = k * k * k;
+    let extra = [0u8, 255, 128, 7, 7, 7, 255];
+    let a8 = Array3::from_shape_fn((1, n + extra.len(), 3), |(_, i, c)| {
+        if i >= n {
+            extra[i - n]
+        } else {
+            ((i / [1, k, k * k][c] % k) * step).min(255) as u8
+        }
+    });
+    let mut af = a8.mapv(|v| v as f32 / 255.0);
+    af[[0, 5, 0]] = -0.25;
+    af[[0, 6, 2]] = 1.5;
+    (a8, af)
+}
+
+fn conversions() -> Vec<Conversion> {
+    let mut v = Vec::new();
+    for space in ["hsv", "hsl", "ycbcr", "ycbcr-709"] {
+        for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
+            for order in [Order::Rgb, Order::Bgr] {
+                v.push(Conversion {
+                    space: space.parse().unwrap(),
+                    preset,
+                    order,
+                    encoding: None,
+                });
+            }
+        }
+    }
+    v
+}
+
+fn run(
+    image: &ImageView<'_>,
+    conv: &Conversion,
+    f: fn(&ImageView<'_>, &Conversion, &Kernel, bool, usize, usize) -> Option<Image>,
+) -> Option<Image> {
+    let kernel = kernel_for(conv).unwrap().unwrap();
+    let (h, w, _) = image.dim();
+    f(image, conv, &kernel, conv.order == Order::Bgr, h, w)
+}
+
+#[test]
+fn portable_path_equals_the_scalar_path() {
+    let (a8, af) = lattice(12);
+    for conv in conversions() {
+        let f = ImageView::F32(af.view());
+        if let Some(out) = run(&f, &conv, portable::portable) {
+            assert_eq!(out, slow(f, &conv), "{conv:?} f32");
+        }
+        let u = ImageView::U8(a8.view());
+        if let Some(out) = run(&u, &conv, portable::portable) {
+            assert_eq!(out, slow(u, &conv), "{conv:?} u8");
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn avx2_path_agrees_with_the_scalar_path() {
+    if !avx2::available() {
+        eprintln!("skipping: no AVX2 here");
+        return;
+    }
+    simd_agrees(Level::Avx2, "AVX2");
+}
+
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn avx512_path_agrees_with_the_scalar_path() {
+    if !avx512::available() {
+        eprintln!("skipping: no AVX-512 here");
+        return;
+    }
+    simd_agrees(Level::Avx512, "AVX-512");
+}
+
+/// The vector XYZ / L*a*b* path against the scalar formulas, every
+/// preset, encoding and order, on a lattice with out-of-range values.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn lab_path_is_within_1e5_of_the_scalar_path() {
+    if !avx512::available() {
+        eprintln!("skipping: no AVX-512 here");
+        return;
+    }
+    let (_, f) = lattice(5);
+    let mut f = f;
+    // Negative, above-one and tiny values.
+    for (i, v) in f.iter_mut().enumerate().step_by(97) {
+        *v = [-0.3, 1.7, 1e-6, -1e-6, 0.0404, 0.0405][i % 6];
+    }
+    for space in ["xyz", "lab"] {
+        for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
+            for encoding in [None, Some(Encoding::Linear), Some(Encoding::Srgb)] {
+                for order in [Order::Rgb, Order::Bgr] {
+                    let conv = Conversion {
+                        space: space.parse().unwrap(),
+                        preset,
+                        order,
+                        encoding,
+                    };
+                    let img = ImageView::F32(f.view());
+                    let (Some(Image::F32(fast)), Image::F32(want)) =
+                        (convert(&img, &conv).unwrap(), slow(img, &conv))
+                    else {
+                        panic!("{conv:?}: no float output")
+                    };
+                    let mut worst = 0.0f32;
+                    for (x, y) in fast.iter().zip(want.iter()) {
+                        // Relative to the channel's scale (L: 100, XYZ: 1).
+                        let scale = if space == "lab" { 100.0 } else { 1.0 };
+                        let e = (x - y).abs() / y.abs().max(scale);
+                        assert!(e.is_finite(), "{conv:?}: {x} vs {y}");
+                        worst = worst.max(e);
+                    }
+                    assert!(worst < 1e-5, "{conv:?}: worst {worst}");
+                    eprintln!("{space} {preset:?} {encoding:?}: worst {worst:.2e}");
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn simd_agrees(at: Level, level: &str) {
+    let f = |image: &ImageView<'_>, conv: &Conversion| {
+        let kernel = kernel_for(conv).unwrap().unwrap();
+        let (h, w, _) = image.dim();
+        simd_convert(image, conv, &kernel, conv.order == Order::Bgr, (h, w), at)
+    };
+    // Every 8-bit colour (2^24 pixels) for the 8-bit kernels; a float
+    // lattice of 2^21 pixels (25 MB: the streamed-store path).
+    let (a8, _) = lattice(1);
+    let (small8, smallf) = lattice(12);
+    let (_, bigf) = lattice(2);
+    for conv in conversions() {
+        // Float: bit-identical.
+        for img in [&smallf, &bigf] {
+            let f32v = ImageView::F32(img.view());
+            assert!(
+                f(&f32v, &conv).unwrap() == slow(f32v, &conv),
+                "{level} {conv:?} f32, {} pixels",
+                img.len() / 3
+            );
+        }
+        let u = ImageView::U8(small8.view());
+        let Some(Image::U8(fast)) = f(&u, &conv) else {
+            continue;
+        };
+        // The small lattice in both orders: one level at most.
+        let Image::U8(want) = slow(u, &conv) else {
+            panic!("{conv:?}: no 8-bit output")
+        };
+        for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
+            let d = (*x as i32 - *y as i32).abs();
+            let hue_wrap = i % 3 == 0 && matches!(conv.space, Space::Hsv | Space::Hsl) && d >= 179;
+            assert!(
+                d <= 1 || hue_wrap,
+                "{level} {conv:?}: sample {i}: {x} vs {y}"
+            );
+        }
+        if conv.order == Order::Bgr {
+            continue;
+        }
+        // 8-bit: within one level, and only at rounding ties (the kernels work on
+        // exact 0..255 values, the scalar path on v / 255).
+        let u = ImageView::U8(a8.view());
+        let (Some(Image::U8(fast)), Image::U8(want)) = (f(&u, &conv), slow(u, &conv)) else {
+            panic!("{conv:?}: no 8-bit output")
+        };
+        let mut differ = 0usize;
+        for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
+            let d = (*x as i32 - *y as i32).abs();
+            let hue_wrap = i % 3 == 0 && matches!(conv.space, Space::Hsv | Space::Hsl) && d >= 179;
+            assert!(
+                d <= 1 || hue_wrap,
+                "{level} {conv:?}: sample {i}: {x} vs {y}"
+            );
+            differ += usize::from(d != 0);
+        }
+        assert!(
+            differ * 100 < fast.len(),
+            "{level} {conv:?}: {differ} samples differ"
+        );
+        eprintln!(
+            "{level} {:?} {:?} u8: {differ} of {} samples differ by one level",
+            conv.space,
+            conv.preset,
+            fast.len()
+        );
+    }
+}
