@@ -102,10 +102,11 @@ pub(crate) fn flag(e: photoform::Error, names: &[(&str, &str)]) -> anyhow::Error
                 .find(|(n, _)| *n == name)
                 .map_or(name.as_str(), |(_, f)| f);
             // Other options named in the message (`shadow_threshold`,
-            // `black`), as flags too: whole words of four letters or more.
+            // `black`), as flags too: whole words of four letters or more
+            // other than the option itself (`space` in "unknown colour space").
             let message = names
                 .iter()
-                .filter(|(n, _)| n.len() >= 4)
+                .filter(|(n, _)| n.len() >= 4 && *n != name)
                 .fold(message, |m, (n, f)| replace_word(&m, n, f));
             anyhow::anyhow!("{shown} {message}")
         }

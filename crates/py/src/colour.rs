@@ -63,36 +63,9 @@ pub fn convert<'py>(
     out: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let preset: Preset = core(preset.parse())?;
-    let standard = match standard {
-        None => None,
-        Some("601") | Some("bt601") => Some(Standard::Bt601),
-        Some("709") | Some("bt709") => Some(Standard::Bt709),
-        Some(s) => {
-            return Err(crate::error::ParameterError::new_err(format!(
-                "standard: {s:?}; expected 601 or 709"
-            )));
-        }
-    };
-    let range = match range {
-        None => None,
-        Some("full") => Some(Range::Full),
-        Some("studio") => Some(Range::Studio),
-        Some(s) => {
-            return Err(crate::error::ParameterError::new_err(format!(
-                "range: {s:?}; expected full or studio"
-            )));
-        }
-    };
-    let encoding = match encoding {
-        None => None,
-        Some("linear") => Some(Encoding::Linear),
-        Some("srgb") => Some(Encoding::Srgb),
-        Some(s) => {
-            return Err(crate::error::ParameterError::new_err(format!(
-                "encoding: {s:?}; expected linear or srgb"
-            )));
-        }
-    };
+    let standard: Option<Standard> = standard.map(|s| core(s.parse())).transpose()?;
+    let range: Option<Range> = range.map(|s| core(s.parse())).transpose()?;
+    let encoding: Option<Encoding> = encoding.map(|s| core(s.parse())).transpose()?;
     let space_of = |name: &str, arg: &str| -> PyResult<Space> {
         let mut s: Space = core(name.parse::<Space>().map_err(|e| e.renamed("space", arg)))?;
         if let Space::YCbCr {

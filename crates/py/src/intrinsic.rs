@@ -217,22 +217,24 @@ pub fn decompose<'py>(
         chroma_threshold: chroma_threshold.unwrap_or(defaults.chroma_threshold),
         log_floor,
     };
+    let method: ii::DecompositionMethod = core(method.parse())?;
     let lights = match (method, lights) {
-        ("ps", Some(l)) => Some(make_lights(l, intensities)?),
-        ("ps", None) => return Err(ParameterError::new_err("method 'ps' needs lights=")),
-        ("retinex" | "weiss", _) => None,
-        (other, _) => {
-            return Err(ParameterError::new_err(format!(
-                "method: {other:?}; expected retinex, weiss or ps"
-            )));
+        (ii::DecompositionMethod::PhotometricStereo, Some(l)) => Some(make_lights(l, intensities)?),
+        (ii::DecompositionMethod::PhotometricStereo, None) => {
+            return Err(ParameterError::new_err("method 'ps' needs lights="));
         }
+        _ => None,
     };
     let d = py.detach(|| -> PyResult<ii::Decomposition> {
         let f = view.floats("images")?;
         let mv = m.as_ref().map(|m| m.view());
         match (method, &lights) {
-            ("retinex", _) => core(ii::retinex(image3(&f, "images")?, mv, &opts)),
-            ("weiss", _) => core(ii::weiss(stack_view(&f, "images")?, mv, log_floor)),
+            (ii::DecompositionMethod::Retinex, _) => {
+                core(ii::retinex(image3(&f, "images")?, mv, &opts))
+            }
+            (ii::DecompositionMethod::Weiss, _) => {
+                core(ii::weiss(stack_view(&f, "images")?, mv, log_floor))
+            }
             (_, Some(l)) => {
                 let o = SolveOptions {
                     method: Method::Threshold,

@@ -420,16 +420,7 @@ fn parse_size(size: &Bound<'_, PyAny>) -> PyResult<(usize, usize)> {
 
 fn parse_albedo(albedo: &Bound<'_, PyAny>) -> PyResult<Albedo> {
     if let Ok(s) = albedo.extract::<String>() {
-        return match s.as_str() {
-            "checker" => Ok(Albedo::Checker {
-                cell: 16,
-                a: 0.85,
-                b: 0.45,
-            }),
-            _ => Err(ParameterError::new_err(format!(
-                "albedo: unknown pattern {s:?}; expected a number, (r, g, b) or \"checker\""
-            ))),
-        };
+        return core(s.parse::<Albedo>());
     }
     if let Ok(v) = albedo.extract::<f32>() {
         return Ok(Albedo::Constant(v));

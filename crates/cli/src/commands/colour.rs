@@ -43,18 +43,16 @@ fn target(name: &str, a: &ColourConvertArgs, flag_name: &str) -> Result<Target> 
                 .map_err(|e: photoform::Error| flag(e, &[("space", flag_name)]))?;
             if let Space::YCbCr { standard, range } = &mut s {
                 if let Some(st) = &a.standard {
-                    *standard = Some(match st.as_str() {
-                        "601" | "bt601" => Standard::Bt601,
-                        "709" | "bt709" => Standard::Bt709,
-                        _ => bail!("--standard {st:?}: expected 601 or 709"),
-                    });
+                    *standard = Some(
+                        st.parse::<Standard>()
+                            .map_err(|e| flag(e, &[("standard", "--standard")]))?,
+                    );
                 }
                 if let Some(r) = &a.range {
-                    *range = Some(match r.as_str() {
-                        "full" => Range::Full,
-                        "studio" => Range::Studio,
-                        _ => bail!("--range {r:?}: expected full or studio"),
-                    });
+                    *range = Some(
+                        r.parse::<Range>()
+                            .map_err(|e| flag(e, &[("range", "--range")]))?,
+                    );
                 }
             }
             Target::Space(s)
@@ -64,12 +62,14 @@ fn target(name: &str, a: &ColourConvertArgs, flag_name: &str) -> Result<Target> 
 
 pub(crate) fn run_convert(a: &ColourConvertArgs, quiet: bool, force: bool) -> Result<Status> {
     let preset: Preset = a.preset.parse()?;
-    let encoding = match a.encoding.as_deref() {
-        None => None,
-        Some("linear") => Some(Encoding::Linear),
-        Some("srgb") => Some(Encoding::Srgb),
-        Some(e) => bail!("--encoding {e:?}: expected linear or srgb"),
-    };
+    let encoding = a
+        .encoding
+        .as_deref()
+        .map(|e| {
+            e.parse::<Encoding>()
+                .map_err(|e| flag(e, &[("encoding", "--encoding")]))
+        })
+        .transpose()?;
     let (from, to) = (target(&a.from, a, "--from")?, target(&a.to, a, "--to")?);
     let conv = |space| Conversion {
         space,

@@ -2,12 +2,13 @@
 
 use crate::output::{Kind, OutDir, OutFile, stem, unique_names};
 use crate::{
-    IntrinsicComposeArgs, IntrinsicDecomposeArgs, IntrinsicRecolourArgs, Status, batch, say,
+    IntrinsicComposeArgs, IntrinsicDecomposeArgs, IntrinsicRecolourArgs, Status, batch, flag, say,
 };
 use anyhow::{Context, Result, bail};
 use ndarray::{Array3, ArrayView3, Axis, concatenate};
 use photoform::intrinsic::{
-    RetinexOptions, compose, difference, from_photometric_stereo, recolour, retinex, weiss,
+    DecompositionMethod, RetinexOptions, compose, difference, from_photometric_stereo, recolour,
+    retinex, weiss,
 };
 use photoform::io::{
     LoadOptions, ReadOptions, load_dataset, read_image, read_mask, write_exr, write_png,
@@ -188,8 +189,12 @@ pub(crate) fn run_decompose(
     )?;
     let mask = a.mask.as_ref().map(|m| read_mask(m)).transpose()?;
     let mv = mask.as_ref().map(|m| m.view());
-    match a.method.as_str() {
-        "retinex" => {
+    let method: DecompositionMethod = a
+        .method
+        .parse()
+        .map_err(|e| flag(e, &[("method", "--method")]))?;
+    match method {
+        DecompositionMethod::Retinex => {
             let opts = RetinexOptions {
                 grey_threshold: a.grey_threshold,
                 chroma_threshold: a.chroma_threshold,
@@ -207,7 +212,7 @@ pub(crate) fn run_decompose(
                 ))
             })
         }
-        "weiss" => {
+        DecompositionMethod::Weiss => {
             if a.inputs.len() < 2 {
                 bail!(
                     "weiss needs at least 2 images of the scene (got {})",
@@ -234,7 +239,7 @@ pub(crate) fn run_decompose(
             let d = weiss(stack.view(), mv, a.log_floor)?;
             stack_outputs(&mut out, "weiss", &unique_names(&a.inputs, stem), &d)
         }
-        "ps" | "photometric-stereo" => {
+        DecompositionMethod::PhotometricStereo => {
             let [dir] = a.inputs.as_slice() else {
                 bail!(
                     "ps takes one dataset folder (got {} inputs)",
@@ -251,7 +256,6 @@ pub(crate) fn run_decompose(
             let files: Vec<PathBuf> = ds.names.iter().map(PathBuf::from).collect();
             stack_outputs(&mut out, "ps", &unique_names(&files, stem), &d)
         }
-        m => bail!("--method {m:?}: expected retinex, weiss or ps"),
     }
 }
 

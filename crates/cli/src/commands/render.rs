@@ -28,29 +28,6 @@ fn parse_size(s: &str) -> Result<(usize, usize)> {
     Ok((w, h))
 }
 
-fn parse_albedo(s: &str) -> Result<Albedo> {
-    if s == "checker" {
-        return Ok(Albedo::Checker {
-            cell: 16,
-            a: 0.85,
-            b: 0.45,
-        });
-    }
-    let vals: Vec<f32> = s
-        .split(',')
-        .map(|v| v.trim().parse::<f32>())
-        .collect::<std::result::Result<_, _>>()
-        .map_err(|_| anyhow::anyhow!("--albedo {s:?}: expected a number, r,g,b or checker"))?;
-    if vals.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
-        bail!("--albedo {s:?}: values must be finite and >= 0");
-    }
-    match vals.as_slice() {
-        [v] => Ok(Albedo::Constant(*v)),
-        [r, g, b] => Ok(Albedo::Rgb([*r, *g, *b])),
-        _ => bail!("--albedo {s:?}: expected 1 or 3 values"),
-    }
-}
-
 pub(crate) fn run_render(r: &RenderArgs, force: bool) -> Result<Status> {
     let (w, h) = parse_size(&r.size)?;
     if ![8, 16, 32].contains(&r.bits) {
@@ -71,13 +48,14 @@ pub(crate) fn run_render(r: &RenderArgs, force: bool) -> Result<Status> {
         ("n_lights", "--lights"),
         ("elevation", "--elevation"),
         ("bits", "--bits"),
+        ("albedo", "--albedo"),
     ];
     let lights = ring_lights(r.lights, r.elevation, true).map_err(|e| flag(e, &names))?;
     let opts = RenderOptions {
         height: h,
         width: w,
         shape: Shape::from_name(&r.shape)?,
-        albedo: parse_albedo(&r.albedo)?,
+        albedo: r.albedo.parse::<Albedo>().map_err(|e| flag(e, &names))?,
         cast_shadows: r.cast_shadows,
         noise: r.noise,
         seed: r.seed,

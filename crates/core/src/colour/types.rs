@@ -25,6 +25,52 @@ pub enum Range {
     Studio,
 }
 
+impl FromStr for Standard {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s
+            .to_ascii_lowercase()
+            .replace(['.', '-', '_', ' '], "")
+            .as_str()
+        {
+            "601" | "bt601" => Ok(Standard::Bt601),
+            "709" | "bt709" => Ok(Standard::Bt709),
+            _ => Err(Error::parameter(
+                "standard",
+                format!("{s:?}: expected 601 or 709"),
+            )),
+        }
+    }
+}
+
+impl FromStr for Range {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "full" => Ok(Range::Full),
+            "studio" | "limited" => Ok(Range::Studio),
+            _ => Err(Error::parameter(
+                "range",
+                format!("{s:?}: expected full or studio"),
+            )),
+        }
+    }
+}
+
+impl FromStr for Encoding {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "linear" => Ok(Encoding::Linear),
+            "srgb" => Ok(Encoding::Srgb),
+            _ => Err(Error::parameter(
+                "encoding",
+                format!("{s:?}: expected linear or srgb"),
+            )),
+        }
+    }
+}
+
 /// A target (or source) colour space.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[non_exhaustive]

@@ -213,6 +213,34 @@ pub fn recolour(
     Ok((out, old))
 }
 
+/// A decomposition method (`retinex`, `weiss`, `ps`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DecompositionMethod {
+    /// Colour Retinex on one image ([`retinex`]).
+    Retinex,
+    /// Weiss's median of log-derivatives over a stack ([`weiss`]).
+    Weiss,
+    /// Photometric stereo on a stack with known lights ([`from_photometric_stereo`]).
+    PhotometricStereo,
+}
+
+impl std::str::FromStr for DecompositionMethod {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "retinex" => Ok(DecompositionMethod::Retinex),
+            "weiss" => Ok(DecompositionMethod::Weiss),
+            "ps" | "photometric-stereo" | "photometric_stereo" => {
+                Ok(DecompositionMethod::PhotometricStereo)
+            }
+            _ => Err(Error::parameter(
+                "method",
+                format!("{s:?}: expected retinex, weiss or ps"),
+            )),
+        }
+    }
+}
+
 /// An albedo and a shading.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Decomposition {

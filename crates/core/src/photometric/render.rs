@@ -9,6 +9,7 @@ use crate::error::{Error, Result};
 use crate::photometric::lights::Lights;
 use ndarray::{Array2, Array3, Array4};
 use rayon::prelude::*;
+use std::str::FromStr;
 
 /// The surface to render.
 #[derive(Debug, Clone, PartialEq)]
@@ -73,7 +74,57 @@ pub enum Albedo {
     },
 }
 
+/// The default checkerboard of [`Albedo`]'s `checker` pattern.
+pub const CHECKER: Albedo = Albedo::Checker {
+    cell: 16,
+    a: 0.85,
+    b: 0.45,
+};
+
+impl FromStr for Albedo {
+    type Err = Error;
+    /// `0.8` (grey), `r,g,b`, or `checker`: values finite and `>= 0`.
+    fn from_str(s: &str) -> Result<Self> {
+        if s.trim().eq_ignore_ascii_case("checker") {
+            return Ok(CHECKER);
+        }
+        let bad = |why: &str| Error::parameter("albedo", format!("{s:?}: {why}"));
+        let vals: Vec<f32> = s
+            .split(',')
+            .map(|v| v.trim().parse::<f32>())
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| bad("expected a number, r,g,b or checker"))?;
+        let albedo = match vals.as_slice() {
+            [v] => Albedo::Constant(*v),
+            [r, g, b] => Albedo::Rgb([*r, *g, *b]),
+            _ => return Err(bad("expected 1 or 3 values")),
+        };
+        albedo.check()?;
+        Ok(albedo)
+    }
+}
+
 impl Albedo {
+    /// Checks the values: finite and `>= 0`, a cell of at least one pixel.
+    ///
+    /// # Errors
+    /// [`Error::Parameter`] naming the albedo.
+    pub fn check(&self) -> Result<()> {
+        let (vals, cell): (Vec<f32>, usize) = match *self {
+            Albedo::Constant(v) => (vec![v], 1),
+            Albedo::Checker { cell, a, b } => (vec![a, b], cell),
+            Albedo::Rgb(c) => (c.to_vec(), 1),
+            Albedo::RgbChecker { cell, a, b } => ([a, b].concat(), cell),
+        };
+        if vals.iter().any(|v| !(v.is_finite() && *v >= 0.0)) || cell == 0 {
+            return Err(Error::parameter(
+                "albedo",
+                format!("{self:?}: values must be finite and >= 0, cells at least 1 pixel"),
+            ));
+        }
+        Ok(())
+    }
+
     fn channels(&self) -> usize {
         match self {
             Albedo::Constant(_) | Albedo::Checker { .. } => 1,
@@ -195,6 +246,7 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
         &format!("render of {n} images of {w}x{h}"),
         crate::limits::bytes_of(&[n + 2 * c + 5, h, w], 4),
     )?;
+    opts.albedo.check()?;
     let (depth, normals, mask) = geometry(&opts.shape, h, w)?;
     let albedo = Array3::from_shape_fn((h, w, c), |(r, col, ch)| opts.albedo.at(r, col, ch));
     let ones = vec![[1.0f64; 3]; n];
