@@ -149,6 +149,13 @@ def test_render_refuses(name: str, kwargs: dict, error: type, word: str) -> None
         pf.render(shape, **kwargs)
 
 
+def test_dtype_error_is_a_type_error() -> None:
+    assert issubclass(pf.DTypeError, TypeError) and issubclass(pf.DTypeError, pf.PhotoformError)
+    with pytest.raises(TypeError, match="images"):
+        pf.photometric_stereo(IMAGES.astype(np.complex64), LIGHTS)
+    assert "DTypeError" in pf.__all__ and pf.__all__ == sorted(pf.__all__)
+
+
 def test_too_large_is_a_memory_error_and_a_photoform_error() -> None:
     with pytest.raises(MemoryError):
         pf.render(size=(30_000, 30_000), n_lights=40)

@@ -59,6 +59,14 @@ pub enum Error {
     /// Nothing usable is left (an empty mask, no valid pixel).
     #[error("{0}")]
     Empty(String),
+    /// An array has a sample type the function does not take.
+    #[error("{what}: {message}")]
+    DType {
+        /// The input (named as in the API).
+        what: String,
+        /// The type and what was expected.
+        message: String,
+    },
     /// A request or file would allocate more than the limits allow (see
     /// [`crate::limits`]), or the allocator refused.
     #[error("{what}: {message}")]

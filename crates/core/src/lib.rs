@@ -32,6 +32,7 @@ pub mod intrinsic;
 pub mod io;
 pub mod limits;
 pub mod photometric;
+pub mod samples;
 pub mod standards;
 
 pub use error::{Error, Result};

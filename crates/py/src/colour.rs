@@ -1,25 +1,14 @@
 //! Colour-space conversions.
 
-use crate::convert::{Input, View, shape_str};
+use crate::convert::Input;
 use crate::error::{DTypeError, ParameterError, ShapeError, core};
 use ndarray::Ix3;
 use numpy::{
     IntoPyArray, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadwriteArrayDyn,
     PyUntypedArray, PyUntypedArrayMethods,
 };
-use photoform::colour::{
-    self as col, Conversion, Encoding, Image, ImageView, ImageViewMut, Order, Preset, Range, Space,
-    Standard,
-};
+use photoform::colour::{Image, ImageViewMut, Route, RouteOptions};
 use pyo3::prelude::*;
-
-fn order_of(s: &str) -> Option<Order> {
-    match s.to_ascii_lowercase().as_str() {
-        "rgb" => Some(Order::Rgb),
-        "bgr" => Some(Order::Bgr),
-        _ => None,
-    }
-}
 
 /// Converts between RGB (or BGR) and a colour space, either way.
 ///
@@ -62,123 +51,25 @@ pub fn convert<'py>(
     encoding: Option<&str>,
     out: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let preset: Preset = core(preset.parse())?;
-    let standard: Option<Standard> = standard.map(|s| core(s.parse())).transpose()?;
-    let range: Option<Range> = range.map(|s| core(s.parse())).transpose()?;
-    let encoding: Option<Encoding> = encoding.map(|s| core(s.parse())).transpose()?;
-    let space_of = |name: &str, arg: &str| -> PyResult<Space> {
-        let mut s: Space = core(name.parse::<Space>().map_err(|e| e.renamed("space", arg)))?;
-        if let Space::YCbCr {
-            standard: st,
-            range: rg,
-        } = &mut s
-        {
-            *st = standard.or(*st);
-            *rg = range.or(*rg);
-        }
-        Ok(s)
+    let opts = RouteOptions {
+        preset: core(preset.parse())?,
+        standard: standard.map(|s| core(s.parse())).transpose()?,
+        range: range.map(|s| core(s.parse())).transpose()?,
+        encoding: encoding.map(|s| core(s.parse())).transpose()?,
     };
-    let conv = |space: Space, order: Order| Conversion {
-        space,
-        preset,
-        order,
-        encoding,
-    };
-    // The steps: back from a source space, forward to a target space.
-    let (back, fwd) = match (order_of(source), order_of(to)) {
-        (Some(o), None) => (None, Some(conv(space_of(to, "to")?, o))),
-        (None, Some(o)) => (Some(conv(space_of(source, "source")?, o)), None),
-        (None, None) => (
-            Some(conv(space_of(source, "source")?, Order::Rgb)),
-            Some(conv(space_of(to, "to")?, Order::Rgb)),
-        ),
-        (Some(a), Some(b)) => {
-            // RGB <-> BGR: a channel swap (a copy either way).
-            let np = py.import("numpy")?;
-            let arr = np.call_method1("asarray", (image,))?;
-            let swapped = if a == b {
-                arr
-            } else {
-                np.call_method1("flip", (arr, -1))?
-            };
-            if let Some(o) = out {
-                // Writeable and of a supported dtype; then the swap's own shape and dtype.
-                drop(Output::extract(o)?);
-                let describe = |a: &Bound<'py, PyAny>| -> PyResult<String> {
-                    Ok(format!("{} {}", a.getattr("shape")?, a.getattr("dtype")?))
-                };
-                let (want, got) = (describe(&swapped)?, describe(o)?);
-                if want != got {
-                    return Err(ShapeError::new_err(format!(
-                        "out: expected {want}, got {got}"
-                    )));
-                }
-                np.call_method1("copyto", (o, &swapped))?;
-                return Ok(o.clone());
-            }
-            return np.call_method1("ascontiguousarray", (swapped,));
-        }
-    };
+    let route = core(Route::new(source, to, &opts))?;
     let input = Input::extract(image, "image")?;
     let mut dst = out.map(Output::extract).transpose()?;
-    let mut dst_view = dst.as_mut().map(Output::view).transpose()?;
+    let dst_view = dst.as_mut().map(Output::view).transpose()?;
     let view = input.view();
-    let shape_err = |shape: &[usize]| {
-        ShapeError::new_err(format!(
-            "image: expected an (h, w, 3) array, got shape {}",
-            shape_str(shape)
-        ))
-    };
-    let out_given = dst_view.is_some();
-    let result = py.detach(|| -> PyResult<Option<Image>> {
-        let mut run = |img: ImageView<'_>| -> PyResult<Option<Image>> {
-            let cur = match &back {
-                Some(b) => Some(core(col::convert_back(img, b))?),
-                None => None,
-            };
-            let Some(f) = &fwd else {
-                // Back to RGB only.
-                return match (dst_view.take(), cur) {
-                    (Some(d), Some(c)) => core(col::copy_into(&c, d)).map(|()| None),
-                    (_, c) => Ok(c),
-                };
-            };
-            let d = dst_view.take();
-            match &cur {
-                Some(Image::U8(a)) => forward(ImageView::U8(a.view()), f, d),
-                Some(Image::U16(a)) => forward(ImageView::U16(a.view()), f, d),
-                Some(Image::F32(a)) => forward(ImageView::F32(a.view()), f, d),
-                None => forward(img, f, d),
-            }
-        };
-        match &view {
-            View::U8(a) => run(ImageView::U8(
-                a.view()
-                    .into_dimensionality::<Ix3>()
-                    .map_err(|_| shape_err(a.shape()))?,
-            )),
-            View::U16(a) => run(ImageView::U16(
-                a.view()
-                    .into_dimensionality::<Ix3>()
-                    .map_err(|_| shape_err(a.shape()))?,
-            )),
-            _ => {
-                let f = view.floats("image")?;
-                let v = f
-                    .view()
-                    .into_dimensionality::<Ix3>()
-                    .map_err(|_| shape_err(f.shape()))?;
-                run(ImageView::F32(v))
-            }
-        }
-    })?;
+    let result = py.detach(|| core(route.run_samples(&view, dst_view)))?;
     Ok(match (result, out) {
-        (_, Some(o)) if out_given => o.clone(),
+        (None, Some(o)) => o.clone(),
         (Some(Image::U8(a)), _) => squeeze(a).into_pyarray(py).into_any(),
         (Some(Image::U16(a)), _) => squeeze(a).into_pyarray(py).into_any(),
         (Some(Image::F32(a)), _) => squeeze(a).into_pyarray(py).into_any(),
-        (None, _) => {
-            return Err(crate::error::ParameterError::new_err("nothing to convert"));
+        (None, None) => {
+            return Err(ParameterError::new_err("nothing to convert"));
         }
     })
 }
@@ -239,7 +130,7 @@ impl<'py> Output<'py> {
             a.into_dimensionality::<Ix3>().map_err(|_| {
                 ShapeError::new_err(format!(
                     "out: expected an (h, w, 3) or (h, w) array, got shape {}",
-                    shape_str(&shape)
+                    photoform::samples::shape_str(&shape)
                 ))
             })
         }
@@ -248,18 +139,6 @@ impl<'py> Output<'py> {
             Output::U16(a) => ImageViewMut::U16(three(a.as_array_mut())?),
             Output::F32(a) => ImageViewMut::F32(three(a.as_array_mut())?),
         })
-    }
-}
-
-/// The forward step: a new image, or written into `out` (`None` returned).
-fn forward(
-    src: ImageView<'_>,
-    conv: &Conversion,
-    out: Option<ImageViewMut<'_>>,
-) -> PyResult<Option<Image>> {
-    match out {
-        None => Ok(Some(core(col::convert(src, conv))?)),
-        Some(d) => core(col::convert_into(src, conv, d)).map(|()| None),
     }
 }
 

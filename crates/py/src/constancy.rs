@@ -1,30 +1,12 @@
 //! Colour constancy: estimate, correct, evaluate.
 
-use crate::convert::{Input, View, shape_str};
-use crate::error::{DTypeError, ShapeError, core};
-use ndarray::{Array3, ArrayView3, Ix3};
+use crate::convert::Input;
+use crate::error::core;
 use numpy::IntoPyArray;
-use photoform::constancy::{self as cc, Correction, EstimateOptions, Method};
+use photoform::colour::Image;
+use photoform::constancy::{self as cc, Correction, EstimateOptions, Method, OutputType};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
-
-fn rgb_view<'a, T>(v: ndarray::ArrayViewD<'a, T>, what: &str) -> PyResult<ArrayView3<'a, T>> {
-    let shape = v.shape().to_vec();
-    if v.ndim() != 3 || shape[2] != 3 {
-        return Err(ShapeError::new_err(format!(
-            "{what}: expected an (h, w, 3) RGB array, got shape {}",
-            shape_str(&shape)
-        )));
-    }
-    if shape[0] == 0 || shape[1] == 0 {
-        return Err(ShapeError::new_err(format!(
-            "{what}: expected a non-empty (h, w, 3) array, got shape {}",
-            shape_str(&shape)
-        )));
-    }
-    v.into_dimensionality::<Ix3>()
-        .map_err(|e| ShapeError::new_err(format!("{what}: {e}")))
-}
 
 /// Estimates the illuminant colour of a linear RGB image ``(h, w, 3)``.
 ///
@@ -59,16 +41,7 @@ pub fn estimate_illuminant<'py>(
     let opts = EstimateOptions { saturation, black };
     let input = Input::extract(image, "image")?;
     let view = input.view();
-    let e = py.detach(|| -> PyResult<[f64; 3]> {
-        if let (View::U8(a), Method::GreyWorld) = (&view, &m) {
-            return core(cc::estimate_grey_world_u8(
-                rgb_view(a.view(), "image")?,
-                &opts,
-            ));
-        }
-        let f = view.floats("image")?;
-        core(cc::estimate(rgb_view(f.view(), "image")?, &m, &opts))
-    })?;
+    let e = py.detach(|| core(cc::estimate_samples(&view, &m, &opts)))?;
     Ok(ndarray::arr1(&e).into_pyarray(py).into_any())
 }
 
@@ -103,51 +76,17 @@ pub fn correct<'py>(
             ));
         }
     };
-    if let Some(d) = dtype
-        && !matches!(d, "uint8" | "uint16" | "float32")
-    {
-        return Err(DTypeError::new_err(format!(
-            "dtype: {d:?}; expected None, \"float32\", \"uint8\" or \"uint16\""
-        )));
-    }
+    let output = match dtype {
+        None => OutputType::F32,
+        Some(d) => core(d.parse())?,
+    };
     let input = Input::extract(image, "image")?;
     let view = input.view();
-    enum Out {
-        F(Array3<f32>),
-        U8(Array3<u8>),
-        U16(Array3<u16>),
-    }
-    let out = py.detach(|| -> PyResult<Out> {
-        // 8-bit in and out with the neutral form never needs floats.
-        if let (Some("uint8"), View::U8(a), Correction::Neutral) = (dtype, &view, form) {
-            let rgb = rgb_view(a.view(), "image")?;
-            let g = core(cc::gains(
-                ndarray::Array3::<f32>::zeros((1, 1, 3)).view(),
-                e,
-                &form,
-            ))?;
-            return Ok(Out::U8(cc::apply_gains_u8(rgb, g)));
-        }
-        let f = view.floats("image")?;
-        let rgb = rgb_view(f.view(), "image")?;
-        let g = core(cc::gains(rgb, e, &form))?;
-        match (dtype, &view) {
-            (Some("uint8"), View::U8(a)) => {
-                Ok(Out::U8(cc::apply_gains_u8(rgb_view(a.view(), "image")?, g)))
-            }
-            (Some("uint8"), _) => Ok(Out::U8(
-                cc::apply_gains(rgb, g, true).mapv(|v| (v * 255.0).round() as u8),
-            )),
-            (Some("uint16"), _) => Ok(Out::U16(
-                cc::apply_gains(rgb, g, true).mapv(|v| (v * 65535.0).round() as u16),
-            )),
-            _ => Ok(Out::F(cc::apply_gains(rgb, g, clip))),
-        }
-    })?;
+    let out = py.detach(|| core(cc::correct_samples(&view, e, &form, clip, output)))?;
     Ok(match out {
-        Out::F(a) => a.into_pyarray(py).into_any(),
-        Out::U8(a) => a.into_pyarray(py).into_any(),
-        Out::U16(a) => a.into_pyarray(py).into_any(),
+        Image::F32(a) => a.into_pyarray(py).into_any(),
+        Image::U8(a) => a.into_pyarray(py).into_any(),
+        Image::U16(a) => a.into_pyarray(py).into_any(),
     })
 }
 

@@ -2,10 +2,8 @@
 //! copies otherwise. Integer images are divided by their type's maximum
 //! (uint8 by 255, uint16 by 65535); float64 is cast to float32.
 
-use crate::error::{DTypeError, ShapeError};
-use ndarray::{
-    Array2, ArrayD, ArrayView2, ArrayView4, ArrayViewD, Axis, CowArray, Ix2, Ix4, IxDyn,
-};
+use crate::error::{DTypeError, core};
+use ndarray::{Array2, ArrayD, Axis};
 use numpy::{
     PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
     PyUntypedArrayMethods,
@@ -45,14 +43,9 @@ pub enum Input<'py> {
     Bool(PyReadonlyArrayDyn<'py, bool>),
 }
 
-/// The views of an [`Input`]: `Send`, so they cross into `py.detach`.
-pub enum View<'a> {
-    F32(ArrayViewD<'a, f32>),
-    F64(ArrayViewD<'a, f64>),
-    U8(ArrayViewD<'a, u8>),
-    U16(ArrayViewD<'a, u16>),
-    Bool(ArrayViewD<'a, bool>),
-}
+/// The views of an [`Input`]: core's [`Samples`], `Send`, so they cross
+/// into `py.detach`. Intensity scaling, masks and shape checks are core's.
+pub use photoform::samples::Samples as View;
 
 impl<'py> Input<'py> {
     /// Extracts `obj` (any array-like: lists go through `numpy.asarray`).
@@ -99,155 +92,23 @@ impl<'py> Input<'py> {
     }
 }
 
-impl<'a> View<'a> {
-    /// As float32: borrowed for float32, converted (integers scaled by their
-    /// maximum) otherwise. Booleans are rejected for intensity data.
-    pub fn floats(&self, what: &str) -> PyResult<CowArray<'_, f32, IxDyn>> {
-        Ok(match self {
-            View::F32(a) => CowArray::from(a.view()),
-            View::F64(a) => CowArray::from(a.mapv(|v| v as f32)),
-            View::U8(a) => CowArray::from(a.mapv(|v| v as f32 / 255.0)),
-            View::U16(a) => CowArray::from(a.mapv(|v| v as f32 / 65535.0)),
-            View::Bool(_) => {
-                return Err(DTypeError::new_err(format!(
-                    "{what}: dtype bool is not supported; expected uint8, uint16, float32 or float64"
-                )));
-            }
-        })
-    }
-
-    /// As float64 (for small inputs such as lights, kept at full precision).
-    pub fn doubles(&self, what: &str) -> PyResult<ArrayD<f64>> {
-        Ok(match self {
-            View::F32(a) => a.mapv(f64::from),
-            View::F64(a) => a.to_owned(),
-            View::U8(a) => a.mapv(f64::from),
-            View::U16(a) => a.mapv(f64::from),
-            View::Bool(_) => {
-                return Err(DTypeError::new_err(format!(
-                    "{what}: dtype bool is not supported; expected a float or integer array"
-                )));
-            }
-        })
-    }
-
-    /// As a mask: bool borrowed, numbers `!= 0`.
-    pub fn mask(&self) -> CowArray<'_, bool, IxDyn> {
-        match self {
-            View::Bool(a) => CowArray::from(a.view()),
-            View::F32(a) => CowArray::from(a.mapv(|v| v != 0.0)),
-            View::F64(a) => CowArray::from(a.mapv(|v| v != 0.0)),
-            View::U8(a) => CowArray::from(a.mapv(|v| v != 0)),
-            View::U16(a) => CowArray::from(a.mapv(|v| v != 0)),
-        }
-    }
-}
-
-/// Formats a shape like numpy: `(2, 3)`.
-pub fn shape_str(shape: &[usize]) -> String {
-    match shape {
-        [one] => format!("({one},)"),
-        _ => format!(
-            "({})",
-            shape
-                .iter()
-                .map(|d| d.to_string())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-    }
-}
-
-/// Checks that no dimension is zero.
-pub fn non_empty(shape: &[usize], what: &str, expected: &str) -> PyResult<()> {
-    if shape.contains(&0) {
-        return Err(ShapeError::new_err(format!(
-            "{what}: expected a non-empty {expected} array, got shape {}",
-            shape_str(shape)
-        )));
-    }
-    Ok(())
-}
-
-/// An image stack `(n, h, w)` or `(n, h, w, 1 | 3)` as a 4-d view.
-pub fn stack_view<'b>(
-    a: &'b CowArray<'_, f32, IxDyn>,
-    what: &str,
-) -> PyResult<ArrayView4<'b, f32>> {
-    let v = a.view();
-    let shape = v.shape().to_vec();
-    let four = match v.ndim() {
-        3 => v.insert_axis(Axis(3)),
-        4 if matches!(shape[3], 1 | 3) => v,
-        _ => {
-            return Err(ShapeError::new_err(format!(
-                "{what}: expected an (n, h, w) or (n, h, w, 3) array, got shape {}",
-                shape_str(&shape)
-            )));
-        }
-    };
-    non_empty(&shape, what, "(n, h, w[, 3])")?;
-    four.into_dimensionality::<Ix4>()
-        .map_err(|e| ShapeError::new_err(format!("{what}: {e}")))
-}
-
-/// A 2-d view with the given name.
-pub fn view2<'b, T>(
-    a: &'b CowArray<'_, T, IxDyn>,
-    what: &str,
-    expected: &str,
-) -> PyResult<ArrayView2<'b, T>> {
-    let v = a.view();
-    let shape = v.shape().to_vec();
-    let v2 = v.into_dimensionality::<Ix2>().map_err(|_| {
-        ShapeError::new_err(format!(
-            "{what}: expected an {expected} array, got shape {}",
-            shape_str(&shape)
-        ))
-    })?;
-    Ok(v2)
-}
-
 /// Light directions `(n, 3)` as rows of f64.
 pub fn lights_rows(obj: &Bound<'_, PyAny>) -> PyResult<Vec<[f64; 3]>> {
-    let input = Input::extract(obj, "lights")?;
-    let view = input.view();
-    let f = view.doubles("lights")?;
-    let shape = f.shape().to_vec();
-    if f.ndim() != 2 || shape[1] != 3 {
-        return Err(ShapeError::new_err(format!(
-            "lights: expected an (n, 3) array, got shape {}",
-            shape_str(&shape)
-        )));
-    }
-    Ok(f.outer_iter().map(|r| [r[0], r[1], r[2]]).collect())
+    core(Input::extract(obj, "lights")?.view().rows3("lights"))
 }
 
 /// Per-light intensities: `(n,)` or `(n, 1)` grey, `(n, 3)` RGB.
 pub fn intensity_rows(obj: &Bound<'_, PyAny>) -> PyResult<Vec<Vec<f64>>> {
-    let input = Input::extract(obj, "intensities")?;
-    let view = input.view();
-    let f = view.doubles("intensities")?;
-    let shape = f.shape().to_vec();
-    match (f.ndim(), shape.get(1)) {
-        (1, _) => Ok(f.iter().map(|&v| vec![v]).collect()),
-        (2, Some(1 | 3)) => Ok(f
-            .outer_iter()
-            .map(|r| r.iter().copied().collect())
-            .collect()),
-        _ => Err(ShapeError::new_err(format!(
-            "intensities: expected an (n,), (n, 1) or (n, 3) array, got shape {}",
-            shape_str(&shape)
-        ))),
-    }
+    core(
+        Input::extract(obj, "intensities")?
+            .view()
+            .intensity_rows("intensities"),
+    )
 }
 
 /// An owned 2-d bool array from any mask input.
 pub fn mask_owned(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Array2<bool>> {
-    let input = Input::extract(obj, what)?;
-    let view = input.view();
-    let m = view.mask();
-    Ok(view2(&m, what, "(h, w)")?.to_owned())
+    core(Input::extract(obj, what)?.view().mask2(what))
 }
 
 /// Drops the channel axis of `(h, w, 1)` data.

@@ -5,7 +5,7 @@
 // `create_exception!` expands to the type-object boilerplate, which uses unsafe.
 #![allow(unsafe_code)]
 
-use pyo3::exceptions::{PyFileNotFoundError, PyMemoryError, PyOSError, PyValueError};
+use pyo3::exceptions::{PyFileNotFoundError, PyMemoryError, PyOSError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyDict, PyTuple, PyType};
@@ -21,12 +21,6 @@ pyo3::create_exception!(
     ShapeError,
     PhotoformError,
     "An array has the wrong number of dimensions, the wrong size, or is empty."
-);
-pyo3::create_exception!(
-    photoform,
-    DTypeError,
-    PhotoformError,
-    "An array has a dtype photoform does not accept (uint8, uint16, float32, float64; bool for masks)."
 );
 pyo3::create_exception!(
     photoform,
@@ -48,34 +42,75 @@ pyo3::create_exception!(
 );
 
 static TOO_LARGE: PyOnceLock<Py<PyType>> = PyOnceLock::new();
+static DTYPE: PyOnceLock<Py<PyType>> = PyOnceLock::new();
+
+/// An exception class below `PhotoformError` and a builtin `second` base,
+/// made with `type(...)` (the exception macro takes one base).
+fn dual_type<'py>(
+    py: Python<'py>,
+    cell: &'static PyOnceLock<Py<PyType>>,
+    name: &str,
+    second: Bound<'py, PyType>,
+    doc: &str,
+) -> PyResult<&'py Bound<'py, PyType>> {
+    cell.get_or_try_init(py, || -> PyResult<Py<PyType>> {
+        let bases = PyTuple::new(
+            py,
+            [
+                py.get_type::<PhotoformError>().into_any(),
+                second.into_any(),
+            ],
+        )?;
+        let ns = PyDict::new(py);
+        ns.set_item("__module__", "photoform")?;
+        ns.set_item("__doc__", doc)?;
+        let ty = py
+            .get_type::<PyType>()
+            .call1((name, bases, ns))?
+            .cast_into::<PyType>()?;
+        Ok(ty.unbind())
+    })
+    .map(|t| t.bind(py))
+}
 
 /// `TooLargeError(PhotoformError, MemoryError)`: a request or file over the
 /// memory limits (as numpy raises MemoryError for arrays it cannot allocate).
-/// Made with `type(...)`, since the exception macro takes one base.
 pub fn too_large_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
-    TOO_LARGE
-        .get_or_try_init(py, || -> PyResult<Py<PyType>> {
-            let bases = PyTuple::new(
-                py,
-                [
-                    py.get_type::<PhotoformError>().into_any(),
-                    py.get_type::<PyMemoryError>().into_any(),
-                ],
-            )?;
-            let ns = PyDict::new(py);
-            ns.set_item("__module__", "photoform")?;
-            ns.set_item(
-                "__doc__",
-                "A request or file would allocate more than the limits allow \
-                 (PHOTOFORM_MAX_MEMORY); a PhotoformError and a MemoryError.",
-            )?;
-            let ty = py
-                .get_type::<PyType>()
-                .call1(("TooLargeError", bases, ns))?
-                .cast_into::<PyType>()?;
-            Ok(ty.unbind())
+    dual_type(
+        py,
+        &TOO_LARGE,
+        "TooLargeError",
+        py.get_type::<PyMemoryError>(),
+        "A request or file would allocate more than the limits allow \
+         (PHOTOFORM_MAX_MEMORY); a PhotoformError and a MemoryError.",
+    )
+}
+
+/// `DTypeError(PhotoformError, TypeError)`: an array of a dtype photoform
+/// does not accept; a `TypeError` as numpy raises for wrong dtypes.
+pub fn dtype_error(py: Python<'_>) -> PyResult<&Bound<'_, PyType>> {
+    dual_type(
+        py,
+        &DTYPE,
+        "DTypeError",
+        py.get_type::<PyTypeError>(),
+        "An array has a dtype photoform does not accept (uint8, uint16, float32, \
+         float64; bool for masks); a PhotoformError and a TypeError.",
+    )
+}
+
+/// Raising a [`dtype_error`] where a `create_exception!` class would be used.
+pub struct DTypeError;
+
+impl DTypeError {
+    /// The exception with `msg`.
+    pub fn new_err(msg: impl Into<String>) -> PyErr {
+        let msg = msg.into();
+        Python::attach(|py| match dtype_error(py) {
+            Ok(ty) => PyErr::from_type(ty.clone(), msg),
+            Err(e) => e,
         })
-        .map(|t| t.bind(py))
+    }
 }
 
 /// A core error on its way to Python.
@@ -100,6 +135,7 @@ impl From<PyPhotoformError> for PyErr {
                 PyFileNotFoundError::new_err(msg)
             }
             E::Io { .. } => PyOSError::new_err(msg),
+            E::DType { .. } => DTypeError::new_err(msg),
             E::TooLarge { .. } => Python::attach(|py| match too_large_error(py) {
                 Ok(ty) => PyErr::from_type(ty.clone(), msg),
                 Err(e) => e,
@@ -119,7 +155,7 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add("PhotoformError", py.get_type::<PhotoformError>())?;
     m.add("ShapeError", py.get_type::<ShapeError>())?;
-    m.add("DTypeError", py.get_type::<DTypeError>())?;
+    m.add("DTypeError", dtype_error(py)?)?;
     m.add("LightsError", py.get_type::<LightsError>())?;
     m.add("ParameterError", py.get_type::<ParameterError>())?;
     m.add("DatasetError", py.get_type::<DatasetError>())?;

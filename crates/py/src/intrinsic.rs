@@ -1,9 +1,9 @@
 //! Intrinsic images: compose, recolour, decompose, LMSE.
 
-use crate::convert::{Input, View, mask_owned, shape_str, squeeze_channel, stack_view};
-use crate::error::{ParameterError, ShapeError, core};
+use crate::convert::{Input, View, mask_owned, squeeze_channel};
+use crate::error::{ParameterError, core};
 use crate::photometric::make_lights;
-use ndarray::{Array3, ArrayView3, Axis, CowArray, IxDyn};
+use ndarray::{Array3, ArrayView3, CowArray, IxDyn};
 use numpy::IntoPyArray;
 use photoform::intrinsic::{self as ii, RetinexOptions};
 use photoform::photometric::{Method, SolveOptions};
@@ -11,20 +11,7 @@ use pyo3::prelude::*;
 
 /// `(h, w)` or `(h, w, c)` as a 3-d view.
 fn image3<'b>(a: &'b CowArray<'_, f32, IxDyn>, what: &str) -> PyResult<ArrayView3<'b, f32>> {
-    let v = a.view();
-    let shape = v.shape().to_vec();
-    let v3 = match v.ndim() {
-        2 => v.insert_axis(Axis(2)),
-        3 => v,
-        _ => {
-            return Err(ShapeError::new_err(format!(
-                "{what}: expected an (h, w) or (h, w, c) array, got shape {}",
-                shape_str(&shape)
-            )));
-        }
-    };
-    v3.into_dimensionality()
-        .map_err(|e| ShapeError::new_err(format!("{what}: {e}")))
+    core(photoform::samples::image(&a.view(), what))
 }
 
 /// New albedo, the replaced colour, the recomposed image.
@@ -91,7 +78,7 @@ pub fn compose<'py>(
         }
     };
     let out = py.detach(|| -> PyResult<Array3<f32>> {
-        let (af, sf) = (av.floats("albedo")?, sv.floats("shading")?);
+        let (af, sf) = (core(av.floats("albedo"))?, core(sv.floats("shading"))?);
         core(ii::compose(image3(&af, "albedo")?, image3(&sf, "shading")?))
     })?;
     Ok(out_array(py, out, b))
@@ -114,7 +101,7 @@ pub fn dominant_colour<'py>(
     let av = ai.view();
     let m = mask.map(|m| mask_owned(m, "mask")).transpose()?;
     let c = py.detach(|| -> PyResult<[f32; 3]> {
-        let af = av.floats("albedo")?;
+        let af = core(av.floats("albedo"))?;
         core(ii::dominant_colour(
             image3(&af, "albedo")?,
             m.as_ref().map(|m| m.view()),
@@ -152,7 +139,7 @@ pub fn recolour<'py>(
     let b = bits(&av);
     let new = colour.map(|v| v as f32);
     let (albedo, old, image) = py.detach(|| -> PyResult<Recoloured> {
-        let af = av.floats("albedo")?;
+        let af = core(av.floats("albedo"))?;
         let (a, old) = core(ii::recolour(
             image3(&af, "albedo")?,
             m.as_ref().map(|m| m.view()),
@@ -160,7 +147,7 @@ pub fn recolour<'py>(
         ))?;
         let image = match &sv {
             Some(s) => {
-                let sf = s.floats("shading")?;
+                let sf = core(s.floats("shading"))?;
                 Some(core(ii::compose(a.view(), image3(&sf, "shading")?))?)
             }
             None => None,
@@ -226,22 +213,24 @@ pub fn decompose<'py>(
         _ => None,
     };
     let d = py.detach(|| -> PyResult<ii::Decomposition> {
-        let f = view.floats("images")?;
+        let f = core(view.floats("images"))?;
         let mv = m.as_ref().map(|m| m.view());
         match (method, &lights) {
             (ii::DecompositionMethod::Retinex, _) => {
                 core(ii::retinex(image3(&f, "images")?, mv, &opts))
             }
-            (ii::DecompositionMethod::Weiss, _) => {
-                core(ii::weiss(stack_view(&f, "images")?, mv, log_floor))
-            }
+            (ii::DecompositionMethod::Weiss, _) => core(ii::weiss(
+                core(photoform::samples::stack(&f.view(), "images"))?,
+                mv,
+                log_floor,
+            )),
             (_, Some(l)) => {
                 let o = SolveOptions {
                     method: Method::Threshold,
                     ..Default::default()
                 };
                 core(ii::from_photometric_stereo(
-                    stack_view(&f, "images")?,
+                    core(photoform::samples::stack(&f.view(), "images"))?,
                     l,
                     mv,
                     &o,
@@ -288,7 +277,7 @@ pub fn lmse<'py>(
     let (cv, ev) = (ci.view(), ei.view());
     let m = mask.map(|m| mask_owned(m, "mask")).transpose()?;
     py.detach(|| -> PyResult<f64> {
-        let (cf, ef) = (cv.floats("correct")?, ev.floats("estimate")?);
+        let (cf, ef) = (core(cv.floats("correct"))?, core(ev.floats("estimate"))?);
         core(ii::lmse(
             image3(&cf, "correct")?,
             image3(&ef, "estimate")?,

@@ -47,5 +47,15 @@ fn _photoform(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(constancy::correct, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::recovery_error, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::evaluate, m)?)?;
+    // The one list of exported names: everything registered above.
+    let mut names: Vec<String> = m
+        .dict()
+        .keys()
+        .iter()
+        .map(|k| k.extract::<String>())
+        .collect::<PyResult<_>>()?;
+    names.retain(|n| !n.starts_with('_') || n == "__version__");
+    names.sort();
+    m.add("__all__", names)?;
     Ok(())
 }

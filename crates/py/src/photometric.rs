@@ -1,11 +1,8 @@
 //! Photometric stereo, integrability, integration, rendering, evaluation.
 
-use crate::convert::{
-    Input, count, intensity_rows, lights_rows, non_empty, shape_str, squeeze_channel, stack_view,
-    view2,
-};
+use crate::convert::{Input, count, intensity_rows, lights_rows, squeeze_channel};
 use crate::error::{ParameterError, ShapeError, core};
-use ndarray::{Array2, Axis, Ix3};
+use ndarray::{Array2, Axis};
 use numpy::IntoPyArray;
 use photoform::integrate::{
     Camera, Gradients, IntegrateOptions, Intrinsics, depth_from_gradients, depth_from_normals,
@@ -121,12 +118,12 @@ pub fn photometric_stereo(
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
     let out = py.detach(|| -> PyResult<ps::NormalMap> {
-        let floats = view.floats("images")?;
-        let stack = stack_view(&floats, "images")?;
+        let floats = core(view.floats("images"))?;
+        let stack = core(photoform::samples::stack(&floats.view(), "images"))?;
         let mask_cow = mask_view.as_ref().map(|m| m.mask());
         let mask2 = mask_cow
             .as_ref()
-            .map(|m| view2(m, "mask", "(h, w)"))
+            .map(|m| core(photoform::samples::plane(&m.view(), "mask", "(h, w)")))
             .transpose()?;
         core(ps::solve(stack, &lights, mask2, &opts))
     })?;
@@ -181,17 +178,7 @@ fn normals_view<'b>(
     a: &'b ndarray::CowArray<'_, f32, ndarray::IxDyn>,
     what: &str,
 ) -> PyResult<ndarray::ArrayView3<'b, f32>> {
-    let shape = a.shape().to_vec();
-    if a.ndim() != 3 || shape[2] != 3 {
-        return Err(ShapeError::new_err(format!(
-            "{what}: expected an (h, w, 3) array, got shape {}",
-            shape_str(&shape)
-        )));
-    }
-    non_empty(&shape, what, "(h, w, 3)")?;
-    a.view()
-        .into_dimensionality::<Ix3>()
-        .map_err(|e| ShapeError::new_err(format!("{what}: {e}")))
+    core(photoform::samples::three(&a.view(), what, ""))
 }
 
 /// Gradients ``p = -nx/nz``, ``q = -ny/nz`` and the integrability error
@@ -214,12 +201,12 @@ pub fn integrability(
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
     let (g, res) = py.detach(|| -> PyResult<_> {
-        let f = view.floats("normals")?;
+        let f = core(view.floats("normals"))?;
         let n = normals_view(&f, "normals")?;
         let mask_cow = mask_view.as_ref().map(|m| m.mask());
         let m = mask_cow
             .as_ref()
-            .map(|m| view2(m, "mask", "(h, w)"))
+            .map(|m| core(photoform::samples::plane(&m.view(), "mask", "(h, w)")))
             .transpose()?;
         let g = core(photoform::integrate::gradients_from_normals(n, m))?;
         let res = core(photoform::integrate::integrability(&g, threshold))?;
@@ -290,9 +277,9 @@ pub fn integrate<'py>(
             let item = t.get_item(i)?;
             let input = Input::extract(&item, what)?;
             let v = input.view();
-            let f = v.floats(what)?;
-            non_empty(f.shape(), what, "(h, w)")?;
-            Ok(view2(&f, what, "(h, w)")?.to_owned())
+            let f = core(v.floats(what))?;
+            core(photoform::samples::non_empty(f.shape(), what, "(h, w)"))?;
+            Ok(core(photoform::samples::plane(&f.view(), what, "(h, w)"))?.to_owned())
         };
         let g = core(Gradients::new(grad(0, "p")?, grad(1, "q")?))?;
         py.detach(|| {
@@ -306,7 +293,7 @@ pub fn integrate<'py>(
         let input = Input::extract(data, "normals")?;
         let v = input.view();
         py.detach(|| -> PyResult<Array2<f32>> {
-            let f = v.floats("normals")?;
+            let f = core(v.floats("normals"))?;
             let n = normals_view(&f, "normals")?;
             Ok(core(depth_from_normals(
                 n,
@@ -335,11 +322,11 @@ pub fn angular_error<'py>(
     let (va, vb) = (a.view(), b.view());
     let mask_view = mask_input.as_ref().map(|m| m.view());
     let e = py.detach(|| -> PyResult<Array2<f32>> {
-        let (fa, fb) = (va.floats("normals")?, vb.floats("normals_gt")?);
+        let (fa, fb) = (core(va.floats("normals"))?, core(vb.floats("normals_gt"))?);
         let mask_cow = mask_view.as_ref().map(|m| m.mask());
         let m = mask_cow
             .as_ref()
-            .map(|m| view2(m, "mask", "(h, w)"))
+            .map(|m| core(photoform::samples::plane(&m.view(), "mask", "(h, w)")))
             .transpose()?;
         core(ps::angular_error(
             normals_view(&fa, "normals")?,
@@ -362,7 +349,7 @@ pub fn error_stats<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let input = Input::extract(errors, "errors")?;
     let v = input.view();
-    let f = v.floats("errors")?;
+    let f = core(v.floats("errors"))?;
     let s = ps::error_stats(f.iter())
         .ok_or_else(|| crate::error::PhotoformError::new_err("errors: no finite value"))?;
     let d = PyDict::new(py);

@@ -5,10 +5,12 @@
 //! written back per the output type. [`convert`] goes from RGB (or BGR) to a
 //! space; [`convert_back`] from a space to RGB (or BGR) where an inverse
 //! exists.
+mod route;
 pub mod scalar;
 mod simd;
 mod types;
 
+pub use route::{Route, RouteOptions};
 pub use scalar::{Grey, LabConstants, White};
 pub use types::*;
 

@@ -34,7 +34,9 @@ pub use crate::io::constancy_set::{ConstancySet, Item, load_constancy_set, read_
 pub use correct::{Correction, EXERCISE_TARGET, apply_gains, correct, gains};
 pub use estimate::estimate;
 pub use evaluate::{AngularStats, MethodResult, evaluate, recovery_error, recovery_stats};
-pub use u8::{apply_gains_u8, estimate_grey_world_u8};
+pub use u8::{
+    OutputType, apply_gains_u8, correct_samples, estimate_grey_world_u8, estimate_samples,
+};
 
 use crate::error::{Error, Result};
 use ndarray::{Array2, ArrayView3, Axis, Zip};

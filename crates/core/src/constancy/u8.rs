@@ -1,5 +1,6 @@
-//! The 8-bit paths: Grey-World and the correction on `u8` data without a
-//! float copy.
+//! The 8-bit paths (Grey-World and the correction on `u8` data without a
+//! float copy) and the dispatch on the input's sample type that chooses
+//! them.
 
 use super::*;
 use crate::error::{Error, Result};
@@ -107,4 +108,84 @@ pub fn apply_gains_u8(image: ArrayView3<'_, u8>, gains: [f32; 3]) -> Array3<u8> 
             }
         });
     out
+}
+
+/// Estimates from any accepted sample type: 8-bit Grey-World without a
+/// float copy, the rest through [`estimate`] on float32 intensities.
+///
+/// # Errors
+/// As [`estimate`]; [`Error::DType`] for booleans; [`Error::Shape`] for
+/// anything but a non-empty `(h, w, 3)` image.
+pub fn estimate_samples(
+    image: &crate::samples::Samples<'_>,
+    method: &Method,
+    opts: &EstimateOptions,
+) -> Result<[f64; 3]> {
+    use crate::samples::{Samples, three};
+    if let (Samples::U8(a), Method::GreyWorld) = (image, method) {
+        return estimate_grey_world_u8(three(a, "image", "RGB")?, opts);
+    }
+    let f = image.floats("image")?;
+    estimate(three(&f.view(), "image", "RGB")?, method, opts)
+}
+
+/// The sample type of a corrected image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OutputType {
+    /// float32 (clipped only if asked).
+    F32,
+    /// 8-bit, rounded (hence clipped).
+    U8,
+    /// 16-bit, rounded (hence clipped).
+    U16,
+}
+
+impl std::str::FromStr for OutputType {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "float32" => Ok(OutputType::F32),
+            "uint8" => Ok(OutputType::U8),
+            "uint16" => Ok(OutputType::U16),
+            _ => Err(crate::samples::dtype_error(
+                "dtype",
+                &format!("{s:?}"),
+                "None, \"float32\", \"uint8\" or \"uint16\"",
+            )),
+        }
+    }
+}
+
+/// Corrects an image of any accepted sample type (see [`correct`]):
+/// 8-bit in and out never goes through floats for the neutral form.
+///
+/// # Errors
+/// As [`gains`]; [`Error::DType`] or [`Error::Shape`] as [`estimate_samples`].
+pub fn correct_samples(
+    image: &crate::samples::Samples<'_>,
+    illuminant: [f64; 3],
+    form: &Correction,
+    clip: bool,
+    output: OutputType,
+) -> Result<crate::colour::Image> {
+    use crate::colour::Image;
+    use crate::samples::{Samples, three};
+    if let (OutputType::U8, Samples::U8(a), Correction::Neutral) = (output, image, form) {
+        let rgb = three(a, "image", "RGB")?;
+        let g = gains(Array3::<f32>::zeros((1, 1, 3)).view(), illuminant, form)?;
+        return Ok(Image::U8(apply_gains_u8(rgb, g)));
+    }
+    let f = image.floats("image")?;
+    let rgb = three(&f.view(), "image", "RGB")?;
+    let g = gains(rgb, illuminant, form)?;
+    Ok(match (output, image) {
+        (OutputType::U8, Samples::U8(a)) => Image::U8(apply_gains_u8(three(a, "image", "RGB")?, g)),
+        (OutputType::U8, _) => {
+            Image::U8(apply_gains(rgb, g, true).mapv(|v| (v * 255.0).round() as u8))
+        }
+        (OutputType::U16, _) => {
+            Image::U16(apply_gains(rgb, g, true).mapv(|v| (v * 65535.0).round() as u16))
+        }
+        (OutputType::F32, _) => Image::F32(apply_gains(rgb, g, clip)),
+    })
 }
