@@ -144,35 +144,16 @@ pub fn write_exr_depth(path: &Path, depth: ArrayView2<'_, f32>) -> Result<()> {
     write_exr(path, depth.insert_axis(ndarray::Axis(2)), "Z")
 }
 
-/// Viridis, sampled at 9 points (matplotlib's colour map data, CC0).
-const VIRIDIS: [[f32; 3]; 9] = [
-    [0.267, 0.005, 0.329],
-    [0.283, 0.141, 0.458],
-    [0.254, 0.265, 0.530],
-    [0.207, 0.372, 0.553],
-    [0.164, 0.471, 0.558],
-    [0.128, 0.567, 0.551],
-    [0.135, 0.659, 0.518],
-    [0.267, 0.749, 0.441],
-    [0.993, 0.906, 0.144],
-];
-
-/// Maps `t` in [0, 1] to a viridis-like colour (piecewise linear).
+/// Maps `t` in [0, 1] (clamped; NaN as 0) to viridis, matplotlib's colour
+/// map (the `colorous` crate's data).
 pub fn colourmap(t: f32) -> [u8; 3] {
     let t = if t.is_finite() {
         t.clamp(0.0, 1.0)
     } else {
         0.0
     };
-    let x = t * (VIRIDIS.len() - 1) as f32;
-    let i = (x.floor() as usize).min(VIRIDIS.len() - 2);
-    let f = x - i as f32;
-    let mut out = [0u8; 3];
-    for ch in 0..3 {
-        let v = VIRIDIS[i][ch] * (1.0 - f) + VIRIDIS[i + 1][ch] * f;
-        out[ch] = (v * 255.0).round() as u8;
-    }
-    out
+    let c = colorous::VIRIDIS.eval_continuous(f64::from(t));
+    [c.r, c.g, c.b]
 }
 
 /// Writes `values` through the colour map with `t = value / scale`;
