@@ -1,343 +1,75 @@
-//! A 5x7 bitmap font for the labels of contact sheets (upper case, digits
-//! and a little punctuation; lower case is drawn as upper case, anything
-//! else as a blank).
+//! Text on pictures: labels of the contact sheets, rasterised with
+//! `ab_glyph` from DejaVu Sans (bundled by the `dejavu` crate; Bitstream
+//! Vera / DejaVu licence), anti-aliased, any Unicode the font covers.
 
-const GLYPHS: &[(char, [&str; 7])] = &[
-    (
-        'A',
-        [
-            ".###.", "#...#", "#...#", "#####", "#...#", "#...#", "#...#",
-        ],
-    ),
-    (
-        'B',
-        [
-            "####.", "#...#", "#...#", "####.", "#...#", "#...#", "####.",
-        ],
-    ),
-    (
-        'C',
-        [
-            ".###.", "#...#", "#....", "#....", "#....", "#...#", ".###.",
-        ],
-    ),
-    (
-        'D',
-        [
-            "####.", "#...#", "#...#", "#...#", "#...#", "#...#", "####.",
-        ],
-    ),
-    (
-        'E',
-        [
-            "#####", "#....", "#....", "####.", "#....", "#....", "#####",
-        ],
-    ),
-    (
-        'F',
-        [
-            "#####", "#....", "#....", "####.", "#....", "#....", "#....",
-        ],
-    ),
-    (
-        'G',
-        [
-            ".###.", "#...#", "#....", "#.###", "#...#", "#...#", ".####",
-        ],
-    ),
-    (
-        'H',
-        [
-            "#...#", "#...#", "#...#", "#####", "#...#", "#...#", "#...#",
-        ],
-    ),
-    (
-        'I',
-        [
-            ".###.", "..#..", "..#..", "..#..", "..#..", "..#..", ".###.",
-        ],
-    ),
-    (
-        'J',
-        [
-            "..###", "...#.", "...#.", "...#.", "...#.", "#..#.", ".##..",
-        ],
-    ),
-    (
-        'K',
-        [
-            "#...#", "#..#.", "#.#..", "##...", "#.#..", "#..#.", "#...#",
-        ],
-    ),
-    (
-        'L',
-        [
-            "#....", "#....", "#....", "#....", "#....", "#....", "#####",
-        ],
-    ),
-    (
-        'M',
-        [
-            "#...#", "##.##", "#.#.#", "#.#.#", "#...#", "#...#", "#...#",
-        ],
-    ),
-    (
-        'N',
-        [
-            "#...#", "#...#", "##..#", "#.#.#", "#..##", "#...#", "#...#",
-        ],
-    ),
-    (
-        'O',
-        [
-            ".###.", "#...#", "#...#", "#...#", "#...#", "#...#", ".###.",
-        ],
-    ),
-    (
-        'P',
-        [
-            "####.", "#...#", "#...#", "####.", "#....", "#....", "#....",
-        ],
-    ),
-    (
-        'Q',
-        [
-            ".###.", "#...#", "#...#", "#...#", "#.#.#", "#..#.", ".##.#",
-        ],
-    ),
-    (
-        'R',
-        [
-            "####.", "#...#", "#...#", "####.", "#.#..", "#..#.", "#...#",
-        ],
-    ),
-    (
-        'S',
-        [
-            ".####", "#....", "#....", ".###.", "....#", "....#", "####.",
-        ],
-    ),
-    (
-        'T',
-        [
-            "#####", "..#..", "..#..", "..#..", "..#..", "..#..", "..#..",
-        ],
-    ),
-    (
-        'U',
-        [
-            "#...#", "#...#", "#...#", "#...#", "#...#", "#...#", ".###.",
-        ],
-    ),
-    (
-        'V',
-        [
-            "#...#", "#...#", "#...#", "#...#", "#...#", ".#.#.", "..#..",
-        ],
-    ),
-    (
-        'W',
-        [
-            "#...#", "#...#", "#...#", "#.#.#", "#.#.#", "#.#.#", ".#.#.",
-        ],
-    ),
-    (
-        'X',
-        [
-            "#...#", "#...#", ".#.#.", "..#..", ".#.#.", "#...#", "#...#",
-        ],
-    ),
-    (
-        'Y',
-        [
-            "#...#", "#...#", ".#.#.", "..#..", "..#..", "..#..", "..#..",
-        ],
-    ),
-    (
-        'Z',
-        [
-            "#####", "....#", "...#.", "..#..", ".#...", "#....", "#####",
-        ],
-    ),
-    (
-        '0',
-        [
-            ".###.", "#...#", "#..##", "#.#.#", "##..#", "#...#", ".###.",
-        ],
-    ),
-    (
-        '1',
-        [
-            "..#..", ".##..", "..#..", "..#..", "..#..", "..#..", ".###.",
-        ],
-    ),
-    (
-        '2',
-        [
-            ".###.", "#...#", "....#", "...#.", "..#..", ".#...", "#####",
-        ],
-    ),
-    (
-        '3',
-        [
-            "#####", "...#.", "..#..", "...#.", "....#", "#...#", ".###.",
-        ],
-    ),
-    (
-        '4',
-        [
-            "...#.", "..##.", ".#.#.", "#..#.", "#####", "...#.", "...#.",
-        ],
-    ),
-    (
-        '5',
-        [
-            "#####", "#....", "####.", "....#", "....#", "#...#", ".###.",
-        ],
-    ),
-    (
-        '6',
-        [
-            "..##.", ".#...", "#....", "####.", "#...#", "#...#", ".###.",
-        ],
-    ),
-    (
-        '7',
-        [
-            "#####", "....#", "...#.", "..#..", ".#...", ".#...", ".#...",
-        ],
-    ),
-    (
-        '8',
-        [
-            ".###.", "#...#", "#...#", ".###.", "#...#", "#...#", ".###.",
-        ],
-    ),
-    (
-        '9',
-        [
-            ".###.", "#...#", "#...#", ".####", "....#", "...#.", ".##..",
-        ],
-    ),
-    (
-        '.',
-        [
-            ".....", ".....", ".....", ".....", ".....", ".##..", ".##..",
-        ],
-    ),
-    (
-        ',',
-        [
-            ".....", ".....", ".....", ".....", ".##..", "..#..", ".#...",
-        ],
-    ),
-    (
-        ':',
-        [
-            ".....", ".##..", ".##..", ".....", ".##..", ".##..", ".....",
-        ],
-    ),
-    (
-        '-',
-        [
-            ".....", ".....", ".....", "#####", ".....", ".....", ".....",
-        ],
-    ),
-    (
-        '+',
-        [
-            ".....", "..#..", "..#..", "#####", "..#..", "..#..", ".....",
-        ],
-    ),
-    (
-        '=',
-        [
-            ".....", ".....", "#####", ".....", "#####", ".....", ".....",
-        ],
-    ),
-    (
-        '/',
-        [
-            ".....", "....#", "...#.", "..#..", ".#...", "#....", ".....",
-        ],
-    ),
-    (
-        '(',
-        [
-            "...#.", "..#..", ".#...", ".#...", ".#...", "..#..", "...#.",
-        ],
-    ),
-    (
-        ')',
-        [
-            ".#...", "..#..", "...#.", "...#.", "...#.", "..#..", ".#...",
-        ],
-    ),
-    (
-        '\'',
-        [
-            "..#..", "..#..", ".#...", ".....", ".....", ".....", ".....",
-        ],
-    ),
-    (
-        '*',
-        [
-            ".....", "..#..", "#.#.#", ".###.", "#.#.#", "..#..", ".....",
-        ],
-    ),
-    (
-        '_',
-        [
-            ".....", ".....", ".....", ".....", ".....", ".....", "#####",
-        ],
-    ),
-];
+use ab_glyph::{Font, FontRef, PxScale, ScaleFont, point};
+use std::sync::OnceLock;
 
-/// Glyph cell: 5 columns + 1 spacing, 7 rows.
-pub const ADVANCE: usize = 6;
-/// Glyph height.
-pub const HEIGHT: usize = 7;
-
-fn glyph(c: char) -> Option<&'static [&'static str; 7]> {
-    let c = c.to_ascii_uppercase();
-    GLYPHS.iter().find(|(g, _)| *g == c).map(|(_, rows)| rows)
+fn font() -> Option<&'static FontRef<'static>> {
+    static FONT: OnceLock<Option<FontRef<'static>>> = OnceLock::new();
+    FONT.get_or_init(|| FontRef::try_from_slice(dejavu::sans::regular()).ok())
+        .as_ref()
 }
 
-/// Width in pixels of `text` at `scale`.
-pub fn text_width(text: &str, scale: usize) -> usize {
-    text.chars().count() * ADVANCE * scale
+/// The height of a line of text at `px` pixels (ascent + descent).
+pub fn line_height(px: f32) -> usize {
+    font().map_or(px.ceil() as usize, |f| {
+        let s = f.as_scaled(PxScale::from(px));
+        (s.ascent() - s.descent()).ceil() as usize
+    })
 }
 
-/// Draws `text` into an RGB8 buffer of width `w` (pixels outside are
-/// skipped) with its top-left corner at `(x, y)`.
-pub fn draw(
-    buf: &mut [u8],
-    w: usize,
-    x: usize,
-    y: usize,
-    text: &str,
-    scale: usize,
-    colour: [u8; 3],
-) {
-    let h = buf.len() / (3 * w.max(1));
-    for (i, ch) in text.chars().enumerate() {
-        let Some(rows) = glyph(ch) else { continue };
-        for (r, row) in rows.iter().enumerate() {
-            for (c, bit) in row.bytes().enumerate() {
-                if bit != b'#' {
-                    continue;
-                }
-                for dy in 0..scale {
-                    for dx in 0..scale {
-                        let px = x + (i * ADVANCE + c) * scale + dx;
-                        let py = y + r * scale + dy;
-                        if px < w && py < h {
-                            buf[(py * w + px) * 3..(py * w + px) * 3 + 3].copy_from_slice(&colour);
-                        }
-                    }
-                }
-            }
+/// Width in pixels of `text` at `px` pixels.
+pub fn text_width(text: &str, px: f32) -> usize {
+    let Some(f) = font() else { return 0 };
+    let s = f.as_scaled(PxScale::from(px));
+    let mut w = 0.0f32;
+    let mut prev = None;
+    for c in text.chars() {
+        let id = s.glyph_id(c);
+        if let Some(p) = prev {
+            w += s.kern(p, id);
         }
+        w += s.h_advance(id);
+        prev = Some(id);
+    }
+    w.ceil() as usize
+}
+
+/// Draws `text` at `px` pixels into an RGB8 buffer of width `w` with the
+/// line's top-left corner at `(x, y)`, blending `colour` by each pixel's
+/// coverage; pixels outside the buffer are skipped.
+pub fn draw(buf: &mut [u8], w: usize, x: usize, y: usize, text: &str, px: f32, colour: [u8; 3]) {
+    let Some(f) = font() else { return };
+    let h = buf.len() / (3 * w.max(1));
+    let s = f.as_scaled(PxScale::from(px));
+    let baseline = y as f32 + s.ascent();
+    let mut caret = x as f32;
+    let mut prev = None;
+    for c in text.chars() {
+        let id = s.glyph_id(c);
+        if let Some(p) = prev {
+            caret += s.kern(p, id);
+        }
+        let glyph = id.with_scale_and_position(s.scale(), point(caret, baseline));
+        caret += s.h_advance(id);
+        prev = Some(id);
+        let Some(outline) = f.outline_glyph(glyph) else {
+            continue;
+        };
+        let b = outline.px_bounds();
+        outline.draw(|gx, gy, cov| {
+            let (px_x, px_y) = (b.min.x as i64 + gx as i64, b.min.y as i64 + gy as i64);
+            if px_x < 0 || px_y < 0 || px_x as usize >= w || px_y as usize >= h {
+                return;
+            }
+            let o = (px_y as usize * w + px_x as usize) * 3;
+            let a = cov.clamp(0.0, 1.0);
+            for k in 0..3 {
+                let v = buf[o + k] as f32 * (1.0 - a) + colour[k] as f32 * a;
+                buf[o + k] = v.round() as u8;
+            }
+        });
     }
 }
 
@@ -346,28 +78,17 @@ mod tests {
     use super::*;
 
     #[test]
-    fn glyphs_are_well_formed_and_distinct() {
-        for (c, rows) in GLYPHS {
-            assert!(
-                rows.iter()
-                    .all(|r| r.len() == 5 && r.bytes().all(|b| b == b'#' || b == b'.')),
-                "{c}"
-            );
-        }
-        for (i, (a, ra)) in GLYPHS.iter().enumerate() {
-            for (b, rb) in &GLYPHS[i + 1..] {
-                assert!(a != b && ra != rb, "{a} {b}");
-            }
-        }
-    }
-
-    #[test]
-    fn draws_inside_and_clips() {
-        let mut buf = vec![0u8; 20 * 10 * 3];
-        draw(&mut buf, 20, 0, 0, "Hi", 1, [255, 255, 255]);
-        assert!(buf.contains(&255));
-        assert_eq!(buf[0], 255); // H's top-left pixel
-        draw(&mut buf, 20, 15, 8, "WWW", 2, [1, 2, 3]); // mostly outside: no panic
-        assert_eq!(text_width("abc", 2), 36);
+    fn the_font_loads_and_text_has_ink() {
+        assert!(font().is_some(), "the bundled font must parse");
+        let (w, h) = (80, 24);
+        let mut buf = vec![255u8; w * h * 3];
+        draw(&mut buf, w, 2, 2, "Hue 0–360", 16.0, [0, 0, 0]);
+        let dark = buf.chunks(3).filter(|p| p[0] < 128).count();
+        assert!(dark > 30, "{dark} dark pixels");
+        assert!(text_width("Hue", 16.0) > 20 && text_width("Hue", 16.0) < 40);
+        assert!(line_height(16.0) >= 16);
+        // Mostly outside the buffer: clipped, no panic.
+        draw(&mut buf, w, 70, 20, "WWW", 32.0, [1, 2, 3]);
+        draw(&mut buf, w, 0, 0, "", 16.0, [1, 2, 3]);
     }
 }

@@ -323,7 +323,8 @@ fn convert_back_one(
 }
 
 const TILE_H: usize = 256;
-const SCALE: usize = 2;
+/// Label size on the contact sheet, pixels.
+const LABEL_PX: f32 = 16.0;
 const PAD: usize = 8;
 
 /// Box-filters a plane (or each channel) to height `TILE_H` at most.
@@ -352,24 +353,24 @@ fn shrink(img: &Array3<f32>) -> Array3<f32> {
 
 /// Writes the original and every labelled tile in one row, labels above.
 fn contact_sheet(path: &Path, rgb: &Array3<f32>, tiles: &[Tile]) -> Result<()> {
-    let mut all = vec![("ORIGINAL".to_string(), shrink(rgb))];
+    let mut all = vec![("original".to_string(), shrink(rgb))];
     for (label, t) in tiles {
         let t3 = t.view().insert_axis(Axis(2));
         let t3 = ndarray::concatenate(Axis(2), &[t3, t3, t3])?;
         all.push((label.clone(), shrink(&t3)));
     }
-    let label_h = font::HEIGHT * SCALE + 2 * PAD;
+    let label_h = font::line_height(LABEL_PX) + 2 * PAD;
     let th = all.iter().map(|(_, t)| t.dim().0).max().unwrap_or(1);
     let widths: Vec<usize> = all
         .iter()
-        .map(|(l, t)| t.dim().1.max(font::text_width(l, SCALE)))
+        .map(|(l, t)| t.dim().1.max(font::text_width(l, LABEL_PX)))
         .collect();
     let w = widths.iter().sum::<usize>() + PAD * (all.len() + 1);
     let h = label_h + th + PAD;
     let mut buf = vec![255u8; w * h * 3];
     let mut x0 = PAD;
     for ((label, t), tw) in all.iter().zip(&widths) {
-        font::draw(&mut buf, w, x0, PAD, label, SCALE, [0, 0, 0]);
+        font::draw(&mut buf, w, x0, PAD, label, LABEL_PX, [0, 0, 0]);
         let (rh, rw, _) = t.dim();
         for r in 0..rh {
             for c in 0..rw {
