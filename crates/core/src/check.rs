@@ -26,18 +26,26 @@ pub fn mask(mask: Option<&ArrayView2<'_, bool>>, h: usize, w: usize, of: &str) -
 /// # Errors
 /// [`Error::Shape`] naming `what`.
 pub fn vectors(a: &ArrayView3<'_, f32>, what: &str) -> Result<(usize, usize)> {
+    three(a, what, "array")
+}
+
+/// A non-empty `(h, w, 3)` `kind` (`array`, `RGB image`).
+fn three(a: &ArrayView3<'_, f32>, what: &str, kind: &str) -> Result<(usize, usize)> {
     let (h, w, c) = a.dim();
     if c != 3 {
         return Err(Error::shape(
             what,
-            "an (h, w, 3) array",
+            format!("an (h, w, 3) {kind}"),
             format!("{:?}", a.shape()),
         ));
     }
     if h == 0 || w == 0 {
         return Err(Error::shape(
             what,
-            "a non-empty (h, w, 3) array",
+            format!(
+                "a non-empty (h, w, 3) {}",
+                if kind == "array" { "array" } else { "image" }
+            ),
             format!("{:?}", a.shape()),
         ));
     }
@@ -49,22 +57,7 @@ pub fn vectors(a: &ArrayView3<'_, f32>, what: &str) -> Result<(usize, usize)> {
 /// # Errors
 /// [`Error::Shape`] naming `what`.
 pub fn rgb(a: &ArrayView3<'_, f32>, what: &str) -> Result<(usize, usize)> {
-    let (h, w, c) = a.dim();
-    if c != 3 {
-        return Err(Error::shape(
-            what,
-            "an (h, w, 3) RGB image",
-            format!("{:?}", a.shape()),
-        ));
-    }
-    if h == 0 || w == 0 {
-        return Err(Error::shape(
-            what,
-            "a non-empty (h, w, 3) image",
-            format!("{:?}", a.shape()),
-        ));
-    }
-    Ok((h, w))
+    three(a, what, "RGB image")
 }
 
 /// `b` of the same shape as `a` (named `of`).

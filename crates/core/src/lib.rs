@@ -22,6 +22,9 @@
 //! assert!(error_stats(err.iter()).unwrap().mean < 0.01);
 //! ```
 
+#[macro_use]
+mod names;
+
 pub mod camera;
 pub mod check;
 pub mod colour;

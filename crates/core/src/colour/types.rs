@@ -25,51 +25,21 @@ pub enum Range {
     Studio,
 }
 
-impl FromStr for Standard {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s
-            .to_ascii_lowercase()
-            .replace(['.', '-', '_', ' '], "")
-            .as_str()
-        {
-            "601" | "bt601" => Ok(Standard::Bt601),
-            "709" | "bt709" => Ok(Standard::Bt709),
-            _ => Err(Error::parameter(
-                "standard",
-                format!("{s:?}: expected 601 or 709"),
-            )),
-        }
-    }
-}
+named_enum!(Standard, "standard", "standard", {
+    Bt601 => "601" | "bt601" | "bt.601" | "bt-601",
+    Bt709 => "709" | "bt709" | "bt.709" | "bt-709",
+});
 
-impl FromStr for Range {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().as_str() {
-            "full" => Ok(Range::Full),
-            "studio" | "limited" => Ok(Range::Studio),
-            _ => Err(Error::parameter(
-                "range",
-                format!("{s:?}: expected full or studio"),
-            )),
-        }
-    }
-}
+named_enum!(Range, "range", "range", {
+    Full => "full",
+    Studio => "studio" | "limited",
+});
 
-impl FromStr for Encoding {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().as_str() {
-            "linear" => Ok(Encoding::Linear),
-            "srgb" => Ok(Encoding::Srgb),
-            _ => Err(Error::parameter(
-                "encoding",
-                format!("{s:?}: expected linear or srgb"),
-            )),
-        }
-    }
-}
+named_enum!(Preset, "preset", "preset", {
+    Default => "default" | "photoform",
+    OpenCv => "opencv" | "cv2",
+    Skimage => "skimage" | "scikit-image",
+});
 
 /// A target (or source) colour space.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -191,31 +161,6 @@ pub enum Preset {
     Skimage,
 }
 
-impl FromStr for Preset {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().as_str() {
-            "default" | "photoform" => Ok(Preset::Default),
-            "opencv" | "cv2" => Ok(Preset::OpenCv),
-            "skimage" | "scikit-image" => Ok(Preset::Skimage),
-            _ => Err(Error::parameter(
-                "preset",
-                format!("unknown preset {s:?}; expected default, opencv or skimage"),
-            )),
-        }
-    }
-}
-
-impl fmt::Display for Preset {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Preset::Default => "default",
-            Preset::OpenCv => "opencv",
-            Preset::Skimage => "skimage",
-        })
-    }
-}
-
 /// Channel order of RGB data.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Order {
@@ -234,6 +179,11 @@ pub enum Encoding {
     /// sRGB-encoded: decoded first.
     Srgb,
 }
+
+named_enum!(Encoding, "encoding", "encoding", {
+    Linear => "linear",
+    Srgb => "srgb",
+});
 
 /// A fully specified conversion.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -36,8 +36,6 @@ pub(crate) use poisson::solve_edges;
 use crate::error::{Error, Result};
 pub use gradients::Gradients;
 use ndarray::{Array2, ArrayView2, ArrayView3};
-use std::fmt;
-use std::str::FromStr;
 pub use surface::{Mesh, mesh_from_depth, normals_from_depth, point, shaded_depth};
 
 /// How to integrate.
@@ -66,6 +64,16 @@ pub enum Integration {
     Discontinuity,
 }
 
+named_enum!(Integration, "method", "integration method", {
+    Column => "column" | "col",
+    Row => "row",
+    Average => "average" | "avg",
+    FrankotChellappa => "frankot-chellappa" | "fc" | "fourier",
+    Poisson => "poisson" | "dct",
+    Masked => "masked" | "least-squares" | "ls",
+    Discontinuity => "discontinuity" | "bilateral" | "bini",
+});
+
 impl Integration {
     /// Every method.
     pub const ALL: [Integration; 7] = [
@@ -78,50 +86,9 @@ impl Integration {
         Integration::Discontinuity,
     ];
 
-    /// Canonical name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Integration::Column => "column",
-            Integration::Row => "row",
-            Integration::Average => "average",
-            Integration::FrankotChellappa => "frankot-chellappa",
-            Integration::Poisson => "poisson",
-            Integration::Masked => "masked",
-            Integration::Discontinuity => "discontinuity",
-        }
-    }
-
     /// True for the methods that integrate only inside the mask.
     pub fn handles_masks(self) -> bool {
         matches!(self, Integration::Masked | Integration::Discontinuity)
-    }
-}
-
-impl fmt::Display for Integration {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Integration {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().replace('_', "-").as_str() {
-            "column" | "col" => Ok(Integration::Column),
-            "row" => Ok(Integration::Row),
-            "average" | "avg" => Ok(Integration::Average),
-            "frankot-chellappa" | "fc" | "fourier" => Ok(Integration::FrankotChellappa),
-            "poisson" | "dct" => Ok(Integration::Poisson),
-            "masked" | "least-squares" | "ls" => Ok(Integration::Masked),
-            "discontinuity" | "bilateral" | "bini" => Ok(Integration::Discontinuity),
-            _ => Err(Error::parameter(
-                "method",
-                format!(
-                    "unknown integration method {s:?}; expected one of column, row, average, \
-                     frankot-chellappa, poisson, masked, discontinuity"
-                ),
-            )),
-        }
     }
 }
 

@@ -224,22 +224,11 @@ pub enum DecompositionMethod {
     PhotometricStereo,
 }
 
-impl std::str::FromStr for DecompositionMethod {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().as_str() {
-            "retinex" => Ok(DecompositionMethod::Retinex),
-            "weiss" => Ok(DecompositionMethod::Weiss),
-            "ps" | "photometric-stereo" | "photometric_stereo" => {
-                Ok(DecompositionMethod::PhotometricStereo)
-            }
-            _ => Err(Error::parameter(
-                "method",
-                format!("{s:?}: expected retinex, weiss or ps"),
-            )),
-        }
-    }
-}
+named_enum!(DecompositionMethod, "method", "decomposition method", {
+    Retinex => "retinex",
+    Weiss => "weiss",
+    PhotometricStereo => "ps" | "photometric-stereo",
+});
 
 /// An albedo and a shading.
 #[derive(Debug, Clone, PartialEq)]

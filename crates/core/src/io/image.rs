@@ -397,15 +397,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn srgb_round_trip() {
-        for i in 0..=100 {
-            let v = i as f32 / 100.0;
-            assert!((linear_to_srgb(srgb_to_linear(v)) - v).abs() < 1e-5);
-        }
-        assert!((srgb_to_linear(0.5) - 0.214_041).abs() < 1e-5);
-    }
-
-    #[test]
     fn sixteen_bit_png_keeps_precision() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("a.png");

@@ -48,6 +48,17 @@ pub fn parse_rows_of_three(text: &str, file: &Path) -> Result<Vec<(usize, [f64; 
     Ok(out)
 }
 
+/// One row of `file` per image of `filenames.txt`.
+fn same_count(rows: usize, images: usize, what: &str, file: &Path) -> Result<()> {
+    if rows != images {
+        return Err(Error::dataset(
+            file,
+            format!("{rows} {what} but filenames.txt lists {images} images"),
+        ));
+    }
+    Ok(())
+}
+
 /// Loads a DiLiGenT-layout folder.
 pub(super) fn load(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
     let names_file = dir.join("filenames.txt");
@@ -55,16 +66,7 @@ pub(super) fn load(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
     let dir_file = dir.join("light_directions.txt");
     let rows = parse_rows_of_three(&read_text(&dir_file)?, &dir_file)?;
     let dirs: Vec<[f64; 3]> = rows.iter().map(|r| r.1).collect();
-    if dirs.len() != names.len() {
-        return Err(Error::dataset(
-            &dir_file,
-            format!(
-                "{} light directions but filenames.txt lists {} images",
-                dirs.len(),
-                names.len()
-            ),
-        ));
-    }
+    same_count(dirs.len(), names.len(), "light directions", &dir_file)?;
     for (line, d) in &rows {
         check_direction(*d, &dir_file, *line)?;
     }
@@ -75,16 +77,7 @@ pub(super) fn load(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
             .into_iter()
             .map(|r| r.1)
             .collect();
-        if e.len() != names.len() {
-            return Err(Error::dataset(
-                &int_file,
-                format!(
-                    "{} intensities but filenames.txt lists {} images",
-                    e.len(),
-                    names.len()
-                ),
-            ));
-        }
+        same_count(e.len(), names.len(), "intensities", &int_file)?;
         let rows: Vec<Vec<f64>> = e.iter().map(|r| r.to_vec()).collect();
         lights = lights
             .with_intensities(&rows)

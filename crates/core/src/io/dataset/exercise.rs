@@ -2,7 +2,8 @@
 //! `normalise([X, Y, z])` in the file name.
 
 use super::{
-    Dataset, Layout, LoadOptions, empty, is_image, is_side_file, list_files, load_stack, shortlist,
+    Dataset, Layout, LoadOptions, check_names, empty, is_image, is_side_file, list_files,
+    load_stack,
 };
 use crate::error::{Error, Result};
 use crate::io::image::ReadOptions;
@@ -55,30 +56,13 @@ pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result
             "no <Name>_<X>_<Y> images (exercise layout)",
         ));
     }
-    if !bad.is_empty() {
-        return Err(Error::dataset(
-            dir,
-            format!(
-                "{} image(s) whose names do not parse as <Name>_<X>_<Y> with numbers X and Y (exercise layout): {}",
-                bad.len(),
-                shortlist(&bad)
-            ),
-        ));
-    }
-    if objects.len() > 1 {
-        let list: Vec<String> = objects
-            .iter()
-            .map(|(o, n)| format!("{o} ({n} images)"))
-            .collect();
-        return Err(Error::dataset(
-            dir,
-            format!(
-                "images of {} objects in one folder: {}; put each object in its own folder",
-                objects.len(),
-                list.join(", ")
-            ),
-        ));
-    }
+    check_names(
+        dir,
+        &bad,
+        "<Name>_<X>_<Y> with numbers X and Y (exercise layout)",
+        &objects,
+        "object",
+    )?;
     entries.sort_by(|a, b| a.0.cmp(&b.0));
     let dirs: Vec<[f64; 3]> = entries
         .iter()

@@ -24,9 +24,7 @@ use crate::io::write::{atomic_write, write_exr, write_png};
 use crate::photometric::Lights;
 use ndarray::{Array2, Array3, Array4, ArrayView2, ArrayView3, ArrayView4, Axis, s};
 use rayon::prelude::*;
-use std::fmt;
 use std::path::{Path, PathBuf};
-use std::str::FromStr;
 
 /// The exercise's light elevation: `normalise([X, Y, 0.5])`.
 pub const EXERCISE_LIGHT_Z: f64 = 0.5;
@@ -50,39 +48,12 @@ pub enum Layout {
     Yale,
 }
 
-impl Layout {
-    /// Canonical name.
-    pub fn name(self) -> &'static str {
-        match self {
-            Layout::Generic => "generic",
-            Layout::Diligent => "diligent",
-            Layout::Exercise => "exercise",
-            Layout::Yale => "yale",
-        }
-    }
-}
-
-impl fmt::Display for Layout {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Layout {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().as_str() {
-            "generic" => Ok(Layout::Generic),
-            "diligent" => Ok(Layout::Diligent),
-            "exercise" | "uva" => Ok(Layout::Exercise),
-            "yale" | "yaleb" => Ok(Layout::Yale),
-            _ => Err(Error::parameter(
-                "layout",
-                format!("unknown layout {s:?}; expected auto, generic, diligent, exercise or yale"),
-            )),
-        }
-    }
-}
+named_enum!(Layout, "layout", "layout", {
+    Generic => "generic",
+    Diligent => "diligent",
+    Exercise => "exercise" | "uva",
+    Yale => "yale" | "yaleb",
+});
 
 /// Options of [`load_dataset`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -182,6 +153,43 @@ pub(super) fn list_files(dir: &Path) -> Result<Vec<String>> {
 pub(super) fn is_side_file(name: &str) -> bool {
     let lower = name.to_ascii_lowercase();
     lower.starts_with("mask.") || lower.starts_with("normals_gt.") || lower.contains(".mask.")
+}
+
+/// The checks of a layout with the lights in the file names: no name that
+/// does not parse (`bad`, described by `form`), and one `kind` (object,
+/// subject) per folder (`groups`: kind -> images).
+pub(super) fn check_names(
+    dir: &Path,
+    bad: &[String],
+    form: &str,
+    groups: &std::collections::BTreeMap<String, usize>,
+    kind: &str,
+) -> Result<()> {
+    if !bad.is_empty() {
+        return Err(Error::dataset(
+            dir,
+            format!(
+                "{} image(s) whose names do not parse as {form}: {}",
+                bad.len(),
+                shortlist(bad)
+            ),
+        ));
+    }
+    if groups.len() > 1 {
+        let list: Vec<String> = groups
+            .iter()
+            .map(|(o, n)| format!("{o} ({n} images)"))
+            .collect();
+        return Err(Error::dataset(
+            dir,
+            format!(
+                "images of {} {kind}s in one folder: {}; put each {kind} in its own folder",
+                groups.len(),
+                list.join(", ")
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Up to five names, then a count.

@@ -1,7 +1,7 @@
 //! Yale Face Database B: `<subject>_P00A<±aaa>E<±ee>.pgm`, azimuth and
 //! elevation in the file name, `<subject>_P00_Ambient.pgm` subtracted.
 
-use super::{Dataset, Layout, LoadOptions, empty, list_files, load_stack, shortlist};
+use super::{Dataset, Layout, LoadOptions, check_names, empty, list_files, load_stack};
 use crate::error::{Error, Result};
 use crate::io::image::{ReadOptions, read_image};
 use crate::photometric::Lights;
@@ -52,31 +52,14 @@ pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result
             "no <subject>_P00A<az>E<el>.pgm images (Yale B layout)",
         ));
     }
-    if !bad.is_empty() {
-        return Err(Error::dataset(
-            dir,
-            format!(
-                "{} PGM image(s) whose names do not parse as <subject>_P00A<az>E<el>.pgm with azimuth in \
-                 [-180, 180] and elevation in [-90, 90] degrees (Yale B layout): {}",
-                bad.len(),
-                shortlist(&bad)
-            ),
-        ));
-    }
-    if subjects.len() > 1 {
-        let list: Vec<String> = subjects
-            .iter()
-            .map(|(o, n)| format!("{o} ({n} images)"))
-            .collect();
-        return Err(Error::dataset(
-            dir,
-            format!(
-                "images of {} subjects in one folder: {}; put each subject in its own folder",
-                subjects.len(),
-                list.join(", ")
-            ),
-        ));
-    }
+    check_names(
+        dir,
+        &bad,
+        "<subject>_P00A<az>E<el>.pgm with azimuth in [-180, 180] and elevation in [-90, 90] \
+         degrees (Yale B layout)",
+        &subjects,
+        "subject",
+    )?;
     entries.sort_by(|a, b| a.0.cmp(&b.0));
     let dirs: Vec<[f64; 3]> = entries
         .iter()

@@ -25,8 +25,6 @@ use nalgebra::{Matrix3, Vector3};
 use ndarray::{Array2, Array3, ArrayView2, ArrayView4, Axis};
 use plan::{ChunkOut, Plan, Scratch, solve_chunk};
 use rayon::prelude::*;
-use std::fmt;
-use std::str::FromStr;
 
 /// ITU-R BT.601 luma weights (R, G, B), what OpenCV's `COLOR_RGB2GRAY` uses.
 pub use crate::standards::BT601;
@@ -57,39 +55,13 @@ pub enum Method {
 impl Method {
     /// Every method, for help texts and loops.
     pub const ALL: [Method; 3] = [Method::LeastSquares, Method::ShadowTrick, Method::Threshold];
-
-    /// The canonical name (`least-squares`, `shadow-trick`, `threshold`).
-    pub fn name(self) -> &'static str {
-        match self {
-            Method::LeastSquares => "least-squares",
-            Method::ShadowTrick => "shadow-trick",
-            Method::Threshold => "threshold",
-        }
-    }
 }
 
-impl fmt::Display for Method {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Method {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().replace('_', "-").as_str() {
-            "least-squares" | "ls" | "l2" => Ok(Method::LeastSquares),
-            "shadow-trick" | "shadow" => Ok(Method::ShadowTrick),
-            "threshold" => Ok(Method::Threshold),
-            _ => Err(Error::parameter(
-                "method",
-                format!(
-                    "unknown method {s:?}; expected one of least-squares, shadow-trick, threshold"
-                ),
-            )),
-        }
-    }
-}
+named_enum!(Method, "method", "method", {
+    LeastSquares => "least-squares" | "ls" | "l2",
+    ShadowTrick => "shadow-trick" | "shadow",
+    Threshold => "threshold",
+});
 
 /// What to do with colour (3-channel) images.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -104,19 +76,10 @@ pub enum ColourMode {
     PerChannel,
 }
 
-impl FromStr for ColourMode {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().replace('_', "-").as_str() {
-            "grey" | "gray" => Ok(ColourMode::Grey),
-            "per-channel" | "rgb" | "colour" | "color" => Ok(ColourMode::PerChannel),
-            _ => Err(Error::parameter(
-                "colour",
-                format!("unknown colour mode {s:?}; expected grey or per-channel"),
-            )),
-        }
-    }
-}
+named_enum!(ColourMode, "colour", "colour mode", {
+    Grey => "grey" | "gray",
+    PerChannel => "per-channel" | "rgb" | "colour" | "color",
+});
 
 /// Options of [`solve`].
 #[derive(Debug, Clone, Copy, PartialEq)]
