@@ -172,30 +172,47 @@ pub(crate) fn say(line: &str) {
     let _ = writeln!(out, "{line}");
 }
 
+/// How a batch moves each input's staged outputs into the output folder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Commit {
+    /// The staged files go into the output folder itself.
+    Files,
+    /// The staging folder becomes `OUT/<name>/`.
+    Folder,
+}
+
 /// Runs `one` on every input with a progress bar. Each input writes into a
 /// staging folder (`one` gets the input, the folder and the input's unique
-/// output name) whose files are moved into `out` when it succeeds (the
-/// line printed names them there); a failure is reported with the input's
-/// name and the rest go on.
+/// output name from `names`), committed per `commit` when it succeeds (the
+/// line printed names the outputs where they end up); a failure is
+/// reported with the input's name and the rest go on.
 ///
 /// # Errors
 /// An output error (the folder cannot be written): fatal, exit 2.
 pub(crate) fn batch(
     inputs: &[PathBuf],
+    names: &[String],
     out: &mut OutDir,
+    commit: Commit,
     quiet: bool,
     mut one: impl FnMut(&Path, &Path, &str) -> Result<String>,
 ) -> Result<Status> {
-    let names = unique_names(inputs, stem);
     let bar = progress(inputs.len(), quiet);
     let mut failed = 0;
-    for (path, name) in inputs.iter().zip(&names) {
+    for (path, name) in inputs.iter().zip(names) {
+        bar.set_message(name.clone());
         let stage = out.stage()?;
         // The line names the staged files: show them where they end up.
         let staged = stage.path().display().to_string();
         let result = one(path, stage.path(), name).and_then(|line| {
-            out.commit_files(stage)?;
-            Ok(line.replace(&staged, &out.path().display().to_string()))
+            let shown = match commit {
+                Commit::Files => {
+                    out.commit_files(stage)?;
+                    out.path().to_path_buf()
+                }
+                Commit::Folder => out.commit_folder(stage, name)?,
+            };
+            Ok(line.replace(&staged, &shown.display().to_string()))
         });
         match result {
             Ok(line) => bar.suspend(|| say(&line)),
@@ -216,6 +233,20 @@ pub(crate) fn batch(
     } else {
         Status::PartialFailure
     })
+}
+
+/// [`batch`] writing each input's files into `out`, named by file stem.
+///
+/// # Errors
+/// As [`batch`].
+pub(crate) fn batch_files(
+    inputs: &[PathBuf],
+    out: &mut OutDir,
+    quiet: bool,
+    one: impl FnMut(&Path, &Path, &str) -> Result<String>,
+) -> Result<Status> {
+    let names = unique_names(inputs, stem);
+    batch(inputs, &names, out, Commit::Files, quiet, one)
 }
 
 /// Unique output names of datasets: the folder name, with `-2`, `-3` ...

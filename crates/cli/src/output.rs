@@ -731,16 +731,21 @@ impl OutDir {
     }
 }
 
+/// Removes the (empty) folders a run created when it wrote nothing.
+fn remove_created(created: &[PathBuf], wrote: bool) {
+    if !wrote {
+        let mut reg = registry();
+        for d in created.iter().rev() {
+            let _ = std::fs::remove_dir(d);
+        }
+        reg.created.retain(|c| !created.contains(c));
+    }
+}
+
 impl Drop for OutDir {
     /// A run that wrote nothing leaves no folder behind that it created.
     fn drop(&mut self) {
-        if !self.committed {
-            let mut reg = registry();
-            for d in self.created.iter().rev() {
-                let _ = std::fs::remove_dir(d);
-            }
-            reg.created.retain(|c| !self.created.contains(c));
-        }
+        remove_created(&self.created, self.committed);
     }
 }
 
@@ -865,13 +870,7 @@ impl OutFile {
 
 impl Drop for OutFile {
     fn drop(&mut self) {
-        if !self.written {
-            let mut reg = registry();
-            for d in self.created.iter().rev() {
-                let _ = std::fs::remove_dir(d);
-            }
-            reg.created.retain(|c| !self.created.contains(c));
-        }
+        remove_created(&self.created, self.written);
     }
 }
 
@@ -898,6 +897,11 @@ pub fn unique_names(inputs: &[PathBuf], name: impl Fn(&Path) -> String) -> Vec<S
             }
         })
         .collect()
+}
+
+/// The paths of `v` as the inputs of a claim.
+pub fn paths(v: &[PathBuf]) -> Vec<&Path> {
+    v.iter().map(PathBuf::as_path).collect()
 }
 
 /// The file stem of `p` as an output name (`image` if it has none).

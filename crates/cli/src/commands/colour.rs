@@ -1,8 +1,8 @@
 //! `photoform colour convert`: colour spaces for image files, with one
 //! picture per channel and a labelled contact sheet.
 
-use crate::output::{Kind, OutDir};
-use crate::{ColourConvertArgs, Status, batch, flag, font};
+use crate::output::{Kind, OutDir, paths};
+use crate::{ColourConvertArgs, Status, batch_files, flag, font};
 use anyhow::{Result, bail};
 use ndarray::{Array2, Array3, ArrayView2, Axis};
 use photoform::colour::Grey;
@@ -12,7 +12,7 @@ use photoform::colour::{
 };
 use photoform::io::write::write_rgb8;
 use photoform::io::{ReadOptions, read_image, write_exr, write_png};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// What `--to` / `--from` name: RGB, one space, or every grey variant.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,7 +92,7 @@ pub(crate) fn run_convert(a: &ColourConvertArgs, quiet: bool, force: bool) -> Re
             a.to
         ),
     };
-    let inputs: Vec<&Path> = a.images.iter().map(PathBuf::as_path).collect();
+    let inputs = paths(&a.images);
     let mut out = OutDir::claim(
         &a.output,
         &inputs,
@@ -100,7 +100,7 @@ pub(crate) fn run_convert(a: &ColourConvertArgs, quiet: bool, force: bool) -> Re
         Kind::Collection,
         force,
     )?;
-    batch(&a.images, &mut out, quiet, |path, dir, name| {
+    batch_files(&a.images, &mut out, quiet, |path, dir, name| {
         convert_one(path, dir, name, &job, a.no_sheet)
     })
 }

@@ -1,8 +1,9 @@
 //! `photoform constancy correct | evaluate`.
 
-use crate::output::{Kind, OutDir, OutFile};
+use crate::output::{Kind, OutDir, OutFile, paths};
 use crate::{
-    ConstancyCorrectArgs, ConstancyEvaluateArgs, ConstancyMethodArgs, Status, batch, flag, say,
+    ConstancyCorrectArgs, ConstancyEvaluateArgs, ConstancyMethodArgs, Status, batch_files, flag,
+    say,
 };
 use anyhow::{Result, bail};
 use ndarray::{Array3, Axis, concatenate};
@@ -10,7 +11,7 @@ use photoform::constancy::{
     Correction, EstimateOptions, Method, apply_gains, estimate, evaluate, gains, load_constancy_set,
 };
 use photoform::io::{ReadOptions, linear_to_srgb, read_image, write_exr, write_png};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 fn methods(a: &ConstancyMethodArgs, allow_all: bool) -> Result<Vec<Method>> {
     if a.method == "all" {
@@ -47,7 +48,7 @@ pub(crate) fn run_correct(a: &ConstancyCorrectArgs, quiet: bool, force: bool) ->
     let method = methods(&a.method, false)?.remove(0);
     let opts = estimate_options(&a.method)?;
     let form: Correction = a.form.parse()?;
-    let inputs: Vec<&Path> = a.images.iter().map(PathBuf::as_path).collect();
+    let inputs = paths(&a.images);
     let mut out = OutDir::claim(
         &a.output,
         &inputs,
@@ -62,7 +63,7 @@ pub(crate) fn run_correct(a: &ConstancyCorrectArgs, quiet: bool, force: bool) ->
         clip: a.clip,
         srgb: a.method.srgb,
     };
-    batch(&a.images, &mut out, quiet, |path, dir, stem| {
+    batch_files(&a.images, &mut out, quiet, |path, dir, stem| {
         correct_one(path, dir, stem, &job)
     })
 }

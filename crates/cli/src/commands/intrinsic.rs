@@ -1,8 +1,9 @@
 //! `photoform intrinsic compose | recolour | decompose`.
 
-use crate::output::{Kind, OutDir, OutFile, stem, unique_names};
+use crate::output::{Kind, OutDir, OutFile, paths, stem, unique_names};
 use crate::{
-    IntrinsicComposeArgs, IntrinsicDecomposeArgs, IntrinsicRecolourArgs, Status, batch, flag, say,
+    IntrinsicComposeArgs, IntrinsicDecomposeArgs, IntrinsicRecolourArgs, Status, batch_files, flag,
+    say,
 };
 use anyhow::{Context, Result, bail};
 use ndarray::{Array3, ArrayView3, Axis, concatenate};
@@ -178,7 +179,7 @@ pub(crate) fn run_decompose(
     quiet: bool,
     force: bool,
 ) -> Result<Status> {
-    let mut inputs: Vec<&Path> = a.inputs.iter().map(PathBuf::as_path).collect();
+    let mut inputs = paths(&a.inputs);
     inputs.extend(a.mask.as_deref());
     let mut out = OutDir::claim(
         &a.output,
@@ -200,7 +201,7 @@ pub(crate) fn run_decompose(
                 chroma_threshold: a.chroma_threshold,
                 log_floor: a.log_floor,
             };
-            batch(&a.inputs, &mut out, quiet, |path, dir, name| {
+            batch_files(&a.inputs, &mut out, quiet, |path, dir, name| {
                 let (img, _) = read(path)?;
                 let d = retinex(img.view(), mv, &opts)?;
                 let s = d.shading.into_dimensionality::<ndarray::Ix2>()?;

@@ -1,8 +1,8 @@
 //! `photoform ps`: batch photometric stereo. One dataset through the
 //! pipeline: load, solve, integrability, integrate, evaluate, write.
 
-use crate::output::{Kind, OutDir, is_output_error};
-use crate::{PsArgs, Status, error_line, flag, output_names, progress, say};
+use crate::output::{Kind, OutDir, paths};
+use crate::{Commit, PsArgs, Status, batch, flag, output_names};
 use anyhow::{Result, bail};
 use ndarray::Axis;
 use photoform::integrate::Integration;
@@ -21,7 +21,6 @@ use photoform::photometric::{
 };
 use serde::Serialize;
 use std::path::Path;
-use std::path::PathBuf;
 use std::time::Instant;
 
 /// Batch photometric stereo: each dataset is processed in a staging folder
@@ -33,62 +32,45 @@ use std::time::Instant;
 /// cannot be written. Dataset failures give [`Status::PartialFailure`].
 pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<Status> {
     let names = output_names(&a.datasets);
-    let inputs: Vec<&Path> = a.datasets.iter().map(PathBuf::as_path).collect();
+    let inputs = paths(&a.datasets);
     let mut out = OutDir::claim(&a.output, &inputs, "ps", Kind::Collection, force)?;
     for name in &names {
         out.check_folder(name)?;
     }
-    let bar = progress(a.datasets.len(), quiet);
-    let mut failed = 0usize;
-    for (dataset, name) in a.datasets.iter().zip(&names) {
-        bar.set_message(name.clone());
-        let stage = out.stage()?;
-        match process_dataset(dataset, stage.path(), cfg) {
-            Ok(s) => {
-                let dir = out.commit_folder(stage, name)?;
-                let err = s
-                    .angular_error_deg
-                    .map(|e| {
-                        format!(
-                            ", angular error mean {:.3} deg, median {:.3} deg",
-                            e.mean, e.median
-                        )
-                    })
-                    .unwrap_or_default();
-                bar.suspend(|| {
-                    say(&format!(
-                        "{name}: {} images {}x{}, {} pixels solved ({}), {} integrability outliers{err} -> {}",
-                        s.images,
-                        s.width,
-                        s.height,
-                        s.pixels_solved,
-                        s.method,
-                        s.integrability_outliers,
-                        dir.display()
-                    ));
-                    if let Some(note) = &s.note {
-                        say(&format!("{name}: {note}"));
-                    }
-                });
-            }
-            Err(e) if is_output_error(&e, out.path()) => {
-                bar.finish_and_clear();
-                return Err(e);
-            }
-            Err(e) => {
-                drop(stage);
-                failed += 1;
-                bar.suspend(|| eprintln!("photoform: error: {}", error_line(Some(dataset), &e)));
-            }
-        }
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
-    Ok(if failed == 0 {
-        Status::Success
-    } else {
-        Status::PartialFailure
-    })
+    batch(
+        &a.datasets,
+        &names,
+        &mut out,
+        Commit::Folder,
+        quiet,
+        |dataset, dir, name| {
+            let s = process_dataset(dataset, dir, cfg)?;
+            let err = s
+                .angular_error_deg
+                .map(|e| {
+                    format!(
+                        ", angular error mean {:.3} deg, median {:.3} deg",
+                        e.mean, e.median
+                    )
+                })
+                .unwrap_or_default();
+            let note = s
+                .note
+                .as_ref()
+                .map(|n| format!("\n{name}: {n}"))
+                .unwrap_or_default();
+            Ok(format!(
+                "{name}: {} images {}x{}, {} pixels solved ({}), {} integrability outliers{err} -> {}{note}",
+                s.images,
+                s.width,
+                s.height,
+                s.pixels_solved,
+                s.method,
+                s.integrability_outliers,
+                dir.display()
+            ))
+        },
+    )
 }
 
 /// The integration options' names as flags.

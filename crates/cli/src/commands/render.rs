@@ -6,7 +6,7 @@ use crate::{RenderArgs, Status, flag, say};
 use anyhow::{Context, Result, bail};
 use photoform::io::write_generic_dataset;
 use photoform::photometric::{
-    Albedo, Lights, Method, RenderOptions, Shape, SolveOptions, render, ring_lights,
+    Albedo, Lights, Method, RenderOptions, Scene, Shape, SolveOptions, render, ring_lights,
 };
 use std::path::Path;
 
@@ -64,14 +64,7 @@ pub(crate) fn run_render(r: &RenderArgs, force: bool) -> Result<Status> {
     let mut out = OutDir::claim(&r.output, &[], "render", Kind::Result, force)?;
     let scene = render(&lights, &opts).map_err(|e| flag(e, &names))?;
     let stage = out.stage()?;
-    write_generic_dataset(
-        stage.path(),
-        scene.images.view(),
-        &scene.lights,
-        Some(scene.mask.view()),
-        Some(scene.normals.view()),
-        r.bits,
-    )?;
+    write_scene(stage.path(), &scene, r.bits)?;
     out.commit_files(stage)?;
     say(&format!(
         "rendered {} {w}x{h} under {} lights -> {}",
@@ -80,6 +73,20 @@ pub(crate) fn run_render(r: &RenderArgs, force: bool) -> Result<Status> {
         r.output.display()
     ));
     Ok(Status::Success)
+}
+
+/// Writes a rendered scene as a generic-layout dataset (with its mask and
+/// true normals) into `dir`.
+fn write_scene(dir: &Path, scene: &Scene, bits: u8) -> Result<()> {
+    write_generic_dataset(
+        dir,
+        scene.images.view(),
+        &scene.lights,
+        Some(scene.mask.view()),
+        Some(scene.normals.view()),
+        bits,
+    )?;
+    Ok(())
 }
 
 /// The demo scene: Gaussian bumps with a checker albedo under 13 lights,
@@ -110,14 +117,7 @@ pub(crate) fn run_demo(path: &Path, quiet: bool, force: bool) -> Result<Status> 
     let (lights, opts) = demo_scene()?;
     let scene = render(&lights, &opts)?;
     let stage = out.stage()?;
-    write_generic_dataset(
-        stage.path(),
-        scene.images.view(),
-        &scene.lights,
-        Some(scene.mask.view()),
-        Some(scene.normals.view()),
-        16,
-    )?;
+    write_scene(stage.path(), &scene, 16)?;
     let data = out.commit_folder(stage, "scene")?;
     say(&format!(
         "demo: rendered {}x{} Gaussian bumps, checker albedo, {} lights, cast shadows, 16-bit -> {}",

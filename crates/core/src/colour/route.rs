@@ -149,35 +149,21 @@ impl Route {
         image: &Samples<'_>,
         out: Option<ImageViewMut<'_>>,
     ) -> Result<Option<Image>> {
-        let three = |shape: &[usize]| {
-            Error::shape(
-                "image",
-                "an (h, w, 3) array",
-                format!("shape {}", crate::samples::shape_str(shape)),
-            )
-        };
+        fn three<'b, T>(a: &ndarray::ArrayViewD<'b, T>) -> Result<ndarray::ArrayView3<'b, T>> {
+            a.clone().into_dimensionality().map_err(|_| {
+                Error::shape(
+                    "image",
+                    "an (h, w, 3) array",
+                    format!("shape {}", crate::samples::shape_str(a.shape())),
+                )
+            })
+        }
         match image {
-            Samples::U8(a) => {
-                let v = a
-                    .view()
-                    .into_dimensionality()
-                    .map_err(|_| three(a.shape()))?;
-                self.run(ImageView::U8(v), out)
-            }
-            Samples::U16(a) => {
-                let v = a
-                    .view()
-                    .into_dimensionality()
-                    .map_err(|_| three(a.shape()))?;
-                self.run(ImageView::U16(v), out)
-            }
+            Samples::U8(a) => self.run(ImageView::U8(three(a)?), out),
+            Samples::U16(a) => self.run(ImageView::U16(three(a)?), out),
             other => {
                 let f = other.floats("image")?;
-                let v = f
-                    .view()
-                    .into_dimensionality()
-                    .map_err(|_| three(f.shape()))?;
-                self.run(ImageView::F32(v), out)
+                self.run(ImageView::F32(three(&f.view())?), out)
             }
         }
     }

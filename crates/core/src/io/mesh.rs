@@ -7,15 +7,26 @@ use crate::io::write::atomic_write;
 use std::io::{BufWriter, Write};
 use std::path::Path;
 
+/// Writes `path` through a temporary file and a buffer: `write` gets the
+/// buffered writer and the error constructor naming `path`.
+fn buffered(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<std::fs::File>, &dyn Fn(std::io::Error) -> Error) -> Result<()>,
+) -> Result<()> {
+    atomic_write(path, |tmp| {
+        let f = std::fs::File::create(tmp).map_err(|e| Error::io(path, e))?;
+        let mut o = BufWriter::new(f);
+        let io = |e| Error::io(path, e);
+        write(&mut o, &io)
+    })
+}
+
 /// Writes a binary little-endian PLY with normals and colours.
 ///
 /// # Errors
 /// [`Error::Io`] naming the file.
 pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<()> {
-    atomic_write(path, |tmp| {
-        let f = std::fs::File::create(tmp).map_err(|e| Error::io(path, e))?;
-        let mut o = BufWriter::new(f);
-        let io = |e| Error::io(path, e);
+    buffered(path, |o, io| {
         write!(
             o,
             "ply\nformat binary_little_endian 1.0\ncomment written by photoform\n\
@@ -49,10 +60,7 @@ pub fn write_ply(path: &Path, mesh: &Mesh) -> Result<()> {
 /// # Errors
 /// [`Error::Io`] naming the file.
 pub fn write_obj(path: &Path, mesh: &Mesh) -> Result<()> {
-    atomic_write(path, |tmp| {
-        let f = std::fs::File::create(tmp).map_err(|e| Error::io(path, e))?;
-        let mut o = BufWriter::new(f);
-        let io = |e| Error::io(path, e);
+    buffered(path, |o, io| {
         writeln!(
             o,
             "# written by photoform: {} vertices, {} faces",

@@ -50,38 +50,23 @@ pub fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
         .map_err(|e| e.to_string())?;
     let fortran = npy.order() == npyz::Order::Fortran;
     let read = |e: std::io::Error| format!("truncated or corrupt .npy data: {e}");
+    // Each stored type as f64 (`as` is exact for every one but i64 > 2^53).
+    macro_rules! read_as_f64 {
+        ($t:ty) => {
+            npy.into_vec::<$t>()
+                .map_err(read)?
+                .into_iter()
+                .map(|v| v as f64)
+                .collect()
+        };
+    }
     let values: Vec<f64> = match (ty.type_char(), size) {
-        (TypeChar::Float, 4) => npy
-            .into_vec::<f32>()
-            .map_err(read)?
-            .into_iter()
-            .map(f64::from)
-            .collect(),
-        (TypeChar::Float, 8) => npy.into_vec::<f64>().map_err(read)?,
-        (TypeChar::Uint, 1) => npy
-            .into_vec::<u8>()
-            .map_err(read)?
-            .into_iter()
-            .map(f64::from)
-            .collect(),
-        (TypeChar::Uint, 2) => npy
-            .into_vec::<u16>()
-            .map_err(read)?
-            .into_iter()
-            .map(f64::from)
-            .collect(),
-        (TypeChar::Int, 4) => npy
-            .into_vec::<i32>()
-            .map_err(read)?
-            .into_iter()
-            .map(f64::from)
-            .collect(),
-        (TypeChar::Int, 8) => npy
-            .into_vec::<i64>()
-            .map_err(read)?
-            .into_iter()
-            .map(|v| v as f64)
-            .collect(),
+        (TypeChar::Float, 4) => read_as_f64!(f32),
+        (TypeChar::Float, 8) => read_as_f64!(f64),
+        (TypeChar::Uint, 1) => read_as_f64!(u8),
+        (TypeChar::Uint, 2) => read_as_f64!(u16),
+        (TypeChar::Int, 4) => read_as_f64!(i32),
+        (TypeChar::Int, 8) => read_as_f64!(i64),
         _ => return Err(format!("unsupported .npy dtype {ty}")),
     };
     if values.len() != count {

@@ -193,7 +193,7 @@ pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option
     };
     #[cfg(target_arch = "x86_64")]
     if avx2::available()
-        && let Some(out) = avx2_convert(image, conv, &kernel, bgr, h, w)
+        && let Some(out) = simd_convert(image, conv, &kernel, bgr, (h, w), Level::best())
     {
         return Ok(Some(out));
     }
@@ -253,20 +253,6 @@ pub(super) fn convert_into(
     Ok(written.is_some())
 }
 
-/// The SIMD kernels for contiguous images at the widest level this CPU has
-/// (`None`: not contiguous, or no integer form).
-#[cfg(target_arch = "x86_64")]
-fn avx2_convert(
-    image: &ImageView<'_>,
-    conv: &Conversion,
-    kernel: &Kernel,
-    bgr: bool,
-    h: usize,
-    w: usize,
-) -> Option<Image> {
-    simd_convert(image, conv, kernel, bgr, (h, w), Level::best())
-}
-
 /// The SIMD form of a float kernel.
 #[cfg(target_arch = "x86_64")]
 fn f32_kernel(kernel: &Kernel) -> F32Kernel {
@@ -299,7 +285,8 @@ fn u8_kernel(conv: &Conversion, kernel: &Kernel) -> Option<U8Kernel> {
     })
 }
 
-/// As [`avx2_convert`] at `level`.
+/// The SIMD kernels for contiguous images at `level` (`None`: not
+/// contiguous, or no integer form).
 #[cfg(target_arch = "x86_64")]
 fn simd_convert(
     image: &ImageView<'_>,
@@ -405,21 +392,20 @@ mod level {
         }
     }
 
+    /// A new vector of `len` elements, every one written by `fill`.
+    fn filled<T>(len: usize, fill: impl FnOnce(&mut [MaybeUninit<T>])) -> Vec<T> {
+        let mut out: Vec<T> = output(len);
+        fill(&mut out.spare_capacity_mut()[..len]);
+        // SAFETY: every caller's `fill` writes all of the first `len` elements.
+        unsafe { out.set_len(len) };
+        out
+    }
+
     /// Runs `kernel` over interleaved RGB `src` (length a multiple of 3) into a
     /// new vector of the same length. Call only when [`available`], and with
     /// [`Level::Avx512`] only when `avx512::available()`.
     pub(super) fn run_u8(src: &[u8], kernel: &U8Kernel, bgr: bool, level: Level) -> Vec<u8> {
-        let mut out: Vec<u8> = output(src.len());
-        fill_u8(
-            src,
-            &mut out.spare_capacity_mut()[..src.len()],
-            kernel,
-            bgr,
-            level,
-        );
-        // SAFETY: `fill_u8` wrote every one of the first `src.len()` elements.
-        unsafe { out.set_len(src.len()) };
-        out
+        filled(src.len(), |d| fill_u8(src, d, kernel, bgr, level))
     }
 
     /// As [`run_u8`] into `dst` (the length of `src`).
@@ -435,17 +421,7 @@ mod level {
 
     /// As [`run_u8`] for float32.
     pub(super) fn run_f32(src: &[f32], kernel: &F32Kernel, bgr: bool, level: Level) -> Vec<f32> {
-        let mut out: Vec<f32> = output(src.len());
-        fill_f32(
-            src,
-            &mut out.spare_capacity_mut()[..src.len()],
-            kernel,
-            bgr,
-            level,
-        );
-        // SAFETY: `fill_f32` wrote every one of the first `src.len()` elements.
-        unsafe { out.set_len(src.len()) };
-        out
+        filled(src.len(), |d| fill_f32(src, d, kernel, bgr, level))
     }
 
     /// As [`run_f32`] into `dst` (the length of `src`).
@@ -462,11 +438,7 @@ mod level {
     /// XYZ / L*a*b* of float RGB into a new vector (call only when
     /// `avx512::available()`).
     pub(super) fn run_lab(src: &[f32], kernel: &LabKernel, bgr: bool) -> Vec<f32> {
-        let mut out: Vec<f32> = output(src.len());
-        fill_lab(src, &mut out.spare_capacity_mut()[..src.len()], kernel, bgr);
-        // SAFETY: `fill_lab` wrote every one of the first `src.len()` elements.
-        unsafe { out.set_len(src.len()) };
-        out
+        filled(src.len(), |d| fill_lab(src, d, kernel, bgr))
     }
 
     /// As [`run_lab`] into `dst` (the length of `src`).
