@@ -55,25 +55,19 @@ def scipy_masked(p, q, mask):
     idx[mask] = np.arange(mask.sum())
     rows, cols, vals = [], [], []
     b = np.zeros(mask.sum())
-    # horizontal edges
-    a, c = idx[:, :-1], idx[:, 1:]
-    ok = (a >= 0) & (c >= 0)
-    s = (p[:, :-1] + p[:, 1:])[ok]
-    i, j = a[ok], c[ok]
-    np.add.at(b, j, s)
-    np.add.at(b, i, -s)
-    rows += [i, j, i, j]
-    cols += [i, j, j, i]
-    vals += [np.full(len(i), 2.0), np.full(len(i), 2.0), np.full(len(i), -2.0), np.full(len(i), -2.0)]
-    a, c = idx[:-1, :], idx[1:, :]
-    ok = (a >= 0) & (c >= 0)
-    s = -(q[:-1, :] + q[1:, :])[ok]
-    i, j = a[ok], c[ok]
-    np.add.at(b, j, s)
-    np.add.at(b, i, -s)
-    rows += [i, j, i, j]
-    cols += [i, j, j, i]
-    vals += [np.full(len(i), 2.0), np.full(len(i), 2.0), np.full(len(i), -2.0), np.full(len(i), -2.0)]
+    # Horizontal edges carry p (x right), vertical edges -q (y up, rows down).
+    for a, c, s in (
+        (idx[:, :-1], idx[:, 1:], p[:, :-1] + p[:, 1:]),
+        (idx[:-1, :], idx[1:, :], -(q[:-1, :] + q[1:, :])),
+    ):
+        ok = (a >= 0) & (c >= 0)
+        s = s[ok]
+        i, j = a[ok], c[ok]
+        np.add.at(b, j, s)
+        np.add.at(b, i, -s)
+        rows += [i, j, i, j]
+        cols += [i, j, j, i]
+        vals += [np.full(len(i), 2.0), np.full(len(i), 2.0), np.full(len(i), -2.0), np.full(len(i), -2.0)]
     n = mask.sum()
     m = scipy.sparse.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)).tocsc()
     m = m + scipy.sparse.csc_matrix(([1.0], ([0], [0])), shape=(n, n))  # pin one pixel

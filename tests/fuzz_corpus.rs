@@ -10,6 +10,7 @@
 #[path = "../fuzz/harness.rs"]
 mod harness;
 
+use photoform::rng::Rng;
 use std::path::{Path, PathBuf};
 
 /// Mutations per corpus file and target (deterministic).
@@ -34,21 +35,6 @@ fn inputs(target: &str) -> Vec<(PathBuf, Vec<u8>)> {
     out
 }
 
-/// xorshift64*: the same mutations on every run.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n.max(1) as u64) as usize
-    }
-}
-
 fn mutate(data: &[u8], other: &[u8], rng: &mut Rng) -> Vec<u8> {
     let mut d = data.to_vec();
     for _ in 0..1 + rng.below(4) {
@@ -65,7 +51,7 @@ fn mutate(data: &[u8], other: &[u8], rng: &mut Rng) -> Vec<u8> {
             3 => {
                 let i = rng.below(d.len() + 1);
                 let n = 1 + rng.below(16);
-                let bytes: Vec<u8> = (0..n).map(|_| rng.next() as u8).collect();
+                let bytes: Vec<u8> = (0..n).map(|_| rng.next_u64() as u8).collect();
                 d.splice(i..i, bytes);
             }
             4 if !other.is_empty() => {
@@ -92,7 +78,7 @@ fn every_fuzz_target_survives_its_corpus_and_mutations() {
     for &(name, run) in harness::TARGETS {
         let files = inputs(name);
         assert!(!files.is_empty(), "no corpus for the fuzz target {name}");
-        let mut rng = Rng(0x9E37_79B9_7F4A_7C15 ^ name.len() as u64);
+        let mut rng = Rng::new(0x9E37_79B9_7F4A_7C15 ^ name.len() as u64);
         for (i, (path, data)) in files.iter().enumerate() {
             let caught = std::panic::catch_unwind(|| run(data));
             assert!(caught.is_ok(), "{name}: {} panics", path.display());

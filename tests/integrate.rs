@@ -5,6 +5,9 @@
 
 #![allow(clippy::unwrap_used)]
 
+#[path = "common/mod.rs"]
+mod common;
+
 use ndarray::{Array2, Array3};
 use photoform::integrate::{Camera, IntegrateOptions, Integration, Intrinsics, depth_from_normals};
 
@@ -29,14 +32,7 @@ fn rms_after_offset(z: &Array2<f32>, truth: &Array2<f64>, mask: &Array2<bool>) -
         .filter(|((r, c), v)| mask[[*r, *c]] && v.is_finite() && truth[[*r, *c]].is_finite())
         .map(|((r, c), v)| (*v as f64, truth[[r, c]]))
         .collect();
-    assert!(!pairs.is_empty());
-    let off = pairs.iter().map(|(a, b)| b - a).sum::<f64>() / pairs.len() as f64;
-    (pairs
-        .iter()
-        .map(|(a, b)| (a + off - b).powi(2))
-        .sum::<f64>()
-        / pairs.len() as f64)
-        .sqrt()
+    common::rms_after_offset(&pairs)
 }
 
 fn run(normals: &Array3<f32>, mask: &Array2<bool>, method: Integration) -> Array2<f32> {

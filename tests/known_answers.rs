@@ -4,6 +4,9 @@
 
 #![allow(clippy::unwrap_used)]
 
+#[path = "common/mod.rs"]
+mod common;
+
 use ndarray::{Array2, Zip};
 use photoform::integrate::{
     IntegrateOptions, Integration, depth_from_gradients, gradients_from_normals, integrability,
@@ -158,13 +161,7 @@ fn rms_after_offset(z: &Array2<f32>, truth: &Array2<f32>, mask: &Array2<bool>) -
                 }
                 v
             });
-    let off = pairs.iter().map(|(a, b)| b - a).sum::<f64>() / pairs.len() as f64;
-    (pairs
-        .iter()
-        .map(|(a, b)| (a + off - b).powi(2))
-        .sum::<f64>()
-        / pairs.len() as f64)
-        .sqrt()
+    common::rms_after_offset(&pairs)
 }
 
 #[test]

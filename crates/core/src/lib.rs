@@ -35,6 +35,7 @@ pub mod intrinsic;
 pub mod io;
 pub mod limits;
 pub mod photometric;
+pub mod rng;
 pub mod samples;
 pub mod standards;
 

@@ -3,6 +3,7 @@
 
 use crate::error::Result;
 use crate::photometric::Lights;
+use crate::rng::Rng;
 use ndarray::{Array3, Array4};
 
 /// A rendered scene: `images[i] = albedo × shadings[i]`.
@@ -20,18 +21,6 @@ pub struct IntrinsicScene {
     pub lights: Lights,
 }
 
-/// xorshift64*: a small deterministic generator for the scene.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> f32 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        ((self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 40) as f32) / (1u64 << 24) as f32
-    }
-}
-
 /// Renders `h x w` with `cells` albedo patches (random colours in
 /// [0.15, 0.95]) on a height field of broad bumps, lit from `lights`
 /// (`ambient` added to every shading).
@@ -46,11 +35,11 @@ pub fn intrinsic_scene(
     ambient: f32,
     seed: u64,
 ) -> Result<IntrinsicScene> {
-    let mut rng = Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+    let mut rng = Rng::new(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15));
     let seeds: Vec<(f32, f32, [f32; 3])> = (0..cells.max(1))
         .map(|_| {
-            let (y, x) = (rng.next() * h as f32, rng.next() * w as f32);
-            (y, x, [0, 1, 2].map(|_| 0.15 + 0.8 * rng.next()))
+            let (y, x) = (rng.next_f32() * h as f32, rng.next_f32() * w as f32);
+            (y, x, [0, 1, 2].map(|_| 0.15 + 0.8 * rng.next_f32()))
         })
         .collect();
     let albedo = Array3::from_shape_fn((h, w, 3), |(r, x, k)| {
@@ -69,10 +58,10 @@ pub fn intrinsic_scene(
     let bumps: Vec<(f32, f32, f32, f32)> = (0..6)
         .map(|_| {
             (
-                rng.next() * h as f32,
-                rng.next() * w as f32,
-                (0.08 + 0.1 * rng.next()) * scale,
-                (0.1 + 0.1 * rng.next()) * scale,
+                rng.next_f32() * h as f32,
+                rng.next_f32() * w as f32,
+                (0.08 + 0.1 * rng.next_f32()) * scale,
+                (0.1 + 0.1 * rng.next_f32()) * scale,
             )
         })
         .collect();

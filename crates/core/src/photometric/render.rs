@@ -7,6 +7,7 @@
 
 use crate::error::{Error, Result};
 use crate::photometric::lights::Lights;
+use crate::rng::Rng;
 use ndarray::{Array2, Array3, Array4};
 use rayon::prelude::*;
 use std::str::FromStr;
@@ -468,29 +469,6 @@ fn bilinear(z: &Array2<f32>, r: f32, c: f32) -> Option<f32> {
     let v = (1.0 - fr) * ((1.0 - fc) * z[[r0, c0]] + fc * z[[r0, c1]])
         + fr * ((1.0 - fc) * z[[r1, c0]] + fc * z[[r1, c1]]);
     v.is_finite().then_some(v)
-}
-
-/// A small deterministic generator (xorshift64*) for reproducible noise.
-struct Rng(u64);
-
-impl Rng {
-    fn new(seed: u64) -> Self {
-        Rng(seed | 1)
-    }
-    fn next_u64(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
-    }
-    fn uniform(&mut self) -> f32 {
-        ((self.next_u64() >> 40) as f32 + 0.5) / (1u64 << 24) as f32
-    }
-    /// Box-Muller.
-    fn gaussian(&mut self) -> f32 {
-        let (u, v) = (self.uniform(), self.uniform());
-        (-2.0 * u.ln()).sqrt() * (std::f32::consts::TAU * v).cos()
-    }
 }
 
 /// Lights on a cone around the viewing direction: `n` directions at
