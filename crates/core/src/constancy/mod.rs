@@ -420,31 +420,18 @@ mod tests {
                 img[[r, c, 2]] = 0.5;
             }
         }
-        let e = estimate(
-            img.view(),
-            &Method::WhitePatch { percentile: None },
-            &EstimateOptions::default(),
-        )
-        .unwrap();
-        assert!(angle(e, [0.8, 0.7, 0.5]) < 1e-4);
+        let white_patch = |percentile| {
+            estimate(
+                img.view(),
+                &Method::WhitePatch { percentile },
+                &EstimateOptions::default(),
+            )
+            .unwrap()
+        };
+        assert!(angle(white_patch(None), [0.8, 0.7, 0.5]) < 1e-4);
         // The 99th percentile still sees it (9 of 400 pixels); the 90th does not.
-        let e = estimate(
-            img.view(),
-            &Method::WhitePatch {
-                percentile: Some(99.0),
-            },
-            &EstimateOptions::default(),
-        )
-        .unwrap();
-        assert!(angle(e, [0.8, 0.7, 0.5]) < 1e-4);
-        let e = estimate(
-            img.view(),
-            &Method::WhitePatch {
-                percentile: Some(90.0),
-            },
-            &EstimateOptions::default(),
-        )
-        .unwrap();
+        assert!(angle(white_patch(Some(99.0)), [0.8, 0.7, 0.5]) < 1e-4);
+        let e = white_patch(Some(90.0));
         assert!(angle(e, [1.0, 1.0, 1.0]) < 1e-4);
     }
 

@@ -60,15 +60,15 @@ pub(crate) struct System {
     pub components: usize,
 }
 
-/// The integrated field to output units: NaN outside the mask; zero mean
-/// (orthographic) or `exp` of the zero-mean log depth (perspective).
-pub(crate) fn finish(z: &mut Array2<f64>, mask: &Array2<bool>, perspective: bool) -> Array2<f32> {
+/// The mean of the finite values of `z` inside `mask` (0 if none), in f64.
+fn masked_mean<T: Copy + Into<f64> + Sync>(z: &Array2<T>, mask: &Array2<bool>) -> f64 {
     let (sum, n) = z
         .axis_iter(Axis(0))
         .into_par_iter()
         .zip(mask.axis_iter(Axis(0)))
         .map(|(zr, mr)| {
             zr.iter().zip(mr).fold((0.0f64, 0usize), |(s, k), (v, &m)| {
+                let v: f64 = (*v).into();
                 if m && v.is_finite() {
                     (s + v, k + 1)
                 } else {
@@ -77,7 +77,13 @@ pub(crate) fn finish(z: &mut Array2<f64>, mask: &Array2<bool>, perspective: bool
             })
         })
         .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-    let mean = if n > 0 { sum / n as f64 } else { 0.0 };
+    if n > 0 { sum / n as f64 } else { 0.0 }
+}
+
+/// The integrated field to output units: NaN outside the mask; zero mean
+/// (orthographic) or `exp` of the zero-mean log depth (perspective).
+pub(crate) fn finish(z: &mut Array2<f64>, mask: &Array2<bool>, perspective: bool) -> Array2<f32> {
+    let mean = masked_mean(z, mask);
     Zip::from(&*z).and(mask).par_map_collect(|&v, &m| {
         if !m {
             f32::NAN
@@ -91,17 +97,7 @@ pub(crate) fn finish(z: &mut Array2<f64>, mask: &Array2<bool>, perspective: bool
 
 /// Orthographic [`finish`] of an f32 field, times `scale`.
 pub(crate) fn finish_scaled(z: &Array2<f32>, mask: &Array2<bool>, scale: f32) -> Array2<f32> {
-    let (sum, n) = z
-        .axis_iter(Axis(0))
-        .into_par_iter()
-        .zip(mask.axis_iter(Axis(0)))
-        .map(|(zr, mr)| {
-            zr.iter().zip(mr).fold((0.0f64, 0usize), |(s, k), (v, &m)| {
-                if m { (s + *v as f64, k + 1) } else { (s, k) }
-            })
-        })
-        .reduce(|| (0.0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-    let mean = if n > 0 { (sum / n as f64) as f32 } else { 0.0 };
+    let mean = masked_mean(z, mask) as f32;
     Zip::from(z)
         .and(mask)
         .par_map_collect(|&v, &m| if m { (v - mean) * scale } else { f32::NAN })
@@ -351,23 +347,19 @@ impl Normal {
         let (mut wr, mut wd, mut diag, mut rhs) =
             (vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]);
         for i in 0..n {
-            let j = s.right[i];
-            if j != NONE {
-                let j = j as usize;
-                let we = w[i][0] * s.cu[i] * s.cu[i] + w[j][1] * s.cu[j] * s.cu[j];
-                let se = w[i][0] * s.cu[i] * s.tu[i] + w[j][1] * s.cu[j] * s.tu[j];
-                wr[i] = we;
-                diag[i] += we;
-                diag[j] += we;
-                rhs[j] += se;
-                rhs[i] -= se;
-            }
-            let j = s.down[i];
-            if j != NONE {
-                let j = j as usize;
-                let we = w[i][2] * s.cv[i] * s.cv[i] + w[j][3] * s.cv[j] * s.cv[j];
-                let se = w[i][2] * s.cv[i] * s.tv[i] + w[j][3] * s.cv[j] * s.tv[j];
-                wd[i] = we;
+            // The edge to the right (u) and the one below (v): the weights of
+            // both pixels' one-sided equations on it, summed.
+            for (neighbour, (fwd, bwd), c, t, out) in [
+                (s.right[i], (0, 1), &s.cu, &s.tu, &mut wr),
+                (s.down[i], (2, 3), &s.cv, &s.tv, &mut wd),
+            ] {
+                if neighbour == NONE {
+                    continue;
+                }
+                let j = neighbour as usize;
+                let we = w[i][fwd] * c[i] * c[i] + w[j][bwd] * c[j] * c[j];
+                let se = w[i][fwd] * c[i] * t[i] + w[j][bwd] * c[j] * t[j];
+                out[i] = we;
                 diag[i] += we;
                 diag[j] += we;
                 rhs[j] += se;

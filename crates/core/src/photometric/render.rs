@@ -614,36 +614,22 @@ mod tests {
     #[test]
     fn bad_options() {
         let lights = ring_lights(4, 45.0, false).unwrap();
-        assert!(
-            render(
-                &lights,
-                &RenderOptions {
-                    height: 0,
-                    ..Default::default()
-                }
-            )
-            .is_err()
-        );
-        assert!(
-            render(
-                &lights,
-                &RenderOptions {
-                    bits: Some(12),
-                    ..Default::default()
-                }
-            )
-            .is_err()
-        );
-        assert!(
-            render(
-                &lights,
-                &RenderOptions {
-                    shape: Shape::Sphere { radius: 2.0 },
-                    ..Default::default()
-                }
-            )
-            .is_err()
-        );
+        for bad in [
+            RenderOptions {
+                height: 0,
+                ..Default::default()
+            },
+            RenderOptions {
+                bits: Some(12),
+                ..Default::default()
+            },
+            RenderOptions {
+                shape: Shape::Sphere { radius: 2.0 },
+                ..Default::default()
+            },
+        ] {
+            assert!(render(&lights, &bad).is_err(), "{bad:?}");
+        }
         assert!(Shape::from_name("cube").is_err());
     }
 }
