@@ -582,6 +582,14 @@ impl OutDir {
         })
     }
 
+    /// [`claim`](OutDir::claim) of a [`Kind::Collection`] folder.
+    ///
+    /// # Errors
+    /// As [`claim`](OutDir::claim).
+    pub fn collection(path: &Path, inputs: &[&Path], command: &str, force: bool) -> Result<OutDir> {
+        OutDir::claim(path, inputs, command, Kind::Collection, force)
+    }
+
     /// The folder, as the user named it.
     pub fn path(&self) -> &Path {
         &self.path

@@ -1,7 +1,7 @@
 //! `photoform colour convert`: colour spaces for image files, with one
 //! picture per channel and a labelled contact sheet.
 
-use crate::output::{Kind, OutDir, paths};
+use crate::output::{OutDir, paths};
 use crate::{ColourConvertArgs, Status, batch_files, flag, font};
 use anyhow::{Result, bail};
 use ndarray::{Array2, Array3, ArrayView2, Axis};
@@ -93,13 +93,7 @@ pub(crate) fn run_convert(a: &ColourConvertArgs, quiet: bool, force: bool) -> Re
         ),
     };
     let inputs = paths(&a.images);
-    let mut out = OutDir::claim(
-        &a.output,
-        &inputs,
-        "colour convert",
-        Kind::Collection,
-        force,
-    )?;
+    let mut out = OutDir::collection(&a.output, &inputs, "colour convert", force)?;
     batch_files(&a.images, &mut out, quiet, |path, dir, name| {
         convert_one(path, dir, name, &job, a.no_sheet)
     })

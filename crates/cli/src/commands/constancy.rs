@@ -1,6 +1,6 @@
 //! `photoform constancy correct | evaluate`.
 
-use crate::output::{Kind, OutDir, OutFile, paths};
+use crate::output::{OutDir, OutFile, paths};
 use crate::{
     ConstancyCorrectArgs, ConstancyEvaluateArgs, ConstancyMethodArgs, Status, batch_files, flag,
     say,
@@ -49,13 +49,7 @@ pub(crate) fn run_correct(a: &ConstancyCorrectArgs, quiet: bool, force: bool) ->
     let opts = estimate_options(&a.method)?;
     let form: Correction = a.form.parse()?;
     let inputs = paths(&a.images);
-    let mut out = OutDir::claim(
-        &a.output,
-        &inputs,
-        "constancy correct",
-        Kind::Collection,
-        force,
-    )?;
+    let mut out = OutDir::collection(&a.output, &inputs, "constancy correct", force)?;
     let job = Job {
         method,
         opts,

@@ -1,6 +1,6 @@
 //! `photoform intrinsic compose | recolour | decompose`.
 
-use crate::output::{Kind, OutDir, OutFile, paths, stem, unique_names};
+use crate::output::{OutDir, OutFile, paths, stem, unique_names};
 use crate::{
     IntrinsicComposeArgs, IntrinsicDecomposeArgs, IntrinsicRecolourArgs, Status, batch_files, flag,
     say,
@@ -97,13 +97,7 @@ pub(crate) fn run_recolour(a: &IntrinsicRecolourArgs, force: bool) -> Result<Sta
     let colour = parse_colour(&a.colour)?;
     let mut inputs = vec![a.albedo.as_path(), a.shading.as_path()];
     inputs.extend(a.mask.as_deref());
-    let mut out = OutDir::claim(
-        &a.output,
-        &inputs,
-        "intrinsic recolour",
-        Kind::Collection,
-        force,
-    )?;
+    let mut out = OutDir::collection(&a.output, &inputs, "intrinsic recolour", force)?;
     let (albedo, bits) = read(&a.albedo)?;
     let (shading, _) = read(&a.shading)?;
     let mask = a.mask.as_ref().map(|m| read_mask(m)).transpose()?;
@@ -181,13 +175,7 @@ pub(crate) fn run_decompose(
 ) -> Result<Status> {
     let mut inputs = paths(&a.inputs);
     inputs.extend(a.mask.as_deref());
-    let mut out = OutDir::claim(
-        &a.output,
-        &inputs,
-        "intrinsic decompose",
-        Kind::Collection,
-        force,
-    )?;
+    let mut out = OutDir::collection(&a.output, &inputs, "intrinsic decompose", force)?;
     let mask = a.mask.as_ref().map(|m| read_mask(m)).transpose()?;
     let mv = mask.as_ref().map(|m| m.view());
     let method: DecompositionMethod = a

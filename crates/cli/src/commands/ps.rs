@@ -1,7 +1,7 @@
 //! `photoform ps`: batch photometric stereo. One dataset through the
 //! pipeline: load, solve, integrability, integrate, evaluate, write.
 
-use crate::output::{Kind, OutDir, paths};
+use crate::output::{OutDir, paths};
 use crate::{Commit, PsArgs, Status, batch, flag, output_names};
 use anyhow::{Result, bail};
 use ndarray::Axis;
@@ -33,7 +33,7 @@ use std::time::Instant;
 pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<Status> {
     let names = output_names(&a.datasets);
     let inputs = paths(&a.datasets);
-    let mut out = OutDir::claim(&a.output, &inputs, "ps", Kind::Collection, force)?;
+    let mut out = OutDir::collection(&a.output, &inputs, "ps", force)?;
     for name in &names {
         out.check_folder(name)?;
     }

@@ -111,7 +111,7 @@ pub fn demo_scene() -> Result<(Lights, RenderOptions)> {
 }
 
 pub(crate) fn run_demo(path: &Path, quiet: bool, force: bool) -> Result<Status> {
-    let mut out = OutDir::claim(path, &[], "demo", Kind::Collection, force)?;
+    let mut out = OutDir::collection(path, &[], "demo", force)?;
     out.check_folder("scene")?;
     out.check_folder("results")?;
     let (lights, opts) = demo_scene()?;

@@ -3,7 +3,6 @@
 use super::*;
 use crate::error::{Error, Result};
 use ndarray::{Array3, ArrayView3, Axis};
-use rayon::prelude::*;
 use serde::Serialize;
 use std::str::FromStr;
 
@@ -91,20 +90,7 @@ pub fn gains(
 
 /// Applies per-channel gains; with `clip`, values end in [0, 1].
 pub fn apply_gains(image: ArrayView3<'_, f32>, gains: [f32; 3], clip: bool) -> Array3<f32> {
-    let (h, w, _) = image.dim();
-    let mut out = Array3::<f32>::zeros((h, w, 3));
-    out.axis_iter_mut(Axis(0))
-        .into_par_iter()
-        .zip(image.axis_iter(Axis(0)).into_par_iter())
-        .for_each(|(mut o, i)| match (o.as_slice_mut(), i.as_slice()) {
-            (Some(os), Some(is)) => gains_row(os, is, gains, clip),
-            (Some(os), None) => {
-                let v: Vec<f32> = i.iter().copied().collect();
-                gains_row(os, &v, gains, clip);
-            }
-            _ => {}
-        });
-    out
+    per_row(image, |os, is| gains_row(os, is, gains, clip))
 }
 
 #[multiversion::multiversion(targets = "simd")]

@@ -39,7 +39,8 @@ pub use u8::{
 };
 
 use crate::error::{Error, Result};
-use ndarray::{Array2, ArrayView3, Axis, Zip};
+use ndarray::{Array2, Array3, ArrayView3, Axis, Zip};
+use rayon::prelude::*;
 use serde::Serialize;
 use std::fmt;
 use std::str::FromStr;
@@ -297,6 +298,32 @@ pub(crate) fn unit(e: [f64; 3]) -> Result<[f64; 3]> {
         )));
     }
     Ok(e.map(|v| v / n))
+}
+
+/// An `(h, w, 3)` output made row by row in parallel: `row(out, in)` gets
+/// each output row and the input row as contiguous interleaved slices (a
+/// strided input row is copied first).
+pub(crate) fn per_row<I, O>(
+    image: ArrayView3<'_, I>,
+    row: impl Fn(&mut [O], &[I]) + Sync,
+) -> Array3<O>
+where
+    I: Copy + Send + Sync,
+    O: Copy + Default + Send + Sync,
+{
+    let (h, w, _) = image.dim();
+    let mut out = Array3::<O>::from_elem((h, w, 3), O::default());
+    out.axis_iter_mut(Axis(0))
+        .into_par_iter()
+        .zip(image.axis_iter(Axis(0)).into_par_iter())
+        .for_each(|(mut o, i)| {
+            let Some(os) = o.as_slice_mut() else { return };
+            match i.as_slice() {
+                Some(is) => row(os, is),
+                None => row(os, &i.iter().copied().collect::<Vec<I>>()),
+            }
+        });
+    out
 }
 
 #[cfg(test)]

@@ -4,7 +4,7 @@
 
 use super::*;
 use crate::error::{Error, Result};
-use ndarray::{Array3, ArrayView3, Axis, Zip};
+use ndarray::{Array3, ArrayView3, Axis};
 use rayon::prelude::*;
 
 /// Grey-World on 8-bit data without conversion: the channel means over the
@@ -84,30 +84,13 @@ pub fn apply_gains_u8(image: ArrayView3<'_, u8>, gains: [f32; 3]) -> Array3<u8> 
         }
         t
     });
-    let (h, w, _) = image.dim();
-    let mut out = Array3::<u8>::zeros((h, w, 3));
-    out.axis_iter_mut(Axis(0))
-        .into_par_iter()
-        .zip(image.axis_iter(Axis(0)).into_par_iter())
-        .for_each(|(mut o, i)| match (o.as_slice_mut(), i.as_slice()) {
-            (Some(os), Some(is)) => {
-                for (op, ip) in os.chunks_exact_mut(3).zip(is.chunks_exact(3)) {
-                    op[0] = lut[0][ip[0] as usize];
-                    op[1] = lut[1][ip[1] as usize];
-                    op[2] = lut[2][ip[2] as usize];
-                }
-            }
-            _ => {
-                Zip::from(o.lanes_mut(Axis(1)))
-                    .and(i.lanes(Axis(1)))
-                    .for_each(|mut op, ip| {
-                        for c in 0..3 {
-                            op[c] = lut[c][ip[c] as usize];
-                        }
-                    });
-            }
-        });
-    out
+    per_row(image, |os, is| {
+        for (op, ip) in os.chunks_exact_mut(3).zip(is.chunks_exact(3)) {
+            op[0] = lut[0][ip[0] as usize];
+            op[1] = lut[1][ip[1] as usize];
+            op[2] = lut[2][ip[2] as usize];
+        }
+    })
 }
 
 /// Estimates from any accepted sample type: 8-bit Grey-World without a
