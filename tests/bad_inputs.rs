@@ -165,16 +165,17 @@ fn mat_bomb(path: &Path, mb: usize) {
 
 /// `.npy` bytes: a version-1 header for `descr` and `shape`, then `data`.
 fn npy_bytes(descr: &str, shape: &str, data: &[u8]) -> Vec<u8> {
-    let mut hd = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
-    while !(10 + hd.len() + 1).is_multiple_of(64) {
-        hd.push(' ');
-    }
-    hd.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(hd.len() as u16).to_le_bytes());
-    out.extend_from_slice(hd.as_bytes());
-    out.extend_from_slice(data);
-    out
+    let dict = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
+    // Magic (6), version (2), length (2), the dict, spaces, a newline: to 64 bytes.
+    let total = (10 + dict.len() + 1).div_ceil(64) * 64;
+    let header = format!("{dict:<width$}\n", width = total - 11);
+    [
+        &b"\x93NUMPY\x01\x00"[..],
+        &(header.len() as u16).to_le_bytes(),
+        header.as_bytes(),
+        data,
+    ]
+    .concat()
 }
 
 /// A `.npy` whose header claims `shape` over `bytes` bytes of data.

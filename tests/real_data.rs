@@ -42,34 +42,24 @@ fn diligent_ball_least_squares_scores_the_published_figure() {
     let mask = ds.mask.clone().unwrap();
     assert_eq!(mask.iter().filter(|&&m| m).count(), 15_791);
     let gt = ds.normals_gt.clone().unwrap();
-    let out = solve(
-        ds.images.view(),
-        &ds.lights,
-        Some(mask.view()),
-        &SolveOptions::default(),
-    )
-    .unwrap();
-    let err = angular_error(out.normals.view(), gt.view(), Some(mask.view())).unwrap();
-    let stats = error_stats(err.iter()).unwrap();
+    // Least squares with the given lights, scored against the truth.
+    let score = |lights: &photoform::photometric::Lights| {
+        let out = solve(
+            ds.images.view(),
+            lights,
+            Some(mask.view()),
+            &SolveOptions::default(),
+        )
+        .unwrap();
+        let err = angular_error(out.normals.view(), gt.view(), Some(mask.view())).unwrap();
+        error_stats(err.iter()).unwrap()
+    };
+    let stats = score(&ds.lights);
     assert_eq!(stats.count, 15_791);
     assert!((4.0..=4.3).contains(&stats.mean), "mean {}", stats.mean);
 
     // Skipping the intensity division costs a lot (README: 16.7).
-    let mut no_e = ds.clone();
-    no_e.lights = photoform::photometric::Lights::new(ds.lights.directions()).unwrap();
-    let out = solve(
-        no_e.images.view(),
-        &no_e.lights,
-        Some(mask.view()),
-        &SolveOptions::default(),
-    )
-    .unwrap();
-    let e2 = error_stats(
-        angular_error(out.normals.view(), gt.view(), Some(mask.view()))
-            .unwrap()
-            .iter(),
-    )
-    .unwrap();
+    let e2 = score(&photoform::photometric::Lights::new(ds.lights.directions()).unwrap());
     assert!(
         (16.0..17.5).contains(&e2.mean),
         "without intensities {}",
