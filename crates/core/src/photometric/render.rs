@@ -506,18 +506,20 @@ pub fn ring_lights(n: usize, elevation_deg: f64, with_frontal: bool) -> Result<L
 mod tests {
     use super::*;
 
+    /// The default scene at `size` x `size` with `shape`.
+    fn square(size: usize, shape: Shape) -> RenderOptions {
+        RenderOptions {
+            height: size,
+            width: size,
+            shape,
+            ..Default::default()
+        }
+    }
+
     #[test]
     fn sphere_geometry_and_shading() {
         let lights = ring_lights(6, 60.0, true).unwrap();
-        let s = render(
-            &lights,
-            &RenderOptions {
-                height: 64,
-                width: 64,
-                ..Default::default()
-            },
-        )
-        .unwrap();
+        let s = render(&lights, &square(64, RenderOptions::default().shape)).unwrap();
         // Centre pixel faces the camera: frontal light gives the albedo.
         let (r, c) = (32, 32);
         assert!(s.mask[[r, c]]);
@@ -552,12 +554,7 @@ mod tests {
     #[test]
     fn cast_shadows_darken_behind_a_bump() {
         let lights = Lights::new(&[[1.0, 0.0, 0.3], [0.0, 0.0, 1.0], [0.0, 1.0, 1.0]]).unwrap();
-        let base = RenderOptions {
-            height: 64,
-            width: 64,
-            shape: Shape::Bumps,
-            ..Default::default()
-        };
+        let base = square(64, Shape::Bumps);
         let a = render(&lights, &base).unwrap();
         let b = render(
             &lights,
@@ -585,24 +582,10 @@ mod tests {
     #[test]
     fn height_field_normals_match_bumps() {
         let lights = ring_lights(4, 45.0, false).unwrap();
-        let bumps = render(
-            &lights,
-            &RenderOptions {
-                height: 96,
-                width: 96,
-                shape: Shape::Bumps,
-                ..Default::default()
-            },
-        )
-        .unwrap();
+        let bumps = render(&lights, &square(96, Shape::Bumps)).unwrap();
         let hf = render(
             &lights,
-            &RenderOptions {
-                height: 96,
-                width: 96,
-                shape: Shape::HeightField(bumps.depth.clone()),
-                ..Default::default()
-            },
+            &square(96, Shape::HeightField(bumps.depth.clone())),
         )
         .unwrap();
         let (r, c) = (40, 30);
