@@ -746,3 +746,30 @@ fn intrinsic_compose_recolour_decompose() {
         .code(2)
         .stderr(predicates::str::contains("at least 2"));
 }
+
+#[test]
+fn a_closed_stdout_ends_quietly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("d");
+    render_to(&data, &[]);
+    let out = tmp.path().join("out");
+    let mut child = std::process::Command::new(assert_cmd::cargo::cargo_bin("photoform"))
+        .arg("ps")
+        .arg(&data)
+        .arg(&data)
+        .arg("-o")
+        .arg(&out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take()); // as `| head -0`
+    let done = child.wait_with_output().unwrap();
+    assert!(done.status.success(), "{:?}", done.status);
+    assert!(
+        done.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&done.stderr)
+    );
+    assert!(out.join("d/summary.json").is_file() && out.join("d-2/summary.json").is_file());
+}

@@ -166,10 +166,22 @@ fn replace_word(text: &str, word: &str, by: &str) -> String {
     out
 }
 
-/// Prints a line to stdout; a closed pipe is not an error.
+/// Set once stdout is closed (`photoform ... | head`).
+static STDOUT_CLOSED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Prints a line to stdout. A closed pipe is not an error (as ripgrep): the
+/// run goes on quietly, outputs are still written, the exit status is kept.
 pub(crate) fn say(line: &str) {
+    use std::sync::atomic::Ordering;
+    if STDOUT_CLOSED.load(Ordering::Relaxed) {
+        return;
+    }
     let mut out = std::io::stdout().lock();
-    let _ = writeln!(out, "{line}");
+    if let Err(e) = writeln!(out, "{line}").and_then(|()| out.flush())
+        && e.kind() == std::io::ErrorKind::BrokenPipe
+    {
+        STDOUT_CLOSED.store(true, Ordering::Relaxed);
+    }
 }
 
 /// How a batch moves each input's staged outputs into the output folder.
