@@ -25,6 +25,21 @@ pub fn read_npy(path: &Path) -> Result<ArrayD<f64>> {
 /// A message for a malformed, truncated or unsupported file.
 pub fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
     use npyz::{DType, TypeChar};
+    // The header's own length first: npyz allocates what the file claims.
+    if b.len() < 10 || &b[..6] != b"\x93NUMPY" {
+        return Err("not a .npy file (bad magic)".into());
+    }
+    let (header_len, start) = match b[6] {
+        1 => (u16::from_le_bytes([b[8], b[9]]) as usize, 10),
+        2 | 3 if b.len() >= 12 => (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize, 12),
+        v => return Err(format!("unsupported .npy version {v}")),
+    };
+    if header_len > b.len() - start {
+        return Err(format!(
+            "truncated .npy header: {header_len} bytes claimed, {} in the file",
+            b.len() - start
+        ));
+    }
     let npy = npyz::NpyFile::new(b).map_err(|e| format!("not a .npy file: {e}"))?;
     let shape: Vec<usize> = npy
         .shape()
