@@ -1,6 +1,5 @@
-//! NumPy `.npy` files holding numeric arrays, read as float64 (the header
-//! and the data by the `npyz` crate; the size checks and the conversion are
-//! ours).
+//! A reader for NumPy `.npy` files (format versions 1-3) holding numeric
+//! arrays: little- or big-endian `f4`, `f8`, `u1`, `u2`, `i4`, C or Fortran order.
 
 use crate::error::{Error, Result};
 use ndarray::{ArrayD, IxDyn, ShapeBuilder};
@@ -16,16 +15,12 @@ pub fn read_npy(path: &Path) -> Result<ArrayD<f64>> {
     parse_npy(&bytes).map_err(|m| Error::format(path, m))
 }
 
-/// Parses `.npy` bytes (format versions 1-3; `f4`, `f8`, `u1`, `u2`,
-/// `i4`, `i8` of either byte order; C or Fortran order) into float64, the
-/// header read by `npyz`. A header that claims more values than the file
-/// holds is refused before anything is allocated.
+/// Parses `.npy` bytes (version 1-3, little- or big-endian numeric, C or
+/// Fortran order) into float64.
 ///
 /// # Errors
-/// A message for a malformed, truncated or unsupported file.
+/// A message for a malformed or unsupported file.
 pub fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
-    use npyz::{DType, TypeChar};
-    // The header's own length first: npyz allocates what the file claims.
     if b.len() < 10 || &b[..6] != b"\x93NUMPY" {
         return Err("not a .npy file (bad magic)".into());
     }
@@ -34,62 +29,82 @@ pub fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
         2 | 3 if b.len() >= 12 => (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize, 12),
         v => return Err(format!("unsupported .npy version {v}")),
     };
-    if header_len > b.len() - start {
-        return Err(format!(
-            "truncated .npy header: {header_len} bytes claimed, {} in the file",
-            b.len() - start
-        ));
-    }
-    let npy = npyz::NpyFile::new(b).map_err(|e| format!("not a .npy file: {e}"))?;
-    let shape: Vec<usize> = npy
-        .shape()
-        .iter()
-        .map(|&d| usize::try_from(d))
-        .collect::<std::result::Result<_, _>>()
-        .map_err(|_| format!("shape {:?} overflows", npy.shape()))?;
+    let header = b
+        .get(start..start + header_len)
+        .ok_or("truncated .npy header")?;
+    let header = String::from_utf8_lossy(header);
+    let field = |key: &str| -> Option<String> {
+        let i = header.find(&format!("'{key}'"))? + key.len() + 2;
+        let rest = header[i..].trim_start().strip_prefix(':')?.trim_start();
+        Some(rest.to_string())
+    };
+    let descr = field("descr").ok_or("no 'descr' in the .npy header")?;
+    let descr = descr
+        .strip_prefix('\'')
+        .and_then(|d| d.split('\'').next())
+        .ok_or("bad 'descr'")?
+        .to_string();
+    let fortran = field("fortran_order")
+        .map(|f| f.starts_with("True"))
+        .unwrap_or(false);
+    let shape_txt = field("shape").ok_or("no 'shape' in the .npy header")?;
+    let inner = shape_txt
+        .strip_prefix('(')
+        .and_then(|s| s.split(')').next())
+        .ok_or("bad 'shape'")?;
+    let shape: Vec<usize> = inner
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| {
+            s.parse::<usize>()
+                .map_err(|_| format!("bad shape entry {s:?}"))
+        })
+        .collect::<std::result::Result<_, _>>()?;
     let count = shape
         .iter()
         .try_fold(1usize, |a, &d| a.checked_mul(d))
         .ok_or_else(|| format!("shape {shape:?} overflows"))?;
-    let DType::Plain(ty) = npy.dtype() else {
-        return Err("structured .npy arrays are not supported".into());
+    let data = &b[start + header_len..];
+    let (big, kind) = match descr.as_bytes().first() {
+        Some(b'<') | Some(b'|') | Some(b'=') => (false, &descr[1..]),
+        Some(b'>') => (true, &descr[1..]),
+        _ => (false, descr.as_str()),
     };
-    let size = ty.size_field() as usize;
-    if count.checked_mul(size).is_none_or(|n| n > b.len()) {
-        return Err(format!(
-            "truncated .npy data: {} bytes for {count} values of {size} bytes",
-            b.len()
-        ));
+    macro_rules! read {
+        ($t:ty, $n:expr) => {{
+            if count.checked_mul($n).is_none_or(|n| data.len() < n) {
+                return Err(format!(
+                    "truncated .npy data: {} bytes for {count} values",
+                    data.len()
+                ));
+            }
+            data.chunks_exact($n)
+                .take(count)
+                .map(|c| {
+                    let mut a = [0u8; $n];
+                    a.copy_from_slice(c);
+                    (if big {
+                        <$t>::from_be_bytes(a)
+                    } else {
+                        <$t>::from_le_bytes(a)
+                    }) as f64
+                })
+                .collect::<Vec<f64>>()
+        }};
     }
+    // Each value becomes a float64: bounded by the data the file holds.
     crate::limits::check_memory("the .npy array", crate::limits::bytes_of(&[count], 8))
         .map_err(|e| e.to_string())?;
-    let fortran = npy.order() == npyz::Order::Fortran;
-    let read = |e: std::io::Error| format!("truncated or corrupt .npy data: {e}");
-    // Each stored type as f64 (`as` is exact for every one but i64 > 2^53).
-    macro_rules! read_as_f64 {
-        ($t:ty) => {
-            npy.into_vec::<$t>()
-                .map_err(read)?
-                .into_iter()
-                .map(|v| v as f64)
-                .collect()
-        };
-    }
-    let values: Vec<f64> = match (ty.type_char(), size) {
-        (TypeChar::Float, 4) => read_as_f64!(f32),
-        (TypeChar::Float, 8) => read_as_f64!(f64),
-        (TypeChar::Uint, 1) => read_as_f64!(u8),
-        (TypeChar::Uint, 2) => read_as_f64!(u16),
-        (TypeChar::Int, 4) => read_as_f64!(i32),
-        (TypeChar::Int, 8) => read_as_f64!(i64),
-        _ => return Err(format!("unsupported .npy dtype {ty}")),
+    let values = match kind {
+        "f4" => read!(f32, 4),
+        "f8" => read!(f64, 8),
+        "u1" => read!(u8, 1),
+        "u2" => read!(u16, 2),
+        "i4" => read!(i32, 4),
+        "i8" => read!(i64, 8),
+        other => return Err(format!("unsupported .npy dtype {other:?}")),
     };
-    if values.len() != count {
-        return Err(format!(
-            "truncated .npy data: {} values for {count}",
-            values.len()
-        ));
-    }
     let dim = IxDyn(&shape);
     let arr = if fortran {
         ArrayD::from_shape_vec(dim.f(), values)
