@@ -57,9 +57,12 @@ pub struct PsArgs {
     /// Output folder; each dataset writes OUT/<name>/.
     #[arg(long, short, value_name = "OUT")]
     pub output: PathBuf,
-    /// Solve method: least-squares, shadow-trick or threshold.
+    /// Solve method: least-squares, shadow-trick, threshold, trimmed, cauchy or l1.
     #[arg(long, short, default_value = "least-squares")]
     pub method: String,
+    /// Parameters of the robust methods and the grey clip.
+    #[command(flatten)]
+    pub robust: RobustArgs,
     /// Integration: column, row, average, frankot-chellappa, poisson, masked, discontinuity.
     #[arg(long, default_value = "average")]
     pub integrate: String,
@@ -101,6 +104,32 @@ pub struct PsArgs {
     /// Write no mesh.
     #[arg(long)]
     pub no_mesh: bool,
+}
+
+/// The robust methods' parameters and the grey clip, shared by `ps` and
+/// `benchmark`.
+#[derive(Debug, Clone, ClapArgs)]
+pub struct RobustArgs {
+    /// Clip the grey intensities (after the division by the light
+    /// intensities) at this value, or `none`; `auto` clips DiLiGenT folders
+    /// at 1 (the benchmark's official recipe) and nothing else.
+    #[arg(long, default_value = "auto", value_name = "LEVEL")]
+    pub clip: String,
+    /// Robust methods: fraction of each pixel's darkest observations dropped.
+    #[arg(long, default_value_t = photoform::photometric::Robust::default().trim_dark, value_name = "FRACTION")]
+    pub trim_dark: f32,
+    /// `trimmed`: fraction of each pixel's brightest observations dropped.
+    #[arg(long, default_value_t = photoform::photometric::Robust::default().trim_bright, value_name = "FRACTION")]
+    pub trim_bright: f32,
+    /// `cauchy`, `l1`: most IRLS steps per pixel.
+    #[arg(long, default_value_t = photoform::photometric::Robust::default().max_iterations, value_name = "N")]
+    pub max_iterations: usize,
+    /// `cauchy`, `l1`: convergence when |step| <= tolerance |g|.
+    #[arg(long, default_value_t = photoform::photometric::Robust::default().tolerance)]
+    pub tolerance: f32,
+    /// `cauchy`: the scale c in units of the pixel's robust residual scale.
+    #[arg(long, default_value_t = photoform::photometric::Robust::default().cauchy_c, value_name = "C")]
+    pub cauchy_c: f32,
 }
 
 /// `photoform integrate`.

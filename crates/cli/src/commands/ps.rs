@@ -2,7 +2,7 @@
 //! pipeline: load, solve, integrability, integrate, evaluate, write.
 
 use crate::output::{OutDir, paths};
-use crate::{Commit, PsArgs, Status, batch, flag, output_names};
+use crate::{Commit, PsArgs, RobustArgs, Status, batch, flag, output_names};
 use anyhow::{Result, bail};
 use ndarray::Axis;
 use photoform::integrate::Integration;
@@ -15,7 +15,7 @@ use photoform::io::{
     Layout, LoadOptions, encode_normal_map, load_dataset, write_colourmapped, write_exr,
     write_exr_depth, write_obj, write_ply, write_png,
 };
-use photoform::photometric::{ColourMode, Method};
+use photoform::photometric::{ColourMode, Method, Robust};
 use photoform::photometric::{
     ErrorStats, NormalMap, SolveOptions, angular_error, error_stats, solve,
 };
@@ -110,11 +110,14 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
     };
     load.check()
         .map_err(|e| flag(e, &[("light_z", "--light-z")]))?;
+    let (robust, clip) = parse_robust(&a.robust)?;
     let solve = SolveOptions {
         method,
         shadow_threshold: a.threshold,
         saturation,
         colour,
+        robust,
+        clip: clip.flatten(),
         ..Default::default()
     };
     solve.check().map_err(|e| {
@@ -136,11 +139,44 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
     Ok(PsConfig {
         load,
         solve,
+        clip,
         integrate,
         integrability_threshold: a.integrability_threshold,
         directx: a.directx,
         outputs: Outputs::parse(a.outputs.as_deref(), a.no_mesh)?,
     })
+}
+
+/// The robust methods' flags and `--clip` (`None` for `auto`), checked.
+pub(crate) fn parse_robust(a: &RobustArgs) -> Result<(Robust, Option<Option<f32>>)> {
+    let robust = Robust {
+        trim_dark: a.trim_dark,
+        trim_bright: a.trim_bright,
+        max_iterations: a.max_iterations,
+        tolerance: a.tolerance,
+        cauchy_c: a.cauchy_c,
+    };
+    robust.check().map_err(|e| {
+        flag(
+            e,
+            &[
+                ("trim_dark", "--trim-dark"),
+                ("trim_bright", "--trim-bright"),
+                ("max_iterations", "--max-iterations"),
+                ("tolerance", "--tolerance"),
+                ("cauchy_c", "--cauchy-c"),
+            ],
+        )
+    })?;
+    let clip = match a.clip.trim() {
+        "auto" => None,
+        "none" => Some(None),
+        s => match s.parse::<f32>() {
+            Ok(v) if v.is_finite() && v > 0.0 => Some(Some(v)),
+            _ => bail!("--clip {s:?}: expected a number > 0, none or auto"),
+        },
+    };
+    Ok((robust, clip))
 }
 
 /// Everything `ps` needs, validated.
@@ -150,6 +186,9 @@ pub struct PsConfig {
     pub load: LoadOptions,
     /// The solve.
     pub solve: SolveOptions,
+    /// `--clip`: `None` for `auto` (the layout's recipe, see
+    /// [`Layout::default_clip`]), else the level or no clip.
+    pub clip: Option<Option<f32>>,
     /// Integration method and camera.
     pub integrate: IntegrateOptions,
     /// Integrability threshold on SE.
@@ -165,6 +204,7 @@ impl Default for PsConfig {
         PsConfig {
             load: LoadOptions::default(),
             solve: SolveOptions::default(),
+            clip: None,
             integrate: IntegrateOptions::default(),
             integrability_threshold: DEFAULT_INTEGRABILITY_THRESHOLD,
             directx: false,
@@ -225,6 +265,11 @@ pub struct Summary {
     pub shadow_threshold: f32,
     /// Saturation level, if any.
     pub saturation: Option<f32>,
+    /// The grey clip level, if any.
+    pub clip: Option<f32>,
+    /// The robust method's parameters (robust methods only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub robust: Option<Robust>,
     /// sRGB decoding on.
     pub srgb: bool,
     /// Whether light intensities were divided out.
@@ -270,11 +315,13 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
     let t_load = ms(t0);
 
     let t = Instant::now();
+    let mut opts = cfg.solve;
+    opts.clip = cfg.clip.unwrap_or_else(|| ds.layout.default_clip());
     let nm = solve(
         ds.images.view(),
         &ds.lights,
         ds.mask.as_ref().map(|m| m.view()),
-        &cfg.solve,
+        &opts,
     )?;
     let t_solve = ms(t);
 
@@ -318,6 +365,8 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         colour: format!("{:?}", cfg.solve.colour).to_lowercase(),
         shadow_threshold: cfg.solve.shadow_threshold,
         saturation: cfg.solve.saturation,
+        clip: opts.clip,
+        robust: cfg.solve.method.is_robust().then_some(cfg.solve.robust),
         srgb: cfg.load.srgb,
         light_intensities: ds.lights.intensities().is_some(),
         pixels_solved: nm.pixels_solved,

@@ -55,6 +55,19 @@ named_enum!(Layout, "layout", "layout", {
     Yale => "yale" | "yaleb",
 });
 
+impl Layout {
+    /// The grey clip level of the layout's own evaluation recipe
+    /// ([`crate::photometric::SolveOptions::clip`]): 1 for DiLiGenT (the
+    /// benchmark's official least-squares baseline clips the grey at 1 after
+    /// dividing by the light intensities), none for the others.
+    pub fn default_clip(self) -> Option<f32> {
+        match self {
+            Layout::Diligent => Some(1.0),
+            _ => None,
+        }
+    }
+}
+
 /// Options of [`load_dataset`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LoadOptions {

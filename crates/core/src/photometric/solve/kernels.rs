@@ -294,6 +294,8 @@ pub(super) fn per_channel_albedo(plan: &Plan, s: &mut Scratch, mp: usize) {
         let (mut num, mut den) = ([0.0f32; 3], 0.0f32);
         for k in 0..n {
             let idx = at(n, k, j);
+            // Threshold flags are 0/1; the robust methods leave their
+            // final weights in the same buffer.
             let wgt = match plan.method {
                 Method::LeastSquares => 1.0,
                 Method::ShadowTrick => {
@@ -303,16 +305,16 @@ pub(super) fn per_channel_albedo(plan: &Plan, s: &mut Scratch, mp: usize) {
                         0.0
                     }
                 }
-                Method::Threshold => s.flags[idx],
+                _ => s.flags[idx],
             };
             if wgt == 0.0 {
                 continue;
             }
             let [vx, vy, vz] = plan.v[k];
             let sh = vx * nrm[0] + vy * nrm[1] + vz * nrm[2];
-            den += sh * sh;
+            den += wgt * sh * sh;
             for (ch, nu) in num.iter_mut().enumerate() {
-                *nu += sh * s.chan[ch * n * mp + idx];
+                *nu += wgt * sh * s.chan[ch * n * mp + idx];
             }
         }
         for ch in 0..3 {

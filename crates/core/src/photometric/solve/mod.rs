@@ -9,6 +9,12 @@
 //! | `least-squares` | 1 | `g = (VᵀV)⁻¹ Vᵀ i`, one matrix for every pixel |
 //! | `shadow-trick` | `i_k²` (Forsyth & Ponce: `diag(i) V g = diag(i) i`) | 3x3 per pixel |
 //! | `threshold` | 1 if `shadow < i_k < saturation`, else 0 | 3x3 per pixel |
+//! | `trimmed` | 1 for the pixel's observations ranked between the dark and bright cuts ([`Robust`]) | 3x3 per pixel |
+//! | `cauchy`, `l1` | IRLS weights of the M-estimator, started from `trimmed` | 3x3 per pixel, iterated |
+//!
+//! Before any method the images are divided by the lights' intensities and
+//! clamped at 0, converted to grey, and the grey clipped at
+//! [`SolveOptions::clip`] if set (DiLiGenT's official recipe clips at 1).
 //!
 //! The work is split into chunks of image rows processed in parallel with
 //! rayon; each chunk gathers the pixels inside the mask of all `n` images into
@@ -18,6 +24,9 @@
 
 mod kernels;
 mod plan;
+mod robust;
+
+pub use robust::Robust;
 
 use crate::error::{Error, Result};
 use crate::photometric::lights::Lights;
@@ -50,17 +59,43 @@ pub enum Method {
     /// Drop observations at or below the shadow threshold or at or above the
     /// saturation level; least squares on the rest.
     Threshold,
+    /// Per-pixel rank trimming (order statistics): drop each pixel's darkest
+    /// [`Robust::trim_dark`] and brightest [`Robust::trim_bright`] fractions
+    /// of observations (shadows and highlights), least squares on the rest.
+    Trimmed,
+    /// IRLS with Cauchy weights `1 / (1 + (r / (c σ))²)` ([`Robust::cauchy_c`];
+    /// `σ` the pixel's robust residual scale), started from `trimmed`, over
+    /// the observations above the dark cut.
+    Cauchy,
+    /// IRLS for the least absolute deviations (weights `1 / max(|r|, δ)`),
+    /// started from `trimmed`, over the observations above the dark cut.
+    L1,
 }
 
 impl Method {
     /// Every method, for help texts and loops.
-    pub const ALL: [Method; 3] = [Method::LeastSquares, Method::ShadowTrick, Method::Threshold];
+    pub const ALL: [Method; 6] = [
+        Method::LeastSquares,
+        Method::ShadowTrick,
+        Method::Threshold,
+        Method::Trimmed,
+        Method::Cauchy,
+        Method::L1,
+    ];
+
+    /// Whether the method works on each pixel's ranked observations.
+    pub fn is_robust(self) -> bool {
+        matches!(self, Method::Trimmed | Method::Cauchy | Method::L1)
+    }
 }
 
 named_enum!(Method, "method", "method", {
     LeastSquares => "least-squares" | "ls" | "l2",
     ShadowTrick => "shadow-trick" | "shadow",
     Threshold => "threshold",
+    Trimmed => "trimmed" | "trim" | "rank-trimming",
+    Cauchy => "cauchy" | "irls-cauchy",
+    L1 => "l1" | "irls-l1" | "lad",
 });
 
 /// What to do with colour (3-channel) images.
@@ -97,6 +132,12 @@ pub struct SolveOptions {
     pub grey_weights: [f32; 3],
     /// Grey or per-channel albedo.
     pub colour: ColourMode,
+    /// Clip the grey intensities (after the division by the lights'
+    /// intensities) at this value; `None` (default) does not clip. The
+    /// official DiLiGenT recipe clips at 1.
+    pub clip: Option<f32>,
+    /// Parameters of the robust methods.
+    pub robust: Robust,
 }
 
 impl Default for SolveOptions {
@@ -107,6 +148,8 @@ impl Default for SolveOptions {
             saturation: Some(1.0),
             grey_weights: BT601,
             colour: ColourMode::Grey,
+            clip: None,
+            robust: Robust::default(),
         }
     }
 }
@@ -141,7 +184,15 @@ impl SolveOptions {
                 format!("{g:?}: expected finite weights >= 0, not all zero"),
             ));
         }
-        Ok(())
+        if let Some(c) = self.clip
+            && !(c.is_finite() && c > 0.0)
+        {
+            return Err(Error::parameter(
+                "clip",
+                format!("{c}: expected a finite number > 0, or none"),
+            ));
+        }
+        self.robust.check()
     }
 }
 
@@ -472,7 +523,6 @@ mod tests {
                 for k in 0..n {
                     let i = images[[k, r, c, 0]] as f64;
                     let wgt = match opts.method {
-                        Method::LeastSquares => 1.0,
                         Method::ShadowTrick => i,
                         Method::Threshold => {
                             if i > opts.shadow_threshold as f64
@@ -483,6 +533,7 @@ mod tests {
                                 0.0
                             }
                         }
+                        _ => 1.0,
                     };
                     if wgt == 0.0 {
                         continue;

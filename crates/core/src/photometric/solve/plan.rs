@@ -26,6 +26,10 @@ pub(super) struct Plan {
     pub(super) saturation: f32,
     /// `(VᵀV)⁻¹` for least squares.
     pub(super) gram_inv: Matrix3<f64>,
+    /// The grey clip level (infinite for none).
+    pub(super) clip: f32,
+    /// Parameters of the robust methods.
+    pub(super) robust: super::Robust,
 }
 
 impl Plan {
@@ -82,6 +86,8 @@ impl Plan {
             shadow: opts.shadow_threshold,
             saturation: opts.saturation.unwrap_or(f32::INFINITY),
             gram_inv,
+            clip: opts.clip.unwrap_or(f32::INFINITY),
+            robust: opts.robust,
         }
     }
 
@@ -127,6 +133,8 @@ pub(super) struct Scratch {
     pub(super) count: Vec<f32>,
     pub(super) ok: Vec<bool>,
     pub(super) sq: Vec<f32>,
+    /// Per-pixel scratch of the robust methods.
+    pub(super) pixel: super::robust::Pixel,
 }
 
 /// Resizes without caring about old contents (every slot is rewritten).
@@ -180,6 +188,8 @@ pub(super) fn solve_chunk(
     gather(plan, images, s, mp);
     if plan.method == Method::LeastSquares {
         least_squares(plan, s, mp);
+    } else if plan.method.is_robust() {
+        super::robust::robust(plan, s, mp);
     } else {
         accumulate(plan, s, mp);
         solve_pixels(plan, s, mp);
@@ -212,6 +222,19 @@ pub(super) fn solve_chunk(
         } else {
             out.albedo[p] = rho;
         }
+    }
+}
+
+/// Clamps a grey value into `[0, clip]`; NaN stays NaN (the pixel is then
+/// unsolved).
+#[inline(always)]
+pub(super) fn clamp_grey(v: f32, clip: f32) -> f32 {
+    if v < 0.0 {
+        0.0
+    } else if v > clip {
+        clip
+    } else {
+        v
     }
 }
 
@@ -253,6 +276,7 @@ pub(super) fn scatter_scaled(
     j0: usize,
     src: &[f32],
     scale: f32,
+    clip: f32,
 ) {
     let stride = n * LANES;
     let start = (j0 / LANES) * stride + k * LANES;
@@ -261,7 +285,7 @@ pub(super) fn scatter_scaled(
         let base = start + bi * stride;
         if let Some(dst) = buf.get_mut(base..base + LANES) {
             for (d, &v) in dst.iter_mut().zip(x) {
-                *d = v * scale;
+                *d = clamp_grey(v * scale, clip);
             }
         }
     }
@@ -271,7 +295,7 @@ pub(super) fn scatter_scaled(
         if let Some(dst) = buf.get_mut(base..base + LANES) {
             dst.fill(0.0);
             for (d, &v) in dst.iter_mut().zip(tail) {
-                *d = v * scale;
+                *d = clamp_grey(v * scale, clip);
             }
         }
     }
@@ -332,7 +356,7 @@ pub(super) fn gather(plan: &Plan, images: &ArrayView4<'_, f32>, s: &mut Scratch,
             let cols = &s.pixels[j0..j1];
             match (row.as_slice(), full) {
                 (Some(sl), true) if c == 1 => {
-                    scatter_scaled(bufs.grey, n, k, j0, sl, plan.inv_grey[k]);
+                    scatter_scaled(bufs.grey, n, k, j0, sl, plan.inv_grey[k], plan.clip);
                     if thresholds {
                         scatter_flags(bufs.flags, n, k, j0, sl, plan.shadow, plan.saturation);
                     }
@@ -372,13 +396,19 @@ pub(super) fn fill_span(
     let n = plan.n();
     let inv = plan.inv[k];
     let wt = plan.weights;
+    let clip = plan.clip;
     if plan.channels == 1 {
         let ig = plan.inv_grey[k];
-        scatter(b.grey, n, k, j0, len, |t| get(t, 0) * ig);
+        scatter(b.grey, n, k, j0, len, |t| clamp_grey(get(t, 0) * ig, clip));
     } else {
-        let (x, y, z) = (wt[0] * inv[0], wt[1] * inv[1], wt[2] * inv[2]);
+        let pos = |v: f32| clamp_grey(v, f32::INFINITY);
         scatter(b.grey, n, k, j0, len, |t| {
-            x * get(t, 0) + y * get(t, 1) + z * get(t, 2)
+            let (r, g, bl) = (
+                pos(get(t, 0) * inv[0]),
+                pos(get(t, 1) * inv[1]),
+                pos(get(t, 2) * inv[2]),
+            );
+            clamp_grey(wt[0] * r + wt[1] * g + wt[2] * bl, clip)
         });
     }
     if plan.method == Method::Threshold {
@@ -400,7 +430,9 @@ pub(super) fn fill_span(
         let mp = b.mp;
         for ch in 0..3 {
             let buf = &mut b.chan[ch * n * mp..(ch + 1) * n * mp];
-            scatter(buf, n, k, j0, len, |t| get(t, ch) * inv[ch]);
+            scatter(buf, n, k, j0, len, |t| {
+                clamp_grey(get(t, ch) * inv[ch], f32::INFINITY)
+            });
         }
     }
 }

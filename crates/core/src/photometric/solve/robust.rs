@@ -1,0 +1,334 @@
+//! The robust per-pixel solvers: rank trimming (order statistics) and IRLS
+//! M-estimators (Cauchy, L1) started from the trimmed solution.
+//!
+//! Each pixel's `n` observations are copied from the blocked buffer into
+//! per-thread scratch (no allocation per pixel), ranked, and solved with 3x3
+//! weighted normal equations in f64. The final weights are left in the
+//! chunk's weight buffer, so the per-channel albedo uses the same
+//! observations with the same weights.
+
+use super::kernels::solve_sym3;
+use super::plan::*;
+use super::*;
+
+/// Parameters of the robust methods ([`Method::Trimmed`], [`Method::Cauchy`],
+/// [`Method::L1`]). Global defaults, not tuned to one object.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Robust {
+    /// Fraction of each pixel's observations dropped from the dark end
+    /// (attached and cast shadows). Default 0.3.
+    pub trim_dark: f32,
+    /// Fraction dropped from the bright end (specular highlights) by
+    /// `trimmed`. Default 0.1. The IRLS methods do not drop the bright end:
+    /// their weights decide.
+    pub trim_bright: f32,
+    /// IRLS: most reweighting steps per pixel. Default 50.
+    pub max_iterations: usize,
+    /// IRLS: a pixel has converged when `|Δg| <= tolerance |g|`. Default 1e-4.
+    pub tolerance: f32,
+    /// Cauchy: the scale `c` in units of the pixel's robust residual scale
+    /// `σ = 1.4826 median |r|` of the trimmed fit. Default 2.385 (95 %
+    /// efficiency under Gaussian noise).
+    pub cauchy_c: f32,
+}
+
+impl Default for Robust {
+    fn default() -> Self {
+        Robust {
+            trim_dark: 0.3,
+            trim_bright: 0.1,
+            max_iterations: 50,
+            tolerance: 1e-4,
+            cauchy_c: 2.385,
+        }
+    }
+}
+
+impl Robust {
+    /// Checks the parameters: fractions in `[0, 1)` with `trim_dark +
+    /// trim_bright < 1`, `max_iterations >= 1`, `tolerance` and `cauchy_c`
+    /// finite and `> 0`.
+    ///
+    /// # Errors
+    /// [`Error::Parameter`] naming the parameter and value.
+    pub fn check(&self) -> Result<()> {
+        for (name, v) in [
+            ("trim_dark", self.trim_dark),
+            ("trim_bright", self.trim_bright),
+        ] {
+            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
+                return Err(Error::parameter(
+                    name,
+                    format!("{v}: expected a fraction in [0, 1)"),
+                ));
+            }
+        }
+        if !(self.trim_dark + self.trim_bright < 1.0) {
+            return Err(Error::parameter(
+                "trim_bright",
+                format!(
+                    "{}: trim_dark + trim_bright must be below 1 (trim_dark is {})",
+                    self.trim_bright, self.trim_dark
+                ),
+            ));
+        }
+        if self.max_iterations == 0 {
+            return Err(Error::parameter("max_iterations", "0: expected at least 1"));
+        }
+        for (name, v) in [("tolerance", self.tolerance), ("cauchy_c", self.cauchy_c)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::parameter(
+                    name,
+                    format!("{v}: expected a finite number > 0"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The ranks kept by trimming among `n` observations: `lo..hi`, at least
+    /// three (or all, if fewer) whatever the fractions.
+    pub(super) fn ranks(&self, n: usize, bright: bool) -> (usize, usize) {
+        let lo = ((self.trim_dark as f64 * n as f64).floor() as usize).min(n);
+        let cut = if bright {
+            (self.trim_bright as f64 * n as f64).floor() as usize
+        } else {
+            0
+        };
+        let hi = n.saturating_sub(cut).max(lo);
+        let keep = (hi - lo).max(n.min(3));
+        let lo = lo.min(n - keep);
+        (lo, lo + keep)
+    }
+}
+
+/// Gaussian consistency factor of the median absolute deviation.
+const MAD: f64 = 1.4826;
+
+/// Smallest residual scale, relative to the pixel's mean intensity (keeps
+/// noise-free pixels from dividing by zero).
+const MIN_SCALE: f64 = 1e-6;
+
+/// Per-pixel scratch of the robust solvers, reused across pixels.
+#[derive(Default)]
+pub(super) struct Pixel {
+    obs: Vec<f32>,
+    order: Vec<u32>,
+    w: Vec<f64>,
+    cand: Vec<bool>,
+    r: Vec<f64>,
+    tmp: Vec<f64>,
+}
+
+/// Solves every pixel of the chunk with the plan's robust method.
+pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
+    let n = plan.n();
+    for v in [&mut s.gx, &mut s.gy, &mut s.gz, &mut s.count, &mut s.sq] {
+        fit(v, mp);
+    }
+    fit(&mut s.ok, mp);
+    fit(&mut s.flags, n * mp);
+    let px = &mut s.pixel;
+    for buf in [&mut px.w, &mut px.r] {
+        fit(buf, n);
+    }
+    fit(&mut px.obs, n);
+    fit(&mut px.cand, n);
+    let (lo, hi) = plan.robust.ranks(n, true);
+    let (lo_irls, _) = plan.robust.ranks(n, false);
+    for j in 0..mp {
+        let result = if s.pixels[j].1 == PADDING {
+            px.w.fill(0.0);
+            None
+        } else {
+            for k in 0..n {
+                px.obs[k] = s.grey[at(n, k, j)];
+            }
+            solve_pixel(plan, px, lo, hi, lo_irls)
+        };
+        for k in 0..n {
+            s.flags[at(n, k, j)] = px.w[k] as f32;
+        }
+        match result {
+            Some((g, count, rms)) => {
+                s.gx[j] = g[0] as f32;
+                s.gy[j] = g[1] as f32;
+                s.gz[j] = g[2] as f32;
+                s.ok[j] = true;
+                s.count[j] = count as f32;
+                s.sq[j] = rms as f32;
+            }
+            None => {
+                s.gx[j] = 0.0;
+                s.gy[j] = 0.0;
+                s.gz[j] = 0.0;
+                s.ok[j] = false;
+                s.count[j] = px.w.iter().filter(|&&w| w > 0.0).count() as f32;
+                s.sq[j] = f32::NAN;
+            }
+        }
+    }
+}
+
+/// One pixel: `Some((g, observations used, weighted RMS residual))`, and the
+/// final weights in `px.w`.
+fn solve_pixel(
+    plan: &Plan,
+    px: &mut Pixel,
+    lo: usize,
+    hi: usize,
+    lo_irls: usize,
+) -> Option<(Vector3<f64>, usize, f64)> {
+    let n = plan.n();
+    px.order.clear();
+    px.order.extend(0..n as u32);
+    let obs = &px.obs;
+    px.order
+        .sort_unstable_by(|&a, &b| obs[a as usize].total_cmp(&obs[b as usize]));
+    px.w.fill(0.0);
+    for &k in &px.order[lo..hi] {
+        px.w[k as usize] = 1.0;
+    }
+    let mut g = weighted_solve(plan, &px.obs, &px.w)?;
+    if plan.method == Method::Trimmed {
+        let rms = weighted_rms(plan, px, &g);
+        return Some((g, hi - lo, rms));
+    }
+
+    // IRLS over the observations above the dark cut.
+    px.cand.fill(false);
+    for &k in &px.order[lo_irls..] {
+        px.cand[k as usize] = true;
+    }
+    residuals(plan, &px.obs, &g, &mut px.r);
+    // Robust scale of the trimmed fit's residuals.
+    px.tmp.clear();
+    px.tmp
+        .extend((0..n).filter(|&k| px.w[k] > 0.0).map(|k| px.r[k].abs()));
+    let mid = px.tmp.len() / 2;
+    let (_, med, _) = px.tmp.select_nth_unstable_by(mid, f64::total_cmp);
+    let mean = px.obs.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
+    let sigma = (MAD * *med).max(MIN_SCALE * mean.abs().max(f64::MIN_POSITIVE));
+    let c = plan.robust.cauchy_c as f64;
+    let tol = plan.robust.tolerance as f64;
+    for _ in 0..plan.robust.max_iterations {
+        for k in 0..n {
+            px.w[k] = if px.cand[k] {
+                let u = px.r[k] / sigma;
+                match plan.method {
+                    Method::Cauchy => 1.0 / (1.0 + (u / c) * (u / c)),
+                    _ => 1.0 / u.abs().max(1e-3),
+                }
+            } else {
+                0.0
+            };
+        }
+        let Some(next) = weighted_solve(plan, &px.obs, &px.w) else {
+            break;
+        };
+        let step = (next - g).norm();
+        g = next;
+        residuals(plan, &px.obs, &g, &mut px.r);
+        if step <= tol * g.norm() {
+            break;
+        }
+    }
+    let rms = weighted_rms(plan, px, &g);
+    let used = px.cand.iter().filter(|&&c| c).count();
+    Some((g, used, rms))
+}
+
+/// `argmin_g Σ w_k (v_k · g - i_k)²`, or `None` if singular or zero.
+fn weighted_solve(plan: &Plan, obs: &[f32], w: &[f64]) -> Option<Vector3<f64>> {
+    let (mut a, mut b) = ([0.0f64; 6], [0.0f64; 3]);
+    for ((&wk, &i), (v, vv)) in w.iter().zip(obs).zip(plan.v.iter().zip(&plan.vv)) {
+        if wk == 0.0 {
+            continue;
+        }
+        for (acc, &x) in a.iter_mut().zip(vv) {
+            *acc += wk * x as f64;
+        }
+        let wi = wk * i as f64;
+        for (acc, &x) in b.iter_mut().zip(v) {
+            *acc += wi * x as f64;
+        }
+    }
+    let m = Matrix3::new(a[0], a[1], a[2], a[1], a[3], a[4], a[2], a[4], a[5]);
+    solve_sym3(&m, &Vector3::from(b)).filter(|g| {
+        let r = g.norm();
+        r.is_finite() && r > 0.0
+    })
+}
+
+fn residuals(plan: &Plan, obs: &[f32], g: &Vector3<f64>, r: &mut [f64]) {
+    for ((rk, &i), v) in r.iter_mut().zip(obs).zip(&plan.v) {
+        *rk = v[0] as f64 * g[0] + v[1] as f64 * g[1] + v[2] as f64 * g[2] - i as f64;
+    }
+}
+
+/// `sqrt(Σ w r² / Σ w)` with the current weights.
+fn weighted_rms(plan: &Plan, px: &mut Pixel, g: &Vector3<f64>) -> f64 {
+    residuals(plan, &px.obs, g, &mut px.r);
+    let (mut num, mut den) = (0.0, 0.0);
+    for (&w, &r) in px.w.iter().zip(&px.r) {
+        num += w * r * r;
+        den += w;
+    }
+    if den > 0.0 {
+        (num / den).sqrt()
+    } else {
+        f64::NAN
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranks_keep_at_least_three() {
+        let r = Robust::default();
+        assert_eq!(r.ranks(96, true), (28, 87));
+        assert_eq!(r.ranks(96, false), (28, 96));
+        assert_eq!(r.ranks(5, true), (1, 5));
+        assert_eq!(r.ranks(3, true), (0, 3));
+        let heavy = Robust {
+            trim_dark: 0.6,
+            trim_bright: 0.39,
+            ..Default::default()
+        };
+        assert_eq!(heavy.ranks(10, true), (6, 9));
+        assert_eq!(heavy.ranks(2, true), (0, 2));
+    }
+
+    #[test]
+    fn check_names_the_parameter() {
+        let bad = Robust {
+            trim_dark: 0.7,
+            trim_bright: 0.3,
+            ..Default::default()
+        };
+        assert!(bad.check().unwrap_err().to_string().contains("trim_bright"));
+        let bad = Robust {
+            trim_dark: -0.1,
+            ..Default::default()
+        };
+        assert!(bad.check().unwrap_err().to_string().contains("trim_dark"));
+        let bad = Robust {
+            max_iterations: 0,
+            ..Default::default()
+        };
+        assert!(
+            bad.check()
+                .unwrap_err()
+                .to_string()
+                .contains("max_iterations")
+        );
+        let bad = Robust {
+            cauchy_c: f32::NAN,
+            ..Default::default()
+        };
+        assert!(bad.check().unwrap_err().to_string().contains("cauchy_c"));
+        assert!(Robust::default().check().is_ok());
+    }
+}
