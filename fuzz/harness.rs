@@ -9,8 +9,11 @@ use photoform::io::{self, ReadOptions};
 use std::path::Path;
 use std::sync::Once;
 
-/// Memory limit while fuzzing: a header may claim more, never allocate it.
-const FUZZ_MEMORY: u64 = 256 << 20;
+/// Memory limit while fuzzing: a header may claim more, never allocate it;
+/// low, so a small file cannot make the decoders work for seconds under
+/// AddressSanitizer on an image the limit allows (a 675-byte JPEG of
+/// 65287x242 pixels took over 20 s at 256 MiB).
+const FUZZ_MEMORY: u64 = 64 << 20;
 
 fn setup() {
     static ONCE: Once = Once::new();
