@@ -88,6 +88,58 @@ fn diligent_official_l2_baseline_scores_4_10_with_our_metric() {
     );
 }
 
+/// The official DiLiGenT least-squares recipe (divide by 65535 or 255 and by
+/// the light's RGB intensity, clamp at 0, BT.601 grey, clip at 1, every
+/// light; zero-length truth counts as 90 degrees) reproduces the published
+/// and the data README's figures to 0.01 degrees: the default of `ps` on
+/// DiLiGenT folders.
+#[test]
+fn the_official_l2_recipe_reproduces_every_published_figure() {
+    use photoform::photometric::benchmark_error;
+    let Some(data) = data_dir() else { return };
+    let figures = [
+        ("diligent/ballPNG", 4.10),
+        ("diligent/bearPNG", 8.39),
+        ("diligent-crop/ballPNG", 4.41),
+        ("diligent-crop/bearPNG", 8.53),
+        ("diligent-crop/buddhaPNG", 14.90),
+        ("diligent-crop/cowPNG", 26.67),
+        ("diligent-crop/gobletPNG", 18.56),
+    ];
+    for (folder, want) in figures {
+        let ds = load_dataset(&data.join(folder), &LoadOptions::default()).unwrap();
+        let opts = SolveOptions {
+            clip: ds.layout.default_clip(),
+            ..Default::default()
+        };
+        assert_eq!(opts.clip, Some(1.0), "{folder}");
+        let mask = ds.mask.as_ref().map(|m| m.view());
+        let out = solve(ds.images.view(), &ds.lights, mask, &opts).unwrap();
+        let gt = ds.normals_gt.as_ref().unwrap();
+        let err = benchmark_error(out.normals.view(), gt.view(), mask).unwrap();
+        let mean = error_stats(err.iter()).unwrap().mean;
+        assert!((mean - want).abs() < 0.01, "{folder}: {mean:.4} vs {want}");
+        // Without the clip the figure is off (the ball: 4.17).
+        if folder == "diligent/ballPNG" {
+            let plain = solve(
+                ds.images.view(),
+                &ds.lights,
+                ds.mask.as_ref().map(|m| m.view()),
+                &SolveOptions::default(),
+            )
+            .unwrap();
+            let e = benchmark_error(
+                plain.normals.view(),
+                gt.view(),
+                ds.mask.as_ref().map(|m| m.view()),
+            )
+            .unwrap();
+            let m = error_stats(e.iter()).unwrap().mean;
+            assert!(m > 4.12, "unclipped {m}");
+        }
+    }
+}
+
 #[test]
 fn ball_images_decode_as_16_bit() {
     let Some(data) = data_dir() else { return };

@@ -130,6 +130,12 @@ pub struct RobustArgs {
     /// `cauchy`: the scale c in units of the pixel's robust residual scale.
     #[arg(long, default_value_t = photoform::photometric::Robust::default().cauchy_c, value_name = "C")]
     pub cauchy_c: f32,
+    /// `lobes`: extra starting normals on a cone around the trimmed solution.
+    #[arg(long, default_value_t = photoform::photometric::Robust::default().lobe_starts, value_name = "N")]
+    pub lobe_starts: usize,
+    /// `lobes`: half-angle of that cone, radians.
+    #[arg(long, default_value_t = photoform::photometric::Robust::default().lobe_spread, value_name = "RAD")]
+    pub lobe_spread: f32,
 }
 
 /// `photoform integrate`.
@@ -406,6 +412,13 @@ pub struct RenderArgs {
     /// Seed of the noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Strength of a white Blinn-Phong specular lobe added to the Lambertian
+    /// shading (0: Lambertian).
+    #[arg(long, default_value_t = 0.0)]
+    pub specular: f32,
+    /// Exponent of the specular lobe.
+    #[arg(long, default_value_t = 50.0)]
+    pub shininess: f32,
 }
 
 /// `photoform demo`.

@@ -8,7 +8,7 @@ use photoform::integrate::{
     Camera, Gradients, IntegrateOptions, Intrinsics, depth_from_gradients, depth_from_normals,
 };
 use photoform::photometric::{
-    self as ps, Albedo, ColourMode, Lights, Method, RenderOptions, Shape, SolveOptions,
+    self as ps, Albedo, ColourMode, Lights, Method, RenderOptions, Robust, Shape, SolveOptions,
 };
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
@@ -82,6 +82,16 @@ pub fn make_lights(
 ///     intensities: optional per-light intensities ``(n,)`` or ``(n, 3)``;
 ///         the images are divided by them.
 ///     colour: ``"grey"`` (BT.601 grey) or ``"per-channel"`` (RGB albedo).
+///     clip: clip the grey (after the intensity division) at this level;
+///         DiLiGenT's official recipe uses ``clip=1.0``. ``None``: no clip.
+///     trim_dark, trim_bright: the robust methods' fractions of each pixel's
+///         darkest and brightest observations dropped (defaults 0.2, 0.2).
+///     max_iterations, tolerance, cauchy_c: IRLS of ``cauchy`` and ``l1``.
+///     lobe_starts, lobe_spread: ``lobes``' extra starting normals and the
+///         half-angle (radians) of their cone.
+///
+/// Methods: ``least-squares``, ``shadow-trick``, ``threshold``, ``trimmed``,
+/// ``cauchy``, ``l1``, ``lobes`` (non-Lambertian); see the README.
 ///
 /// Returns:
 ///     NormalMap with ``albedo``, ``normals``, ``mask``, ``lights_used``, ``residual``.
@@ -90,8 +100,8 @@ pub fn make_lights(
 ///     ShapeError, DTypeError, LightsError, ParameterError.
 #[pyfunction]
 #[pyo3(
-    signature = (images, lights, *, mask = None, method = "least-squares", shadow_threshold = 0.0, saturation = Some(1.0), intensities = None, colour = "grey"),
-    text_signature = "(images, lights, *, mask=None, method='least-squares', shadow_threshold=0.0, saturation=1.0, intensities=None, colour='grey')"
+    signature = (images, lights, *, mask = None, method = "least-squares", shadow_threshold = 0.0, saturation = Some(1.0), intensities = None, colour = "grey", clip = None, trim_dark = None, trim_bright = None, max_iterations = None, tolerance = None, cauchy_c = None, lobe_starts = None, lobe_spread = None),
+    text_signature = "(images, lights, *, mask=None, method='least-squares', shadow_threshold=0.0, saturation=1.0, intensities=None, colour='grey', clip=None, trim_dark=0.2, trim_bright=0.2, max_iterations=50, tolerance=1e-4, cauchy_c=2.385, lobe_starts=6, lobe_spread=0.12)"
 )]
 #[allow(clippy::too_many_arguments)]
 pub fn photometric_stereo(
@@ -104,14 +114,36 @@ pub fn photometric_stereo(
     saturation: Option<f32>,
     intensities: Option<&Bound<'_, PyAny>>,
     colour: &str,
+    clip: Option<f32>,
+    trim_dark: Option<f32>,
+    trim_bright: Option<f32>,
+    max_iterations: Option<&Bound<'_, PyAny>>,
+    tolerance: Option<f32>,
+    cauchy_c: Option<f32>,
+    lobe_starts: Option<&Bound<'_, PyAny>>,
+    lobe_spread: Option<f32>,
 ) -> PyResult<NormalMap> {
+    let d = Robust::default();
+    let robust = Robust {
+        trim_dark: trim_dark.unwrap_or(d.trim_dark),
+        trim_bright: trim_bright.unwrap_or(d.trim_bright),
+        max_iterations: max_iterations
+            .map_or(Ok(d.max_iterations), |v| count(v, "max_iterations"))?,
+        tolerance: tolerance.unwrap_or(d.tolerance),
+        cauchy_c: cauchy_c.unwrap_or(d.cauchy_c),
+        lobe_starts: lobe_starts.map_or(Ok(d.lobe_starts), |v| count(v, "lobe_starts"))?,
+        lobe_spread: lobe_spread.unwrap_or(d.lobe_spread),
+    };
     let opts = SolveOptions {
         method: parse::<Method>(method)?,
         shadow_threshold,
         saturation,
         colour: parse::<ColourMode>(colour)?,
+        clip,
+        robust,
         ..Default::default()
     };
+    core(opts.check())?;
     let input = Input::extract(images, "images")?;
     let lights = make_lights(lights, intensities)?;
     let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
@@ -431,10 +463,13 @@ fn parse_albedo(albedo: &Bound<'_, PyAny>) -> PyResult<Albedo> {
 ///     cast_shadows, noise, seed, bits: see the Rust ``RenderOptions``;
 ///         ``bits`` is ``None``, 8 or 16.
 ///     intensities: optional per-light intensities multiplying the images.
+///     specular, shininess: a white Blinn-Phong lobe in the reflectance:
+///         images ``(albedo + specular * (n . h) ** shininess) * (n . l)``
+///         (0: Lambertian).
 #[pyfunction]
 #[pyo3(
-    signature = (shape = "sphere", *, lights = None, n_lights = None, elevation = 45.0, size = None, albedo = None, cast_shadows = false, noise = 0.0, seed = None, bits = None, intensities = None),
-    text_signature = "(shape='sphere', *, lights=None, n_lights=12, elevation=45.0, size=None, albedo=None, cast_shadows=False, noise=0.0, seed=1, bits=None, intensities=None)"
+    signature = (shape = "sphere", *, lights = None, n_lights = None, elevation = 45.0, size = None, albedo = None, cast_shadows = false, noise = 0.0, seed = None, bits = None, intensities = None, specular = 0.0, shininess = 50.0),
+    text_signature = "(shape='sphere', *, lights=None, n_lights=12, elevation=45.0, size=None, albedo=None, cast_shadows=False, noise=0.0, seed=1, bits=None, intensities=None, specular=0.0, shininess=50.0)"
 )]
 #[allow(clippy::too_many_arguments)]
 pub fn render(
@@ -450,6 +485,8 @@ pub fn render(
     seed: Option<&Bound<'_, PyAny>>,
     bits: Option<&Bound<'_, PyAny>>,
     intensities: Option<&Bound<'_, PyAny>>,
+    specular: f32,
+    shininess: f32,
 ) -> PyResult<Scene> {
     let n_lights = n_lights.map_or(Ok(12), |v| count(v, "n_lights"))?;
     let seed = seed.map_or(Ok(1), |v| count(v, "seed"))? as u64;
@@ -486,6 +523,8 @@ pub fn render(
         noise,
         seed,
         bits,
+        specular,
+        shininess,
     };
     let s = py.detach(|| core(ps::render(&lights, &opts)))?;
     let images = if s.images.dim().3 == 1 {

@@ -155,6 +155,8 @@ pub(crate) fn parse_robust(a: &RobustArgs) -> Result<(Robust, Option<Option<f32>
         max_iterations: a.max_iterations,
         tolerance: a.tolerance,
         cauchy_c: a.cauchy_c,
+        lobe_starts: a.lobe_starts,
+        lobe_spread: a.lobe_spread,
     };
     robust.check().map_err(|e| {
         flag(
@@ -165,6 +167,8 @@ pub(crate) fn parse_robust(a: &RobustArgs) -> Result<(Robust, Option<Option<f32>
                 ("max_iterations", "--max-iterations"),
                 ("tolerance", "--tolerance"),
                 ("cauchy_c", "--cauchy-c"),
+                ("lobe_starts", "--lobe-starts"),
+                ("lobe_spread", "--lobe-spread"),
             ],
         )
     })?;

@@ -49,6 +49,8 @@ pub(crate) fn run_render(r: &RenderArgs, force: bool) -> Result<Status> {
         ("elevation", "--elevation"),
         ("bits", "--bits"),
         ("albedo", "--albedo"),
+        ("specular", "--specular"),
+        ("shininess", "--shininess"),
     ];
     let lights = ring_lights(r.lights, r.elevation, true).map_err(|e| flag(e, &names))?;
     let opts = RenderOptions {
@@ -60,6 +62,8 @@ pub(crate) fn run_render(r: &RenderArgs, force: bool) -> Result<Status> {
         noise: r.noise,
         seed: r.seed,
         bits: (r.bits != 32).then_some(r.bits),
+        specular: r.specular,
+        shininess: r.shininess,
     };
     let mut out = OutDir::claim(&r.output, &[], "render", Kind::Result, force)?;
     let scene = render(&lights, &opts).map_err(|e| flag(e, &names))?;
@@ -106,6 +110,7 @@ pub fn demo_scene() -> Result<(Lights, RenderOptions)> {
         noise: 0.0,
         seed: 1,
         bits: Some(16),
+        ..Default::default()
     };
     Ok((lights, opts))
 }

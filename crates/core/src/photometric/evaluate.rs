@@ -59,6 +59,29 @@ pub fn angular_error(
     }))
 }
 
+/// Per-pixel angle in degrees as benchmarks score it (DiLiGenT's official
+/// evaluation): like [`angular_error`], but every pixel inside `mask`
+/// counts: where the ground truth or the estimate is zero-length or not
+/// finite (an unknown truth, an unsolved pixel) the error is 90 degrees, the
+/// angle the official `acos(n · n_gt)` gives a zero vector. NaN outside
+/// `mask` only.
+///
+/// # Errors
+/// [`Error::Shape`] if the shapes differ or are not `(h, w, 3)`.
+pub fn benchmark_error(
+    normals: ArrayView3<'_, f32>,
+    normals_gt: ArrayView3<'_, f32>,
+    mask: Option<ArrayView2<'_, bool>>,
+) -> Result<Array2<f32>> {
+    let mut e = angular_error(normals, normals_gt, mask)?;
+    for ((r, c), v) in e.indexed_iter_mut() {
+        if v.is_nan() && mask.as_ref().is_none_or(|m| m[[r, c]]) {
+            *v = 90.0;
+        }
+    }
+    Ok(e)
+}
+
 /// Summary statistics of an error map.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ErrorStats {
@@ -130,5 +153,16 @@ mod tests {
         assert!(e[[1, 0]].is_nan() && e[[1, 1]].is_nan());
         let c = Array3::<f32>::zeros((2, 3, 3));
         assert!(angular_error(a.view(), c.view(), None).is_err());
+
+        // The benchmark's rule: unknown truth and unsolved pixels are 90 deg.
+        let mut est = a.clone();
+        est[[0, 0, 2]] = f32::NAN;
+        let mut gt = a.clone();
+        gt.slice_mut(ndarray::s![0, 1, ..]).fill(0.0);
+        let e = benchmark_error(est.view(), gt.view(), Some(m.view())).unwrap();
+        assert_eq!(e[[0, 0]], 90.0);
+        assert_eq!(e[[0, 1]], 90.0);
+        assert!(e[[1, 0]].abs() < 1e-6);
+        assert!(e[[1, 1]].is_nan());
     }
 }

@@ -7,7 +7,7 @@ mod lights;
 mod render;
 mod solve;
 
-pub use evaluate::{ErrorStats, angular_error, error_stats};
+pub use evaluate::{ErrorStats, angular_error, benchmark_error, error_stats};
 pub use lights::{COPLANAR_TOLERANCE, Lights, MIN_LIGHTS};
 pub use render::{Albedo, RenderOptions, Scene, Shape, render, ring_lights};
 pub use solve::{BT601, ColourMode, Method, NormalMap, Robust, SINGULAR, SolveOptions, solve};

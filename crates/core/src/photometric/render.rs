@@ -175,6 +175,14 @@ pub struct RenderOptions {
     pub seed: u64,
     /// Quantise to 8 or 16 bits (values clipped to [0, 1]); `None` keeps floats.
     pub bits: Option<u8>,
+    /// A white Blinn-Phong specular lobe in the reflectance (lit pixels
+    /// only): the image is `(albedo + specular (n · h)^shininess) (n · l)`
+    /// times the light's intensity, `h` the half vector of the light and the
+    /// view `(0, 0, 1)` (the physically based form: BRDF times cosine).
+    /// Default 0 (Lambertian).
+    pub specular: f32,
+    /// The lobe's exponent. Default 50.
+    pub shininess: f32,
 }
 
 impl Default for RenderOptions {
@@ -188,6 +196,8 @@ impl Default for RenderOptions {
             noise: 0.0,
             seed: 1,
             bits: None,
+            specular: 0.0,
+            shininess: 50.0,
         }
     }
 }
@@ -233,6 +243,14 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
             format!("{}: expected a finite number >= 0", opts.noise),
         ));
     }
+    for (name, v) in [("specular", opts.specular), ("shininess", opts.shininess)] {
+        if !(v >= 0.0 && v.is_finite()) {
+            return Err(Error::parameter(
+                name,
+                format!("{v}: expected a finite number >= 0"),
+            ));
+        }
+    }
     if let Some(b) = opts.bits
         && b != 8
         && b != 16
@@ -265,6 +283,11 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
         .for_each(|(k, mut img)| {
             let l = lights.directions()[k];
             let lf = [l[0] as f32, l[1] as f32, l[2] as f32];
+            let hn = {
+                let (x, y, z) = (lf[0], lf[1], lf[2] + 1.0);
+                let len = (x * x + y * y + z * z).sqrt().max(f32::MIN_POSITIVE);
+                [x / len, y / len, z / len]
+            };
             let mut rng = Rng::new(
                 opts.seed
                     .wrapping_mul(0x9E37_79B9_7F4A_7C15)
@@ -283,8 +306,17 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
                     } else {
                         0.0
                     };
+                    let spec = if shading > 0.0 && opts.specular > 0.0 {
+                        let x = (normals[[r, col, 0]] * hn[0]
+                            + normals[[r, col, 1]] * hn[1]
+                            + normals[[r, col, 2]] * hn[2])
+                            .max(0.0);
+                        opts.specular * x.powf(opts.shininess)
+                    } else {
+                        0.0
+                    };
                     for ch in 0..c {
-                        let mut v = albedo[[r, col, ch]] * e[k][ch] as f32 * shading;
+                        let mut v = (albedo[[r, col, ch]] + spec) * shading * e[k][ch] as f32;
                         if opts.noise > 0.0 {
                             v += opts.noise * rng.gaussian();
                         }

@@ -23,6 +23,7 @@
 //! equations, then once more for the residual.
 
 mod kernels;
+mod lobes;
 mod plan;
 mod robust;
 
@@ -70,22 +71,30 @@ pub enum Method {
     /// IRLS for the least absolute deviations (weights `1 / max(|r|, δ)`),
     /// started from `trimmed`, over the observations above the dark cut.
     L1,
+    /// Non-Lambertian: isotropic low-frequency reflectance, a diffuse term
+    /// plus non-negative lobes `(n · h)^e` in the half-vector angle, the
+    /// normal refined per pixel under Cauchy weights from `trimmed`.
+    Lobes,
 }
 
 impl Method {
     /// Every method, for help texts and loops.
-    pub const ALL: [Method; 6] = [
+    pub const ALL: [Method; 7] = [
         Method::LeastSquares,
         Method::ShadowTrick,
         Method::Threshold,
         Method::Trimmed,
         Method::Cauchy,
         Method::L1,
+        Method::Lobes,
     ];
 
     /// Whether the method works on each pixel's ranked observations.
     pub fn is_robust(self) -> bool {
-        matches!(self, Method::Trimmed | Method::Cauchy | Method::L1)
+        matches!(
+            self,
+            Method::Trimmed | Method::Cauchy | Method::L1 | Method::Lobes
+        )
     }
 }
 
@@ -96,6 +105,7 @@ named_enum!(Method, "method", "method", {
     Trimmed => "trimmed" | "trim" | "rank-trimming",
     Cauchy => "cauchy" | "irls-cauchy",
     L1 => "l1" | "irls-l1" | "lad",
+    Lobes => "lobes" | "non-lambertian",
 });
 
 /// What to do with colour (3-channel) images.

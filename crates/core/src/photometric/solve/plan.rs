@@ -30,6 +30,8 @@ pub(super) struct Plan {
     pub(super) clip: f32,
     /// Parameters of the robust methods.
     pub(super) robust: super::Robust,
+    /// Half vectors of the lights and the view `(0, 0, 1)`.
+    pub(super) half: Vec<nalgebra::Vector3<f64>>,
 }
 
 impl Plan {
@@ -88,6 +90,11 @@ impl Plan {
             gram_inv,
             clip: opts.clip.unwrap_or(f32::INFINITY),
             robust: opts.robust,
+            half: lights
+                .directions()
+                .iter()
+                .map(|d| (nalgebra::Vector3::from(*d) + nalgebra::Vector3::z()).normalize())
+                .collect(),
         }
     }
 

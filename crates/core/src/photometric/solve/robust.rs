@@ -16,11 +16,11 @@ use super::*;
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Robust {
     /// Fraction of each pixel's observations dropped from the dark end
-    /// (attached and cast shadows). Default 0.3.
+    /// (attached and cast shadows). Default 0.2.
     pub trim_dark: f32,
     /// Fraction dropped from the bright end (specular highlights) by
-    /// `trimmed`. Default 0.1. The IRLS methods do not drop the bright end:
-    /// their weights decide.
+    /// `trimmed` and `lobes`. Default 0.2. The IRLS methods do not drop the
+    /// bright end: their weights decide.
     pub trim_bright: f32,
     /// IRLS: most reweighting steps per pixel. Default 50.
     pub max_iterations: usize,
@@ -28,18 +28,26 @@ pub struct Robust {
     pub tolerance: f32,
     /// Cauchy: the scale `c` in units of the pixel's robust residual scale
     /// `σ = 1.4826 median |r|` of the trimmed fit. Default 2.385 (95 %
-    /// efficiency under Gaussian noise).
+    /// efficiency under Gaussian noise). Also the weights of `lobes`.
     pub cauchy_c: f32,
+    /// `lobes`: extra starting normals, spread evenly on a cone around the
+    /// trimmed solution; the fit with the lowest Cauchy loss wins (0: only
+    /// the trimmed start). Default 6.
+    pub lobe_starts: usize,
+    /// `lobes`: the half-angle of that cone, radians. Default 0.12.
+    pub lobe_spread: f32,
 }
 
 impl Default for Robust {
     fn default() -> Self {
         Robust {
-            trim_dark: 0.3,
-            trim_bright: 0.1,
+            trim_dark: 0.2,
+            trim_bright: 0.2,
             max_iterations: 50,
             tolerance: 1e-4,
             cauchy_c: 2.385,
+            lobe_starts: 6,
+            lobe_spread: 0.12,
         }
     }
 }
@@ -75,6 +83,18 @@ impl Robust {
         if self.max_iterations == 0 {
             return Err(Error::parameter("max_iterations", "0: expected at least 1"));
         }
+        if !(self.lobe_spread.is_finite() && (0.0..=1.5).contains(&self.lobe_spread)) {
+            return Err(Error::parameter(
+                "lobe_spread",
+                format!("{}: expected radians in [0, 1.5]", self.lobe_spread),
+            ));
+        }
+        if self.lobe_starts > 64 {
+            return Err(Error::parameter(
+                "lobe_starts",
+                format!("{}: expected at most 64", self.lobe_starts),
+            ));
+        }
         for (name, v) in [("tolerance", self.tolerance), ("cauchy_c", self.cauchy_c)] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(Error::parameter(
@@ -103,20 +123,20 @@ impl Robust {
 }
 
 /// Gaussian consistency factor of the median absolute deviation.
-const MAD: f64 = 1.4826;
+pub(super) const MAD: f64 = 1.4826;
 
 /// Smallest residual scale, relative to the pixel's mean intensity (keeps
 /// noise-free pixels from dividing by zero).
-const MIN_SCALE: f64 = 1e-6;
+pub(super) const MIN_SCALE: f64 = 1e-6;
 
 /// Per-pixel scratch of the robust solvers, reused across pixels.
 #[derive(Default)]
 pub(super) struct Pixel {
-    obs: Vec<f32>,
+    pub(super) obs: Vec<f32>,
     order: Vec<u32>,
-    w: Vec<f64>,
-    cand: Vec<bool>,
-    r: Vec<f64>,
+    pub(super) w: Vec<f64>,
+    pub(super) cand: Vec<bool>,
+    pub(super) r: Vec<f64>,
     tmp: Vec<f64>,
 }
 
@@ -134,8 +154,6 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
     }
     fit(&mut px.obs, n);
     fit(&mut px.cand, n);
-    let (lo, hi) = plan.robust.ranks(n, true);
-    let (lo_irls, _) = plan.robust.ranks(n, false);
     for j in 0..mp {
         let result = if s.pixels[j].1 == PADDING {
             px.w.fill(0.0);
@@ -144,7 +162,7 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
             for k in 0..n {
                 px.obs[k] = s.grey[at(n, k, j)];
             }
-            solve_pixel(plan, px, lo, hi, lo_irls)
+            solve_pixel(plan, px)
         };
         for k in 0..n {
             s.flags[at(n, k, j)] = px.w[k] as f32;
@@ -172,19 +190,23 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
 
 /// One pixel: `Some((g, observations used, weighted RMS residual))`, and the
 /// final weights in `px.w`.
-fn solve_pixel(
-    plan: &Plan,
-    px: &mut Pixel,
-    lo: usize,
-    hi: usize,
-    lo_irls: usize,
-) -> Option<(Vector3<f64>, usize, f64)> {
+fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)> {
     let n = plan.n();
     px.order.clear();
     px.order.extend(0..n as u32);
     let obs = &px.obs;
     px.order
         .sort_unstable_by(|&a, &b| obs[a as usize].total_cmp(&obs[b as usize]));
+    // Exact zeros (attached shadows, values below the quantisation) are
+    // never used; the fractions are of the remaining observations.
+    let zeros = px
+        .order
+        .iter()
+        .take_while(|&&k| !(obs[k as usize] > 0.0))
+        .count();
+    let (lo, hi) = plan.robust.ranks(n - zeros, true);
+    let (lo, hi) = (lo + zeros, hi + zeros);
+    let lo_irls = plan.robust.ranks(n - zeros, false).0 + zeros;
     px.w.fill(0.0);
     for &k in &px.order[lo..hi] {
         px.w[k as usize] = 1.0;
@@ -209,6 +231,16 @@ fn solve_pixel(
     let (_, med, _) = px.tmp.select_nth_unstable_by(mid, f64::total_cmp);
     let mean = px.obs.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
     let sigma = (MAD * *med).max(MIN_SCALE * mean.abs().max(f64::MIN_POSITIVE));
+    if plan.method == Method::Lobes {
+        // The low-frequency observations: both ends trimmed.
+        px.cand.fill(false);
+        for &k in &px.order[lo..hi] {
+            px.cand[k as usize] = true;
+        }
+        let (g, rms) = super::lobes::refine(plan, px, g, sigma)?;
+        let used = px.cand.iter().filter(|&&c| c).count();
+        return Some((g, used, rms));
+    }
     let c = plan.robust.cauchy_c as f64;
     let tol = plan.robust.tolerance as f64;
     for _ in 0..plan.robust.max_iterations {
@@ -288,9 +320,9 @@ mod tests {
     #[test]
     fn ranks_keep_at_least_three() {
         let r = Robust::default();
-        assert_eq!(r.ranks(96, true), (28, 87));
-        assert_eq!(r.ranks(96, false), (28, 96));
-        assert_eq!(r.ranks(5, true), (1, 5));
+        assert_eq!(r.ranks(96, true), (19, 77));
+        assert_eq!(r.ranks(96, false), (19, 96));
+        assert_eq!(r.ranks(5, true), (1, 4));
         assert_eq!(r.ranks(3, true), (0, 3));
         let heavy = Robust {
             trim_dark: 0.6,

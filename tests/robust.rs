@@ -1,0 +1,229 @@
+//! Known-answer tests of the robust and non-Lambertian solvers on rendered
+//! scenes with specular highlights and cast shadows.
+
+#![allow(clippy::unwrap_used)]
+
+use photoform::photometric::{
+    ColourMode, Lights, Method, NormalMap, RenderOptions, Robust, Scene, Shape, SolveOptions,
+    angular_error, error_stats, render, ring_lights, solve,
+};
+
+fn lights() -> Lights {
+    // Two rings and the frontal light: 33 lights, as dense as a small capture.
+    let mut dirs: Vec<[f64; 3]> = ring_lights(16, 30.0, true).unwrap().directions().to_vec();
+    dirs.extend_from_slice(&ring_lights(16, 60.0, false).unwrap().directions());
+    Lights::new(&dirs).unwrap()
+}
+
+fn scene(specular: f32, shininess: f32, cast_shadows: bool) -> Scene {
+    render(
+        &lights(),
+        &RenderOptions {
+            height: 96,
+            width: 96,
+            shape: Shape::Bumps,
+            cast_shadows,
+            specular,
+            shininess,
+            bits: Some(16),
+            ..Default::default()
+        },
+    )
+    .unwrap()
+}
+
+fn run(scene: &Scene, method: Method) -> (NormalMap, f64) {
+    let opts = SolveOptions {
+        method,
+        ..Default::default()
+    };
+    let out = solve(
+        scene.images.view(),
+        &scene.lights,
+        Some(scene.mask.view()),
+        &opts,
+    )
+    .unwrap();
+    let e = angular_error(
+        out.normals.view(),
+        scene.normals.view(),
+        Some(scene.mask.view()),
+    )
+    .unwrap();
+    let mean = error_stats(e.iter()).unwrap().mean;
+    (out, mean)
+}
+
+#[test]
+fn every_robust_method_beats_least_squares_on_highlights_and_cast_shadows() {
+    let scene = scene(1.0, 80.0, true);
+    let (_, ls) = run(&scene, Method::LeastSquares);
+    assert!(ls > 3.0, "the scene is too easy for least squares: {ls}");
+    let mut report = format!("least-squares {ls:.3}");
+    for method in [Method::Trimmed, Method::Cauchy, Method::L1, Method::Lobes] {
+        let (out, e) = run(&scene, method);
+        report += &format!(", {method} {e:.3}");
+        assert_eq!(out.pixels_unsolved, 0, "{method}");
+        // The stated margin: at least 40 % below the least-squares error.
+        assert!(
+            e < 0.6 * ls,
+            "{method}: {e} vs least squares {ls} ({report})"
+        );
+    }
+    eprintln!("{report}");
+}
+
+#[test]
+fn robust_methods_are_exact_on_lambertian_pixels_without_shadows() {
+    let mut dirs: Vec<[f64; 3]> = ring_lights(12, 60.0, true).unwrap().directions().to_vec();
+    dirs.extend_from_slice(&ring_lights(12, 75.0, false).unwrap().directions());
+    let scene = render(
+        &Lights::new(&dirs).unwrap(),
+        &RenderOptions {
+            height: 64,
+            width: 64,
+            shape: Shape::Sphere { radius: 0.6 },
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    // The pixels every light reaches.
+    let lit = ndarray::Zip::from(&scene.mask)
+        .and(
+            &scene
+                .images
+                .map_axis(ndarray::Axis(0), |v| v.iter().all(|x| *x > 0.0))
+                .index_axis(ndarray::Axis(2), 0),
+        )
+        .map_collect(|&m, &l| m && l);
+    assert!(lit.iter().filter(|&&v| v).count() > 500);
+    for method in [Method::Trimmed, Method::Cauchy, Method::L1, Method::Lobes] {
+        let (out, _) = run(&scene, method);
+        let e = angular_error(out.normals.view(), scene.normals.view(), Some(lit.view())).unwrap();
+        let s = error_stats(e.iter()).unwrap();
+        assert!(s.max < 0.05, "{method}: max {} deg", s.max);
+        let a = out.albedo.index_axis(ndarray::Axis(2), 0);
+        let worst = ndarray::Zip::from(&a).and(&lit).fold(0.0f32, |m, &v, &l| {
+            if l { m.max((v - 0.8).abs()) } else { m }
+        });
+        assert!(worst < 1e-3, "{method}: albedo off by {worst}");
+    }
+}
+
+#[test]
+fn lobes_follows_a_broad_specular_lobe_the_lambertian_methods_cannot() {
+    // A broad lobe on every lit observation: no trimming removes it.
+    let scene = scene(0.5, 8.0, false);
+    let (_, trimmed) = run(&scene, Method::Trimmed);
+    let (_, lobes) = run(&scene, Method::Lobes);
+    assert!(lobes < 0.5 * trimmed, "lobes {lobes} vs trimmed {trimmed}");
+}
+
+#[test]
+fn per_channel_albedo_uses_the_robust_weights() {
+    let lights = lights();
+    let rho = [0.7f32, 0.4, 0.2];
+    let scene = render(
+        &lights,
+        &RenderOptions {
+            height: 48,
+            width: 48,
+            shape: Shape::Sphere { radius: 0.7 },
+            albedo: photoform::photometric::Albedo::Rgb(rho),
+            specular: 0.8,
+            shininess: 60.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    for method in [Method::Trimmed, Method::Cauchy, Method::Lobes] {
+        let opts = SolveOptions {
+            method,
+            colour: ColourMode::PerChannel,
+            ..Default::default()
+        };
+        let out = solve(
+            scene.images.view(),
+            &scene.lights,
+            Some(scene.mask.view()),
+            &opts,
+        )
+        .unwrap();
+        for c in 0..3 {
+            let vals: Vec<f32> = ndarray::Zip::from(&out.albedo.index_axis(ndarray::Axis(2), c))
+                .and(&out.mask)
+                .fold(Vec::new(), |mut v, &a, &m| {
+                    if m {
+                        v.push(a);
+                    }
+                    v
+                });
+            let mut sorted = vals.clone();
+            sorted.sort_by(f32::total_cmp);
+            let median = sorted[sorted.len() / 2];
+            assert!(
+                (median - rho[c]).abs() < 0.03 * rho[c] + 0.005,
+                "{method} channel {c}: {median} vs {}",
+                rho[c]
+            );
+        }
+    }
+}
+
+#[test]
+fn robust_parameters_are_checked_before_any_work() {
+    let scene = scene(0.0, 1.0, false);
+    let bad = SolveOptions {
+        method: Method::Trimmed,
+        robust: Robust {
+            trim_dark: 0.6,
+            trim_bright: 0.5,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let e = solve(scene.images.view(), &scene.lights, None, &bad).unwrap_err();
+    assert!(e.to_string().contains("trim_bright"), "{e}");
+    let bad = SolveOptions {
+        clip: Some(0.0),
+        ..Default::default()
+    };
+    let e = solve(scene.images.view(), &scene.lights, None, &bad).unwrap_err();
+    assert!(e.to_string().contains("clip"), "{e}");
+}
+
+#[test]
+fn the_grey_clip_caps_the_observations() {
+    // Intensities above the clip are solved as if they were at the clip.
+    let scene = scene(0.0, 1.0, false);
+    let doubled = scene.images.mapv(|v| 2.0 * v);
+    let opts = SolveOptions {
+        clip: Some(1.0),
+        ..Default::default()
+    };
+    let clipped = doubled.mapv(|v| v.min(1.0));
+    let a = solve(
+        doubled.view(),
+        &scene.lights,
+        Some(scene.mask.view()),
+        &opts,
+    )
+    .unwrap();
+    let b = solve(
+        clipped.view(),
+        &scene.lights,
+        Some(scene.mask.view()),
+        &SolveOptions::default(),
+    )
+    .unwrap();
+    let diff = ndarray::Zip::from(&a.normals)
+        .and(&b.normals)
+        .fold(0.0f32, |m, &x, &y| {
+            if x.is_finite() {
+                m.max((x - y).abs())
+            } else {
+                m
+            }
+        });
+    assert!(diff < 1e-5, "{diff}");
+}
