@@ -11,7 +11,7 @@ use photoform::photometric::{
 fn lights() -> Lights {
     // Two rings and the frontal light: 33 lights, as dense as a small capture.
     let mut dirs: Vec<[f64; 3]> = ring_lights(16, 30.0, true).unwrap().directions().to_vec();
-    dirs.extend_from_slice(&ring_lights(16, 60.0, false).unwrap().directions());
+    dirs.extend_from_slice(ring_lights(16, 60.0, false).unwrap().directions());
     Lights::new(&dirs).unwrap()
 }
 
@@ -76,7 +76,7 @@ fn every_robust_method_beats_least_squares_on_highlights_and_cast_shadows() {
 #[test]
 fn robust_methods_are_exact_on_lambertian_pixels_without_shadows() {
     let mut dirs: Vec<[f64; 3]> = ring_lights(12, 60.0, true).unwrap().directions().to_vec();
-    dirs.extend_from_slice(&ring_lights(12, 75.0, false).unwrap().directions());
+    dirs.extend_from_slice(ring_lights(12, 75.0, false).unwrap().directions());
     let scene = render(
         &Lights::new(&dirs).unwrap(),
         &RenderOptions {
