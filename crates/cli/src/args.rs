@@ -31,6 +31,8 @@ pub struct Args {
 pub enum Command {
     /// Photometric stereo on one or more datasets (batch).
     Ps(PsArgs),
+    /// Score photometric-stereo methods on datasets with ground truth (the DiLiGenT table).
+    Benchmark(BenchmarkArgs),
     /// Integrate a normal map into depth, a mesh and a shaded picture.
     Integrate(IntegrateArgs),
     /// Colour constancy: estimate and correct illuminants, evaluate on datasets.
@@ -104,6 +106,32 @@ pub struct PsArgs {
     /// Write no mesh.
     #[arg(long)]
     pub no_mesh: bool,
+}
+
+/// `photoform benchmark`.
+#[derive(Debug, ClapArgs)]
+pub struct BenchmarkArgs {
+    /// Dataset folders with ground-truth normals.
+    #[arg(required = true, value_name = "DATASET")]
+    pub datasets: Vec<PathBuf>,
+    /// Output folder: benchmark.md, benchmark.json and <dataset>/<method>-error.png.
+    #[arg(long, short, value_name = "DIR")]
+    pub output: PathBuf,
+    /// Methods: all, or names (repeat the flag or separate with commas).
+    #[arg(long, short, default_value = "all", value_name = "NAME")]
+    pub method: Vec<String>,
+    /// Parameters of the robust methods and the grey clip.
+    #[command(flatten)]
+    pub robust: RobustArgs,
+    /// Decode the images from sRGB to linear (default: values as stored).
+    #[arg(long)]
+    pub srgb: bool,
+    /// Dataset layout: auto, generic, diligent, exercise, yale.
+    #[arg(long, default_value = "auto")]
+    pub layout: String,
+    /// The top of the error pictures' colour scale, degrees.
+    #[arg(long, default_value_t = 45.0, value_name = "DEG")]
+    pub error_max: f32,
 }
 
 /// The robust methods' parameters and the grey clip, shared by `ps` and

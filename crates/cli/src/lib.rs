@@ -15,7 +15,7 @@ pub use args::*;
 pub use commands::ps::{PsConfig, Summary, process_dataset};
 
 use anyhow::{Context, Result, bail};
-use commands::{colour, constancy, integrate, intrinsic, ps, render};
+use commands::{benchmark, colour, constancy, integrate, intrinsic, ps, render};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use output::{OutDir, is_output_error, stem, unique_names};
 use std::io::{IsTerminal, Write};
@@ -77,6 +77,7 @@ pub fn run(args: Args) -> Result<Status> {
             intrinsic::run_decompose(&c, quiet, force)
         }
         Command::Render(r) => render::run_render(&r, force),
+        Command::Benchmark(b) => benchmark::run_benchmark(&b, quiet, force),
         Command::Demo(d) => render::run_demo(&d.output, quiet, force),
     }
 }

@@ -1,6 +1,7 @@
 //! One file per command: each turns its arguments into a core
 //! configuration once, then runs.
 
+pub(crate) mod benchmark;
 pub(crate) mod colour;
 pub(crate) mod constancy;
 pub(crate) mod integrate;
