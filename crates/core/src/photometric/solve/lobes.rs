@@ -18,6 +18,7 @@ use super::robust::{MIN_SCALE, Pixel};
 use nalgebra::Vector3;
 
 /// The lobes' exponents `e_j` (widths from broad to a sharp sheen).
+/// (`basis` and `brdf` expand these powers by squaring.)
 pub(super) const EXPONENTS: [i32; 3] = [4, 16, 64];
 
 /// Coefficients: the diffuse term and one per lobe.
@@ -26,8 +27,12 @@ const M: usize = 1 + EXPONENTS.len();
 /// Most alternations of coefficients and normal per pixel.
 const OUTER: usize = 30;
 
+/// Alternations per start when several starts compete (the winner then
+/// gets [`OUTER`]).
+const SCOUT: usize = 3;
+
 /// The normal has converged when its step is below this (radians).
-const STEP: f64 = 1e-6;
+const STEP: f64 = 1e-4;
 
 /// Refines a pixel's normal from `g0` (the trimmed solution); returns
 /// `(g, rms)` with `g = c_0 n`, the weights in `px.w`.
@@ -49,14 +54,19 @@ pub(super) fn refine(
             let a = std::f64::consts::TAU * (s - 1) as f64 / starts as f64;
             (n0 + (t1 * a.cos() + t2 * a.sin()) * spread).normalize()
         };
-        if let Some((n, c)) = refine_from(plan, px, start, sigma0) {
+        let iters = if starts == 0 { OUTER } else { SCOUT };
+        if let Some((n, c)) = refine_from(plan, px, start, sigma0, iters) {
             let loss = cauchy_loss(plan, px, &n, &c, sigma0);
             if best.is_none_or(|b| loss < b.0) {
                 best = Some((loss, n, c));
             }
         }
     }
-    let (_, n, c) = best?;
+    let (_, mut n, mut c) = best?;
+    if starts > 0 {
+        // The winner, refined to convergence.
+        (n, c) = refine_from(plan, px, n, sigma0, OUTER).unwrap_or((n, c));
+    }
     cauchy_loss(plan, px, &n, &c, sigma0);
     finish(plan, px, n, c)
 }
@@ -66,13 +76,11 @@ fn cauchy_loss(plan: &Plan, px: &mut Pixel, n: &Vector3<f64>, c: &[f64; M], sigm
     let cc = plan.robust.cauchy_c as f64;
     model_residuals(plan, px, n, c);
     let mut loss = 0.0;
-    for k in 0..plan.n() {
-        px.w[k] = 0.0;
-        if px.cand[k] {
-            let u = px.r[k] / (sigma * cc);
-            loss += (1.0 + u * u).ln();
-            px.w[k] = 1.0 / (1.0 + u * u);
-        }
+    for t in 0..px.idx.len() {
+        let k = px.idx[t] as usize;
+        let u = px.r[k] / (sigma * cc);
+        loss += (1.0 + u * u).ln();
+        px.w[k] = 1.0 / (1.0 + u * u);
     }
     loss
 }
@@ -82,39 +90,34 @@ fn refine_from(
     px: &mut Pixel,
     n0: Vector3<f64>,
     sigma0: f64,
+    iterations: usize,
 ) -> Option<(Vector3<f64>, [f64; M])> {
-    let g0 = n0;
-    let n_obs = plan.n();
-    let mut n = g0.normalize();
+    let mut n = n0.normalize();
     let sigma = sigma0;
     let cc = plan.robust.cauchy_c as f64;
     // Start: unit weights on the candidates, coefficients for the start normal.
-    for k in 0..n_obs {
-        px.w[k] = if px.cand[k] { 1.0 } else { 0.0 };
+    px.w.fill(0.0);
+    for t in 0..px.idx.len() {
+        px.w[px.idx[t] as usize] = 1.0;
     }
     let mut c = coefficients(plan, px, &n)?;
     let mut damping = 1e-3;
-    for _ in 0..OUTER {
+    for _ in 0..iterations {
         // Cauchy weights from the current residuals.
         model_residuals(plan, px, &n, &c);
-        for k in 0..n_obs {
-            px.w[k] = if px.cand[k] {
-                let u = px.r[k] / sigma;
-                1.0 / (1.0 + (u / cc) * (u / cc))
-            } else {
-                0.0
-            };
+        for t in 0..px.idx.len() {
+            let k = px.idx[t] as usize;
+            let u = px.r[k] / sigma;
+            px.w[k] = 1.0 / (1.0 + (u / cc) * (u / cc));
         }
         c = coefficients(plan, px, &n).unwrap_or(c);
         let cost = weighted_cost(plan, px, &n, &c);
         // Gauss-Newton on the normal in its tangent plane.
         let (t1, t2) = tangents(&n);
         let (mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for k in 0..n_obs {
+        for &k in &px.idx {
+            let k = k as usize;
             let w = px.w[k];
-            if w == 0.0 {
-                continue;
-            }
             let Some((model, grad)) = model_grad(plan, &n, &c, k) else {
                 continue;
             };
@@ -181,8 +184,7 @@ fn finish(
 
 #[inline(always)]
 fn light(plan: &Plan, k: usize) -> Vector3<f64> {
-    let v = plan.v[k];
-    Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64)
+    plan.l64[k]
 }
 
 #[inline(always)]
@@ -193,12 +195,14 @@ fn plan_obs(px: &Pixel, k: usize) -> f64 {
 /// `ρ(x)` and `dρ/dx` for the coefficients `c`.
 #[inline(always)]
 fn brdf(c: &[f64; M], x: f64) -> (f64, f64) {
-    let (mut rho, mut d) = (c[0], 0.0);
-    for (j, &e) in EXPONENTS.iter().enumerate() {
-        let p = x.powi(e - 1);
-        rho += c[j + 1] * p * x;
-        d += c[j + 1] * e as f64 * p;
-    }
+    let x2 = x * x;
+    let x3 = x2 * x;
+    let x4 = x2 * x2;
+    let x15 = x4 * x4 * x4 * x3;
+    let x16 = x15 * x;
+    let x63 = x16 * x16 * x16 * x15;
+    let rho = c[0] + c[1] * x4 + c[2] * x16 + c[3] * x63 * x;
+    let d = 4.0 * c[1] * x3 + 16.0 * c[2] * x15 + 64.0 * c[3] * x63;
     (rho, d)
 }
 
@@ -231,14 +235,20 @@ fn basis(plan: &Plan, n: &Vector3<f64>, k: usize) -> [f64; M] {
     let x = n.dot(&plan.half[k]).clamp(0.0, 1.0);
     let mut a = [0.0; M];
     a[0] = s;
-    for (j, &e) in EXPONENTS.iter().enumerate() {
-        a[j + 1] = s * x.powi(e);
-    }
+    // x^4, x^16, x^64 by squaring.
+    let x2 = x * x;
+    let x4 = x2 * x2;
+    let x16 = x4 * x4 * x4 * x4;
+    let x64 = x16 * x16 * x16 * x16;
+    a[1] = s * x4;
+    a[2] = s * x16;
+    a[3] = s * x64;
     a
 }
 
 fn model_residuals(plan: &Plan, px: &mut Pixel, n: &Vector3<f64>, c: &[f64; M]) {
-    for k in 0..plan.n() {
+    for t in 0..px.idx.len() {
+        let k = px.idx[t] as usize;
         let a = basis(plan, n, k);
         let model: f64 = a.iter().zip(c).map(|(a, c)| a * c).sum();
         px.r[k] = model - px.obs[k] as f64;
@@ -247,11 +257,9 @@ fn model_residuals(plan: &Plan, px: &mut Pixel, n: &Vector3<f64>, c: &[f64; M]) 
 
 fn weighted_cost(plan: &Plan, px: &Pixel, n: &Vector3<f64>, c: &[f64; M]) -> f64 {
     let mut cost = 0.0;
-    for k in 0..plan.n() {
+    for &k in &px.idx {
+        let k = k as usize;
         let w = px.w[k];
-        if w == 0.0 {
-            continue;
-        }
         let a = basis(plan, n, k);
         let model: f64 = a.iter().zip(c).map(|(a, c)| a * c).sum();
         let r = model - px.obs[k] as f64;
@@ -267,11 +275,9 @@ fn coefficients(plan: &Plan, px: &Pixel, n: &Vector3<f64>) -> Option<[f64; M]> {
     let m = M;
     let mut g = [[0.0f64; M]; M];
     let mut f = [0.0f64; M];
-    for k in 0..plan.n() {
+    for &k in &px.idx {
+        let k = k as usize;
         let w = px.w[k];
-        if w == 0.0 {
-            continue;
-        }
         let a = basis(plan, n, k);
         let i = px.obs[k] as f64;
         for p in 0..m {

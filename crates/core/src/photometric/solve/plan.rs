@@ -32,6 +32,8 @@ pub(super) struct Plan {
     pub(super) robust: super::Robust,
     /// Half vectors of the lights and the view `(0, 0, 1)`.
     pub(super) half: Vec<nalgebra::Vector3<f64>>,
+    /// Light directions as f64 vectors.
+    pub(super) l64: Vec<nalgebra::Vector3<f64>>,
 }
 
 impl Plan {
@@ -94,6 +96,11 @@ impl Plan {
                 .directions()
                 .iter()
                 .map(|d| (nalgebra::Vector3::from(*d) + nalgebra::Vector3::z()).normalize())
+                .collect(),
+            l64: lights
+                .directions()
+                .iter()
+                .map(|d| nalgebra::Vector3::from(*d))
                 .collect(),
         }
     }

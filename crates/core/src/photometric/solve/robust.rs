@@ -137,6 +137,8 @@ pub(super) struct Pixel {
     pub(super) w: Vec<f64>,
     pub(super) cand: Vec<bool>,
     pub(super) r: Vec<f64>,
+    /// The candidates' indices.
+    pub(super) idx: Vec<u32>,
     tmp: Vec<f64>,
 }
 
@@ -234,8 +236,10 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)
     if plan.method == Method::Lobes {
         // The low-frequency observations: both ends trimmed.
         px.cand.fill(false);
+        px.idx.clear();
         for &k in &px.order[lo..hi] {
             px.cand[k as usize] = true;
+            px.idx.push(k);
         }
         let (g, rms) = super::lobes::refine(plan, px, g, sigma)?;
         let used = px.cand.iter().filter(|&&c| c).count();
