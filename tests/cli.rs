@@ -773,3 +773,100 @@ fn a_closed_stdout_ends_quietly() {
     );
     assert!(out.join("d/summary.json").is_file() && out.join("d-2/summary.json").is_file());
 }
+
+#[test]
+fn benchmark_scores_methods_and_writes_its_tables() {
+    let d = tempfile::tempdir().unwrap();
+    let render = |dir: &Path, extra: &[&str]| {
+        cli()
+            .args([
+                "render",
+                "--size",
+                "64",
+                "--lights",
+                "16",
+                "--elevation",
+                "40",
+                "-q",
+                "-o",
+            ])
+            .arg(dir)
+            .args(extra)
+            .assert()
+            .success();
+    };
+    let scene = d.path().join("shiny");
+    render(&scene, &["--specular", "0.8", "--shininess", "60"]);
+    let plain = d.path().join("plain");
+    render(&plain, &[]);
+    // A folder without ground truth: reported, the rest benchmarked (exit 1).
+    let bare = d.path().join("bare");
+    render(&bare, &[]);
+    std::fs::remove_file(bare.join("normals_gt.png")).unwrap();
+    let out = d.path().join("bench");
+    let a = cli()
+        .arg("benchmark")
+        .args([&scene, &plain, &bare])
+        .args([
+            "--method",
+            "least-squares,trimmed",
+            "--method",
+            "lobes",
+            "-o",
+        ])
+        .arg(&out)
+        .assert()
+        .code(1);
+    let stdout = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
+    let stderr = String::from_utf8_lossy(&a.get_output().stderr).into_owned();
+    assert!(
+        stderr.contains("bare") && stderr.contains("ground-truth"),
+        "{stderr}"
+    );
+    assert!(
+        stdout.contains("| shiny |") && stdout.contains("**average**"),
+        "{stdout}"
+    );
+    let md = std::fs::read_to_string(out.join("benchmark.md")).unwrap();
+    assert!(stdout.starts_with(md.trim()), "{stdout}");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("benchmark.json")).unwrap())
+            .unwrap();
+    let results = j["results"].as_array().unwrap();
+    assert_eq!(results.len(), 6);
+    let get = |ds: &str, m: &str| {
+        results
+            .iter()
+            .find(|r| r["dataset"] == ds && r["method"] == m)
+            .unwrap()
+    };
+    for r in results {
+        for k in ["mean", "median", "seconds"] {
+            assert!(r[k].as_f64().unwrap() >= 0.0, "{r}");
+        }
+    }
+    // Lambertian with attached shadows: the robust methods are near exact;
+    // the shiny scene separates them further.
+    assert!(get("plain", "trimmed")["mean"].as_f64().unwrap() < 0.1);
+    let ls = get("shiny", "least-squares")["mean"].as_f64().unwrap();
+    let lobes = get("shiny", "lobes")["mean"].as_f64().unwrap();
+    assert!(lobes < 0.5 * ls, "lobes {lobes} vs least squares {ls}");
+    assert_eq!(j["failed"][0][0], "bare");
+    for m in ["least-squares", "trimmed", "lobes"] {
+        let p = out.join("shiny").join(format!("{m}-error.png"));
+        let img = read_image(&p, &ReadOptions::default()).unwrap();
+        // The picture and its scale bar beside it.
+        assert!(img.data.dim().1 > 48, "{}", p.display());
+    }
+    // Unknown methods are usage errors naming the flag.
+    let a = cli()
+        .arg("benchmark")
+        .arg(&plain)
+        .args(["--method", "magic", "-o"])
+        .arg(d.path().join("b2"))
+        .assert()
+        .code(2);
+    let err = String::from_utf8_lossy(&a.get_output().stderr).into_owned();
+    assert!(err.contains("--method") && err.contains("magic"), "{err}");
+    assert!(!d.path().join("b2").exists());
+}

@@ -325,7 +325,20 @@ fn exercise_sets_run_through_the_cli() {
     )
     .unwrap();
     let mean = s["angular_error_deg"]["mean"].as_f64().unwrap();
-    assert!((4.0..=4.3).contains(&mean), "{mean}");
+    // The official recipe is the DiLiGenT default: 4.10 exactly.
+    assert!((mean - 4.10).abs() < 0.01, "{mean}");
+    assert_eq!(s["clip"], 1.0);
+    // Ground truth gives an angular-error picture, listed in the summary;
+    // datasets without it have none.
+    assert!(out.path().join("ballPNG/error.png").is_file());
+    assert!(
+        s["outputs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|v| v == "error.png")
+    );
+    assert!(!out.path().join("MonkeyGray/error.png").exists());
     // 16-bit outputs stay 16-bit.
     let albedo = read_image(
         &out.path().join("ballPNG/albedo.png"),

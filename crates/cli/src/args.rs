@@ -99,8 +99,9 @@ pub struct PsArgs {
     #[arg(long)]
     pub keep_ambient: bool,
     /// Files to write, comma-separated: all, albedo, normals, normals-png,
-    /// normals-exr, integrability, depth, depth-exr, depth-png, mesh,
-    /// mesh-ply, mesh-obj (default: all; meshes up to 1,000,000 vertices).
+    /// normals-exr, integrability, error (with ground truth), depth,
+    /// depth-exr, depth-png, mesh, mesh-ply, mesh-obj (default: all; meshes
+    /// up to 1,000,000 vertices).
     #[arg(long, value_name = "LIST")]
     pub outputs: Option<String>,
     /// Write no mesh.
@@ -191,8 +192,9 @@ pub struct IntegrateArgs {
     #[arg(long)]
     pub colours: Option<PathBuf>,
     /// Files to write, comma-separated: all, albedo, normals, normals-png,
-    /// normals-exr, integrability, depth, depth-exr, depth-png, mesh,
-    /// mesh-ply, mesh-obj (default: all; meshes up to 1,000,000 vertices).
+    /// normals-exr, integrability, error (with ground truth), depth,
+    /// depth-exr, depth-png, mesh, mesh-ply, mesh-obj (default: all; meshes
+    /// up to 1,000,000 vertices).
     #[arg(long, value_name = "LIST")]
     pub outputs: Option<String>,
     /// Write no mesh.

@@ -73,6 +73,9 @@ pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<St
     )
 }
 
+/// The top of `error.png`'s colour scale, degrees (as `benchmark`'s default).
+pub const ERROR_MAX: f32 = 45.0;
+
 /// The integration options' names as flags.
 pub(crate) const CAMERA_FLAGS: &[(&str, &str)] = &[
     ("k", "--k"),
@@ -346,14 +349,14 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
     };
     let t_integrate = ms(t);
 
-    let angular = match &ds.normals_gt {
+    let error_map = match &ds.normals_gt {
         Some(gt) => {
             let mask = ds.mask.as_ref().map(|m| m.view());
-            let e = angular_error(nm.normals.view(), gt.view(), mask)?;
-            error_stats(e.iter())
+            Some(angular_error(nm.normals.view(), gt.view(), mask)?)
         }
         None => None,
     };
+    let angular = error_map.as_ref().and_then(|e| error_stats(e.iter()));
 
     let (_, h, w, c) = ds.images.dim();
     let albedo_scale = albedo_scale(&nm);
@@ -427,6 +430,11 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         )?;
     }
     summary.outputs = o.names(surface.as_ref().map(mesh_pixels));
+    if let (true, Some(e)) = (o.error, &error_map) {
+        crate::commands::benchmark::write_error_map(&dir.join("error.png"), e.view(), ERROR_MAX)?;
+        let at = summary.outputs.len() - 1;
+        summary.outputs.insert(at, "error.png".into());
+    }
     summary.timings_ms = Timings {
         load: t_load,
         solve: t_solve,
@@ -502,6 +510,8 @@ pub struct Outputs {
     pub normals_exr: bool,
     /// `integrability.png`.
     pub integrability: bool,
+    /// `error.png`, the angular error against ground truth (datasets with it).
+    pub error: bool,
     /// `depth.exr`.
     pub depth_exr: bool,
     /// `depth.png`.
@@ -521,6 +531,7 @@ impl Default for Outputs {
             normals_png: true,
             normals_exr: true,
             integrability: true,
+            error: true,
             depth_exr: true,
             depth_png: true,
             mesh_ply: false,
@@ -532,7 +543,7 @@ impl Default for Outputs {
 
 /// The names `--outputs` accepts.
 pub const OUTPUT_NAMES: &str = "all, albedo, normals, normals-png, normals-exr, integrability, \
-     depth, depth-exr, depth-png, mesh, mesh-ply, mesh-obj";
+     error, depth, depth-exr, depth-png, mesh, mesh-ply, mesh-obj";
 
 impl Outputs {
     /// `--outputs LIST` (comma-separated names; `all` is the default set,
@@ -548,6 +559,7 @@ impl Outputs {
                 normals_png: false,
                 normals_exr: false,
                 integrability: false,
+                error: false,
                 depth_exr: false,
                 depth_png: false,
                 mesh_ply: false,
@@ -569,6 +581,7 @@ impl Outputs {
                     "normals-png" => o.normals_png = true,
                     "normals-exr" => o.normals_exr = true,
                     "integrability" => o.integrability = true,
+                    "error" => o.error = true,
                     "depth" => (o.depth_exr, o.depth_png) = (true, true),
                     "depth-exr" => o.depth_exr = true,
                     "depth-png" => o.depth_png = true,
