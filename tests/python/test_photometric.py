@@ -298,3 +298,68 @@ def test_perspective_integration_of_a_plane():
         pf.integrate((n[..., 0], n[..., 1]), method="masked", intrinsics=(fx, fy, cx, cy))
     with pytest.raises(pf.ParameterError):
         pf.integrate(n, intrinsics=(-1.0, fy, cx, cy))
+
+
+def numpy_trimmed(images, lights, dark=0.2, bright=0.2):
+    """Per-pixel rank trimming, vectorised: exact zeros never used; of the
+    rest, the darkest and brightest fractions dropped; least squares."""
+    n = images.shape[0]
+    i = images.reshape(n, -1).astype(np.float64).T  # (p, n)
+    order = np.argsort(i, axis=1, kind="stable")
+    rank = np.empty_like(order)
+    np.put_along_axis(rank, order, np.arange(n)[None, :].repeat(len(i), 0), axis=1)
+    zeros = (i <= 0).sum(axis=1)
+    m = n - zeros
+    lo = np.floor(dark * m).astype(int)
+    hi = np.maximum(m - np.floor(bright * m).astype(int), lo)
+    keep = np.maximum(hi - lo, np.minimum(m, 3))
+    lo = np.minimum(lo, m - keep)
+    hi = lo + keep
+    r = rank - zeros[:, None]
+    wgt = ((r >= lo[:, None]) & (r < hi[:, None])).astype(np.float64)
+    a = np.einsum("pk,ki,kj->pij", wgt, lights, lights)
+    b = np.einsum("pk,pk,ki->pi", wgt, i, lights)
+    g = np.linalg.solve(a, b[..., None])[..., 0]
+    return g.reshape(images.shape[1:] + (3,))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_trimmed_matches_numpy(seed):
+    rng = np.random.default_rng(200 + seed)
+    images, lights = random_problem(rng, n=20, h=9, w=8)
+    rho, n = split(numpy_trimmed(images, lights))
+    out = pf.photometric_stereo(images, lights, method="trimmed")
+    np.testing.assert_allclose(out.albedo, rho, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(out.normals, n, atol=1e-4)
+    # Other fractions, as keywords.
+    rho2, n2 = split(numpy_trimmed(images, lights, 0.1, 0.3))
+    out2 = pf.photometric_stereo(images, lights, method="trimmed", trim_dark=0.1, trim_bright=0.3)
+    np.testing.assert_allclose(out2.normals, n2, atol=1e-4)
+
+
+def test_robust_methods_beat_least_squares_on_a_shiny_scene():
+    scene = pf.render("bumps", size=64, n_lights=24, elevation=35.0, cast_shadows=True,
+                      specular=1.0, shininess=80.0, bits=16)
+    def err(method):
+        out = pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask, method=method)
+        return pf.error_stats(pf.angular_error(out.normals, scene.normals, scene.mask))["mean"]
+    ls = err("least-squares")
+    for m in ["trimmed", "cauchy", "l1", "lobes"]:
+        assert err(m) < 0.6 * ls, m
+
+
+def test_robust_parameters_raise_the_documented_error():
+    images, lights = random_problem(np.random.default_rng(1))
+    for kw, needle in [({"trim_dark": 0.7, "trim_bright": 0.4}, "trim_bright"),
+                       ({"trim_dark": -0.1}, "trim_dark"),
+                       ({"cauchy_c": 0.0}, "cauchy_c"),
+                       ({"clip": -1.0}, "clip"),
+                       ({"lobe_spread": 3.0}, "lobe_spread")]:
+        with pytest.raises(pf.ParameterError, match=needle):
+            pf.photometric_stereo(images, lights, method="cauchy", **kw)
+    with pytest.raises(pf.ParameterError, match="max_iterations"):
+        pf.photometric_stereo(images, lights, method="l1", max_iterations=-1)
+    with pytest.raises(TypeError):
+        pf.photometric_stereo(images, lights, method="l1", max_iterations=2.5)
+    with pytest.raises(pf.ParameterError, match="lobes"):
+        pf.photometric_stereo(images, lights, method="lobe")

@@ -137,6 +137,14 @@ def photometric_stereo(
     saturation: Optional[float] = 1.0,
     intensities: Optional[_ArrayLike] = None,
     colour: str = "grey",
+    clip: Optional[float] = None,
+    trim_dark: float = 0.2,
+    trim_bright: float = 0.2,
+    max_iterations: int = 50,
+    tolerance: float = 0.0001,
+    cauchy_c: float = 2.385,
+    lobe_starts: int = 6,
+    lobe_spread: float = 0.12,
 ) -> NormalMap: ...
 def integrability(
     normals: _ArrayLike, *, mask: Optional[_ArrayLike] = None, threshold: float = 0.005
@@ -167,6 +175,8 @@ def render(
     seed: int = 1,
     bits: Optional[int] = None,
     intensities: Optional[_ArrayLike] = None,
+    specular: float = 0.0,
+    shininess: float = 50.0,
 ) -> Scene: ...
 def load_dataset(
     path: Union[str, PathLike[str]],
