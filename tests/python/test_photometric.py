@@ -344,8 +344,9 @@ def test_robust_methods_beat_least_squares_on_a_shiny_scene():
         out = pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask, method=method)
         return pf.error_stats(pf.angular_error(out.normals, scene.normals, scene.mask))["mean"]
     ls = err("least-squares")
-    for m in ["trimmed", "cauchy", "l1", "lobes"]:
-        assert err(m) < 0.6 * ls, m
+    for m in ["trimmed", "cauchy", "l1", "low-rank", "lobes"]:
+        # low-rank wants more lights than 25: a smaller margin.
+        assert err(m) < (0.75 if m == "low-rank" else 0.6) * ls, m
 
 
 def test_robust_parameters_raise_the_documented_error():

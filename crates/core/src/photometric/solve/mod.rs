@@ -24,6 +24,7 @@
 
 mod kernels;
 mod lobes;
+mod lowrank;
 mod plan;
 mod robust;
 
@@ -75,17 +76,23 @@ pub enum Method {
     /// plus non-negative lobes `(n · h)^e` in the half-vector angle, the
     /// normal refined per pixel under Cauchy weights from `trimmed`.
     Lobes,
+    /// Low rank plus sparse errors (Wu et al. 2010): the stack as a rank-3
+    /// matrix plus sparse errors, the dark observations missing, recovered by
+    /// an augmented-Lagrangian iteration over all masked pixels at once;
+    /// then least squares on the recovered observations.
+    LowRank,
 }
 
 impl Method {
     /// Every method, for help texts and loops.
-    pub const ALL: [Method; 7] = [
+    pub const ALL: [Method; 8] = [
         Method::LeastSquares,
         Method::ShadowTrick,
         Method::Threshold,
         Method::Trimmed,
         Method::Cauchy,
         Method::L1,
+        Method::LowRank,
         Method::Lobes,
     ];
 
@@ -93,7 +100,7 @@ impl Method {
     pub fn is_robust(self) -> bool {
         matches!(
             self,
-            Method::Trimmed | Method::Cauchy | Method::L1 | Method::Lobes
+            Method::Trimmed | Method::Cauchy | Method::L1 | Method::Lobes | Method::LowRank
         )
     }
 }
@@ -106,6 +113,7 @@ named_enum!(Method, "method", "method", {
     Cauchy => "cauchy" | "irls-cauchy",
     L1 => "l1" | "irls-l1" | "lad",
     Lobes => "lobes" | "non-lambertian",
+    LowRank => "low-rank" | "rpca" | "wu",
 });
 
 /// What to do with colour (3-channel) images.
@@ -312,28 +320,42 @@ pub fn solve(
     let mut used = vec![0u16; h * w];
     let mut residual = vec![f32::NAN; h * w];
 
-    normals
-        .par_chunks_mut(rows_per_chunk * w * 3)
-        .zip(albedo.par_chunks_mut(rows_per_chunk * w * albedo_channels))
-        .zip(solved.par_chunks_mut(rows_per_chunk * w))
-        .zip(used.par_chunks_mut(rows_per_chunk * w))
-        .zip(residual.par_chunks_mut(rows_per_chunk * w))
-        .enumerate()
-        .for_each_init(
-            Scratch::default,
-            |scratch, (chunk, ((((nrm, alb), ok), usd), res))| {
-                let r0 = chunk * rows_per_chunk;
-                let r1 = (r0 + rows_per_chunk).min(h);
-                let out = ChunkOut {
-                    normals: nrm,
-                    albedo: alb,
-                    solved: ok,
-                    used: usd,
-                    residual: res,
-                };
-                solve_chunk(&plan, &images, mask.as_ref(), r0, r1, w, scratch, out);
-            },
-        );
+    if opts.method == Method::LowRank {
+        lowrank::solve_low_rank(
+            &plan,
+            &images,
+            mask.as_ref(),
+            w,
+            &mut normals,
+            &mut albedo,
+            &mut solved,
+            &mut used,
+            &mut residual,
+        )?;
+    } else {
+        normals
+            .par_chunks_mut(rows_per_chunk * w * 3)
+            .zip(albedo.par_chunks_mut(rows_per_chunk * w * albedo_channels))
+            .zip(solved.par_chunks_mut(rows_per_chunk * w))
+            .zip(used.par_chunks_mut(rows_per_chunk * w))
+            .zip(residual.par_chunks_mut(rows_per_chunk * w))
+            .enumerate()
+            .for_each_init(
+                Scratch::default,
+                |scratch, (chunk, ((((nrm, alb), ok), usd), res))| {
+                    let r0 = chunk * rows_per_chunk;
+                    let r1 = (r0 + rows_per_chunk).min(h);
+                    let out = ChunkOut {
+                        normals: nrm,
+                        albedo: alb,
+                        solved: ok,
+                        used: usd,
+                        residual: res,
+                    };
+                    solve_chunk(&plan, &images, mask.as_ref(), r0, r1, w, scratch, out);
+                },
+            );
+    }
 
     let pixels_solved = solved.iter().filter(|&&s| s).count();
     let inside = match &mask {

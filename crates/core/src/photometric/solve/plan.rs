@@ -239,6 +239,26 @@ pub(super) fn solve_chunk(
     }
 }
 
+impl Plan {
+    /// The grey observation of light `k` at pixel `(r, c)`, as the gather
+    /// computes it (intensity division, clamp at 0, grey, clip).
+    pub(super) fn grey_at(
+        &self,
+        images: &ArrayView4<'_, f32>,
+        k: usize,
+        r: usize,
+        c: usize,
+    ) -> f32 {
+        if self.channels == 1 {
+            return clamp_grey(images[[k, r, c, 0]] * self.inv_grey[k], self.clip);
+        }
+        let inv = self.inv[k];
+        let wt = self.weights;
+        let pos = |ch: usize| clamp_grey(images[[k, r, c, ch]] * inv[ch], f32::INFINITY);
+        clamp_grey(wt[0] * pos(0) + wt[1] * pos(1) + wt[2] * pos(2), self.clip)
+    }
+}
+
 /// Clamps a grey value into `[0, clip]`; NaN stays NaN (the pixel is then
 /// unsolved).
 #[inline(always)]
