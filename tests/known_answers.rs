@@ -31,8 +31,7 @@ fn solve_with(scene: &Scene, method: Method) -> photoform::photometric::NormalMa
 }
 
 fn mean_error(scene: &Scene, normals: &ndarray::Array3<f32>, mask: &Array2<bool>) -> f64 {
-    let e = angular_error(normals.view(), scene.normals.view(), Some(mask.view())).unwrap();
-    error_stats(e.iter()).unwrap().mean
+    common::mean_error(&scene.normals, normals, mask)
 }
 
 #[test]

@@ -3,6 +3,9 @@
 
 #![allow(clippy::unwrap_used)]
 
+#[path = "common/mod.rs"]
+mod common;
+
 use photoform::photometric::{
     ColourMode, Lights, Method, NormalMap, RenderOptions, Robust, Scene, Shape, SolveOptions,
     angular_error, error_stats, render, ring_lights, solve,
@@ -32,25 +35,35 @@ fn scene(specular: f32, shininess: f32, cast_shadows: bool) -> Scene {
     .unwrap()
 }
 
+/// The robust and non-Lambertian methods.
+const ROBUST: [Method; 5] = [
+    Method::Trimmed,
+    Method::Cauchy,
+    Method::L1,
+    Method::LowRank,
+    Method::Lobes,
+];
+
 fn run(scene: &Scene, method: Method) -> (NormalMap, f64) {
-    let opts = SolveOptions {
-        method,
-        ..Default::default()
-    };
+    run_with(
+        scene,
+        &SolveOptions {
+            method,
+            ..Default::default()
+        },
+    )
+}
+
+/// Solves inside the scene's mask; returns the result and its mean error.
+fn run_with(scene: &Scene, opts: &SolveOptions) -> (NormalMap, f64) {
     let out = solve(
         scene.images.view(),
         &scene.lights,
         Some(scene.mask.view()),
-        &opts,
+        opts,
     )
     .unwrap();
-    let e = angular_error(
-        out.normals.view(),
-        scene.normals.view(),
-        Some(scene.mask.view()),
-    )
-    .unwrap();
-    let mean = error_stats(e.iter()).unwrap().mean;
+    let mean = common::mean_error(&scene.normals, &out.normals, &scene.mask);
     (out, mean)
 }
 
@@ -60,13 +73,7 @@ fn every_robust_method_beats_least_squares_on_highlights_and_cast_shadows() {
     let (_, ls) = run(&scene, Method::LeastSquares);
     assert!(ls > 3.0, "the scene is too easy for least squares: {ls}");
     let mut report = format!("least-squares {ls:.3}");
-    for method in [
-        Method::Trimmed,
-        Method::Cauchy,
-        Method::L1,
-        Method::LowRank,
-        Method::Lobes,
-    ] {
+    for method in ROBUST {
         let (out, e) = run(&scene, method);
         report += &format!(", {method} {e:.3}");
         assert_eq!(out.pixels_unsolved, 0, "{method}");
@@ -145,24 +152,16 @@ fn per_channel_albedo_uses_the_robust_weights() {
         },
     )
     .unwrap();
-    for method in [
-        Method::Trimmed,
-        Method::Cauchy,
-        Method::LowRank,
-        Method::Lobes,
-    ] {
+    for method in ROBUST {
+        if method == Method::L1 {
+            continue;
+        }
         let opts = SolveOptions {
             method,
             colour: ColourMode::PerChannel,
             ..Default::default()
         };
-        let out = solve(
-            scene.images.view(),
-            &scene.lights,
-            Some(scene.mask.view()),
-            &opts,
-        )
-        .unwrap();
+        let (out, _) = run_with(&scene, &opts);
         for c in 0..3 {
             let vals: Vec<f32> = ndarray::Zip::from(&out.albedo.index_axis(ndarray::Axis(2), c))
                 .and(&out.mask)

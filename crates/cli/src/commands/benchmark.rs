@@ -20,43 +20,29 @@ pub const DILIGENT_OBJECTS: [&str; 10] = [
     "ball", "bear", "buddha", "cat", "cow", "goblet", "harvest", "pot1", "pot2", "reading",
 ];
 
-/// Published per-object mean angular errors (degrees) on the full DiLiGenT
-/// objects, in [`DILIGENT_OBJECTS`] order (Shi et al., TPAMI 2019, and the
-/// methods' papers; as listed in the shared data README).
-pub const ANCHORS: [(&str, &str, [f64; 10]); 5] = [
-    (
-        "L2",
-        "least squares, the official baseline",
-        [
-            4.10, 8.39, 14.92, 8.41, 25.60, 18.50, 30.62, 8.89, 14.65, 19.80,
-        ],
-    ),
-    (
-        "WG10",
-        "Wu et al. 2010, low rank",
-        [
-            2.06, 6.50, 10.91, 6.73, 25.89, 15.70, 30.01, 7.18, 13.12, 15.39,
-        ],
-    ),
+/// The published methods: short name and reference.
+pub const ANCHOR_METHODS: [(&str, &str); 5] = [
+    ("L2", "least squares, the official baseline"),
+    ("WG10", "Wu et al. 2010, low rank"),
     (
         "IA14",
         "Ikehata & Aizawa 2014, constrained bivariate regression",
-        [
-            3.34, 7.11, 10.47, 6.74, 13.05, 9.71, 25.95, 6.64, 8.77, 14.19,
-        ],
     ),
-    (
-        "ST14",
-        "Shi et al. 2014, bi-polynomial reflectance",
-        [
-            1.74, 6.12, 10.60, 6.12, 13.93, 10.09, 25.44, 6.51, 8.78, 13.63,
-        ],
-    ),
-    (
-        "HS17",
-        "Hui & Sankaranarayanan 2017, BRDF dictionary",
-        [1.3, 5.6, 8.5, 4.9, 8.2, 7.6, 15.8, 5.2, 6.4, 12.1],
-    ),
+    ("ST14", "Shi et al. 2014, bi-polynomial reflectance"),
+    ("HS17", "Hui & Sankaranarayanan 2017, BRDF dictionary"),
+];
+
+/// Their per-object mean angular errors (degrees) on the full DiLiGenT
+/// objects, rows in [`ANCHOR_METHODS`] order, columns in
+/// [`DILIGENT_OBJECTS`] order (Shi et al., TPAMI 2019, and the methods'
+/// papers; as listed in the shared data README).
+#[rustfmt::skip]
+pub const ANCHOR_FIGURES: [[f64; 10]; 5] = [
+    [4.10, 8.39, 14.92, 8.41, 25.60, 18.50, 30.62, 8.89, 14.65, 19.80],
+    [2.06, 6.50, 10.91, 6.73, 25.89, 15.70, 30.01, 7.18, 13.12, 15.39],
+    [3.34, 7.11, 10.47, 6.74, 13.05, 9.71, 25.95, 6.64, 8.77, 14.19],
+    [1.74, 6.12, 10.60, 6.12, 13.93, 10.09, 25.44, 6.51, 8.78, 13.63],
+    [1.3, 5.6, 8.5, 4.9, 8.2, 7.6, 15.8, 5.2, 6.4, 12.1],
 ];
 
 /// The DiLiGenT object a folder holds, from its name (`ballPNG` -> `ball`).
@@ -251,9 +237,10 @@ pub(crate) fn run_benchmark(a: &BenchmarkArgs, quiet: bool, force: bool) -> Resu
     if datasets.is_empty() {
         bail!("no dataset could be benchmarked");
     }
-    let anchors: Vec<BenchAnchor> = ANCHORS
+    let anchors: Vec<BenchAnchor> = ANCHOR_METHODS
         .iter()
-        .map(|(m, r, v)| BenchAnchor {
+        .zip(&ANCHOR_FIGURES)
+        .map(|((m, r), v)| BenchAnchor {
             method: m,
             reference: r,
             results: datasets

@@ -13,7 +13,7 @@
 //! iteration costs two `n x n x P` products. The normals are the least-squares
 //! solution of the recovered `A` on the observed entries.
 
-use super::plan::Plan;
+use super::plan::{ChunkOut, Plan};
 use super::*;
 use faer::{Mat, Side};
 
@@ -26,18 +26,20 @@ const RHO: f64 = 1.5;
 
 /// The low-rank solve of every masked pixel, written into the output
 /// buffers of [`solve`].
-#[allow(clippy::too_many_arguments)]
 pub(super) fn solve_low_rank(
     plan: &Plan,
     images: &ArrayView4<'_, f32>,
     mask: Option<&ArrayView2<'_, bool>>,
     w: usize,
-    normals: &mut [f32],
-    albedo: &mut [f32],
-    solved: &mut [bool],
-    used: &mut [u16],
-    residual: &mut [f32],
+    out: ChunkOut<'_>,
 ) -> Result<()> {
+    let ChunkOut {
+        normals,
+        albedo,
+        solved,
+        used,
+        residual,
+    } = out;
     let n = plan.n();
     let h = images.dim().1;
     let pixels: Vec<(usize, usize)> = (0..h)

@@ -321,17 +321,14 @@ pub fn solve(
     let mut residual = vec![f32::NAN; h * w];
 
     if opts.method == Method::LowRank {
-        lowrank::solve_low_rank(
-            &plan,
-            &images,
-            mask.as_ref(),
-            w,
-            &mut normals,
-            &mut albedo,
-            &mut solved,
-            &mut used,
-            &mut residual,
-        )?;
+        let out = ChunkOut {
+            normals: &mut normals,
+            albedo: &mut albedo,
+            solved: &mut solved,
+            used: &mut used,
+            residual: &mut residual,
+        };
+        lowrank::solve_low_rank(&plan, &images, mask.as_ref(), w, out)?;
     } else {
         normals
             .par_chunks_mut(rows_per_chunk * w * 3)

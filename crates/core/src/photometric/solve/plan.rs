@@ -343,8 +343,7 @@ pub(super) fn scatter_flags(
     k: usize,
     j0: usize,
     src: &[f32],
-    shadow: f32,
-    saturation: f32,
+    (shadow, saturation): (f32, f32),
 ) {
     let stride = n * LANES;
     let start = (j0 / LANES) * stride + k * LANES;
@@ -392,7 +391,7 @@ pub(super) fn gather(plan: &Plan, images: &ArrayView4<'_, f32>, s: &mut Scratch,
                 (Some(sl), true) if c == 1 => {
                     scatter_scaled(bufs.grey, n, k, j0, sl, plan.inv_grey[k], plan.clip);
                     if thresholds {
-                        scatter_flags(bufs.flags, n, k, j0, sl, plan.shadow, plan.saturation);
+                        scatter_flags(bufs.flags, n, k, j0, sl, (plan.shadow, plan.saturation));
                     }
                 }
                 (Some(sl), true) => {
