@@ -402,7 +402,9 @@ mod tests {
         let lights = lights5();
         let normals = [[0.1, 0.2, 1.0], [-0.3, 0.1, 1.0], [0.0, 0.0, 1.0]];
         let images = render_pixels(&normals, 0.7, &lights);
-        for method in Method::ALL {
+        // Low-rank works on the whole stack (a convex relaxation, not exact
+        // on three pixels): tests/robust.rs checks it on real-sized scenes.
+        for method in Method::ALL.into_iter().filter(|&m| m != Method::LowRank) {
             let opts = SolveOptions {
                 method,
                 ..Default::default()
@@ -445,7 +447,9 @@ mod tests {
         }
         let rows: Vec<Vec<f64>> = e.iter().map(|&v| vec![v]).collect();
         let lights = lights.with_intensities(&rows).unwrap();
-        for method in Method::ALL {
+        // Low-rank works on the whole stack (a convex relaxation, not exact
+        // on three pixels): tests/robust.rs checks it on real-sized scenes.
+        for method in Method::ALL.into_iter().filter(|&m| m != Method::LowRank) {
             let opts = SolveOptions {
                 method,
                 ..Default::default()
