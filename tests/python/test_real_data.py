@@ -14,9 +14,12 @@ def test_diligent_ball_score_equals_the_cli(data, cli, tmp_path):
     assert ds.images.shape == (96, 512, 612, 3) and ds.images.dtype == np.float32
     assert ds.intensities.shape == (96, 3) and ds.mask.sum() == 15791
     np.testing.assert_allclose(np.linalg.norm(ds.lights, axis=1), 1.0, atol=1e-6)
-    out = pf.photometric_stereo(ds.images, ds.lights, mask=ds.mask, intensities=ds.intensities)
+    # The official recipe clips the grey at 1: the CLI's DiLiGenT default.
+    out = pf.photometric_stereo(ds.images, ds.lights, mask=ds.mask, intensities=ds.intensities, clip=1.0)
     stats = pf.error_stats(pf.angular_error(out.normals, ds.normals_gt, ds.mask))
-    assert 4.0 <= stats["mean"] <= 4.3
+    assert abs(stats["mean"] - 4.10) < 0.01
+    plain = pf.photometric_stereo(ds.images, ds.lights, mask=ds.mask, intensities=ds.intensities)
+    assert pf.error_stats(pf.angular_error(plain.normals, ds.normals_gt, ds.mask))["mean"] > 4.12
     subprocess.run([str(cli), "ps", str(data / "diligent" / "ballPNG"), "-o", str(tmp_path), "-q"], check=True)
     summary = json.loads((tmp_path / "ballPNG" / "summary.json").read_text())
     assert summary["angular_error_deg"]["mean"] == stats["mean"]
