@@ -495,3 +495,48 @@ fn cc2018_statistics_per_method() {
         "SoG {sog:?} vs GW {gw:?}"
     );
 }
+
+#[test]
+fn reject_drops_yale_lights_behind_the_face_and_lists_them() {
+    let Some(data) = data_dir() else { return };
+    let out = tempfile::tempdir().unwrap();
+    let run = |extra: &[&str], dir: &str| {
+        Command::cargo_bin("photoform")
+            .unwrap()
+            .arg("ps")
+            .arg(data.join("cv1/yaleB02"))
+            .args(["--outputs", "normals-png", "-q", "-o"])
+            .arg(out.path().join(dir))
+            .args(extra)
+            .assert()
+            .success();
+        let p = out.path().join(dir).join("yaleB02/summary.json");
+        serde_json::from_str::<serde_json::Value>(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    let plain = run(&[], "a");
+    assert_eq!(plain["dropped"].as_array().unwrap().len(), 0);
+    let s = run(&["--reject"], "b");
+    let dropped = s["dropped"].as_array().unwrap();
+    // Yale B has 14 lights beyond 90 degrees of azimuth: z < 0.
+    assert_eq!(dropped.len(), 14, "{dropped:?}");
+    for d in dropped {
+        assert!(d["reason"].as_str().unwrap().contains("behind"), "{d}");
+        assert!(
+            d["image"].as_str().unwrap().starts_with("yaleB02_P00A"),
+            "{d}"
+        );
+    }
+    assert_eq!(s["images"], 64);
+    // A fraction out of range is a usage error naming the flag.
+    let a = Command::cargo_bin("photoform")
+        .unwrap()
+        .arg("ps")
+        .arg(data.join("cv1/yaleB02"))
+        .args(["--reject", "--min-lit-fraction", "2", "-q", "-o"])
+        .arg(out.path().join("c"))
+        .assert()
+        .code(2);
+    let err = String::from_utf8_lossy(&a.get_output().stderr).into_owned();
+    assert!(err.contains("--min-lit-fraction"), "{err}");
+    assert!(!out.path().join("c").exists());
+}

@@ -107,6 +107,14 @@ pub struct PsArgs {
     /// Write no mesh.
     #[arg(long)]
     pub no_mesh: bool,
+    /// Drop images before the solve: lights at or behind the surface plane
+    /// (z <= 0) and images with too few lit pixels (see --min-lit-fraction);
+    /// summary.json lists what was dropped.
+    #[arg(long)]
+    pub reject: bool,
+    /// With --reject: the smallest fraction of lit pixels (inside the mask) an image needs.
+    #[arg(long, default_value_t = 0.01, value_name = "FRACTION")]
+    pub min_lit_fraction: f64,
 }
 
 /// `photoform benchmark`.

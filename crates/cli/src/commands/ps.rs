@@ -15,7 +15,7 @@ use photoform::io::{
     Layout, LoadOptions, encode_normal_map, load_dataset, write_colourmapped, write_exr,
     write_exr_depth, write_obj, write_ply, write_png,
 };
-use photoform::photometric::{ColourMode, Method, Robust};
+use photoform::photometric::{ColourMode, Method, RejectOptions, Robust, reject_images};
 use photoform::photometric::{
     ErrorStats, NormalMap, SolveOptions, angular_error, error_stats, solve,
 };
@@ -114,6 +114,16 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
     load.check()
         .map_err(|e| flag(e, &[("light_z", "--light-z")]))?;
     let (robust, clip) = parse_robust(&a.robust)?;
+    let reject = RejectOptions {
+        min_lit_fraction: a.min_lit_fraction,
+        ..Default::default()
+    };
+    if !(a.min_lit_fraction.is_finite() && (0.0..=1.0).contains(&a.min_lit_fraction)) {
+        bail!(
+            "--min-lit-fraction {}: expected a fraction in [0, 1]",
+            a.min_lit_fraction
+        );
+    }
     let solve = SolveOptions {
         method,
         shadow_threshold: a.threshold,
@@ -147,6 +157,7 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
         integrability_threshold: a.integrability_threshold,
         directx: a.directx,
         outputs: Outputs::parse(a.outputs.as_deref(), a.no_mesh)?,
+        reject: a.reject.then_some(reject),
     })
 }
 
@@ -204,6 +215,8 @@ pub struct PsConfig {
     pub directx: bool,
     /// The files to write.
     pub outputs: Outputs,
+    /// Image rejection before the solve (`--reject`).
+    pub reject: Option<RejectOptions>,
 }
 
 impl Default for PsConfig {
@@ -216,6 +229,7 @@ impl Default for PsConfig {
             integrability_threshold: DEFAULT_INTEGRABILITY_THRESHOLD,
             directx: false,
             outputs: Outputs::default(),
+            reject: None,
         }
     }
 }
@@ -228,6 +242,15 @@ impl PsConfig {
     pub fn from_args(a: &PsArgs) -> Result<Self> {
         parse_ps(a)
     }
+}
+
+/// An image `--reject` dropped.
+#[derive(Debug, Clone, Serialize)]
+pub struct Dropped {
+    /// Its file name.
+    pub image: String,
+    /// Why.
+    pub reason: String,
 }
 
 /// Wall-clock times of the stages, milliseconds.
@@ -277,6 +300,8 @@ pub struct Summary {
     /// The robust method's parameters (robust methods only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub robust: Option<Robust>,
+    /// Images dropped by `--reject`, with the reason.
+    pub dropped: Vec<Dropped>,
     /// sRGB decoding on.
     pub srgb: bool,
     /// Whether light intensities were divided out.
@@ -324,12 +349,28 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
     let t = Instant::now();
     let mut opts = cfg.solve;
     opts.clip = cfg.clip.unwrap_or_else(|| ds.layout.default_clip());
-    let nm = solve(
-        ds.images.view(),
-        &ds.lights,
-        ds.mask.as_ref().map(|m| m.view()),
-        &opts,
-    )?;
+    let mut dropped = Vec::new();
+    let kept = match &cfg.reject {
+        Some(r) => {
+            let mask = ds.mask.as_ref().map(|m| m.view());
+            let rej = reject_images(ds.images.view(), &ds.lights, mask, r)?;
+            dropped = rej
+                .dropped
+                .iter()
+                .map(|(k, why)| Dropped {
+                    image: ds.names.get(*k).cloned().unwrap_or_else(|| k.to_string()),
+                    reason: why.clone(),
+                })
+                .collect();
+            Some(rej.apply(ds.images.view(), &ds.lights)?)
+        }
+        None => None,
+    };
+    let (images, lights) = match &kept {
+        Some((i, l)) => (i.view(), l),
+        None => (ds.images.view(), &ds.lights),
+    };
+    let nm = solve(images, lights, ds.mask.as_ref().map(|m| m.view()), &opts)?;
     let t_solve = ms(t);
 
     let t = Instant::now();
@@ -374,6 +415,7 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         saturation: cfg.solve.saturation,
         clip: opts.clip,
         robust: cfg.solve.method.is_robust().then_some(cfg.solve.robust),
+        dropped,
         srgb: cfg.load.srgb,
         light_intensities: ds.lights.intensities().is_some(),
         pixels_solved: nm.pixels_solved,
