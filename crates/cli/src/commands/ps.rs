@@ -118,12 +118,9 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
         min_lit_fraction: a.min_lit_fraction,
         ..Default::default()
     };
-    if !(a.min_lit_fraction.is_finite() && (0.0..=1.0).contains(&a.min_lit_fraction)) {
-        bail!(
-            "--min-lit-fraction {}: expected a fraction in [0, 1]",
-            a.min_lit_fraction
-        );
-    }
+    reject
+        .check()
+        .map_err(|e| flag(e, &[("min_lit_fraction", "--min-lit-fraction")]))?;
     let solve = SolveOptions {
         method,
         shadow_threshold: a.threshold,

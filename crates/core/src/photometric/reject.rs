@@ -24,6 +24,31 @@ impl Default for RejectOptions {
     }
 }
 
+impl RejectOptions {
+    /// Checks the options: `min_lit_fraction` in `[0, 1]`, `min_light_z` in
+    /// `[-1, 1)` (the CLI calls this too).
+    ///
+    /// # Errors
+    /// [`Error::Parameter`] naming the option and value.
+    pub fn check(&self) -> Result<()> {
+        let f = self.min_lit_fraction;
+        if !(f.is_finite() && (0.0..=1.0).contains(&f)) {
+            return Err(Error::parameter(
+                "min_lit_fraction",
+                format!("{f}: expected a fraction in [0, 1]"),
+            ));
+        }
+        let z = self.min_light_z;
+        if !(z.is_finite() && (-1.0..1.0).contains(&z)) {
+            return Err(Error::parameter(
+                "min_light_z",
+                format!("{z}: expected a number in [-1, 1)"),
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// What [`reject_images`] decided.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Rejection {
@@ -45,20 +70,9 @@ pub fn reject_images(
     mask: Option<ArrayView2<'_, bool>>,
     opts: &RejectOptions,
 ) -> Result<Rejection> {
+    opts.check()?;
     let f = opts.min_lit_fraction;
-    if !(f.is_finite() && (0.0..=1.0).contains(&f)) {
-        return Err(Error::parameter(
-            "min_lit_fraction",
-            format!("{f}: expected a fraction in [0, 1]"),
-        ));
-    }
     let z = opts.min_light_z;
-    if !(z.is_finite() && (-1.0..1.0).contains(&z)) {
-        return Err(Error::parameter(
-            "min_light_z",
-            format!("{z}: expected a number in [-1, 1)"),
-        ));
-    }
     let (n, h, w, _) = images.dim();
     super::solve::check_inputs(&images, lights, mask.as_ref())?;
     let inside = mask.map_or(h * w, |m| m.iter().filter(|&&v| v).count());
