@@ -10,8 +10,11 @@
 //! active coefficients; the normal is refined by damped Gauss-Newton steps
 //! in its tangent plane (two unknowns), alternating with the coefficients,
 //! under Cauchy weights that discount cast shadows, inter-reflections and
-//! sharp highlights the low-frequency model cannot follow. It starts from
-//! the rank-trimmed Lambertian solution.
+//! sharp highlights the low-frequency model cannot follow. The fit uses each
+//! pixel's non-zero observations below the bright cut (`trim_bright`); it
+//! starts from the rank-trimmed Lambertian solution, from starts on a cone
+//! around it and from the Lambertian fit on the fit's observations, and the
+//! start with the lowest Cauchy loss wins.
 
 use super::plan::Plan;
 use super::robust::{MIN_SCALE, Pixel};
@@ -34,12 +37,14 @@ const SCOUT: usize = 3;
 /// The normal has converged when its step is below this (radians).
 const STEP: f64 = 1e-4;
 
-/// Refines a pixel's normal from `g0` (the trimmed solution); returns
-/// `(g, rms)` with `g = c_0 n`, the weights in `px.w`.
+/// Refines a pixel's normal from `g0` (the trimmed solution), the starts on
+/// a cone around it and `g1` (the Lambertian fit on the fit's observations);
+/// returns `(g, rms)` with `g = c_0 n`, the weights in `px.w`.
 pub(super) fn refine(
     plan: &Plan,
     px: &mut Pixel,
     g0: Vector3<f64>,
+    g1: Option<Vector3<f64>>,
     sigma0: f64,
 ) -> Option<(Vector3<f64>, f64)> {
     let starts = plan.robust.lobe_starts;
@@ -47,9 +52,14 @@ pub(super) fn refine(
     let n0 = g0.normalize();
     let (t1, t2) = tangents(&n0);
     let mut best: Option<(f64, Vector3<f64>, [f64; M])> = None;
-    for s in 0..=starts {
+    for s in 0..=starts + 1 {
         let start = if s == 0 {
             n0
+        } else if s == starts + 1 {
+            match g1 {
+                Some(g) => g.normalize(),
+                None => break,
+            }
         } else {
             let a = std::f64::consts::TAU * (s - 1) as f64 / starts as f64;
             (n0 + (t1 * a.cos() + t2 * a.sin()) * spread).normalize()

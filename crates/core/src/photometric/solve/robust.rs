@@ -16,7 +16,8 @@ use super::*;
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Robust {
     /// Fraction of each pixel's observations dropped from the dark end
-    /// (attached and cast shadows). Default 0.2.
+    /// (attached and cast shadows). Default 0.2. For `lobes` only its
+    /// trimmed start: the lobe model has attached shadows itself.
     pub trim_dark: f32,
     /// Fraction dropped from the bright end (specular highlights) by
     /// `trimmed` and `lobes`. Default 0.2. The IRLS methods do not drop the
@@ -234,14 +235,27 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)
     let mean = px.obs.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
     let sigma = (MAD * *med).max(MIN_SCALE * mean.abs().max(f64::MIN_POSITIVE));
     if plan.method == Method::Lobes {
-        // The low-frequency observations: both ends trimmed.
+        // The fit's observations: every non-zero one below the bright cut.
+        // The dark end stays (the model has attached shadows, and the
+        // Cauchy weights discount cast ones); the bright cut keeps the fit
+        // to the low-frequency part of the reflectance.
+        let fit = Robust {
+            trim_dark: 0.0,
+            ..plan.robust
+        };
+        let (_, hi) = fit.ranks(n - zeros, true);
+        let hi = hi + zeros;
         px.cand.fill(false);
         px.idx.clear();
-        for &k in &px.order[lo..hi] {
+        px.w.fill(0.0);
+        for &k in &px.order[zeros..hi] {
             px.cand[k as usize] = true;
             px.idx.push(k);
+            px.w[k as usize] = 1.0;
         }
-        let (g, rms) = super::lobes::refine(plan, px, g, sigma)?;
+        // A second start: the Lambertian fit on those observations.
+        let lambertian = weighted_solve(plan, &px.obs, &px.w);
+        let (g, rms) = super::lobes::refine(plan, px, g, lambertian, sigma)?;
         let used = px.cand.iter().filter(|&&c| c).count();
         return Some((g, used, rms));
     }
