@@ -15,7 +15,10 @@
 
 use super::plan::{ChunkOut, Plan};
 use super::*;
-use faer::{Mat, Side};
+use faer::linalg::matmul::matmul;
+use faer::linalg::matmul::triangular::{self, BlockStructure};
+use faer::{Accum, Mat, MatMut, MatRef, Side};
+use rayon::prelude::*;
 
 /// Most augmented-Lagrangian iterations.
 const MAX_ITERATIONS: usize = 300;
@@ -55,26 +58,30 @@ pub(super) fn solve_low_rank(
         crate::limits::bytes_of(&[5, n, p], 8),
     )?;
     // D and Ω, a column per pixel.
-    let mut d = Mat::<f64>::zeros(n, p);
+    let mut d = crate::limits::try_vec("the low-rank solve", n * p, 0.0f64)?;
     let mut omega = vec![false; n * p];
-    let mut order: Vec<u32> = Vec::with_capacity(n);
-    for (j, &(r, c)) in pixels.iter().enumerate() {
-        for k in 0..n {
-            d[(k, j)] = plan.grey_at(images, k, r, c) as f64;
-        }
-        order.clear();
-        order.extend(0..n as u32);
-        order.sort_unstable_by(|&a, &b| d[(a as usize, j)].total_cmp(&d[(b as usize, j)]));
-        let zeros = order
-            .iter()
-            .take_while(|&&k| !(d[(k as usize, j)] > 0.0))
-            .count();
-        let lo = plan.robust.ranks(n - zeros, false).0 + zeros;
-        for &k in &order[lo..] {
-            omega[j * n + k as usize] = true;
-        }
-    }
-    let (a, _) = recover(&d, &omega)?;
+    d.par_chunks_mut(n)
+        .zip(omega.par_chunks_mut(n))
+        .zip(pixels.par_iter())
+        .for_each_init(
+            || Vec::<u32>::with_capacity(n),
+            |order, ((d, om), &(r, c))| {
+                for k in 0..n {
+                    d[k] = plan.grey_at(images, k, r, c) as f64;
+                }
+                order.clear();
+                order.extend(0..n as u32);
+                order.sort_unstable_by(|&a, &b| d[a as usize].total_cmp(&d[b as usize]));
+                let zeros = order.iter().take_while(|&&k| !(d[k as usize] > 0.0)).count();
+                let lo = plan.robust.ranks(n - zeros, false).0 + zeros;
+                for &k in &order[lo..] {
+                    om[k as usize] = true;
+                }
+            },
+        );
+    let a = recover(&d, &omega, n, p)?;
+    let d = |k: usize, j: usize| d[j * n + k];
+    let a = |k: usize, j: usize| a[j * n + k];
 
     // Normals from the recovered columns; residuals over Ω.
     for (j, &(r, c)) in pixels.iter().enumerate() {
@@ -90,7 +97,7 @@ pub(super) fn solve_low_rank(
             let v = plan.v[k];
             let v = Vector3::new(v[0] as f64, v[1] as f64, v[2] as f64);
             m += v * v.transpose();
-            bv += v * a[(k, j)];
+            bv += v * a(k, j);
         }
         let g = super::kernels::solve_sym3(&m, &bv);
         let count = omega[j * n..(j + 1) * n].iter().filter(|&&o| o).count();
@@ -110,7 +117,7 @@ pub(super) fn solve_low_rank(
             }
             let v = plan.v[k];
             let s = v[0] as f64 * nrm[0] + v[1] as f64 * nrm[1] + v[2] as f64 * nrm[2];
-            let e = s * rho - d[(k, j)];
+            let e = s * rho - d(k, j);
             sq += e * e;
             if plan.per_channel {
                 den += s * s;
@@ -140,57 +147,73 @@ pub(super) fn solve_low_rank(
     Ok(())
 }
 
-/// The inexact augmented-Lagrangian iteration; returns the low-rank `A` and
-/// the sparse errors `E` (exactly zero where an observed entry is an inlier).
-fn recover(d: &Mat<f64>, omega: &[bool]) -> Result<(Mat<f64>, Mat<f64>)> {
-    let (n, p) = (d.nrows(), d.ncols());
+/// The inexact augmented-Lagrangian iteration; returns the low-rank `A`
+/// (column-major, `n x P`). The elementwise updates run in parallel over
+/// pixel columns.
+fn recover(d: &[f64], omega: &[bool], n: usize, p: usize) -> Result<Vec<f64>> {
     let lambda = 1.0 / (n.max(p) as f64).sqrt();
-    let norm_d = d.norm_l2();
+    let norm_d = d.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let mut a = crate::limits::try_vec("the low-rank solve", n * p, 0.0f64)?;
     if !(norm_d > 0.0) {
-        return Ok((Mat::zeros(n, p), Mat::zeros(n, p)));
+        return Ok(a);
     }
-    let spectral = top_singular_value(d)?;
+    let spectral = top_singular_value(MatRef::from_column_major_slice(d, n, p))?;
     let mut mu = 1.25 / spectral;
     let mu_max = mu * 1e7;
-    let mut y = Mat::<f64>::zeros(n, p);
-    let mut e = Mat::<f64>::zeros(n, p);
-    let mut x = Mat::<f64>::zeros(n, p);
-    let mut a = Mat::<f64>::zeros(n, p);
+    let mut y = crate::limits::try_vec("the low-rank solve", n * p, 0.0f64)?;
+    let mut e = crate::limits::try_vec("the low-rank solve", n * p, 0.0f64)?;
+    let mut x = crate::limits::try_vec("the low-rank solve", n * p, 0.0f64)?;
+    let mut svt = Svt::new(n);
     for _ in 0..MAX_ITERATIONS {
-        for j in 0..p {
-            for k in 0..n {
-                x[(k, j)] = d[(k, j)] - e[(k, j)] + y[(k, j)] / mu;
-            }
-        }
-        a = svt(&x, 1.0 / mu)?;
-        let mut err = 0.0;
-        for j in 0..p {
-            for k in 0..n {
-                let t = d[(k, j)] - a[(k, j)];
-                if omega[j * n + k] {
-                    let u = t + y[(k, j)] / mu;
-                    let s = lambda / mu;
-                    let ev = u.signum() * (u.abs() - s).max(0.0);
-                    e[(k, j)] = ev;
-                    let z = t - ev;
-                    y[(k, j)] += mu * z;
-                    err += z * z;
-                } else {
-                    // Missing: the error takes whatever A leaves.
-                    e[(k, j)] = t;
+        let inv = 1.0 / mu;
+        x.par_chunks_mut(n)
+            .zip(d.par_chunks(n))
+            .zip(e.par_chunks(n).zip(y.par_chunks(n)))
+            .for_each(|((x, d), (e, y))| {
+                for k in 0..n {
+                    x[k] = d[k] - e[k] + y[k] * inv;
                 }
-            }
-        }
+            });
+        svt.apply(
+            MatRef::from_column_major_slice(&x, n, p),
+            inv,
+            MatMut::from_column_major_slice_mut(&mut a, n, p),
+        )?;
+        let s = lambda * inv;
+        let err: f64 = e
+            .par_chunks_mut(n)
+            .zip(y.par_chunks_mut(n))
+            .zip(d.par_chunks(n).zip(a.par_chunks(n)))
+            .zip(omega.par_chunks(n))
+            .map(|(((e, y), (d, a)), om)| {
+                let mut err = 0.0;
+                for k in 0..n {
+                    let t = d[k] - a[k];
+                    if om[k] {
+                        let u = t + y[k] * inv;
+                        let ev = u.signum() * (u.abs() - s).max(0.0);
+                        e[k] = ev;
+                        let z = t - ev;
+                        y[k] += mu * z;
+                        err += z * z;
+                    } else {
+                        // Missing: the error takes whatever A leaves.
+                        e[k] = t;
+                    }
+                }
+                err
+            })
+            .sum();
         mu = (mu * RHO).min(mu_max);
         if err.sqrt() <= TOL * norm_d {
             break;
         }
     }
-    Ok((a, e))
+    Ok(a)
 }
 
 /// The largest singular value of `d`.
-fn top_singular_value(d: &Mat<f64>) -> Result<f64> {
+fn top_singular_value(d: MatRef<'_, f64>) -> Result<f64> {
     let g = d * d.transpose();
     let eig = g
         .self_adjoint_eigen(Side::Lower)
@@ -200,27 +223,71 @@ fn top_singular_value(d: &Mat<f64>) -> Result<f64> {
     Ok(top.max(0.0).sqrt().max(f64::MIN_POSITIVE))
 }
 
-/// Singular-value thresholding: `U max(Σ - τ, 0) Vᵀ` of `x`, through the
-/// eigen-decomposition of `x xᵀ`: `U f(Σ) Uᵀ x` with `f(σ) = max(σ - τ, 0)/σ`.
-fn svt(x: &Mat<f64>, tau: f64) -> Result<Mat<f64>> {
-    let n = x.nrows();
-    let g = x * x.transpose();
-    let eig = g
-        .self_adjoint_eigen(Side::Lower)
-        .map_err(|e| Error::parameter("images", format!("low-rank solve: {e:?}")))?;
-    let (u, s) = (eig.U(), eig.S().column_vector());
-    let mut us = Mat::<f64>::zeros(n, n);
-    for i in 0..n {
-        let sigma = s[i].max(0.0).sqrt();
-        let f = if sigma > tau {
-            (sigma - tau) / sigma
-        } else {
-            0.0
-        };
-        for k in 0..n {
-            us[(k, i)] = u[(k, i)] * f;
+/// Singular-value thresholding `U max(Σ - τ, 0) Vᵀ` of `x`, through the
+/// eigen-decomposition of the Gram matrix `x xᵀ` (lower half only): with
+/// the `r` eigenvectors `U_r` whose singular values exceed `τ`, the result
+/// is `U_r F U_rᵀ x`, `F = diag(max(σ - τ, 0) / σ)`: two `r x n x P`
+/// products instead of one `n x n x P`.
+struct Svt {
+    gram: Mat<f64>,
+    ur: Mat<f64>,
+    b: Mat<f64>,
+}
+
+impl Svt {
+    fn new(n: usize) -> Self {
+        Svt {
+            gram: Mat::zeros(n, n),
+            ur: Mat::zeros(n, 0),
+            b: Mat::zeros(0, 0),
         }
     }
-    let w = &us * u.transpose();
-    Ok(&w * x)
+
+    fn apply(&mut self, x: MatRef<'_, f64>, tau: f64, out: MatMut<'_, f64>) -> Result<()> {
+        let (n, p) = (x.nrows(), x.ncols());
+        let par = faer::get_global_parallelism();
+        triangular::matmul(
+            self.gram.as_mut(),
+            BlockStructure::TriangularLower,
+            Accum::Replace,
+            x,
+            BlockStructure::Rectangular,
+            x.transpose(),
+            BlockStructure::Rectangular,
+            1.0,
+            par,
+        );
+        let eig = self
+            .gram
+            .self_adjoint_eigen(Side::Lower)
+            .map_err(|e| Error::parameter("images", format!("low-rank solve: {e:?}")))?;
+        let (u, s) = (eig.U(), eig.S().column_vector());
+        let keep: Vec<(usize, f64)> = (0..n)
+            .filter_map(|i| {
+                let sigma = s[i].max(0.0).sqrt();
+                (sigma > tau).then(|| (i, (sigma - tau) / sigma))
+            })
+            .collect();
+        let r = keep.len();
+        let mut out = out;
+        if r == 0 {
+            out.fill(0.0);
+            return Ok(());
+        }
+        self.ur.resize_with(n, r, |_, _| 0.0);
+        for (c, &(i, _)) in keep.iter().enumerate() {
+            for k in 0..n {
+                self.ur[(k, c)] = u[(k, i)];
+            }
+        }
+        self.b.resize_with(r, p, |_, _| 0.0);
+        matmul(self.b.as_mut(), Accum::Replace, self.ur.transpose(), x, 1.0, par);
+        for (c, &(_, f)) in keep.iter().enumerate() {
+            for j in 0..p {
+                self.b[(c, j)] *= f;
+            }
+        }
+        matmul(out, Accum::Replace, self.ur.as_ref(), self.b.as_ref(), 1.0, par);
+        Ok(())
+    }
 }
