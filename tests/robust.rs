@@ -36,10 +36,12 @@ fn scene(specular: f32, shininess: f32, cast_shadows: bool) -> Scene {
 }
 
 /// The robust and non-Lambertian methods.
-const ROBUST: [Method; 5] = [
+const ROBUST: [Method; 7] = [
     Method::Trimmed,
     Method::Cauchy,
     Method::L1,
+    Method::Huber,
+    Method::Tukey,
     Method::LowRank,
     Method::Lobes,
 ];
@@ -113,7 +115,14 @@ fn robust_methods_are_exact_on_lambertian_pixels_without_shadows() {
         )
         .map_collect(|&m, &l| m && l);
     assert!(lit.iter().filter(|&&v| v).count() > 500);
-    for method in [Method::Trimmed, Method::Cauchy, Method::L1, Method::Lobes] {
+    for method in [
+        Method::Trimmed,
+        Method::Cauchy,
+        Method::L1,
+        Method::Huber,
+        Method::Tukey,
+        Method::Lobes,
+    ] {
         let (out, _) = run(&scene, method);
         let e = angular_error(out.normals.view(), scene.normals.view(), Some(lit.view())).unwrap();
         let s = error_stats(e.iter()).unwrap();

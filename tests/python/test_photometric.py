@@ -344,7 +344,7 @@ def test_robust_methods_beat_least_squares_on_a_shiny_scene():
         out = pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask, method=method)
         return pf.error_stats(pf.angular_error(out.normals, scene.normals, scene.mask))["mean"]
     ls = err("least-squares")
-    for m in ["trimmed", "cauchy", "l1", "low-rank", "lobes"]:
+    for m in ["trimmed", "cauchy", "l1", "huber", "tukey", "low-rank", "lobes"]:
         # low-rank wants more lights than 25: a smaller margin.
         assert err(m) < (0.75 if m == "low-rank" else 0.6) * ls, m
 
@@ -354,6 +354,8 @@ def test_robust_parameters_raise_the_documented_error():
     for kw, needle in [({"trim_dark": 0.7, "trim_bright": 0.4}, "trim_bright"),
                        ({"trim_dark": -0.1}, "trim_dark"),
                        ({"cauchy_c": 0.0}, "cauchy_c"),
+                       ({"huber_k": -1.0}, "huber_k"),
+                       ({"tukey_c": float("nan")}, "tukey_c"),
                        ({"clip": -1.0}, "clip"),
                        ({"lobe_spread": 3.0}, "lobe_spread")]:
         with pytest.raises(pf.ParameterError, match=needle):
@@ -364,3 +366,24 @@ def test_robust_parameters_raise_the_documented_error():
         pf.photometric_stereo(images, lights, method="l1", max_iterations=2.5)
     with pytest.raises(pf.ParameterError, match="lobes"):
         pf.photometric_stereo(images, lights, method="lobe")
+
+
+def test_reject_images_drops_lights_behind_and_unlit_images():
+    scene = pf.render("sphere", size=32, n_lights=8, elevation=45.0, bits=16)
+    images = np.concatenate([scene.images, scene.images[:2]], axis=0)
+    lights = np.concatenate([scene.lights, [[0.0, 0.0, -1.0], [0.6, 0.0, 0.8]]], axis=0)
+    n = len(scene.lights)
+    images[n + 1] = 0.0  # a light that reached nothing
+    kept, dropped = pf.reject_images(images, lights, mask=scene.mask)
+    assert kept == list(range(n))
+    assert [i for i, _ in dropped] == [n, n + 1]
+    assert "behind" in dropped[0][1] or "z" in dropped[0][1]
+    assert "lit" in dropped[1][1]
+    out = pf.photometric_stereo(images[kept], lights[kept], mask=scene.mask)
+    clean = pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask)
+    np.testing.assert_array_equal(out.normals, clean.normals)
+    # Options are checked; too few images left is an error, not an empty solve.
+    with pytest.raises(pf.ParameterError, match="min_lit_fraction"):
+        pf.reject_images(images, lights, min_lit_fraction=2.0)
+    with pytest.raises(pf.ShapeError):
+        pf.reject_images(images[:4], lights[:4], min_lit_fraction=1.0)

@@ -152,21 +152,29 @@ pub struct RobustArgs {
     /// at 1 (the benchmark's official recipe) and nothing else.
     #[arg(long, default_value = "auto", value_name = "LEVEL")]
     pub clip: String,
-    /// Robust methods: fraction of each pixel's darkest observations dropped.
+    /// Robust methods: fraction of each pixel's darkest observations dropped
+    /// (`lobes`: from its trimmed start only).
     #[arg(long, default_value_t = photoform::photometric::Robust::default().trim_dark, value_name = "FRACTION")]
     pub trim_dark: f32,
-    /// `trimmed`: fraction of each pixel's brightest observations dropped.
+    /// `trimmed`, `lobes`: fraction of each pixel's brightest observations dropped.
     #[arg(long, default_value_t = photoform::photometric::Robust::default().trim_bright, value_name = "FRACTION")]
     pub trim_bright: f32,
-    /// `cauchy`, `l1`: most IRLS steps per pixel.
+    /// IRLS (`cauchy`, `l1`, `huber`, `tukey`): most reweighting steps per pixel.
     #[arg(long, default_value_t = photoform::photometric::Robust::default().max_iterations, value_name = "N")]
     pub max_iterations: usize,
-    /// `cauchy`, `l1`: convergence when |step| <= tolerance |g|.
+    /// IRLS: a pixel has converged when |step| <= tolerance |g|.
     #[arg(long, default_value_t = photoform::photometric::Robust::default().tolerance)]
     pub tolerance: f32,
-    /// `cauchy`: the scale c in units of the pixel's robust residual scale.
+    /// `cauchy` (and the weights of `lobes`): the scale c in units of the
+    /// pixel's robust residual scale.
     #[arg(long, default_value_t = photoform::photometric::Robust::default().cauchy_c, value_name = "C")]
     pub cauchy_c: f32,
+    /// `huber`: the corner k in units of the pixel's robust residual scale.
+    #[arg(long, default_value_t = photoform::photometric::Robust::default().huber_k, value_name = "K")]
+    pub huber_k: f32,
+    /// `tukey`: the cut-off c in units of the pixel's robust residual scale.
+    #[arg(long, default_value_t = photoform::photometric::Robust::default().tukey_c, value_name = "C")]
+    pub tukey_c: f32,
     /// `lobes`: extra starting normals on a cone around the trimmed solution.
     #[arg(long, default_value_t = photoform::photometric::Robust::default().lobe_starts, value_name = "N")]
     pub lobe_starts: usize,

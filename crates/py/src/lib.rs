@@ -31,6 +31,7 @@ fn _photoform(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<photometric::Scene>()?;
     m.add_class::<io::Dataset>()?;
     m.add_function(wrap_pyfunction!(photometric::photometric_stereo, m)?)?;
+    m.add_function(wrap_pyfunction!(photometric::reject_images, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::integrability, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::integrate, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::angular_error, m)?)?;

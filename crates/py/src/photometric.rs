@@ -86,12 +86,18 @@ pub fn make_lights(
 ///         DiLiGenT's official recipe uses ``clip=1.0``. ``None``: no clip.
 ///     trim_dark, trim_bright: the robust methods' fractions of each pixel's
 ///         darkest and brightest observations dropped (defaults 0.2, 0.2).
-///     max_iterations, tolerance, cauchy_c: IRLS of ``cauchy`` and ``l1``.
+///     max_iterations, tolerance: the IRLS methods (``cauchy``, ``l1``,
+///         ``huber``, ``tukey``).
+///     cauchy_c, huber_k, tukey_c: the scales of the Cauchy, Huber and Tukey
+///         weights in units of each pixel's robust residual scale (defaults
+///         2.385, 1.345, 4.685; ``cauchy_c`` also weights ``lobes``).
 ///     lobe_starts, lobe_spread: ``lobes``' extra starting normals and the
 ///         half-angle (radians) of their cone.
 ///
 /// Methods: ``least-squares``, ``shadow-trick``, ``threshold``, ``trimmed``,
-/// ``cauchy``, ``l1``, ``lobes`` (non-Lambertian); see the README.
+/// ``cauchy``, ``l1``, ``huber``, ``tukey``, ``low-rank``, ``lobes``
+/// (non-Lambertian); see the README. :func:`reject_images` picks the
+/// images worth solving first.
 ///
 /// Returns:
 ///     NormalMap with ``albedo``, ``normals``, ``mask``, ``lights_used``, ``residual``.
@@ -100,8 +106,8 @@ pub fn make_lights(
 ///     ShapeError, DTypeError, LightsError, ParameterError.
 #[pyfunction]
 #[pyo3(
-    signature = (images, lights, *, mask = None, method = "least-squares", shadow_threshold = 0.0, saturation = Some(1.0), intensities = None, colour = "grey", clip = None, trim_dark = None, trim_bright = None, max_iterations = None, tolerance = None, cauchy_c = None, lobe_starts = None, lobe_spread = None),
-    text_signature = "(images, lights, *, mask=None, method='least-squares', shadow_threshold=0.0, saturation=1.0, intensities=None, colour='grey', clip=None, trim_dark=0.2, trim_bright=0.2, max_iterations=50, tolerance=1e-4, cauchy_c=2.385, lobe_starts=6, lobe_spread=0.12)"
+    signature = (images, lights, *, mask = None, method = "least-squares", shadow_threshold = 0.0, saturation = Some(1.0), intensities = None, colour = "grey", clip = None, trim_dark = None, trim_bright = None, max_iterations = None, tolerance = None, cauchy_c = None, huber_k = None, tukey_c = None, lobe_starts = None, lobe_spread = None),
+    text_signature = "(images, lights, *, mask=None, method='least-squares', shadow_threshold=0.0, saturation=1.0, intensities=None, colour='grey', clip=None, trim_dark=0.2, trim_bright=0.2, max_iterations=50, tolerance=1e-4, cauchy_c=2.385, huber_k=1.345, tukey_c=4.685, lobe_starts=6, lobe_spread=0.12)"
 )]
 #[allow(clippy::too_many_arguments)]
 pub fn photometric_stereo(
@@ -120,6 +126,8 @@ pub fn photometric_stereo(
     max_iterations: Option<&Bound<'_, PyAny>>,
     tolerance: Option<f32>,
     cauchy_c: Option<f32>,
+    huber_k: Option<f32>,
+    tukey_c: Option<f32>,
     lobe_starts: Option<&Bound<'_, PyAny>>,
     lobe_spread: Option<f32>,
 ) -> PyResult<NormalMap> {
@@ -131,6 +139,8 @@ pub fn photometric_stereo(
             .map_or(Ok(d.max_iterations), |v| count(v, "max_iterations"))?,
         tolerance: tolerance.unwrap_or(d.tolerance),
         cauchy_c: cauchy_c.unwrap_or(d.cauchy_c),
+        huber_k: huber_k.unwrap_or(d.huber_k),
+        tukey_c: tukey_c.unwrap_or(d.tukey_c),
         lobe_starts: lobe_starts.map_or(Ok(d.lobe_starts), |v| count(v, "lobe_starts"))?,
         lobe_spread: lobe_spread.unwrap_or(d.lobe_spread),
     };
@@ -171,6 +181,61 @@ pub fn photometric_stereo(
         pixels_solved: out.pixels_solved,
         pixels_unsolved: out.pixels_unsolved,
     })
+}
+
+/// Which images to solve: drops the lights at or behind the surface plane
+/// (``z <= min_light_z``) and the images whose lit fraction (any channel
+/// above 0, inside the mask) is below ``min_lit_fraction``.
+///
+/// Args:
+///     images: ``(n, h, w)`` or ``(n, h, w, c)`` stack, as for
+///         :func:`photometric_stereo`.
+///     lights: ``(n, 3)`` directions.
+///     mask: optional ``(h, w)`` mask.
+///     min_light_z: lights with ``z`` at or below this are dropped
+///         (default 0.0; in ``[-1, 1)``).
+///     min_lit_fraction: in ``[0, 1]``, default 0.01.
+///
+/// Returns:
+///     ``(kept, dropped)``: the kept indices in order, and ``(index,
+///     reason)`` for every dropped image; ``images[kept]`` and
+///     ``lights[kept]`` go to :func:`photometric_stereo`.
+///
+/// Raises:
+///     ShapeError (fewer than three images would remain), DTypeError,
+///     LightsError, ParameterError.
+#[pyfunction]
+#[pyo3(signature = (images, lights, *, mask = None, min_light_z = 0.0, min_lit_fraction = 0.01))]
+#[allow(clippy::type_complexity)]
+pub fn reject_images(
+    py: Python<'_>,
+    images: &Bound<'_, PyAny>,
+    lights: &Bound<'_, PyAny>,
+    mask: Option<&Bound<'_, PyAny>>,
+    min_light_z: f64,
+    min_lit_fraction: f64,
+) -> PyResult<(Vec<usize>, Vec<(usize, String)>)> {
+    let opts = ps::RejectOptions {
+        min_light_z,
+        min_lit_fraction,
+    };
+    core(opts.check())?;
+    let input = Input::extract(images, "images")?;
+    let lights = make_lights(lights, None)?;
+    let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
+    let view = input.view();
+    let mask_view = mask_input.as_ref().map(|m| m.view());
+    let r = py.detach(|| -> PyResult<ps::Rejection> {
+        let floats = core(view.floats("images"))?;
+        let stack = core(photoform::samples::stack(&floats.view(), "images"))?;
+        let mask_cow = mask_view.as_ref().map(|m| m.mask());
+        let mask2 = mask_cow
+            .as_ref()
+            .map(|m| core(photoform::samples::plane(&m.view(), "mask", "(h, w)")))
+            .transpose()?;
+        core(ps::reject_images(stack, &lights, mask2, &opts))
+    })?;
+    Ok((r.kept, r.dropped))
 }
 
 /// The result of :func:`integrability`.

@@ -166,6 +166,8 @@ pub(crate) fn parse_robust(a: &RobustArgs) -> Result<(Robust, Option<Option<f32>
         max_iterations: a.max_iterations,
         tolerance: a.tolerance,
         cauchy_c: a.cauchy_c,
+        huber_k: a.huber_k,
+        tukey_c: a.tukey_c,
         lobe_starts: a.lobe_starts,
         lobe_spread: a.lobe_spread,
     };
@@ -178,6 +180,8 @@ pub(crate) fn parse_robust(a: &RobustArgs) -> Result<(Robust, Option<Option<f32>
                 ("max_iterations", "--max-iterations"),
                 ("tolerance", "--tolerance"),
                 ("cauchy_c", "--cauchy-c"),
+                ("huber_k", "--huber-k"),
+                ("tukey_c", "--tukey-c"),
                 ("lobe_starts", "--lobe-starts"),
                 ("lobe_spread", "--lobe-spread"),
             ],

@@ -1,7 +1,7 @@
 """Type stubs of the compiled photoform extension (hand-written, checked with mypy.stubtest)."""
 
 from os import PathLike
-from typing import Any, Dict, Optional, Sequence, Tuple, TypedDict, Union, final
+from typing import Any, Dict, List, Optional, Sequence, Tuple, TypedDict, Union, final
 
 import numpy as np
 import numpy.typing as npt
@@ -36,6 +36,7 @@ __all__ = [
     "photometric_stereo",
     "recolour",
     "recovery_error",
+    "reject_images",
     "render",
 ]
 
@@ -143,9 +144,19 @@ def photometric_stereo(
     max_iterations: int = 50,
     tolerance: float = 0.0001,
     cauchy_c: float = 2.385,
+    huber_k: float = 1.345,
+    tukey_c: float = 4.685,
     lobe_starts: int = 6,
     lobe_spread: float = 0.12,
 ) -> NormalMap: ...
+def reject_images(
+    images: _ArrayLike,
+    lights: _ArrayLike,
+    *,
+    mask: Optional[_ArrayLike] = None,
+    min_light_z: float = 0.0,
+    min_lit_fraction: float = 0.01,
+) -> Tuple[List[int], List[Tuple[int, str]]]: ...
 def integrability(
     normals: _ArrayLike, *, mask: Optional[_ArrayLike] = None, threshold: float = 0.005
 ) -> Integrability: ...

@@ -21,11 +21,14 @@ use super::robust::{MIN_SCALE, Pixel};
 use nalgebra::Vector3;
 
 /// The lobes' exponents `e_j` (widths from broad to a sharp sheen).
-/// (`basis` and `brdf` expand these powers by squaring.)
+/// ([`Basis::eval`] expands these powers by squaring.)
 pub(super) const EXPONENTS: [i32; 3] = [4, 16, 64];
 
+/// Lobes.
+const L: usize = EXPONENTS.len();
+
 /// Coefficients: the diffuse term and one per lobe.
-const M: usize = 1 + EXPONENTS.len();
+const M: usize = 1 + L;
 
 /// Most alternations of coefficients and normal per pixel.
 const OUTER: usize = 30;
@@ -37,9 +40,74 @@ const SCOUT: usize = 3;
 /// The normal has converged when its step is below this (radians).
 const STEP: f64 = 1e-4;
 
+/// Per-thread scratch of the fit, reused across pixels: the fit's
+/// observations gathered contiguously, and the model's basis at the current
+/// and at the trial normal.
+#[derive(Default)]
+pub(super) struct Fit {
+    l: Vec<[f64; 3]>,
+    h: Vec<[f64; 3]>,
+    i: Vec<f64>,
+    w: Vec<f64>,
+    cur: Basis,
+    trial: Basis,
+}
+
+/// The basis `max(0, n · l) [1, x^e_1, ...]`, `x = n · h`, of every
+/// observation, and the lobes' derivatives `e_j x^(e_j - 1)`.
+#[derive(Default)]
+struct Basis {
+    a: Vec<[f64; M]>,
+    d: Vec<[f64; L]>,
+}
+
+impl Basis {
+    fn eval(&mut self, l: &[[f64; 3]], h: &[[f64; 3]], n: &Vector3<f64>) {
+        let m = l.len();
+        self.a.resize(m, [0.0; M]);
+        self.d.resize(m, [0.0; L]);
+        for t in 0..m {
+            let (lt, ht) = (&l[t], &h[t]);
+            let s = n[0] * lt[0] + n[1] * lt[1] + n[2] * lt[2];
+            if s <= 0.0 {
+                // Attached shadow: model and gradient are zero.
+                self.a[t] = [0.0; M];
+                self.d[t] = [0.0; L];
+                continue;
+            }
+            let x = (n[0] * ht[0] + n[1] * ht[1] + n[2] * ht[2]).clamp(0.0, 1.0);
+            let x2 = x * x;
+            let x3 = x2 * x;
+            let x4 = x2 * x2;
+            let x15 = x4 * x4 * x4 * x3;
+            let x16 = x15 * x;
+            let x63 = x16 * x16 * x16 * x15;
+            self.a[t] = [s, s * x4, s * x16, s * x63 * x];
+            self.d[t] = [4.0 * x3, 16.0 * x15, 64.0 * x63];
+        }
+    }
+
+    #[inline(always)]
+    fn model(&self, t: usize, c: &[f64; M]) -> f64 {
+        let a = &self.a[t];
+        a[0] * c[0] + a[1] * c[1] + a[2] * c[2] + a[3] * c[3]
+    }
+
+    /// `Σ w (model - i)²`.
+    fn cost(&self, i: &[f64], w: &[f64], c: &[f64; M]) -> f64 {
+        let mut cost = 0.0;
+        for t in 0..i.len() {
+            let r = self.model(t, c) - i[t];
+            cost += w[t] * r * r;
+        }
+        cost
+    }
+}
+
 /// Refines a pixel's normal from `g0` (the trimmed solution), the starts on
-/// a cone around it and `g1` (the Lambertian fit on the fit's observations);
-/// returns `(g, rms)` with `g = c_0 n`, the weights in `px.w`.
+/// a cone around it and `g1` (the Lambertian fit on the fit's observations,
+/// `px.idx`); returns `(g, rms)` with `g = c_0 n`, the final weights in
+/// `px.w`.
 pub(super) fn refine(
     plan: &Plan,
     px: &mut Pixel,
@@ -47,8 +115,21 @@ pub(super) fn refine(
     g1: Option<Vector3<f64>>,
     sigma0: f64,
 ) -> Option<(Vector3<f64>, f64)> {
+    let fit = &mut px.fit;
+    fit.l.clear();
+    fit.h.clear();
+    fit.i.clear();
+    for &k in &px.idx {
+        let k = k as usize;
+        let (l, h) = (plan.l64[k], plan.half[k]);
+        fit.l.push([l[0], l[1], l[2]]);
+        fit.h.push([h[0], h[1], h[2]]);
+        fit.i.push(px.obs[k] as f64);
+    }
+    fit.w.resize(fit.i.len(), 0.0);
     let starts = plan.robust.lobe_starts;
     let spread = plan.robust.lobe_spread as f64;
+    let cc = plan.robust.cauchy_c as f64;
     let n0 = g0.normalize();
     let (t1, t2) = tangents(&n0);
     let mut best: Option<(f64, Vector3<f64>, [f64; M])> = None;
@@ -64,75 +145,105 @@ pub(super) fn refine(
             let a = std::f64::consts::TAU * (s - 1) as f64 / starts as f64;
             (n0 + (t1 * a.cos() + t2 * a.sin()) * spread).normalize()
         };
-        let iters = if starts == 0 { OUTER } else { SCOUT };
-        if let Some((n, c)) = refine_from(plan, px, start, sigma0, iters) {
-            let loss = cauchy_loss(plan, px, &n, &c, sigma0);
+        let iters = if starts == 0 && g1.is_none() {
+            OUTER
+        } else {
+            SCOUT
+        };
+        if let Some((n, c)) = refine_from(fit, start, sigma0, cc, iters) {
+            let loss = cauchy_loss(fit, &n, &c, sigma0, cc);
             if best.is_none_or(|b| loss < b.0) {
                 best = Some((loss, n, c));
             }
         }
     }
     let (_, mut n, mut c) = best?;
-    if starts > 0 {
+    if starts > 0 || g1.is_some() {
         // The winner, refined to convergence.
-        (n, c) = refine_from(plan, px, n, sigma0, OUTER).unwrap_or((n, c));
+        (n, c) = refine_from(fit, n, sigma0, cc, OUTER).unwrap_or((n, c));
     }
-    cauchy_loss(plan, px, &n, &c, sigma0);
-    finish(plan, px, n, c)
+    cauchy_loss(fit, &n, &c, sigma0, cc);
+    // The final weights, back in the pixel's observation order.
+    px.w.fill(0.0);
+    for (t, &k) in px.idx.iter().enumerate() {
+        px.w[k as usize] = fit.w[t];
+    }
+    let cost = fit.cur.cost(&fit.i, &fit.w, &c);
+    let wsum: f64 = fit.w.iter().sum();
+    let mean = px.obs.iter().map(|&v| v as f64).sum::<f64>() / plan.n() as f64;
+    let albedo = c[0].max(MIN_SCALE * mean.abs().max(f64::MIN_POSITIVE));
+    let rms = if wsum > 0.0 {
+        (cost / wsum).sqrt()
+    } else {
+        f64::NAN
+    };
+    n.iter().all(|v| v.is_finite()).then_some((n * albedo, rms))
 }
 
-/// The Cauchy loss of the model `(n, c)`; leaves its weights in `px.w`.
-fn cauchy_loss(plan: &Plan, px: &mut Pixel, n: &Vector3<f64>, c: &[f64; M], sigma: f64) -> f64 {
-    let cc = plan.robust.cauchy_c as f64;
-    model_residuals(plan, px, n, c);
+/// Cauchy weights of the model `(n, c)` into `fit.w` (the basis at `n` in
+/// `fit.cur`); returns the Cauchy loss.
+fn cauchy_loss(fit: &mut Fit, n: &Vector3<f64>, c: &[f64; M], sigma: f64, cc: f64) -> f64 {
+    fit.cur.eval(&fit.l, &fit.h, n);
+    cauchy_weights(fit, c, sigma, cc);
+    // Σ ln(1 + u²) = -Σ ln w, one logarithm per product of eight weights
+    // (each in (0, 1], so a product underflows only for absurd residuals).
     let mut loss = 0.0;
-    for t in 0..px.idx.len() {
-        let k = px.idx[t] as usize;
-        let u = px.r[k] / (sigma * cc);
-        loss += (1.0 + u * u).ln();
-        px.w[k] = 1.0 / (1.0 + u * u);
+    for chunk in fit.w.chunks(8) {
+        loss -= chunk.iter().product::<f64>().max(f64::MIN_POSITIVE).ln();
     }
     loss
 }
 
+/// Cauchy weights `1 / (1 + u²)` from the residuals at `fit.cur`.
+fn cauchy_weights(fit: &mut Fit, c: &[f64; M], sigma: f64, cc: f64) {
+    let scale = 1.0 / (sigma * cc);
+    for t in 0..fit.i.len() {
+        let u = (fit.cur.model(t, c) - fit.i[t]) * scale;
+        fit.w[t] = 1.0 / (1.0 + u * u);
+    }
+}
+
 fn refine_from(
-    plan: &Plan,
-    px: &mut Pixel,
+    fit: &mut Fit,
     n0: Vector3<f64>,
-    sigma0: f64,
+    sigma: f64,
+    cc: f64,
     iterations: usize,
 ) -> Option<(Vector3<f64>, [f64; M])> {
     let mut n = n0.normalize();
-    let sigma = sigma0;
-    let cc = plan.robust.cauchy_c as f64;
-    // Start: unit weights on the candidates, coefficients for the start normal.
-    px.w.fill(0.0);
-    for t in 0..px.idx.len() {
-        px.w[px.idx[t] as usize] = 1.0;
-    }
-    let mut c = coefficients(plan, px, &n)?;
+    // Start: unit weights, coefficients for the start normal.
+    fit.w.fill(1.0);
+    fit.cur.eval(&fit.l, &fit.h, &n);
+    let mut c = coefficients(fit)?;
     let mut damping = 1e-3;
     for _ in 0..iterations {
-        // Cauchy weights from the current residuals.
-        model_residuals(plan, px, &n, &c);
-        for t in 0..px.idx.len() {
-            let k = px.idx[t] as usize;
-            let u = px.r[k] / sigma;
-            px.w[k] = 1.0 / (1.0 + (u / cc) * (u / cc));
-        }
-        c = coefficients(plan, px, &n).unwrap_or(c);
-        let cost = weighted_cost(plan, px, &n, &c);
+        // Cauchy weights from the current residuals, then the coefficients.
+        cauchy_weights(fit, &c, sigma, cc);
+        c = coefficients(fit).unwrap_or(c);
+        let cost = fit.cur.cost(&fit.i, &fit.w, &c);
         // Gauss-Newton on the normal in its tangent plane.
         let (t1, t2) = tangents(&n);
         let (mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for &k in &px.idx {
-            let k = k as usize;
-            let w = px.w[k];
-            let Some((model, grad)) = model_grad(plan, &n, &c, k) else {
+        for t in 0..fit.i.len() {
+            let a = &fit.cur.a[t];
+            if a[0] <= 0.0 {
                 continue;
-            };
-            let r = model - plan_obs(px, k);
-            let (j1, j2) = (grad.dot(&t1), grad.dot(&t2));
+            }
+            let d = &fit.cur.d[t];
+            let s = a[0];
+            let rho = c[0] + (a[1] * c[1] + a[2] * c[2] + a[3] * c[3]) / s;
+            let drho = d[0] * c[1] + d[1] * c[2] + d[2] * c[3];
+            let (l, h) = (&fit.l[t], &fit.h[t]);
+            let sd = s * drho;
+            let grad = [
+                l[0] * rho + h[0] * sd,
+                l[1] * rho + h[1] * sd,
+                l[2] * rho + h[2] * sd,
+            ];
+            let j1 = grad[0] * t1[0] + grad[1] * t1[1] + grad[2] * t1[2];
+            let j2 = grad[0] * t2[0] + grad[1] * t2[1] + grad[2] * t2[2];
+            let w = fit.w[t];
+            let r = s * rho - fit.i[t];
             a11 += w * j1 * j1;
             a12 += w * j1 * j2;
             a22 += w * j2 * j2;
@@ -155,9 +266,12 @@ fn refine_from(
                 damping *= 10.0;
                 continue;
             }
-            if weighted_cost(plan, px, &trial, &c) <= cost {
+            fit.trial.eval(&fit.l, &fit.h, &trial);
+            if fit.trial.cost(&fit.i, &fit.w, &c) <= cost {
                 let step = (trial - n).norm();
                 n = trial;
+                // The trial's basis is the next iteration's.
+                std::mem::swap(&mut fit.cur, &mut fit.trial);
                 damping = (damping * 0.3).max(1e-9);
                 accepted = true;
                 if step < STEP {
@@ -174,126 +288,27 @@ fn refine_from(
     Some((n, c))
 }
 
-fn finish(
-    plan: &Plan,
-    px: &mut Pixel,
-    n: Vector3<f64>,
-    c: [f64; M],
-) -> Option<(Vector3<f64>, f64)> {
-    let cost = weighted_cost(plan, px, &n, &c);
-    let wsum: f64 = px.w.iter().sum();
-    let mean = px.obs.iter().map(|&v| v as f64).sum::<f64>() / plan.n() as f64;
-    let albedo = c[0].max(MIN_SCALE * mean.abs().max(f64::MIN_POSITIVE));
-    let rms = if wsum > 0.0 {
-        (cost / wsum).sqrt()
-    } else {
-        f64::NAN
-    };
-    n.iter().all(|v| v.is_finite()).then_some((n * albedo, rms))
-}
-
-#[inline(always)]
-fn light(plan: &Plan, k: usize) -> Vector3<f64> {
-    plan.l64[k]
-}
-
-#[inline(always)]
-fn plan_obs(px: &Pixel, k: usize) -> f64 {
-    px.obs[k] as f64
-}
-
-/// `ρ(x)` and `dρ/dx` for the coefficients `c`.
-#[inline(always)]
-fn brdf(c: &[f64; M], x: f64) -> (f64, f64) {
-    let x2 = x * x;
-    let x3 = x2 * x;
-    let x4 = x2 * x2;
-    let x15 = x4 * x4 * x4 * x3;
-    let x16 = x15 * x;
-    let x63 = x16 * x16 * x16 * x15;
-    let rho = c[0] + c[1] * x4 + c[2] * x16 + c[3] * x63 * x;
-    let d = 4.0 * c[1] * x3 + 16.0 * c[2] * x15 + 64.0 * c[3] * x63;
-    (rho, d)
-}
-
-/// The model's value and gradient in `n` at observation `k` (`None` in
-/// attached shadow, where both are zero).
-#[inline(always)]
-fn model_grad(
-    plan: &Plan,
-    n: &Vector3<f64>,
-    c: &[f64; M],
-    k: usize,
-) -> Option<(f64, Vector3<f64>)> {
-    let l = light(plan, k);
-    let h = plan.half[k];
-    let s = n.dot(&l);
-    if s <= 0.0 {
-        return None;
-    }
-    let x = n.dot(&h).clamp(0.0, 1.0);
-    {
-        let (rho, drho) = brdf(c, x);
-        Some((s * rho, l * rho + h * (s * drho)))
-    }
-}
-
-/// The basis `max(0, n · l) [1, x^e_1, ...]` of observation `k`.
-#[inline(always)]
-fn basis(plan: &Plan, n: &Vector3<f64>, k: usize) -> [f64; M] {
-    let s = n.dot(&light(plan, k)).max(0.0);
-    let x = n.dot(&plan.half[k]).clamp(0.0, 1.0);
-    let mut a = [0.0; M];
-    a[0] = s;
-    // x^4, x^16, x^64 by squaring.
-    let x2 = x * x;
-    let x4 = x2 * x2;
-    let x16 = x4 * x4 * x4 * x4;
-    let x64 = x16 * x16 * x16 * x16;
-    a[1] = s * x4;
-    a[2] = s * x16;
-    a[3] = s * x64;
-    a
-}
-
-fn model_residuals(plan: &Plan, px: &mut Pixel, n: &Vector3<f64>, c: &[f64; M]) {
-    for t in 0..px.idx.len() {
-        let k = px.idx[t] as usize;
-        let a = basis(plan, n, k);
-        let model: f64 = a.iter().zip(c).map(|(a, c)| a * c).sum();
-        px.r[k] = model - px.obs[k] as f64;
-    }
-}
-
-fn weighted_cost(plan: &Plan, px: &Pixel, n: &Vector3<f64>, c: &[f64; M]) -> f64 {
-    let mut cost = 0.0;
-    for &k in &px.idx {
-        let k = k as usize;
-        let w = px.w[k];
-        let a = basis(plan, n, k);
-        let model: f64 = a.iter().zip(c).map(|(a, c)| a * c).sum();
-        let r = model - px.obs[k] as f64;
-        cost += w * r * r;
-    }
-    cost
-}
-
-/// Weighted non-negative least squares for the coefficients at normal `n`:
-/// every subset of free coefficients is solved (at most 2^M small Cholesky
-/// solves) and the feasible one with the lowest cost kept.
-fn coefficients(plan: &Plan, px: &Pixel, n: &Vector3<f64>) -> Option<[f64; M]> {
+/// Weighted non-negative least squares for the coefficients at the current
+/// normal (`fit.cur`): the unconstrained solution if it is feasible (then it
+/// is the optimum), else every subset of free coefficients is solved (at
+/// most 2^M small Cholesky solves) and the feasible one with the lowest
+/// cost kept.
+fn coefficients(fit: &Fit) -> Option<[f64; M]> {
     let m = M;
     let mut g = [[0.0f64; M]; M];
     let mut f = [0.0f64; M];
-    for &k in &px.idx {
-        let k = k as usize;
-        let w = px.w[k];
-        let a = basis(plan, n, k);
-        let i = px.obs[k] as f64;
+    for t in 0..fit.i.len() {
+        let w = fit.w[t];
+        let a = &fit.cur.a[t];
+        if a[0] <= 0.0 {
+            continue;
+        }
+        let wi = w * fit.i[t];
         for p in 0..m {
-            f[p] += w * a[p] * i;
+            let wa = w * a[p];
+            f[p] += a[p] * wi;
             for q in p..m {
-                g[p][q] += w * a[p] * a[q];
+                g[p][q] += wa * a[q];
             }
         }
     }
@@ -301,8 +316,22 @@ fn coefficients(plan: &Plan, px: &Pixel, n: &Vector3<f64>) -> Option<[f64; M]> {
     if !(scale > 0.0) {
         return None;
     }
+    const ALL: [usize; M] = {
+        let mut all = [0; M];
+        let mut p = 0;
+        while p < M {
+            all[p] = p;
+            p += 1;
+        }
+        all
+    };
+    if let Some(sol) = cholesky_solve(&g, &f, &ALL, scale)
+        && sol.iter().all(|&v| v >= 0.0)
+    {
+        return Some(sol);
+    }
     let (mut best, mut best_gain) = (None, 0.0);
-    for set in 1u32..(1 << m) {
+    for set in 1u32..(1 << m) - 1 {
         let (mut free, mut len) = ([0usize; M], 0);
         for p in 0..m {
             if set & (1 << p) != 0 {

@@ -72,6 +72,15 @@ pub enum Method {
     /// IRLS for the least absolute deviations (weights `1 / max(|r|, δ)`),
     /// started from `trimmed`, over the observations above the dark cut.
     L1,
+    /// IRLS with Huber weights `min(1, k σ / |r|)` ([`Robust::huber_k`]):
+    /// quadratic for small residuals, linear for large ones; as `cauchy`
+    /// otherwise.
+    Huber,
+    /// IRLS with Tukey's biweight `(1 - (r / (c σ))²)²` inside `c σ`, zero
+    /// outside ([`Robust::tukey_c`]): redescending, so gross outliers
+    /// (highlights, cast shadows) get no weight at all; as `cauchy`
+    /// otherwise.
+    Tukey,
     /// Non-Lambertian: isotropic low-frequency reflectance, a diffuse term
     /// plus non-negative lobes `(n · h)^e` in the half-vector angle, the
     /// normal refined per pixel under Cauchy weights from `trimmed`.
@@ -85,13 +94,15 @@ pub enum Method {
 
 impl Method {
     /// Every method, for help texts and loops.
-    pub const ALL: [Method; 8] = [
+    pub const ALL: [Method; 10] = [
         Method::LeastSquares,
         Method::ShadowTrick,
         Method::Threshold,
         Method::Trimmed,
         Method::Cauchy,
         Method::L1,
+        Method::Huber,
+        Method::Tukey,
         Method::LowRank,
         Method::Lobes,
     ];
@@ -100,7 +111,13 @@ impl Method {
     pub fn is_robust(self) -> bool {
         matches!(
             self,
-            Method::Trimmed | Method::Cauchy | Method::L1 | Method::Lobes | Method::LowRank
+            Method::Trimmed
+                | Method::Cauchy
+                | Method::L1
+                | Method::Huber
+                | Method::Tukey
+                | Method::Lobes
+                | Method::LowRank
         )
     }
 }
@@ -112,6 +129,8 @@ named_enum!(Method, "method", "method", {
     Trimmed => "trimmed" | "trim" | "rank-trimming",
     Cauchy => "cauchy" | "irls-cauchy",
     L1 => "l1" | "irls-l1" | "lad",
+    Huber => "huber" | "irls-huber",
+    Tukey => "tukey" | "irls-tukey" | "biweight",
     Lobes => "lobes" | "non-lambertian",
     LowRank => "low-rank" | "rpca" | "wu",
 });

@@ -1,5 +1,6 @@
 //! The robust per-pixel solvers: rank trimming (order statistics) and IRLS
-//! M-estimators (Cauchy, L1) started from the trimmed solution.
+//! M-estimators (Cauchy, L1, Huber, Tukey's biweight) started from the
+//! trimmed solution.
 //!
 //! Each pixel's `n` observations are copied from the blocked buffer into
 //! per-thread scratch (no allocation per pixel), ranked, and solved with 3x3
@@ -11,8 +12,10 @@ use super::kernels::solve_sym3;
 use super::plan::*;
 use super::*;
 
-/// Parameters of the robust methods ([`Method::Trimmed`], [`Method::Cauchy`],
-/// [`Method::L1`]). Global defaults, not tuned to one object.
+/// Parameters of the robust methods ([`Method::Trimmed`], the IRLS methods
+/// [`Method::Cauchy`], [`Method::L1`], [`Method::Huber`], [`Method::Tukey`],
+/// and [`Method::Lobes`], [`Method::LowRank`]). Global defaults, not tuned
+/// to one object.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct Robust {
     /// Fraction of each pixel's observations dropped from the dark end
@@ -31,6 +34,12 @@ pub struct Robust {
     /// `σ = 1.4826 median |r|` of the trimmed fit. Default 2.385 (95 %
     /// efficiency under Gaussian noise). Also the weights of `lobes`.
     pub cauchy_c: f32,
+    /// Huber: the corner `k` in units of `σ`. Default 1.345 (95 % efficiency
+    /// under Gaussian noise).
+    pub huber_k: f32,
+    /// Tukey's biweight: the cut-off `c` in units of `σ`. Default 4.685
+    /// (95 % efficiency under Gaussian noise).
+    pub tukey_c: f32,
     /// `lobes`: extra starting normals, spread evenly on a cone around the
     /// trimmed solution; the fit with the lowest Cauchy loss wins (0: only
     /// the trimmed start). Default 6.
@@ -47,6 +56,8 @@ impl Default for Robust {
             max_iterations: 50,
             tolerance: 1e-4,
             cauchy_c: 2.385,
+            huber_k: 1.345,
+            tukey_c: 4.685,
             lobe_starts: 6,
             lobe_spread: 0.12,
         }
@@ -55,8 +66,9 @@ impl Default for Robust {
 
 impl Robust {
     /// Checks the parameters: fractions in `[0, 1)` with `trim_dark +
-    /// trim_bright < 1`, `max_iterations >= 1`, `tolerance` and `cauchy_c`
-    /// finite and `> 0`.
+    /// trim_bright < 1`, `max_iterations >= 1`, `tolerance`, `cauchy_c`,
+    /// `huber_k` and `tukey_c` finite and `> 0`, `lobe_starts <= 64`,
+    /// `lobe_spread` in `[0, 1.5]`.
     ///
     /// # Errors
     /// [`Error::Parameter`] naming the parameter and value.
@@ -96,7 +108,12 @@ impl Robust {
                 format!("{}: expected at most 64", self.lobe_starts),
             ));
         }
-        for (name, v) in [("tolerance", self.tolerance), ("cauchy_c", self.cauchy_c)] {
+        for (name, v) in [
+            ("tolerance", self.tolerance),
+            ("cauchy_c", self.cauchy_c),
+            ("huber_k", self.huber_k),
+            ("tukey_c", self.tukey_c),
+        ] {
             if !(v.is_finite() && v > 0.0) {
                 return Err(Error::parameter(
                     name,
@@ -141,6 +158,8 @@ pub(super) struct Pixel {
     /// The candidates' indices.
     pub(super) idx: Vec<u32>,
     tmp: Vec<f64>,
+    /// The scratch of `lobes`.
+    pub(super) fit: super::lobes::Fit,
 }
 
 /// Solves every pixel of the chunk with the plan's robust method.
@@ -259,7 +278,11 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)
         let used = px.cand.iter().filter(|&&c| c).count();
         return Some((g, used, rms));
     }
-    let c = plan.robust.cauchy_c as f64;
+    let c = match plan.method {
+        Method::Huber => plan.robust.huber_k,
+        Method::Tukey => plan.robust.tukey_c,
+        _ => plan.robust.cauchy_c,
+    } as f64;
     let tol = plan.robust.tolerance as f64;
     for _ in 0..plan.robust.max_iterations {
         for k in 0..n {
@@ -267,6 +290,11 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)
                 let u = px.r[k] / sigma;
                 match plan.method {
                     Method::Cauchy => 1.0 / (1.0 + (u / c) * (u / c)),
+                    Method::Huber => (c / u.abs()).min(1.0),
+                    Method::Tukey => {
+                        let q = 1.0 - (u / c) * (u / c);
+                        if q > 0.0 { q * q } else { 0.0 }
+                    }
                     _ => 1.0 / u.abs().max(1e-3),
                 }
             } else {
