@@ -152,6 +152,9 @@ pub(super) const MIN_SCALE: f64 = 1e-6;
 pub(super) struct Pixel {
     pub(super) obs: Vec<f32>,
     order: Vec<u32>,
+    keys: Vec<u64>,
+    /// IRLS: the candidates' `[v, i, w]`.
+    irls: Vec<[f64; 5]>,
     pub(super) w: Vec<f64>,
     pub(super) cand: Vec<bool>,
     pub(super) r: Vec<f64>,
@@ -214,11 +217,19 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
 /// final weights in `px.w`.
 fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)> {
     let n = plan.n();
+    // Rank by sorting integer keys: the value's order-preserving bits above
+    // the index (ties broken by index, so the ranks are deterministic).
+    px.keys.clear();
+    px.keys.extend(
+        px.obs
+            .iter()
+            .enumerate()
+            .map(|(k, &v)| ((order_bits(v) as u64) << 32) | k as u64),
+    );
+    px.keys.sort_unstable();
     px.order.clear();
-    px.order.extend(0..n as u32);
+    px.order.extend(px.keys.iter().map(|&key| key as u32));
     let obs = &px.obs;
-    px.order
-        .sort_unstable_by(|&a, &b| obs[a as usize].total_cmp(&obs[b as usize]));
     // Exact zeros (attached shadows, values below the quantisation) are
     // never used; the fractions are of the remaining observations.
     let zeros = px
@@ -233,7 +244,7 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)
     for &k in &px.order[lo..hi] {
         px.w[k as usize] = 1.0;
     }
-    let mut g = weighted_solve(plan, &px.obs, &px.w)?;
+    let g = weighted_solve(plan, &px.obs, &px.w)?;
     if plan.method == Method::Trimmed {
         let rms = weighted_rms(plan, px, &g);
         return Some((g, hi - lo, rms));
@@ -283,37 +294,92 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)
         Method::Tukey => plan.robust.tukey_c,
         _ => plan.robust.cauchy_c,
     } as f64;
-    let tol = plan.robust.tolerance as f64;
-    for _ in 0..plan.robust.max_iterations {
-        for k in 0..n {
-            px.w[k] = if px.cand[k] {
-                let u = px.r[k] / sigma;
-                match plan.method {
-                    Method::Cauchy => 1.0 / (1.0 + (u / c) * (u / c)),
-                    Method::Huber => (c / u.abs()).min(1.0),
-                    Method::Tukey => {
-                        let q = 1.0 - (u / c) * (u / c);
-                        if q > 0.0 { q * q } else { 0.0 }
-                    }
-                    _ => 1.0 / u.abs().max(1e-3),
-                }
-            } else {
-                0.0
-            };
-        }
-        let Some(next) = weighted_solve(plan, &px.obs, &px.w) else {
-            break;
-        };
-        let step = (next - g).norm();
-        g = next;
-        residuals(plan, &px.obs, &g, &mut px.r);
-        if step <= tol * g.norm() {
-            break;
-        }
+    // The candidates, gathered contiguously for the reweighting passes.
+    px.irls.clear();
+    for &k in &px.order[lo_irls..] {
+        let (v, i) = (plan.v[k as usize], px.obs[k as usize] as f64);
+        px.irls.push([v[0] as f64, v[1] as f64, v[2] as f64, i, 0.0]);
+    }
+    let g = match plan.method {
+        Method::Cauchy => irls(plan, px, g, sigma, |u| 1.0 / (1.0 + (u / c) * (u / c))),
+        Method::Huber => irls(plan, px, g, sigma, |u| (c / u.abs()).min(1.0)),
+        Method::Tukey => irls(plan, px, g, sigma, |u| {
+            let q = 1.0 - (u / c) * (u / c);
+            if q > 0.0 { q * q } else { 0.0 }
+        }),
+        _ => irls(plan, px, g, sigma, |u| 1.0 / u.abs().max(1e-3)),
+    };
+    // The final weights, back in observation order.
+    px.w.fill(0.0);
+    for (t, &k) in px.order[lo_irls..].iter().enumerate() {
+        px.w[k as usize] = px.irls[t][4];
     }
     let rms = weighted_rms(plan, px, &g);
     let used = px.cand.iter().filter(|&&c| c).count();
     Some((g, used, rms))
+}
+
+/// Iteratively reweighted least squares over the gathered candidates
+/// `px.irls` (`[v, i, w]` rows) from `g`, with the weight `weight(r / σ)`:
+/// one pass per step computes the residuals, the weights and the normal
+/// equations. Stops when `|Δg| <= tolerance |g|`, after `max_iterations`,
+/// or when the weighted system becomes singular (keeping the last `g`).
+#[inline(always)]
+fn irls(
+    plan: &Plan,
+    px: &mut Pixel,
+    mut g: Vector3<f64>,
+    sigma: f64,
+    weight: impl Fn(f64) -> f64,
+) -> Vector3<f64> {
+    let inv = 1.0 / sigma;
+    let tol = plan.robust.tolerance as f64;
+    for _ in 0..plan.robust.max_iterations {
+        let (mut a, mut b) = ([0.0f64; 6], [0.0f64; 3]);
+        for row in px.irls.iter_mut() {
+            let [x, y, z, i, _] = *row;
+            let r = x * g[0] + y * g[1] + z * g[2] - i;
+            let w = weight(r * inv);
+            row[4] = w;
+            let (wx, wy, wz) = (w * x, w * y, w * z);
+            a[0] += wx * x;
+            a[1] += wx * y;
+            a[2] += wx * z;
+            a[3] += wy * y;
+            a[4] += wy * z;
+            a[5] += wz * z;
+            b[0] += wx * i;
+            b[1] += wy * i;
+            b[2] += wz * i;
+        }
+        let Some(next) = solve_normal(&a, &b) else {
+            break;
+        };
+        let step = (next - g).norm();
+        g = next;
+        if step <= tol * g.norm() {
+            break;
+        }
+    }
+    g
+}
+
+/// The solution of the normal equations `[a] g = b` (`a` the upper triangle
+/// xx xy xz yy yz zz), or `None` if singular or zero.
+#[inline(always)]
+fn solve_normal(a: &[f64; 6], b: &[f64; 3]) -> Option<Vector3<f64>> {
+    let m = Matrix3::new(a[0], a[1], a[2], a[1], a[3], a[4], a[2], a[4], a[5]);
+    solve_sym3(&m, &Vector3::from(*b)).filter(|g| {
+        let r = g.norm();
+        r.is_finite() && r > 0.0
+    })
+}
+
+/// The bits of `v` as an unsigned integer in the order of `f32::total_cmp`.
+#[inline(always)]
+fn order_bits(v: f32) -> u32 {
+    let b = v.to_bits();
+    if b >> 31 == 1 { !b } else { b | 0x8000_0000 }
 }
 
 /// `argmin_g Σ w_k (v_k · g - i_k)²`, or `None` if singular or zero.
@@ -331,11 +397,7 @@ fn weighted_solve(plan: &Plan, obs: &[f32], w: &[f64]) -> Option<Vector3<f64>> {
             *acc += wi * x as f64;
         }
     }
-    let m = Matrix3::new(a[0], a[1], a[2], a[1], a[3], a[4], a[2], a[4], a[5]);
-    solve_sym3(&m, &Vector3::from(b)).filter(|g| {
-        let r = g.norm();
-        r.is_finite() && r > 0.0
-    })
+    solve_normal(&a, &b)
 }
 
 fn residuals(plan: &Plan, obs: &[f32], g: &Vector3<f64>, r: &mut [f64]) {
@@ -362,6 +424,15 @@ fn weighted_rms(plan: &Plan, px: &mut Pixel, g: &Vector3<f64>) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn order_bits_sort_as_total_cmp() {
+        let mut v = [3.5f32, -0.0, 0.0, -2.0, 1e-40, f32::INFINITY, -1e-40, 7.0, 0.25];
+        let mut by_bits = v;
+        by_bits.sort_by_key(|&x| order_bits(x));
+        v.sort_by(f32::total_cmp);
+        assert_eq!(v.map(f32::to_bits), by_bits.map(f32::to_bits));
+    }
 
     #[test]
     fn ranks_keep_at_least_three() {
