@@ -886,6 +886,26 @@ const CASES: &[Case] = &[
         needles: &["--saturation 0.2", "--threshold"],
     },
     Case {
+        name: "ps --method tukey --tukey-c 0",
+        setup: |d| {
+            let mut a = ps_with(d, |_| {});
+            a.extend(args(&["--method", "tukey", "--tukey-c", "0"]));
+            a
+        },
+        code: 2,
+        needles: &["--tukey-c", "0"],
+    },
+    Case {
+        name: "ps --method huber --huber-k nan",
+        setup: |d| {
+            let mut a = ps_with(d, |_| {});
+            a.extend(args(&["--method", "huber", "--huber-k", "nan"]));
+            a
+        },
+        code: 2,
+        needles: &["--huber-k"],
+    },
+    Case {
         name: "ps --pitch -1",
         setup: |d| {
             let mut a = ps_with(d, |_| {});

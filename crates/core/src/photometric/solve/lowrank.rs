@@ -55,33 +55,39 @@ pub(super) fn solve_low_rank(
     }
     crate::limits::check_memory(
         &format!("the low-rank solve of {p} pixels x {n} lights"),
-        crate::limits::bytes_of(&[5, n, p], 8),
+        crate::limits::bytes_of(&[4, n, p], 8),
     )?;
-    // D and Ω, a column per pixel.
+    // D, a column per pixel, with the missing entries (outside Ω) NaN; and
+    // the iteration's first X, which is all of D.
     let mut d = crate::limits::try_vec("the low-rank solve", n * p, 0.0f64)?;
-    let mut omega = vec![false; n * p];
+    let mut xa = crate::limits::try_vec("the low-rank solve", n * p, 0.0f64)?;
     d.par_chunks_mut(n)
-        .zip(omega.par_chunks_mut(n))
+        .zip(xa.par_chunks_mut(n))
         .zip(pixels.par_iter())
         .for_each_init(
             || Vec::<u32>::with_capacity(n),
-            |order, ((d, om), &(r, c))| {
+            |order, ((d, x), &(r, c))| {
                 for k in 0..n {
-                    d[k] = plan.grey_at(images, k, r, c) as f64;
+                    x[k] = plan.grey_at(images, k, r, c) as f64;
                 }
                 order.clear();
                 order.extend(0..n as u32);
-                order.sort_unstable_by(|&a, &b| d[a as usize].total_cmp(&d[b as usize]));
-                let zeros = order.iter().take_while(|&&k| !(d[k as usize] > 0.0)).count();
+                order.sort_unstable_by(|&a, &b| x[a as usize].total_cmp(&x[b as usize]));
+                let zeros = order
+                    .iter()
+                    .take_while(|&&k| !(x[k as usize] > 0.0))
+                    .count();
                 let lo = plan.robust.ranks(n - zeros, false).0 + zeros;
+                d.fill(f64::NAN);
                 for &k in &order[lo..] {
-                    om[k as usize] = true;
+                    d[k as usize] = x[k as usize];
                 }
             },
         );
-    let a = recover(&d, &omega, n, p)?;
+    recover(&d, &mut xa, n, p)?;
+    let omega: Vec<bool> = d.iter().map(|v| !v.is_nan()).collect();
     let d = |k: usize, j: usize| d[j * n + k];
-    let a = |k: usize, j: usize| a[j * n + k];
+    let a = |k: usize, j: usize| xa[j * n + k];
 
     // Normals from the recovered columns; residuals over Ω.
     for (j, &(r, c)) in pixels.iter().enumerate() {
@@ -147,59 +153,60 @@ pub(super) fn solve_low_rank(
     Ok(())
 }
 
-/// The inexact augmented-Lagrangian iteration; returns the low-rank `A`
-/// (column-major, `n x P`). The elementwise updates run in parallel over
-/// pixel columns.
-fn recover(d: &[f64], omega: &[bool], n: usize, p: usize) -> Result<Vec<f64>> {
+/// The inexact augmented-Lagrangian iteration. `d` holds the observations
+/// with the missing entries NaN; `xa` holds the first `X` (all of `D`) and
+/// receives the low-rank `A` (both column-major, `n x P`). `X` and `A` share
+/// that buffer: a missing entry's error is whatever `A` leaves, so its `X`
+/// is the previous `A` and needs no update; the sparse errors `E` and the
+/// multipliers `Y` are kept (and change) only on observed entries. The
+/// elementwise updates run in parallel over pixel columns.
+fn recover(d: &[f64], xa: &mut [f64], n: usize, p: usize) -> Result<()> {
     let lambda = 1.0 / (n.max(p) as f64).sqrt();
-    let norm_d = d.iter().map(|v| v * v).sum::<f64>().sqrt();
-    let mut a = crate::limits::try_vec("the low-rank solve", n * p, 0.0f64)?;
+    // ‖D‖_F of every entry, observed or not (xa holds all of D now).
+    let norm_d = xa.iter().map(|v| v * v).sum::<f64>().sqrt();
     if !(norm_d > 0.0) {
-        return Ok(a);
+        xa.fill(0.0);
+        return Ok(());
     }
-    let spectral = top_singular_value(MatRef::from_column_major_slice(d, n, p))?;
+    let spectral = top_singular_value(MatRef::from_column_major_slice(xa, n, p))?;
     let mut mu = 1.25 / spectral;
     let mu_max = mu * 1e7;
     let mut y = crate::limits::try_vec("the low-rank solve", n * p, 0.0f64)?;
     let mut e = crate::limits::try_vec("the low-rank solve", n * p, 0.0f64)?;
-    let mut x = crate::limits::try_vec("the low-rank solve", n * p, 0.0f64)?;
     let mut svt = Svt::new(n);
-    for _ in 0..MAX_ITERATIONS {
+    for it in 0..MAX_ITERATIONS {
         let inv = 1.0 / mu;
-        x.par_chunks_mut(n)
-            .zip(d.par_chunks(n))
-            .zip(e.par_chunks(n).zip(y.par_chunks(n)))
-            .for_each(|((x, d), (e, y))| {
-                for k in 0..n {
-                    x[k] = d[k] - e[k] + y[k] * inv;
-                }
-            });
-        svt.apply(
-            MatRef::from_column_major_slice(&x, n, p),
-            inv,
-            MatMut::from_column_major_slice_mut(&mut a, n, p),
-        )?;
+        if it > 0 {
+            xa.par_chunks_mut(n)
+                .zip(d.par_chunks(n))
+                .zip(e.par_chunks(n).zip(y.par_chunks(n)))
+                .for_each(|((x, d), (e, y))| {
+                    for k in 0..n {
+                        if !d[k].is_nan() {
+                            x[k] = d[k] - e[k] + y[k] * inv;
+                        }
+                    }
+                });
+        }
+        svt.apply(MatMut::from_column_major_slice_mut(xa, n, p), inv)?;
         let s = lambda * inv;
         let err: f64 = e
             .par_chunks_mut(n)
             .zip(y.par_chunks_mut(n))
-            .zip(d.par_chunks(n).zip(a.par_chunks(n)))
-            .zip(omega.par_chunks(n))
-            .map(|(((e, y), (d, a)), om)| {
+            .zip(d.par_chunks(n).zip(xa.par_chunks(n)))
+            .map(|((e, y), (d, a))| {
                 let mut err = 0.0;
                 for k in 0..n {
-                    let t = d[k] - a[k];
-                    if om[k] {
-                        let u = t + y[k] * inv;
-                        let ev = u.signum() * (u.abs() - s).max(0.0);
-                        e[k] = ev;
-                        let z = t - ev;
-                        y[k] += mu * z;
-                        err += z * z;
-                    } else {
-                        // Missing: the error takes whatever A leaves.
-                        e[k] = t;
+                    if d[k].is_nan() {
+                        continue;
                     }
+                    let t = d[k] - a[k];
+                    let u = t + y[k] * inv;
+                    let ev = u.signum() * (u.abs() - s).max(0.0);
+                    e[k] = ev;
+                    let z = t - ev;
+                    y[k] += mu * z;
+                    err += z * z;
                 }
                 err
             })
@@ -209,7 +216,7 @@ fn recover(d: &[f64], omega: &[bool], n: usize, p: usize) -> Result<Vec<f64>> {
             break;
         }
     }
-    Ok(a)
+    Ok(())
 }
 
 /// The largest singular value of `d`.
@@ -243,16 +250,17 @@ impl Svt {
         }
     }
 
-    fn apply(&mut self, x: MatRef<'_, f64>, tau: f64, out: MatMut<'_, f64>) -> Result<()> {
+    /// Replaces `x` by its thresholded reconstruction.
+    fn apply(&mut self, mut x: MatMut<'_, f64>, tau: f64) -> Result<()> {
         let (n, p) = (x.nrows(), x.ncols());
         let par = faer::get_global_parallelism();
         triangular::matmul(
             self.gram.as_mut(),
             BlockStructure::TriangularLower,
             Accum::Replace,
-            x,
+            x.as_ref(),
             BlockStructure::Rectangular,
-            x.transpose(),
+            x.as_ref().transpose(),
             BlockStructure::Rectangular,
             1.0,
             par,
@@ -269,9 +277,8 @@ impl Svt {
             })
             .collect();
         let r = keep.len();
-        let mut out = out;
         if r == 0 {
-            out.fill(0.0);
+            x.fill(0.0);
             return Ok(());
         }
         self.ur.resize_with(n, r, |_, _| 0.0);
@@ -281,13 +288,27 @@ impl Svt {
             }
         }
         self.b.resize_with(r, p, |_, _| 0.0);
-        matmul(self.b.as_mut(), Accum::Replace, self.ur.transpose(), x, 1.0, par);
+        matmul(
+            self.b.as_mut(),
+            Accum::Replace,
+            self.ur.transpose(),
+            x.as_ref(),
+            1.0,
+            par,
+        );
         for (c, &(_, f)) in keep.iter().enumerate() {
             for j in 0..p {
                 self.b[(c, j)] *= f;
             }
         }
-        matmul(out, Accum::Replace, self.ur.as_ref(), self.b.as_ref(), 1.0, par);
+        matmul(
+            x,
+            Accum::Replace,
+            self.ur.as_ref(),
+            self.b.as_ref(),
+            1.0,
+            par,
+        );
         Ok(())
     }
 }

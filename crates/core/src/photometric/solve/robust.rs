@@ -217,8 +217,9 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
 /// final weights in `px.w`.
 fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)> {
     let n = plan.n();
-    // Rank by sorting integer keys: the value's order-preserving bits above
-    // the index (ties broken by index, so the ranks are deterministic).
+    // Rank by integer keys: the value's order-preserving bits above the
+    // index (ties broken by index, so the ranks are deterministic and every
+    // key distinct).
     px.keys.clear();
     px.keys.extend(
         px.obs
@@ -226,20 +227,33 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)
             .enumerate()
             .map(|(k, &v)| ((order_bits(v) as u64) << 32) | k as u64),
     );
-    px.keys.sort_unstable();
-    px.order.clear();
-    px.order.extend(px.keys.iter().map(|&key| key as u32));
-    let obs = &px.obs;
     // Exact zeros (attached shadows, values below the quantisation) are
     // never used; the fractions are of the remaining observations.
-    let zeros = px
-        .order
-        .iter()
-        .take_while(|&&k| !(obs[k as usize] > 0.0))
-        .count();
+    let zero = order_bits(0.0) as u64;
+    let zeros = px.keys.iter().filter(|&&key| key >> 32 <= zero).count();
     let (lo, hi) = plan.robust.ranks(n - zeros, true);
     let (lo, hi) = (lo + zeros, hi + zeros);
     let lo_irls = plan.robust.ranks(n - zeros, false).0 + zeros;
+    // `lobes` fits every non-zero observation below the bright cut.
+    let hi_fit = Robust {
+        trim_dark: 0.0,
+        ..plan.robust
+    }
+    .ranks(n - zeros, true)
+    .1 + zeros;
+    // Only the rank ranges are used: partial selections at their bounds
+    // (O(n) each) instead of a full sort.
+    let mut cuts = [zeros, lo_irls, lo, hi, hi_fit];
+    cuts.sort_unstable();
+    let mut start = 0;
+    for cut in cuts {
+        if cut > start && cut < n {
+            px.keys[start..].select_nth_unstable(cut - start);
+        }
+        start = start.max(cut);
+    }
+    px.order.clear();
+    px.order.extend(px.keys.iter().map(|&key| key as u32));
     px.w.fill(0.0);
     for &k in &px.order[lo..hi] {
         px.w[k as usize] = 1.0;
@@ -269,12 +283,7 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)
         // The dark end stays (the model has attached shadows, and the
         // Cauchy weights discount cast ones); the bright cut keeps the fit
         // to the low-frequency part of the reflectance.
-        let fit = Robust {
-            trim_dark: 0.0,
-            ..plan.robust
-        };
-        let (_, hi) = fit.ranks(n - zeros, true);
-        let hi = hi + zeros;
+        let hi = hi_fit;
         px.cand.fill(false);
         px.idx.clear();
         px.w.fill(0.0);
@@ -298,7 +307,8 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)
     px.irls.clear();
     for &k in &px.order[lo_irls..] {
         let (v, i) = (plan.v[k as usize], px.obs[k as usize] as f64);
-        px.irls.push([v[0] as f64, v[1] as f64, v[2] as f64, i, 0.0]);
+        px.irls
+            .push([v[0] as f64, v[1] as f64, v[2] as f64, i, 0.0]);
     }
     let g = match plan.method {
         Method::Cauchy => irls(plan, px, g, sigma, |u| 1.0 / (1.0 + (u / c) * (u / c))),
@@ -427,7 +437,17 @@ mod tests {
 
     #[test]
     fn order_bits_sort_as_total_cmp() {
-        let mut v = [3.5f32, -0.0, 0.0, -2.0, 1e-40, f32::INFINITY, -1e-40, 7.0, 0.25];
+        let mut v = [
+            3.5f32,
+            -0.0,
+            0.0,
+            -2.0,
+            1e-40,
+            f32::INFINITY,
+            -1e-40,
+            7.0,
+            0.25,
+        ];
         let mut by_bits = v;
         by_bits.sort_by_key(|&x| order_bits(x));
         v.sort_by(f32::total_cmp);
