@@ -437,7 +437,9 @@ def main():
     for name, label, ref, loop in rows:
         if name not in ours_cache:
             pf.photometric_stereo(images[:, :8, :8], v, method=name)  # warm-up
-            runs = [timed(lambda: pf.photometric_stereo(images, v, method=name)) for _ in range(a.repeat)]
+            # numpy's lobes has no neighbour propagation: photoform without it too.
+            kw = {"lobe_propagate": 0} if name == "lobes" else {}
+            runs = [timed(lambda: pf.photometric_stereo(images, v, method=name, **kw)) for _ in range(a.repeat)]
             out, t_ours = runs[0][0], min(t for _, t in runs)
             ours_cache[name] = (out.normals.reshape(-1, 3).astype(np.float64), t_ours)
         ours, t_ours = ours_cache[name]

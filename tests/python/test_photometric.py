@@ -357,7 +357,8 @@ def test_robust_parameters_raise_the_documented_error():
                        ({"huber_k": -1.0}, "huber_k"),
                        ({"tukey_c": float("nan")}, "tukey_c"),
                        ({"clip": -1.0}, "clip"),
-                       ({"lobe_spread": 3.0}, "lobe_spread")]:
+                       ({"lobe_spread": 3.0}, "lobe_spread"),
+                       ({"lobe_propagate": 17}, "lobe_propagate")]:
         with pytest.raises(pf.ParameterError, match=needle):
             pf.photometric_stereo(images, lights, method="cauchy", **kw)
     with pytest.raises(pf.ParameterError, match="max_iterations"):

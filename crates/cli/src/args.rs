@@ -181,6 +181,10 @@ pub struct RobustArgs {
     /// `lobes`: half-angle of that cone, radians.
     #[arg(long, default_value_t = photoform::photometric::Robust::default().lobe_spread, value_name = "RAD")]
     pub lobe_spread: f32,
+    /// `lobes`: passes in which every pixel also restarts from its
+    /// neighbours' normals (0: off).
+    #[arg(long, default_value_t = photoform::photometric::Robust::default().lobe_propagate, value_name = "N")]
+    pub lobe_propagate: usize,
 }
 
 /// `photoform integrate`.

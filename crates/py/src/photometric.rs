@@ -93,6 +93,8 @@ pub fn make_lights(
 ///         2.385, 1.345, 4.685; ``cauchy_c`` also weights ``lobes``).
 ///     lobe_starts, lobe_spread: ``lobes``' extra starting normals and the
 ///         half-angle (radians) of their cone.
+///     lobe_propagate: ``lobes``' passes in which every pixel also restarts
+///         from its neighbours' normals (default 1; 0: off).
 ///
 /// Methods: ``least-squares``, ``shadow-trick``, ``threshold``, ``trimmed``,
 /// ``cauchy``, ``l1``, ``huber``, ``tukey``, ``low-rank``, ``lobes``
@@ -106,8 +108,8 @@ pub fn make_lights(
 ///     ShapeError, DTypeError, LightsError, ParameterError.
 #[pyfunction]
 #[pyo3(
-    signature = (images, lights, *, mask = None, method = "least-squares", shadow_threshold = 0.0, saturation = Some(1.0), intensities = None, colour = "grey", clip = None, trim_dark = None, trim_bright = None, max_iterations = None, tolerance = None, cauchy_c = None, huber_k = None, tukey_c = None, lobe_starts = None, lobe_spread = None),
-    text_signature = "(images, lights, *, mask=None, method='least-squares', shadow_threshold=0.0, saturation=1.0, intensities=None, colour='grey', clip=None, trim_dark=0.2, trim_bright=0.2, max_iterations=50, tolerance=1e-4, cauchy_c=2.385, huber_k=1.345, tukey_c=4.685, lobe_starts=6, lobe_spread=0.12)"
+    signature = (images, lights, *, mask = None, method = "least-squares", shadow_threshold = 0.0, saturation = Some(1.0), intensities = None, colour = "grey", clip = None, trim_dark = None, trim_bright = None, max_iterations = None, tolerance = None, cauchy_c = None, huber_k = None, tukey_c = None, lobe_starts = None, lobe_spread = None, lobe_propagate = None),
+    text_signature = "(images, lights, *, mask=None, method='least-squares', shadow_threshold=0.0, saturation=1.0, intensities=None, colour='grey', clip=None, trim_dark=0.2, trim_bright=0.2, max_iterations=50, tolerance=1e-4, cauchy_c=2.385, huber_k=1.345, tukey_c=4.685, lobe_starts=6, lobe_spread=0.12, lobe_propagate=1)"
 )]
 #[allow(clippy::too_many_arguments)]
 pub fn photometric_stereo(
@@ -130,6 +132,7 @@ pub fn photometric_stereo(
     tukey_c: Option<f32>,
     lobe_starts: Option<&Bound<'_, PyAny>>,
     lobe_spread: Option<f32>,
+    lobe_propagate: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<NormalMap> {
     let d = Robust::default();
     let robust = Robust {
@@ -143,6 +146,8 @@ pub fn photometric_stereo(
         tukey_c: tukey_c.unwrap_or(d.tukey_c),
         lobe_starts: lobe_starts.map_or(Ok(d.lobe_starts), |v| count(v, "lobe_starts"))?,
         lobe_spread: lobe_spread.unwrap_or(d.lobe_spread),
+        lobe_propagate: lobe_propagate
+            .map_or(Ok(d.lobe_propagate), |v| count(v, "lobe_propagate"))?,
     };
     let opts = SolveOptions {
         method: parse::<Method>(method)?,

@@ -170,6 +170,7 @@ pub(crate) fn parse_robust(a: &RobustArgs) -> Result<(Robust, Option<Option<f32>
         tukey_c: a.tukey_c,
         lobe_starts: a.lobe_starts,
         lobe_spread: a.lobe_spread,
+        lobe_propagate: a.lobe_propagate,
     };
     robust.check().map_err(|e| {
         flag(
@@ -184,6 +185,7 @@ pub(crate) fn parse_robust(a: &RobustArgs) -> Result<(Robust, Option<Option<f32>
                 ("tukey_c", "--tukey-c"),
                 ("lobe_starts", "--lobe-starts"),
                 ("lobe_spread", "--lobe-spread"),
+                ("lobe_propagate", "--lobe-propagate"),
             ],
         )
     })?;

@@ -113,6 +113,7 @@ pub(super) fn refine(
     px: &mut Pixel,
     g0: Vector3<f64>,
     g1: Option<Vector3<f64>>,
+    prior: &[Vector3<f64>],
     sigma0: f64,
 ) -> Option<(Vector3<f64>, f64)> {
     let fit = &mut px.fit;
@@ -133,7 +134,20 @@ pub(super) fn refine(
     let n0 = g0.normalize();
     let (t1, t2) = tangents(&n0);
     let mut best: Option<(f64, Vector3<f64>, [f64; M])> = None;
+    // The second pass: the pixel's and its neighbours' first-pass normals.
+    for &start in prior {
+        if let Some((n, c)) = refine_from(fit, start, sigma0, cc, SCOUT) {
+            let loss = cauchy_loss(fit, &n, &c, sigma0, cc);
+            if best.is_none_or(|b| loss < b.0) {
+                best = Some((loss, n, c));
+            }
+        }
+    }
+    let first = prior.is_empty();
     for s in 0..=starts + 1 {
+        if !first {
+            break;
+        }
         let start = if s == 0 {
             n0
         } else if s == starts + 1 {
@@ -158,7 +172,7 @@ pub(super) fn refine(
         }
     }
     let (_, mut n, mut c) = best?;
-    if starts > 0 || g1.is_some() {
+    if starts > 0 || g1.is_some() || !first {
         // The winner, refined to convergence.
         (n, c) = refine_from(fit, n, sigma0, cc, OUTER).unwrap_or((n, c));
     }

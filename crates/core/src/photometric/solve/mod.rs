@@ -83,7 +83,9 @@ pub enum Method {
     Tukey,
     /// Non-Lambertian: isotropic low-frequency reflectance, a diffuse term
     /// plus non-negative lobes `(n · h)^e` in the half-vector angle, the
-    /// normal refined per pixel under Cauchy weights from `trimmed`.
+    /// normal refined per pixel under Cauchy weights from `trimmed` (and
+    /// other starts), then [`Robust::lobe_propagate`] passes in which each
+    /// pixel also tries its neighbours' normals.
     Lobes,
     /// Low rank plus sparse errors (Wu et al. 2010): the stack as a rank-3
     /// matrix plus sparse errors, the dark observations missing, recovered by
@@ -349,28 +351,41 @@ pub fn solve(
         };
         lowrank::solve_low_rank(&plan, &images, mask.as_ref(), w, out)?;
     } else {
-        normals
-            .par_chunks_mut(rows_per_chunk * w * 3)
-            .zip(albedo.par_chunks_mut(rows_per_chunk * w * albedo_channels))
-            .zip(solved.par_chunks_mut(rows_per_chunk * w))
-            .zip(used.par_chunks_mut(rows_per_chunk * w))
-            .zip(residual.par_chunks_mut(rows_per_chunk * w))
-            .enumerate()
-            .for_each_init(
-                Scratch::default,
-                |scratch, (chunk, ((((nrm, alb), ok), usd), res))| {
-                    let r0 = chunk * rows_per_chunk;
-                    let r1 = (r0 + rows_per_chunk).min(h);
-                    let out = ChunkOut {
-                        normals: nrm,
-                        albedo: alb,
-                        solved: ok,
-                        used: usd,
-                        residual: res,
-                    };
-                    solve_chunk(&plan, &images, mask.as_ref(), r0, r1, w, scratch, out);
-                },
-            );
+        // `lobes`: the per-pixel pass, then the propagation passes.
+        let passes = if opts.method == Method::Lobes {
+            1 + opts.robust.lobe_propagate
+        } else {
+            1
+        };
+        let mut plan = plan;
+        for _ in 0..passes {
+            if plan.method == Method::Lobes && solved.iter().any(|&s| s) {
+                plan.prior = Some((normals.clone(), w));
+            }
+            let plan = &plan;
+            normals
+                .par_chunks_mut(rows_per_chunk * w * 3)
+                .zip(albedo.par_chunks_mut(rows_per_chunk * w * albedo_channels))
+                .zip(solved.par_chunks_mut(rows_per_chunk * w))
+                .zip(used.par_chunks_mut(rows_per_chunk * w))
+                .zip(residual.par_chunks_mut(rows_per_chunk * w))
+                .enumerate()
+                .for_each_init(
+                    Scratch::default,
+                    |scratch, (chunk, ((((nrm, alb), ok), usd), res))| {
+                        let r0 = chunk * rows_per_chunk;
+                        let r1 = (r0 + rows_per_chunk).min(h);
+                        let out = ChunkOut {
+                            normals: nrm,
+                            albedo: alb,
+                            solved: ok,
+                            used: usd,
+                            residual: res,
+                        };
+                        solve_chunk(plan, &images, mask.as_ref(), r0, r1, w, scratch, out);
+                    },
+                );
+        }
     }
 
     let pixels_solved = solved.iter().filter(|&&s| s).count();

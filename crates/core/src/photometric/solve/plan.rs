@@ -34,6 +34,10 @@ pub(super) struct Plan {
     pub(super) half: Vec<nalgebra::Vector3<f64>>,
     /// Light directions as f64 vectors.
     pub(super) l64: Vec<nalgebra::Vector3<f64>>,
+    /// `lobes`' second pass: the first pass's normal map (`h x w x 3`, NaN
+    /// where unsolved) and its width; each pixel then starts from its own
+    /// and its four neighbours' normals.
+    pub(super) prior: Option<(Vec<f32>, usize)>,
 }
 
 impl Plan {
@@ -102,6 +106,7 @@ impl Plan {
                 .iter()
                 .map(|d| nalgebra::Vector3::from(*d))
                 .collect(),
+            prior: None,
         }
     }
 
@@ -129,6 +134,8 @@ pub(super) fn at(n: usize, k: usize, j: usize) -> usize {
 pub(super) struct Scratch {
     /// Active pixel positions of the chunk: (row offset, column).
     pub(super) pixels: Vec<(usize, usize)>,
+    /// The chunk's first row.
+    pub(super) r0: usize,
     /// Runs of active pixels on one image row: (absolute row, first j, end j, whole row).
     pub(super) spans: Vec<(usize, usize, usize, bool)>,
     /// Grey intensities after the light-intensity division, blocked layout.
@@ -179,6 +186,7 @@ pub(super) fn solve_chunk(
 ) {
     s.pixels.clear();
     s.spans.clear();
+    s.r0 = r0;
     for r in r0..r1 {
         // Every row starts a new block; the padding lanes carry no pixel.
         let j0 = s.pixels.len();

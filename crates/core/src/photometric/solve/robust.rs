@@ -46,6 +46,12 @@ pub struct Robust {
     pub lobe_starts: usize,
     /// `lobes`: the half-angle of that cone, radians. Default 0.12.
     pub lobe_spread: f32,
+    /// `lobes`: passes of neighbour propagation after the per-pixel solve.
+    /// In each pass every pixel restarts from its own and its four
+    /// neighbours' normals of the previous pass and keeps the one whose fit
+    /// has the lowest Cauchy loss (a better optimum of its own loss, not a
+    /// smoothing: its observations alone decide). Default 1; 0 turns it off.
+    pub lobe_propagate: usize,
 }
 
 impl Default for Robust {
@@ -60,6 +66,7 @@ impl Default for Robust {
             tukey_c: 4.685,
             lobe_starts: 6,
             lobe_spread: 0.12,
+            lobe_propagate: 1,
         }
     }
 }
@@ -68,7 +75,7 @@ impl Robust {
     /// Checks the parameters: fractions in `[0, 1)` with `trim_dark +
     /// trim_bright < 1`, `max_iterations >= 1`, `tolerance`, `cauchy_c`,
     /// `huber_k` and `tukey_c` finite and `> 0`, `lobe_starts <= 64`,
-    /// `lobe_spread` in `[0, 1.5]`.
+    /// `lobe_spread` in `[0, 1.5]`, `lobe_propagate <= 16`.
     ///
     /// # Errors
     /// [`Error::Parameter`] naming the parameter and value.
@@ -100,6 +107,12 @@ impl Robust {
             return Err(Error::parameter(
                 "lobe_spread",
                 format!("{}: expected radians in [0, 1.5]", self.lobe_spread),
+            ));
+        }
+        if self.lobe_propagate > 16 {
+            return Err(Error::parameter(
+                "lobe_propagate",
+                format!("{}: expected at most 16 passes", self.lobe_propagate),
             ));
         }
         if self.lobe_starts > 64 {
@@ -187,7 +200,9 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
             for k in 0..n {
                 px.obs[k] = s.grey[at(n, k, j)];
             }
-            solve_pixel(plan, px)
+            let (dr, col) = s.pixels[j];
+            let (starts, len) = prior_starts(plan, s.r0 + dr, col);
+            solve_pixel(plan, px, &starts[..len])
         };
         for k in 0..n {
             s.flags[at(n, k, j)] = px.w[k] as f32;
@@ -213,9 +228,43 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
     }
 }
 
+/// `lobes`' second pass: the first pass's normals at the pixel and its four
+/// neighbours (those solved).
+fn prior_starts(plan: &Plan, r: usize, c: usize) -> ([Vector3<f64>; 5], usize) {
+    let mut out = [Vector3::zeros(); 5];
+    let mut len = 0;
+    let Some((map, w)) = &plan.prior else {
+        return (out, 0);
+    };
+    let (w, h) = (*w, map.len() / 3 / *w);
+    let cells = [
+        (r as isize, c as isize),
+        (r as isize - 1, c as isize),
+        (r as isize + 1, c as isize),
+        (r as isize, c as isize - 1),
+        (r as isize, c as isize + 1),
+    ];
+    for (rr, cc) in cells {
+        if rr < 0 || cc < 0 || rr as usize >= h || cc as usize >= w {
+            continue;
+        }
+        let p = (rr as usize * w + cc as usize) * 3;
+        let v = Vector3::new(map[p] as f64, map[p + 1] as f64, map[p + 2] as f64);
+        if v.iter().all(|x| x.is_finite()) && v.norm() > 0.5 {
+            out[len] = v;
+            len += 1;
+        }
+    }
+    (out, len)
+}
+
 /// One pixel: `Some((g, observations used, weighted RMS residual))`, and the
-/// final weights in `px.w`.
-fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)> {
+/// final weights in `px.w`. `starts`: `lobes`' second-pass starts.
+fn solve_pixel(
+    plan: &Plan,
+    px: &mut Pixel,
+    starts: &[Vector3<f64>],
+) -> Option<(Vector3<f64>, usize, f64)> {
     let n = plan.n();
     // Rank by integer keys: the value's order-preserving bits above the
     // index (ties broken by index, so the ranks are deterministic and every
@@ -294,7 +343,7 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel) -> Option<(Vector3<f64>, usize, f64)
         }
         // A second start: the Lambertian fit on those observations.
         let lambertian = weighted_solve(plan, &px.obs, &px.w);
-        let (g, rms) = super::lobes::refine(plan, px, g, lambertian, sigma)?;
+        let (g, rms) = super::lobes::refine(plan, px, g, lambertian, starts, sigma)?;
         let used = px.cand.iter().filter(|&&c| c).count();
         return Some((g, used, rms));
     }
