@@ -1,6 +1,6 @@
 //! Photometric stereo, integrability, integration, rendering, evaluation.
 
-use crate::convert::{Input, count, intensity_rows, lights_rows, squeeze_channel};
+use crate::convert::{Input, View, count, intensity_rows, lights_rows, squeeze_channel};
 use crate::error::{ParameterError, ShapeError, core};
 use ndarray::{Array2, Axis};
 use numpy::IntoPyArray;
@@ -164,15 +164,10 @@ pub fn photometric_stereo(
     let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
-    let out = py.detach(|| -> PyResult<ps::NormalMap> {
-        let floats = core(view.floats("images"))?;
-        let stack = core(photoform::samples::stack(&floats.view(), "images"))?;
-        let mask_cow = mask_view.as_ref().map(|m| m.mask());
-        let mask2 = mask_cow
-            .as_ref()
-            .map(|m| core(photoform::samples::plane(&m.view(), "mask", "(h, w)")))
-            .transpose()?;
-        core(ps::solve(stack, &lights, mask2, &opts))
+    let out = py.detach(|| {
+        on_stack(&view, mask_view.as_ref(), |stack, mask| {
+            ps::solve(stack, &lights, mask, &opts)
+        })
     })?;
     Ok(NormalMap {
         albedo: squeeze_channel(out.albedo)
@@ -186,6 +181,27 @@ pub fn photometric_stereo(
         pixels_solved: out.pixels_solved,
         pixels_unsolved: out.pixels_unsolved,
     })
+}
+
+/// Runs `f` on the image stack `(n, h, w, c)` as float32 (converted per the
+/// samples rule) and the optional `(h, w)` mask, with the shape errors of
+/// both named as the arguments.
+fn on_stack<T>(
+    images: &View<'_>,
+    mask: Option<&View<'_>>,
+    f: impl FnOnce(
+        ndarray::ArrayView4<'_, f32>,
+        Option<ndarray::ArrayView2<'_, bool>>,
+    ) -> photoform::Result<T>,
+) -> PyResult<T> {
+    let floats = core(images.floats("images"))?;
+    let stack = core(photoform::samples::stack(&floats.view(), "images"))?;
+    let mask_cow = mask.map(|m| m.mask());
+    let mask2 = mask_cow
+        .as_ref()
+        .map(|m| core(photoform::samples::plane(&m.view(), "mask", "(h, w)")))
+        .transpose()?;
+    core(f(stack, mask2))
 }
 
 /// Which images to solve: drops the lights at or behind the surface plane
@@ -230,15 +246,10 @@ pub fn reject_images(
     let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
-    let r = py.detach(|| -> PyResult<ps::Rejection> {
-        let floats = core(view.floats("images"))?;
-        let stack = core(photoform::samples::stack(&floats.view(), "images"))?;
-        let mask_cow = mask_view.as_ref().map(|m| m.mask());
-        let mask2 = mask_cow
-            .as_ref()
-            .map(|m| core(photoform::samples::plane(&m.view(), "mask", "(h, w)")))
-            .transpose()?;
-        core(ps::reject_images(stack, &lights, mask2, &opts))
+    let r = py.detach(|| {
+        on_stack(&view, mask_view.as_ref(), |stack, mask| {
+            ps::reject_images(stack, &lights, mask, &opts)
+        })
     })?;
     Ok((r.kept, r.dropped))
 }
