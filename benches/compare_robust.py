@@ -151,10 +151,11 @@ def np_irls(i, v, p, kind):
     return g
 
 
-def np_low_rank(i, v, p, svd=True):
-    """Wu et al. 2010 by the inexact ALM, as photoform runs it."""
+def np_low_rank(i, v, p, svd=True, dtype=np.float64):
+    """Wu et al. 2010 by the inexact ALM, as photoform runs it (photoform's
+    iteration is in float32; numpy's in `dtype`)."""
     _, cand, _ = rank_masks(i, p)
-    d = i.T.copy()  # (n, P)
+    d = i.T.astype(dtype)  # (n, P)
     om = cand.T
     n, m = d.shape
     lam = 1 / np.sqrt(max(n, m))
@@ -185,7 +186,8 @@ def np_low_rank(i, v, p, svd=True):
         mu = min(mu * 1.5, mu_max)
         if np.linalg.norm(z) <= 1e-6 * norm_d:
             break
-    g, _ = weighted_solve(om.T.astype(np.float64), a.T, v, vv_of(v))
+    a = np.where(om, d - e, a)  # the observed entries meet the constraint exactly
+    g, _ = weighted_solve(om.T.astype(np.float64), a.T.astype(np.float64), v, vv_of(v))
     return g
 
 
@@ -405,6 +407,7 @@ def main():
     ap.add_argument("--lobes-pixels", type=int, default=20000,
                     help="numpy lobes runs on this many random pixels, scaled to the image (0: all)")
     ap.add_argument("--skip-slow", action="store_true", help="leave out numpy lobes and svd low-rank")
+    ap.add_argument("--only", nargs="+", metavar="METHOD", help="run only these methods")
     a = ap.parse_args()
     hh, ww = (int(x) for x in a.size.lower().split("x"))
     # render adds a light overhead to the ring of n_lights.
@@ -427,12 +430,16 @@ def main():
         ("huber", "huber", lambda: np_irls(i, v, p, "huber"), None),
         ("tukey", "tukey", lambda: np_irls(i, v, p, "tukey"), None),
         ("low-rank", "low-rank (numpy Gram eigh)", lambda: np_low_rank(i, v, p, svd=False), None),
+        ("low-rank", "low-rank (numpy eigh, f32)",
+         lambda: np_low_rank(i, v, p, svd=False, dtype=np.float32), None),
     ]
     if not a.skip_slow:
         rows.append(("low-rank", "low-rank (numpy svd)", lambda: np_low_rank(i, v, p, svd=True), None))
         lp = a.lobes_pixels if 0 < a.lobes_pixels < h * w else h * w
         lsel = np.sort(rng.choice(h * w, size=lp, replace=False))
         rows.append(("lobes", f"lobes (numpy on {lp} px)", lambda: np_lobes(i[lsel], v, p), lsel))
+    if a.only:
+        rows = [r for r in rows if r[0] in a.only]
     ours_cache = {}
     for name, label, ref, loop in rows:
         if name not in ours_cache:
