@@ -33,6 +33,8 @@ pub enum Command {
     Ps(PsArgs),
     /// Score photometric-stereo methods on datasets with ground truth (the DiLiGenT table).
     Benchmark(BenchmarkArgs),
+    /// Calibrate the lights from a mirror (chrome) sphere: a lights.txt for `ps --lights`.
+    Calibrate(CalibrateArgs),
     /// Integrate a normal map into depth, a mesh and a shaded picture.
     Integrate(IntegrateArgs),
     /// Colour constancy: estimate and correct illuminants, evaluate on datasets.
@@ -83,6 +85,11 @@ pub struct PsArgs {
     /// Dataset layout: auto, generic, diligent, exercise, yale.
     #[arg(long, default_value = "auto")]
     pub layout: String,
+    /// A lights file (`lights.txt` format, e.g. from `photoform calibrate`)
+    /// for every dataset: its names are matched to each folder's images by
+    /// name, or else by the number in the name (chrome.3.tga -> cat.3.tga).
+    #[arg(long, value_name = "FILE")]
+    pub lights: Option<PathBuf>,
     /// z of the exercise layout's light [X, Y, z].
     #[arg(long, default_value_t = photoform::io::dataset::EXERCISE_LIGHT_Z)]
     pub light_z: f64,
@@ -115,6 +122,38 @@ pub struct PsArgs {
     /// With --reject: the smallest fraction of lit pixels (inside the mask) an image needs.
     #[arg(long, default_value_t = 0.01, value_name = "FRACTION")]
     pub min_lit_fraction: f64,
+}
+
+/// `photoform calibrate`.
+#[derive(Debug, ClapArgs)]
+pub struct CalibrateArgs {
+    /// Folder of mirror-sphere images (one per light, in natural order:
+    /// chrome.2.tga before chrome.10.tga) with the sphere's mask
+    /// (mask.png or <name>.mask.<ext>).
+    #[arg(value_name = "DIR")]
+    pub dir: PathBuf,
+    /// The lights file to write (generic lights.txt format).
+    #[arg(long, short, value_name = "FILE")]
+    pub output: PathBuf,
+    /// The sphere's mask (default: found in DIR).
+    #[arg(long, value_name = "FILE")]
+    pub mask: Option<PathBuf>,
+    /// Folder of a matte (Lambertian) target under the same lights, same
+    /// order: relative intensities (mean 1) are written beside the directions.
+    #[arg(long, value_name = "DIR")]
+    pub matte: Option<PathBuf>,
+    /// The matte target's mask (default: found in its folder).
+    #[arg(long, value_name = "FILE")]
+    pub matte_mask: Option<PathBuf>,
+    /// The matte target: sphere (normals from its fitted outline) or plane (facing the camera).
+    #[arg(long, default_value = "sphere")]
+    pub matte_shape: String,
+    /// Folder for the check pictures (default: <FILE stem>-calibration beside FILE).
+    #[arg(long, value_name = "DIR")]
+    pub pictures: Option<PathBuf>,
+    /// Decode the images from sRGB to linear (matters for the matte intensities).
+    #[arg(long)]
+    pub srgb: bool,
 }
 
 /// `photoform benchmark`.

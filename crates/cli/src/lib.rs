@@ -15,7 +15,7 @@ pub use args::*;
 pub use commands::ps::{PsConfig, Summary, process_dataset};
 
 use anyhow::{Context, Result, bail};
-use commands::{benchmark, colour, constancy, integrate, intrinsic, ps, render};
+use commands::{benchmark, calibrate, colour, constancy, integrate, intrinsic, ps, render};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use output::{OutDir, is_output_error, stem, unique_names};
 use std::io::{IsTerminal, Write};
@@ -65,6 +65,7 @@ pub fn run(args: Args) -> Result<Status> {
             let cfg = PsConfig::from_args(&ps)?;
             ps::run_ps(&ps, &cfg, quiet, force)
         }
+        Command::Calibrate(c) => calibrate::run_calibrate(&c, force),
         Command::Integrate(i) => integrate::run_integrate(&i, force),
         Command::Constancy(ConstancyCommand::Correct(c)) => {
             constancy::run_correct(&c, quiet, force)

@@ -61,6 +61,9 @@ impl Dataset {
 /// Args:
 ///     path: the folder.
 ///     layout: ``"auto"``, ``"generic"``, ``"diligent"``, ``"exercise"`` or ``"yale"``.
+///     lights: a lights file (``lights.txt`` format, e.g. from
+///         ``calibrate_lights``) for a folder of any layout; its names are
+///         matched to the images by name, or else by the number in the name.
 ///     srgb: decode sRGB to linear (default: values as stored).
 ///     light_z: z of the exercise layout's light ``[X, Y, z]``.
 ///     subtract_ambient: Yale B: subtract the ambient image, clip at 0.
@@ -69,11 +72,13 @@ impl Dataset {
 /// Raises:
 ///     FileNotFoundError, DatasetError, ShapeError, LightsError.
 #[pyfunction]
-#[pyo3(signature = (path, layout = "auto", *, srgb = false, light_z = 0.5, subtract_ambient = true, directx = false))]
+#[pyo3(signature = (path, layout = "auto", *, lights = None, srgb = false, light_z = 0.5, subtract_ambient = true, directx = false))]
+#[allow(clippy::too_many_arguments)]
 pub fn load_dataset(
     py: Python<'_>,
     path: PathBuf,
     layout: &str,
+    lights: Option<PathBuf>,
     srgb: bool,
     light_z: f64,
     subtract_ambient: bool,
@@ -85,6 +90,7 @@ pub fn load_dataset(
     };
     let opts = LoadOptions {
         layout,
+        lights,
         srgb,
         light_z,
         subtract_ambient,

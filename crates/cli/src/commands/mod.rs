@@ -2,6 +2,7 @@
 //! configuration once, then runs.
 
 pub(crate) mod benchmark;
+pub(crate) mod calibrate;
 pub(crate) mod colour;
 pub(crate) mod constancy;
 pub(crate) mod integrate;

@@ -106,6 +106,7 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
     }
     let load = LoadOptions {
         layout,
+        lights: a.lights.clone(),
         srgb: a.srgb,
         light_z: a.light_z,
         subtract_ambient: !a.keep_ambient,
@@ -201,7 +202,7 @@ pub(crate) fn parse_robust(a: &RobustArgs) -> Result<(Robust, Option<Option<f32>
 }
 
 /// Everything `ps` needs, validated.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct PsConfig {
     /// Dataset loading.
     pub load: LoadOptions,

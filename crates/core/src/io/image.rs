@@ -201,6 +201,12 @@ pub fn decode_image(bytes: &[u8], path: &Path, opts: &ReadOptions) -> Result<Dec
     let mut reader = ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
+    if reader.format().is_none()
+        && let Ok(format) = image::ImageFormat::from_path(path)
+    {
+        // TGA has no signature: its extension names it.
+        reader.set_format(format);
+    }
     reader.limits(decoder_limits());
     let decoder = reader.into_decoder().map_err(|e| decode_error(path, e))?;
     check_info(path, &image_info(&decoder))?;

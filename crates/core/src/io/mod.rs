@@ -9,7 +9,8 @@ pub mod npy;
 pub mod write;
 
 pub use dataset::{
-    Dataset, Layout, LoadOptions, detect_layout, load_dataset, load_stack, write_generic_dataset,
+    Dataset, Layout, LoadOptions, detect_layout, find_mask, image_number, load_dataset, load_stack,
+    natural_cmp, stack_files, write_generic_dataset,
 };
 pub use image::{
     DecodedImage, ImageInfo, ReadOptions, decode_image, encode_normal_map, linear_to_srgb,

@@ -1,15 +1,24 @@
-//! Photometric stereo: lights, the per-pixel solve, the synthetic renderer
-//! and the evaluation against ground truth. Gradients and the
+//! Photometric stereo: lights and their calibration from spheres, the
+//! per-pixel solve, the synthetic renderer and the evaluation against
+//! ground truth. Gradients and the
 //! integrability check live in [`crate::integrate`].
 
+mod calibrate;
 mod evaluate;
 mod lights;
 mod reject;
 mod render;
 mod solve;
 
+pub use calibrate::{
+    Circle, Highlight, MATTE_MIN_SHADING, MatteShape, SEARCH_RADIUS, SphereCalibration,
+    calibrate_mirror_sphere, find_highlight, fit_circle, matte_intensities, reflect_view,
+};
 pub use evaluate::{ErrorStats, angular_error, benchmark_error, error_stats};
 pub use lights::{COPLANAR_TOLERANCE, Lights, MIN_LIGHTS};
 pub use reject::{RejectOptions, Rejection, reject_images};
-pub use render::{Albedo, RenderOptions, Scene, Shape, render, ring_lights};
+pub use render::{
+    Albedo, MirrorSphereOptions, RenderOptions, Scene, Shape, render, render_mirror_sphere,
+    ring_lights,
+};
 pub use solve::{BT601, ColourMode, Method, NormalMap, Robust, SINGULAR, SolveOptions, solve};

@@ -648,3 +648,127 @@ mod tests {
         assert!(Shape::from_name("cube").is_err());
     }
 }
+
+/// Options of [`render_mirror_sphere`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MirrorSphereOptions {
+    /// Image height.
+    pub height: usize,
+    /// Image width.
+    pub width: usize,
+    /// Sphere centre `(column, row)`; `None`: the image centre.
+    pub centre: Option<(f64, f64)>,
+    /// Sphere radius, pixels.
+    pub radius: f64,
+    /// Angular radius of each (disc) light, degrees.
+    pub light_radius_deg: f64,
+    /// Radiance of the light as reflected (values above 1 saturate: the
+    /// highlight is a clipped blob, as in real captures).
+    pub brightness: f32,
+    /// The dim environment the sphere also reflects (a sky gradient).
+    pub ambient: f32,
+    /// Sub-samples per pixel side (anti-aliasing).
+    pub supersample: usize,
+}
+
+impl Default for MirrorSphereOptions {
+    fn default() -> Self {
+        MirrorSphereOptions {
+            height: 256,
+            width: 256,
+            centre: None,
+            radius: 100.0,
+            light_radius_deg: 1.0,
+            brightness: 4.0,
+            ambient: 0.05,
+            supersample: 4,
+        }
+    }
+}
+
+/// Renders a mirror (chrome) sphere under each light in turn: the pixel
+/// sees the direction `r = 2 (n · v) n - v` (`v = (0, 0, 1)`, orthographic);
+/// it is `brightness` where `r` falls within the light's disc and the
+/// environment elsewhere, averaged over `supersample²` sub-pixels and
+/// clipped at 1. Returns the `(n, h, w, 1)` images and the sphere's mask
+/// (pixel centres inside it). Pixel centres at integer coordinates, y up in
+/// the frame.
+///
+/// # Errors
+/// [`Error::Parameter`] for an empty size, a radius that is not positive,
+/// a light radius outside (0, 30] degrees or no sub-samples.
+pub fn render_mirror_sphere(
+    lights: &Lights,
+    o: &MirrorSphereOptions,
+) -> Result<(Array4<f32>, Array2<bool>)> {
+    let (h, w) = (o.height, o.width);
+    if h == 0 || w == 0 {
+        return Err(Error::parameter("size", format!("{h}x{w} is empty")));
+    }
+    crate::limits::check_dimensions("size", w, h)?;
+    if !(o.radius.is_finite() && o.radius > 0.0) {
+        return Err(Error::parameter(
+            "radius",
+            format!("{}: expected > 0", o.radius),
+        ));
+    }
+    if !(o.light_radius_deg > 0.0 && o.light_radius_deg <= 30.0) {
+        return Err(Error::parameter(
+            "light_radius_deg",
+            format!("{}: expected (0, 30]", o.light_radius_deg),
+        ));
+    }
+    if o.supersample == 0 || o.supersample > 16 {
+        return Err(Error::parameter(
+            "supersample",
+            format!("{}: expected 1 to 16", o.supersample),
+        ));
+    }
+    let n = lights.len();
+    crate::limits::check_memory(
+        &format!("render of {n} images of {w}x{h}"),
+        crate::limits::bytes_of(&[n + 1, h, w], 4),
+    )?;
+    let (cx, cy) = o
+        .centre
+        .unwrap_or(((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0));
+    let cos_light = o.light_radius_deg.to_radians().cos();
+    let mask = Array2::from_shape_fn((h, w), |(r, c)| {
+        (c as f64 - cx).powi(2) + (r as f64 - cy).powi(2) < o.radius * o.radius
+    });
+    let mut images: Array4<f32> = crate::limits::try_zeros("images", (n, h, w, 1))?;
+    let s = o.supersample;
+    images
+        .outer_iter_mut()
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(k, mut img)| {
+            let l = lights.directions()[k];
+            for r in 0..h {
+                for c in 0..w {
+                    let mut acc = 0.0f32;
+                    for i in 0..s {
+                        for j in 0..s {
+                            let x = c as f64 - 0.5 + (j as f64 + 0.5) / s as f64;
+                            let y = r as f64 - 0.5 + (i as f64 + 0.5) / s as f64;
+                            let (nx, ny) = ((x - cx) / o.radius, (cy - y) / o.radius);
+                            let q = 1.0 - nx * nx - ny * ny;
+                            if q < 0.0 {
+                                continue;
+                            }
+                            let nz = q.sqrt();
+                            let rf = [2.0 * nz * nx, 2.0 * nz * ny, 2.0 * nz * nz - 1.0];
+                            let cos = rf[0] * l[0] + rf[1] * l[1] + rf[2] * l[2];
+                            acc += if cos >= cos_light {
+                                o.brightness
+                            } else {
+                                o.ambient * (0.5 + 0.5 * rf[1] as f32)
+                            };
+                        }
+                    }
+                    img[[r, c, 0]] = (acc / (s * s) as f32).min(1.0);
+                }
+            }
+        });
+    Ok((images, mask))
+}

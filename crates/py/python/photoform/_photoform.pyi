@@ -194,6 +194,7 @@ def load_dataset(
     path: Union[str, PathLike[str]],
     layout: str = "auto",
     *,
+    lights: Optional[Union[str, PathLike[str]]] = None,
     srgb: bool = False,
     light_z: float = 0.5,
     subtract_ambient: bool = True,

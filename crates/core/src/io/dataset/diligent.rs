@@ -86,8 +86,8 @@ pub(super) fn load(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
     let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
     let (images, bits) = load_stack(&paths, read)?;
     let mut ds = empty(Layout::Diligent, lights, images, names, bits);
-    if dir.join("mask.png").is_file() {
-        ds.mask = Some(read_mask(&dir.join("mask.png"))?);
+    if let Some(m) = super::find_mask(dir)? {
+        ds.mask = Some(read_mask(&m)?);
     }
     let gt = dir.join("Normal_gt.mat");
     if gt.is_file() {

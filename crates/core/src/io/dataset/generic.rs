@@ -3,8 +3,9 @@
 //! allowed); `mask.png` and `normals_gt.{exr,png}` optional.
 
 use super::{
-    Dataset, Layout, LoadOptions, check_direction, data_lines, empty, is_image, is_side_file,
-    lights_with_context, list_files, load_stack, number, read_text, shortlist,
+    Dataset, Layout, LoadOptions, check_direction, data_lines, empty, find_mask, image_number,
+    is_image, is_side_file, lights_with_context, list_files, load_stack, number, read_text,
+    shortlist,
 };
 use crate::error::{Error, Result};
 use crate::io::image::{ReadOptions, read_mask, read_normal_map};
@@ -88,22 +89,36 @@ pub fn parse_lights_txt(text: &str, file: &Path) -> Result<GenericLights> {
     Ok(GenericLights { names, lights })
 }
 
-/// Loads a generic-layout folder.
+/// Loads a generic-layout folder: its `lights.txt`, or the lights file of
+/// [`LoadOptions::lights`] with its names matched to the folder's images.
 pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result<Dataset> {
-    let file = dir.join("lights.txt");
+    let file = opts
+        .lights
+        .clone()
+        .unwrap_or_else(|| dir.join("lights.txt"));
     let GenericLights { names, lights } = parse_lights_txt(&read_text(&file)?, &file)?;
+    let images: Vec<String> = list_files(dir)?
+        .into_iter()
+        .filter(|f| is_image(Path::new(f)) && !is_side_file(f))
+        .collect();
+    let names = if opts.lights.is_some() {
+        match_names(&names, &images, &file, dir)?
+    } else {
+        names
+    };
     // Every image in the folder must be listed (the mask and ground truth aside).
     let listed: std::collections::HashSet<&str> = names.iter().map(String::as_str).collect();
-    let unlisted: Vec<String> = list_files(dir)?
+    let unlisted: Vec<String> = images
         .into_iter()
-        .filter(|f| is_image(Path::new(f)) && !is_side_file(f) && !listed.contains(f.as_str()))
+        .filter(|f| !listed.contains(f.as_str()))
         .collect();
     if !unlisted.is_empty() {
         return Err(Error::dataset(
             &file,
             format!(
-                "lists {} images but the folder holds {} more: {}",
+                "lists {} images but {} holds {} more: {}",
                 names.len(),
+                dir.display(),
                 unlisted.len(),
                 shortlist(&unlisted)
             ),
@@ -112,8 +127,8 @@ pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result
     let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
     let (images, bits) = load_stack(&paths, read)?;
     let mut ds = empty(Layout::Generic, lights, images, names, bits);
-    if dir.join("mask.png").is_file() {
-        ds.mask = Some(read_mask(&dir.join("mask.png"))?);
+    if let Some(m) = find_mask(dir)? {
+        ds.mask = Some(read_mask(&m)?);
     }
     for gt in ["normals_gt.exr", "normals_gt.png"] {
         if dir.join(gt).is_file() {
@@ -122,4 +137,54 @@ pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result
         }
     }
     Ok(ds)
+}
+
+/// The folder's image for each name of an outside lights file: the image of
+/// that name, or else the one whose name carries the same number
+/// ([`image_number`]).
+fn match_names(
+    names: &[String],
+    images: &[String],
+    file: &Path,
+    dir: &Path,
+) -> Result<Vec<String>> {
+    let present: std::collections::HashSet<&str> = images.iter().map(String::as_str).collect();
+    let mut by_number = std::collections::HashMap::<u64, Vec<&str>>::new();
+    for f in images {
+        if let Some(k) = image_number(f) {
+            by_number.entry(k).or_default().push(f);
+        }
+    }
+    names
+        .iter()
+        .map(|n| {
+            if present.contains(n.as_str()) {
+                return Ok(n.clone());
+            }
+            let Some(k) = image_number(n) else {
+                return Err(Error::dataset(
+                    file,
+                    format!("{n}: no image of that name in {}", dir.display()),
+                ));
+            };
+            match by_number.get(&k).map(Vec::as_slice) {
+                Some([one]) => Ok(one.to_string()),
+                Some(many) => Err(Error::dataset(
+                    file,
+                    format!(
+                        "{n}: several images of {} carry the number {k}: {}",
+                        dir.display(),
+                        many.join(", ")
+                    ),
+                )),
+                None => Err(Error::dataset(
+                    file,
+                    format!(
+                        "{n}: no image of that name or with the number {k} in {}",
+                        dir.display()
+                    ),
+                )),
+            }
+        })
+        .collect()
 }

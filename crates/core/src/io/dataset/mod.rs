@@ -30,8 +30,8 @@ use std::path::{Path, PathBuf};
 pub const EXERCISE_LIGHT_Z: f64 = 0.5;
 
 /// File extensions read as images.
-const IMAGE_EXTENSIONS: [&str; 10] = [
-    "png", "jpg", "jpeg", "pgm", "ppm", "pnm", "pbm", "tif", "tiff", "exr",
+const IMAGE_EXTENSIONS: [&str; 11] = [
+    "png", "jpg", "jpeg", "pgm", "ppm", "pnm", "pbm", "tif", "tiff", "tga", "exr",
 ];
 
 /// A dataset layout.
@@ -69,10 +69,16 @@ impl Layout {
 }
 
 /// Options of [`load_dataset`].
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct LoadOptions {
     /// Force a layout; `None` detects it.
     pub layout: Option<Layout>,
+    /// A lights file in the generic `lights.txt` format for a folder of any
+    /// layout (the folder's own lights, if any, are not read). Its names are
+    /// matched to the folder's images by name, or else by the number in the
+    /// name (`chrome.3.tga` gives the light of `cat.3.tga`), so the file
+    /// `photoform calibrate` writes for the sphere applies to the objects.
+    pub lights: Option<PathBuf>,
     /// Decode sRGB to linear (off: values as stored).
     pub srgb: bool,
     /// z of the exercise's light `[X, Y, z]`.
@@ -87,6 +93,7 @@ impl Default for LoadOptions {
     fn default() -> Self {
         LoadOptions {
             layout: None,
+            lights: None,
             srgb: false,
             light_z: EXERCISE_LIGHT_Z,
             subtract_ambient: true,
@@ -160,6 +167,101 @@ pub(super) fn list_files(dir: &Path) -> Result<Vec<String>> {
     }
     names.sort();
     Ok(names)
+}
+
+/// The mask of a folder: `mask.png`, or else the one image named
+/// `mask.<ext>` or `<name>.mask.<ext>` (as in the UW capture, `cat.mask.tga`).
+///
+/// # Errors
+/// [`Error::Io`] if the folder cannot be listed; [`Error::Dataset`] if
+/// several files qualify.
+pub fn find_mask(dir: &Path) -> Result<Option<PathBuf>> {
+    if dir.join("mask.png").is_file() {
+        return Ok(Some(dir.join("mask.png")));
+    }
+    if !dir.is_dir() {
+        return Ok(None);
+    }
+    let found: Vec<String> = list_files(dir)?
+        .into_iter()
+        .filter(|f| {
+            let l = f.to_ascii_lowercase();
+            is_image(Path::new(f)) && (l.starts_with("mask.") || l.contains(".mask."))
+        })
+        .collect();
+    match found.len() {
+        0 => Ok(None),
+        1 => Ok(Some(dir.join(&found[0]))),
+        _ => Err(Error::dataset(
+            dir,
+            format!(
+                "{} mask files: {}; keep one (or name one with --mask FILE)",
+                found.len(),
+                shortlist(&found)
+            ),
+        )),
+    }
+}
+
+/// The images of a folder's stack (masks and ground truth left out), in
+/// natural order ([`natural_cmp`]: `x.2.tga` before `x.10.tga`).
+///
+/// # Errors
+/// [`Error::Io`] if the folder cannot be listed; [`Error::Dataset`] if it
+/// holds no image.
+pub fn stack_files(dir: &Path) -> Result<Vec<String>> {
+    let mut names: Vec<String> = list_files(dir)?
+        .into_iter()
+        .filter(|f| is_image(Path::new(f)) && !is_side_file(f))
+        .collect();
+    if names.is_empty() {
+        return Err(Error::dataset(dir, "holds no images"));
+    }
+    names.sort_by(|a, b| natural_cmp(a, b));
+    Ok(names)
+}
+
+/// The number in an image's name: the last run of digits before the
+/// extension (`cat.3.tga` -> 3, `img_012.png` -> 12).
+pub fn image_number(name: &str) -> Option<u64> {
+    let stem = Path::new(name).file_stem()?.to_str()?;
+    let end = stem.rfind(|c: char| c.is_ascii_digit())? + 1;
+    let start = stem[..end]
+        .rfind(|c: char| !c.is_ascii_digit())
+        .map_or(0, |i| i + 1);
+    stem[start..end].parse().ok()
+}
+
+/// Orders names as a person would: runs of digits by their value
+/// (`chrome.2.tga` before `chrome.10.tga`), the rest by character.
+pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
+    let (mut x, mut y) = (a.as_bytes(), b.as_bytes());
+    loop {
+        match (x.first(), y.first()) {
+            (None, None) => return a.cmp(b),
+            (None, _) => return std::cmp::Ordering::Less,
+            (_, None) => return std::cmp::Ordering::Greater,
+            (Some(p), Some(q)) if p.is_ascii_digit() && q.is_ascii_digit() => {
+                let dx = x.iter().take_while(|c| c.is_ascii_digit()).count();
+                let dy = y.iter().take_while(|c| c.is_ascii_digit()).count();
+                let trim = |d: &[u8]| -> usize { d.iter().take_while(|&&c| c == b'0').count() };
+                let (nx, ny) = (&x[trim(&x[..dx])..dx], &y[trim(&y[..dy])..dy]);
+                let o = nx.len().cmp(&ny.len()).then(nx.cmp(ny));
+                if o != std::cmp::Ordering::Equal {
+                    return o;
+                }
+                x = &x[dx..];
+                y = &y[dy..];
+            }
+            (Some(p), Some(q)) => {
+                if p != q {
+                    return p.cmp(q);
+                }
+                x = &x[1..];
+                y = &y[1..];
+            }
+        }
+    }
 }
 
 /// A mask or ground truth beside the images, not an image of the stack.
@@ -241,7 +343,8 @@ pub fn detect_layout(dir: &Path) -> Result<Layout> {
         Error::dataset(
             dir,
             "no dataset layout matches: expected lights.txt (generic), filenames.txt with light_directions.txt (DiLiGenT), \
-             <Name>_<X>_<Y>.png (exercise) or <subject>_P00A<az>E<el>.pgm (Yale B)",
+             <Name>_<X>_<Y>.png (exercise) or <subject>_P00A<az>E<el>.pgm (Yale B); \
+             for images without lights, pass a lights file (--lights FILE; `photoform calibrate` writes one from a chrome sphere)",
         )
     })
 }
@@ -276,6 +379,12 @@ pub fn layout_of_names(names: &[String]) -> Option<Layout> {
 pub fn load_dataset(dir: &Path, opts: &LoadOptions) -> Result<Dataset> {
     opts.check()?;
     let layout = match opts.layout {
+        _ if opts.lights.is_some() => {
+            if !dir.is_dir() {
+                detect_layout(dir)?;
+            }
+            Layout::Generic
+        }
         Some(l) => {
             if !dir.is_dir() {
                 detect_layout(dir)?;
@@ -299,11 +408,12 @@ pub fn load_dataset(dir: &Path, opts: &LoadOptions) -> Result<Dataset> {
     ds.path = dir.to_path_buf();
     ds.layout = layout;
     let (h, w) = ds.size();
+    let mask_file = find_mask(dir)?.unwrap_or_else(|| dir.join("mask.png"));
     if let Some(m) = &ds.mask
         && m.dim() != (h, w)
     {
         return Err(Error::shape(
-            format!("mask {}", ds.path.join("mask.png").display()),
+            format!("mask {}", mask_file.display()),
             format!("the images' size {w}x{h}"),
             format!("{}x{}", m.ncols(), m.nrows()),
         ));
@@ -312,7 +422,7 @@ pub fn load_dataset(dir: &Path, opts: &LoadOptions) -> Result<Dataset> {
         && !m.iter().any(|&v| v)
     {
         return Err(Error::dataset(
-            ds.path.join("mask.png"),
+            mask_file,
             "the mask is empty (no pixel > 0)",
         ));
     }
