@@ -640,3 +640,156 @@ pub fn directions_array(l: &Lights) -> Array2<f64> {
     let d = l.directions();
     Array2::from_shape_fn((d.len(), 3), |(i, j)| d[i][j])
 }
+
+/// Light directions from a mirror (chrome) sphere: its outline fitted to
+/// the mask (centre and radius), the highlight of each image located to
+/// sub-pixel precision (the heaviest blob of the smoothed image, so a
+/// saturated highlight and stray bright pixels are handled), and the
+/// sphere's normal ``n`` there reflected: ``l = 2 (n . v) n - v`` with
+/// ``v = (0, 0, 1)``.
+///
+/// Args:
+///     images: ``(n, h, w)`` or ``(n, h, w, 3)`` sphere images, one per light.
+///     mask: ``(h, w)`` the sphere's mask (a filled disc; it may be cut by
+///         the image border).
+///
+/// Returns:
+///     a dict: ``directions`` ``(n, 3)`` float64 unit vectors (x right, y up,
+///     z towards the camera); ``centre`` ``(column, row)`` and ``radius`` in
+///     pixels (pixel centres at integers, row 0 at the top); ``highlights``
+///     ``(n, 2)`` ``(column, row)`` of each image's highlight.
+///
+/// Raises:
+///     ParameterError (the mask is not a disc; an image shows no
+///     highlight, naming its index), ShapeError, DTypeError.
+#[pyfunction]
+pub fn calibrate_lights<'py>(
+    py: Python<'py>,
+    images: &Bound<'py, PyAny>,
+    mask: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let input = Input::extract(images, "images")?;
+    let mask_input = Input::extract(mask, "mask")?;
+    let view = input.view();
+    let mask_view = mask_input.view();
+    let cal = py.detach(|| {
+        on_stack(&view, Some(&mask_view), |stack, mask| {
+            ps::calibrate_mirror_sphere(stack, mask.expect("mask given"))
+        })
+    })?;
+    let n = cal.directions.len();
+    let dirs = Array2::from_shape_fn((n, 3), |(k, i)| cal.directions[k][i]);
+    let hl = Array2::from_shape_fn((n, 2), |(k, i)| {
+        if i == 0 {
+            cal.highlights[k].x
+        } else {
+            cal.highlights[k].y
+        }
+    });
+    let d = PyDict::new(py);
+    d.set_item("directions", dirs.into_pyarray(py))?;
+    d.set_item("centre", (cal.circle.cx, cal.circle.cy))?;
+    d.set_item("radius", cal.circle.radius)?;
+    d.set_item("highlights", hl.into_pyarray(py))?;
+    Ok(d)
+}
+
+/// Relative light intensities from a matte (Lambertian) sphere or plane
+/// under lights of known direction: per image the least-squares scale of
+/// ``max(0, n . l)`` over the lit (``n . l >= 0.1``), unclipped (``< 0.99``)
+/// pixels of the mask, normalised to a mean of 1 per channel.
+///
+/// Args:
+///     images: ``(n, h, w)`` or ``(n, h, w, 3)``, linear.
+///     mask: ``(h, w)`` the target's mask.
+///     directions: ``(n, 3)`` light directions (e.g. from
+///         :func:`calibrate_lights`).
+///     shape: ``"sphere"`` (normals from the mask's fitted outline) or
+///         ``"plane"`` (facing the camera).
+///
+/// Returns:
+///     ``(n, 3)`` float64 intensities (grey input: three equal columns).
+///
+/// Raises:
+///     ParameterError, ShapeError, LightsError, DTypeError.
+#[pyfunction]
+#[pyo3(signature = (images, mask, directions, *, shape = "sphere"))]
+pub fn matte_intensities<'py>(
+    py: Python<'py>,
+    images: &Bound<'py, PyAny>,
+    mask: &Bound<'py, PyAny>,
+    directions: &Bound<'py, PyAny>,
+    shape: &str,
+) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
+    let shape = match shape {
+        "sphere" => ps::MatteShape::Sphere,
+        "plane" => ps::MatteShape::Plane,
+        s => {
+            return Err(ParameterError::new_err(format!(
+                "shape {s:?}: expected \"sphere\" or \"plane\""
+            )));
+        }
+    };
+    let dirs = lights_rows(directions)?;
+    let input = Input::extract(images, "images")?;
+    let mask_input = Input::extract(mask, "mask")?;
+    let view = input.view();
+    let mask_view = mask_input.view();
+    let e = py.detach(|| {
+        on_stack(&view, Some(&mask_view), |stack, mask| {
+            ps::matte_intensities(stack, mask.expect("mask given"), &dirs, shape)
+        })
+    })?;
+    let n = e.len();
+    Ok(Array2::from_shape_fn((n, 3), |(k, c)| e[k][c]).into_pyarray(py))
+}
+
+/// Renders a mirror (chrome) sphere under each light in turn, for testing
+/// :func:`calibrate_lights` on known lights: disc lights of
+/// ``light_radius_deg`` reflected at ``brightness`` (above 1 they saturate)
+/// over a dim environment, ``supersample`` x ``supersample`` sub-pixels.
+///
+/// Args:
+///     lights: ``(n, 3)`` directions.
+///     size: ``(h, w)``, default ``(256, 256)``.
+///     centre: ``(column, row)`` of the sphere; default the image centre.
+///     radius: pixels.
+///
+/// Returns:
+///     ``(images, mask)``: ``(n, h, w)`` float32 and the ``(h, w)`` mask.
+///
+/// Raises:
+///     ParameterError, LightsError.
+#[pyfunction]
+#[pyo3(signature = (lights, *, size = None, centre = None, radius = 100.0, light_radius_deg = 1.0, brightness = 4.0, ambient = 0.05, supersample = 4))]
+#[allow(clippy::too_many_arguments, clippy::type_complexity)]
+pub fn render_mirror_sphere<'py>(
+    py: Python<'py>,
+    lights: &Bound<'py, PyAny>,
+    size: Option<(usize, usize)>,
+    centre: Option<(f64, f64)>,
+    radius: f64,
+    light_radius_deg: f64,
+    brightness: f32,
+    ambient: f32,
+    supersample: usize,
+) -> PyResult<(Py<PyAny>, Py<PyAny>)> {
+    let lights = make_lights(lights, None)?;
+    let (height, width) = size.unwrap_or((256, 256));
+    let opts = ps::MirrorSphereOptions {
+        height,
+        width,
+        centre,
+        radius,
+        light_radius_deg,
+        brightness,
+        ambient,
+        supersample,
+    };
+    let (images, mask) = py.detach(|| core(ps::render_mirror_sphere(&lights, &opts)))?;
+    let images = images.index_axis_move(Axis(3), 0);
+    Ok((
+        images.into_pyarray(py).into_any().unbind(),
+        mask.into_pyarray(py).into_any().unbind(),
+    ))
+}

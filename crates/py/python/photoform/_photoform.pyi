@@ -21,6 +21,7 @@ __all__ = [
     "TooLargeError",
     "__version__",
     "angular_error",
+    "calibrate_lights",
     "compose",
     "convert",
     "correct",
@@ -33,11 +34,13 @@ __all__ = [
     "integrate",
     "lmse",
     "load_dataset",
+    "matte_intensities",
     "photometric_stereo",
     "recolour",
     "recovery_error",
     "reject_images",
     "render",
+    "render_mirror_sphere",
 ]
 
 _ArrayLike = npt.ArrayLike
@@ -158,6 +161,27 @@ def reject_images(
     min_light_z: float = 0.0,
     min_lit_fraction: float = 0.01,
 ) -> Tuple[List[int], List[Tuple[int, str]]]: ...
+class _SphereCalibration(TypedDict):
+    directions: npt.NDArray[np.float64]
+    centre: Tuple[float, float]
+    radius: float
+    highlights: npt.NDArray[np.float64]
+
+def calibrate_lights(images: _ArrayLike, mask: _ArrayLike) -> _SphereCalibration: ...
+def matte_intensities(
+    images: _ArrayLike, mask: _ArrayLike, directions: _ArrayLike, *, shape: str = "sphere"
+) -> npt.NDArray[np.float64]: ...
+def render_mirror_sphere(
+    lights: _ArrayLike,
+    *,
+    size: Optional[Tuple[int, int]] = None,
+    centre: Optional[Tuple[float, float]] = None,
+    radius: float = 100.0,
+    light_radius_deg: float = 1.0,
+    brightness: float = 4.0,
+    ambient: float = 0.05,
+    supersample: int = 4,
+) -> Tuple[_F32, npt.NDArray[np.bool_]]: ...
 def integrability(
     normals: _ArrayLike, *, mask: Optional[_ArrayLike] = None, threshold: float = 0.005
 ) -> Integrability: ...

@@ -1,0 +1,89 @@
+"""Light calibration from spheres: rendered spheres with known lights, the
+real UW chrome sphere, and the CLI writing a lights file that `ps` reads."""
+
+import subprocess
+
+import numpy as np
+import pytest
+
+import photoform as pf
+
+
+def random_lights(n, seed):
+    rng = np.random.default_rng(seed)
+    az = rng.uniform(0, 2 * np.pi, n)
+    el = np.radians(rng.uniform(20, 80, n))
+    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+
+
+def angles(a, b):
+    a = a / np.linalg.norm(a, axis=1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=1), -1, 1)))
+
+
+def test_mirror_sphere_directions_within_a_third_of_a_degree():
+    truth = random_lights(20, 4)
+    images, mask = pf.render_mirror_sphere(truth, size=(300, 280), centre=(140.4, 151.7), radius=120.0)
+    cal = pf.calibrate_lights(images, mask)
+    err = angles(cal["directions"], truth)
+    assert err.mean() < 0.3, err
+    assert abs(cal["radius"] - 120.0) < 0.2
+    assert np.allclose(cal["centre"], (140.4, 151.7), atol=0.1)
+    # The naive answer (the sphere normal at the highlight) is far off.
+    cx, cy = cal["centre"]
+    nx = (cal["highlights"][:, 0] - cx) / cal["radius"]
+    ny = (cy - cal["highlights"][:, 1]) / cal["radius"]
+    naive = np.stack([nx, ny, np.sqrt(1 - nx**2 - ny**2)], axis=1)
+    assert angles(naive, truth).mean() > 5
+
+
+def test_matte_sphere_intensities_within_one_percent():
+    truth = random_lights(20, 8)
+    e = np.random.default_rng(1).uniform(0.5, 1.5, 20)
+    scene = pf.render("sphere", lights=truth, intensities=e, size=200, albedo=0.7)
+    est = pf.matte_intensities(scene.images, scene.mask, truth)
+    assert est.shape == (20, 3)
+    np.testing.assert_allclose(est[:, 0], e / e.mean(), rtol=0.01)
+    with pytest.raises(pf.ParameterError, match="sphere"):
+        pf.matte_intensities(scene.images, scene.mask, truth, shape="cube")
+
+
+def test_bad_spheres_are_clear_errors():
+    images, mask = pf.render_mirror_sphere(random_lights(4, 2))
+    with pytest.raises(pf.ParameterError, match="outline"):
+        pf.calibrate_lights(images, np.zeros_like(mask))
+    flat = images.copy()
+    flat[1] = 0.2
+    with pytest.raises(pf.ParameterError, match="sphere image 1"):
+        pf.calibrate_lights(flat, mask)
+    with pytest.raises(pf.ShapeError):
+        pf.calibrate_lights(images, mask[:10, :10])
+
+
+def test_uw_chrome_sphere_calibrates_and_the_objects_solve(data, cli, tmp_path):
+    uw = data / "uw-psm"
+    lights = tmp_path / "lights.txt"
+    subprocess.run([cli, "calibrate", uw / "chrome", "-o", lights, "-q"], check=True)
+    text = lights.read_text()
+    rows = [l.split("#")[0].split() for l in text.splitlines() if l.split("#")[0].strip()]
+    assert [r[0] for r in rows] == [f"chrome.{k}.tga" for k in range(12)]
+    d = np.array([[float(v) for v in r[1:4]] for r in rows])
+    # Every light in front, above the horizon, and the Python call agrees.
+    assert (d[:, 2] > 0.5).all()
+    ds = pf.load_dataset(uw / "cat", lights=lights)
+    assert ds.images.shape[0] == 12 and ds.mask is not None
+    np.testing.assert_allclose(ds.lights, d / np.linalg.norm(d, axis=1, keepdims=True), atol=1e-5)
+    # Pictures of every sphere image.
+    assert len(list((tmp_path / "lights-calibration").glob("chrome.*.png"))) == 12
+    # The objects solve with the calibrated lights, and the normals face the camera.
+    out = tmp_path / "out"
+    subprocess.run([cli, "ps", uw / "cat", uw / "owl", "--lights", lights, "-o", out, "-q"], check=True)
+    for obj in ("cat", "owl"):
+        assert (out / obj / "normals.png").is_file()
+    nm = pf.photometric_stereo(ds.images, ds.lights, mask=ds.mask)
+    assert nm.pixels_solved > 30000
+    assert np.nanmedian(nm.normals[..., 2]) > 0.6
+    # A second run refuses to overwrite the file without --force.
+    r = subprocess.run([cli, "calibrate", uw / "chrome", "-o", lights, "-q"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--force" in r.stderr
