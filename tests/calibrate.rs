@@ -80,6 +80,7 @@ fn mirror_sphere_gives_the_lights_within_a_third_of_a_degree() {
         .collect();
     let mean = errs.iter().sum::<f64>() / errs.len() as f64;
     let max = errs.iter().cloned().fold(0.0, f64::max);
+    eprintln!("mirror sphere, 20 lights: mean error {mean:.3} deg, max {max:.3} deg");
     assert!(mean < 0.3, "mean error {mean:.3} deg: {errs:?}");
     assert!(max < 0.8, "max error {max:.3} deg: {errs:?}");
 }
