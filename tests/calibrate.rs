@@ -179,3 +179,63 @@ fn bad_spheres_are_clear_errors() {
     let e = calibrate_mirror_sphere(flat.view(), mask.view()).unwrap_err();
     assert!(e.to_string().contains("sphere image 2"), "{e}");
 }
+
+#[test]
+fn intensities_are_estimated_from_the_images_alone() {
+    use photoform::photometric::{SolveOptions, estimate_intensities, solve};
+    // Bumps with cast and attached shadows, 24 lights of random intensity.
+    let truth = random_lights(24, 21);
+    let mut g = Gen(8);
+    let e: Vec<Vec<f64>> = (0..24).map(|_| vec![0.4 + 1.2 * g.next()]).collect();
+    let lights = Lights::new(&truth).unwrap().with_intensities(&e).unwrap();
+    let scene = render(
+        &lights,
+        &RenderOptions {
+            height: 96,
+            width: 96,
+            shape: Shape::Bumps,
+            cast_shadows: true,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let bare = Lights::new(&truth).unwrap();
+    let est = estimate_intensities(scene.images.view(), &bare, None).unwrap();
+    let mean = e.iter().map(|v| v[0]).sum::<f64>() / 24.0;
+    for (k, (a, b)) in est.iter().zip(&e).enumerate() {
+        assert!(
+            (a[0] / (b[0] / mean) - 1.0).abs() < 0.005,
+            "light {k}: {} vs {}",
+            a[0],
+            b[0] / mean
+        );
+        assert_eq!(a[0], a[2]);
+    }
+    // And the normals come back as with the true intensities.
+    let rows: Vec<Vec<f64>> = est.iter().map(|r| vec![r[0]]).collect();
+    let out = solve(
+        scene.images.view(),
+        &bare.clone().with_intensities(&rows).unwrap(),
+        Some(scene.mask.view()),
+        &SolveOptions::default(),
+    )
+    .unwrap();
+    let truth_out = solve(
+        scene.images.view(),
+        &lights,
+        Some(scene.mask.view()),
+        &SolveOptions::default(),
+    )
+    .unwrap();
+    let diff = out
+        .normals
+        .iter()
+        .zip(truth_out.normals.iter())
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(diff < 1e-3, "{diff}");
+    // Wrong counts are errors.
+    let few = Lights::new(&truth[..5]).unwrap();
+    assert!(estimate_intensities(scene.images.view(), &few, None).is_err());
+}

@@ -140,6 +140,52 @@ fn the_official_l2_recipe_reproduces_every_published_figure() {
     }
 }
 
+/// Semi-calibrated: DiLiGenT ball and bear with `light_intensities.txt`
+/// left out score the calibrated figures within 0.2 degrees once the
+/// intensities are estimated from the images, and far worse without.
+#[test]
+fn estimated_intensities_reach_the_calibrated_figures() {
+    use photoform::photometric::{Lights, benchmark_error, estimate_intensities};
+    let Some(data) = data_dir() else { return };
+    for (folder, want, without) in [("ballPNG", 4.10, 15.0), ("bearPNG", 8.39, 15.0)] {
+        let src = data.join("diligent").join(folder);
+        let tmp = tempfile::tempdir().unwrap();
+        for entry in std::fs::read_dir(&src).unwrap() {
+            let entry = entry.unwrap();
+            if entry.file_name() != "light_intensities.txt" {
+                std::os::unix::fs::symlink(entry.path(), tmp.path().join(entry.file_name()))
+                    .unwrap();
+            }
+        }
+        let ds = load_dataset(tmp.path(), &LoadOptions::default()).unwrap();
+        assert!(ds.lights.intensities().is_none());
+        let mask = ds.mask.as_ref().map(|m| m.view());
+        let gt = ds.normals_gt.as_ref().unwrap();
+        let opts = SolveOptions {
+            clip: ds.layout.default_clip(),
+            ..Default::default()
+        };
+        let score = |lights: &Lights| {
+            let out = solve(ds.images.view(), lights, mask, &opts).unwrap();
+            let e = benchmark_error(out.normals.view(), gt.view(), mask).unwrap();
+            error_stats(e.iter()).unwrap().mean
+        };
+        let plain = score(&ds.lights);
+        assert!(plain > without, "{folder} without intensities: {plain:.3}");
+        let e = estimate_intensities(ds.images.view(), &ds.lights, mask).unwrap();
+        let rows: Vec<Vec<f64>> = e.iter().map(|r| r.to_vec()).collect();
+        let lights = Lights::new(ds.lights.directions())
+            .unwrap()
+            .with_intensities(&rows)
+            .unwrap();
+        let est = score(&lights);
+        eprintln!(
+            "{folder}: {plain:.3} without intensities, {est:.3} estimated (calibrated {want})"
+        );
+        assert!((est - want).abs() < 0.2, "{folder}: {est:.3} vs {want}");
+    }
+}
+
 #[test]
 fn ball_images_decode_as_16_bit() {
     let Some(data) = data_dir() else { return };

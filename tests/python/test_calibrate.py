@@ -87,3 +87,16 @@ def test_uw_chrome_sphere_calibrates_and_the_objects_solve(data, cli, tmp_path):
     # A second run refuses to overwrite the file without --force.
     r = subprocess.run([cli, "calibrate", uw / "chrome", "-o", lights, "-q"], capture_output=True, text=True)
     assert r.returncode == 2 and "--force" in r.stderr
+
+
+def test_estimated_intensities_match_the_rendered_ones():
+    truth = random_lights(16, 12)
+    e = np.random.default_rng(3).uniform(0.5, 1.5, 16)
+    scene = pf.render("bumps", lights=truth, intensities=e, size=80, cast_shadows=True)
+    est = pf.estimate_intensities(scene.images, truth)
+    np.testing.assert_allclose(est[:, 0], e / e.mean(), rtol=0.005)
+    a = pf.photometric_stereo(scene.images, truth, intensities=est[:, 0], mask=scene.mask)
+    b = pf.photometric_stereo(scene.images, truth, intensities=e, mask=scene.mask)
+    np.testing.assert_allclose(a.normals, b.normals, atol=1e-3, equal_nan=True)
+    with pytest.raises(pf.ShapeError):
+        pf.estimate_intensities(scene.images, truth[:5])

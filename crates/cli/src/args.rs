@@ -119,6 +119,11 @@ pub struct PsArgs {
     /// summary.json lists what was dropped.
     #[arg(long)]
     pub reject: bool,
+    /// Estimate the lights' relative intensities from the images (semi-calibrated
+    /// photometric stereo; replaces any given intensities); written to
+    /// summary.json and OUT/<name>/lights.txt.
+    #[arg(long)]
+    pub estimate_intensities: bool,
     /// With --reject: the smallest fraction of lit pixels (inside the mask) an image needs.
     #[arg(long, default_value_t = 0.01, value_name = "FRACTION")]
     pub min_lit_fraction: f64,

@@ -793,3 +793,44 @@ pub fn render_mirror_sphere<'py>(
         mask.into_pyarray(py).into_any().unbind(),
     ))
 }
+
+/// Semi-calibrated photometric stereo: each light's relative intensity from
+/// the images when only the directions are known (Cho et al. 2018: the
+/// linear solution from the pixels lit in every image, then alternating
+/// least squares over every pixel with shadows and clipping left out).
+///
+/// Args:
+///     images: ``(n, h, w)`` or ``(n, h, w, 3)``, linear, not divided by
+///         any intensity.
+///     lights: ``(n, 3)`` directions.
+///     mask: optional ``(h, w)``.
+///
+/// Returns:
+///     ``(n, 3)`` float64 intensities, mean 1 per channel (grey input: three
+///     equal columns); pass them as ``intensities=`` to
+///     :func:`photometric_stereo`.
+///
+/// Raises:
+///     ParameterError (too few usable pixels, an image with none), ShapeError,
+///     LightsError, DTypeError.
+#[pyfunction]
+#[pyo3(signature = (images, lights, *, mask = None))]
+pub fn estimate_intensities<'py>(
+    py: Python<'py>,
+    images: &Bound<'py, PyAny>,
+    lights: &Bound<'py, PyAny>,
+    mask: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
+    let lights = make_lights(lights, None)?;
+    let input = Input::extract(images, "images")?;
+    let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
+    let view = input.view();
+    let mask_view = mask_input.as_ref().map(|m| m.view());
+    let e = py.detach(|| {
+        on_stack(&view, mask_view.as_ref(), |stack, mask| {
+            ps::estimate_intensities(stack, &lights, mask)
+        })
+    })?;
+    let n = e.len();
+    Ok(Array2::from_shape_fn((n, 3), |(k, c)| e[k][c]).into_pyarray(py))
+}

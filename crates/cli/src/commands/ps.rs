@@ -15,7 +15,9 @@ use photoform::io::{
     Layout, LoadOptions, encode_normal_map, load_dataset, write_colourmapped, write_exr,
     write_exr_depth, write_obj, write_ply, write_png,
 };
-use photoform::photometric::{ColourMode, Method, RejectOptions, Robust, reject_images};
+use photoform::photometric::{
+    ColourMode, Lights, Method, RejectOptions, Robust, estimate_intensities, reject_images,
+};
 use photoform::photometric::{
     ErrorStats, NormalMap, SolveOptions, angular_error, error_stats, solve,
 };
@@ -156,6 +158,7 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
         directx: a.directx,
         outputs: Outputs::parse(a.outputs.as_deref(), a.no_mesh)?,
         reject: a.reject.then_some(reject),
+        estimate_intensities: a.estimate_intensities,
     })
 }
 
@@ -221,6 +224,8 @@ pub struct PsConfig {
     pub outputs: Outputs,
     /// Image rejection before the solve (`--reject`).
     pub reject: Option<RejectOptions>,
+    /// Estimate the light intensities from the images (`--estimate-intensities`).
+    pub estimate_intensities: bool,
 }
 
 impl Default for PsConfig {
@@ -234,6 +239,7 @@ impl Default for PsConfig {
             directx: false,
             outputs: Outputs::default(),
             reject: None,
+            estimate_intensities: false,
         }
     }
 }
@@ -310,6 +316,10 @@ pub struct Summary {
     pub srgb: bool,
     /// Whether light intensities were divided out.
     pub light_intensities: bool,
+    /// `--estimate-intensities`: the estimated `[r, g, b]` per image (mean 1
+    /// per channel), also in `lights.txt`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub estimated_intensities: Option<Vec<[f64; 3]>>,
     /// Pixels solved.
     pub pixels_solved: usize,
     /// Pixels in the mask not solved.
@@ -374,6 +384,26 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         Some((i, l)) => (i.view(), l),
         None => (ds.images.view(), &ds.lights),
     };
+    let kept_names: Vec<String> = match &cfg.reject {
+        Some(_) => ds
+            .names
+            .iter()
+            .filter(|n| !dropped.iter().any(|d| &d.image == *n))
+            .cloned()
+            .collect(),
+        None => ds.names.clone(),
+    };
+    let estimated = if cfg.estimate_intensities {
+        let e = estimate_intensities(images, lights, ds.mask.as_ref().map(|m| m.view()))?;
+        let rows: Vec<Vec<f64>> = e.iter().map(|r| r.to_vec()).collect();
+        Some((
+            Lights::new(lights.directions())?.with_intensities(&rows)?,
+            e,
+        ))
+    } else {
+        None
+    };
+    let lights = estimated.as_ref().map_or(lights, |(l, _)| l);
     let nm = solve(images, lights, ds.mask.as_ref().map(|m| m.view()), &opts)?;
     let t_solve = ms(t);
 
@@ -421,7 +451,8 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         robust: cfg.solve.method.is_robust().then_some(cfg.solve.robust),
         dropped,
         srgb: cfg.load.srgb,
-        light_intensities: ds.lights.intensities().is_some(),
+        light_intensities: lights.intensities().is_some(),
+        estimated_intensities: estimated.as_ref().map(|(_, e)| e.clone()),
         pixels_solved: nm.pixels_solved,
         pixels_unsolved: nm.pixels_unsolved,
         integrability_outliers: integ.outliers,
@@ -476,6 +507,23 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         )?;
     }
     summary.outputs = o.names(surface.as_ref().map(mesh_pixels));
+    if let Some((l, e)) = &estimated {
+        let mut text = String::from(
+            "# photoform ps --estimate-intensities: directions as given, relative intensities (mean 1) estimated\n\
+             # <file> <x> <y> <z> <r> <g> <b>\n",
+        );
+        for (k, name) in kept_names.iter().enumerate() {
+            let d = l.directions()[k];
+            text += &format!(
+                "{name} {:.6} {:.6} {:.6} {:.6} {:.6} {:.6}\n",
+                d[0], d[1], d[2], e[k][0], e[k][1], e[k][2]
+            );
+        }
+        let path = dir.join("lights.txt");
+        std::fs::write(&path, text).map_err(|e| photoform::Error::io(&path, e))?;
+        let at = summary.outputs.len() - 1;
+        summary.outputs.insert(at, "lights.txt".into());
+    }
     if let (true, Some(e)) = (o.error, &error_map) {
         crate::commands::benchmark::write_error_map(&dir.join("error.png"), e.view(), ERROR_MAX)?;
         let at = summary.outputs.len() - 1;

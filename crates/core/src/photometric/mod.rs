@@ -5,6 +5,7 @@
 
 mod calibrate;
 mod evaluate;
+mod intensities;
 mod lights;
 mod reject;
 mod render;
@@ -15,6 +16,7 @@ pub use calibrate::{
     calibrate_mirror_sphere, find_highlight, fit_circle, matte_intensities, reflect_view,
 };
 pub use evaluate::{ErrorStats, angular_error, benchmark_error, error_stats};
+pub use intensities::estimate_intensities;
 pub use lights::{COPLANAR_TOLERANCE, Lights, MIN_LIGHTS};
 pub use reject::{RejectOptions, Rejection, reject_images};
 pub use render::{

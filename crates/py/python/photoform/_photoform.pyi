@@ -29,6 +29,7 @@ __all__ = [
     "dominant_colour",
     "error_stats",
     "estimate_illuminant",
+    "estimate_intensities",
     "evaluate",
     "integrability",
     "integrate",
@@ -170,6 +171,9 @@ class _SphereCalibration(TypedDict):
 def calibrate_lights(images: _ArrayLike, mask: _ArrayLike) -> _SphereCalibration: ...
 def matte_intensities(
     images: _ArrayLike, mask: _ArrayLike, directions: _ArrayLike, *, shape: str = "sphere"
+) -> npt.NDArray[np.float64]: ...
+def estimate_intensities(
+    images: _ArrayLike, lights: _ArrayLike, *, mask: Optional[_ArrayLike] = None
 ) -> npt.NDArray[np.float64]: ...
 def render_mirror_sphere(
     lights: _ArrayLike,

@@ -161,7 +161,10 @@ pub(super) fn list_files(dir: &Path) -> Result<Vec<String>> {
     let mut names = Vec::new();
     for entry in rd {
         let entry = entry.map_err(|e| Error::io(dir, e))?;
-        if entry.file_type().map(|t| t.is_file()).unwrap_or(false) {
+        // Symbolic links to files count (a dataset assembled from links).
+        let file = entry.file_type().is_ok_and(|t| t.is_file())
+            || entry.file_type().is_ok_and(|t| t.is_symlink()) && entry.path().is_file();
+        if file {
             names.push(entry.file_name().to_string_lossy().into_owned());
         }
     }
