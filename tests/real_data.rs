@@ -316,6 +316,72 @@ fn cli() -> Command {
     Command::cargo_bin("photoform").unwrap()
 }
 
+/// The horizontal roughness of a depth map: the mean absolute second
+/// difference along rows (path-integration stripes make it large).
+fn roughness(depth: &Path) -> f64 {
+    let d = photoform::io::read_image(depth, &ReadOptions::default()).unwrap().data;
+    let (h, w, _) = d.dim();
+    let (mut sum, mut count) = (0.0f64, 0usize);
+    for r in 0..h {
+        for c in 1..w - 1 {
+            let v = d[[r, c - 1, 0]] - 2.0 * d[[r, c, 0]] + d[[r, c + 1, 0]];
+            if v.is_finite() {
+                sum += v.abs() as f64;
+                count += 1;
+            }
+        }
+    }
+    sum / count.max(1) as f64
+}
+
+/// `ps` defaults to masked integration, which gives a face without the
+/// stripes of the exercise's path sums; `--preset exercise` is the course's
+/// behaviour (least squares, average integration) exactly.
+#[test]
+fn default_integration_is_masked_and_the_exercise_preset_reproduces_the_course() {
+    let Some(data) = data_dir() else { return };
+    let out = tempfile::tempdir().unwrap();
+    let face = data.join("cv1/yaleB02");
+    for (name, extra) in [
+        ("default", vec![]),
+        ("exercise", vec!["--preset", "exercise"]),
+        ("explicit", vec!["--method", "least-squares", "--integrate", "average", "--light-z", "0.5"]),
+    ] {
+        cli()
+            .arg("ps")
+            .arg(&face)
+            .arg("-o")
+            .arg(out.path().join(name))
+            .args(extra)
+            .arg("--quiet")
+            .assert()
+            .success();
+    }
+    let summary = |name: &str| -> serde_json::Value {
+        let p = out.path().join(name).join("yaleB02/summary.json");
+        serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    };
+    assert_eq!(summary("default")["integration"], "masked");
+    assert_eq!(summary("exercise")["integration"], "average");
+    assert_eq!(summary("exercise")["method"], "least-squares");
+    let depth = |name: &str| std::fs::read(out.path().join(name).join("yaleB02/depth.exr")).unwrap();
+    assert_eq!(depth("exercise"), depth("explicit"), "--preset exercise is the course's run");
+    let (clean, striped) = (
+        roughness(&out.path().join("default/yaleB02/depth.exr")),
+        roughness(&out.path().join("exercise/yaleB02/depth.exr")),
+    );
+    eprintln!("yaleB02 depth roughness: masked {clean:.4}, exercise {striped:.4}");
+    assert!(clean < 0.5 * striped, "masked {clean} vs average {striped}");
+    assert!(out.path().join("default/yaleB02/mesh.ply").is_file());
+    cli()
+        .args(["ps", "--preset", "course", "-o"])
+        .arg(out.path().join("bad"))
+        .arg(&face)
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("expected default or exercise"));
+}
+
 #[test]
 fn exercise_sets_run_through_the_cli() {
     let Some(data) = data_dir() else { return };

@@ -61,15 +61,22 @@ pub struct PsArgs {
     /// Output folder; each dataset writes OUT/<name>/.
     #[arg(long, short, value_name = "OUT")]
     pub output: PathBuf,
-    /// Solve method: least-squares, shadow-trick, threshold, trimmed, cauchy or l1.
-    #[arg(long, short, default_value = "least-squares")]
-    pub method: String,
+    /// Defaults of the other flags: `default` (masked integration) or
+    /// `exercise` (the course's behaviour: least squares, average path
+    /// integration, light z = 0.5, values as stored); flags given win.
+    #[arg(long, default_value = "default")]
+    pub preset: String,
+    /// Solve method: least-squares, shadow-trick, threshold, trimmed, cauchy,
+    /// l1, huber, tukey, low-rank or lobes (default: least-squares).
+    #[arg(long, short)]
+    pub method: Option<String>,
     /// Parameters of the robust methods and the grey clip.
     #[command(flatten)]
     pub robust: RobustArgs,
-    /// Integration: column, row, average, frankot-chellappa, poisson, masked, discontinuity.
-    #[arg(long, default_value = "average")]
-    pub integrate: String,
+    /// Integration: masked (default), discontinuity, poisson,
+    /// frankot-chellappa, average, column, row (`--preset exercise`: average).
+    #[arg(long)]
+    pub integrate: Option<String>,
     /// Camera and integration parameters.
     #[command(flatten)]
     pub cam: CameraArgs,

@@ -78,6 +78,30 @@ pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<St
 /// The top of `error.png`'s colour scale, degrees (as `benchmark`'s default).
 pub const ERROR_MAX: f32 = 45.0;
 
+/// `--preset`: the defaults of the flags not given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preset {
+    /// The best result: masked integration.
+    Default,
+    /// The course exercise's behaviour: least squares, average path
+    /// integration, light z = 0.5, values as stored.
+    Exercise,
+}
+
+impl Preset {
+    /// Parses `default` or `exercise`.
+    ///
+    /// # Errors
+    /// Another name.
+    pub fn parse(s: &str) -> Result<Preset> {
+        match s {
+            "default" => Ok(Preset::Default),
+            "exercise" => Ok(Preset::Exercise),
+            _ => bail!("--preset {s:?}: expected default or exercise"),
+        }
+    }
+}
+
 /// The integration options' names as flags.
 pub(crate) const CAMERA_FLAGS: &[(&str, &str)] = &[
     ("k", "--k"),
@@ -87,8 +111,13 @@ pub(crate) const CAMERA_FLAGS: &[(&str, &str)] = &[
 
 /// Parses the `ps` flags shared with other front ends.
 pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
-    let method: Method = a.method.parse()?;
-    let integration: Integration = a.integrate.parse()?;
+    let preset = Preset::parse(&a.preset)?;
+    let method: Method = a.method.as_deref().unwrap_or("least-squares").parse()?;
+    let integration: Integration = match (&a.integrate, preset) {
+        (Some(i), _) => i.parse()?,
+        (None, Preset::Default) => Integration::Masked,
+        (None, Preset::Exercise) => Integration::Average,
+    };
     let colour: ColourMode = a.colour.parse()?;
     let layout = match a.layout.as_str() {
         "auto" => None,
