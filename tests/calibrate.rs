@@ -239,3 +239,48 @@ fn intensities_are_estimated_from_the_images_alone() {
     let few = Lights::new(&truth[..5]).unwrap();
     assert!(estimate_intensities(scene.images.view(), &few, None).is_err());
 }
+
+#[test]
+fn automatic_mask_finds_the_object_and_fills_its_holes() {
+    use photoform::photometric::auto_mask;
+    let lights = Lights::new(&random_lights(8, 2)).unwrap();
+    let scene = render(
+        &lights,
+        &RenderOptions {
+            height: 120,
+            width: 140,
+            shape: Shape::Sphere { radius: 0.8 },
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut images = scene.images.clone();
+    // A black hole in the object (a dark mark) and a speck in the background.
+    for mut img in images.outer_iter_mut() {
+        for r in 55..62 {
+            for c in 65..72 {
+                img[[r, c, 0]] = 0.0;
+            }
+        }
+        img[[3, 3, 0]] = 0.9;
+    }
+    let (mask, level) = auto_mask(images.view()).unwrap();
+    assert!(level > 0.0);
+    let diff = mask
+        .iter()
+        .zip(scene.mask.iter())
+        .filter(|(a, b)| a != b)
+        .count();
+    let area = scene.mask.iter().filter(|&&v| v).count();
+    // Only grazing rim pixels (shading under 5 % in every image) may differ.
+    assert!((diff as f64) < 0.03 * area as f64, "{diff} of {area}");
+    assert!(mask[[58, 68]], "the hole is filled");
+    assert!(!mask[[3, 3]], "the speck is dropped");
+    let black = ndarray::Array4::<f32>::zeros((3, 10, 10, 1));
+    assert!(
+        auto_mask(black.view())
+            .unwrap_err()
+            .to_string()
+            .contains("black")
+    );
+}

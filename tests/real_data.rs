@@ -319,7 +319,9 @@ fn cli() -> Command {
 /// The horizontal roughness of a depth map: the mean absolute second
 /// difference along rows (path-integration stripes make it large).
 fn roughness(depth: &Path) -> f64 {
-    let d = photoform::io::read_image(depth, &ReadOptions::default()).unwrap().data;
+    let d = photoform::io::read_image(depth, &ReadOptions::default())
+        .unwrap()
+        .data;
     let (h, w, _) = d.dim();
     let (mut sum, mut count) = (0.0f64, 0usize);
     for r in 0..h {
@@ -345,7 +347,17 @@ fn default_integration_is_masked_and_the_exercise_preset_reproduces_the_course()
     for (name, extra) in [
         ("default", vec![]),
         ("exercise", vec!["--preset", "exercise"]),
-        ("explicit", vec!["--method", "least-squares", "--integrate", "average", "--light-z", "0.5"]),
+        (
+            "explicit",
+            vec![
+                "--method",
+                "least-squares",
+                "--integrate",
+                "average",
+                "--light-z",
+                "0.5",
+            ],
+        ),
     ] {
         cli()
             .arg("ps")
@@ -364,8 +376,13 @@ fn default_integration_is_masked_and_the_exercise_preset_reproduces_the_course()
     assert_eq!(summary("default")["integration"], "masked");
     assert_eq!(summary("exercise")["integration"], "average");
     assert_eq!(summary("exercise")["method"], "least-squares");
-    let depth = |name: &str| std::fs::read(out.path().join(name).join("yaleB02/depth.exr")).unwrap();
-    assert_eq!(depth("exercise"), depth("explicit"), "--preset exercise is the course's run");
+    let depth =
+        |name: &str| std::fs::read(out.path().join(name).join("yaleB02/depth.exr")).unwrap();
+    assert_eq!(
+        depth("exercise"),
+        depth("explicit"),
+        "--preset exercise is the course's run"
+    );
     let (clean, striped) = (
         roughness(&out.path().join("default/yaleB02/depth.exr")),
         roughness(&out.path().join("exercise/yaleB02/depth.exr")),
@@ -380,6 +397,36 @@ fn default_integration_is_masked_and_the_exercise_preset_reproduces_the_course()
         .assert()
         .code(2)
         .stderr(predicates::str::contains("expected default or exercise"));
+}
+
+/// UW capture: the automatic mask agrees with the capture's own masks,
+/// and `--mask auto` writes the mask it used.
+#[test]
+fn automatic_masks_agree_with_the_uw_masks() {
+    use photoform::photometric::auto_mask;
+    let Some(data) = data_dir() else { return };
+    let uw = data.join("uw-psm");
+    for obj in ["buddha", "cat", "gray", "horse", "owl", "rock"] {
+        let dir = uw.join(obj);
+        let names = photoform::io::stack_files(&dir).unwrap();
+        let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
+        let (images, _) = photoform::io::load_stack(&paths, &ReadOptions::default()).unwrap();
+        let own = photoform::io::read_mask(&dir.join(format!("{obj}.mask.tga"))).unwrap();
+        let (mask, _) = auto_mask(images.view()).unwrap();
+        let inter = mask
+            .iter()
+            .zip(own.iter())
+            .filter(|(a, b)| **a && **b)
+            .count();
+        let union = mask
+            .iter()
+            .zip(own.iter())
+            .filter(|(a, b)| **a || **b)
+            .count();
+        let iou = inter as f64 / union as f64;
+        eprintln!("{obj}: automatic mask IoU with the capture's mask {iou:.3}");
+        assert!(iou > 0.85, "{obj}: IoU {iou:.3}");
+    }
 }
 
 #[test]

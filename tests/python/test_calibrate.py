@@ -100,3 +100,12 @@ def test_estimated_intensities_match_the_rendered_ones():
     np.testing.assert_allclose(a.normals, b.normals, atol=1e-3, equal_nan=True)
     with pytest.raises(pf.ShapeError):
         pf.estimate_intensities(scene.images, truth[:5])
+
+
+def test_auto_mask_matches_the_rendered_object():
+    scene = pf.render("sphere", n_lights=8, size=100)
+    mask, level = pf.auto_mask(scene.images)
+    assert mask.shape == scene.mask.shape and level > 0
+    assert (mask != scene.mask).mean() < 0.01
+    with pytest.raises(pf.ParameterError, match="black"):
+        pf.auto_mask(np.zeros((3, 8, 8), np.float32))

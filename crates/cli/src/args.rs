@@ -126,6 +126,11 @@ pub struct PsArgs {
     /// summary.json lists what was dropped.
     #[arg(long)]
     pub reject: bool,
+    /// The object mask: `auto` (computed from the images and written as
+    /// mask.png), `none`, or a FILE; default: the dataset's own, else `auto`
+    /// (`--preset exercise`: else none).
+    #[arg(long, value_name = "auto|none|FILE")]
+    pub mask: Option<String>,
     /// Estimate the lights' relative intensities from the images (semi-calibrated
     /// photometric stereo; replaces any given intensities); written to
     /// summary.json and OUT/<name>/lights.txt.

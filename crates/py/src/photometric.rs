@@ -834,3 +834,25 @@ pub fn estimate_intensities<'py>(
     let n = e.len();
     Ok(Array2::from_shape_fn((n, 3), |(k, c)| e[k][c]).into_pyarray(py))
 }
+
+/// The automatic object mask of a stack without one (as ``ps --mask auto``):
+/// the per-pixel maximum over the images, a threshold at half of Otsu's
+/// split of those maxima (at least 2 % of their 99.5th percentile), the
+/// 8-connected components of at least 10 % of the largest one's area, holes
+/// filled.
+///
+/// Args:
+///     images: ``(n, h, w)`` or ``(n, h, w, 3)``.
+///
+/// Returns:
+///     ``(mask, level)``: the ``(h, w)`` bool mask and the threshold used.
+///
+/// Raises:
+///     ParameterError (black or flat images), DTypeError.
+#[pyfunction]
+pub fn auto_mask(py: Python<'_>, images: &Bound<'_, PyAny>) -> PyResult<(Py<PyAny>, f32)> {
+    let input = Input::extract(images, "images")?;
+    let view = input.view();
+    let (mask, level) = py.detach(|| on_stack(&view, None, |stack, _| ps::auto_mask(stack)))?;
+    Ok((mask.into_pyarray(py).into_any().unbind(), level))
+}

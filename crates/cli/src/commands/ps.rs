@@ -12,11 +12,12 @@ use photoform::integrate::{
     shaded_depth,
 };
 use photoform::io::{
-    Layout, LoadOptions, encode_normal_map, load_dataset, write_colourmapped, write_exr,
+    Layout, LoadOptions, encode_normal_map, load_dataset, read_mask, write_colourmapped, write_exr,
     write_exr_depth, write_obj, write_ply, write_png,
 };
 use photoform::photometric::{
-    ColourMode, Lights, Method, RejectOptions, Robust, estimate_intensities, reject_images,
+    ColourMode, Lights, Method, RejectOptions, Robust, auto_mask, estimate_intensities,
+    reject_images,
 };
 use photoform::photometric::{
     ErrorStats, NormalMap, SolveOptions, angular_error, error_stats, solve,
@@ -188,6 +189,19 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
         outputs: Outputs::parse(a.outputs.as_deref(), a.no_mesh)?,
         reject: a.reject.then_some(reject),
         estimate_intensities: a.estimate_intensities,
+        mask: match a.mask.as_deref() {
+            None if preset == Preset::Exercise => MaskSource::DatasetOrNone,
+            None => MaskSource::DatasetOrAuto,
+            Some("auto") => MaskSource::Auto,
+            Some("none") => MaskSource::None,
+            Some(f) => {
+                let p = std::path::PathBuf::from(f);
+                if !p.is_file() {
+                    bail!("--mask {f}: not auto, none or an existing image file");
+                }
+                MaskSource::File(p)
+            }
+        },
     })
 }
 
@@ -255,6 +269,23 @@ pub struct PsConfig {
     pub reject: Option<RejectOptions>,
     /// Estimate the light intensities from the images (`--estimate-intensities`).
     pub estimate_intensities: bool,
+    /// Where the object mask comes from (`--mask`).
+    pub mask: MaskSource,
+}
+
+/// `--mask`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum MaskSource {
+    /// The dataset's own mask, else the automatic one (the default).
+    DatasetOrAuto,
+    /// The dataset's own mask, else none (`--preset exercise`).
+    DatasetOrNone,
+    /// Always the automatic mask.
+    Auto,
+    /// No mask.
+    None,
+    /// A mask file.
+    File(std::path::PathBuf),
 }
 
 impl Default for PsConfig {
@@ -269,6 +300,7 @@ impl Default for PsConfig {
             outputs: Outputs::default(),
             reject: None,
             estimate_intensities: false,
+            mask: MaskSource::DatasetOrAuto,
         }
     }
 }
@@ -345,6 +377,12 @@ pub struct Summary {
     pub srgb: bool,
     /// Whether light intensities were divided out.
     pub light_intensities: bool,
+    /// Where the mask came from: `dataset`, `auto` (written as mask.png),
+    /// `file` or `none`.
+    pub mask: String,
+    /// The automatic mask's threshold on the per-pixel maximum.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mask_threshold: Option<f32>,
     /// `--estimate-intensities`: the estimated `[r, g, b]` per image (mean 1
     /// per channel), also in `lights.txt`.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -386,8 +424,36 @@ fn ms(t: Instant) -> f64 {
 /// solved is an error too.
 pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Summary> {
     let t0 = Instant::now();
-    let ds = load_dataset(dataset, &cfg.load)?;
+    let mut ds = load_dataset(dataset, &cfg.load)?;
     let t_load = ms(t0);
+    let mut auto_level = None;
+    let mask_used = match &cfg.mask {
+        MaskSource::DatasetOrAuto | MaskSource::DatasetOrNone if ds.mask.is_some() => "dataset",
+        MaskSource::DatasetOrNone | MaskSource::None => {
+            ds.mask = None;
+            "none"
+        }
+        MaskSource::DatasetOrAuto | MaskSource::Auto => {
+            let (m, level) = auto_mask(ds.images.view())?;
+            ds.mask = Some(m);
+            auto_level = Some(level);
+            "auto"
+        }
+        MaskSource::File(f) => {
+            let m = read_mask(f)?;
+            let (h, w) = ds.size();
+            if m.dim() != (h, w) {
+                bail!(
+                    "--mask {}: {}x{} pixels, but the images are {w}x{h}",
+                    f.display(),
+                    m.ncols(),
+                    m.nrows()
+                );
+            }
+            ds.mask = Some(m);
+            "file"
+        }
+    };
 
     let t = Instant::now();
     let mut opts = cfg.solve;
@@ -482,6 +548,8 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         srgb: cfg.load.srgb,
         light_intensities: lights.intensities().is_some(),
         estimated_intensities: estimated.as_ref().map(|(_, e)| e.clone()),
+        mask: mask_used.into(),
+        mask_threshold: auto_level,
         pixels_solved: nm.pixels_solved,
         pixels_unsolved: nm.pixels_unsolved,
         integrability_outliers: integ.outliers,
@@ -536,6 +604,12 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         )?;
     }
     summary.outputs = o.names(surface.as_ref().map(mesh_pixels));
+    if let (Some(m), "auto") = (&ds.mask, mask_used) {
+        let img = m.mapv(|v| if v { 1.0f32 } else { 0.0 });
+        write_png(&dir.join("mask.png"), img.insert_axis(Axis(2)).view(), 8)?;
+        let at = summary.outputs.len() - 1;
+        summary.outputs.insert(at, "mask.png".into());
+    }
     if let Some((l, e)) = &estimated {
         let mut text = String::from(
             "# photoform ps --estimate-intensities: directions as given, relative intensities (mean 1) estimated\n\

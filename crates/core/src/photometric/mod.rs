@@ -7,6 +7,7 @@ mod calibrate;
 mod evaluate;
 mod intensities;
 mod lights;
+mod mask;
 mod reject;
 mod render;
 mod solve;
@@ -18,6 +19,9 @@ pub use calibrate::{
 pub use evaluate::{ErrorStats, angular_error, benchmark_error, error_stats};
 pub use intensities::estimate_intensities;
 pub use lights::{COPLANAR_TOLERANCE, Lights, MIN_LIGHTS};
+pub use mask::{
+    LEVEL as AUTO_MASK_LEVEL, MIN_COMPONENT, MIN_LEVEL as AUTO_MASK_MIN_LEVEL, auto_mask,
+};
 pub use reject::{RejectOptions, Rejection, reject_images};
 pub use render::{
     Albedo, MirrorSphereOptions, RenderOptions, Scene, Shape, render, render_mirror_sphere,

@@ -21,6 +21,7 @@ __all__ = [
     "TooLargeError",
     "__version__",
     "angular_error",
+    "auto_mask",
     "calibrate_lights",
     "compose",
     "convert",
@@ -172,6 +173,7 @@ def calibrate_lights(images: _ArrayLike, mask: _ArrayLike) -> _SphereCalibration
 def matte_intensities(
     images: _ArrayLike, mask: _ArrayLike, directions: _ArrayLike, *, shape: str = "sphere"
 ) -> npt.NDArray[np.float64]: ...
+def auto_mask(images: _ArrayLike) -> Tuple[npt.NDArray[np.bool_], float]: ...
 def estimate_intensities(
     images: _ArrayLike, lights: _ArrayLike, *, mask: Optional[_ArrayLike] = None
 ) -> npt.NDArray[np.float64]: ...
