@@ -26,8 +26,10 @@ pub struct Args {
     pub command: Command,
 }
 
-/// Sub-commands.
+/// Sub-commands. (Parsed once per run: the size of the largest variant
+/// does not matter.)
 #[derive(Debug, Subcommand)]
+#[allow(clippy::large_enum_variant)]
 pub enum Command {
     /// Photometric stereo on one or more datasets (batch).
     Ps(PsArgs),
