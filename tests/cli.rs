@@ -870,3 +870,62 @@ fn benchmark_scores_methods_and_writes_its_tables() {
     assert!(err.contains("--method") && err.contains("magic"), "{err}");
     assert!(!d.path().join("b2").exists());
 }
+
+/// `--images` and `--spread` choose the images, listed in summary.json;
+/// `--mask auto` writes the mask it used; bad lists are clear errors.
+#[test]
+fn image_subsets_and_automatic_masks() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("scene");
+    cli()
+        .args(["render", "--size", "48x40", "--lights", "20", "-o"])
+        .arg(&data)
+        .assert()
+        .success();
+    let out = tmp.path().join("out");
+    let run = |name: &str, extra: &[&str]| {
+        cli()
+            .arg("ps")
+            .arg(&data)
+            .arg("-o")
+            .arg(out.join(name))
+            .args(extra)
+            .arg("--quiet")
+            .assert()
+    };
+    run("spread", &["--spread", "8"]).success();
+    let s = summary(&out.join("spread/scene"));
+    assert_eq!(s["images"], 8);
+    let sel = s["selected"].as_array().unwrap();
+    assert_eq!(sel.len(), 8);
+    assert!(
+        sel.iter()
+            .all(|x| x["direction"].as_array().unwrap().len() == 3)
+    );
+    run("some", &["--images", "0-4,7"]).success();
+    let s = summary(&out.join("some/scene"));
+    assert_eq!(s["images"], 6);
+    // 0-based indices: index 7 is the eighth image.
+    assert_eq!(s["selected"][5]["image"], "008.png");
+    // A rendered scene has its own mask; --mask auto replaces it and is written.
+    assert_eq!(s["mask"], "dataset");
+    run("auto", &["--mask", "auto"]).success();
+    let s = summary(&out.join("auto/scene"));
+    assert_eq!(s["mask"], "auto");
+    assert!(out.join("auto/scene/mask.png").is_file());
+    run("none", &["--mask", "none"]).success();
+    assert_eq!(summary(&out.join("none/scene"))["mask"], "none");
+    // Errors: out of range (the dataset fails), malformed lists (usage).
+    run("bad1", &["--images", "0-2,99"])
+        .code(1)
+        .stderr(predicates::str::contains("index 99 is out of range"));
+    for bad in ["3-1", "a,b", "1,1"] {
+        run("bad2", &["--images", bad]).code(2);
+    }
+    run("bad3", &["--spread", "2"])
+        .code(1)
+        .stderr(predicates::str::contains("--spread 2"));
+    run("bad4", &["--mask", "/no/such.png"])
+        .code(2)
+        .stderr(predicates::str::contains("--mask /no/such.png"));
+}

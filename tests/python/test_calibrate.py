@@ -109,3 +109,36 @@ def test_auto_mask_matches_the_rendered_object():
     assert (mask != scene.mask).mean() < 0.01
     with pytest.raises(pf.ParameterError, match="black"):
         pf.auto_mask(np.zeros((3, 8, 8), np.float32))
+
+
+def test_spread_lights_cover_the_directions():
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(60, 3))
+    d[:, 2] = np.abs(d[:, 2]) + 0.3
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    idx = pf.spread_lights(d, 12)
+    assert len(set(idx)) == 12 and idx == pf.spread_lights(d, 12)
+    # Spread: the chosen lights are farther apart than a random dozen.
+    def min_angle(s):
+        c = d[s] @ d[s].T
+        np.fill_diagonal(c, -1)
+        return np.degrees(np.arccos(c.max()))
+    assert min_angle(idx) > min_angle(list(range(12)))
+    with pytest.raises(pf.LightsError):
+        pf.spread_lights(d, 2)
+    with pytest.raises(pf.LightsError):
+        pf.spread_lights(d, 61)
+
+
+def test_spread_45_of_monkey_close_to_all_121(data):
+    ds = pf.load_dataset(data / "cv1" / "MonkeyGray")
+    idx = pf.spread_lights(ds.lights, 45)
+    full = pf.photometric_stereo(ds.images, ds.lights)
+    sub = pf.photometric_stereo(ds.images[idx], ds.lights[idx])
+    both = full.mask & sub.mask
+    cos = np.clip(np.sum(full.normals[both] * sub.normals[both], axis=1), -1, 1)
+    ang = np.degrees(np.arccos(cos))
+    rel = np.abs(sub.albedo[both] / full.albedo[both] - 1)
+    print(f"MonkeyGray --spread 45 vs 121: normals mean {ang.mean():.3f} deg, median "
+          f"{np.median(ang):.3f}, albedo mean relative {rel.mean():.4f}, median {np.median(rel):.4f}")
+    assert np.median(ang) < 2.0 and np.median(rel) < 0.05

@@ -128,6 +128,15 @@ pub struct PsArgs {
     /// summary.json lists what was dropped.
     #[arg(long)]
     pub reject: bool,
+    /// Solve with these images only: 0-based indices into the dataset's
+    /// order (its lights file's, or the names' order), e.g. `0-9,12,20-29`.
+    #[arg(long, value_name = "LIST")]
+    pub images: Option<String>,
+    /// Solve with N images whose lights cover the directions evenly
+    /// (farthest-point sampling; among --images if given); the chosen images
+    /// and directions are printed and listed in summary.json.
+    #[arg(long, value_name = "N")]
+    pub spread: Option<usize>,
     /// The object mask: `auto` (computed from the images and written as
     /// mask.png), `none`, or a FILE; default: the dataset's own, else `auto`
     /// (`--preset exercise`: else none).

@@ -36,6 +36,7 @@ fn _photoform(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(photometric::matte_intensities, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::estimate_intensities, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::auto_mask, m)?)?;
+    m.add_function(wrap_pyfunction!(photometric::spread_lights, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::render_mirror_sphere, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::integrability, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::integrate, m)?)?;

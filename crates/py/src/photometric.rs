@@ -856,3 +856,24 @@ pub fn auto_mask(py: Python<'_>, images: &Bound<'_, PyAny>) -> PyResult<(Py<PyAn
     let (mask, level) = py.detach(|| on_stack(&view, None, |stack, _| ps::auto_mask(stack)))?;
     Ok((mask.into_pyarray(py).into_any().unbind(), level))
 }
+
+/// ``n`` of the lights spread evenly over their directions (as
+/// ``ps --spread``): farthest-point sampling, the light nearest the mean
+/// direction first, then each time the one farthest in angle from those
+/// chosen (ties to the lower index).
+///
+/// Args:
+///     lights: ``(m, 3)`` directions.
+///     n: how many to choose, 3 to ``m``.
+///
+/// Returns:
+///     the chosen indices, in the order chosen: ``images[idx]``,
+///     ``lights[idx]``.
+///
+/// Raises:
+///     LightsError.
+#[pyfunction]
+pub fn spread_lights(lights: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<usize>> {
+    let lights = make_lights(lights, None)?;
+    core(lights.spread(n))
+}

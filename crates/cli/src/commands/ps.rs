@@ -62,8 +62,24 @@ pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<St
                 .as_ref()
                 .map(|n| format!("\n{name}: {n}"))
                 .unwrap_or_default();
+            let chosen = s
+                .selected
+                .as_ref()
+                .map(|sel| {
+                    let rows: Vec<String> = sel
+                        .iter()
+                        .map(|x| {
+                            format!(
+                                "\n  {:24} {:9.5} {:9.5} {:9.5}",
+                                x.image, x.direction[0], x.direction[1], x.direction[2]
+                            )
+                        })
+                        .collect();
+                    format!("\n{name}: {} images chosen:{}", sel.len(), rows.concat())
+                })
+                .unwrap_or_default();
             Ok(format!(
-                "{name}: {} images {}x{}, {} pixels solved ({}), {} integrability outliers{err} -> {}{note}",
+                "{name}: {} images {}x{}, {} pixels solved ({}), {} integrability outliers{err} -> {}{note}{chosen}",
                 s.images,
                 s.width,
                 s.height,
@@ -189,6 +205,8 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
         outputs: Outputs::parse(a.outputs.as_deref(), a.no_mesh)?,
         reject: a.reject.then_some(reject),
         estimate_intensities: a.estimate_intensities,
+        images: a.images.as_deref().map(parse_index_list).transpose()?,
+        spread: a.spread,
         mask: match a.mask.as_deref() {
             None if preset == Preset::Exercise => MaskSource::DatasetOrNone,
             None => MaskSource::DatasetOrAuto,
@@ -271,6 +289,49 @@ pub struct PsConfig {
     pub estimate_intensities: bool,
     /// Where the object mask comes from (`--mask`).
     pub mask: MaskSource,
+    /// `--images`: the indices to solve with.
+    pub images: Option<Vec<usize>>,
+    /// `--spread N`.
+    pub spread: Option<usize>,
+}
+
+/// Parses `--images`: comma-separated indices and inclusive ranges
+/// (`0-9,12`), 0-based, each at most once.
+///
+/// # Errors
+/// A piece that is not an index or a range, a reversed range, a repeat.
+pub fn parse_index_list(s: &str) -> Result<Vec<usize>> {
+    let mut out = Vec::new();
+    for piece in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let bad =
+            || anyhow::anyhow!("--images {s:?}: {piece:?} is not an index or a range like 0-9");
+        let (a, b) = match piece.split_once('-') {
+            Some((a, b)) => (
+                a.trim().parse::<usize>().map_err(|_| bad())?,
+                b.trim().parse::<usize>().map_err(|_| bad())?,
+            ),
+            None => {
+                let v = piece.parse::<usize>().map_err(|_| bad())?;
+                (v, v)
+            }
+        };
+        if b < a {
+            bail!("--images {s:?}: the range {piece} runs backwards");
+        }
+        if b - a > photoform::limits::MAX_IMAGES {
+            bail!("--images {s:?}: the range {piece} is longer than any stack");
+        }
+        for k in a..=b {
+            if out.contains(&k) {
+                bail!("--images {s:?}: image {k} is listed twice");
+            }
+            out.push(k);
+        }
+    }
+    if out.is_empty() {
+        bail!("--images {s:?}: no index given");
+    }
+    Ok(out)
 }
 
 /// `--mask`.
@@ -301,6 +362,8 @@ impl Default for PsConfig {
             reject: None,
             estimate_intensities: false,
             mask: MaskSource::DatasetOrAuto,
+            images: None,
+            spread: None,
         }
     }
 }
@@ -313,6 +376,15 @@ impl PsConfig {
     pub fn from_args(a: &PsArgs) -> Result<Self> {
         parse_ps(a)
     }
+}
+
+/// An image `--images` / `--spread` chose.
+#[derive(Debug, Clone, Serialize)]
+pub struct Selected {
+    /// Its file name.
+    pub image: String,
+    /// Its light's direction.
+    pub direction: [f64; 3],
 }
 
 /// An image `--reject` dropped.
@@ -377,6 +449,10 @@ pub struct Summary {
     pub srgb: bool,
     /// Whether light intensities were divided out.
     pub light_intensities: bool,
+    /// `--images` / `--spread`: the images solved with, in the order
+    /// chosen, with their lights.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub selected: Option<Vec<Selected>>,
     /// Where the mask came from: `dataset`, `auto` (written as mask.png),
     /// `file` or `none`.
     pub mask: String,
@@ -455,6 +531,42 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         }
     };
 
+    // --images, then --spread among them.
+    let mut selected = None;
+    if cfg.images.is_some() || cfg.spread.is_some() {
+        let mut idx: Vec<usize> = cfg
+            .images
+            .clone()
+            .unwrap_or_else(|| (0..ds.names.len()).collect());
+        if let Some(&k) = idx.iter().find(|&&k| k >= ds.names.len()) {
+            bail!(
+                "--images: index {k} is out of range: {} has {} images (0 to {})",
+                ds.name,
+                ds.names.len(),
+                ds.names.len() - 1
+            );
+        }
+        if let Some(n) = cfg.spread {
+            let among = ds.lights.subset(&idx)?;
+            let pick = among
+                .spread(n)
+                .map_err(|e| anyhow::anyhow!("--spread {n}: {e}"))?;
+            idx = pick.iter().map(|&p| idx[p]).collect();
+        }
+        ds.lights = ds.lights.subset(&idx)?;
+        ds.images = ds.images.select(Axis(0), &idx);
+        ds.names = idx.iter().map(|&k| ds.names[k].clone()).collect();
+        selected = Some(
+            ds.names
+                .iter()
+                .zip(ds.lights.directions())
+                .map(|(n, d)| Selected {
+                    image: n.clone(),
+                    direction: *d,
+                })
+                .collect::<Vec<_>>(),
+        );
+    }
     let t = Instant::now();
     let mut opts = cfg.solve;
     opts.clip = cfg.clip.unwrap_or_else(|| ds.layout.default_clip());
@@ -548,6 +660,7 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         srgb: cfg.load.srgb,
         light_intensities: lights.intensities().is_some(),
         estimated_intensities: estimated.as_ref().map(|(_, e)| e.clone()),
+        selected,
         mask: mask_used.into(),
         mask_threshold: auto_level,
         pixels_solved: nm.pixels_solved,

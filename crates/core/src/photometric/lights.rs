@@ -109,6 +109,69 @@ impl Lights {
         Self::new(&rows)
     }
 
+    /// The lights `indices` (in that order), with their intensities.
+    ///
+    /// # Errors
+    /// [`Error::Lights`] for an index out of range, or lights that are too
+    /// few or coplanar.
+    pub fn subset(&self, indices: &[usize]) -> Result<Self> {
+        if let Some(&k) = indices.iter().find(|&&k| k >= self.len()) {
+            return Err(Error::Lights(format!(
+                "image index {k} is out of range: there are {} images (0 to {})",
+                self.len(),
+                self.len().saturating_sub(1)
+            )));
+        }
+        let dirs: Vec<[f64; 3]> = indices.iter().map(|&k| self.directions[k]).collect();
+        let mut l = Lights::new(&dirs)?;
+        if let Some(e) = &self.intensities {
+            let rows: Vec<Vec<f64>> = indices.iter().map(|&k| e[k].to_vec()).collect();
+            l = l.with_intensities(&rows)?;
+        }
+        Ok(l)
+    }
+
+    /// `n` of the lights spread evenly over their directions, by
+    /// farthest-point sampling: the light nearest the mean direction first,
+    /// then each time the one farthest (in angle) from those chosen (ties to
+    /// the lower index). Returns the indices in the order chosen.
+    ///
+    /// # Errors
+    /// [`Error::Lights`] when `n` is below 3 or above the number of lights.
+    pub fn spread(&self, n: usize) -> Result<Vec<usize>> {
+        let total = self.len();
+        if n < MIN_LIGHTS || n > total {
+            return Err(Error::Lights(format!(
+                "cannot spread {n} lights: expected {MIN_LIGHTS} to {total} (the images there are)"
+            )));
+        }
+        let unit = |k: usize| self.direction(k).normalize();
+        let mean: Vector3<f64> = (0..total).map(unit).sum::<Vector3<f64>>();
+        let first = (0..total)
+            .max_by(|&a, &b| {
+                unit(a)
+                    .dot(&mean)
+                    .total_cmp(&unit(b).dot(&mean))
+                    .then(b.cmp(&a))
+            })
+            .unwrap_or(0);
+        let mut chosen = vec![first];
+        // Cosine to the nearest chosen light, per light.
+        let mut nearest: Vec<f64> = (0..total).map(|k| unit(k).dot(&unit(first))).collect();
+        while chosen.len() < n {
+            let next = (0..total)
+                .filter(|k| !chosen.contains(k))
+                .min_by(|&a, &b| nearest[a].total_cmp(&nearest[b]).then(a.cmp(&b)))
+                .expect("fewer chosen than lights");
+            chosen.push(next);
+            let u = unit(next);
+            for (k, c) in nearest.iter_mut().enumerate() {
+                *c = c.max(unit(k).dot(&u));
+            }
+        }
+        Ok(chosen)
+    }
+
     /// Sets per-light intensities: one row per light with 1 (grey) or 3 (RGB)
     /// values, each finite and > 0. Images are divided by them before solving.
     ///

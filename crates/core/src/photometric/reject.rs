@@ -120,13 +120,10 @@ impl Rejection {
         images: ArrayView4<'_, f32>,
         lights: &Lights,
     ) -> Result<(Array4<f32>, Lights)> {
-        let dirs: Vec<[f64; 3]> = self.kept.iter().map(|&k| lights.directions()[k]).collect();
-        let mut l = Lights::new(&dirs)?;
-        if let Some(e) = lights.intensities() {
-            let rows: Vec<Vec<f64>> = self.kept.iter().map(|&k| e[k].to_vec()).collect();
-            l = l.with_intensities(&rows)?;
-        }
-        Ok((images.select(Axis(0), &self.kept), l))
+        Ok((
+            images.select(Axis(0), &self.kept),
+            lights.subset(&self.kept)?,
+        ))
     }
 }
 

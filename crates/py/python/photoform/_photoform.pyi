@@ -43,6 +43,7 @@ __all__ = [
     "reject_images",
     "render",
     "render_mirror_sphere",
+    "spread_lights",
 ]
 
 _ArrayLike = npt.ArrayLike
@@ -174,6 +175,7 @@ def matte_intensities(
     images: _ArrayLike, mask: _ArrayLike, directions: _ArrayLike, *, shape: str = "sphere"
 ) -> npt.NDArray[np.float64]: ...
 def auto_mask(images: _ArrayLike) -> Tuple[npt.NDArray[np.bool_], float]: ...
+def spread_lights(lights: _ArrayLike, n: int) -> List[int]: ...
 def estimate_intensities(
     images: _ArrayLike, lights: _ArrayLike, *, mask: Optional[_ArrayLike] = None
 ) -> npt.NDArray[np.float64]: ...
