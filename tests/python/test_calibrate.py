@@ -142,3 +142,44 @@ def test_spread_45_of_monkey_close_to_all_121(data):
     print(f"MonkeyGray --spread 45 vs 121: normals mean {ang.mean():.3f} deg, median "
           f"{np.median(ang):.3f}, albedo mean relative {rel.mean():.4f}, median {np.median(rel):.4f}")
     assert np.median(ang) < 2.0 and np.median(rel) < 0.05
+
+
+def test_index_html_links_only_existing_files_and_is_well_formed(cli, tmp_path):
+    from html.parser import HTMLParser
+
+    data = tmp_path / "scene"
+    subprocess.run([cli, "render", "--size", "40x32", "--lights", "8", "-o", data], check=True)
+    out = tmp_path / "out"
+    subprocess.run([cli, "ps", data, "-o", out, "-q"], check=True)
+    assert (out / "scene" / "overview.png").is_file()
+
+    class Check(HTMLParser):
+        VOID = {"meta", "img", "br", "link", "hr", "input"}
+
+        def __init__(self):
+            super().__init__()
+            self.stack, self.refs, self.errors, self.scripts = [], [], [], 0
+
+        def handle_starttag(self, tag, attrs):
+            self.scripts += tag == "script"
+            for k, v in attrs:
+                if k in ("src", "href") and not v.startswith("#"):
+                    self.refs.append(v)
+            if tag not in self.VOID:
+                self.stack.append(tag)
+
+        def handle_endtag(self, tag):
+            if not self.stack or self.stack.pop() != tag:
+                self.errors.append(tag)
+
+    text = (out / "index.html").read_text()
+    assert text.startswith("<!DOCTYPE html>")
+    c = Check()
+    c.feed(text)
+    assert not c.errors and not c.stack, (c.errors, c.stack)
+    assert c.scripts == 0
+    assert "scene/overview.png" in c.refs and "scene/summary.json" in c.refs
+    from urllib.parse import unquote
+    for r in c.refs:
+        assert "://" not in r, r
+        assert (out / unquote(r)).is_file(), r

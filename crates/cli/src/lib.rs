@@ -9,6 +9,7 @@
 mod args;
 mod commands;
 mod font;
+mod gallery;
 mod output;
 
 pub use args::*;

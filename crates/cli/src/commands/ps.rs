@@ -40,7 +40,7 @@ pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<St
     for name in &names {
         out.check_folder(name)?;
     }
-    batch(
+    let status = batch(
         &a.datasets,
         &names,
         &mut out,
@@ -89,7 +89,26 @@ pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<St
                 dir.display()
             ))
         },
-    )
+    )?;
+    // The gallery of the folder's results: this run's and earlier ones'.
+    let mut done: Vec<String> = std::fs::read_dir(out.path())
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .filter(|e| e.path().join("summary.json").is_file())
+                .filter_map(|e| e.file_name().to_str().map(String::from))
+                .filter(|n| !n.starts_with('.'))
+                .collect()
+        })
+        .unwrap_or_default();
+    done.sort_by(|a, b| photoform::io::natural_cmp(a, b));
+    if !done.is_empty() {
+        let html = crate::gallery::index_html(out.path(), &done)?;
+        let stage = out.stage()?;
+        let p = stage.path().join("index.html");
+        std::fs::write(&p, html).map_err(|e| photoform::Error::io(&p, e))?;
+        out.commit_files(stage)?;
+    }
+    Ok(status)
 }
 
 /// The top of `error.png`'s colour scale, degrees (as `benchmark`'s default).
@@ -509,12 +528,22 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
             ds.mask = None;
             "none"
         }
-        MaskSource::DatasetOrAuto | MaskSource::Auto => {
+        MaskSource::Auto => {
             let (m, level) = auto_mask(ds.images.view())?;
             ds.mask = Some(m);
             auto_level = Some(level);
             "auto"
         }
+        // By default a stack where no object stands out (black, flat) is
+        // solved without a mask, and the solve says what is wrong with it.
+        MaskSource::DatasetOrAuto => match auto_mask(ds.images.view()) {
+            Ok((m, level)) => {
+                ds.mask = Some(m);
+                auto_level = Some(level);
+                "auto"
+            }
+            Err(_) => "none",
+        },
         MaskSource::File(f) => {
             let m = read_mask(f)?;
             let (h, w) = ds.size();
@@ -745,6 +774,65 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         let at = summary.outputs.len() - 1;
         summary.outputs.insert(at, "error.png".into());
     }
+    if o.overview {
+        let mut panels = vec![crate::gallery::Panel::rgb("albedo", albedo.view())];
+        panels.extend(crate::gallery::normal_panels(
+            nm.normals.view(),
+            cfg.directx,
+        ));
+        panels.push(crate::gallery::Panel::viridis(
+            &format!(
+                "integrability SE (0 to {:.3})",
+                2.0 * cfg.integrability_threshold
+            ),
+            integ.se.view(),
+            2.0 * cfg.integrability_threshold.max(1e-12),
+        ));
+        if let Some(surface) = &surface {
+            let mut shade = shaded_depth(surface.depth.view(), &cfg.integrate.camera);
+            shade.zip_mut_with(&surface.depth, |v, d| {
+                if !d.is_finite() {
+                    *v = f32::NAN;
+                }
+            });
+            panels.push(crate::gallery::Panel::grey(
+                &format!("depth, shaded ({})", cfg.integrate.method),
+                shade.view(),
+            ));
+        }
+        if let Some(e) = &error_map {
+            panels.push(crate::gallery::Panel::viridis(
+                &format!("angular error (0 to {ERROR_MAX:.0}°)"),
+                e.view(),
+                ERROR_MAX,
+            ));
+        }
+        let title = format!(
+            "{}: {} images, {}, {} pixels solved",
+            ds.name,
+            images.dim().0,
+            cfg.solve.method,
+            nm.pixels_solved
+        );
+        // Cropped to the solved pixels' bounding box (5 % margin).
+        let (mut r0, mut r1, mut c0, mut c1) = (usize::MAX, 0, usize::MAX, 0);
+        for ((r, c), &m) in nm.mask.indexed_iter() {
+            if m {
+                (r0, r1, c0, c1) = (r0.min(r), r1.max(r + 1), c0.min(c), c1.max(c + 1));
+            }
+        }
+        if r0 < r1 {
+            let (mh, mw) = ((r1 - r0) / 20 + 1, (c1 - c0) / 20 + 1);
+            let (r0, r1) = (r0.saturating_sub(mh), (r1 + mh).min(h));
+            let (c0, c1) = (c0.saturating_sub(mw), (c1 + mw).min(w));
+            for p in &mut panels {
+                p.rgb = p.rgb.slice(ndarray::s![r0..r1, c0..c1, ..]).to_owned();
+            }
+        }
+        crate::gallery::write_overview(&dir.join("overview.png"), &title, &panels, 4)?;
+        let at = summary.outputs.len() - 1;
+        summary.outputs.insert(at, "overview.png".into());
+    }
     summary.timings_ms = Timings {
         load: t_load,
         solve: t_solve,
@@ -822,6 +910,8 @@ pub struct Outputs {
     pub integrability: bool,
     /// `error.png`, the angular error against ground truth (datasets with it).
     pub error: bool,
+    /// `overview.png`, the labelled panels of the results.
+    pub overview: bool,
     /// `depth.exr`.
     pub depth_exr: bool,
     /// `depth.png`.
@@ -842,6 +932,7 @@ impl Default for Outputs {
             normals_exr: true,
             integrability: true,
             error: true,
+            overview: true,
             depth_exr: true,
             depth_png: true,
             mesh_ply: false,
@@ -853,7 +944,7 @@ impl Default for Outputs {
 
 /// The names `--outputs` accepts.
 pub const OUTPUT_NAMES: &str = "all, albedo, normals, normals-png, normals-exr, integrability, \
-     error, depth, depth-exr, depth-png, mesh, mesh-ply, mesh-obj";
+     error, overview, depth, depth-exr, depth-png, mesh, mesh-ply, mesh-obj";
 
 impl Outputs {
     /// `--outputs LIST` (comma-separated names; `all` is the default set,
@@ -870,6 +961,7 @@ impl Outputs {
                 normals_exr: false,
                 integrability: false,
                 error: false,
+                overview: false,
                 depth_exr: false,
                 depth_png: false,
                 mesh_ply: false,
@@ -892,6 +984,7 @@ impl Outputs {
                     "normals-exr" => o.normals_exr = true,
                     "integrability" => o.integrability = true,
                     "error" => o.error = true,
+                    "overview" => o.overview = true,
                     "depth" => (o.depth_exr, o.depth_png) = (true, true),
                     "depth-exr" => o.depth_exr = true,
                     "depth-png" => o.depth_png = true,
