@@ -64,7 +64,8 @@ def test_bad_spheres_are_clear_errors():
 def test_uw_chrome_sphere_calibrates_and_the_objects_solve(data, cli, tmp_path):
     uw = data / "uw-psm"
     lights = tmp_path / "lights.txt"
-    subprocess.run([cli, "calibrate", uw / "chrome", "-o", lights, "-q"], check=True)
+    r = subprocess.run([cli, "calibrate", uw / "chrome", "-o", lights, "-q"], check=True, capture_output=True)
+    assert r.stdout == b"", "--quiet prints nothing"
     text = lights.read_text()
     rows = [l.split("#")[0].split() for l in text.splitlines() if l.split("#")[0].strip()]
     assert [r[0] for r in rows] == [f"chrome.{k}.tga" for k in range(12)]

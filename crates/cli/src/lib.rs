@@ -66,7 +66,7 @@ pub fn run(args: Args) -> Result<Status> {
             let cfg = PsConfig::from_args(&ps)?;
             ps::run_ps(&ps, &cfg, quiet, force)
         }
-        Command::Calibrate(c) => calibrate::run_calibrate(&c, force),
+        Command::Calibrate(c) => calibrate::run_calibrate(&c, quiet, force),
         Command::Integrate(i) => integrate::run_integrate(&i, force),
         Command::Constancy(ConstancyCommand::Correct(c)) => {
             constancy::run_correct(&c, quiet, force)

@@ -30,7 +30,7 @@ fn sphere_stack(dir: &Path, mask: Option<&Path>, what: &str) -> Result<(Vec<Stri
     Ok((names, mask))
 }
 
-pub(crate) fn run_calibrate(a: &CalibrateArgs, force: bool) -> Result<Status> {
+pub(crate) fn run_calibrate(a: &CalibrateArgs, quiet: bool, force: bool) -> Result<Status> {
     let matte_shape = match a.matte_shape.as_str() {
         "sphere" => MatteShape::Sphere,
         "plane" => MatteShape::Plane,
@@ -150,6 +150,9 @@ pub(crate) fn run_calibrate(a: &CalibrateArgs, force: bool) -> Result<Status> {
     photoform::io::dataset::parse_lights_txt(&text, &a.output)
         .context("the calibrated lights are unusable")?;
     out.write(|tmp| std::fs::write(tmp, &text).map_err(|e| photoform::Error::io(tmp, e).into()))?;
+    if quiet {
+        return Ok(Status::Success);
+    }
     say(&format!(
         "{}: sphere centre ({:.2}, {:.2}), radius {:.2} px; {} lights",
         a.dir.display(),
