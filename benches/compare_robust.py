@@ -191,17 +191,19 @@ def np_low_rank(i, v, p, svd=True, dtype=np.float64):
     return g
 
 
-EXPONENTS = np.array([4, 16, 64])
+EXPONENTS = np.array([16, 64])
+DIFFUSE_POWER = 4
 
 
 def lobes_basis(nrm, l, h, fit):
-    """Basis (P, K, 4) and lobe derivatives (P, K, 3) at normals nrm (P, 3)."""
+    """Basis (P, K, 4) = s [1, s^4, x^16, x^64] and the lobes' derivatives
+    (P, K, 2) at normals nrm (P, 3)."""
     s = nrm @ l.T
     x = np.clip(nrm @ h.T, 0, 1)
     lit = (s > 0) & fit
     s = np.where(lit, s, 0.0)
-    a = np.stack([s, s * x ** 4, s * x ** 16, s * x ** 64], axis=2)
-    d = np.stack([4 * x ** 3, 16 * x ** 15, 64 * x ** 63], axis=2) * lit[..., None]
+    a = np.stack([s, s * s ** DIFFUSE_POWER, s * x ** 16, s * x ** 64], axis=2)
+    d = np.stack([16 * x ** 15, 64 * x ** 63], axis=2) * lit[..., None]
     return a, d
 
 
@@ -284,8 +286,10 @@ def lobes_refine(n0, l, h, fit, i, sigma, cc, iters):
         s = ai[..., 0]
         with np.errstate(invalid="ignore", divide="ignore"):
             rho = ci[:, :1] + np.einsum("pka,pa->pk", ai[..., 1:], ci[:, 1:]) / np.where(s > 0, s, 1)
-        drho = np.einsum("pka,pa->pk", di, ci[:, 1:])
-        grad = l[None] * rho[..., None] + h[None] * (s * drho)[..., None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            fall = DIFFUSE_POWER * ci[:, 1:2] * ai[..., 1] / np.where(s > 0, s, 1)
+        drho = np.einsum("pka,pa->pk", di, ci[:, 2:])
+        grad = l[None] * (rho + fall)[..., None] + h[None] * (s * drho)[..., None]
         grad *= (s > 0)[..., None]
         t1, t2 = tangents(nrm[idx])
         j1 = np.einsum("pkc,pc->pk", grad, t1)

@@ -1,11 +1,18 @@
 //! A non-Lambertian per-pixel model: isotropic, low-frequency reflectance as
-//! a diffuse term plus a non-negative mix of fixed lobes in the half-vector
-//! angle,
+//! a diffuse term, a term that makes the diffuse fall off faster than the
+//! cosine (rough and dusty surfaces, subsurface scattering: a function of
+//! the incident angle alone), and a non-negative mix of fixed lobes in the
+//! half-vector angle,
 //!
-//! `i_k = max(0, n · l_k) (c_0 + Σ_j c_j (n · h_k)^{e_j})`, `c >= 0`,
+//! `i_k = max(0, n · l_k) (c_0 + c_1 (n · l_k)^p + Σ_j c_j (n · h_k)^{e_j})`,
+//! `c >= 0`, `p =` [`DIFFUSE_POWER`],
 //!
 //! with `h_k` the half vector of the light and the (orthographic) view
-//! direction `(0, 0, 1)`. For a fixed normal the coefficients are a small
+//! direction `(0, 0, 1)`: a bivariate function of `n · l` and `n · h`, as in
+//! the isotropic low-frequency models of Shi et al. 2014 and Ikehata & Aizawa
+//! 2014. On DiLiGenT the falloff term takes the normals' tilt bias away (a
+//! Lambertian fit of a surface that darkens faster than the cosine tilts the
+//! normals outwards: 2 degrees at 30 to 60 degrees of tilt on the ball). For a fixed normal the coefficients are a small
 //! non-negative least-squares problem, solved exactly over the subsets of
 //! active coefficients; the normal is refined by damped Gauss-Newton steps
 //! in its tangent plane (two unknowns), alternating with the coefficients,
@@ -20,15 +27,19 @@ use super::plan::Plan;
 use super::robust::{MIN_SCALE, Pixel};
 use nalgebra::Vector3;
 
-/// The lobes' exponents `e_j` (widths from broad to a sharp sheen).
+/// The lobes' exponents `e_j` (a broad sheen and a sharper one).
 /// ([`Basis::eval`] expands these powers by squaring.)
-pub(super) const EXPONENTS: [i32; 3] = [4, 16, 64];
+pub(super) const EXPONENTS: [i32; 2] = [16, 64];
+
+/// The power `p` of the falloff term `(n · l)^p`. (Measured on DiLiGenT:
+/// 3 to 8 all do about as well; 4 is in the middle of that plateau.)
+pub(super) const DIFFUSE_POWER: i32 = 4;
 
 /// Lobes.
 const L: usize = EXPONENTS.len();
 
-/// Coefficients: the diffuse term and one per lobe.
-const M: usize = 1 + L;
+/// Coefficients: the diffuse term, the falloff term and one per lobe.
+const M: usize = 2 + L;
 
 /// Most alternations of coefficients and normal per pixel.
 const OUTER: usize = 30;
@@ -53,8 +64,8 @@ pub(super) struct Fit {
     trial: Basis,
 }
 
-/// The basis `max(0, n · l) [1, x^e_1, ...]`, `x = n · h`, of every
-/// observation, and the lobes' derivatives `e_j x^(e_j - 1)`.
+/// The basis `s [1, s^p, x^e_1, ...]`, `s = max(0, n · l)`, `x = n · h`, of
+/// every observation, and the lobes' derivatives `e_j x^(e_j - 1)`.
 #[derive(Default)]
 struct Basis {
     a: Vec<[f64; M]>,
@@ -82,8 +93,9 @@ impl Basis {
             let x15 = x4 * x4 * x4 * x3;
             let x16 = x15 * x;
             let x63 = x16 * x16 * x16 * x15;
-            self.a[t] = [s, s * x4, s * x16, s * x63 * x];
-            self.d[t] = [4.0 * x3, 16.0 * x15, 64.0 * x63];
+            let s2 = s * s;
+            self.a[t] = [s, s * s2 * s2, s * x16, s * x63 * x];
+            self.d[t] = [16.0 * x15, 64.0 * x63];
         }
     }
 
@@ -245,14 +257,17 @@ fn refine_from(
             }
             let d = &fit.cur.d[t];
             let s = a[0];
+            // model = s ρ, ρ = c0 + c1 s^p + Σ c_j x^e_j: its gradient is
+            // l (ρ + p c1 s^p) + h s Σ c_j e_j x^(e_j - 1).
             let rho = c[0] + (a[1] * c[1] + a[2] * c[2] + a[3] * c[3]) / s;
-            let drho = d[0] * c[1] + d[1] * c[2] + d[2] * c[3];
+            let fall = DIFFUSE_POWER as f64 * c[1] * a[1] / s;
+            let drho = d[0] * c[2] + d[1] * c[3];
             let (l, h) = (&fit.l[t], &fit.h[t]);
             let sd = s * drho;
             let grad = [
-                l[0] * rho + h[0] * sd,
-                l[1] * rho + h[1] * sd,
-                l[2] * rho + h[2] * sd,
+                l[0] * (rho + fall) + h[0] * sd,
+                l[1] * (rho + fall) + h[1] * sd,
+                l[2] * (rho + fall) + h[2] * sd,
             ];
             let j1 = grad[0] * t1[0] + grad[1] * t1[1] + grad[2] * t1[2];
             let j2 = grad[0] * t2[0] + grad[1] * t2[1] + grad[2] * t2[2];

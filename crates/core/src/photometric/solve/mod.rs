@@ -81,8 +81,9 @@ pub enum Method {
     /// (highlights, cast shadows) get no weight at all; as `cauchy`
     /// otherwise.
     Tukey,
-    /// Non-Lambertian: isotropic low-frequency reflectance, a diffuse term
-    /// plus non-negative lobes `(n · h)^e` in the half-vector angle, the
+    /// Non-Lambertian: isotropic low-frequency reflectance, a diffuse term,
+    /// a falloff term `(n · l)^4` and non-negative lobes `(n · h)^e` in the
+    /// half-vector angle, the
     /// normal refined per pixel under Cauchy weights from `trimmed` (and
     /// other starts), then [`Robust::lobe_propagate`] passes in which each
     /// pixel also tries its neighbours' normals.
