@@ -528,20 +528,15 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
             ds.mask = None;
             "none"
         }
-        MaskSource::Auto => {
-            let (m, level) = auto_mask(ds.images.view())?;
-            ds.mask = Some(m);
-            auto_level = Some(level);
-            "auto"
-        }
-        // By default a stack where no object stands out (black, flat) is
-        // solved without a mask, and the solve says what is wrong with it.
-        MaskSource::DatasetOrAuto => match auto_mask(ds.images.view()) {
+        MaskSource::Auto | MaskSource::DatasetOrAuto => match auto_mask(ds.images.view()) {
             Ok((m, level)) => {
                 ds.mask = Some(m);
                 auto_level = Some(level);
                 "auto"
             }
+            Err(e) if cfg.mask == MaskSource::Auto => return Err(e.into()),
+            // By default a stack where no object stands out (black, flat)
+            // is solved without a mask, and the solve says what is wrong.
             Err(_) => "none",
         },
         MaskSource::File(f) => {
@@ -612,22 +607,15 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
                     reason: why.clone(),
                 })
                 .collect();
-            Some(rej.apply(ds.images.view(), &ds.lights)?)
+            let (i, l) = rej.apply(ds.images.view(), &ds.lights)?;
+            let names: Vec<String> = rej.kept.iter().map(|&k| ds.names[k].clone()).collect();
+            Some((i, l, names))
         }
         None => None,
     };
-    let (images, lights) = match &kept {
-        Some((i, l)) => (i.view(), l),
-        None => (ds.images.view(), &ds.lights),
-    };
-    let kept_names: Vec<String> = match &cfg.reject {
-        Some(_) => ds
-            .names
-            .iter()
-            .filter(|n| !dropped.iter().any(|d| &d.image == *n))
-            .cloned()
-            .collect(),
-        None => ds.names.clone(),
+    let (images, lights, kept_names) = match &kept {
+        Some((i, l, n)) => (i.view(), l, n.as_slice()),
+        None => (ds.images.view(), &ds.lights, ds.names.as_slice()),
     };
     let estimated = if cfg.estimate_intensities {
         let e = estimate_intensities(images, lights, ds.mask.as_ref().map(|m| m.view()))?;

@@ -108,6 +108,12 @@ fn correlate(a: &Array2<f32>, k: &[f32], axis: usize) -> Array2<f32> {
     }
 }
 
+/// `f` smoothed by the Gaussian of `sigma` (borders reflected).
+pub(crate) fn smooth(f: &Array2<f32>, sigma: f64) -> Array2<f32> {
+    let k0 = kernel(sigma, 0);
+    correlate(&correlate(f, &k0, 1), &k0, 0)
+}
+
 /// `|∂ⁿ f_σ|` per pixel: the smoothed value (n = 0), the gradient magnitude
 /// (n = 1) or the Frobenius norm of the Hessian (n = 2).
 pub(super) fn response(f: &Array2<f32>, n: u8, sigma: f64) -> Array2<f32> {

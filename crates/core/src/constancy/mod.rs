@@ -27,7 +27,7 @@
 mod correct;
 mod estimate;
 mod evaluate;
-mod filter;
+pub(crate) mod filter;
 mod u8;
 
 pub use crate::io::constancy_set::{ConstancySet, Item, load_constancy_set, read_item};

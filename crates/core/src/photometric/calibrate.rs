@@ -213,7 +213,7 @@ pub fn find_highlight(
         let d2 = (c as f64 - circle.cx).powi(2) + (r as f64 - circle.cy).powi(2);
         mask[[r, c]] && d2 <= (SEARCH_RADIUS * circle.radius).powi(2)
     };
-    let smooth = gaussian(grey, 1.0);
+    let smooth = crate::constancy::filter::smooth(&grey.to_owned(), 1.0);
     let mut values: Vec<f32> = Vec::new();
     let mut peak = f32::NEG_INFINITY;
     for r in 0..h {
@@ -239,43 +239,23 @@ pub fn find_highlight(
         ));
     }
     let level = median + 0.5 * (peak - median);
-    // Blobs above the level by flood fill.
-    let mut label = Array2::<u32>::zeros((h, w));
-    let mut best: Option<(f64, Vec<(usize, usize)>)> = None;
-    let mut next = 0u32;
-    let mut stack = Vec::new();
-    for r0 in 0..h {
-        for c0 in 0..w {
-            if label[[r0, c0]] != 0 || !on(r0, c0) || !(smooth[[r0, c0]] >= level) {
-                continue;
-            }
-            next += 1;
-            label[[r0, c0]] = next;
-            stack.push((r0, c0));
-            let (mut blob, mut mass) = (Vec::new(), 0.0f64);
-            while let Some((r, c)) = stack.pop() {
-                blob.push((r, c));
-                mass += (smooth[[r, c]] - level) as f64;
-                for dr in -1i64..=1 {
-                    for dc in -1i64..=1 {
-                        let (rr, cc) = (r as i64 + dr, c as i64 + dc);
-                        if rr < 0 || cc < 0 || rr >= h as i64 || cc >= w as i64 {
-                            continue;
-                        }
-                        let (rr, cc) = (rr as usize, cc as usize);
-                        if label[[rr, cc]] == 0 && on(rr, cc) && smooth[[rr, cc]] >= level {
-                            label[[rr, cc]] = next;
-                            stack.push((rr, cc));
-                        }
-                    }
-                }
-            }
-            if best.as_ref().is_none_or(|b| mass > b.0) {
-                best = Some((mass, blob));
-            }
+    // Blobs above the level (8-connected); the heaviest wins.
+    let above = Array2::from_shape_fn((h, w), |(r, c)| on(r, c) && smooth[[r, c]] >= level);
+    let (labels, sizes) = super::mask::components(&above, true);
+    let mut mass = vec![0.0f64; sizes.len()];
+    for ((r, c), &l) in labels.indexed_iter() {
+        if l > 0 {
+            mass[l as usize - 1] += (smooth[[r, c]] - level) as f64;
         }
     }
-    let (_, blob) = best.ok_or_else(|| Error::parameter("image", "no highlight found"))?;
+    let best = (0..mass.len())
+        .reduce(|a, b| if mass[b] > mass[a] { b } else { a })
+        .ok_or_else(|| Error::parameter("image", "no highlight found"))?;
+    let blob: Vec<(usize, usize)> = labels
+        .indexed_iter()
+        .filter(|&(_, &l)| l as usize == best + 1)
+        .map(|(p, _)| p)
+        .collect();
     let (mut sw, mut sx, mut sy, mut top) = (0.0f64, 0.0f64, 0.0f64, f32::NEG_INFINITY);
     for &(r, c) in &blob {
         let v = grey[[r, c]];
@@ -300,34 +280,6 @@ pub fn find_highlight(
         pixels: blob.len(),
         peak: top,
     })
-}
-
-/// Separable Gaussian blur (edges clamped).
-fn gaussian(img: ArrayView2<'_, f32>, sigma: f32) -> Array2<f32> {
-    let rad = (3.0 * sigma).ceil() as i64;
-    let k: Vec<f32> = (-rad..=rad)
-        .map(|i| (-(i * i) as f32 / (2.0 * sigma * sigma)).exp())
-        .collect();
-    let sum: f32 = k.iter().sum();
-    let k: Vec<f32> = k.iter().map(|v| v / sum).collect();
-    let (h, w) = img.dim();
-    let pass = |src: &Array2<f32>, along_rows: bool| {
-        Array2::from_shape_fn((h, w), |(r, c)| {
-            let mut acc = 0.0;
-            for (i, kv) in k.iter().enumerate() {
-                let o = i as i64 - rad;
-                let (rr, cc) = if along_rows {
-                    (r, (c as i64 + o).clamp(0, w as i64 - 1) as usize)
-                } else {
-                    ((r as i64 + o).clamp(0, h as i64 - 1) as usize, c)
-                };
-                acc += kv * src[[rr, cc]];
-            }
-            acc
-        })
-    };
-    let a = pass(&img.to_owned(), true);
-    pass(&a, false)
 }
 
 /// The light reflected by a mirror sphere's normal `n` towards the camera

@@ -164,6 +164,14 @@ fn refine(e: &mut [f64], data: &[f32], dirs: &[Vector3<f64>]) -> Result<()> {
         })
         .collect();
     let solved = inverses.iter().filter(|m| m.is_some()).count();
+    if solved < 10 {
+        return Err(Error::parameter(
+            "images",
+            format!(
+                "cannot estimate the light intensities: only {solved} pixels have three or more usable observations"
+            ),
+        ));
+    }
     // One alternating step: the intensities that best explain the images
     // given the pseudo-normals fitted with `e`.
     let step = |e: &[f64]| -> Result<Vec<f64>> {
@@ -201,14 +209,6 @@ fn refine(e: &mut [f64], data: &[f32], dirs: &[Vector3<f64>]) -> Result<()> {
                     a.1.iter().zip(&b.1).map(|(x, y)| x + y).collect(),
                 )
             });
-        if solved < 10 {
-            return Err(Error::parameter(
-                "images",
-                format!(
-                    "cannot estimate the light intensities: only {solved} pixels have three or more usable observations"
-                ),
-            ));
-        }
         if let Some(k) = (0..n).find(|&k| !(num[k] > 0.0 && den[k] > 0.0)) {
             return Err(Error::parameter(
                 "images",

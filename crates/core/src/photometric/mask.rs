@@ -125,7 +125,7 @@ fn otsu(values: &Array2<f32>, top: f32) -> f32 {
 
 /// Labels (1-based, 0 = not in the set) and sizes of the connected
 /// components of `set` (8-connected if `eight`, else 4-connected).
-fn components(set: &Array2<bool>, eight: bool) -> (Array2<u32>, Vec<usize>) {
+pub(super) fn components(set: &Array2<bool>, eight: bool) -> (Array2<u32>, Vec<usize>) {
     let (h, w) = set.dim();
     let mut labels = Array2::<u32>::zeros((h, w));
     let mut sizes = Vec::new();

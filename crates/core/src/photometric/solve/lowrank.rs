@@ -266,8 +266,8 @@ fn recover(d: &[f32], xa: &mut [f32], n: usize, p: usize) -> Result<()> {
 }
 
 /// Singular-value thresholding `U max(Σ - τ, 0) Vᵀ` of `x`, through the
-/// eigen-decomposition of the Gram matrix `x xᵀ` (lower half only, single
-/// precision products, the `n x n` eigen-decomposition in double): with the
+/// eigen-decomposition of the Gram matrix `x xᵀ` (single precision
+/// products, the `n x n` eigen-decomposition in double): with the
 /// `r` eigenvectors `U_r` whose singular values exceed `τ`, the result is
 /// `U_r F U_rᵀ x`, `F = diag(max(σ - τ, 0) / σ)`: two `r x n x P` products
 /// instead of one `n x n x P`.
@@ -331,10 +331,7 @@ impl Svt {
             })
             .reduce(zero, |a, b| a + b);
         self.gram = g;
-        let g = Mat::<f64>::from_fn(n, n, |i, j| {
-            let (i, j) = if i >= j { (i, j) } else { (j, i) };
-            self.gram[(i, j)] as f64
-        });
+        let g = Mat::<f64>::from_fn(n, n, |i, j| self.gram[(i, j)] as f64);
         g.self_adjoint_eigen(Side::Lower)
             .map_err(|e| Error::parameter("images", format!("low-rank solve: {e:?}")))
     }
