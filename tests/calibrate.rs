@@ -284,3 +284,25 @@ fn automatic_mask_finds_the_object_and_fills_its_holes() {
             .contains("black")
     );
 }
+
+#[test]
+fn matte_plane_gives_relative_intensities() {
+    // A flat grey card facing the camera: i_k = ρ e_k l_z.
+    let truth = random_lights(12, 31);
+    let mut g = Gen(4);
+    let e: Vec<f64> = (0..12).map(|_| 0.5 + g.next()).collect();
+    let images = ndarray::Array4::from_shape_fn((12, 30, 40, 1), |(k, _, _, _)| {
+        (0.4 * e[k] * truth[k][2]) as f32
+    });
+    let mask = Array2::from_elem((30, 40), true);
+    let est = matte_intensities(images.view(), mask.view(), &truth, MatteShape::Plane).unwrap();
+    let mean = e.iter().sum::<f64>() / 12.0;
+    for (a, b) in est.iter().zip(&e) {
+        assert!(
+            (a[0] / (b / mean) - 1.0).abs() < 1e-4,
+            "{} vs {}",
+            a[0],
+            b / mean
+        );
+    }
+}
