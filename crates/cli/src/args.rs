@@ -18,7 +18,7 @@ pub struct Args {
     /// replace an existing output file.
     #[arg(long, global = true)]
     pub force: bool,
-    /// Worker threads (default: all cores).
+    /// Worker threads (default: `PHOTOFORM_NUM_THREADS`, else all cores).
     #[arg(long, short, global = true, value_name = "N")]
     pub jobs: Option<usize>,
     /// The command.

@@ -51,7 +51,19 @@ pub const MAX_JOBS: usize = 256;
 /// reported on stderr and give [`Status::PartialFailure`].
 pub fn run(args: Args) -> Result<Status> {
     output::handle_interrupts()?;
-    if let Some(n) = args.jobs {
+    let from_env = match std::env::var("PHOTOFORM_NUM_THREADS") {
+        Ok(v) if !v.trim().is_empty() && args.jobs.is_none() => Some(
+            v.trim()
+                .parse::<usize>()
+                .ok()
+                .filter(|n| (1..=MAX_JOBS).contains(n))
+                .with_context(|| {
+                    format!("PHOTOFORM_NUM_THREADS={v:?}: expected 1 to {MAX_JOBS} worker threads")
+                })?,
+        ),
+        _ => None,
+    };
+    if let Some(n) = args.jobs.or(from_env) {
         if n == 0 || n > MAX_JOBS {
             bail!("--jobs {n}: expected 1 to {MAX_JOBS} worker threads");
         }

@@ -62,7 +62,7 @@ pub fn convert<'py>(
     let mut dst = out.map(Output::extract).transpose()?;
     let dst_view = dst.as_mut().map(Output::view).transpose()?;
     let view = input.view();
-    let result = py.detach(|| core(route.run_samples(&view, dst_view)))?;
+    let result = crate::pool::detach(py, || core(route.run_samples(&view, dst_view)))?;
     Ok(match (result, out) {
         (None, Some(o)) => o.clone(),
         (Some(Image::U8(a)), _) => squeeze(a).into_pyarray(py).into_any(),

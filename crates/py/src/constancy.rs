@@ -41,7 +41,7 @@ pub fn estimate_illuminant<'py>(
     let opts = EstimateOptions { saturation, black };
     let input = Input::extract(image, "image")?;
     let view = input.view();
-    let e = py.detach(|| core(cc::estimate_samples(&view, &m, &opts)))?;
+    let e = crate::pool::detach(py, || core(cc::estimate_samples(&view, &m, &opts)))?;
     Ok(ndarray::arr1(&e).into_pyarray(py).into_any())
 }
 
@@ -82,7 +82,7 @@ pub fn correct<'py>(
     };
     let input = Input::extract(image, "image")?;
     let view = input.view();
-    let out = py.detach(|| core(cc::correct_samples(&view, e, &form, clip, output)))?;
+    let out = crate::pool::detach(py, || core(cc::correct_samples(&view, e, &form, clip, output)))?;
     Ok(match out {
         Image::F32(a) => a.into_pyarray(py).into_any(),
         Image::U8(a) => a.into_pyarray(py).into_any(),
@@ -162,7 +162,7 @@ pub fn evaluate<'py>(
         }
     };
     let opts = EstimateOptions { saturation, black };
-    let results = py.detach(|| {
+    let results = crate::pool::detach(py, || {
         core(cc::load_constancy_set(&path).and_then(|set| cc::evaluate(&set, &ms, &opts, srgb)))
     })?;
     let d = PyDict::new(py);

@@ -77,7 +77,7 @@ pub fn compose<'py>(
             )));
         }
     };
-    let out = py.detach(|| -> PyResult<Array3<f32>> {
+    let out = crate::pool::detach(py, || -> PyResult<Array3<f32>> {
         let (af, sf) = (core(av.floats("albedo"))?, core(sv.floats("shading"))?);
         core(ii::compose(image3(&af, "albedo")?, image3(&sf, "shading")?))
     })?;
@@ -100,7 +100,7 @@ pub fn dominant_colour<'py>(
     let ai = Input::extract(albedo, "albedo")?;
     let av = ai.view();
     let m = mask.map(|m| mask_owned(m, "mask")).transpose()?;
-    let c = py.detach(|| -> PyResult<[f32; 3]> {
+    let c = crate::pool::detach(py, || -> PyResult<[f32; 3]> {
         let af = core(av.floats("albedo"))?;
         core(ii::dominant_colour(
             image3(&af, "albedo")?,
@@ -138,7 +138,7 @@ pub fn recolour<'py>(
     let m = mask.map(|m| mask_owned(m, "mask")).transpose()?;
     let b = bits(&av);
     let new = colour.map(|v| v as f32);
-    let (albedo, old, image) = py.detach(|| -> PyResult<Recoloured> {
+    let (albedo, old, image) = crate::pool::detach(py, || -> PyResult<Recoloured> {
         let af = core(av.floats("albedo"))?;
         let (a, old) = core(ii::recolour(
             image3(&af, "albedo")?,
@@ -212,7 +212,7 @@ pub fn decompose<'py>(
         }
         _ => None,
     };
-    let d = py.detach(|| -> PyResult<ii::Decomposition> {
+    let d = crate::pool::detach(py, || -> PyResult<ii::Decomposition> {
         let f = core(view.floats("images"))?;
         let mv = m.as_ref().map(|m| m.view());
         match (method, &lights) {
@@ -276,7 +276,7 @@ pub fn lmse<'py>(
     );
     let (cv, ev) = (ci.view(), ei.view());
     let m = mask.map(|m| mask_owned(m, "mask")).transpose()?;
-    py.detach(|| -> PyResult<f64> {
+    crate::pool::detach(py, || -> PyResult<f64> {
         let (cf, ef) = (core(cv.floats("correct"))?, core(ev.floats("estimate"))?);
         core(ii::lmse(
             image3(&cf, "correct")?,

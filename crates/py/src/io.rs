@@ -96,7 +96,7 @@ pub fn load_dataset(
         subtract_ambient,
         directx,
     };
-    let ds = py.detach(|| core(core_load(&path, &opts)))?;
+    let ds = crate::pool::detach(py, || core(core_load(&path, &opts)))?;
     let images = if ds.images.dim().3 == 1 {
         ds.images.index_axis_move(Axis(3), 0).into_dyn()
     } else {

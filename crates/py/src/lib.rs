@@ -8,6 +8,10 @@ mod error;
 mod intrinsic;
 mod io;
 mod photometric;
+mod pool;
+
+/// The most threads `set_num_threads` / `PHOTOFORM_NUM_THREADS` accept.
+pub const MAX_THREADS: usize = 1024;
 
 use pyo3::prelude::*;
 
@@ -25,6 +29,9 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 #[pymodule]
 fn _photoform(m: &Bound<'_, PyModule>) -> PyResult<()> {
     error::register(m)?;
+    pool::init_from_env()?;
+    m.add_function(wrap_pyfunction!(pool::set_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(pool::get_num_threads, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<photometric::NormalMap>()?;
     m.add_class::<photometric::Integrability>()?;

@@ -164,7 +164,7 @@ pub fn photometric_stereo(
     let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
-    let out = py.detach(|| {
+    let out = crate::pool::detach(py, || {
         on_stack(&view, mask_view.as_ref(), |stack, mask| {
             ps::solve(stack, &lights, mask, &opts)
         })
@@ -246,7 +246,7 @@ pub fn reject_images(
     let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
-    let r = py.detach(|| {
+    let r = crate::pool::detach(py, || {
         on_stack(&view, mask_view.as_ref(), |stack, mask| {
             ps::reject_images(stack, &lights, mask, &opts)
         })
@@ -313,7 +313,7 @@ pub fn integrability(
     let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
-    let (g, res) = py.detach(|| -> PyResult<_> {
+    let (g, res) = crate::pool::detach(py, || -> PyResult<_> {
         let f = core(view.floats("normals"))?;
         let n = normals_view(&f, "normals")?;
         let mask_cow = mask_view.as_ref().map(|m| m.mask());
@@ -395,7 +395,7 @@ pub fn integrate<'py>(
             Ok(core(photoform::samples::plane(&f.view(), what, "(h, w)"))?.to_owned())
         };
         let g = core(Gradients::new(grad(0, "p")?, grad(1, "q")?))?;
-        py.detach(|| {
+        crate::pool::detach(py, || {
             core(depth_from_gradients(
                 &g,
                 mask.as_ref().map(|m| m.view()),
@@ -405,7 +405,7 @@ pub fn integrate<'py>(
     } else {
         let input = Input::extract(data, "normals")?;
         let v = input.view();
-        py.detach(|| -> PyResult<Array2<f32>> {
+        crate::pool::detach(py, || -> PyResult<Array2<f32>> {
             let f = core(v.floats("normals"))?;
             let n = normals_view(&f, "normals")?;
             Ok(core(depth_from_normals(
@@ -434,7 +434,7 @@ pub fn angular_error<'py>(
     let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
     let (va, vb) = (a.view(), b.view());
     let mask_view = mask_input.as_ref().map(|m| m.view());
-    let e = py.detach(|| -> PyResult<Array2<f32>> {
+    let e = crate::pool::detach(py, || -> PyResult<Array2<f32>> {
         let (fa, fb) = (core(va.floats("normals"))?, core(vb.floats("normals_gt"))?);
         let mask_cow = mask_view.as_ref().map(|m| m.mask());
         let m = mask_cow
@@ -607,7 +607,7 @@ pub fn render(
         specular,
         shininess,
     };
-    let s = py.detach(|| core(ps::render(&lights, &opts)))?;
+    let s = crate::pool::detach(py, || core(ps::render(&lights, &opts)))?;
     let images = if s.images.dim().3 == 1 {
         s.images.index_axis_move(Axis(3), 0).into_dyn()
     } else {
@@ -672,7 +672,7 @@ pub fn calibrate_lights<'py>(
     let mask_input = Input::extract(mask, "mask")?;
     let view = input.view();
     let mask_view = mask_input.view();
-    let cal = py.detach(|| {
+    let cal = crate::pool::detach(py, || {
         on_stack(&view, Some(&mask_view), |stack, mask| {
             ps::calibrate_mirror_sphere(stack, mask.expect("mask given"))
         })
@@ -735,7 +735,7 @@ pub fn matte_intensities<'py>(
     let mask_input = Input::extract(mask, "mask")?;
     let view = input.view();
     let mask_view = mask_input.view();
-    let e = py.detach(|| {
+    let e = crate::pool::detach(py, || {
         on_stack(&view, Some(&mask_view), |stack, mask| {
             ps::matte_intensities(stack, mask.expect("mask given"), &dirs, shape)
         })
@@ -786,7 +786,7 @@ pub fn render_mirror_sphere<'py>(
         ambient,
         supersample,
     };
-    let (images, mask) = py.detach(|| core(ps::render_mirror_sphere(&lights, &opts)))?;
+    let (images, mask) = crate::pool::detach(py, || core(ps::render_mirror_sphere(&lights, &opts)))?;
     let images = images.index_axis_move(Axis(3), 0);
     Ok((
         images.into_pyarray(py).into_any().unbind(),
@@ -826,7 +826,7 @@ pub fn estimate_intensities<'py>(
     let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
-    let e = py.detach(|| {
+    let e = crate::pool::detach(py, || {
         on_stack(&view, mask_view.as_ref(), |stack, mask| {
             ps::estimate_intensities(stack, &lights, mask)
         })
@@ -853,7 +853,7 @@ pub fn estimate_intensities<'py>(
 pub fn auto_mask(py: Python<'_>, images: &Bound<'_, PyAny>) -> PyResult<(Py<PyAny>, f32)> {
     let input = Input::extract(images, "images")?;
     let view = input.view();
-    let (mask, level) = py.detach(|| on_stack(&view, None, |stack, _| ps::auto_mask(stack)))?;
+    let (mask, level) = crate::pool::detach(py, || on_stack(&view, None, |stack, _| ps::auto_mask(stack)))?;
     Ok((mask.into_pyarray(py).into_any().unbind(), level))
 }
 

@@ -34,7 +34,7 @@ use crate::error::{Error, Result};
 use crate::photometric::lights::Lights;
 use nalgebra::{Matrix3, Vector3};
 use ndarray::{Array2, Array3, ArrayView2, ArrayView4, Axis};
-use plan::{ChunkOut, Plan, Scratch, solve_chunk};
+use plan::{ChunkOut, Plan, solve_chunk, with_scratch};
 use rayon::prelude::*;
 
 /// ITU-R BT.601 luma weights (R, G, B), what OpenCV's `COLOR_RGB2GRAY` uses.
@@ -371,21 +371,20 @@ pub fn solve(
                 .zip(used.par_chunks_mut(rows_per_chunk * w))
                 .zip(residual.par_chunks_mut(rows_per_chunk * w))
                 .enumerate()
-                .for_each_init(
-                    Scratch::default,
-                    |scratch, (chunk, ((((nrm, alb), ok), usd), res))| {
-                        let r0 = chunk * rows_per_chunk;
-                        let r1 = (r0 + rows_per_chunk).min(h);
-                        let out = ChunkOut {
-                            normals: nrm,
-                            albedo: alb,
-                            solved: ok,
-                            used: usd,
-                            residual: res,
-                        };
-                        solve_chunk(plan, &images, mask.as_ref(), r0, r1, w, scratch, out);
-                    },
-                );
+                .for_each(|(chunk, ((((nrm, alb), ok), usd), res))| {
+                    let r0 = chunk * rows_per_chunk;
+                    let r1 = (r0 + rows_per_chunk).min(h);
+                    let out = ChunkOut {
+                        normals: nrm,
+                        albedo: alb,
+                        solved: ok,
+                        used: usd,
+                        residual: res,
+                    };
+                    with_scratch(|scratch| {
+                        solve_chunk(plan, &images, mask.as_ref(), r0, r1, w, scratch, out)
+                    });
+                });
         }
     }
 

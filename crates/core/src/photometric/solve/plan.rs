@@ -158,6 +158,23 @@ pub(super) struct Scratch {
     pub(super) pixel: super::robust::Pixel,
 }
 
+thread_local! {
+    /// Each thread's chunk buffers, kept between chunks and between calls:
+    /// concurrent solves (Python threads, Dask's threaded scheduler) then
+    /// neither allocate nor fault in fresh pages per chunk, which is where
+    /// they used to contend (`mmap`/`munmap` serialise page faults).
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+}
+
+/// Runs `f` with this thread's [`Scratch`] (a fresh one if it is in use:
+/// never, unless a kernel itself waits on rayon work).
+pub(super) fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut s) => f(&mut s),
+        Err(_) => f(&mut Scratch::default()),
+    })
+}
+
 /// Resizes without caring about old contents (every slot is rewritten).
 pub(super) fn fit<T: Clone + Default>(v: &mut Vec<T>, len: usize) {
     if v.len() != len {
