@@ -200,7 +200,7 @@ fn intensities_are_estimated_from_the_images_alone() {
     )
     .unwrap();
     let bare = Lights::new(&truth).unwrap();
-    let est = estimate_intensities(scene.images.view(), &bare, None).unwrap();
+    let est = estimate_intensities(&scene.images.view(), &bare, None).unwrap();
     let mean = e.iter().map(|v| v[0]).sum::<f64>() / 24.0;
     for (k, (a, b)) in est.iter().zip(&e).enumerate() {
         assert!(
@@ -237,7 +237,7 @@ fn intensities_are_estimated_from_the_images_alone() {
     assert!(diff < 1e-3, "{diff}");
     // Wrong counts are errors.
     let few = Lights::new(&truth[..5]).unwrap();
-    assert!(estimate_intensities(scene.images.view(), &few, None).is_err());
+    assert!(estimate_intensities(&scene.images.view(), &few, None).is_err());
 }
 
 #[test]
@@ -264,7 +264,7 @@ fn automatic_mask_finds_the_object_and_fills_its_holes() {
         }
         img[[3, 3, 0]] = 0.9;
     }
-    let (mask, level) = auto_mask(images.view()).unwrap();
+    let (mask, level) = auto_mask(&images.view()).unwrap();
     assert!(level > 0.0);
     let diff = mask
         .iter()
@@ -278,7 +278,7 @@ fn automatic_mask_finds_the_object_and_fills_its_holes() {
     assert!(!mask[[3, 3]], "the speck is dropped");
     let black = ndarray::Array4::<f32>::zeros((3, 10, 10, 1));
     assert!(
-        auto_mask(black.view())
+        auto_mask(&black.view())
             .unwrap_err()
             .to_string()
             .contains("black")

@@ -9,7 +9,7 @@
 use assert_cmd::Command;
 use ndarray::Array3;
 use photoform::io::{LoadOptions, ReadOptions, load_dataset, read_image, read_mat_variable};
-use photoform::photometric::{Method, SolveOptions, angular_error, error_stats, solve};
+use photoform::photometric::{Method, SolveOptions, angular_error, error_stats, solve_stack};
 use std::path::{Path, PathBuf};
 
 fn data_dir() -> Option<PathBuf> {
@@ -44,8 +44,8 @@ fn diligent_ball_least_squares_scores_the_published_figure() {
     let gt = ds.normals_gt.clone().unwrap();
     // Least squares with the given lights, scored against the truth.
     let score = |lights: &photoform::photometric::Lights| {
-        let out = solve(
-            ds.images.view(),
+        let out = solve_stack(
+            &ds.images,
             lights,
             Some(mask.view()),
             &SolveOptions::default(),
@@ -114,15 +114,15 @@ fn the_official_l2_recipe_reproduces_every_published_figure() {
         };
         assert_eq!(opts.clip, Some(1.0), "{folder}");
         let mask = ds.mask.as_ref().map(|m| m.view());
-        let out = solve(ds.images.view(), &ds.lights, mask, &opts).unwrap();
+        let out = solve_stack(&ds.images, &ds.lights, mask, &opts).unwrap();
         let gt = ds.normals_gt.as_ref().unwrap();
         let err = benchmark_error(out.normals.view(), gt.view(), mask).unwrap();
         let mean = error_stats(err.iter()).unwrap().mean;
         assert!((mean - want).abs() < 0.01, "{folder}: {mean:.4} vs {want}");
         // Without the clip the figure is off (the ball: 4.17).
         if folder == "diligent/ballPNG" {
-            let plain = solve(
-                ds.images.view(),
+            let plain = solve_stack(
+                &ds.images,
                 &ds.lights,
                 ds.mask.as_ref().map(|m| m.view()),
                 &SolveOptions::default(),
@@ -166,13 +166,13 @@ fn estimated_intensities_reach_the_calibrated_figures() {
             ..Default::default()
         };
         let score = |lights: &Lights| {
-            let out = solve(ds.images.view(), lights, mask, &opts).unwrap();
+            let out = solve_stack(&ds.images, lights, mask, &opts).unwrap();
             let e = benchmark_error(out.normals.view(), gt.view(), mask).unwrap();
             error_stats(e.iter()).unwrap().mean
         };
         let plain = score(&ds.lights);
         assert!(plain > without, "{folder} without intensities: {plain:.3}");
-        let e = estimate_intensities(ds.images.view(), &ds.lights, mask).unwrap();
+        let e = estimate_intensities(&ds.images, &ds.lights, mask).unwrap();
         let rows: Vec<Vec<f64>> = e.iter().map(|r| r.to_vec()).collect();
         let lights = Lights::new(ds.lights.directions())
             .unwrap()
@@ -245,13 +245,13 @@ fn sphere_gray25_srgb_threshold_matches_the_analytic_sphere() {
         method: Method::Threshold,
         ..Default::default()
     };
-    let out = solve(ds.images.view(), &ds.lights, None, &solve_opts).unwrap();
+    let out = solve_stack(&ds.images, &ds.lights, None, &solve_opts).unwrap();
     let med = median_error_on_disc(&out.normals, 0.7);
     assert!(med < 1.5, "median {med}");
 
     // The exercise's convention (values as stored, z = 0.5) is ~20 degrees off.
     let ds = load_dataset(&data.join("cv1/SphereGray25"), &LoadOptions::default()).unwrap();
-    let out = solve(ds.images.view(), &ds.lights, None, &solve_opts).unwrap();
+    let out = solve_stack(&ds.images, &ds.lights, None, &solve_opts).unwrap();
     let med_raw = median_error_on_disc(&out.normals, 0.7);
     assert!(med_raw > 10.0, "raw median {med_raw}");
 }
@@ -266,7 +266,8 @@ fn exercise_and_yale_lights_follow_the_frame() {
         .iter()
         .position(|n| n == "Sphere_1.0_1.0.png")
         .unwrap();
-    let img = ds.images.index_axis(ndarray::Axis(0), k);
+    let all = ds.images.to_array().unwrap();
+    let img = all.index_axis(ndarray::Axis(0), k);
     let half = |right: bool, top: bool| -> f32 {
         let mut s = 0.0;
         for r in 0..512 {
@@ -283,7 +284,7 @@ fn exercise_and_yale_lights_follow_the_frame() {
     assert!(d[0] > 0.0 && d[1] > 0.0);
     // The recovered sphere has nx > 0 on its right and ny > 0 at its top
     // (smaller than the truth with the exercise's z = 0.5, but with the right signs).
-    let out = solve(ds.images.view(), &ds.lights, None, &SolveOptions::default()).unwrap();
+    let out = solve_stack(&ds.images, &ds.lights, None, &SolveOptions::default()).unwrap();
     assert!(out.normals[[256, 400, 0]] > 0.2 && out.normals[[120, 256, 1]] > 0.2);
     assert!(out.normals[[256, 100, 0]] < -0.2 && out.normals[[400, 256, 1]] < -0.2);
 
@@ -295,7 +296,8 @@ fn exercise_and_yale_lights_follow_the_frame() {
         .iter()
         .position(|n| n.contains("A+050E+00"))
         .unwrap();
-    let img = ds.images.index_axis(ndarray::Axis(0), k);
+    let all = ds.images.to_array().unwrap();
+    let img = all.index_axis(ndarray::Axis(0), k);
     let (mut left, mut right) = (0.0, 0.0);
     for r in 0..192 {
         for c in 0..168 {
@@ -309,7 +311,7 @@ fn exercise_and_yale_lights_follow_the_frame() {
     assert!(left > 1.5 * right, "left {left} right {right}");
     assert!(ds.lights.directions()[k][0] < -0.5);
     // Ambient subtracted and clipped: no negative value.
-    assert!(ds.images.iter().all(|&v| v >= 0.0));
+    assert!(ds.images.to_array().unwrap().iter().all(|&v| v >= 0.0));
 }
 
 fn cli() -> Command {
@@ -412,7 +414,7 @@ fn automatic_masks_agree_with_the_uw_masks() {
         let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
         let (images, _) = photoform::io::load_stack(&paths, &ReadOptions::default()).unwrap();
         let own = photoform::io::read_mask(&dir.join(format!("{obj}.mask.tga"))).unwrap();
-        let (mask, _) = auto_mask(images.view()).unwrap();
+        let (mask, _) = auto_mask(&images.view()).unwrap();
         let inter = mask
             .iter()
             .zip(own.iter())

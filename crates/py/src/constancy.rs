@@ -82,7 +82,9 @@ pub fn correct<'py>(
     };
     let input = Input::extract(image, "image")?;
     let view = input.view();
-    let out = crate::pool::detach(py, || core(cc::correct_samples(&view, e, &form, clip, output)))?;
+    let out = crate::pool::detach(py, || {
+        core(cc::correct_samples(&view, e, &form, clip, output))
+    })?;
     Ok(match out {
         Image::F32(a) => a.into_pyarray(py).into_any(),
         Image::U8(a) => a.into_pyarray(py).into_any(),

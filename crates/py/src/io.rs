@@ -95,12 +95,17 @@ pub fn load_dataset(
         light_z,
         subtract_ambient,
         directx,
+        ..Default::default()
     };
-    let ds = crate::pool::detach(py, || core(core_load(&path, &opts)))?;
-    let images = if ds.images.dim().3 == 1 {
-        ds.images.index_axis_move(Axis(3), 0).into_dyn()
+    let (ds, images) = crate::pool::detach(py, || -> PyResult<_> {
+        let ds = core(core_load(&path, &opts))?;
+        let images = core(ds.images.to_array())?;
+        Ok((ds, images))
+    })?;
+    let images = if images.dim().3 == 1 {
+        images.index_axis_move(Axis(3), 0).into_dyn()
     } else {
-        ds.images.into_dyn()
+        images.into_dyn()
     };
     let none = || py.None();
     Ok(Dataset {

@@ -248,7 +248,7 @@ pub fn reject_images(
     let mask_view = mask_input.as_ref().map(|m| m.view());
     let r = crate::pool::detach(py, || {
         on_stack(&view, mask_view.as_ref(), |stack, mask| {
-            ps::reject_images(stack, &lights, mask, &opts)
+            ps::reject_images(&stack, &lights, mask, &opts)
         })
     })?;
     Ok((r.kept, r.dropped))
@@ -786,7 +786,8 @@ pub fn render_mirror_sphere<'py>(
         ambient,
         supersample,
     };
-    let (images, mask) = crate::pool::detach(py, || core(ps::render_mirror_sphere(&lights, &opts)))?;
+    let (images, mask) =
+        crate::pool::detach(py, || core(ps::render_mirror_sphere(&lights, &opts)))?;
     let images = images.index_axis_move(Axis(3), 0);
     Ok((
         images.into_pyarray(py).into_any().unbind(),
@@ -828,7 +829,7 @@ pub fn estimate_intensities<'py>(
     let mask_view = mask_input.as_ref().map(|m| m.view());
     let e = crate::pool::detach(py, || {
         on_stack(&view, mask_view.as_ref(), |stack, mask| {
-            ps::estimate_intensities(stack, &lights, mask)
+            ps::estimate_intensities(&stack, &lights, mask)
         })
     })?;
     let n = e.len();
@@ -853,7 +854,9 @@ pub fn estimate_intensities<'py>(
 pub fn auto_mask(py: Python<'_>, images: &Bound<'_, PyAny>) -> PyResult<(Py<PyAny>, f32)> {
     let input = Input::extract(images, "images")?;
     let view = input.view();
-    let (mask, level) = crate::pool::detach(py, || on_stack(&view, None, |stack, _| ps::auto_mask(stack)))?;
+    let (mask, level) = crate::pool::detach(py, || {
+        on_stack(&view, None, |stack, _| ps::auto_mask(&stack))
+    })?;
     Ok((mask.into_pyarray(py).into_any().unbind(), level))
 }
 

@@ -16,7 +16,9 @@ static POOL: RwLock<Option<Arc<rayon::ThreadPool>>> = RwLock::new(None);
 pub const ENV: &str = "PHOTOFORM_NUM_THREADS";
 
 fn current() -> Option<Arc<rayon::ThreadPool>> {
-    POOL.read().map(|p| p.clone()).unwrap_or_else(|e| e.into_inner().clone())
+    POOL.read()
+        .map(|p| p.clone())
+        .unwrap_or_else(|e| e.into_inner().clone())
 }
 
 fn build(n: usize) -> PyResult<rayon::ThreadPool> {

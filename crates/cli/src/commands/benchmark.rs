@@ -9,7 +9,7 @@ use crate::{BenchmarkArgs, Status, flag, say};
 use anyhow::{Context, Result, bail};
 use ndarray::ArrayView2;
 use photoform::io::{Layout, LoadOptions, load_dataset, write_rgb8};
-use photoform::photometric::{Method, SolveOptions, benchmark_error, error_stats, solve};
+use photoform::photometric::{Method, SolveOptions, benchmark_error, error_stats, solve_stack};
 use serde::Serialize;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -185,6 +185,7 @@ pub(crate) fn run_benchmark(a: &BenchmarkArgs, quiet: bool, force: bool) -> Resu
     let load = LoadOptions {
         layout,
         srgb: a.srgb,
+        pack: true,
         ..Default::default()
     };
     if !(a.error_max.is_finite() && a.error_max > 0.0) {
@@ -312,7 +313,7 @@ fn bench_dataset(
             ..*base
         };
         let t = Instant::now();
-        let nm = solve(ds.images.view(), &ds.lights, mask, &opts)?;
+        let nm = solve_stack(&ds.images, &ds.lights, mask, &opts)?;
         let seconds = t.elapsed().as_secs_f64();
         let err = benchmark_error(nm.normals.view(), gt.view(), mask)?;
         let stats = error_stats(err.iter())

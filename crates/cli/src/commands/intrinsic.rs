@@ -241,7 +241,8 @@ pub(crate) fn run_decompose(
                 method: Method::Threshold,
                 ..Default::default()
             };
-            let d = from_photometric_stereo(ds.images.view(), &ds.lights, m, &opts)?;
+            let images = ds.images.to_array()?;
+            let d = from_photometric_stereo(images.view(), &ds.lights, m, &opts)?;
             let files: Vec<PathBuf> = ds.names.iter().map(PathBuf::from).collect();
             stack_outputs(&mut out, "ps", &unique_names(&files, stem), &d)
         }

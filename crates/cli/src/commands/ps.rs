@@ -12,15 +12,15 @@ use photoform::integrate::{
     shaded_depth,
 };
 use photoform::io::{
-    Layout, LoadOptions, encode_normal_map, load_dataset, read_mask, write_colourmapped, write_exr,
-    write_exr_depth, write_obj, write_ply, write_png,
+    Layout, LoadOptions, MaskChoice, encode_normal_map, load_dataset, write_colourmapped,
+    write_exr, write_exr_depth, write_obj, write_ply, write_png,
 };
 use photoform::photometric::{
     ColourMode, Lights, Method, RejectOptions, Robust, auto_mask, estimate_intensities,
     reject_images,
 };
 use photoform::photometric::{
-    ErrorStats, NormalMap, SolveOptions, angular_error, error_stats, solve,
+    ErrorStats, NormalMap, SolveOptions, angular_error, error_stats, solve_stack,
 };
 use serde::Serialize;
 use std::path::Path;
@@ -178,6 +178,9 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
         light_z: a.light_z,
         subtract_ambient: !a.keep_ambient,
         directx: a.directx,
+        // Set per dataset from `--mask` (process_dataset).
+        mask: MaskChoice::Dataset,
+        pack: true,
     };
     load.check()
         .map_err(|e| flag(e, &[("light_z", "--light-z")]))?;
@@ -519,17 +522,23 @@ fn ms(t: Instant) -> f64 {
 /// solved is an error too.
 pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Summary> {
     let t0 = Instant::now();
-    let mut ds = load_dataset(dataset, &cfg.load)?;
+    // The images are read with the mask they will be solved on, keeping
+    // only its pixels; an automatic mask needs them all, and packs after.
+    let mut load = cfg.load.clone();
+    load.mask = match &cfg.mask {
+        MaskSource::DatasetOrAuto | MaskSource::DatasetOrNone => MaskChoice::Dataset,
+        MaskSource::None | MaskSource::Auto => MaskChoice::Ignore,
+        MaskSource::File(f) => MaskChoice::File(f.clone()),
+    };
+    let mut ds = load_dataset(dataset, &load)?;
     let t_load = ms(t0);
     let mut auto_level = None;
     let mask_used = match &cfg.mask {
         MaskSource::DatasetOrAuto | MaskSource::DatasetOrNone if ds.mask.is_some() => "dataset",
-        MaskSource::DatasetOrNone | MaskSource::None => {
-            ds.mask = None;
-            "none"
-        }
-        MaskSource::Auto | MaskSource::DatasetOrAuto => match auto_mask(ds.images.view()) {
+        MaskSource::DatasetOrNone | MaskSource::None => "none",
+        MaskSource::Auto | MaskSource::DatasetOrAuto => match auto_mask(&ds.images) {
             Ok((m, level)) => {
+                ds.images = ds.images.pack(&m)?;
                 ds.mask = Some(m);
                 auto_level = Some(level);
                 "auto"
@@ -539,20 +548,7 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
             // is solved without a mask, and the solve says what is wrong.
             Err(_) => "none",
         },
-        MaskSource::File(f) => {
-            let m = read_mask(f)?;
-            let (h, w) = ds.size();
-            if m.dim() != (h, w) {
-                bail!(
-                    "--mask {}: {}x{} pixels, but the images are {w}x{h}",
-                    f.display(),
-                    m.ncols(),
-                    m.nrows()
-                );
-            }
-            ds.mask = Some(m);
-            "file"
-        }
+        MaskSource::File(_) => "file",
     };
 
     // --images, then --spread among them.
@@ -578,7 +574,7 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
             idx = pick.iter().map(|&p| idx[p]).collect();
         }
         ds.lights = ds.lights.subset(&idx)?;
-        ds.images = ds.images.select(Axis(0), &idx);
+        ds.images = ds.images.select(&idx)?;
         ds.names = idx.iter().map(|&k| ds.names[k].clone()).collect();
         selected = Some(
             ds.names
@@ -598,7 +594,7 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
     let kept = match &cfg.reject {
         Some(r) => {
             let mask = ds.mask.as_ref().map(|m| m.view());
-            let rej = reject_images(ds.images.view(), &ds.lights, mask, r)?;
+            let rej = reject_images(&ds.images, &ds.lights, mask, r)?;
             dropped = rej
                 .dropped
                 .iter()
@@ -607,15 +603,16 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
                     reason: why.clone(),
                 })
                 .collect();
-            let (i, l) = rej.apply(ds.images.view(), &ds.lights)?;
+            let images = ds.images.select(&rej.kept)?;
+            let lights = ds.lights.subset(&rej.kept)?;
             let names: Vec<String> = rej.kept.iter().map(|&k| ds.names[k].clone()).collect();
-            Some((i, l, names))
+            Some((images, lights, names))
         }
         None => None,
     };
     let (images, lights, kept_names) = match &kept {
-        Some((i, l, n)) => (i.view(), l, n.as_slice()),
-        None => (ds.images.view(), &ds.lights, ds.names.as_slice()),
+        Some((i, l, n)) => (i, l, n.as_slice()),
+        None => (&ds.images, &ds.lights, ds.names.as_slice()),
     };
     let estimated = if cfg.estimate_intensities {
         let e = estimate_intensities(images, lights, ds.mask.as_ref().map(|m| m.view()))?;
@@ -628,7 +625,7 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         None
     };
     let lights = estimated.as_ref().map_or(lights, |(l, _)| l);
-    let nm = solve(images, lights, ds.mask.as_ref().map(|m| m.view()), &opts)?;
+    let nm = solve_stack(images, lights, ds.mask.as_ref().map(|m| m.view()), &opts)?;
     let t_solve = ms(t);
 
     let t = Instant::now();

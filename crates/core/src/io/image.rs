@@ -66,6 +66,8 @@ pub struct ImageInfo {
     pub channels: usize,
     /// Bytes the decoder needs for the file's own pixel format.
     pub native_bytes: u64,
+    /// Bits per sample in the file (8, 16, or 32 for float).
+    pub bits: u8,
 }
 
 impl ImageInfo {
@@ -107,6 +109,7 @@ fn exr_info(meta: &exr::meta::MetaData, path: &Path) -> Result<ImageInfo> {
         height: h,
         channels: if n >= 3 { 3 } else { 1 },
         native_bytes: crate::limits::bytes_of(&[w, h, n.max(1)], 4).min(u64::MAX as u128) as u64,
+        bits: 32,
     })
 }
 
@@ -118,6 +121,11 @@ fn image_info(decoder: &impl image::ImageDecoder) -> ImageInfo {
         height: h as usize,
         channels: if ct.has_color() { 3 } else { 1 },
         native_bytes: decoder.total_bytes(),
+        bits: match ct.bytes_per_pixel() / ct.channel_count().max(1) {
+            1 => 8,
+            2 => 16,
+            _ => 32,
+        },
     }
 }
 
@@ -212,6 +220,92 @@ pub fn decode_image(bytes: &[u8], path: &Path, opts: &ReadOptions) -> Result<Dec
     check_info(path, &image_info(&decoder))?;
     let img = DynamicImage::from_decoder(decoder).map_err(|e| decode_error(path, e))?;
     Ok(from_dynamic(img, opts.srgb))
+}
+
+/// Samples of a decoded image at the precision of the file: what a
+/// [`crate::photometric::Stack`] keeps.
+#[derive(Debug, Clone, PartialEq)]
+pub enum NativeSamples {
+    /// 8-bit samples.
+    U8(Vec<u8>),
+    /// 16-bit samples.
+    U16(Vec<u16>),
+    /// Linear float samples (float files, and anything decoded from sRGB).
+    F32(Vec<f32>),
+}
+
+/// A decoded image at the precision of the file, `[row][column][channel]`
+/// with `channels` 1 or 3 (alpha dropped).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NativeImage {
+    /// Width.
+    pub width: usize,
+    /// Height.
+    pub height: usize,
+    /// 1 or 3.
+    pub channels: usize,
+    /// The samples.
+    pub samples: NativeSamples,
+}
+
+/// Reads an image as [`read_image`] does, but keeps 8- and 16-bit samples
+/// as integers (sRGB decoding, when asked for, gives floats).
+///
+/// # Errors
+/// As [`read_image`].
+pub fn read_image_native(path: &Path, opts: &ReadOptions) -> Result<NativeImage> {
+    read_image_info(path)?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let floats = |img: DecodedImage| {
+        let (h, w, c) = img.data.dim();
+        NativeImage {
+            width: w,
+            height: h,
+            channels: c,
+            samples: NativeSamples::F32(img.data.into_raw_vec_and_offset().0),
+        }
+    };
+    if opts.srgb || bytes.starts_with(&EXR_MAGIC) {
+        return decode_image(&bytes, path, opts).map(floats);
+    }
+    let mut reader = ImageReader::new(std::io::Cursor::new(&bytes))
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?;
+    if reader.format().is_none()
+        && let Ok(format) = image::ImageFormat::from_path(path)
+    {
+        reader.set_format(format);
+    }
+    reader.limits(decoder_limits());
+    let decoder = reader.into_decoder().map_err(|e| decode_error(path, e))?;
+    check_info(path, &image_info(&decoder))?;
+    let img = DynamicImage::from_decoder(decoder).map_err(|e| decode_error(path, e))?;
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    fn drop_alpha<T: Copy>(raw: Vec<T>, c_in: usize, c_out: usize) -> Vec<T> {
+        if c_in == c_out {
+            return raw;
+        }
+        raw.chunks_exact(c_in)
+            .flat_map(|p| p[..c_out].iter().copied())
+            .collect()
+    }
+    let (channels, samples) = match img {
+        DynamicImage::ImageLuma8(b) => (1, NativeSamples::U8(b.into_raw())),
+        DynamicImage::ImageLumaA8(b) => (1, NativeSamples::U8(drop_alpha(b.into_raw(), 2, 1))),
+        DynamicImage::ImageRgb8(b) => (3, NativeSamples::U8(b.into_raw())),
+        DynamicImage::ImageRgba8(b) => (3, NativeSamples::U8(drop_alpha(b.into_raw(), 4, 3))),
+        DynamicImage::ImageLuma16(b) => (1, NativeSamples::U16(b.into_raw())),
+        DynamicImage::ImageLumaA16(b) => (1, NativeSamples::U16(drop_alpha(b.into_raw(), 2, 1))),
+        DynamicImage::ImageRgb16(b) => (3, NativeSamples::U16(b.into_raw())),
+        DynamicImage::ImageRgba16(b) => (3, NativeSamples::U16(drop_alpha(b.into_raw(), 4, 3))),
+        other => return Ok(floats(from_dynamic(other, false))),
+    };
+    Ok(NativeImage {
+        width: w,
+        height: h,
+        channels,
+        samples,
+    })
 }
 
 /// The first four bytes of an OpenEXR file.

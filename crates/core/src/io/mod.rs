@@ -9,12 +9,13 @@ pub mod npy;
 pub mod write;
 
 pub use dataset::{
-    Dataset, Layout, LoadOptions, detect_layout, find_mask, image_number, load_dataset, load_stack,
-    natural_cmp, stack_files, write_generic_dataset,
+    Dataset, Layout, LoadOptions, MaskChoice, detect_layout, find_mask, image_number, load_dataset,
+    load_stack, natural_cmp, read_stack, stack_files, write_generic_dataset,
 };
 pub use image::{
-    DecodedImage, ImageInfo, ReadOptions, decode_image, encode_normal_map, linear_to_srgb,
-    read_image, read_image_info, read_mask, read_normal_map, srgb_to_linear,
+    DecodedImage, ImageInfo, NativeImage, NativeSamples, ReadOptions, decode_image,
+    encode_normal_map, linear_to_srgb, read_image, read_image_info, read_image_native, read_mask,
+    read_normal_map, srgb_to_linear,
 };
 pub use mat::{MatArray, read_mat, read_mat_variable};
 pub use mesh::{write_obj, write_ply};

@@ -18,11 +18,12 @@
 //! Intensities are found per channel, up to one scale per channel: they
 //! are normalised to a mean of 1.
 
+use super::stack::Source;
 use crate::error::{Error, Result};
 use crate::photometric::lights::Lights;
 use faer::Mat;
 use nalgebra::{Matrix3, Vector3};
-use ndarray::{ArrayView2, ArrayView4};
+use ndarray::ArrayView2;
 use rayon::prelude::*;
 
 /// Observations at or below this are shadowed (not used).
@@ -45,12 +46,12 @@ const MAX_PIXELS: usize = 200_000;
 /// [`Error::Parameter`] (`images`) when fewer than 10 masked pixels have
 /// three or more usable observations, or an image has no usable
 /// observation (its intensity cannot be measured), naming it by index.
-pub fn estimate_intensities(
-    images: ArrayView4<'_, f32>,
+pub fn estimate_intensities<S: Source + ?Sized>(
+    images: &S,
     lights: &Lights,
     mask: Option<ArrayView2<'_, bool>>,
 ) -> Result<Vec<[f64; 3]>> {
-    let (n, h, w, c) = images.dim();
+    let (n, h, w, c) = images.dims();
     if lights.len() != n {
         return Err(Error::shape(
             "lights",
@@ -84,7 +85,7 @@ pub fn estimate_intensities(
             .zip(pixels.par_iter())
             .for_each(|(row, &(r, col))| {
                 for (k, v) in row.iter_mut().enumerate() {
-                    *v = images[[k, r, col, ch]];
+                    *v = images.value(k, r, col, ch);
                 }
             });
         let mut e = linear_solution(n, &data, &dirs).unwrap_or_else(|| vec![1.0; n]);

@@ -14,8 +14,10 @@
 //!    pieces stays whole, specks go).
 //! 4. Holes filled: background regions that do not reach the image border.
 
+use super::stack::Source;
 use crate::error::{Error, Result};
-use ndarray::{Array2, ArrayView4};
+use ndarray::Array2;
+use rayon::prelude::*;
 
 /// The threshold, as a fraction of Otsu's split of the per-pixel maxima.
 pub const LEVEL: f32 = 0.5;
@@ -29,22 +31,26 @@ pub const MIN_COMPONENT: f64 = 0.1;
 /// # Errors
 /// [`Error::Empty`] for an empty stack; [`Error::Parameter`] (`images`)
 /// when the images are black or flat (no object stands out).
-pub fn auto_mask(images: ArrayView4<'_, f32>) -> Result<(Array2<bool>, f32)> {
-    let (n, h, w, c) = images.dim();
+pub fn auto_mask<S: Source + ?Sized>(images: &S) -> Result<(Array2<bool>, f32)> {
+    let (n, h, w, c) = images.dims();
     if n == 0 || h == 0 || w == 0 || c == 0 {
         return Err(Error::Empty("no images to mask".into()));
     }
     let mut max = Array2::<f32>::zeros((h, w));
-    for k in 0..n {
-        for r in 0..h {
-            for col in 0..w {
-                let g = (0..c).map(|ch| images[[k, r, col, ch]]).sum::<f32>() / c as f32;
-                if g.is_finite() && g > max[[r, col]] {
-                    max[[r, col]] = g;
+    max.as_slice_mut()
+        .unwrap_or(&mut [])
+        .par_chunks_mut(w)
+        .enumerate()
+        .for_each(|(r, row)| {
+            for k in 0..n {
+                for (col, m) in row.iter_mut().enumerate() {
+                    let g = (0..c).map(|ch| images.value(k, r, col, ch)).sum::<f32>() / c as f32;
+                    if g.is_finite() && g > *m {
+                        *m = g;
+                    }
                 }
             }
-        }
-    }
+        });
     let mut sorted: Vec<f32> = max.iter().copied().collect();
     let at = ((sorted.len() - 1) as f64 * 0.995).round() as usize;
     let top = *sorted.select_nth_unstable_by(at, f32::total_cmp).1;

@@ -11,6 +11,7 @@ mod mask;
 mod reject;
 mod render;
 mod solve;
+mod stack;
 
 pub use calibrate::{
     Circle, Highlight, MATTE_MIN_SHADING, MatteShape, SEARCH_RADIUS, SphereCalibration,
@@ -27,4 +28,7 @@ pub use render::{
     Albedo, MirrorSphereOptions, RenderOptions, Scene, Shape, render, render_mirror_sphere,
     ring_lights,
 };
-pub use solve::{BT601, ColourMode, Method, NormalMap, Robust, SINGULAR, SolveOptions, solve};
+pub use solve::{
+    BT601, ColourMode, Method, NormalMap, Robust, SINGULAR, SolveOptions, solve, solve_stack,
+};
+pub use stack::{Row, Source, Stack, Store};

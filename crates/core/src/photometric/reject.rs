@@ -1,6 +1,7 @@
 //! Image rejection before a solve (Yale B and real captures): lights at or
 //! behind the surface plane, and images where almost nothing is lit.
 
+use super::stack::Source;
 use crate::error::{Error, Result};
 use crate::photometric::lights::{Lights, MIN_LIGHTS};
 use ndarray::{Array4, ArrayView2, ArrayView4, Axis};
@@ -64,8 +65,8 @@ pub struct Rejection {
 /// [`Error::Parameter`] for options out of range (`min_lit_fraction` in
 /// `[0, 1]`, `min_light_z` in `[-1, 1)`), [`Error::Shape`] when fewer than
 /// three images would remain.
-pub fn reject_images(
-    images: ArrayView4<'_, f32>,
+pub fn reject_images<S: Source + ?Sized>(
+    images: &S,
     lights: &Lights,
     mask: Option<ArrayView2<'_, bool>>,
     opts: &RejectOptions,
@@ -73,8 +74,8 @@ pub fn reject_images(
     opts.check()?;
     let f = opts.min_lit_fraction;
     let z = opts.min_light_z;
-    let (n, h, w, _) = images.dim();
-    super::solve::check_inputs(&images, lights, mask.as_ref())?;
+    let (n, h, w, c) = images.dims();
+    super::solve::check_inputs(images, lights, mask.as_ref())?;
     let inside = mask.map_or(h * w, |m| m.iter().filter(|&&v| v).count());
     let (mut kept, mut dropped) = (Vec::new(), Vec::new());
     for k in 0..n {
@@ -83,14 +84,15 @@ pub fn reject_images(
             dropped.push((k, format!("light z {lz:.3} at or behind the surface plane")));
             continue;
         }
-        let img = images.index_axis(Axis(0), k);
         let mut lit = 0usize;
-        for (i, px) in img.lanes(Axis(2)).into_iter().enumerate() {
-            if mask.is_some_and(|m| !m[[i / w, i % w]]) {
-                continue;
-            }
-            if px.iter().any(|&v| v > 0.0) {
-                lit += 1;
+        for r in 0..h {
+            for col in 0..w {
+                if mask.is_some_and(|m| !m[[r, col]]) {
+                    continue;
+                }
+                if (0..c).any(|ch| images.value(k, r, col, ch) > 0.0) {
+                    lit += 1;
+                }
             }
         }
         let frac = lit as f64 / inside.max(1) as f64;
@@ -144,7 +146,7 @@ mod tests {
         let mut images = Array4::<f32>::from_elem((5, 4, 5, 1), 0.5);
         images.index_axis_mut(Axis(0), 3).fill(0.0);
         images[[3, 0, 0, 0]] = 0.5; // 1 of 20 pixels lit
-        let r = reject_images(images.view(), &lights, None, &RejectOptions::default()).unwrap();
+        let r = reject_images(&images.view(), &lights, None, &RejectOptions::default()).unwrap();
         assert_eq!(r.kept, vec![0, 1, 2, 3]);
         assert_eq!(r.dropped.len(), 1);
         assert!(r.dropped[0].1.contains("behind"), "{:?}", r.dropped);
@@ -152,7 +154,7 @@ mod tests {
             min_lit_fraction: 0.1,
             ..Default::default()
         };
-        let r = reject_images(images.view(), &lights, None, &strict).unwrap();
+        let r = reject_images(&images.view(), &lights, None, &strict).unwrap();
         assert_eq!(r.kept, vec![0, 1, 2]);
         assert!(r.dropped[0].1.contains("lit fraction"), "{:?}", r.dropped);
         let (kept, l) = r.apply(images.view(), &lights).unwrap();
@@ -164,15 +166,15 @@ mod tests {
         };
         images.index_axis_mut(Axis(0), 1).fill(0.0);
         images[[1, 0, 0, 0]] = 0.5;
-        let e = reject_images(images.view(), &lights, None, &strict).unwrap_err();
+        let e = reject_images(&images.view(), &lights, None, &strict).unwrap_err();
         assert!(e.to_string().contains("after rejection"), "{e}");
-        assert!(reject_images(images.view(), &lights, None, &none).is_err());
+        assert!(reject_images(&images.view(), &lights, None, &none).is_err());
         let bad = RejectOptions {
             min_lit_fraction: 2.0,
             ..Default::default()
         };
         assert!(
-            reject_images(images.view(), &lights, None, &bad)
+            reject_images(&images.view(), &lights, None, &bad)
                 .unwrap_err()
                 .to_string()
                 .contains("min_lit_fraction")

@@ -32,6 +32,7 @@ __all__ = [
     "estimate_illuminant",
     "estimate_intensities",
     "evaluate",
+    "get_num_threads",
     "integrability",
     "integrate",
     "lmse",
@@ -43,6 +44,7 @@ __all__ = [
     "reject_images",
     "render",
     "render_mirror_sphere",
+    "set_num_threads",
     "spread_lights",
 ]
 

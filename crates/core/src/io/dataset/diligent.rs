@@ -3,11 +3,11 @@
 //! `Normal_gt.mat`.
 
 use super::{
-    Dataset, Layout, check_direction, data_lines, empty, lights_with_context, load_stack, number,
-    read_text,
+    Dataset, Layout, LoadOptions, check_direction, data_lines, empty, lights_with_context, number,
+    read_images, read_text,
 };
 use crate::error::{Error, Result};
-use crate::io::image::{ReadOptions, read_mask};
+use crate::io::image::ReadOptions;
 use crate::io::mat::read_mat_variable;
 use ndarray::{Array3, Axis};
 use std::path::{Path, PathBuf};
@@ -60,7 +60,7 @@ fn same_count(rows: usize, images: usize, what: &str, file: &Path) -> Result<()>
 }
 
 /// Loads a DiLiGenT-layout folder.
-pub(super) fn load(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
+pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result<Dataset> {
     let names_file = dir.join("filenames.txt");
     let names = parse_filenames(&read_text(&names_file)?);
     let dir_file = dir.join("light_directions.txt");
@@ -84,11 +84,9 @@ pub(super) fn load(dir: &Path, read: &ReadOptions) -> Result<Dataset> {
             .map_err(|e| Error::dataset(&int_file, e.to_string()))?;
     }
     let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
-    let (images, bits) = load_stack(&paths, read)?;
+    let (images, bits, mask) = read_images(dir, &paths, read, opts)?;
     let mut ds = empty(Layout::Diligent, lights, images, names, bits);
-    if let Some(m) = super::find_mask(dir)? {
-        ds.mask = Some(read_mask(&m)?);
-    }
+    ds.mask = mask;
     let gt = dir.join("Normal_gt.mat");
     if gt.is_file() {
         let m = read_mat_variable(&gt, "Normal_gt")?;

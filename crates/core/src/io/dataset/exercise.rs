@@ -3,7 +3,7 @@
 
 use super::{
     Dataset, Layout, LoadOptions, check_names, empty, is_image, is_side_file, list_files,
-    load_stack,
+    read_images,
 };
 use crate::error::{Error, Result};
 use crate::io::image::ReadOptions;
@@ -71,6 +71,8 @@ pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result
     let lights = Lights::new(&dirs).map_err(|e| Error::dataset(dir, e.to_string()))?;
     let names: Vec<String> = entries.into_iter().map(|e| e.0).collect();
     let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
-    let (images, bits) = load_stack(&paths, read)?;
-    Ok(empty(Layout::Exercise, lights, images, names, bits))
+    let (images, bits, mask) = read_images(dir, &paths, read, opts)?;
+    let mut ds = empty(Layout::Exercise, lights, images, names, bits);
+    ds.mask = mask;
+    Ok(ds)
 }

@@ -3,12 +3,11 @@
 //! allowed); `mask.png` and `normals_gt.{exr,png}` optional.
 
 use super::{
-    Dataset, Layout, LoadOptions, check_direction, data_lines, empty, find_mask, image_number,
-    is_image, is_side_file, lights_with_context, list_files, load_stack, number, read_text,
-    shortlist,
+    Dataset, Layout, LoadOptions, check_direction, data_lines, empty, image_number, is_image,
+    is_side_file, lights_with_context, list_files, number, read_images, read_text, shortlist,
 };
 use crate::error::{Error, Result};
-use crate::io::image::{ReadOptions, read_mask, read_normal_map};
+use crate::io::image::{ReadOptions, read_normal_map};
 use crate::photometric::Lights;
 use std::path::{Path, PathBuf};
 
@@ -125,11 +124,9 @@ pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result
         ));
     }
     let paths: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
-    let (images, bits) = load_stack(&paths, read)?;
+    let (images, bits, mask) = read_images(dir, &paths, read, opts)?;
     let mut ds = empty(Layout::Generic, lights, images, names, bits);
-    if let Some(m) = find_mask(dir)? {
-        ds.mask = Some(read_mask(&m)?);
-    }
+    ds.mask = mask;
     for gt in ["normals_gt.exr", "normals_gt.png"] {
         if dir.join(gt).is_file() {
             ds.normals_gt = Some(read_normal_map(&dir.join(gt), opts.directx)?);

@@ -19,10 +19,10 @@ pub use generic::{GenericLights, parse_lights_txt};
 pub use yale::{yale_angles, yale_subject};
 
 use crate::error::{Error, Result};
-use crate::io::image::{DecodedImage, ReadOptions, read_image};
+use crate::io::image::ReadOptions;
 use crate::io::write::{atomic_write, write_exr, write_png};
-use crate::photometric::Lights;
-use ndarray::{Array2, Array3, Array4, ArrayView2, ArrayView3, ArrayView4, Axis, s};
+use crate::photometric::{Lights, Stack, Store};
+use ndarray::{Array2, Array3, Array4, ArrayView2, ArrayView3, ArrayView4, Axis};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -87,6 +87,24 @@ pub struct LoadOptions {
     pub subtract_ambient: bool,
     /// Ground-truth normal maps are y-down (DirectX).
     pub directx: bool,
+    /// The mask to read: the folder's own (`mask.png` or `<name>.mask.<ext>`),
+    /// none, or a file.
+    pub mask: MaskChoice,
+    /// Keep only the mask's pixels of the images in memory (what a solve
+    /// needs): the DiLiGenT ball then holds 9 MB instead of 180 MB.
+    pub pack: bool,
+}
+
+/// Which mask [`load_dataset`] reads.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum MaskChoice {
+    /// The folder's own mask, if it has one.
+    #[default]
+    Dataset,
+    /// No mask.
+    Ignore,
+    /// This file (any image; a pixel is inside where any channel is > 0).
+    File(PathBuf),
 }
 
 impl Default for LoadOptions {
@@ -98,6 +116,8 @@ impl Default for LoadOptions {
             light_z: EXERCISE_LIGHT_Z,
             subtract_ambient: true,
             directx: false,
+            mask: MaskChoice::Dataset,
+            pack: false,
         }
     }
 }
@@ -129,7 +149,7 @@ pub struct Dataset {
     /// Its layout.
     pub layout: Layout,
     /// `(n, h, w, c)` linear images; grey sets stored as RGB are read with c = 1.
-    pub images: Array4<f32>,
+    pub images: Stack,
     /// The image file names, in the order of `images` and the lights.
     pub names: Vec<String>,
     /// Directions and intensities.
@@ -403,7 +423,7 @@ pub fn load_dataset(dir: &Path, opts: &LoadOptions) -> Result<Dataset> {
         .unwrap_or_else(|| dir.display().to_string());
     let mut ds = match layout {
         Layout::Generic => generic::load(dir, &read, opts)?,
-        Layout::Diligent => diligent::load(dir, &read)?,
+        Layout::Diligent => diligent::load(dir, &read, opts)?,
         Layout::Exercise => exercise::load(dir, &read, opts)?,
         Layout::Yale => yale::load(dir, &read, opts)?,
     };
@@ -444,7 +464,7 @@ pub fn load_dataset(dir: &Path, opts: &LoadOptions) -> Result<Dataset> {
 pub(super) fn empty(
     layout: Layout,
     lights: Lights,
-    images: Array4<f32>,
+    images: Stack,
     names: Vec<String>,
     bits: u8,
 ) -> Dataset {
@@ -504,15 +524,82 @@ pub(super) fn data_lines(text: &str) -> impl Iterator<Item = (usize, Vec<&str>)>
     })
 }
 
-/// Decodes `paths` in parallel into one `(n, h, w, c)` stack.
+/// The mask `opts` asks for and its file, checked against the first
+/// image's header (size, not empty) before anything is decoded.
+pub(super) fn dataset_mask(
+    dir: &Path,
+    first_image: &Path,
+    opts: &LoadOptions,
+) -> Result<Option<Array2<bool>>> {
+    let file = match &opts.mask {
+        MaskChoice::Ignore => return Ok(None),
+        MaskChoice::File(f) => f.clone(),
+        MaskChoice::Dataset => match find_mask(dir)? {
+            Some(f) => f,
+            None => return Ok(None),
+        },
+    };
+    let m = crate::io::image::read_mask(&file)?;
+    let info = crate::io::image::read_image_info(first_image)?;
+    if m.dim() != (info.height, info.width) {
+        return Err(Error::shape(
+            format!("mask {}", file.display()),
+            format!("the images' size {}x{}", info.width, info.height),
+            format!("{}x{}", m.ncols(), m.nrows()),
+        ));
+    }
+    if !m.iter().any(|&v| v) {
+        return Err(Error::dataset(file, "the mask is empty (no pixel > 0)"));
+    }
+    Ok(Some(m))
+}
+
+/// The images of a dataset and its mask, read as `opts` asks (packed to
+/// the mask with [`LoadOptions::pack`]).
+pub(super) fn read_images(
+    dir: &Path,
+    paths: &[PathBuf],
+    read: &ReadOptions,
+    opts: &LoadOptions,
+) -> Result<(Stack, u8, Option<Array2<bool>>)> {
+    let mask = match paths.first() {
+        Some(first) => dataset_mask(dir, first, opts)?,
+        None => None,
+    };
+    let (stack, bits) = read_stack(paths, read, mask.as_ref().filter(|_| opts.pack))?;
+    Ok((stack, bits, mask))
+}
+
+/// Decodes `paths` in parallel into one float `(n, h, w, c)` array (see
+/// [`read_stack`], which keeps the stored precision).
+///
+/// # Errors
+/// As [`read_stack`].
+pub fn load_stack(paths: &[PathBuf], read: &ReadOptions) -> Result<(Array4<f32>, u8)> {
+    let (stack, bits) = read_stack(paths, read, None)?;
+    Ok((stack.to_array()?, bits))
+}
+
+/// Decodes `paths` in parallel into one [`Stack`] at the files' precision
+/// (8-bit stays `u8`, 16-bit `u16`, a mix of the two `u16`; float files
+/// and sRGB decoding give `f32`), holding only the pixels of `mask` if one
+/// is given. Each image is decoded once and copied into place, so the peak
+/// is the stack plus one decoded image per worker thread.
 ///
 /// Images whose channels are all equal (grey stored as RGB) are kept with
 /// one channel if every image of the stack is grey.
 ///
 /// # Errors
 /// The first unreadable file (in order); [`Error::Shape`] naming the first
-/// image whose size or channel count differs from the first image's.
-pub fn load_stack(paths: &[PathBuf], read: &ReadOptions) -> Result<(Array4<f32>, u8)> {
+/// image whose size differs from the first image's (from the headers,
+/// before anything is decoded), or a mask of another size;
+/// [`Error::TooLarge`] when the stack does not fit the memory limit.
+pub fn read_stack(
+    paths: &[PathBuf],
+    read: &ReadOptions,
+    mask: Option<&Array2<bool>>,
+) -> Result<(Stack, u8)> {
+    use crate::io::image::{NativeSamples, read_image_native};
     if paths.is_empty() {
         return Err(Error::Empty("no images to read".into()));
     }
@@ -526,70 +613,168 @@ pub fn load_stack(paths: &[PathBuf], read: &ReadOptions) -> Result<(Array4<f32>,
             ),
         });
     }
-    // The headers first: the stack and the decoded images (each held until
-    // it is copied in) must fit in the memory limit before any is decoded.
+    // The headers first: sizes agree and the stack fits before any pixel
+    // is decoded.
     let infos: Vec<crate::io::image::ImageInfo> = paths
         .par_iter()
         .map(|p| crate::io::image::read_image_info(p))
         .collect::<Result<_>>()?;
-    let stack_bytes: u128 = infos
-        .iter()
-        .map(|i| crate::limits::bytes_of(&[i.width, i.height, 3], 4))
-        .sum();
-    let decoded_bytes: u128 = infos
-        .iter()
-        .map(|i| i.decoded_bytes() + i.native_bytes as u128)
-        .sum();
-    crate::limits::check_memory(
-        &format!("the stack of {} images", paths.len()),
-        stack_bytes + decoded_bytes,
-    )?;
-    let decoded: Vec<Result<(DecodedImage, bool)>> = paths
-        .par_iter()
-        .map(|p| {
-            let mut img = read_image(p, read)?;
-            if crate::io::image::is_grey(img.data.view()) {
-                img.data = img.data.slice(s![.., .., 0..1]).to_owned();
-            }
-            let one = img.data.dim().2 == 1;
-            Ok((img, one))
-        })
-        .collect();
-    let mut imgs = Vec::with_capacity(paths.len());
-    for r in decoded {
-        imgs.push(r?);
-    }
-    let all_grey = imgs.iter().all(|(_, g)| *g);
-    let (h, w, _) = imgs[0].0.data.dim();
-    let c = if all_grey { 1 } else { 3 };
-    for (i, (img, _)) in imgs.iter().enumerate() {
-        let (hi, wi, _) = img.data.dim();
-        if (hi, wi) != (h, w) {
+    let (w, h) = (infos[0].width, infos[0].height);
+    for (i, info) in infos.iter().enumerate() {
+        if (info.height, info.width) != (h, w) {
             return Err(Error::shape(
                 format!("image {}", paths[i].display()),
                 format!("the size of {} ({w}x{h})", paths[0].display()),
-                format!("{wi}x{hi}"),
+                format!("{}x{}", info.width, info.height),
             ));
         }
     }
-    let bits = imgs.iter().map(|(i, _)| i.bits).max().unwrap_or(8);
-    let mut stack: Array4<f32> = crate::limits::try_zeros("images", (imgs.len(), h, w, c))?;
-    stack
-        .outer_iter_mut()
-        .into_par_iter()
-        .zip(imgs.par_iter())
-        .for_each(|(mut dst, (img, _))| {
-            if img.data.dim().2 == c {
-                dst.assign(&img.data);
-            } else {
-                // A grey image in a colour stack: replicate.
-                for ch in 0..c {
-                    dst.slice_mut(s![.., .., ch])
-                        .assign(&img.data.slice(s![.., .., 0]));
+    crate::check::mask(mask.map(|m| m.view()).as_ref(), h, w, "the images'")?;
+    let bits = infos.iter().map(|i| i.bits).max().unwrap_or(8);
+    let c = if infos.iter().any(|i| i.channels == 3) {
+        3
+    } else {
+        1
+    };
+    let n = paths.len();
+    let keep: Option<Vec<usize>> = mask.map(|m| {
+        m.iter()
+            .enumerate()
+            .filter(|(_, v)| **v)
+            .map(|(i, _)| i)
+            .collect()
+    });
+    let p = keep.as_ref().map_or(h * w, Vec::len);
+    let sample = match (read.srgb, bits) {
+        (false, 8) => 1,
+        (false, 16) => 2,
+        _ => 4,
+    };
+    let per_thread: u128 = infos
+        .iter()
+        .map(|i| i.decoded_bytes() + 2 * i.native_bytes as u128)
+        .max()
+        .unwrap_or(0)
+        * rayon::current_num_threads() as u128;
+    let stack_bytes = crate::limits::bytes_of(&[n, p, c], sample);
+    crate::limits::check_memory(
+        &format!("the stack of {n} images"),
+        stack_bytes + per_thread,
+    )?;
+    let per = p * c;
+    let keep = keep.as_deref();
+    let fill = |k: usize, dst: Dst<'_>| -> Result<()> {
+        let img = read_image_native(&paths[k], read)?;
+        if (img.height, img.width) != (h, w) {
+            return Err(Error::shape(
+                format!("image {}", paths[k].display()),
+                format!("the size of {} ({w}x{h})", paths[0].display()),
+                format!("{}x{}", img.width, img.height),
+            ));
+        }
+        let cs = img.channels;
+        match (dst, img.samples) {
+            (Dst::U8(d), NativeSamples::U8(v)) => put(d, &v, cs, c, keep, |x| x),
+            (Dst::U16(d), NativeSamples::U8(v)) => put(d, &v, cs, c, keep, |x| u16::from(x) * 257),
+            (Dst::U16(d), NativeSamples::U16(v)) => put(d, &v, cs, c, keep, |x| x),
+            (Dst::F32(d), NativeSamples::U8(v)) => {
+                put(d, &v, cs, c, keep, |x| f32::from(x) / 255.0)
+            }
+            (Dst::F32(d), NativeSamples::U16(v)) => {
+                put(d, &v, cs, c, keep, |x| f32::from(x) / 65535.0)
+            }
+            (Dst::F32(d), NativeSamples::F32(v)) => put(d, &v, cs, c, keep, |x| x),
+            // The headers promised fewer bits than the file holds.
+            _ => {
+                return Err(Error::format(
+                    &paths[k],
+                    "the decoded sample type differs from the header's",
+                ));
+            }
+        }
+        Ok(())
+    };
+    let what = format!("the stack of {n} images");
+    let (store, results): (Store, Vec<Result<()>>) = match sample {
+        1 => {
+            let mut v = crate::limits::try_vec(&what, n * per, 0u8)?;
+            let r = v
+                .par_chunks_mut(per.max(1))
+                .enumerate()
+                .map(|(k, d)| fill(k, Dst::U8(d)))
+                .collect();
+            (Store::U8(v), r)
+        }
+        2 => {
+            let mut v = crate::limits::try_vec(&what, n * per, 0u16)?;
+            let r = v
+                .par_chunks_mut(per.max(1))
+                .enumerate()
+                .map(|(k, d)| fill(k, Dst::U16(d)))
+                .collect();
+            (Store::U16(v), r)
+        }
+        _ => {
+            let mut v = crate::limits::try_vec(&what, n * per, 0f32)?;
+            let r = v
+                .par_chunks_mut(per.max(1))
+                .enumerate()
+                .map(|(k, d)| fill(k, Dst::F32(d)))
+                .collect();
+            (Store::F32(v), r)
+        }
+    };
+    for r in results {
+        r?;
+    }
+    let mut stack = match mask {
+        Some(m) => Stack::new_packed(n, c, m.clone(), store)?,
+        None => Stack::new((n, h, w, c), store)?,
+    };
+    stack.squeeze_grey();
+    Ok((stack, bits))
+}
+
+/// One image's slot in the stack being filled.
+enum Dst<'a> {
+    U8(&'a mut [u8]),
+    U16(&'a mut [u16]),
+    F32(&'a mut [f32]),
+}
+
+/// Copies the decoded samples `src` (`cs` channels) into `dst` (`cd`
+/// channels, a grey image replicated into a colour stack), all pixels or
+/// only `keep`.
+fn put<S: Copy, D>(
+    dst: &mut [D],
+    src: &[S],
+    cs: usize,
+    cd: usize,
+    keep: Option<&[usize]>,
+    conv: impl Fn(S) -> D,
+) {
+    let at = |i: usize, ch: usize| src[i * cs + if cs == 1 { 0 } else { ch }];
+    match keep {
+        Some(keep) => {
+            for (px, &i) in dst.chunks_exact_mut(cd).zip(keep) {
+                for (ch, d) in px.iter_mut().enumerate() {
+                    *d = conv(at(i, ch));
                 }
             }
-        });
-    Ok((stack, bits))
+        }
+        None if cs == cd => {
+            for (d, &s) in dst.iter_mut().zip(src) {
+                *d = conv(s);
+            }
+        }
+        None => {
+            for (i, px) in dst.chunks_exact_mut(cd).enumerate() {
+                for (ch, d) in px.iter_mut().enumerate() {
+                    *d = conv(at(i, ch));
+                }
+            }
+        }
+    }
 }
 
 /// Writes a dataset in the generic layout: one image per light (16-bit PNG,

@@ -92,5 +92,17 @@ pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result
             img.zip_mut_with(&a, |v, &amb| *v = (*v - amb).max(0.0));
         });
     }
-    Ok(empty(Layout::Yale, lights, images, names, bits))
+    let mask = match paths.first() {
+        Some(first) => super::dataset_mask(dir, first, opts)?,
+        None => None,
+    };
+    let mut stack = crate::photometric::Stack::from_f32(images)?;
+    if opts.pack
+        && let Some(m) = &mask
+    {
+        stack = stack.pack(m)?;
+    }
+    let mut ds = empty(Layout::Yale, lights, stack, names, bits);
+    ds.mask = mask;
+    Ok(ds)
 }

@@ -30,9 +30,9 @@ const RHO: f64 = 1.5;
 
 /// The low-rank solve of every masked pixel, written into the output
 /// buffers of [`solve`].
-pub(super) fn solve_low_rank(
+pub(super) fn solve_low_rank<S: Source + ?Sized>(
     plan: &Plan,
-    images: &ArrayView4<'_, f32>,
+    images: &S,
     mask: Option<&ArrayView2<'_, bool>>,
     w: usize,
     out: ChunkOut<'_>,
@@ -45,7 +45,7 @@ pub(super) fn solve_low_rank(
         residual,
     } = out;
     let n = plan.n();
-    let h = images.dim().1;
+    let h = images.dims().1;
     let pixels: Vec<(usize, usize)> = (0..h)
         .flat_map(|r| (0..w).map(move |c| (r, c)))
         .filter(|&(r, c)| mask.is_none_or(|m| m[[r, c]]))
@@ -121,9 +121,9 @@ struct Fitted {
 /// pixel column `d` (NaN where missing): the completed entries carry no
 /// measurement, and a structured missing pattern (attached shadows) need
 /// not complete to the truth. The residual is over the observed entries.
-fn fit_column(
+fn fit_column<S: Source + ?Sized>(
     plan: &Plan,
-    images: &ArrayView4<'_, f32>,
+    images: &S,
     r: usize,
     c: usize,
     d: &[f32],
@@ -163,7 +163,7 @@ fn fit_column(
         if plan.per_channel {
             den += s * s;
             for (ch, nu) in num.iter_mut().enumerate() {
-                let i = images[[k, r, c, ch]] * plan.inv[k][ch];
+                let i = images.value(k, r, c, ch) * plan.inv[k][ch];
                 *nu += s * super::plan::clamp_grey(i, f32::INFINITY) as f64;
             }
         }

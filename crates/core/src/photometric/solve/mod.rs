@@ -32,8 +32,9 @@ pub use robust::Robust;
 
 use crate::error::{Error, Result};
 use crate::photometric::lights::Lights;
+use crate::photometric::stack::{Row, Source, Stack};
 use nalgebra::{Matrix3, Vector3};
-use ndarray::{Array2, Array3, ArrayView2, ArrayView4, Axis};
+use ndarray::{Array2, Array3, ArrayView2, ArrayView4};
 use plan::{ChunkOut, Plan, solve_chunk, with_scratch};
 use rayon::prelude::*;
 
@@ -269,17 +270,17 @@ impl NormalMap {
 }
 
 /// Checks the shapes of a solve's inputs; returns `(n, h, w, c)`.
-pub(crate) fn check_inputs(
-    images: &ArrayView4<'_, f32>,
+pub(crate) fn check_inputs<S: Source + ?Sized>(
+    images: &S,
     lights: &Lights,
     mask: Option<&ArrayView2<'_, bool>>,
 ) -> Result<(usize, usize, usize, usize)> {
-    let (n, h, w, c) = images.dim();
+    let (n, h, w, c) = images.dims();
     if n == 0 || h == 0 || w == 0 {
         return Err(Error::shape(
             "images",
             "a non-empty (n, h, w[, c]) stack",
-            format!("{:?}", images.shape()),
+            format!("{:?}", [n, h, w, c]),
         ));
     }
     if c != 1 && c != 3 {
@@ -327,8 +328,45 @@ pub fn solve(
     mask: Option<ArrayView2<'_, bool>>,
     opts: &SolveOptions,
 ) -> Result<NormalMap> {
+    solve_source(&images, lights, mask, opts)
+}
+
+/// [`solve`] on a [`Stack`] at its stored precision. A stack that holds
+/// only a mask's pixels is solved on that mask (`mask` is then `None` or
+/// the same mask).
+///
+/// # Errors
+/// As [`solve`]; [`Error::Shape`] for a `mask` other than a packed stack's.
+pub fn solve_stack(
+    stack: &Stack,
+    lights: &Lights,
+    mask: Option<ArrayView2<'_, bool>>,
+    opts: &SolveOptions,
+) -> Result<NormalMap> {
+    let mask = match (stack.mask(), mask) {
+        (Some(m), None) => Some(m.view()),
+        (Some(m), Some(g)) if m.view() == g => Some(g),
+        (Some(_), Some(_)) => {
+            return Err(Error::shape(
+                "mask",
+                "the mask the stack was read with",
+                "another mask",
+            ));
+        }
+        (None, g) => g,
+    };
+    solve_source(stack, lights, mask, opts)
+}
+
+/// [`solve`] on any [`Source`].
+pub(crate) fn solve_source<S: Source + ?Sized>(
+    images: &S,
+    lights: &Lights,
+    mask: Option<ArrayView2<'_, bool>>,
+    opts: &SolveOptions,
+) -> Result<NormalMap> {
     opts.check()?;
-    let (_, h, w, c) = check_inputs(&images, lights, mask.as_ref())?;
+    let (_, h, w, c) = check_inputs(images, lights, mask.as_ref())?;
     let albedo_channels = match opts.colour {
         ColourMode::Grey => 1,
         ColourMode::PerChannel => c,
@@ -350,7 +388,7 @@ pub fn solve(
             used: &mut used,
             residual: &mut residual,
         };
-        lowrank::solve_low_rank(&plan, &images, mask.as_ref(), w, out)?;
+        lowrank::solve_low_rank(&plan, images, mask.as_ref(), w, out)?;
     } else {
         // `lobes`: the per-pixel pass, then the propagation passes.
         let passes = if opts.method == Method::Lobes {
@@ -382,7 +420,7 @@ pub fn solve(
                         residual: res,
                     };
                     with_scratch(|scratch| {
-                        solve_chunk(plan, &images, mask.as_ref(), r0, r1, w, scratch, out)
+                        solve_chunk(plan, images, mask.as_ref(), r0, r1, w, scratch, out)
                     });
                 });
         }

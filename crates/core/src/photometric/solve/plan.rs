@@ -191,9 +191,9 @@ pub(super) struct ChunkOut<'a> {
 }
 
 #[allow(clippy::too_many_arguments)]
-pub(super) fn solve_chunk(
+pub(super) fn solve_chunk<S: Source + ?Sized>(
     plan: &Plan,
-    images: &ArrayView4<'_, f32>,
+    images: &S,
     mask: Option<&ArrayView2<'_, bool>>,
     r0: usize,
     r1: usize,
@@ -267,19 +267,19 @@ pub(super) fn solve_chunk(
 impl Plan {
     /// The grey observation of light `k` at pixel `(r, c)`, as the gather
     /// computes it (intensity division, clamp at 0, grey, clip).
-    pub(super) fn grey_at(
+    pub(super) fn grey_at<S: Source + ?Sized>(
         &self,
-        images: &ArrayView4<'_, f32>,
+        images: &S,
         k: usize,
         r: usize,
         c: usize,
     ) -> f32 {
         if self.channels == 1 {
-            return clamp_grey(images[[k, r, c, 0]] * self.inv_grey[k], self.clip);
+            return clamp_grey(images.value(k, r, c, 0) * self.inv_grey[k], self.clip);
         }
         let inv = self.inv[k];
         let wt = self.weights;
-        let pos = |ch: usize| clamp_grey(images[[k, r, c, ch]] * inv[ch], f32::INFINITY);
+        let pos = |ch: usize| clamp_grey(images.value(k, r, c, ch) * inv[ch], f32::INFINITY);
         clamp_grey(wt[0] * pos(0) + wt[1] * pos(1) + wt[2] * pos(2), self.clip)
     }
 }
@@ -326,14 +326,14 @@ pub(super) fn scatter(
     }
 }
 
-/// [`scatter`] of `src[t] * scale`: the contiguous grey fast path.
-#[multiversion::multiversion(targets = "simd")]
-pub(super) fn scatter_scaled(
+/// [`scatter`] of `unit(src[t]) * scale`: the contiguous grey fast path.
+#[inline(always)]
+pub(super) fn scatter_scaled<T: Sample>(
     buf: &mut [f32],
     n: usize,
     k: usize,
     j0: usize,
-    src: &[f32],
+    src: &[T],
     scale: f32,
     clip: f32,
 ) {
@@ -344,7 +344,7 @@ pub(super) fn scatter_scaled(
         let base = start + bi * stride;
         if let Some(dst) = buf.get_mut(base..base + LANES) {
             for (d, &v) in dst.iter_mut().zip(x) {
-                *d = clamp_grey(v * scale, clip);
+                *d = clamp_grey(v.unit() * scale, clip);
             }
         }
     }
@@ -354,20 +354,21 @@ pub(super) fn scatter_scaled(
         if let Some(dst) = buf.get_mut(base..base + LANES) {
             dst.fill(0.0);
             for (d, &v) in dst.iter_mut().zip(tail) {
-                *d = clamp_grey(v * scale, clip);
+                *d = clamp_grey(v.unit() * scale, clip);
             }
         }
     }
 }
 
-/// [`scatter`] of the 0/1 threshold flags of contiguous grey values.
-#[multiversion::multiversion(targets = "simd")]
-pub(super) fn scatter_flags(
+/// [`scatter`] of the 0/1 threshold flags of contiguous grey values
+/// (`unit(src[t])`).
+#[inline(always)]
+pub(super) fn scatter_flags<T: Sample>(
     buf: &mut [f32],
     n: usize,
     k: usize,
     j0: usize,
-    src: &[f32],
+    src: &[T],
     (shadow, saturation): (f32, f32),
 ) {
     let stride = n * LANES;
@@ -379,6 +380,7 @@ pub(super) fn scatter_flags(
                 dst.fill(0.0);
             }
             for (d, &v) in dst.iter_mut().zip(x) {
+                let v = v.unit();
                 *d = if v > shadow && v < saturation {
                     1.0
                 } else {
@@ -390,9 +392,8 @@ pub(super) fn scatter_flags(
 }
 
 /// Copies the chunk's active pixels of every image into the blocked buffers.
-pub(super) fn gather(plan: &Plan, images: &ArrayView4<'_, f32>, s: &mut Scratch, mp: usize) {
+pub(super) fn gather<S: Source + ?Sized>(plan: &Plan, images: &S, s: &mut Scratch, mp: usize) {
     let n = plan.n();
-    let c = plan.channels;
     let thresholds = plan.method == Method::Threshold;
     fit(&mut s.grey, n * mp);
     if thresholds {
@@ -407,29 +408,79 @@ pub(super) fn gather(plan: &Plan, images: &ArrayView4<'_, f32>, s: &mut Scratch,
         chan: &mut s.chan,
         mp,
     };
+    // A packed source's row holds exactly the row's masked pixels, which
+    // are the span's pixels, in order.
+    let packed = images.packed().is_some();
     for k in 0..n {
-        let img = images.index_axis(Axis(0), k);
         for &(r, j0, j1, full) in &s.spans {
-            let row = img.index_axis(Axis(0), r);
             let cols = &s.pixels[j0..j1];
-            match (row.as_slice(), full) {
-                (Some(sl), true) if c == 1 => {
-                    scatter_scaled(bufs.grey, n, k, j0, sl, plan.inv_grey[k], plan.clip);
-                    if thresholds {
-                        scatter_flags(bufs.flags, n, k, j0, sl, (plan.shadow, plan.saturation));
-                    }
-                }
-                (Some(sl), true) => {
-                    fill_span(plan, &mut bufs, k, j0, j1 - j0, |t, ch| sl[t * c + ch])
-                }
-                (Some(sl), false) => fill_span(plan, &mut bufs, k, j0, j1 - j0, |t, ch| {
-                    sl[cols[t].1 * c + ch]
-                }),
-                (None, _) => fill_span(plan, &mut bufs, k, j0, j1 - j0, |t, ch| {
+            let dense = full || packed;
+            match images.row(k, r) {
+                Row::F32(sl) => gather_row(plan, &mut bufs, k, j0, cols, dense, sl, thresholds),
+                Row::U16(sl) => gather_row(plan, &mut bufs, k, j0, cols, dense, sl, thresholds),
+                Row::U8(sl) => gather_row(plan, &mut bufs, k, j0, cols, dense, sl, thresholds),
+                Row::View(row) => fill_span(plan, &mut bufs, k, j0, j1 - j0, |t, ch| {
                     row[[cols[t].1, ch]]
                 }),
             }
         }
+    }
+}
+
+/// A stored sample type of a [`Row`], and its intensity: the same division
+/// the float decoder makes (`v / 65535`, `v / 255`), so a stack solved at
+/// its stored precision gives the same bits as its float copy.
+pub(super) trait Sample: Copy {
+    fn unit(self) -> f32;
+}
+impl Sample for f32 {
+    #[inline(always)]
+    fn unit(self) -> f32 {
+        self
+    }
+}
+impl Sample for u16 {
+    #[inline(always)]
+    fn unit(self) -> f32 {
+        f32::from(self) / 65535.0
+    }
+}
+impl Sample for u8 {
+    #[inline(always)]
+    fn unit(self) -> f32 {
+        f32::from(self) / 255.0
+    }
+}
+
+/// Gathers one span of light `k` from a contiguous row: pixel `t` of the
+/// span is at `t` (`dense`: a whole row, or a packed one) or at its column.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn gather_row<T: Sample>(
+    plan: &Plan,
+    bufs: &mut Bufs<'_>,
+    k: usize,
+    j0: usize,
+    cols: &[(usize, usize)],
+    dense: bool,
+    sl: &[T],
+    thresholds: bool,
+) {
+    let n = plan.n();
+    let c = plan.channels;
+    let len = cols.len();
+    match (dense, c) {
+        (true, 1) => {
+            scatter_scaled(bufs.grey, n, k, j0, &sl[..len], plan.inv_grey[k], plan.clip);
+            if thresholds {
+                let levels = (plan.shadow, plan.saturation);
+                scatter_flags(bufs.flags, n, k, j0, &sl[..len], levels);
+            }
+        }
+        (true, _) => fill_span(plan, bufs, k, j0, len, |t, ch| sl[t * c + ch].unit()),
+        (false, _) => fill_span(plan, bufs, k, j0, len, |t, ch| {
+            sl[cols[t].1 * c + ch].unit()
+        }),
     }
 }
 
