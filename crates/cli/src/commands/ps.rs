@@ -611,11 +611,11 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         None => None,
     };
     let (images, lights, kept_names) = match &kept {
-        Some((i, l, n)) => (i, l, n.as_slice()),
-        None => (&ds.images, &ds.lights, ds.names.as_slice()),
+        Some((i, l, n)) => (i, l.clone(), n.clone()),
+        None => (&ds.images, ds.lights.clone(), ds.names.clone()),
     };
     let estimated = if cfg.estimate_intensities {
-        let e = estimate_intensities(images, lights, ds.mask.as_ref().map(|m| m.view()))?;
+        let e = estimate_intensities(images, &lights, ds.mask.as_ref().map(|m| m.view()))?;
         let rows: Vec<Vec<f64>> = e.iter().map(|r| r.to_vec()).collect();
         Some((
             Lights::new(lights.directions())?.with_intensities(&rows)?,
@@ -624,8 +624,17 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
     } else {
         None
     };
-    let lights = estimated.as_ref().map_or(lights, |(l, _)| l);
-    let nm = solve_stack(images, lights, ds.mask.as_ref().map(|m| m.view()), &opts)?;
+    let lights = match &estimated {
+        Some((l, _)) => l.clone(),
+        None => lights,
+    };
+    let nm = solve_stack(images, &lights, ds.mask.as_ref().map(|m| m.view()), &opts)?;
+    // The images are not needed past the solve: free them before the
+    // integration and the writers allocate theirs.
+    let solved_with = images.dim().0;
+    drop(kept);
+    let (n_images, h, w, c) = ds.images.dim();
+    ds.images = photoform::photometric::Stack::default();
     let t_solve = ms(t);
 
     let t = Instant::now();
@@ -634,7 +643,8 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
     let t_int = ms(t);
 
     let t = Instant::now();
-    let surface = if nm.pixels_solved > 0 {
+    // Depth only when a file needs it (its solve is the biggest buffer).
+    let surface = if nm.pixels_solved > 0 && cfg.outputs.needs_depth() {
         Some(depth_from_normals(
             nm.normals.view(),
             Some(nm.mask.view()),
@@ -654,12 +664,11 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
     };
     let angular = error_map.as_ref().and_then(|e| error_stats(e.iter()));
 
-    let (_, h, w, c) = ds.images.dim();
     let albedo_scale = albedo_scale(&nm);
     let mut summary = Summary {
         dataset: ds.name.clone(),
         layout: ds.layout.to_string(),
-        images: ds.images.dim().0,
+        images: n_images,
         width: w,
         height: h,
         channels: c,
@@ -695,7 +704,7 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
             "no pixel could be solved ({} pixels in the mask, {} images): the images are black, \
              shadowed or saturated everywhere",
             nm.pixels_unsolved,
-            ds.images.dim().0
+            n_images
         );
     }
     let t = Instant::now();
@@ -794,10 +803,7 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         }
         let title = format!(
             "{}: {} images, {}, {} pixels solved",
-            ds.name,
-            images.dim().0,
-            cfg.solve.method,
-            nm.pixels_solved
+            ds.name, solved_with, cfg.solve.method, nm.pixels_solved
         );
         // Cropped to the solved pixels' bounding box (5 % margin).
         let (mut r0, mut r1, mut c0, mut c1) = (usize::MAX, 0, usize::MAX, 0);
@@ -932,6 +938,16 @@ pub const OUTPUT_NAMES: &str = "all, albedo, normals, normals-png, normals-exr, 
      error, overview, depth, depth-exr, depth-png, mesh, mesh-ply, mesh-obj";
 
 impl Outputs {
+    /// Whether any file asked for needs the integrated depth.
+    pub fn needs_depth(&self) -> bool {
+        self.depth_exr
+            || self.depth_png
+            || self.mesh_ply
+            || self.mesh_obj
+            || self.mesh_auto
+            || self.overview
+    }
+
     /// `--outputs LIST` (comma-separated names; `all` is the default set,
     /// meshes up to the size limit) and `--no-mesh`.
     ///

@@ -282,6 +282,12 @@ fn run(eq: &system::Equations, opts: &IntegrateOptions) -> Result<Surface> {
             (fourier::frankot_chellappa(&eq.gradients(), &eq.mask), 1, 0)
         }
         Integration::Poisson => (poisson::poisson_dct(&eq.gradients(), &eq.mask), 1, 0),
+        // On the full rectangle the masked least squares is the Neumann
+        // Poisson problem the DCT solves exactly, in O(h w) memory instead of
+        // a sparse factor's fill-in (300 MB for 612x512).
+        Integration::Masked if eq.mask.iter().all(|&m| m) => {
+            (poisson::poisson_dct(&eq.gradients(), &eq.mask), 1, 0)
+        }
         Integration::Masked => {
             let sys = eq.system()?;
             let (z, c) = sparse::masked_least_squares(&sys)?;

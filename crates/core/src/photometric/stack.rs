@@ -139,6 +139,22 @@ pub struct Stack {
     index: Vec<u32>,
 }
 
+impl Default for Stack {
+    /// An empty stack (no images, no pixels).
+    fn default() -> Self {
+        Stack {
+            n: 0,
+            h: 0,
+            w: 0,
+            c: 1,
+            store: Store::F32(Vec::new()),
+            mask: None,
+            row_start: vec![0],
+            index: Vec::new(),
+        }
+    }
+}
+
 impl Stack {
     /// A stack of every pixel from samples `[image][row][column][channel]`.
     ///

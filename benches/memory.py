@@ -1,0 +1,107 @@
+"""Peak resident memory of photoform commands, beside the decoded size of their input.
+
+Usage: python benches/memory.py [--data ../shared/data] [--bin target/release/photoform]
+                                [--large DIR [--max-memory 1G]]
+
+Each command runs as a child process; its peak resident set size is read
+from the kernel (``wait4`` rusage, ``ru_maxrss``), the same figure
+``/usr/bin/time -v`` prints. "decoded" is the stack at its stored
+precision (16-bit: 2 bytes a sample), the floor for an in-memory solve of
+every pixel.
+
+``--large DIR`` also runs a folder written by ``photoform render`` (e.g.
+the 40 x 6000x4000 16-bit scene of benches/large_stack.py) in memory and
+with ``--max-memory``, and compares the two normal maps bit for bit.
+"""
+
+import argparse
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(cmd):
+    """(peak RSS in bytes, wall seconds) of one command."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t0
+    err = p.stderr.read().decode()
+    p.returncode = os.waitstatus_to_exitcode(status)
+    if p.returncode != 0:
+        raise SystemExit(f"{' '.join(map(str, cmd))} failed ({p.returncode}): {err}")
+    return usage.ru_maxrss * 1024, wall
+
+
+def stack_bytes(folder):
+    """Decoded bytes of a folder's images at their stored precision."""
+    import json
+
+    out = Path(tempfile.mkdtemp())
+    try:
+        subprocess.run([str(BIN), "ps", str(folder), "-o", str(out), "-q", "--outputs", "normals-png",
+                        "--mask", "none"], check=True)
+        s = json.loads(next(out.glob("*/summary.json")).read_text())
+        sample = {8: 1, 16: 2}.get(s["bits"], 4)
+        return s["images"] * s["width"] * s["height"] * s["channels"] * sample
+    finally:
+        shutil.rmtree(out)
+
+
+def mb(b):
+    return f"{b / 1e6:8.0f} MB"
+
+
+def main():
+    global BIN
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default=str(ROOT.parent / "shared" / "data"))
+    ap.add_argument("--bin", default=str(ROOT / "target" / "release" / "photoform"))
+    ap.add_argument("--large", help="a rendered folder to run in memory and with --max-memory")
+    ap.add_argument("--max-memory", default="1G")
+    args = ap.parse_args()
+    BIN = Path(args.bin)
+    data = Path(args.data)
+    ball = data / "diligent" / "ballPNG"
+    rows = []
+    decoded = stack_bytes(ball)
+    with tempfile.TemporaryDirectory() as tmp:
+        cases = [
+            ("ps ballPNG (its mask)", [BIN, "ps", ball, "-o", f"{tmp}/a", "-q"], decoded, 150e6),
+            ("ps ballPNG --mask none", [BIN, "ps", ball, "--mask", "none", "-o", f"{tmp}/b", "-q"],
+             decoded, 1.3 * decoded),
+            ("benchmark ballPNG (least squares)", [BIN, "benchmark", ball, "--method", "least-squares",
+                                                   "-o", f"{tmp}/c", "-q"], decoded, None),
+        ]
+        if args.large:
+            big = Path(args.large)
+            d = stack_bytes(big)
+            cases += [
+                (f"ps {big.name} in memory", [BIN, "ps", big, "--mask", "none", "--outputs", "normals-exr,albedo",
+                                               "-o", f"{tmp}/d", "-q"], d, None),
+                (f"ps {big.name} --max-memory {args.max_memory}",
+                 [BIN, "ps", big, "--mask", "none", "--outputs", "normals-exr,albedo", "--max-memory",
+                  args.max_memory, "-o", f"{tmp}/e", "-q"], d, 1.2 * 2**30),
+            ]
+        print(f"{'command':<44} {'decoded':>11} {'peak RSS':>11} {'ratio':>6} {'seconds':>8}  goal")
+        for name, cmd, dec, goal in cases:
+            rss, wall = run([str(c) for c in cmd])
+            g = "" if goal is None else (f"<= {goal / 1e6:.0f} MB " + ("ok" if rss <= goal else "MISSED"))
+            print(f"{name:<44} {mb(dec)} {mb(rss)} {rss / dec:6.2f} {wall:8.2f}  {g}")
+            rows.append((name, dec, rss, wall))
+        if args.large:
+            a = (Path(tmp) / "d").glob("*/normals.exr")
+            b = (Path(tmp) / "e").glob("*/normals.exr")
+            same = [x.read_bytes() == y.read_bytes() for x, y in zip(a, b)]
+            print(f"normals.exr in memory == with --max-memory: {all(same) and bool(same)}")
+            t_mem, t_band = rows[-2][3], rows[-1][3]
+            print(f"time with --max-memory / in memory: {t_band / t_mem:.2f} (goal <= 2)")
+
+
+if __name__ == "__main__":
+    main()
