@@ -13,7 +13,7 @@ mod gallery;
 mod output;
 
 pub use args::*;
-pub use commands::ps::{PsConfig, Summary, process_dataset};
+pub use commands::ps::{PsConfig, Summary, process_dataset, run_ps_task};
 
 use anyhow::{Context, Result, bail};
 use commands::{benchmark, calibrate, colour, constancy, integrate, intrinsic, ps, render};
@@ -38,6 +38,28 @@ impl From<Status> for ExitCode {
             Status::Success => ExitCode::SUCCESS,
             Status::PartialFailure => ExitCode::from(1),
         }
+    }
+}
+
+/// Runs `photoform ps ARGS...` on one dataset as a task of a distributed
+/// batch ([`run_ps_task`]), `argv` without the program name (`["ps",
+/// DATASET, "-o", OUT, ...]`); returns the text of its `summary.json`.
+/// `--jobs` is ignored (the caller's thread pool runs the task).
+///
+/// # Errors
+/// A usage error (clap's message) or the dataset's failure.
+pub fn ps_task<T: Into<std::ffi::OsString> + Clone>(argv: &[T]) -> Result<String> {
+    let all = std::iter::once(std::ffi::OsString::from("photoform"))
+        .chain(argv.iter().cloned().map(Into::into));
+    let args = <Args as clap::Parser>::try_parse_from(all)
+        .map_err(|e| anyhow::anyhow!("{}", e.render()))?;
+    match args.command {
+        Command::Ps(ps) => {
+            let cfg = PsConfig::from_args(&ps)?;
+            let s = run_ps_task(&ps, &cfg, args.force)?;
+            Ok(serde_json::to_string_pretty(&s)?)
+        }
+        _ => bail!("a task runs `ps`: the arguments must start with \"ps\""),
     }
 }
 

@@ -530,6 +530,32 @@ impl OutDir {
         kind: Kind,
         force: bool,
     ) -> Result<OutDir> {
+        OutDir::claim_inner(path, inputs, command, kind, force, false)
+    }
+
+    /// [`claim`](OutDir::claim) of a [`Kind::Collection`] folder that waits
+    /// while another run holds it (the tasks of a distributed batch commit
+    /// one after another; each holds the folder only to check and commit).
+    ///
+    /// # Errors
+    /// As [`claim`](OutDir::claim), but for the folder being in use.
+    pub fn collection_waiting(
+        path: &Path,
+        inputs: &[&Path],
+        command: &str,
+        force: bool,
+    ) -> Result<OutDir> {
+        OutDir::claim_inner(path, inputs, command, Kind::Collection, force, true)
+    }
+
+    fn claim_inner(
+        path: &Path,
+        inputs: &[&Path],
+        command: &str,
+        kind: Kind,
+        force: bool,
+        wait: bool,
+    ) -> Result<OutDir> {
         let resolved = resolve(path)?;
         refuse_overlap(path, &resolved, inputs)?;
         let created = match path.symlink_metadata() {
@@ -552,7 +578,12 @@ impl OutDir {
             Err(_) => create_dirs(path)?,
         };
         let lock = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-        if let Err(e) = lock.try_lock() {
+        let locked = if wait {
+            lock.lock().map_err(std::fs::TryLockError::Error)
+        } else {
+            lock.try_lock()
+        };
+        if let Err(e) = locked {
             for d in created.iter().rev() {
                 let _ = std::fs::remove_dir(d);
             }

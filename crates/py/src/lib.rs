@@ -1,6 +1,7 @@
 //! The `photoform._photoform` extension module: a thin layer that converts
 //! numpy arrays, calls the core with the GIL released, and converts back.
 
+mod batch;
 mod colour;
 mod constancy;
 mod convert;
@@ -32,6 +33,7 @@ fn _photoform(m: &Bound<'_, PyModule>) -> PyResult<()> {
     pool::init_from_env()?;
     m.add_function(wrap_pyfunction!(pool::set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(pool::get_num_threads, m)?)?;
+    m.add_function(wrap_pyfunction!(batch::ps_task, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<photometric::NormalMap>()?;
     m.add_class::<photometric::Integrability>()?;

@@ -90,7 +90,13 @@ pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<St
             ))
         },
     )?;
-    // The gallery of the folder's results: this run's and earlier ones'.
+    write_index(&mut out)?;
+    Ok(status)
+}
+
+/// Writes `OUT/index.html`, the gallery of the folder's results (this
+/// run's and earlier ones').
+fn write_index(out: &mut OutDir) -> Result<()> {
     let mut done: Vec<String> = std::fs::read_dir(out.path())
         .map(|rd| {
             rd.filter_map(|e| e.ok())
@@ -108,7 +114,38 @@ pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<St
         std::fs::write(&p, html).map_err(|e| photoform::Error::io(&p, e))?;
         out.commit_files(stage)?;
     }
-    Ok(status)
+    Ok(())
+}
+
+/// `ps` of one dataset as a task of a distributed batch
+/// (`photoform.dask.process`): the output folder is held only to check the
+/// result's name and stage it, and again to commit it (waiting while other
+/// tasks hold it), so tasks on several workers share one `-o` folder. The
+/// result, `summary.json` and `index.html` are those of `ps`.
+///
+/// # Errors
+/// As `ps` for one dataset; more or fewer than one dataset is an error.
+pub fn run_ps_task(a: &PsArgs, cfg: &PsConfig, force: bool) -> Result<Summary> {
+    let [dataset] = a.datasets.as_slice() else {
+        bail!(
+            "a ps task takes exactly one dataset, got {}",
+            a.datasets.len()
+        );
+    };
+    let names = output_names(&a.datasets);
+    let name = &names[0];
+    let inputs = paths(&a.datasets);
+    let stage = {
+        let out = OutDir::collection_waiting(&a.output, &inputs, "ps", force)?;
+        out.check_folder(name)?;
+        out.stage()?
+    };
+    let summary = process_dataset(dataset, stage.path(), cfg)?;
+    let mut out = OutDir::collection_waiting(&a.output, &inputs, "ps", force)?;
+    out.check_folder(name)?;
+    out.commit_folder(stage, name)?;
+    write_index(&mut out)?;
+    Ok(summary)
 }
 
 /// The top of `error.png`'s colour scale, degrees (as `benchmark`'s default).
