@@ -33,10 +33,10 @@ import numpy as np
 try:
     import dask
     import dask.array as da
-except ImportError as e:  # pragma: no cover - exercised without the extra
+except ImportError:  # pragma: no cover - exercised without the extra
     raise ImportError(
         "photoform.dask needs dask: pip install 'photoform[dask]' (dask[array] and distributed)"
-    ) from e
+    ) from None
 
 from . import _photoform as _pf
 
