@@ -147,6 +147,12 @@ pub struct PsArgs {
     /// summary.json and OUT/<name>/lights.txt.
     #[arg(long)]
     pub estimate_intensities: bool,
+    /// A memory budget (bytes, or with K, M, G: powers of 1024): a stack
+    /// that does not fit is staged in a temporary file in OUT and solved in
+    /// bands of rows (the same results, bit for bit); depth is skipped, with
+    /// a note, when integrating would not fit either.
+    #[arg(long, value_name = "SIZE")]
+    pub max_memory: Option<String>,
     /// With --reject: the smallest fraction of lit pixels (inside the mask) an image needs.
     #[arg(long, default_value_t = 0.01, value_name = "FRACTION")]
     pub min_lit_fraction: f64,

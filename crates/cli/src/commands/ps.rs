@@ -12,7 +12,7 @@ use photoform::integrate::{
     shaded_depth,
 };
 use photoform::io::{
-    Layout, LoadOptions, MaskChoice, encode_normal_map, load_dataset, write_colourmapped,
+    Layout, LoadOptions, MaskChoice, StagedStack, encode_normal_map, load_dataset, write_colourmapped,
     write_exr, write_exr_depth, write_obj, write_ply, write_png,
 };
 use photoform::photometric::{
@@ -20,7 +20,7 @@ use photoform::photometric::{
     reject_images,
 };
 use photoform::photometric::{
-    ErrorStats, NormalMap, SolveOptions, angular_error, error_stats, solve_stack,
+    ErrorStats, NormalMap, SolveOptions, angular_error, auto_mask_of_max, error_stats, solve_bands, solve_stack,
 };
 use serde::Serialize;
 use std::path::Path;
@@ -218,6 +218,7 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
         // Set per dataset from `--mask` (process_dataset).
         mask: MaskChoice::Dataset,
         pack: true,
+        skip_images: false,
     };
     load.check()
         .map_err(|e| flag(e, &[("light_z", "--light-z")]))?;
@@ -264,6 +265,17 @@ pub(crate) fn parse_ps(a: &PsArgs) -> Result<PsConfig> {
         outputs: Outputs::parse(a.outputs.as_deref(), a.no_mesh)?,
         reject: a.reject.then_some(reject),
         estimate_intensities: a.estimate_intensities,
+        max_memory: a
+            .max_memory
+            .as_deref()
+            .map(|m| {
+                photoform::limits::parse_size(m)
+                    .filter(|&b| b > 0)
+                    .ok_or_else(|| {
+                        anyhow::anyhow!("--max-memory {m:?}: expected a size like 512M or 4G")
+                    })
+            })
+            .transpose()?,
         images: a.images.as_deref().map(parse_index_list).transpose()?,
         spread: a.spread,
         mask: match a.mask.as_deref() {
@@ -346,6 +358,8 @@ pub struct PsConfig {
     pub reject: Option<RejectOptions>,
     /// Estimate the light intensities from the images (`--estimate-intensities`).
     pub estimate_intensities: bool,
+    /// `--max-memory`: the memory budget in bytes.
+    pub max_memory: Option<u64>,
     /// Where the object mask comes from (`--mask`).
     pub mask: MaskSource,
     /// `--images`: the indices to solve with.
@@ -420,6 +434,7 @@ impl Default for PsConfig {
             outputs: Outputs::default(),
             reject: None,
             estimate_intensities: false,
+            max_memory: None,
             mask: MaskSource::DatasetOrAuto,
             images: None,
             spread: None,
@@ -567,12 +582,47 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         MaskSource::None | MaskSource::Auto => MaskChoice::Ignore,
         MaskSource::File(f) => MaskChoice::File(f.clone()),
     };
-    let mut ds = load_dataset(dataset, &load)?;
+    // A memory budget the in-memory run would exceed: stage the images in
+    // a temporary file and solve in bands.
+    let banded = match cfg.max_memory {
+        Some(budget) => {
+            let probe = LoadOptions {
+                skip_images: true,
+                ..load.clone()
+            };
+            let meta = load_dataset(dataset, &probe)?;
+            if meta.images.is_unread() && in_memory_bytes(&meta, cfg) > budget as u128 {
+                Some((meta, budget))
+            } else {
+                None
+            }
+        }
+        None => None,
+    };
+    let (mut ds, staged) = match banded {
+        Some((meta, budget)) => {
+            let staged = stage_bands(&meta, dir, cfg, budget)?;
+            (meta, Some(staged))
+        }
+        None => (load_dataset(dataset, &load)?, None),
+    };
     let t_load = ms(t0);
     let mut auto_level = None;
     let mask_used = match &cfg.mask {
         MaskSource::DatasetOrAuto | MaskSource::DatasetOrNone if ds.mask.is_some() => "dataset",
         MaskSource::DatasetOrNone | MaskSource::None => "none",
+        MaskSource::Auto | MaskSource::DatasetOrAuto if staged.is_some() => {
+            let max = staged.as_ref().and_then(|s| s.max());
+            match max.map(auto_mask_of_max) {
+                Some(Ok((m, level))) => {
+                    ds.mask = Some(m);
+                    auto_level = Some(level);
+                    "auto"
+                }
+                Some(Err(e)) if cfg.mask == MaskSource::Auto => return Err(e.into()),
+                _ => "none",
+            }
+        }
         MaskSource::Auto | MaskSource::DatasetOrAuto => match auto_mask(&ds.images) {
             Ok((m, level)) => {
                 ds.images = ds.images.pack(&m)?;
@@ -665,12 +715,31 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         Some((l, _)) => l.clone(),
         None => lights,
     };
-    let nm = solve_stack(images, &lights, ds.mask.as_ref().map(|m| m.view()), &opts)?;
+    let nm = match &staged {
+        Some(st) => solve_bands(
+            st.dim(),
+            &lights,
+            ds.mask.as_ref().map(|m| m.view()),
+            &opts,
+            st.bands(),
+            |i| st.band(i),
+        )?,
+        None => solve_stack(images, &lights, ds.mask.as_ref().map(|m| m.view()), &opts)?,
+    };
     // The images are not needed past the solve: free them before the
     // integration and the writers allocate theirs.
     let solved_with = images.dim().0;
     drop(kept);
-    let (n_images, h, w, c) = ds.images.dim();
+    let (n_images, h, w, c) = staged.as_ref().map_or(ds.images.dim(), |s| s.dim());
+    let band_note = staged.as_ref().map(|s| {
+        format!(
+            "solved in {} bands of up to {} rows (--max-memory; {} per band)",
+            s.bands().len(),
+            s.bands().iter().map(|(a, b)| b - a).max().unwrap_or(0),
+            photoform::limits::human(s.band_bytes() as u128)
+        )
+    });
+    drop(staged);
     ds.images = photoform::photometric::Stack::default();
     let t_solve = ms(t);
 
@@ -681,7 +750,11 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
 
     let t = Instant::now();
     // Depth only when a file needs it (its solve is the biggest buffer).
-    let surface = if nm.pixels_solved > 0 && cfg.outputs.needs_depth() {
+    let depth_fits = cfg.max_memory.is_none_or(|b| {
+        let need = output_bytes(h, w, nm.albedo.dim().2) + integration_bytes(&nm.mask);
+        need <= b as u128
+    });
+    let surface = if nm.pixels_solved > 0 && cfg.outputs.needs_depth() && depth_fits {
         Some(depth_from_normals(
             nm.normals.view(),
             Some(nm.mask.view()),
@@ -776,6 +849,17 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
             o,
         )?;
     }
+    let mut notes: Vec<String> = summary.note.take().into_iter().collect();
+    notes.extend(band_note);
+    if !depth_fits && cfg.outputs.needs_depth() {
+        notes.push(format!(
+            "depth not integrated: with the outputs it needs about {}, above --max-memory",
+            photoform::limits::human(
+                output_bytes(h, w, nm.albedo.dim().2) + integration_bytes(&nm.mask)
+            )
+        ));
+    }
+    summary.note = (!notes.is_empty()).then(|| notes.join("; "));
     summary.outputs = o.names(surface.as_ref().map(mesh_pixels));
     if let (Some(m), "auto") = (&ds.mask, mask_used) {
         let img = m.mapv(|v| if v { 1.0f32 } else { 0.0 });
@@ -1098,4 +1182,106 @@ fn albedo_scale(nm: &NormalMap) -> f32 {
         .filter(|v| v.is_finite())
         .fold(0.0f32, |a, &b| a.max(b));
     if max > 0.0 { max } else { 1.0 }
+}
+
+/// Bytes of the solve's full-frame outputs (normals, albedo, mask, lights
+/// used, residual) for `h x w` and `ca` albedo channels.
+fn output_bytes(h: usize, w: usize, ca: usize) -> u128 {
+    (h * w) as u128 * (12 + 4 * ca as u128 + 1 + 2 + 4)
+}
+
+/// A bound on the integration's memory over the solved pixels: the DCT on
+/// a full rectangle (a few float planes), the sparse factor otherwise
+/// (measured: 300 MB for the 313 k pixels of a 612x512 frame).
+fn integration_bytes(mask: &ndarray::Array2<bool>) -> u128 {
+    let all = mask.len() as u128;
+    let inside = mask.iter().filter(|&&m| m).count() as u128;
+    if inside == all {
+        all * 48
+    } else {
+        inside * 1000
+    }
+}
+
+/// What the in-memory run needs: the stack at its stored precision (only
+/// the mask's pixels if the dataset has one) and the outputs.
+fn in_memory_bytes(meta: &photoform::io::Dataset, cfg: &PsConfig) -> u128 {
+    let (n, h, w, c) = meta.images.dim();
+    let sample = match meta.bits {
+        8 => 1,
+        16 => 2,
+        _ => 4,
+    } as u128;
+    let pixels = match (&meta.mask, &cfg.mask) {
+        (Some(m), MaskSource::DatasetOrAuto | MaskSource::DatasetOrNone | MaskSource::File(_)) => {
+            m.iter().filter(|&&v| v).count()
+        }
+        _ => h * w,
+    } as u128;
+    n as u128 * pixels * c as u128 * sample + output_bytes(h, w, c)
+}
+
+/// Stages a dataset's images in bands that fit `budget` beside the outputs
+/// and the images being decoded.
+fn stage_bands(
+    meta: &photoform::io::Dataset,
+    dir: &Path,
+    cfg: &PsConfig,
+    budget: u64,
+) -> Result<StagedStack> {
+    if cfg.images.is_some() || cfg.spread.is_some() || cfg.reject.is_some() || cfg.estimate_intensities
+    {
+        bail!(
+            "--max-memory: this stack does not fit in {} and is solved in bands, which does not \
+             combine with --images, --spread, --reject or --estimate-intensities yet; give it more \
+             memory or drop those flags",
+            photoform::limits::human(budget as u128)
+        );
+    }
+    let (n, h, w, c) = meta.images.dim();
+    let threads = rayon::current_num_threads() as u128;
+    let sample = match meta.bits {
+        8 => 1,
+        16 => 2,
+        _ => 4,
+    };
+    // Each worker holds one file and its decoded image (and a copy without
+    // alpha at worst); the automatic mask keeps two maxima planes.
+    let decoded = (h * w * c * sample) as u128;
+    let decoding = threads * (3 * decoded);
+    let auto = matches!(cfg.mask, MaskSource::Auto | MaskSource::DatasetOrAuto) && meta.mask.is_none();
+    let maxima = if auto { (h * w * 8) as u128 } else { 0 };
+    // Ground truth stays loaded (12 bytes a pixel), and after the solve the
+    // integrability check and the writers take about as much again.
+    let truth = if meta.normals_gt.is_some() { (h * w * 12) as u128 } else { 0 };
+    let fixed = output_bytes(h, w, c) + truth + decoding + maxima + (16 << 20);
+    let after = output_bytes(h, w, c) + truth + (h * w * 16) as u128 + (16 << 20);
+    if after > budget as u128 {
+        bail!(
+            "--max-memory {}: too small for {}x{} images: the outputs, the integrability check \
+             and the writers need about {}{}",
+            photoform::limits::human(budget as u128),
+            w,
+            h,
+            photoform::limits::human(after),
+            if truth > 0 { " (with the ground truth)" } else { "" }
+        );
+    }
+    let Some(room) = (budget as u128).checked_sub(fixed).filter(|&r| r > 0) else {
+        bail!(
+            "--max-memory {}: too small for {}x{} images: the outputs and the images being \
+             decoded alone need {}",
+            photoform::limits::human(budget as u128),
+            w,
+            h,
+            photoform::limits::human(fixed)
+        );
+    };
+    let rows = StagedStack::rows_per_band(room.min(u64::MAX as u128) as u64, n, w, c, meta.bits);
+    let read = photoform::io::ReadOptions { srgb: cfg.load.srgb };
+    let mask = match (&cfg.mask, &meta.mask) {
+        (MaskSource::None | MaskSource::Auto, _) => None,
+        (_, m) => m.as_ref(),
+    };
+    Ok(StagedStack::stage(&meta.files, &read, mask, rows, dir, auto && mask.is_none())?)
 }

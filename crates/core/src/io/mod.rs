@@ -6,6 +6,7 @@ pub mod image;
 pub mod mat;
 pub mod mesh;
 pub mod npy;
+pub mod staged;
 pub mod write;
 
 pub use dataset::{
@@ -20,4 +21,5 @@ pub use image::{
 pub use mat::{MatArray, read_mat, read_mat_variable};
 pub use mesh::{write_obj, write_ply};
 pub use npy::read_npy;
+pub use staged::StagedStack;
 pub use write::{colourmap, write_colourmapped, write_exr, write_exr_depth, write_png, write_rgb8};

@@ -51,6 +51,19 @@ pub fn auto_mask<S: Source + ?Sized>(images: &S) -> Result<(Array2<bool>, f32)> 
                 }
             }
         });
+    auto_mask_of_max(&max)
+}
+
+/// The automatic mask from the per-pixel maxima over the images (grey:
+/// the channel mean), e.g. accumulated while staging a large stack.
+///
+/// # Errors
+/// As [`auto_mask`].
+pub fn auto_mask_of_max(max: &Array2<f32>) -> Result<(Array2<bool>, f32)> {
+    if max.is_empty() {
+        return Err(Error::Empty("no images to mask".into()));
+    }
+    let (h, w) = max.dim();
     let mut sorted: Vec<f32> = max.iter().copied().collect();
     let at = ((sorted.len() - 1) as f64 * 0.995).round() as usize;
     let top = *sorted.select_nth_unstable_by(at, f32::total_cmp).1;
@@ -60,7 +73,7 @@ pub fn auto_mask<S: Source + ?Sized>(images: &S) -> Result<(Array2<bool>, f32)> 
             "cannot find the object for an automatic mask: the images are black",
         ));
     }
-    let level = (LEVEL * otsu(&max, top)).max(MIN_LEVEL) * top;
+    let level = (LEVEL * otsu(max, top)).max(MIN_LEVEL) * top;
     let above = max.mapv(|v| v > level);
     // Components of the foreground.
     let (labels, sizes) = components(&above, true);

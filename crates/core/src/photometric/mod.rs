@@ -22,6 +22,7 @@ pub use intensities::estimate_intensities;
 pub use lights::{COPLANAR_TOLERANCE, Lights, MIN_LIGHTS};
 pub use mask::{
     LEVEL as AUTO_MASK_LEVEL, MIN_COMPONENT, MIN_LEVEL as AUTO_MASK_MIN_LEVEL, auto_mask,
+    auto_mask_of_max,
 };
 pub use reject::{RejectOptions, Rejection, reject_images};
 pub use render::{
@@ -29,6 +30,6 @@ pub use render::{
     ring_lights,
 };
 pub use solve::{
-    BT601, ColourMode, Method, NormalMap, Robust, SINGULAR, SolveOptions, solve, solve_stack,
+    BT601, ColourMode, Method, NormalMap, Robust, SINGULAR, SolveOptions, solve, solve_bands, solve_stack,
 };
 pub use stack::{Row, Source, Stack, Store};

@@ -58,17 +58,18 @@ impl Store {
 
     fn slice(&self, range: std::ops::Range<usize>) -> Row<'_> {
         match self {
-            Store::U8(v) => Row::U8(&v[range]),
-            Store::U16(v) => Row::U16(&v[range]),
-            Store::F32(v) => Row::F32(&v[range]),
+            Store::U8(v) => Row::U8(v.get(range).unwrap_or(&[])),
+            Store::U16(v) => Row::U16(v.get(range).unwrap_or(&[])),
+            Store::F32(v) => Row::F32(v.get(range).unwrap_or(&[])),
         }
     }
 
+    /// Sample `i` as an intensity (0 past the end: an unread stack).
     fn get(&self, i: usize) -> f32 {
         match self {
-            Store::U8(v) => f32::from(v[i]) / 255.0,
-            Store::U16(v) => f32::from(v[i]) / 65535.0,
-            Store::F32(v) => v[i],
+            Store::U8(v) => v.get(i).map_or(0.0, |&x| f32::from(x) / 255.0),
+            Store::U16(v) => v.get(i).map_or(0.0, |&x| f32::from(x) / 65535.0),
+            Store::F32(v) => v.get(i).copied().unwrap_or(0.0),
         }
     }
 }
@@ -137,6 +138,8 @@ pub struct Stack {
     row_start: Vec<usize>,
     /// Packed stacks: the stored index of every pixel (`u32::MAX` outside).
     index: Vec<u32>,
+    /// Only the dimensions are known (the images were not read).
+    unread: bool,
 }
 
 impl Default for Stack {
@@ -151,6 +154,7 @@ impl Default for Stack {
             mask: None,
             row_start: vec![0],
             index: Vec::new(),
+            unread: false,
         }
     }
 }
@@ -180,6 +184,7 @@ impl Stack {
             mask: None,
             row_start: (0..=h).map(|r| r * w).collect(),
             index: Vec::new(),
+            unread: false,
         })
     }
 
@@ -212,6 +217,7 @@ impl Stack {
             mask: Some(mask),
             row_start,
             index,
+            unread: false,
         })
     }
 
@@ -228,6 +234,30 @@ impl Stack {
             images.iter().copied().collect()
         };
         Self::new(dims, Store::F32(v))
+    }
+
+    /// A stack of these dimensions whose images were not read (a dataset
+    /// loaded with [`crate::io::LoadOptions::skip_images`], to plan a banded
+    /// solve): it holds no samples, reads as 0, and [`crate::photometric::solve_stack`]
+    /// refuses it.
+    pub fn unread(dims: (usize, usize, usize, usize)) -> Stack {
+        let (n, h, w, c) = dims;
+        Stack {
+            n,
+            h,
+            w,
+            c,
+            store: Store::U8(Vec::new()),
+            mask: None,
+            row_start: (0..=h).map(|r| r * w).collect(),
+            index: Vec::new(),
+            unread: true,
+        }
+    }
+
+    /// Whether the images were not read ([`Stack::unread`]).
+    pub fn is_unread(&self) -> bool {
+        self.unread
     }
 
     /// `(n, h, w, c)`.
@@ -297,6 +327,7 @@ impl Stack {
             mask: self.mask.clone(),
             row_start: self.row_start.clone(),
             index: self.index.clone(),
+            unread: self.unread,
         }
     }
 

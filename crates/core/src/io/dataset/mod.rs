@@ -93,6 +93,11 @@ pub struct LoadOptions {
     /// Keep only the mask's pixels of the images in memory (what a solve
     /// needs): the DiLiGenT ball then holds 9 MB instead of 180 MB.
     pub pack: bool,
+    /// Read everything but the images' pixels (their headers are checked):
+    /// [`Dataset::images`] is then [`Stack::unread`], and
+    /// [`Dataset::files`] says where they are, for a banded solve
+    /// ([`crate::io::StagedStack`]).
+    pub skip_images: bool,
 }
 
 /// Which mask [`load_dataset`] reads.
@@ -118,6 +123,7 @@ impl Default for LoadOptions {
             directx: false,
             mask: MaskChoice::Dataset,
             pack: false,
+            skip_images: false,
         }
     }
 }
@@ -160,6 +166,8 @@ pub struct Dataset {
     pub normals_gt: Option<Array3<f32>>,
     /// Bits per sample of the image files (8, 16, 32).
     pub bits: u8,
+    /// The image files, in the order of the stack.
+    pub files: Vec<PathBuf>,
 }
 
 impl Dataset {
@@ -429,6 +437,7 @@ pub fn load_dataset(dir: &Path, opts: &LoadOptions) -> Result<Dataset> {
     };
     ds.name = name;
     ds.path = dir.to_path_buf();
+    ds.files = ds.names.iter().map(|n| dir.join(n)).collect();
     ds.layout = layout;
     let (h, w) = ds.size();
     let mask_file = find_mask(dir)?.unwrap_or_else(|| dir.join("mask.png"));
@@ -478,6 +487,7 @@ pub(super) fn empty(
         mask: None,
         normals_gt: None,
         bits,
+        files: Vec::new(),
     }
 }
 
@@ -566,6 +576,19 @@ pub(super) fn read_images(
         Some(first) => dataset_mask(dir, first, opts)?,
         None => None,
     };
+    if opts.skip_images {
+        let infos: Vec<crate::io::image::ImageInfo> = paths
+            .par_iter()
+            .map(|p| crate::io::image::read_image_info(p))
+            .collect::<Result<_>>()?;
+        let first = infos
+            .first()
+            .ok_or_else(|| Error::Empty("no images to read".into()))?;
+        let c = if infos.iter().any(|i| i.channels == 3) { 3 } else { 1 };
+        let bits = infos.iter().map(|i| i.bits).max().unwrap_or(8);
+        let dims = (paths.len(), first.height, first.width, c);
+        return Ok((Stack::unread(dims), bits, mask));
+    }
     let (stack, bits) = read_stack(paths, read, mask.as_ref().filter(|_| opts.pack))?;
     Ok((stack, bits, mask))
 }

@@ -343,6 +343,12 @@ pub fn solve_stack(
     mask: Option<ArrayView2<'_, bool>>,
     opts: &SolveOptions,
 ) -> Result<NormalMap> {
+    if stack.is_unread() {
+        return Err(Error::parameter(
+            "images",
+            "the stack holds no samples: its dataset was loaded without its images",
+        ));
+    }
     let mask = match (stack.mask(), mask) {
         (Some(m), None) => Some(m.view()),
         (Some(m), Some(g)) if m.view() == g => Some(g),
@@ -373,75 +379,190 @@ pub(crate) fn solve_source<S: Source + ?Sized>(
     };
     let plan = Plan::new(lights, c, opts);
 
-    let rows_per_chunk = (CHUNK_PIXELS / w).max(1);
-    let mut normals = vec![f32::NAN; h * w * 3];
-    let mut albedo = vec![f32::NAN; h * w * albedo_channels];
-    let mut solved = vec![false; h * w];
-    let mut used = vec![0u16; h * w];
-    let mut residual = vec![f32::NAN; h * w];
-
+    let mut out = Outputs::new(h, w, albedo_channels)?;
     if opts.method == Method::LowRank {
-        let out = ChunkOut {
-            normals: &mut normals,
-            albedo: &mut albedo,
-            solved: &mut solved,
-            used: &mut used,
-            residual: &mut residual,
-        };
-        lowrank::solve_low_rank(&plan, images, mask.as_ref(), w, out)?;
+        let chunk = out.chunk(0, h, w, albedo_channels);
+        lowrank::solve_low_rank(&plan, images, mask.as_ref(), w, chunk)?;
     } else {
-        // `lobes`: the per-pixel pass, then the propagation passes.
-        let passes = if opts.method == Method::Lobes {
-            1 + opts.robust.lobe_propagate
-        } else {
-            1
-        };
         let mut plan = plan;
-        for _ in 0..passes {
-            if plan.method == Method::Lobes && solved.iter().any(|&s| s) {
-                plan.prior = Some((normals.clone(), w));
-            }
-            let plan = &plan;
-            normals
-                .par_chunks_mut(rows_per_chunk * w * 3)
-                .zip(albedo.par_chunks_mut(rows_per_chunk * w * albedo_channels))
-                .zip(solved.par_chunks_mut(rows_per_chunk * w))
-                .zip(used.par_chunks_mut(rows_per_chunk * w))
-                .zip(residual.par_chunks_mut(rows_per_chunk * w))
-                .enumerate()
-                .for_each(|(chunk, ((((nrm, alb), ok), usd), res))| {
-                    let r0 = chunk * rows_per_chunk;
-                    let r1 = (r0 + rows_per_chunk).min(h);
-                    let out = ChunkOut {
-                        normals: nrm,
-                        albedo: alb,
-                        solved: ok,
-                        used: usd,
-                        residual: res,
-                    };
-                    with_scratch(|scratch| {
-                        solve_chunk(plan, images, mask.as_ref(), r0, r1, w, scratch, out)
-                    });
-                });
+        for _ in 0..passes(opts) {
+            out.start_pass(&mut plan, w);
+            run_pass(&plan, images, mask.as_ref(), w, out.chunk(0, h, w, albedo_channels));
+        }
+    }
+    out.finish(h, w, albedo_channels, mask)
+}
+
+/// Passes of a method: `lobes` solves each pixel, then re-solves it from
+/// its own and its neighbours' first answers.
+fn passes(opts: &SolveOptions) -> usize {
+    if opts.method == Method::Lobes {
+        1 + opts.robust.lobe_propagate
+    } else {
+        1
+    }
+}
+
+/// The full-frame output buffers of a solve.
+struct Outputs {
+    normals: Vec<f32>,
+    albedo: Vec<f32>,
+    solved: Vec<bool>,
+    used: Vec<u16>,
+    residual: Vec<f32>,
+}
+
+impl Outputs {
+    fn new(h: usize, w: usize, ca: usize) -> Result<Self> {
+        use crate::limits::try_vec;
+        Ok(Outputs {
+            normals: try_vec("normals", h * w * 3, f32::NAN)?,
+            albedo: try_vec("albedo", h * w * ca, f32::NAN)?,
+            solved: try_vec("mask", h * w, false)?,
+            used: try_vec("lights used", h * w, 0u16)?,
+            residual: try_vec("residual", h * w, f32::NAN)?,
+        })
+    }
+
+    /// Rows `r0..r1` of the outputs.
+    fn chunk(&mut self, r0: usize, r1: usize, w: usize, ca: usize) -> ChunkOut<'_> {
+        ChunkOut {
+            normals: &mut self.normals[r0 * w * 3..r1 * w * 3],
+            albedo: &mut self.albedo[r0 * w * ca..r1 * w * ca],
+            solved: &mut self.solved[r0 * w..r1 * w],
+            used: &mut self.used[r0 * w..r1 * w],
+            residual: &mut self.residual[r0 * w..r1 * w],
         }
     }
 
-    let pixels_solved = solved.iter().filter(|&&s| s).count();
-    let inside = match &mask {
-        Some(m) => m.iter().filter(|&&v| v).count(),
-        None => h * w,
+    /// Before a pass: `lobes` reads the previous pass's normals.
+    fn start_pass(&self, plan: &mut Plan, w: usize) {
+        if plan.method == Method::Lobes && self.solved.iter().any(|&s| s) {
+            plan.prior = Some((self.normals.clone(), w));
+        }
+    }
+
+    fn finish(
+        self,
+        h: usize,
+        w: usize,
+        ca: usize,
+        mask: Option<ArrayView2<'_, bool>>,
+    ) -> Result<NormalMap> {
+        let pixels_solved = self.solved.iter().filter(|&&s| s).count();
+        let inside = match &mask {
+            Some(m) => m.iter().filter(|&&v| v).count(),
+            None => h * w,
+        };
+        let shape_err =
+            |e: ndarray::ShapeError| Error::shape("output", "consistent sizes", e.to_string());
+        Ok(NormalMap {
+            normals: Array3::from_shape_vec((h, w, 3), self.normals).map_err(shape_err)?,
+            albedo: Array3::from_shape_vec((h, w, ca), self.albedo).map_err(shape_err)?,
+            mask: Array2::from_shape_vec((h, w), self.solved).map_err(shape_err)?,
+            lights_used: Array2::from_shape_vec((h, w), self.used).map_err(shape_err)?,
+            residual: Array2::from_shape_vec((h, w), self.residual).map_err(shape_err)?,
+            pixels_solved,
+            pixels_unsolved: inside - pixels_solved,
+        })
+    }
+}
+
+/// One pass of a per-pixel method over the rows of `images` (a whole
+/// image, or a band of one: `plan.row0` is its first row), in parallel
+/// chunks of rows, into `out` (the same rows).
+fn run_pass<S: Source + ?Sized>(
+    plan: &Plan,
+    images: &S,
+    mask: Option<&ArrayView2<'_, bool>>,
+    w: usize,
+    out: ChunkOut<'_>,
+) {
+    let h = images.dims().1;
+    let ca = if h * w > 0 { out.albedo.len() / (h * w) } else { 1 };
+    let rows_per_chunk = (CHUNK_PIXELS / w).max(1);
+    out.normals
+        .par_chunks_mut(rows_per_chunk * w * 3)
+        .zip(out.albedo.par_chunks_mut(rows_per_chunk * w * ca))
+        .zip(out.solved.par_chunks_mut(rows_per_chunk * w))
+        .zip(out.used.par_chunks_mut(rows_per_chunk * w))
+        .zip(out.residual.par_chunks_mut(rows_per_chunk * w))
+        .enumerate()
+        .for_each(|(chunk, ((((nrm, alb), ok), usd), res))| {
+            let r0 = chunk * rows_per_chunk;
+            let r1 = (r0 + rows_per_chunk).min(h);
+            let out = ChunkOut {
+                normals: nrm,
+                albedo: alb,
+                solved: ok,
+                used: usd,
+                residual: res,
+            };
+            with_scratch(|scratch| solve_chunk(plan, images, mask, r0, r1, w, scratch, out));
+        });
+}
+
+/// [`solve`] of a stack too large for memory, band by band: `band(i)`
+/// returns the stack of the rows `bands[i]` (every image), e.g. read back
+/// from a staging file ([`crate::io::StagedStack`]). Only the band being
+/// solved is in memory beside the full-frame outputs. The results are
+/// those of [`solve`] on the whole stack, bit for bit: every method but
+/// `low-rank` (which needs the whole matrix; refused) solves each pixel
+/// from its own observations, and `lobes`' neighbour pass reads the
+/// previous pass's full-frame normals.
+///
+/// # Errors
+/// As [`solve`]; [`Error::Parameter`] for `low-rank`; the errors of `band`.
+pub fn solve_bands(
+    dims: (usize, usize, usize, usize),
+    lights: &Lights,
+    mask: Option<ArrayView2<'_, bool>>,
+    opts: &SolveOptions,
+    bands: &[(usize, usize)],
+    mut band: impl FnMut(usize) -> Result<Stack>,
+) -> Result<NormalMap> {
+    opts.check()?;
+    let (n, h, w, c) = dims;
+    if opts.method == Method::LowRank {
+        return Err(Error::parameter(
+            "method",
+            "low-rank solves the whole stack as one matrix and cannot run in bands: \
+             give it the memory (no memory budget) or choose a per-pixel method",
+        ));
+    }
+    if n != lights.len() {
+        return Err(Error::shape(
+            "lights",
+            format!("one light per image ({n} images)"),
+            format!("{} lights", lights.len()),
+        ));
+    }
+    crate::check::mask(mask.as_ref(), h, w, "the images'")?;
+    let ca = match opts.colour {
+        ColourMode::Grey => 1,
+        ColourMode::PerChannel => c,
     };
-    let shape_err =
-        |e: ndarray::ShapeError| Error::shape("output", "consistent sizes", e.to_string());
-    Ok(NormalMap {
-        normals: Array3::from_shape_vec((h, w, 3), normals).map_err(shape_err)?,
-        albedo: Array3::from_shape_vec((h, w, albedo_channels), albedo).map_err(shape_err)?,
-        mask: Array2::from_shape_vec((h, w), solved).map_err(shape_err)?,
-        lights_used: Array2::from_shape_vec((h, w), used).map_err(shape_err)?,
-        residual: Array2::from_shape_vec((h, w), residual).map_err(shape_err)?,
-        pixels_solved,
-        pixels_unsolved: inside - pixels_solved,
-    })
+    let mut plan = Plan::new(lights, c, opts);
+    let mut out = Outputs::new(h, w, ca)?;
+    for _ in 0..passes(opts) {
+        out.start_pass(&mut plan, w);
+        for (i, &(r0, r1)) in bands.iter().enumerate() {
+            let stack = band(i)?;
+            let (bn, bh, bw, bc) = stack.dim();
+            if (bn, bh, bw, bc) != (n, r1 - r0, w, c) {
+                return Err(Error::shape(
+                    format!("band {i} (rows {r0}..{r1})"),
+                    format!("{n}x{}x{w}x{c}", r1 - r0),
+                    format!("{bn}x{bh}x{bw}x{bc}"),
+                ));
+            }
+            plan.row0 = r0;
+            let bmask = mask.as_ref().map(|m| m.slice(ndarray::s![r0..r1, ..]));
+            run_pass(&plan, &stack, bmask.as_ref(), w, out.chunk(r0, r1, w, ca));
+        }
+        plan.row0 = 0;
+    }
+    out.finish(h, w, ca, mask)
 }
 
 #[cfg(test)]

@@ -38,6 +38,9 @@ pub(super) struct Plan {
     /// where unsolved) and its width; each pixel then starts from its own
     /// and its four neighbours' normals.
     pub(super) prior: Option<(Vec<f32>, usize)>,
+    /// The image row of the source's row 0 (a band of a larger image): the
+    /// prior is indexed by image rows.
+    pub(super) row0: usize,
 }
 
 impl Plan {
@@ -107,6 +110,7 @@ impl Plan {
                 .map(|d| nalgebra::Vector3::from(*d))
                 .collect(),
             prior: None,
+            row0: 0,
         }
     }
 

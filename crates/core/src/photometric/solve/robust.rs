@@ -201,7 +201,7 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
                 px.obs[k] = s.grey[at(n, k, j)];
             }
             let (dr, col) = s.pixels[j];
-            let (starts, len) = prior_starts(plan, s.r0 + dr, col);
+            let (starts, len) = prior_starts(plan, plan.row0 + s.r0 + dr, col);
             solve_pixel(plan, px, &starts[..len])
         };
         for k in 0..n {
