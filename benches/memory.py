@@ -39,18 +39,19 @@ def run(cmd):
 
 
 def stack_bytes(folder):
-    """Decoded bytes of a folder's images at their stored precision."""
-    import json
+    """Decoded bytes of a folder's PNG images at their stored precision (from the headers)."""
+    import struct
 
-    out = Path(tempfile.mkdtemp())
-    try:
-        subprocess.run([str(BIN), "ps", str(folder), "-o", str(out), "-q", "--outputs", "normals-png",
-                        "--mask", "none"], check=True)
-        s = json.loads(next(out.glob("*/summary.json")).read_text())
-        sample = {8: 1, 16: 2}.get(s["bits"], 4)
-        return s["images"] * s["width"] * s["height"] * s["channels"] * sample
-    finally:
-        shutil.rmtree(out)
+    total = 0
+    for p in Path(folder).glob("*.png"):
+        if "mask" in p.name or "normals_gt" in p.name:
+            continue
+        head = p.read_bytes()[:29]
+        w, h, depth, colour = struct.unpack(">IIBB", head[16:26])
+        channels = {0: 1, 2: 3, 4: 2, 6: 4}.get(colour, 1)
+        channels = 3 if channels >= 3 else 1
+        total += w * h * channels * (2 if depth == 16 else 1)
+    return total
 
 
 def mb(b):

@@ -929,3 +929,93 @@ fn image_subsets_and_automatic_masks() {
         .code(2)
         .stderr(predicates::str::contains("--mask /no/such.png"));
 }
+
+/// `--max-memory` below the in-memory need: staged, solved in bands, and
+/// the same files bit for bit as the in-memory run.
+#[test]
+fn max_memory_bands_equal_the_in_memory_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("big");
+    cli()
+        .args([
+            "render", "--shape", "bumps", "--size", "400x300", "--lights", "60", "-q", "-o",
+        ])
+        .arg(&data)
+        .assert()
+        .success();
+    // "dataset": the render's mask.png, the stack staged packed to it.
+    for (method, mask) in [
+        ("least-squares", "none"),
+        ("cauchy", "auto"),
+        ("lobes", "dataset"),
+    ] {
+        let run = |name: &str, extra: &[&str]| -> PathBuf {
+            let out = tmp.path().join(format!("{name}-{method}-{mask}"));
+            cli()
+                .arg("ps")
+                .arg(&data)
+                .args(["-q", "--method", method])
+                .args(if mask == "dataset" {
+                    vec![]
+                } else {
+                    vec!["--mask", mask]
+                })
+                .args(["--outputs", "normals-exr,albedo,error"])
+                .args(extra)
+                .arg("-o")
+                .arg(&out)
+                .assert()
+                .success();
+            out.join("big")
+        };
+        let a = run("memory", &[]);
+        let b = run("bands", &["--max-memory", "12M"]);
+        let (sa, sb) = (summary(&a), summary(&b));
+        let note = sb["note"].as_str().unwrap_or("");
+        assert!(note.contains("bands"), "{method} {mask}: not banded: {sb}");
+        assert!(
+            sa.get("note")
+                .is_none_or(|n| !n.as_str().unwrap_or("").contains("bands"))
+        );
+        for f in ["normals.exr", "albedo.png", "error.png"] {
+            assert_eq!(
+                std::fs::read(a.join(f)).unwrap(),
+                std::fs::read(b.join(f)).unwrap(),
+                "{method} {mask}: {f} differs"
+            );
+        }
+        for k in [
+            "pixels_solved",
+            "pixels_unsolved",
+            "angular_error_deg",
+            "mask",
+            "mask_threshold",
+        ] {
+            assert_eq!(sa[k], sb[k], "{method} {mask}: {k}");
+        }
+    }
+    // low-rank cannot run in bands; a budget below the outputs is refused.
+    for (extra, needle) in [
+        (
+            &["--method", "low-rank", "--max-memory", "12M"][..],
+            "low-rank",
+        ),
+        (&["--max-memory", "5M"][..], "too small"),
+        (&["--max-memory", "lots"][..], "--max-memory"),
+        (&["--max-memory", "12M", "--reject"][..], "--reject"),
+    ] {
+        let out = tmp.path().join("refused");
+        let assert = cli()
+            .arg("ps")
+            .arg(&data)
+            .args(["-q", "--mask", "none"])
+            .args(extra)
+            .arg("-o")
+            .arg(&out)
+            .assert()
+            .failure();
+        let err = String::from_utf8_lossy(&assert.get_output().stderr).into_owned();
+        assert!(err.contains(needle), "{extra:?}: {err}");
+        assert!(!out.join("big").exists());
+    }
+}

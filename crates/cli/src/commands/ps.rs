@@ -12,15 +12,16 @@ use photoform::integrate::{
     shaded_depth,
 };
 use photoform::io::{
-    Layout, LoadOptions, MaskChoice, StagedStack, encode_normal_map, load_dataset, write_colourmapped,
-    write_exr, write_exr_depth, write_obj, write_ply, write_png,
+    Layout, LoadOptions, MaskChoice, StagedStack, encode_normal_map, load_dataset,
+    write_colourmapped, write_exr, write_exr_depth, write_obj, write_ply, write_png,
 };
 use photoform::photometric::{
     ColourMode, Lights, Method, RejectOptions, Robust, auto_mask, estimate_intensities,
     reject_images,
 };
 use photoform::photometric::{
-    ErrorStats, NormalMap, SolveOptions, angular_error, auto_mask_of_max, error_stats, solve_bands, solve_stack,
+    ErrorStats, NormalMap, SolveOptions, angular_error, auto_mask_of_max, error_stats, solve_bands,
+    solve_stack,
 };
 use serde::Serialize;
 use std::path::Path;
@@ -746,6 +747,7 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
     let t = Instant::now();
     let grads = gradients_from_normals(nm.normals.view(), Some(nm.mask.view()))?;
     let integ = integrability(&grads, cfg.integrability_threshold)?;
+    drop(grads);
     let t_int = ms(t);
 
     let t = Instant::now();
@@ -823,13 +825,16 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
     if o.albedo {
         write_png(&dir.join("albedo.png"), albedo.view(), 16)?;
     }
-    if o.normals_png || o.normals_exr {
-        let (encoded, normals) = encode_normal_map(nm.normals.view(), cfg.directx);
-        if o.normals_png {
-            write_png(&dir.join("normals.png"), encoded.view(), 16)?;
-        }
-        if o.normals_exr {
+    if o.normals_png {
+        let (encoded, _) = encode_normal_map(nm.normals.view(), cfg.directx);
+        write_png(&dir.join("normals.png"), encoded.view(), 16)?;
+    }
+    if o.normals_exr {
+        if cfg.directx {
+            let (_, normals) = encode_normal_map(nm.normals.view(), true);
             write_exr(&dir.join("normals.exr"), normals.view(), "Y")?;
+        } else {
+            write_exr(&dir.join("normals.exr"), nm.normals.view(), "Y")?;
         }
     }
     if o.integrability {
@@ -1229,7 +1234,10 @@ fn stage_bands(
     cfg: &PsConfig,
     budget: u64,
 ) -> Result<StagedStack> {
-    if cfg.images.is_some() || cfg.spread.is_some() || cfg.reject.is_some() || cfg.estimate_intensities
+    if cfg.images.is_some()
+        || cfg.spread.is_some()
+        || cfg.reject.is_some()
+        || cfg.estimate_intensities
     {
         bail!(
             "--max-memory: this stack does not fit in {} and is solved in bands, which does not \
@@ -1249,13 +1257,34 @@ fn stage_bands(
     // alpha at worst); the automatic mask keeps two maxima planes.
     let decoded = (h * w * c * sample) as u128;
     let decoding = threads * (3 * decoded);
-    let auto = matches!(cfg.mask, MaskSource::Auto | MaskSource::DatasetOrAuto) && meta.mask.is_none();
+    let auto =
+        matches!(cfg.mask, MaskSource::Auto | MaskSource::DatasetOrAuto) && meta.mask.is_none();
     let maxima = if auto { (h * w * 8) as u128 } else { 0 };
     // Ground truth stays loaded (12 bytes a pixel), and after the solve the
     // integrability check and the writers take about as much again.
-    let truth = if meta.normals_gt.is_some() { (h * w * 12) as u128 } else { 0 };
-    let fixed = output_bytes(h, w, c) + truth + decoding + maxima + (16 << 20);
-    let after = output_bytes(h, w, c) + truth + (h * w * 16) as u128 + (16 << 20);
+    let truth = if meta.normals_gt.is_some() {
+        (h * w * 12) as u128
+    } else {
+        0
+    };
+    // Staging (the decoding) ends before the solve allocates its outputs.
+    let margin = (16u128 << 20).min(budget as u128 / 8);
+    let fixed = output_bytes(h, w, c) + truth + maxima + margin;
+    if decoding + maxima > budget as u128 {
+        bail!(
+            "--max-memory {}: too small to decode {} images of {}x{} on {} threads (about {})",
+            photoform::limits::human(budget as u128),
+            n,
+            w,
+            h,
+            threads,
+            photoform::limits::human(decoding + maxima)
+        );
+    }
+    let after = output_bytes(h, w, c)
+        + truth
+        + (h * w * 16) as u128
+        + (16u128 << 20).min(budget as u128 / 8);
     if after > budget as u128 {
         bail!(
             "--max-memory {}: too small for {}x{} images: the outputs, the integrability check \
@@ -1264,13 +1293,16 @@ fn stage_bands(
             w,
             h,
             photoform::limits::human(after),
-            if truth > 0 { " (with the ground truth)" } else { "" }
+            if truth > 0 {
+                " (with the ground truth)"
+            } else {
+                ""
+            }
         );
     }
     let Some(room) = (budget as u128).checked_sub(fixed).filter(|&r| r > 0) else {
         bail!(
-            "--max-memory {}: too small for {}x{} images: the outputs and the images being \
-             decoded alone need {}",
+            "--max-memory {}: too small for {}x{} images: the outputs alone need {}",
             photoform::limits::human(budget as u128),
             w,
             h,
@@ -1278,10 +1310,19 @@ fn stage_bands(
         );
     };
     let rows = StagedStack::rows_per_band(room.min(u64::MAX as u128) as u64, n, w, c, meta.bits);
-    let read = photoform::io::ReadOptions { srgb: cfg.load.srgb };
+    let read = photoform::io::ReadOptions {
+        srgb: cfg.load.srgb,
+    };
     let mask = match (&cfg.mask, &meta.mask) {
         (MaskSource::None | MaskSource::Auto, _) => None,
         (_, m) => m.as_ref(),
     };
-    Ok(StagedStack::stage(&meta.files, &read, mask, rows, dir, auto && mask.is_none())?)
+    Ok(StagedStack::stage(
+        &meta.files,
+        &read,
+        mask,
+        rows,
+        dir,
+        auto && mask.is_none(),
+    )?)
 }

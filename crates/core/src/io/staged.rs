@@ -302,7 +302,9 @@ impl StagedStack {
             Kind::F32 => Store::F32(read(&self.file, off, len)?),
         };
         let mut stack = match &self.mask {
-            Some(m) => Stack::new_packed(self.n, self.c, m.slice(s![r0..r1, ..]).to_owned(), store)?,
+            Some(m) => {
+                Stack::new_packed(self.n, self.c, m.slice(s![r0..r1, ..]).to_owned(), store)?
+            }
             None => Stack::new((self.n, r1 - r0, self.w, self.c), store)?,
         };
         if self.grey {

@@ -109,11 +109,24 @@ pub fn write_exr(path: &Path, data: ArrayView3<'_, f32>, single: &str) -> Result
     };
     let list: Vec<AnyChannel<FlatSamples>> = match c {
         1 => vec![AnyChannel::new(single, FlatSamples::F32(plane(0)))],
-        3 => vec![
-            AnyChannel::new("R", FlatSamples::F32(plane(0))),
-            AnyChannel::new("G", FlatSamples::F32(plane(1))),
-            AnyChannel::new("B", FlatSamples::F32(plane(2))),
-        ],
+        3 => {
+            // Pixels are read from the view as the blocks are written: no
+            // copy of the image (288 MB for a 24-megapixel normal map).
+            let image = Image::from_encoded_channels(
+                (w, h),
+                Encoding::SMALL_LOSSLESS,
+                SpecificChannels::rgb(|p: Vec2<usize>| {
+                    let (x, y) = (p.x(), p.y());
+                    (data[[y, x, 0]], data[[y, x, 1]], data[[y, x, 2]])
+                }),
+            );
+            return atomic_write(path, |tmp| {
+                image
+                    .write()
+                    .to_file(tmp)
+                    .map_err(|e| crate::Error::format(path, format!("cannot write EXR: {e}")))
+            });
+        }
         _ => {
             return Err(crate::Error::parameter(
                 "exr",

@@ -30,6 +30,7 @@ pub use render::{
     ring_lights,
 };
 pub use solve::{
-    BT601, ColourMode, Method, NormalMap, Robust, SINGULAR, SolveOptions, solve, solve_bands, solve_stack,
+    BT601, ColourMode, Method, NormalMap, Robust, SINGULAR, SolveOptions, solve, solve_bands,
+    solve_stack,
 };
 pub use stack::{Row, Source, Stack, Store};

@@ -584,7 +584,11 @@ pub(super) fn read_images(
         let first = infos
             .first()
             .ok_or_else(|| Error::Empty("no images to read".into()))?;
-        let c = if infos.iter().any(|i| i.channels == 3) { 3 } else { 1 };
+        let c = if infos.iter().any(|i| i.channels == 3) {
+            3
+        } else {
+            1
+        };
         let bits = infos.iter().map(|i| i.bits).max().unwrap_or(8);
         let dims = (paths.len(), first.height, first.width, c);
         return Ok((Stack::unread(dims), bits, mask));

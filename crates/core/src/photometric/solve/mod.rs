@@ -387,7 +387,13 @@ pub(crate) fn solve_source<S: Source + ?Sized>(
         let mut plan = plan;
         for _ in 0..passes(opts) {
             out.start_pass(&mut plan, w);
-            run_pass(&plan, images, mask.as_ref(), w, out.chunk(0, h, w, albedo_channels));
+            run_pass(
+                &plan,
+                images,
+                mask.as_ref(),
+                w,
+                out.chunk(0, h, w, albedo_channels),
+            );
         }
     }
     out.finish(h, w, albedo_channels, mask)
@@ -479,7 +485,7 @@ fn run_pass<S: Source + ?Sized>(
     out: ChunkOut<'_>,
 ) {
     let h = images.dims().1;
-    let ca = if h * w > 0 { out.albedo.len() / (h * w) } else { 1 };
+    let ca = out.albedo.len().checked_div(h * w).unwrap_or(1).max(1);
     let rows_per_chunk = (CHUNK_PIXELS / w).max(1);
     out.normals
         .par_chunks_mut(rows_per_chunk * w * 3)
