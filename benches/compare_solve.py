@@ -54,7 +54,16 @@ def main():
     scene = pf.render("bumps", size=(512, 612), n_lights=95, elevation=50.0)
     images, v = scene.images, scene.lights
     n, h, w = images.shape
-    print(f"data: {n} images of {w}x{h}, float32, {images.nbytes / 1e6:.0f} MB; photoform {pf.__version__}")
+    print(f"data: {n} images of {w}x{h}, float32, {images.nbytes / 1e6:.0f} MB; photoform {pf.__version__}, "
+          f"{pf.get_num_threads()} threads")
+    try:
+        from threadpoolctl import threadpool_info
+
+        blas = [f"{i['internal_api']} {i.get('version')} ({i['num_threads']} threads)"
+                for i in threadpool_info() if i.get("user_api") == "blas"]
+        print("numpy BLAS: " + (", ".join(blas) or "none found"))
+    except ImportError:
+        print("numpy BLAS: threadpoolctl not installed (pip install threadpoolctl to check it)")
     rows = [
         ("least-squares vs numpy pinv(V) @ I (float64)", lambda: numpy_ls(images, v),
          lambda: pf.photometric_stereo(images, v)),

@@ -19,9 +19,14 @@ pub(super) fn lanes(x: &[f32], at: usize) -> &[f32; LANES] {
 /// the residual `Σ i² - gᵀ b` (exact for the least-squares `g`) keeps its
 /// precision.
 pub(super) fn least_squares(plan: &Plan, s: &mut Scratch, mp: usize) {
-    let n = plan.n();
     fit(&mut s.acc64, 4 * mp);
     least_squares_kernel(&s.grey, &plan.coef64, mp, &mut s.acc64);
+    least_squares_finish(plan, s, mp);
+}
+
+/// The per-pixel least-squares answers from the accumulators `acc64`.
+pub(super) fn least_squares_finish(plan: &Plan, s: &mut Scratch, mp: usize) {
+    let n = plan.n();
     for v in [&mut s.gx, &mut s.gy, &mut s.gz, &mut s.sq] {
         fit(v, mp);
     }

@@ -228,12 +228,18 @@ pub(super) fn solve_chunk<S: Source + ?Sized>(
         return;
     }
     let mp = m;
-    gather(plan, images, s, mp);
-    if plan.method == Method::LeastSquares {
+    if plan.method == Method::LeastSquares && plan.channels == 1 && !plan.per_channel {
+        // Grey least squares needs no blocked copy: one pass over the rows.
+        least_squares_direct(plan, images, s, mp);
+        least_squares_finish(plan, s, mp);
+    } else if plan.method == Method::LeastSquares {
+        gather(plan, images, s, mp);
         least_squares(plan, s, mp);
     } else if plan.method.is_robust() {
+        gather(plan, images, s, mp);
         super::robust::robust(plan, s, mp);
     } else {
+        gather(plan, images, s, mp);
         accumulate(plan, s, mp);
         solve_pixels(plan, s, mp);
         residuals(plan, s, mp);
@@ -331,7 +337,7 @@ pub(super) fn scatter(
 }
 
 /// [`scatter`] of `unit(src[t]) * scale`: the contiguous grey fast path.
-#[inline(always)]
+#[multiversion::multiversion(targets = "simd")]
 pub(super) fn scatter_scaled<T: Sample>(
     buf: &mut [f32],
     n: usize,
@@ -366,7 +372,7 @@ pub(super) fn scatter_scaled<T: Sample>(
 
 /// [`scatter`] of the 0/1 threshold flags of contiguous grey values
 /// (`unit(src[t])`).
-#[inline(always)]
+#[multiversion::multiversion(targets = "simd")]
 pub(super) fn scatter_flags<T: Sample>(
     buf: &mut [f32],
     n: usize,
@@ -547,5 +553,190 @@ pub(super) fn fill_span(
                 clamp_grey(get(t, ch) * inv[ch], f32::INFINITY)
             });
         }
+    }
+}
+
+/// Grey least squares straight from the rows: for each image, its row
+/// spans are read once, in order, and `b = Vᵀ i` and `Σ i²` accumulated per
+/// pixel in f64 (`acc64[q * mp + j]`, as [`least_squares_kernel`] leaves
+/// them, with the same operations in the same order: the same bits). No
+/// blocked copy of the chunk is made, so the stack is read once from
+/// memory, at its stored precision.
+pub(super) fn least_squares_direct<S: Source + ?Sized>(
+    plan: &Plan,
+    images: &S,
+    s: &mut Scratch,
+    mp: usize,
+) {
+    let n = plan.n();
+    fit(&mut s.acc64, 4 * mp);
+    s.acc64.fill(0.0);
+    let packed = images.packed().is_some();
+    let (a0, rest) = s.acc64.split_at_mut(mp);
+    let (a1, rest) = rest.split_at_mut(mp);
+    let (a2, a3) = rest.split_at_mut(mp);
+    let mut tmp: Vec<f32> = Vec::new();
+    // Four images per pass over a span: the accumulators are read and
+    // written once per four observations (the FMAs stay in image order).
+    let mut k = 0;
+    while k < n {
+        let group = (n - k).min(4);
+        for &(r, j0, j1, full) in &s.spans {
+            let len = j1 - j0;
+            let cols = &s.pixels[j0..j1];
+            let mut acc = (
+                &mut a0[j0..j1],
+                &mut a1[j0..j1],
+                &mut a2[j0..j1],
+                &mut a3[j0..j1],
+            );
+            let dense = full || packed;
+            if group == 4 && dense {
+                let rows = [
+                    images.row(k, r),
+                    images.row(k + 1, r),
+                    images.row(k + 2, r),
+                    images.row(k + 3, r),
+                ];
+                let c = [
+                    plan.coef64[k],
+                    plan.coef64[k + 1],
+                    plan.coef64[k + 2],
+                    plan.coef64[k + 3],
+                ];
+                let f = [
+                    plan.inv_grey[k],
+                    plan.inv_grey[k + 1],
+                    plan.inv_grey[k + 2],
+                    plan.inv_grey[k + 3],
+                ];
+                let done = match rows {
+                    [Row::F32(x0), Row::F32(x1), Row::F32(x2), Row::F32(x3)] => {
+                        ls_accumulate4(
+                            [&x0[..len], &x1[..len], &x2[..len], &x3[..len]],
+                            f,
+                            plan.clip,
+                            c,
+                            &mut acc,
+                        );
+                        true
+                    }
+                    [Row::U16(x0), Row::U16(x1), Row::U16(x2), Row::U16(x3)] => {
+                        ls_accumulate4(
+                            [&x0[..len], &x1[..len], &x2[..len], &x3[..len]],
+                            f,
+                            plan.clip,
+                            c,
+                            &mut acc,
+                        );
+                        true
+                    }
+                    [Row::U8(x0), Row::U8(x1), Row::U8(x2), Row::U8(x3)] => {
+                        ls_accumulate4(
+                            [&x0[..len], &x1[..len], &x2[..len], &x3[..len]],
+                            f,
+                            plan.clip,
+                            c,
+                            &mut acc,
+                        );
+                        true
+                    }
+                    _ => false,
+                };
+                if done {
+                    continue;
+                }
+            }
+            for kk in k..k + group {
+                let c = plan.coef64[kk];
+                let factor = plan.inv_grey[kk];
+                let acc = (&mut *acc.0, &mut *acc.1, &mut *acc.2, &mut *acc.3);
+                match images.row(kk, r) {
+                    Row::F32(sl) if dense => ls_accumulate(&sl[..len], factor, plan.clip, c, acc),
+                    Row::U16(sl) if dense => ls_accumulate(&sl[..len], factor, plan.clip, c, acc),
+                    Row::U8(sl) if dense => ls_accumulate(&sl[..len], factor, plan.clip, c, acc),
+                    row => {
+                        tmp.clear();
+                        tmp.extend(cols.iter().map(|&(_, col)| match row {
+                            Row::F32(sl) => sl[col].unit(),
+                            Row::U16(sl) => sl[col].unit(),
+                            Row::U8(sl) => sl[col].unit(),
+                            Row::View(v) => v[[col, 0]],
+                        }));
+                        ls_accumulate(&tmp, factor, plan.clip, c, acc);
+                    }
+                }
+            }
+        }
+        k += group;
+    }
+}
+
+/// [`ls_accumulate`] of four images at once, in image order. AVX-512
+/// (eight f64 lanes) where present: this loop is the least-squares solve.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma",
+    "x86_64+sse4.1",
+    "aarch64+neon"
+))]
+fn ls_accumulate4<T: Sample>(
+    src: [&[T]; 4],
+    factor: [f32; 4],
+    clip: f32,
+    c: [[f64; 4]; 4],
+    acc: &mut (&mut [f64], &mut [f64], &mut [f64], &mut [f64]),
+) {
+    let (a0, a1, a2, a3) = (&mut *acc.0, &mut *acc.1, &mut *acc.2, &mut *acc.3);
+    let len = a0.len().min(a1.len()).min(a2.len()).min(a3.len());
+    let len = src.iter().fold(len, |l, s| l.min(s.len()));
+    let (s0, s1, s2, s3) = (
+        &src[0][..len],
+        &src[1][..len],
+        &src[2][..len],
+        &src[3][..len],
+    );
+    let (a0, a1, a2, a3) = (
+        &mut a0[..len],
+        &mut a1[..len],
+        &mut a2[..len],
+        &mut a3[..len],
+    );
+    for t in 0..len {
+        let x = [
+            f64::from(clamp_grey(s0[t].unit() * factor[0], clip)),
+            f64::from(clamp_grey(s1[t].unit() * factor[1], clip)),
+            f64::from(clamp_grey(s2[t].unit() * factor[2], clip)),
+            f64::from(clamp_grey(s3[t].unit() * factor[3], clip)),
+        ];
+        let (mut b0, mut b1, mut b2, mut b3) = (a0[t], a1[t], a2[t], a3[t]);
+        for q in 0..4 {
+            b0 = c[q][0].mul_add(x[q], b0);
+            b1 = c[q][1].mul_add(x[q], b1);
+            b2 = c[q][2].mul_add(x[q], b2);
+            b3 = x[q].mul_add(x[q], b3);
+        }
+        a0[t] = b0;
+        a1[t] = b1;
+        a2[t] = b2;
+        a3[t] = b3;
+    }
+}
+
+/// `a_q += c_q x` (q < 3) and `a_3 += x²` over a span, `x = clamp(unit(v) factor)`.
+#[multiversion::multiversion(targets = "simd")]
+fn ls_accumulate<T: Sample>(
+    src: &[T],
+    factor: f32,
+    clip: f32,
+    c: [f64; 4],
+    (a0, a1, a2, a3): (&mut [f64], &mut [f64], &mut [f64], &mut [f64]),
+) {
+    for ((((&v, a0), a1), a2), a3) in src.iter().zip(a0).zip(a1).zip(a2).zip(a3) {
+        let x = f64::from(clamp_grey(v.unit() * factor, clip));
+        *a0 = c[0].mul_add(x, *a0);
+        *a1 = c[1].mul_add(x, *a1);
+        *a2 = c[2].mul_add(x, *a2);
+        *a3 = x.mul_add(x, *a3);
     }
 }
