@@ -30,7 +30,7 @@ SCRIPTS = [
     ("memory", "memory.py", [], []),
 ]
 
-RATIO = re.compile(r"(\d+(?:\.\d+)?)x\b|ratio|\bok\b|MISSED")
+RATIO = re.compile(r"(\d+(?:\.\d+)?)x\b|ratio|\bok\b|MISSED|^(least-squares|shadow-trick|cauchy|lobes) +\d")
 
 
 def main():
