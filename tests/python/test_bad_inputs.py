@@ -323,8 +323,11 @@ def test_decompression_bomb_is_refused_with_bounded_memory(tmp_path: Path) -> No
     assert (d / "0.png").stat().st_size < 5_000_000
     text, kb = _rss_of_python(d, "256M")
     assert "REFUSED" in text and "0.png" in text and "memory limit" in text, text
-    # numpy + photoform import alone is ~40 MB; nothing near the bomb's size.
-    assert kb < 150_000, f"peak resident memory {kb} KB"
+    # The refusal stays under the limit it was given (256 MiB), nowhere near
+    # the bomb's 1.5 GiB. Python, numpy and the extension (with the CLI
+    # linked in for photoform.ps_task) take 70-100 MB of it, 160 MB on a
+    # loaded machine.
+    assert kb < 256 * 1024, f"peak resident memory {kb} KB"
     print(f"bomb refused, peak RSS {kb / 1024:.1f} MiB")
 
 
