@@ -1,6 +1,6 @@
 """Concurrent calls from Python threads against the same calls in sequence.
 
-Usage: python benches/concurrency.py [--threads 4] [--repeat 5] [--size 256x320] [--lights 40]
+Usage: python benches/concurrency.py [--threads 4] [--repeat 5] [--size 256x320] [--lights 40] [--warmup 2]
 
 Four Python threads each call ``photometric_stereo`` on its own copy of a
 rendered stack at once; the same four calls are then made one after
@@ -50,6 +50,7 @@ def main():
     ap.add_argument("--size", default="256x320", help="HxW of the rendered stack")
     ap.add_argument("--lights", type=int, default=40)
     ap.add_argument("--methods", default="least-squares,shadow-trick")
+    ap.add_argument("--warmup", type=int, default=2, help="concurrent rounds before measuring (0: cold)")
     args = ap.parse_args()
     h, w = (int(v) for v in args.size.split("x"))
     scene = pf.render("bumps", size=(h, w), n_lights=args.lights, elevation=50.0)
@@ -58,7 +59,11 @@ def main():
           f"{pf.get_num_threads() if hasattr(pf, 'get_num_threads') else '?'} photoform threads")
     print(f"{'method':<16} {'sequential s':>12} {'concurrent s':>12} {'ratio (median)':>15} {'ratios':>s}")
     for method in args.methods.split(","):
-        run_sequential(stacks[:1], scene.lights, method)  # warm up
+        # Warm up both ways: a fresh process's first concurrent calls fault in
+        # each thread's memory (1.4-3.4x for the first repetitions).
+        run_sequential(stacks[:1], scene.lights, method)
+        for _ in range(args.warmup):
+            run_concurrent(stacks, scene.lights, method)
         seq, con, ratios = [], [], []
         for _ in range(args.repeat):
             s = run_sequential(stacks, scene.lights, method)
