@@ -206,6 +206,12 @@ pub fn decode_image(bytes: &[u8], path: &Path, opts: &ReadOptions) -> Result<Dec
         }
         return Ok(img);
     }
+    Ok(from_dynamic(decode_dynamic(bytes, path)?, opts.srgb))
+}
+
+/// Decodes a non-EXR image held in memory (format from the content, or
+/// from the extension for TGA), its header checked against the limits.
+fn decode_dynamic(bytes: &[u8], path: &Path) -> Result<DynamicImage> {
     let mut reader = ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
@@ -218,8 +224,7 @@ pub fn decode_image(bytes: &[u8], path: &Path, opts: &ReadOptions) -> Result<Dec
     reader.limits(decoder_limits());
     let decoder = reader.into_decoder().map_err(|e| decode_error(path, e))?;
     check_info(path, &image_info(&decoder))?;
-    let img = DynamicImage::from_decoder(decoder).map_err(|e| decode_error(path, e))?;
-    Ok(from_dynamic(img, opts.srgb))
+    DynamicImage::from_decoder(decoder).map_err(|e| decode_error(path, e))
 }
 
 /// Samples of a decoded image at the precision of the file: what a
@@ -268,18 +273,7 @@ pub fn read_image_native(path: &Path, opts: &ReadOptions) -> Result<NativeImage>
     if opts.srgb || bytes.starts_with(&EXR_MAGIC) {
         return decode_image(&bytes, path, opts).map(floats);
     }
-    let mut reader = ImageReader::new(std::io::Cursor::new(&bytes))
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?;
-    if reader.format().is_none()
-        && let Ok(format) = image::ImageFormat::from_path(path)
-    {
-        reader.set_format(format);
-    }
-    reader.limits(decoder_limits());
-    let decoder = reader.into_decoder().map_err(|e| decode_error(path, e))?;
-    check_info(path, &image_info(&decoder))?;
-    let img = DynamicImage::from_decoder(decoder).map_err(|e| decode_error(path, e))?;
+    let img = decode_dynamic(&bytes, path)?;
     let (w, h) = (img.width() as usize, img.height() as usize);
     fn drop_alpha<T: Copy>(raw: Vec<T>, c_in: usize, c_out: usize) -> Vec<T> {
         if c_in == c_out {

@@ -8,8 +8,9 @@
 //! [`crate::photometric::solve_bands`].
 
 use crate::error::{Error, Result};
-use crate::io::image::{NativeSamples, ReadOptions, read_image_info, read_image_native};
-use crate::photometric::{Stack, Store};
+use crate::io::dataset::StackHeader;
+use crate::io::image::ReadOptions;
+use crate::photometric::{Sample, Stack, Store};
 use ndarray::{Array2, s};
 use rayon::prelude::*;
 use std::fs::File;
@@ -61,7 +62,12 @@ impl StagedStack {
     /// The rows per band that keep a band of `n` images of width `w` with
     /// `c` channels of `bits`-bit samples within `budget` bytes (at least 1).
     pub fn rows_per_band(budget: u64, n: usize, w: usize, c: usize, bits: u8) -> usize {
-        let row = (n * w * c * sample_bytes(bits)).max(1) as u64;
+        let sample = match bits {
+            8 => 1,
+            16 => 2,
+            _ => 4,
+        };
+        let row = (n * w * c * sample).max(1) as u64;
         (budget / row).max(1) as usize
     }
 
@@ -82,34 +88,13 @@ impl StagedStack {
         dir: &Path,
         want_max: bool,
     ) -> Result<StagedStack> {
-        if paths.is_empty() {
-            return Err(Error::Empty("no images to read".into()));
-        }
-        let infos: Vec<_> = paths
-            .par_iter()
-            .map(|p| read_image_info(p))
-            .collect::<Result<_>>()?;
-        let (w, h) = (infos[0].width, infos[0].height);
-        for (i, info) in infos.iter().enumerate() {
-            if (info.height, info.width) != (h, w) {
-                return Err(Error::shape(
-                    format!("image {}", paths[i].display()),
-                    format!("the size of {} ({w}x{h})", paths[0].display()),
-                    format!("{}x{}", info.width, info.height),
-                ));
-            }
-        }
+        let head = StackHeader::read(paths, read)?;
+        let (w, h, c, bits) = (head.width, head.height, head.channels, head.bits);
         crate::check::mask(mask.map(|m| m.view()).as_ref(), h, w, "the images'")?;
-        let bits = infos.iter().map(|i| i.bits).max().unwrap_or(8);
-        let kind = match (read.srgb, bits) {
-            (false, 8) => Kind::U8,
-            (false, 16) => Kind::U16,
+        let kind = match head.sample_bytes {
+            1 => Kind::U8,
+            2 => Kind::U16,
             _ => Kind::F32,
-        };
-        let c = if infos.iter().any(|i| i.channels == 3) {
-            3
-        } else {
-            1
         };
         let n = paths.len();
         let rows = rows_per_band.max(1);
@@ -160,47 +145,22 @@ impl StagedStack {
             pixels,
             max: None,
         };
-        (0..n).into_par_iter().try_for_each(|k| {
-            let img = read_image_native(&paths[k], read)?;
-            if (img.height, img.width) != (h, w) {
-                return Err(Error::shape(
-                    format!("image {}", paths[k].display()),
-                    format!("the size of {} ({w}x{h})", paths[0].display()),
-                    format!("{}x{}", img.width, img.height),
-                ));
-            }
-            let cs = img.channels;
-            match (kind, &img.samples) {
-                (Kind::U8, NativeSamples::U8(v)) => staged.write_image(k, v, cs, |x| x)?,
-                (Kind::U16, NativeSamples::U8(v)) => {
-                    staged.write_image(k, v, cs, |x| u16::from(x) * 257)?
+        let one = |k: usize| -> Result<()> {
+            match kind {
+                Kind::U8 => {
+                    staged.stage_image::<u8>(&head, paths, k, read, &grey, &max, &max_first)
                 }
-                (Kind::U16, NativeSamples::U16(v)) => staged.write_image(k, v, cs, |x| x)?,
-                (Kind::F32, NativeSamples::U8(v)) => {
-                    staged.write_image(k, v, cs, |x| f32::from(x) / 255.0)?
+                Kind::U16 => {
+                    staged.stage_image::<u16>(&head, paths, k, read, &grey, &max, &max_first)
                 }
-                (Kind::F32, NativeSamples::U16(v)) => {
-                    staged.write_image(k, v, cs, |x| f32::from(x) / 65535.0)?
-                }
-                (Kind::F32, NativeSamples::F32(v)) => staged.write_image(k, v, cs, |x| x)?,
-                _ => {
-                    return Err(Error::format(
-                        &paths[k],
-                        "the decoded sample type differs from the header's",
-                    ));
+                Kind::F32 => {
+                    staged.stage_image::<f32>(&head, paths, k, read, &grey, &max, &max_first)
                 }
             }
-            if c == 3 && (cs == 3) && !img_is_grey(&img.samples) {
-                grey.store(false, Ordering::Relaxed);
-            }
-            if want_max {
-                accumulate_max(&max, &img.samples, cs, c);
-                if c == 3 {
-                    accumulate_max(&max_first, &img.samples, cs, 1);
-                }
-            }
-            Ok(())
-        })?;
+        };
+        // The first error in the images' order.
+        let results: Vec<Result<()>> = (0..n).into_par_iter().map(one).collect();
+        results.into_iter().collect::<Result<()>>()?;
         let mut staged = staged;
         staged.grey = grey.load(Ordering::Relaxed);
         if want_max {
@@ -217,14 +177,35 @@ impl StagedStack {
         Ok(staged)
     }
 
-    /// Writes image `k`'s rows into every band.
-    fn write_image<S: Copy, D: bytemuck::Pod + Default>(
+    /// Decodes image `k`, writes its rows into every band, and notes
+    /// whether it is grey and its per-pixel maxima.
+    #[allow(clippy::too_many_arguments)]
+    fn stage_image<D: Sample>(
         &self,
+        head: &StackHeader,
+        paths: &[PathBuf],
         k: usize,
-        src: &[S],
-        cs: usize,
-        conv: impl Fn(S) -> D,
+        read: &ReadOptions,
+        grey: &AtomicBool,
+        max: &[AtomicU32],
+        max_first: &[AtomicU32],
     ) -> Result<()> {
+        let (v, cs) = head.decode::<D>(paths, k, read)?;
+        self.write_image(k, &v, cs)?;
+        if self.c == 3 && cs == 3 && !v.chunks_exact(3).all(|p| p[0] == p[1] && p[0] == p[2]) {
+            grey.store(false, Ordering::Relaxed);
+        }
+        if !max.is_empty() {
+            accumulate_max(max, &v, cs, self.c);
+        }
+        if !max_first.is_empty() {
+            accumulate_max(max_first, &v, cs, 1);
+        }
+        Ok(())
+    }
+
+    /// Writes image `k`'s rows (`cs` channels) into every band.
+    fn write_image<D: Sample>(&self, k: usize, src: &[D], cs: usize) -> Result<()> {
         let c = self.c;
         let at = |i: usize, ch: usize| src[i * cs + if cs == 1 { 0 } else { ch }];
         let mut buf: Vec<D> = Vec::new();
@@ -238,7 +219,7 @@ impl StagedStack {
                     }
                     let i = r * self.w + col;
                     for ch in 0..c {
-                        buf.push(conv(at(i, ch)));
+                        buf.push(at(i, ch));
                     }
                 }
             }
@@ -314,43 +295,17 @@ impl StagedStack {
     }
 }
 
-fn sample_bytes(bits: u8) -> usize {
-    match bits {
-        8 => 1,
-        16 => 2,
-        _ => 4,
-    }
-}
-
-fn img_is_grey(s: &NativeSamples) -> bool {
-    fn eq<T: PartialEq + Copy>(v: &[T]) -> bool {
-        v.chunks_exact(3).all(|p| p[0] == p[1] && p[0] == p[2])
-    }
-    match s {
-        NativeSamples::U8(v) => eq(v),
-        NativeSamples::U16(v) => eq(v),
-        NativeSamples::F32(v) => eq(v),
-    }
-}
-
 /// `max[i] = max(max[i], mean of pixel i's first `c` channels)`, a grey
 /// pixel (`cs` = 1) counted `c` times, summed as the in-memory automatic
-/// mask sums (non-negative floats compare as their bits).
-fn accumulate_max(max: &[AtomicU32], s: &NativeSamples, cs: usize, c: usize) {
-    fn go<T: Copy>(max: &[AtomicU32], v: &[T], cs: usize, c: usize, unit: impl Fn(T) -> f32) {
-        for (m, px) in max.iter().zip(v.chunks_exact(cs)) {
-            let g = (0..c)
-                .map(|ch| unit(px[if cs == 1 { 0 } else { ch }]))
-                .sum::<f32>()
-                / c as f32;
-            if g.is_finite() && g > 0.0 {
-                m.fetch_max(g.to_bits(), Ordering::Relaxed);
-            }
+/// mask sums the stored values (non-negative floats compare as their bits).
+fn accumulate_max<D: Sample>(max: &[AtomicU32], v: &[D], cs: usize, c: usize) {
+    for (m, px) in max.iter().zip(v.chunks_exact(cs)) {
+        let g = (0..c)
+            .map(|ch| px[if cs == 1 { 0 } else { ch }].unit())
+            .sum::<f32>()
+            / c as f32;
+        if g.is_finite() && g > 0.0 {
+            m.fetch_max(g.to_bits(), Ordering::Relaxed);
         }
-    }
-    match s {
-        NativeSamples::U8(v) => go(max, v, cs, c, |x| f32::from(x) / 255.0),
-        NativeSamples::U16(v) => go(max, v, cs, c, |x| f32::from(x) / 65535.0),
-        NativeSamples::F32(v) => go(max, v, cs, c, |x| x),
     }
 }

@@ -33,4 +33,4 @@ pub use solve::{
     BT601, ColourMode, Method, NormalMap, Robust, SINGULAR, SolveOptions, solve, solve_bands,
     solve_stack,
 };
-pub use stack::{Row, Source, Stack, Store};
+pub use stack::{Row, Sample, Source, Stack, Store};

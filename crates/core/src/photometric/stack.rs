@@ -10,7 +10,72 @@
 //! which `ArrayView4<f32>` (the Python and library path) implements too.
 
 use crate::error::{Error, Result};
+use crate::io::image::NativeSamples;
 use ndarray::{Array2, Array4, ArrayView2, ArrayView4, Axis};
+
+/// A sample type a [`Stack`] stores (`u8`, `u16`, `f32`).
+pub trait Sample: Copy + Default + PartialEq + Send + Sync + bytemuck::Pod + 'static {
+    /// The intensity of a stored value: the same division the float decoder
+    /// makes (`v / 255`, `v / 65535`), so a stack solved at its stored
+    /// precision gives the bits of its float copy.
+    fn unit(self) -> f32;
+    /// Decoded samples as this type: moved when they already are, 8-bit
+    /// widened to 16 (`v * 257`, exact), integers to float (`unit`); `None`
+    /// for a type narrower than the samples.
+    fn from_native(samples: NativeSamples) -> Option<Vec<Self>>;
+    /// The samples as a [`Store`].
+    fn store(v: Vec<Self>) -> Store;
+}
+
+impl Sample for u8 {
+    #[inline(always)]
+    fn unit(self) -> f32 {
+        f32::from(self) / 255.0
+    }
+    fn from_native(samples: NativeSamples) -> Option<Vec<Self>> {
+        match samples {
+            NativeSamples::U8(v) => Some(v),
+            _ => None,
+        }
+    }
+    fn store(v: Vec<Self>) -> Store {
+        Store::U8(v)
+    }
+}
+
+impl Sample for u16 {
+    #[inline(always)]
+    fn unit(self) -> f32 {
+        f32::from(self) / 65535.0
+    }
+    fn from_native(samples: NativeSamples) -> Option<Vec<Self>> {
+        match samples {
+            NativeSamples::U8(v) => Some(v.into_iter().map(|x| u16::from(x) * 257).collect()),
+            NativeSamples::U16(v) => Some(v),
+            NativeSamples::F32(_) => None,
+        }
+    }
+    fn store(v: Vec<Self>) -> Store {
+        Store::U16(v)
+    }
+}
+
+impl Sample for f32 {
+    #[inline(always)]
+    fn unit(self) -> f32 {
+        self
+    }
+    fn from_native(samples: NativeSamples) -> Option<Vec<Self>> {
+        Some(match samples {
+            NativeSamples::U8(v) => v.into_iter().map(u8::unit).collect(),
+            NativeSamples::U16(v) => v.into_iter().map(u16::unit).collect(),
+            NativeSamples::F32(v) => v,
+        })
+    }
+    fn store(v: Vec<Self>) -> Store {
+        Store::F32(v)
+    }
+}
 
 /// The samples of a [`Stack`], image-major: `[image][pixel][channel]`.
 #[derive(Debug, Clone, PartialEq)]
@@ -67,8 +132,8 @@ impl Store {
     /// Sample `i` as an intensity (0 past the end: an unread stack).
     fn get(&self, i: usize) -> f32 {
         match self {
-            Store::U8(v) => v.get(i).map_or(0.0, |&x| f32::from(x) / 255.0),
-            Store::U16(v) => v.get(i).map_or(0.0, |&x| f32::from(x) / 65535.0),
+            Store::U8(v) => v.get(i).map_or(0.0, |&x| x.unit()),
+            Store::U16(v) => v.get(i).map_or(0.0, |&x| x.unit()),
             Store::F32(v) => v.get(i).copied().unwrap_or(0.0),
         }
     }
@@ -391,17 +456,34 @@ impl Stack {
     pub fn to_array(&self) -> Result<Array4<f32>> {
         let mut out: Array4<f32> =
             crate::limits::try_zeros("images", (self.n, self.h, self.w, self.c))?;
-        for (k, mut img) in out.outer_iter_mut().enumerate() {
-            for r in 0..self.h {
-                for col in 0..self.w {
-                    if let Some(i) = self.stored_index(r, col) {
-                        let base = (k * self.pixels() + i) * self.c;
-                        for ch in 0..self.c {
-                            img[[r, col, ch]] = self.store.get(base + ch);
+        fn fill<T: Sample>(s: &Stack, v: &[T], out: &mut Array4<f32>) {
+            let (c, per) = (s.c, s.pixels() * s.c);
+            for (k, mut img) in out.outer_iter_mut().enumerate() {
+                let src = &v[k * per..(k + 1) * per];
+                let Some(dst) = img.as_slice_mut() else {
+                    continue;
+                };
+                match &s.mask {
+                    None => {
+                        for (d, &x) in dst.iter_mut().zip(src) {
+                            *d = x.unit();
+                        }
+                    }
+                    Some(m) => {
+                        let inside = m.iter().enumerate().filter(|(_, v)| **v);
+                        for ((p, _), px) in inside.zip(src.chunks_exact(c)) {
+                            for (d, &x) in dst[p * c..(p + 1) * c].iter_mut().zip(px) {
+                                *d = x.unit();
+                            }
                         }
                     }
                 }
             }
+        }
+        match &self.store {
+            Store::U8(v) => fill(self, v, &mut out),
+            Store::U16(v) => fill(self, v, &mut out),
+            Store::F32(v) => fill(self, v, &mut out),
         }
         Ok(out)
     }

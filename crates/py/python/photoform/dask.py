@@ -114,34 +114,22 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
     drop = [0] if stack.ndim == 3 else [0, 3]
     if depth > 0:
         # Overlap over h and w only; the neighbour pass reads `depth` pixels.
-        if mask is None:
-            res = da.map_overlap(
-                _overlap_solve(solve_block, depth, width, None),
-                stack,
-                depth={0: 0, 1: depth, 2: depth, **({3: 0} if stack.ndim == 4 else {})},
-                boundary="none",
-                trim=False,
-                drop_axis=drop,
-                new_axis=[2],
-                chunks=(h_chunks, w_chunks, (width,)),
-                dtype=np.float32,
-                meta=np.empty((0, 0, 0), np.float32),
-            )
-        else:
-            res = da.map_overlap(
-                _overlap_solve(solve_block, depth, width, True),
-                stack,
-                mask,
-                depth=[{0: 0, 1: depth, 2: depth, **({3: 0} if stack.ndim == 4 else {})}, {0: depth, 1: depth}],
-                boundary="none",
-                trim=False,
-                drop_axis=drop,
-                new_axis=[2],
-                chunks=(h_chunks, w_chunks, (width,)),
-                dtype=np.float32,
-                meta=np.empty((0, 0, 0), np.float32),
-                align_arrays=False,
-            )
+        spatial = {0: 0, 1: depth, 2: depth, **({3: 0} if stack.ndim == 4 else {})}
+        arrays = [stack] if mask is None else [stack, mask]
+        depths = spatial if mask is None else [spatial, {0: depth, 1: depth}]
+        res = da.map_overlap(
+            _overlap_solve(solve_block, depth, mask is not None),
+            *arrays,
+            depth=depths,
+            boundary="none",
+            trim=False,
+            drop_axis=drop,
+            new_axis=[2],
+            chunks=(h_chunks, w_chunks, (width,)),
+            dtype=np.float32,
+            meta=np.empty((0, 0, 0), np.float32),
+            align_arrays=False,
+        )
     else:
         ind_stack = "nhw" if stack.ndim == 3 else "nhwc"
         pairs = [stack, ind_stack] + ([] if mask is None else [mask, "hw"])
@@ -162,7 +150,7 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
     return normals, albedo, solved
 
 
-def _overlap_solve(solve_block, depth, width, with_mask):
+def _overlap_solve(solve_block, depth, with_mask):
     """A map_overlap kernel: solve the padded block, cut the padding off.
 
     With ``boundary="none"`` there is no padding at the array's edges, so

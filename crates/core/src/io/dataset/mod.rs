@@ -577,21 +577,9 @@ pub(super) fn read_images(
         None => None,
     };
     if opts.skip_images {
-        let infos: Vec<crate::io::image::ImageInfo> = paths
-            .par_iter()
-            .map(|p| crate::io::image::read_image_info(p))
-            .collect::<Result<_>>()?;
-        let first = infos
-            .first()
-            .ok_or_else(|| Error::Empty("no images to read".into()))?;
-        let c = if infos.iter().any(|i| i.channels == 3) {
-            3
-        } else {
-            1
-        };
-        let bits = infos.iter().map(|i| i.bits).max().unwrap_or(8);
-        let dims = (paths.len(), first.height, first.width, c);
-        return Ok((Stack::unread(dims), bits, mask));
+        let head = StackHeader::read(paths, read)?;
+        let dims = (paths.len(), head.height, head.width, head.channels);
+        return Ok((Stack::unread(dims), head.bits, mask));
     }
     let (stack, bits) = read_stack(paths, read, mask.as_ref().filter(|_| opts.pack))?;
     Ok((stack, bits, mask))
@@ -626,43 +614,9 @@ pub fn read_stack(
     read: &ReadOptions,
     mask: Option<&Array2<bool>>,
 ) -> Result<(Stack, u8)> {
-    use crate::io::image::{NativeSamples, read_image_native};
-    if paths.is_empty() {
-        return Err(Error::Empty("no images to read".into()));
-    }
-    if paths.len() > crate::limits::MAX_IMAGES {
-        return Err(Error::TooLarge {
-            what: "images".into(),
-            message: format!(
-                "{} images; at most {} are read into one stack",
-                paths.len(),
-                crate::limits::MAX_IMAGES
-            ),
-        });
-    }
-    // The headers first: sizes agree and the stack fits before any pixel
-    // is decoded.
-    let infos: Vec<crate::io::image::ImageInfo> = paths
-        .par_iter()
-        .map(|p| crate::io::image::read_image_info(p))
-        .collect::<Result<_>>()?;
-    let (w, h) = (infos[0].width, infos[0].height);
-    for (i, info) in infos.iter().enumerate() {
-        if (info.height, info.width) != (h, w) {
-            return Err(Error::shape(
-                format!("image {}", paths[i].display()),
-                format!("the size of {} ({w}x{h})", paths[0].display()),
-                format!("{}x{}", info.width, info.height),
-            ));
-        }
-    }
+    let head = StackHeader::read(paths, read)?;
+    let (h, w, c) = (head.height, head.width, head.channels);
     crate::check::mask(mask.map(|m| m.view()).as_ref(), h, w, "the images'")?;
-    let bits = infos.iter().map(|i| i.bits).max().unwrap_or(8);
-    let c = if infos.iter().any(|i| i.channels == 3) {
-        3
-    } else {
-        1
-    };
     let n = paths.len();
     let keep: Option<Vec<usize>> = mask.map(|m| {
         m.iter()
@@ -672,132 +626,173 @@ pub fn read_stack(
             .collect()
     });
     let p = keep.as_ref().map_or(h * w, Vec::len);
-    let sample = match (read.srgb, bits) {
-        (false, 8) => 1,
-        (false, 16) => 2,
-        _ => 4,
-    };
-    let per_thread: u128 = infos
-        .iter()
-        .map(|i| i.decoded_bytes() + 2 * i.native_bytes as u128)
-        .max()
-        .unwrap_or(0)
-        * rayon::current_num_threads() as u128;
-    let stack_bytes = crate::limits::bytes_of(&[n, p, c], sample);
+    let stack_bytes = crate::limits::bytes_of(&[n, p, c], head.sample_bytes);
     crate::limits::check_memory(
         &format!("the stack of {n} images"),
-        stack_bytes + per_thread,
+        stack_bytes + head.decoding_bytes,
     )?;
+    fn fill<D: crate::photometric::Sample>(
+        paths: &[PathBuf],
+        read: &ReadOptions,
+        head: &StackHeader,
+        keep: Option<&[usize]>,
+        per: usize,
+    ) -> Result<Store> {
+        let what = format!("the stack of {} images", paths.len());
+        let mut v = crate::limits::try_vec(&what, paths.len() * per, D::default())?;
+        let results: Vec<Result<()>> = v
+            .par_chunks_mut(per.max(1))
+            .enumerate()
+            .map(|(k, dst)| {
+                let (src, cs) = head.decode::<D>(paths, k, read)?;
+                put(dst, &src, cs, head.channels, keep);
+                Ok(())
+            })
+            .collect();
+        // The first error in the images' order.
+        results.into_iter().collect::<Result<()>>()?;
+        Ok(D::store(v))
+    }
     let per = p * c;
     let keep = keep.as_deref();
-    let fill = |k: usize, dst: Dst<'_>| -> Result<()> {
-        let img = read_image_native(&paths[k], read)?;
-        if (img.height, img.width) != (h, w) {
-            return Err(Error::shape(
-                format!("image {}", paths[k].display()),
-                format!("the size of {} ({w}x{h})", paths[0].display()),
-                format!("{}x{}", img.width, img.height),
-            ));
-        }
-        let cs = img.channels;
-        match (dst, img.samples) {
-            (Dst::U8(d), NativeSamples::U8(v)) => put(d, &v, cs, c, keep, |x| x),
-            (Dst::U16(d), NativeSamples::U8(v)) => put(d, &v, cs, c, keep, |x| u16::from(x) * 257),
-            (Dst::U16(d), NativeSamples::U16(v)) => put(d, &v, cs, c, keep, |x| x),
-            (Dst::F32(d), NativeSamples::U8(v)) => {
-                put(d, &v, cs, c, keep, |x| f32::from(x) / 255.0)
-            }
-            (Dst::F32(d), NativeSamples::U16(v)) => {
-                put(d, &v, cs, c, keep, |x| f32::from(x) / 65535.0)
-            }
-            (Dst::F32(d), NativeSamples::F32(v)) => put(d, &v, cs, c, keep, |x| x),
-            // The headers promised fewer bits than the file holds.
-            _ => {
-                return Err(Error::format(
-                    &paths[k],
-                    "the decoded sample type differs from the header's",
-                ));
-            }
-        }
-        Ok(())
+    let store = match head.sample_bytes {
+        1 => fill::<u8>(paths, read, &head, keep, per)?,
+        2 => fill::<u16>(paths, read, &head, keep, per)?,
+        _ => fill::<f32>(paths, read, &head, keep, per)?,
     };
-    let what = format!("the stack of {n} images");
-    let (store, results): (Store, Vec<Result<()>>) = match sample {
-        1 => {
-            let mut v = crate::limits::try_vec(&what, n * per, 0u8)?;
-            let r = v
-                .par_chunks_mut(per.max(1))
-                .enumerate()
-                .map(|(k, d)| fill(k, Dst::U8(d)))
-                .collect();
-            (Store::U8(v), r)
-        }
-        2 => {
-            let mut v = crate::limits::try_vec(&what, n * per, 0u16)?;
-            let r = v
-                .par_chunks_mut(per.max(1))
-                .enumerate()
-                .map(|(k, d)| fill(k, Dst::U16(d)))
-                .collect();
-            (Store::U16(v), r)
-        }
-        _ => {
-            let mut v = crate::limits::try_vec(&what, n * per, 0f32)?;
-            let r = v
-                .par_chunks_mut(per.max(1))
-                .enumerate()
-                .map(|(k, d)| fill(k, Dst::F32(d)))
-                .collect();
-            (Store::F32(v), r)
-        }
-    };
-    for r in results {
-        r?;
-    }
     let mut stack = match mask {
         Some(m) => Stack::new_packed(n, c, m.clone(), store)?,
         None => Stack::new((n, h, w, c), store)?,
     };
     stack.squeeze_grey();
-    Ok((stack, bits))
+    Ok((stack, head.bits))
 }
 
-/// One image's slot in the stack being filled.
-enum Dst<'a> {
-    U8(&'a mut [u8]),
-    U16(&'a mut [u16]),
-    F32(&'a mut [f32]),
+/// What the headers of a stack's files say, checked before any pixel is
+/// decoded: one size, the channels (3 if any file has colour), the bits
+/// (the widest file's), and the stored sample type.
+pub(crate) struct StackHeader {
+    pub(crate) width: usize,
+    pub(crate) height: usize,
+    pub(crate) channels: usize,
+    pub(crate) bits: u8,
+    /// Bytes per stored sample: 1 (all 8-bit), 2 (16-bit or mixed), 4
+    /// (float files, or sRGB decoding).
+    pub(crate) sample_bytes: usize,
+    /// The most that decoding holds at once: one file and its decoded
+    /// image per worker thread.
+    pub(crate) decoding_bytes: u128,
+}
+
+impl StackHeader {
+    /// Reads and checks the headers of `paths`.
+    ///
+    /// # Errors
+    /// No paths, too many, an unreadable header, or images of different
+    /// sizes (naming the first that differs).
+    pub(crate) fn read(paths: &[PathBuf], read: &ReadOptions) -> Result<StackHeader> {
+        if paths.is_empty() {
+            return Err(Error::Empty("no images to read".into()));
+        }
+        if paths.len() > crate::limits::MAX_IMAGES {
+            return Err(Error::TooLarge {
+                what: "images".into(),
+                message: format!(
+                    "{} images; at most {} are read into one stack",
+                    paths.len(),
+                    crate::limits::MAX_IMAGES
+                ),
+            });
+        }
+        let infos: Vec<crate::io::image::ImageInfo> = paths
+            .par_iter()
+            .map(|p| crate::io::image::read_image_info(p))
+            .collect::<Result<_>>()?;
+        let (w, h) = (infos[0].width, infos[0].height);
+        for (i, info) in infos.iter().enumerate() {
+            check_size(&paths[i], &paths[0], (info.width, info.height), (w, h))?;
+        }
+        let bits = infos.iter().map(|i| i.bits).max().unwrap_or(8);
+        let decoding_bytes = infos
+            .iter()
+            .map(|i| i.decoded_bytes() + 2 * i.native_bytes as u128)
+            .max()
+            .unwrap_or(0)
+            * rayon::current_num_threads() as u128;
+        Ok(StackHeader {
+            width: w,
+            height: h,
+            channels: if infos.iter().any(|i| i.channels == 3) {
+                3
+            } else {
+                1
+            },
+            bits,
+            sample_bytes: match (read.srgb, bits) {
+                (false, 8) => 1,
+                (false, 16) => 2,
+                _ => 4,
+            },
+            decoding_bytes,
+        })
+    }
+
+    /// Decodes image `k` as samples of type `D` and its channel count,
+    /// checking its size against the headers'.
+    ///
+    /// # Errors
+    /// The file's errors; a size or sample type other than the header's.
+    pub(crate) fn decode<D: crate::photometric::Sample>(
+        &self,
+        paths: &[PathBuf],
+        k: usize,
+        read: &ReadOptions,
+    ) -> Result<(Vec<D>, usize)> {
+        let img = crate::io::image::read_image_native(&paths[k], read)?;
+        let size = (self.width, self.height);
+        check_size(&paths[k], &paths[0], (img.width, img.height), size)?;
+        let cs = img.channels;
+        let v = D::from_native(img.samples).ok_or_else(|| {
+            // The header promised fewer bits than the file holds.
+            Error::format(
+                &paths[k],
+                "the decoded sample type differs from the header's",
+            )
+        })?;
+        Ok((v, cs))
+    }
+}
+
+/// Image `path` is `size`, as `first` is `want`.
+fn check_size(path: &Path, first: &Path, size: (usize, usize), want: (usize, usize)) -> Result<()> {
+    if size != want {
+        return Err(Error::shape(
+            format!("image {}", path.display()),
+            format!("the size of {} ({}x{})", first.display(), want.0, want.1),
+            format!("{}x{}", size.0, size.1),
+        ));
+    }
+    Ok(())
 }
 
 /// Copies the decoded samples `src` (`cs` channels) into `dst` (`cd`
 /// channels, a grey image replicated into a colour stack), all pixels or
 /// only `keep`.
-fn put<S: Copy, D>(
-    dst: &mut [D],
-    src: &[S],
-    cs: usize,
-    cd: usize,
-    keep: Option<&[usize]>,
-    conv: impl Fn(S) -> D,
-) {
+pub(crate) fn put<D: Copy>(dst: &mut [D], src: &[D], cs: usize, cd: usize, keep: Option<&[usize]>) {
     let at = |i: usize, ch: usize| src[i * cs + if cs == 1 { 0 } else { ch }];
     match keep {
         Some(keep) => {
             for (px, &i) in dst.chunks_exact_mut(cd).zip(keep) {
                 for (ch, d) in px.iter_mut().enumerate() {
-                    *d = conv(at(i, ch));
+                    *d = at(i, ch);
                 }
             }
         }
-        None if cs == cd => {
-            for (d, &s) in dst.iter_mut().zip(src) {
-                *d = conv(s);
-            }
-        }
+        None if cs == cd => dst.copy_from_slice(&src[..dst.len()]),
         None => {
             for (i, px) in dst.chunks_exact_mut(cd).enumerate() {
                 for (ch, d) in px.iter_mut().enumerate() {
-                    *d = conv(at(i, ch));
+                    *d = at(i, ch);
                 }
             }
         }

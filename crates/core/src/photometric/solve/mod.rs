@@ -32,7 +32,7 @@ pub use robust::Robust;
 
 use crate::error::{Error, Result};
 use crate::photometric::lights::Lights;
-use crate::photometric::stack::{Row, Source, Stack};
+use crate::photometric::stack::{Row, Sample, Source, Stack};
 use nalgebra::{Matrix3, Vector3};
 use ndarray::{Array2, Array3, ArrayView2, ArrayView4};
 use plan::{ChunkOut, Plan, solve_chunk, with_scratch};

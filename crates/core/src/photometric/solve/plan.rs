@@ -437,31 +437,6 @@ pub(super) fn gather<S: Source + ?Sized>(plan: &Plan, images: &S, s: &mut Scratc
     }
 }
 
-/// A stored sample type of a [`Row`], and its intensity: the same division
-/// the float decoder makes (`v / 65535`, `v / 255`), so a stack solved at
-/// its stored precision gives the same bits as its float copy.
-pub(super) trait Sample: Copy {
-    fn unit(self) -> f32;
-}
-impl Sample for f32 {
-    #[inline(always)]
-    fn unit(self) -> f32 {
-        self
-    }
-}
-impl Sample for u16 {
-    #[inline(always)]
-    fn unit(self) -> f32 {
-        f32::from(self) / 65535.0
-    }
-}
-impl Sample for u8 {
-    #[inline(always)]
-    fn unit(self) -> f32 {
-        f32::from(self) / 255.0
-    }
-}
-
 /// Gathers one span of light `k` from a contiguous row: pixel `t` of the
 /// span is at `t` (`dense`: a whole row, or a packed one) or at its column.
 #[allow(clippy::too_many_arguments)]
