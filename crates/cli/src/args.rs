@@ -315,25 +315,36 @@ pub struct CameraArgs {
 /// `photoform constancy ...`.
 #[derive(Debug, Subcommand)]
 pub enum ConstancyCommand {
+    /// Estimate each image's illuminant and print it (and write it as JSON with --json).
+    Estimate(ConstancyEstimateArgs),
     /// Estimate each image's illuminant, print it, write the corrected image and a before/after picture.
     Correct(ConstancyCorrectArgs),
-    /// Evaluate methods on a dataset with ground truth (cc2018 or generic layout).
+    /// Evaluate methods on datasets with ground truth (cc2018 or generic layout).
     Evaluate(ConstancyEvaluateArgs),
+    /// Train an FFCC model on datasets with ground truth, optionally cross-validated (--folds).
+    Train(ConstancyTrainArgs),
 }
 
 /// Method selection shared by the constancy commands.
 #[derive(Debug, Clone, ClapArgs)]
 pub struct ConstancyMethodArgs {
-    /// grey-world, white-patch, shades-of-grey, general-grey-world, grey-edge-1, grey-edge-2 (or all, for evaluate).
+    /// grey-world, white-patch, shades-of-grey, general-grey-world,
+    /// grey-edge-1, grey-edge-2, grey-pixel or ffcc; evaluate and estimate
+    /// take a comma-separated list, and all (every learning-free method).
     #[arg(long, short, default_value = "grey-world")]
     pub method: String,
+    /// ffcc: the model file (default: the built-in model, trained on the
+    /// Gehler-Shi thumbnails).
+    #[arg(long, value_name = "MODEL")]
+    pub model: Option<PathBuf>,
     /// Minkowski norm p (default 6 where it applies).
     #[arg(long)]
     pub p: Option<f64>,
     /// Gaussian sigma in pixels (default 2 where it applies).
     #[arg(long)]
     pub sigma: Option<f64>,
-    /// White-Patch: use this top percentile instead of the maximum.
+    /// White-Patch: use this top percentile instead of the maximum;
+    /// grey-pixel: the percent of pixels kept as grey (default 1).
     #[arg(long)]
     pub percentile: Option<f64>,
     /// Exclude pixels with any channel at or above this ([0, 1] units).
@@ -367,12 +378,85 @@ pub struct ConstancyCorrectArgs {
     pub clip: bool,
 }
 
+/// `photoform constancy estimate`.
+#[derive(Debug, ClapArgs)]
+pub struct ConstancyEstimateArgs {
+    /// Images (or .npy arrays of shape (h, w, 3)).
+    #[arg(required = true, value_name = "IMAGE")]
+    pub images: Vec<PathBuf>,
+    /// Method and its parameters.
+    #[command(flatten)]
+    pub method: ConstancyMethodArgs,
+    /// Also write the estimates as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+}
+
+/// `photoform constancy train`.
+#[derive(Debug, ClapArgs)]
+pub struct ConstancyTrainArgs {
+    /// Dataset folders (cc2018 or generic layout), trained on together.
+    #[arg(required = true, value_name = "DATASET")]
+    pub datasets: Vec<PathBuf>,
+    /// The model file to write.
+    #[arg(long, short, value_name = "MODEL")]
+    pub output: PathBuf,
+    /// Cross-validate with this many folds first (0: none) and print the
+    /// statistics; the model written is trained on every image.
+    #[arg(long, default_value_t = 0)]
+    pub folds: usize,
+    /// How images are dealt into folds, within each dataset: blocks (image
+    /// i of n to fold floor(i k / n): consecutive shots stay together) or
+    /// interleaved (i mod k).
+    #[arg(long, default_value = "blocks")]
+    pub fold_rule: String,
+    /// Write the cross-validation results (statistics, per-image estimates) as JSON.
+    #[arg(long, value_name = "FILE")]
+    pub report: Option<PathBuf>,
+    /// Histogram cells per axis (a power of two).
+    #[arg(long, default_value_t = 64)]
+    pub bins: usize,
+    /// Cell size in log-chroma units.
+    #[arg(long, default_value_t = 1.0 / 32.0)]
+    pub bin_size: f64,
+    /// Total-variation weight of the filters.
+    #[arg(long)]
+    pub filter_tv: Option<f64>,
+    /// L2 weight of the filters.
+    #[arg(long)]
+    pub filter_l2: Option<f64>,
+    /// Total-variation weight of the bias map.
+    #[arg(long)]
+    pub bias_tv: Option<f64>,
+    /// L2 weight of the bias map.
+    #[arg(long)]
+    pub bias_l2: Option<f64>,
+    /// L-BFGS iterations on the convex surrogate.
+    #[arg(long)]
+    pub convex_iterations: Option<u64>,
+    /// L-BFGS iterations on the expected loss (0: convex only).
+    #[arg(long)]
+    pub iterations: Option<u64>,
+    /// Images are box-averaged to about this size (longer side) first.
+    #[arg(long)]
+    pub working_size: Option<usize>,
+    /// Exclude pixels with any channel at or above this ([0, 1] units).
+    #[arg(long, default_value_t = photoform::constancy::DEFAULT_SATURATION)]
+    pub saturation: f32,
+    /// Exclude pixels with every channel at or below this.
+    #[arg(long, default_value_t = photoform::constancy::DEFAULT_BLACK)]
+    pub black: f32,
+    /// Decode sRGB images to linear first.
+    #[arg(long)]
+    pub srgb: bool,
+}
+
 /// `photoform constancy evaluate`.
 #[derive(Debug, ClapArgs)]
 pub struct ConstancyEvaluateArgs {
-    /// Dataset folder.
-    #[arg(value_name = "DATASET")]
-    pub dataset: PathBuf,
+    /// Dataset folders; several are evaluated as one set (names prefixed by their folder).
+    #[arg(required = true, value_name = "DATASET")]
+    pub datasets: Vec<PathBuf>,
     /// Method and its parameters.
     #[command(flatten)]
     pub method: ConstancyMethodArgs,

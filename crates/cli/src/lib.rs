@@ -106,6 +106,8 @@ pub fn run(args: Args) -> Result<Status> {
             constancy::run_correct(&c, quiet, force)
         }
         Command::Constancy(ConstancyCommand::Evaluate(e)) => constancy::run_evaluate(&e, force),
+        Command::Constancy(ConstancyCommand::Estimate(e)) => constancy::run_estimate(&e, force),
+        Command::Constancy(ConstancyCommand::Train(t)) => constancy::run_train(&t, quiet, force),
         Command::Colour(ColourCommand::Convert(c)) => colour::run_convert(&c, quiet, force),
         Command::Intrinsic(IntrinsicCommand::Compose(c)) => intrinsic::run_compose(&c, force),
         Command::Intrinsic(IntrinsicCommand::Recolour(c)) => intrinsic::run_recolour(&c, force),

@@ -1,37 +1,83 @@
-//! `photoform constancy correct | evaluate`.
+//! `photoform constancy estimate | correct | evaluate | train`.
 
 use crate::output::{OutDir, OutFile, paths};
 use crate::{
-    ConstancyCorrectArgs, ConstancyEvaluateArgs, ConstancyMethodArgs, Status, batch_files, flag,
-    say,
+    ConstancyCorrectArgs, ConstancyEstimateArgs, ConstancyEvaluateArgs, ConstancyMethodArgs,
+    ConstancyTrainArgs, Status, batch_files, flag, say,
 };
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use ndarray::{Array3, Axis, concatenate};
+use photoform::constancy::ffcc::{self, Sample, TrainOptions};
 use photoform::constancy::{
-    Correction, EstimateOptions, Method, apply_gains, estimate, evaluate, gains, load_constancy_set,
+    ConstancySet, Correction, EstimateOptions, Estimator, Method, apply_gains, evaluate, gains,
+    load_constancy_set, read_item, recovery_error, recovery_stats,
 };
-use photoform::io::{ReadOptions, linear_to_srgb, read_image, write_exr, write_png};
+use photoform::io::{ReadOptions, linear_to_srgb, read_image, read_npy, write_exr, write_png};
 use std::path::Path;
 
-fn methods(a: &ConstancyMethodArgs, allow_all: bool) -> Result<Vec<Method>> {
-    if a.method == "all" {
-        if !allow_all {
-            bail!("--method all is only for evaluate; pick one method to correct with");
-        }
-        return Ok(Method::all());
+/// The estimators `--method` names: one, or (`many`) a comma-separated
+/// list and `all` (every learning-free method).
+fn methods(a: &ConstancyMethodArgs, many: bool) -> Result<Vec<Estimator>> {
+    let names: Vec<&str> = a.method.split(',').map(str::trim).filter(|s| !s.is_empty()).collect();
+    if names.len() != 1 && !many {
+        bail!("--method {:?}: pick one method to correct with", a.method);
     }
-    let m = Method::from_parts(&a.method, a.p, a.sigma, a.percentile).map_err(|e| {
-        flag(
-            e,
-            &[
-                ("p", "--p"),
-                ("sigma", "--sigma"),
-                ("percentile", "--percentile"),
-                ("method", "--method"),
-            ],
+    if a.model.is_some() && !names.iter().any(|n| n.eq_ignore_ascii_case("ffcc")) {
+        bail!("--model is the model of --method ffcc; --method is {:?}", a.method);
+    }
+    let mut out = Vec::new();
+    for name in names {
+        if name == "all" {
+            if !many {
+                bail!("--method all is for evaluate and estimate; pick one method to correct with");
+            }
+            out.extend(Method::all().into_iter().map(Estimator::from));
+            continue;
+        }
+        if name.eq_ignore_ascii_case("ffcc") {
+            out.push(match &a.model {
+                Some(p) => Estimator::ffcc_file(p)?,
+                None => Estimator::ffcc_builtin()?,
+            });
+            continue;
+        }
+        let m = Method::from_parts(name, a.p, a.sigma, a.percentile).map_err(|e| {
+            flag(
+                e,
+                &[
+                    ("p", "--p"),
+                    ("sigma", "--sigma"),
+                    ("percentile", "--percentile"),
+                    ("method", "--method"),
+                ],
+            )
+        })?;
+        out.push(m.into());
+    }
+    if out.is_empty() {
+        bail!("--method is empty");
+    }
+    Ok(out)
+}
+
+/// A linear RGB image from an image file or an `(h, w, 3)` .npy array.
+fn read_rgb(path: &Path, srgb: bool) -> Result<Array3<f32>> {
+    let img = if path.extension().and_then(|e| e.to_str()) == Some("npy") {
+        read_npy(path)?
+            .mapv(|v| v as f32)
+            .into_dimensionality::<ndarray::Ix3>()
+            .map_err(|_| photoform::Error::format(path, "expected an (h, w, 3) array"))?
+    } else {
+        read_image(path, &ReadOptions { srgb })?.data
+    };
+    if img.dim().2 != 3 {
+        return Err(photoform::Error::format(
+            path,
+            format!("expected an RGB image, got {} channel(s)", img.dim().2),
         )
-    })?;
-    Ok(vec![m])
+        .into());
+    }
+    Ok(img)
 }
 
 fn estimate_options(a: &ConstancyMethodArgs) -> Result<EstimateOptions> {
@@ -64,7 +110,7 @@ pub(crate) fn run_correct(a: &ConstancyCorrectArgs, quiet: bool, force: bool) ->
 
 /// What `correct` does to each image.
 struct Job {
-    method: Method,
+    method: Estimator,
     opts: EstimateOptions,
     form: Correction,
     clip: bool,
@@ -85,7 +131,7 @@ fn correct_one(path: &Path, dir: &Path, stem: &str, job: &Job) -> Result<String>
     if img.data.dim().2 != 3 {
         bail!("expected an RGB image, got {} channel(s)", img.data.dim().2);
     }
-    let e = estimate(img.data.view(), method, opts)?;
+    let e = method.estimate(img.data.view(), opts)?;
     let g = gains(img.data.view(), e, form)?;
     let corrected = apply_gains(img.data.view(), g, clip);
     write_exr(
@@ -142,16 +188,17 @@ fn correct_one(path: &Path, dir: &Path, stem: &str, job: &Job) -> Result<String>
 pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs, force: bool) -> Result<Status> {
     let ms = methods(&a.method, true)?;
     let opts = estimate_options(&a.method)?;
+    let inputs: Vec<&Path> = a.datasets.iter().map(|p| p.as_path()).collect();
     let mut json_out = a
         .json
         .as_deref()
-        .map(|p| OutFile::claim(p, &[a.dataset.as_path()], force))
+        .map(|p| OutFile::claim(p, &inputs, force))
         .transpose()?;
-    let set = load_constancy_set(&a.dataset)?;
+    let (set, _) = load_sets(&a.datasets)?;
     let results = evaluate(&set, &ms, &opts, a.method.srgb)?;
     say(&format!(
         "{} ({} layout, {} images): recovery angular error in degrees",
-        a.dataset.display(),
+        set.path.display(),
         set.layout,
         set.items.len()
     ));
@@ -168,7 +215,8 @@ pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs, force: bool) -> Result<Sta
     }
     if let Some(file) = &mut json_out {
         let json = serde_json::json!({
-            "dataset": a.dataset.display().to_string(),
+            "dataset": set.path.display().to_string(),
+            "datasets": a.datasets.iter().map(|d| d.display().to_string()).collect::<Vec<_>>(),
             "layout": set.layout,
             "images": set.items.len(),
             "saturation": opts.saturation,
@@ -180,5 +228,302 @@ pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs, force: bool) -> Result<Sta
                 .map_err(|e| photoform::Error::io(tmp, e).into())
         })?;
     }
+    Ok(Status::Success)
+}
+
+/// Several datasets as one set (item names prefixed by their folder's
+/// name when there are several) and each item's dataset index.
+fn load_sets(dirs: &[std::path::PathBuf]) -> Result<(ConstancySet, Vec<usize>)> {
+    let mut sets = Vec::new();
+    for d in dirs {
+        sets.push(load_constancy_set(d)?);
+    }
+    if sets.len() == 1 {
+        let s = sets.remove(0);
+        let groups = vec![0; s.items.len()];
+        return Ok((s, groups));
+    }
+    let layout = if sets.iter().all(|s| s.layout == sets[0].layout) { sets[0].layout } else { "mixed" };
+    let mut items = Vec::new();
+    let mut groups = Vec::new();
+    let mut names = Vec::new();
+    for (g, s) in sets.into_iter().enumerate() {
+        let folder = s.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        names.push(s.path.display().to_string());
+        for mut it in s.items {
+            it.name = format!("{folder}/{}", it.name);
+            items.push(it);
+            groups.push(g);
+        }
+    }
+    Ok((
+        ConstancySet {
+            path: std::path::PathBuf::from(names.join(" + ")),
+            layout,
+            items,
+        },
+        groups,
+    ))
+}
+
+pub(crate) fn run_estimate(a: &ConstancyEstimateArgs, force: bool) -> Result<Status> {
+    let ms = methods(&a.method, true)?;
+    let opts = estimate_options(&a.method)?;
+    let inputs: Vec<&Path> = a.images.iter().map(|p| p.as_path()).collect();
+    let mut json_out = a.json.as_deref().map(|p| OutFile::claim(p, &inputs, force)).transpose()?;
+    let mut rows = Vec::new();
+    let mut failed = 0usize;
+    for path in &a.images {
+        let img = match read_rgb(path, a.method.srgb) {
+            Ok(i) => i,
+            Err(e) => {
+                eprintln!("error: {e:#}");
+                failed += 1;
+                rows.push(serde_json::json!({"image": path.display().to_string(), "error": format!("{e:#}")}));
+                continue;
+            }
+        };
+        for m in &ms {
+            let (rgb, extra) = match m {
+                Estimator::Ffcc { model, .. } => match model.estimate(img.view(), &opts) {
+                    Ok(e) => (Ok(e.rgb), Some(e)),
+                    Err(e) => (Err(e), None),
+                },
+                _ => (m.estimate(img.view(), &opts), None),
+            };
+            match rgb {
+                Ok(e) => {
+                    let unc = extra.map(|x| format!(", uncertainty {:.2} deg", x.uncertainty)).unwrap_or_default();
+                    say(&format!(
+                        "{}: {} illuminant {:.4} {:.4} {:.4}{unc}",
+                        path.display(),
+                        m.label(),
+                        e[0],
+                        e[1],
+                        e[2]
+                    ));
+                    let mut row = serde_json::json!({
+                        "image": path.display().to_string(),
+                        "method": m.label(),
+                        "illuminant": e,
+                    });
+                    if let Some(x) = extra {
+                        row["uncertainty"] = serde_json::json!(x.uncertainty);
+                        row["covariance"] = serde_json::json!(x.covariance);
+                        row["log_chroma"] = serde_json::json!(x.uv);
+                    }
+                    rows.push(row);
+                }
+                Err(e) => {
+                    eprintln!("error: {}: {}: {e}", path.display(), m.label());
+                    failed += 1;
+                    rows.push(serde_json::json!({
+                        "image": path.display().to_string(),
+                        "method": m.label(),
+                        "error": e.to_string(),
+                    }));
+                }
+            }
+        }
+    }
+    if let Some(file) = &mut json_out {
+        let json = serde_json::json!({
+            "saturation": opts.saturation,
+            "black": opts.black,
+            "estimates": rows,
+        });
+        file.write(|tmp| {
+            std::fs::write(tmp, serde_json::to_string_pretty(&json)? + "\n")
+                .map_err(|e| photoform::Error::io(tmp, e).into())
+        })?;
+    }
+    Ok(if failed == 0 { Status::Success } else { Status::PartialFailure })
+}
+
+fn train_options(a: &ConstancyTrainArgs) -> Result<TrainOptions> {
+    let d = TrainOptions::default();
+    let o = TrainOptions {
+        bins: a.bins,
+        bin_size: a.bin_size,
+        filter_tv: a.filter_tv.unwrap_or(d.filter_tv),
+        filter_l2: a.filter_l2.unwrap_or(d.filter_l2),
+        bias_tv: a.bias_tv.unwrap_or(d.bias_tv),
+        bias_l2: a.bias_l2.unwrap_or(d.bias_l2),
+        convex_iterations: a.convex_iterations.unwrap_or(d.convex_iterations),
+        iterations: a.iterations.unwrap_or(d.iterations),
+        working_size: a.working_size.unwrap_or(d.working_size),
+        saturation: a.saturation,
+        black: a.black,
+    };
+    o.check().map_err(|e| {
+        flag(
+            e,
+            &[
+                ("bins", "--bins"),
+                ("bin_size", "--bin-size"),
+                ("filter_tv", "--filter-tv"),
+                ("filter_l2", "--filter-l2"),
+                ("bias_tv", "--bias-tv"),
+                ("bias_l2", "--bias-l2"),
+                ("iterations", "--iterations"),
+                ("working_size", "--working-size"),
+                ("saturation", "--saturation"),
+            ],
+        )
+    })?;
+    Ok(o)
+}
+
+/// The command line that reproduces a model: the folders' names and every
+/// option that differs from its default (no output path, so the same
+/// training gives the same bytes wherever it is written).
+fn training_command(a: &ConstancyTrainArgs, o: &TrainOptions) -> String {
+    let d = TrainOptions::default();
+    let mut cmd = String::from("photoform constancy train");
+    for p in &a.datasets {
+        let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        cmd.push(' ');
+        cmd.push_str(&name);
+    }
+    let mut opt = |flag: &str, v: String, dv: String| {
+        if v != dv {
+            cmd.push_str(&format!(" --{flag} {v}"));
+        }
+    };
+    opt("bins", o.bins.to_string(), d.bins.to_string());
+    opt("bin-size", o.bin_size.to_string(), d.bin_size.to_string());
+    opt("filter-tv", o.filter_tv.to_string(), d.filter_tv.to_string());
+    opt("filter-l2", o.filter_l2.to_string(), d.filter_l2.to_string());
+    opt("bias-tv", o.bias_tv.to_string(), d.bias_tv.to_string());
+    opt("bias-l2", o.bias_l2.to_string(), d.bias_l2.to_string());
+    opt("convex-iterations", o.convex_iterations.to_string(), d.convex_iterations.to_string());
+    opt("iterations", o.iterations.to_string(), d.iterations.to_string());
+    opt("working-size", o.working_size.to_string(), d.working_size.to_string());
+    opt("saturation", o.saturation.to_string(), d.saturation.to_string());
+    opt("black", o.black.to_string(), d.black.to_string());
+    if a.srgb {
+        cmd.push_str(" --srgb");
+    }
+    cmd
+}
+
+pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Result<Status> {
+    let opts = train_options(a)?;
+    if a.folds == 1 {
+        bail!("--folds 1: cross-validation needs at least 2 folds (0 for none)");
+    }
+    let inputs: Vec<&Path> = a.datasets.iter().map(|p| p.as_path()).collect();
+    let mut model_out = OutFile::claim(&a.output, &inputs, force)?;
+    let mut report_out = a.report.as_deref().map(|p| OutFile::claim(p, &inputs, force)).transpose()?;
+    if a.report.is_some() && a.folds == 0 {
+        bail!("--report holds the cross-validation results: give --folds (e.g. 3)");
+    }
+    let (set, groups) = load_sets(&a.datasets)?;
+    use rayon::prelude::*;
+    let images: Vec<Array3<f32>> = set
+        .items
+        .par_iter()
+        .map(|it| read_item(it, a.srgb))
+        .collect::<photoform::Result<_>>()?;
+    let samples: Vec<Sample<'_>> = images
+        .iter()
+        .zip(&set.items)
+        .map(|(img, it)| Sample {
+            image: img.view(),
+            truth: it.truth,
+        })
+        .collect();
+    if samples.len() < 2 {
+        bail!("{}: {} image(s); training needs at least 2", set.path.display(), samples.len());
+    }
+    let rule = EstimateOptions {
+        saturation: opts.saturation,
+        black: opts.black,
+    };
+    let mut report = None;
+    if a.folds >= 2 {
+        if a.folds > samples.len() {
+            bail!("--folds {}: more folds than the {} images", a.folds, samples.len());
+        }
+        let t = std::time::Instant::now();
+        let rule_of_folds: ffcc::FoldRule = a.fold_rule.parse().map_err(|e| flag(e, &[("fold_rule", "--fold-rule")]))?;
+        let fold_of = ffcc::folds(&groups, a.folds, rule_of_folds);
+        let est = ffcc::cross_validate(&samples, &fold_of, &opts).context("cross-validation")?;
+        let secs = t.elapsed().as_secs_f64();
+        let errors: Vec<f64> = est
+            .iter()
+            .zip(&set.items)
+            .map(|(e, it)| recovery_error(e.rgb, it.truth))
+            .collect::<photoform::Result<_>>()?;
+        let stats = recovery_stats(&errors).context("no image")?;
+        if !quiet {
+            say(&format!(
+                "{}-fold cross-validation (fold rule {}) over {} images ({}; {:.1} s):",
+                a.folds,
+                a.fold_rule,
+                samples.len(),
+                set.path.display(),
+                secs
+            ));
+            say(&format!(
+                "{:12} {:>7} {:>7} {:>8} {:>7} {:>8} {:>7}",
+                "method", "mean", "median", "trimean", "best25", "worst25", "max"
+            ));
+            say(&format!(
+                "{:12} {:7.3} {:7.3} {:8.3} {:7.3} {:8.3} {:7.3}",
+                "ffcc", stats.mean, stats.median, stats.trimean, stats.best25, stats.worst25, stats.max
+            ));
+        }
+        report = Some(serde_json::json!({
+            "datasets": a.datasets.iter().map(|d| d.display().to_string()).collect::<Vec<_>>(),
+            "images": samples.len(),
+            "folds": a.folds,
+            "fold_rule": a.fold_rule,
+            "seconds": secs,
+            "stats": stats,
+            "per_image": est.iter().zip(&set.items).zip(&errors).zip(&fold_of).map(|(((e, it), err), f)| serde_json::json!({
+                "name": it.name,
+                "fold": f,
+                "estimate": e.rgb,
+                "truth": it.truth,
+                "error": err,
+                "uncertainty": e.uncertainty,
+            })).collect::<Vec<_>>(),
+        }));
+    }
+    let t = std::time::Instant::now();
+    let names: Vec<String> = a
+        .datasets
+        .iter()
+        .map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+        .collect();
+    let model = ffcc::train(&samples, &opts, &training_command(a, &opts), &names)?;
+    let secs = t.elapsed().as_secs_f64();
+    let bytes = model.to_bytes();
+    // The training error of the model written, for the summary line.
+    let train_err: Vec<f64> = samples
+        .par_iter()
+        .zip(&set.items)
+        .map(|(s, it)| Ok(recovery_error(model.estimate(s.image, &rule)?.rgb, it.truth)?))
+        .collect::<photoform::Result<_>>()?;
+    let ts = recovery_stats(&train_err).context("no image")?;
+    model_out.write(|tmp| std::fs::write(tmp, &bytes).map_err(|e| photoform::Error::io(tmp, e).into()))?;
+    if let (Some(file), Some(r)) = (&mut report_out, &report) {
+        file.write(|tmp| {
+            std::fs::write(tmp, serde_json::to_string_pretty(r)? + "\n")
+                .map_err(|e| photoform::Error::io(tmp, e).into())
+        })?;
+    }
+    say(&format!(
+        "trained on {} images in {:.1} s ({} + {} L-BFGS iterations; training error mean {:.3} / median {:.3} deg) -> {} ({} bytes)",
+        samples.len(),
+        secs,
+        model.info().training.iterations[0],
+        model.info().training.iterations[1],
+        ts.mean,
+        ts.median,
+        a.output.display(),
+        bytes.len()
+    ));
     Ok(Status::Success)
 }

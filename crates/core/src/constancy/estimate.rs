@@ -31,6 +31,9 @@ pub fn estimate(
     check_image(&image)?;
     method.check()?;
     opts.check()?;
+    if let Method::GreyPixel { percent, sigma } = *method {
+        return super::grey_pixel::estimate(image, percent, sigma, opts);
+    }
     let (n0, p0, s0) = method.parameters();
     if n0 == 0
         && s0 == 0.0

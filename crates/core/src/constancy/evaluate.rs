@@ -1,6 +1,6 @@
 //! Recovery angular error and the statistics colour-constancy papers report.
 
-use super::{EstimateOptions, Method, estimate};
+use super::{EstimateOptions, Estimator};
 use crate::error::{Error, Result};
 use crate::io::constancy_set::{ConstancySet, read_item};
 use ndarray::Array3;
@@ -83,14 +83,14 @@ pub struct MethodResult {
     pub images: Vec<(String, [f64; 3], f64)>,
 }
 
-/// Estimates every image with every method and measures against the truth.
-/// Images are read once and processed in parallel.
+/// Estimates every image with every estimator and measures against the
+/// truth. Images are read once and processed in parallel.
 ///
 /// # Errors
 /// The first unreadable image, or an image no method can estimate.
 pub fn evaluate(
     set: &ConstancySet,
-    methods: &[Method],
+    methods: &[Estimator],
     opts: &EstimateOptions,
     srgb: bool,
 ) -> Result<Vec<MethodResult>> {
@@ -107,7 +107,7 @@ pub fn evaluate(
                 .par_iter()
                 .zip(images.par_iter())
                 .map(|(it, img)| {
-                    let e = estimate(img.view(), m, opts)
+                    let e = m.estimate(img.view(), opts)
                         .map_err(|err| Error::dataset(&it.path, err.to_string()))?;
                     Ok((it.name.clone(), e, recovery_error(e, it.truth)?))
                 })

@@ -114,6 +114,14 @@ pub(crate) fn smooth(f: &Array2<f32>, sigma: f64) -> Array2<f32> {
     correlate(&correlate(f, &k0, 1), &k0, 0)
 }
 
+/// The Laplacian of Gaussian `∂²f_σ/∂x² + ∂²f_σ/∂y²` (borders reflected).
+pub(super) fn laplacian(f: &Array2<f32>, sigma: f64) -> Array2<f32> {
+    let (k0, k2) = (kernel(sigma, 0), kernel(sigma, 2));
+    let xx = correlate(&correlate(f, &k2, 1), &k0, 0);
+    let yy = correlate(&correlate(f, &k0, 1), &k2, 0);
+    xx + yy
+}
+
 /// `|∂ⁿ f_σ|` per pixel: the smoothed value (n = 0), the gradient magnitude
 /// (n = 1) or the Frobenius norm of the Hessian (n = 2).
 pub(super) fn response(f: &Array2<f32>, n: u8, sigma: f64) -> Array2<f32> {

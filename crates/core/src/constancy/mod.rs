@@ -25,9 +25,11 @@
 //! so is every pixel whose filter support reaches one of them.
 
 mod correct;
+pub mod ffcc;
 mod estimate;
 mod evaluate;
 pub(crate) mod filter;
+mod grey_pixel;
 mod u8;
 
 pub use crate::io::constancy_set::{ConstancySet, Item, load_constancy_set, read_item};
@@ -84,6 +86,16 @@ pub enum Method {
         /// Gaussian standard deviation in pixels.
         sigma: f64,
     },
+    /// Grey pixels (the Grayness Index of Qian et al., CVPR 2019, after
+    /// Yang et al., CVPR 2015): the pixels whose log-image Laplacian of
+    /// Gaussian is the same in every channel (grey surfaces, whatever the
+    /// light), the `percent` greyest of them averaged.
+    GreyPixel {
+        /// Percent of the usable pixels kept as grey, in (0, 100].
+        percent: f64,
+        /// Gaussian standard deviation of the Laplacian, pixels.
+        sigma: f64,
+    },
 }
 
 impl Method {
@@ -104,6 +116,10 @@ impl Method {
                 p: 6.0,
                 sigma: 2.0,
             },
+            Method::GreyPixel {
+                percent: grey_pixel::DEFAULT_PERCENT,
+                sigma: grey_pixel::DEFAULT_SIGMA,
+            },
         ]
     }
 
@@ -115,11 +131,12 @@ impl Method {
             Method::ShadesOfGrey { p } => (0, p, 0.0),
             Method::GeneralGreyWorld { p, sigma } => (0, p, sigma),
             Method::GreyEdge { order, p, sigma } => (order, p, sigma),
+            Method::GreyPixel { sigma, .. } => (2, 1.0, sigma),
         }
     }
 
     /// Canonical name (`grey-world`, `white-patch`, `shades-of-grey`,
-    /// `general-grey-world`, `grey-edge-1`, `grey-edge-2`).
+    /// `general-grey-world`, `grey-edge-1`, `grey-edge-2`, `grey-pixel`).
     pub fn name(&self) -> &'static str {
         match self {
             Method::GreyWorld => "grey-world",
@@ -128,6 +145,7 @@ impl Method {
             Method::GeneralGreyWorld { .. } => "general-grey-world",
             Method::GreyEdge { order: 1, .. } => "grey-edge-1",
             Method::GreyEdge { .. } => "grey-edge-2",
+            Method::GreyPixel { .. } => "grey-pixel",
         }
     }
 
@@ -146,10 +164,15 @@ impl Method {
             Method::GreyEdge { order, p, sigma } => {
                 format!("grey-edge-{order}(p={p},sigma={sigma})")
             }
+            Method::GreyPixel { percent, sigma } => {
+                format!("grey-pixel({percent}%,sigma={sigma})")
+            }
         }
     }
 
-    /// A method by name with optional parameters (`None` = default).
+    /// A method by name with optional parameters (`None` = default);
+    /// `percentile` is White-Patch's top percentile and Grey-Pixel's
+    /// percent of grey pixels.
     ///
     /// # Errors
     /// [`Error::Parameter`] for an unknown name or parameters out of range.
@@ -179,12 +202,16 @@ impl Method {
                 p: p.unwrap_or(6.0),
                 sigma: sigma.unwrap_or(2.0),
             },
+            "grey-pixel" | "gray-pixel" | "grayness-index" | "greyness-index" | "gi" => Method::GreyPixel {
+                percent: percentile.unwrap_or(grey_pixel::DEFAULT_PERCENT),
+                sigma: sigma.unwrap_or(grey_pixel::DEFAULT_SIGMA),
+            },
             _ => {
                 return Err(Error::parameter(
                     "method",
                     format!(
                         "unknown constancy method {name:?}; expected grey-world, white-patch, shades-of-grey, \
-                         general-grey-world, grey-edge-1 or grey-edge-2"
+                         general-grey-world, grey-edge-1, grey-edge-2, grey-pixel or ffcc"
                     ),
                 ));
             }
@@ -213,6 +240,14 @@ impl Method {
                 format!("{n}; expected 0, 1 or 2"),
             ));
         }
+        if let Method::GreyPixel { percent, sigma } = *self
+            && !(percent > 0.0 && percent <= 100.0 && sigma > 0.0)
+        {
+            return Err(Error::parameter(
+                "percentile",
+                format!("grey-pixel keeps {percent}% of the pixels at sigma {sigma}: expected a percent in (0, 100] and sigma > 0"),
+            ));
+        }
         if let Method::WhitePatch {
             percentile: Some(q),
         } = *self
@@ -237,6 +272,74 @@ impl FromStr for Method {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
         Method::from_parts(s, None, None, None)
+    }
+}
+
+/// An illuminant estimator: a learning-free [`Method`] or a trained FFCC
+/// model.
+#[derive(Debug, Clone)]
+pub enum Estimator {
+    /// A statistics (or grey-pixel) method.
+    Statistic(Method),
+    /// A trained FFCC model, with the label reports give it.
+    Ffcc {
+        /// The model.
+        model: std::sync::Arc<ffcc::Model>,
+        /// E.g. `ffcc(built-in)`.
+        label: String,
+    },
+}
+
+impl Estimator {
+    /// FFCC with the built-in model.
+    ///
+    /// # Errors
+    /// As [`ffcc::Model::builtin`].
+    pub fn ffcc_builtin() -> Result<Estimator> {
+        Ok(Estimator::Ffcc {
+            model: std::sync::Arc::new(ffcc::Model::builtin()?.clone()),
+            label: "ffcc(built-in)".into(),
+        })
+    }
+
+    /// FFCC with the model file `path`.
+    ///
+    /// # Errors
+    /// As [`ffcc::Model::read`].
+    pub fn ffcc_file(path: &std::path::Path) -> Result<Estimator> {
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| path.display().to_string());
+        Ok(Estimator::Ffcc {
+            model: std::sync::Arc::new(ffcc::Model::read(path)?),
+            label: format!("ffcc({name})"),
+        })
+    }
+
+    /// The unit RGB illuminant of a linear RGB image.
+    ///
+    /// # Errors
+    /// As [`estimate`] / [`ffcc::Model::estimate`].
+    pub fn estimate(&self, image: ArrayView3<'_, f32>, opts: &EstimateOptions) -> Result<[f64; 3]> {
+        match self {
+            Estimator::Statistic(m) => estimate(image, m, opts),
+            Estimator::Ffcc { model, .. } => model.estimate(image, opts).map(|e| e.rgb),
+        }
+    }
+
+    /// The label of reports.
+    pub fn label(&self) -> String {
+        match self {
+            Estimator::Statistic(m) => m.label(),
+            Estimator::Ffcc { label, .. } => label.clone(),
+        }
+    }
+}
+
+impl From<Method> for Estimator {
+    fn from(m: Method) -> Self {
+        Estimator::Statistic(m)
     }
 }
 

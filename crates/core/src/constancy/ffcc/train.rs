@@ -1,0 +1,535 @@
+//! Training: the convex surrogate, then the expected loss, by L-BFGS in the
+//! whitened Fourier basis of the regulariser.
+
+use super::features::{self, histograms, log_chroma, rgb_of};
+use super::{FEATURES, Fft2, Geometry, Model, ModelInfo, TrainingInfo, softmax, wrap};
+use crate::constancy::{EstimateOptions, recovery_error};
+use crate::error::{Error, Result};
+use argmin::core::{CostFunction, Executor, Gradient, State};
+use argmin::solver::linesearch::MoreThuenteLineSearch;
+use argmin::solver::quasinewton::LBFGS;
+use ndarray::ArrayView3;
+use rayon::prelude::*;
+use rustfft::num_complex::Complex64;
+use serde::{Deserialize, Serialize};
+use std::sync::Mutex;
+
+/// Training options; every default is global (nothing is tuned per camera
+/// or per image).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainOptions {
+    /// Histogram cells per axis.
+    pub bins: usize,
+    /// Cell size in log-chroma units (`bins x bin_size` is the window).
+    pub bin_size: f64,
+    /// Total-variation weight of the filters.
+    pub filter_tv: f64,
+    /// L2 weight of the filters.
+    pub filter_l2: f64,
+    /// Total-variation weight of the bias map.
+    pub bias_tv: f64,
+    /// L2 weight of the bias map.
+    pub bias_l2: f64,
+    /// L-BFGS iterations on the convex surrogate.
+    pub convex_iterations: u64,
+    /// L-BFGS iterations on the expected loss (0: convex only).
+    pub iterations: u64,
+    /// Images are box-averaged to about this size first.
+    pub working_size: usize,
+    /// The pixel rule: saturation level.
+    pub saturation: f32,
+    /// The pixel rule: black level.
+    pub black: f32,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        TrainOptions {
+            bins: 64,
+            bin_size: 1.0 / 32.0,
+            filter_tv: 3e-5,
+            filter_l2: 1e-8,
+            bias_tv: 3e-3,
+            bias_l2: 1e-8,
+            convex_iterations: 400,
+            iterations: 0,
+            working_size: 64,
+            saturation: crate::constancy::DEFAULT_SATURATION,
+            black: crate::constancy::DEFAULT_BLACK,
+        }
+    }
+}
+
+impl TrainOptions {
+    /// Checks ranges.
+    ///
+    /// # Errors
+    /// [`Error::Parameter`] naming the option.
+    pub fn check(&self) -> Result<()> {
+        if !(8..=256).contains(&self.bins) || !self.bins.is_power_of_two() {
+            return Err(Error::parameter("bins", format!("{}: expected a power of two in 8..=256", self.bins)));
+        }
+        if !(self.bin_size > 0.0 && self.bin_size <= 1.0) {
+            return Err(Error::parameter("bin_size", format!("{}: expected (0, 1]", self.bin_size)));
+        }
+        for (name, v) in [
+            ("filter_tv", self.filter_tv),
+            ("bias_tv", self.bias_tv),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(Error::parameter(name, format!("{v}: expected a finite value >= 0")));
+            }
+        }
+        for (name, v) in [("filter_l2", self.filter_l2), ("bias_l2", self.bias_l2)] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(Error::parameter(name, format!("{v}: expected a finite value > 0")));
+            }
+        }
+        if self.convex_iterations == 0 || self.convex_iterations > 100_000 || self.iterations > 100_000 {
+            return Err(Error::parameter(
+                "iterations",
+                "expected 1..=100000 convex iterations and 0..=100000 expected-loss iterations",
+            ));
+        }
+        if !(4..=4096).contains(&self.working_size) {
+            return Err(Error::parameter("working_size", format!("{}: expected 4..=4096", self.working_size)));
+        }
+        EstimateOptions {
+            saturation: self.saturation,
+            black: self.black,
+        }
+        .check()
+    }
+
+    fn pixel_rule(&self) -> EstimateOptions {
+        EstimateOptions {
+            saturation: self.saturation,
+            black: self.black,
+        }
+    }
+}
+
+/// One training image and its true illuminant (any scale).
+#[derive(Debug, Clone, Copy)]
+pub struct Sample<'a> {
+    /// Linear RGB `(h, w, 3)`.
+    pub image: ArrayView3<'a, f32>,
+    /// The ground-truth illuminant.
+    pub truth: [f64; 3],
+}
+
+/// The grid for a training set: the window `bins x bin_size` centred on the
+/// middle of the training illuminants' chroma range.
+fn geometry(truths: &[[f64; 2]], o: &TrainOptions) -> Result<Geometry> {
+    let span = o.bins as f64 * o.bin_size;
+    let mut origin = [0.0; 2];
+    for a in 0..2 {
+        let lo = truths.iter().map(|t| t[a]).fold(f64::INFINITY, f64::min);
+        let hi = truths.iter().map(|t| t[a]).fold(f64::NEG_INFINITY, f64::max);
+        if hi - lo > span - 4.0 * o.bin_size {
+            return Err(Error::parameter(
+                "bin_size",
+                format!(
+                    "the training illuminants span {:.3} log-chroma units on {}, more than the {:.3} window \
+                     of {} bins of {} (less a 4-bin margin): raise bins or bin_size",
+                    hi - lo,
+                    ["ln(g/r)", "ln(g/b)"][a],
+                    span,
+                    o.bins,
+                    o.bin_size
+                ),
+            ));
+        }
+        // Cell-aligned, so the same truths give the same bits.
+        origin[a] = ((lo + hi) / 2.0 - span / 2.0) / o.bin_size;
+        origin[a] = origin[a].round() * o.bin_size;
+    }
+    Ok(Geometry {
+        bins: o.bins,
+        bin_size: o.bin_size,
+        origin,
+    })
+}
+
+/// The stage's per-image target.
+#[derive(Clone, Copy, PartialEq)]
+enum Stage {
+    /// Cross-entropy against the truth's bilinear splat.
+    Convex,
+    /// `Σ P ℓ`, ℓ the angular error of each cell's illuminant.
+    Expected,
+}
+
+struct Problem<'a> {
+    n: usize,
+    fft: &'a Fft2,
+    /// Per image, per feature: the histogram's spectrum.
+    spectra: &'a [Vec<Vec<Complex64>>],
+    /// Per image: the soft target (convex) or the loss map (expected).
+    targets: &'a [Vec<f64>],
+    stage: Stage,
+    /// The whitening spectra `K̂` of the filters and of the bias.
+    kf: Vec<f64>,
+    kb: Vec<f64>,
+    cache: Mutex<Option<(Vec<f64>, f64, Vec<f64>)>>,
+}
+
+/// Images per accumulation chunk: fixed, so the sums' order does not
+/// depend on the thread count.
+const CHUNK: usize = 8;
+
+impl Problem<'_> {
+    fn whitening(n: usize, tv: f64, l2: f64) -> Vec<f64> {
+        let step = std::f64::consts::TAU / n as f64;
+        let mut k = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                let d = (2.0 - 2.0 * (step * i as f64).cos()) + (2.0 - 2.0 * (step * j as f64).cos());
+                k[i * n + j] = 1.0 / (tv * d + l2).sqrt();
+            }
+        }
+        k
+    }
+
+    /// `F̂_c` and `B` of parameters `x = [V_0 | V_1 | V_B]`.
+    fn maps(&self, x: &[f64]) -> (Vec<Vec<Complex64>>, Vec<f64>) {
+        let nn = self.n * self.n;
+        let nf = FEATURES.len();
+        let fhat = (0..nf)
+            .map(|c| {
+                let mut s = self.fft.of_real(&x[c * nn..(c + 1) * nn]);
+                s.iter_mut().zip(&self.kf).for_each(|(v, k)| *v *= k);
+                s
+            })
+            .collect();
+        let mut b = self.fft.of_real(&x[nf * nn..]);
+        b.iter_mut().zip(&self.kb).for_each(|(v, k)| *v *= k);
+        self.fft.inverse(&mut b);
+        (fhat, b.iter().map(|v| v.re).collect())
+    }
+
+    fn evaluate(&self, x: &[f64]) -> (f64, Vec<f64>) {
+        if let Ok(c) = self.cache.lock()
+            && let Some((cx, f, g)) = c.as_ref()
+            && cx.as_slice() == x
+        {
+            return (*f, g.clone());
+        }
+        let nn = self.n * self.n;
+        let nf = FEATURES.len();
+        let (fhat, bias) = self.maps(x);
+        let zero = Complex64::new(0.0, 0.0);
+        let chunks: Vec<(f64, Vec<Vec<Complex64>>, Vec<f64>)> = self
+            .spectra
+            .par_chunks(CHUNK)
+            .zip(self.targets.par_chunks(CHUNK))
+            .map(|(specs, targets)| {
+                let mut loss = 0.0;
+                let mut acc = vec![vec![zero; nn]; nf];
+                let mut gb = vec![0.0; nn];
+                let mut s = vec![zero; nn];
+                for (spec, t) in specs.iter().zip(targets) {
+                    s.iter_mut().for_each(|v| *v = zero);
+                    for c in 0..nf {
+                        for k in 0..nn {
+                            s[k] += spec[c][k] * fhat[c][k];
+                        }
+                    }
+                    self.fft.inverse(&mut s);
+                    let sc: Vec<f64> = s.iter().zip(&bias).map(|(a, b)| a.re + b).collect();
+                    let p = softmax(&sc);
+                    let g: Vec<f64> = match self.stage {
+                        Stage::Convex => {
+                            let m = sc.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                            let lse = m + sc.iter().map(|v| (v - m).exp()).sum::<f64>().ln();
+                            loss += lse - sc.iter().zip(t).map(|(a, b)| a * b).sum::<f64>();
+                            p.iter().zip(t).map(|(a, b)| a - b).collect()
+                        }
+                        Stage::Expected => {
+                            let l: f64 = p.iter().zip(t).map(|(a, b)| a * b).sum();
+                            loss += l;
+                            p.iter().zip(t).map(|(a, b)| a * (b - l)).collect()
+                        }
+                    };
+                    for k in 0..nn {
+                        gb[k] += g[k];
+                        s[k] = Complex64::new(g[k], 0.0);
+                    }
+                    self.fft.forward(&mut s);
+                    for c in 0..nf {
+                        for k in 0..nn {
+                            acc[c][k] += spec[c][k].conj() * s[k];
+                        }
+                    }
+                }
+                (loss, acc, gb)
+            })
+            .collect();
+        let inv_n = 1.0 / self.spectra.len() as f64;
+        let mut loss = 0.0;
+        let mut acc = vec![vec![zero; nn]; nf];
+        let mut gb = vec![0.0; nn];
+        for (l, a, b) in chunks {
+            loss += l;
+            for c in 0..nf {
+                for k in 0..nn {
+                    acc[c][k] += a[c][k];
+                }
+            }
+            for k in 0..nn {
+                gb[k] += b[k];
+            }
+        }
+        let mut grad = vec![0.0; (nf + 1) * nn];
+        for c in 0..nf {
+            let mut a: Vec<Complex64> = acc[c].iter().zip(&self.kf).map(|(v, k)| v * k).collect();
+            self.fft.inverse(&mut a);
+            for k in 0..nn {
+                grad[c * nn + k] = a[k].re * inv_n;
+            }
+        }
+        let mut b = self.fft.of_real(&gb);
+        b.iter_mut().zip(&self.kb).for_each(|(v, k)| *v *= k);
+        self.fft.inverse(&mut b);
+        for k in 0..nn {
+            grad[nf * nn + k] = b[k].re * inv_n;
+        }
+        let reg: f64 = x.iter().map(|v| v * v).sum();
+        grad.iter_mut().zip(x).for_each(|(g, v)| *g += 2.0 * v);
+        let f = loss * inv_n + reg;
+        if let Ok(mut c) = self.cache.lock() {
+            *c = Some((x.to_vec(), f, grad.clone()));
+        }
+        (f, grad)
+    }
+}
+
+impl CostFunction for Problem<'_> {
+    type Param = Vec<f64>;
+    type Output = f64;
+    fn cost(&self, p: &Vec<f64>) -> std::result::Result<f64, argmin::core::Error> {
+        Ok(self.evaluate(p).0)
+    }
+}
+
+impl Gradient for Problem<'_> {
+    type Param = Vec<f64>;
+    type Gradient = Vec<f64>;
+    fn gradient(&self, p: &Vec<f64>) -> std::result::Result<Vec<f64>, argmin::core::Error> {
+        Ok(self.evaluate(p).1)
+    }
+}
+
+fn minimise(problem: Problem<'_>, x0: Vec<f64>, iterations: u64) -> Result<(Vec<f64>, f64, u64)> {
+    let fail = |e: argmin::core::Error| Error::Empty(format!("ffcc training: the optimiser failed: {e}"));
+    let ls = MoreThuenteLineSearch::new();
+    let solver = LBFGS::new(ls, 10)
+        .with_tolerance_grad(1e-9)
+        .and_then(|s| s.with_tolerance_cost(1e-12))
+        .map_err(fail)?;
+    let start = x0.clone();
+    let res = Executor::new(problem, solver)
+        .configure(|s| s.param(x0).max_iters(iterations))
+        .run()
+        .map_err(fail)?;
+    let st = res.state();
+    let x = st.get_best_param().cloned().unwrap_or(start);
+    Ok((x, st.get_best_cost(), st.get_iter()))
+}
+
+/// Trains a model on `samples`. `command` and `datasets` are recorded in
+/// the model (the command should reproduce it, without its output path).
+///
+/// # Errors
+/// [`Error::Parameter`] for bad options or illuminants outside the window;
+/// [`Error::Empty`] for fewer than 2 images, or an image with no usable
+/// pixel (naming its index).
+pub fn train(samples: &[Sample<'_>], opts: &TrainOptions, command: &str, datasets: &[String]) -> Result<Model> {
+    opts.check()?;
+    if samples.len() < 2 {
+        return Err(Error::Empty(format!("ffcc training needs at least 2 images, got {}", samples.len())));
+    }
+    let truths: Vec<[f64; 2]> = samples
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            log_chroma(s.truth).ok_or_else(|| {
+                Error::parameter("illuminant", format!("image {i}: {:?} must be positive in every channel", s.truth))
+            })
+        })
+        .collect::<Result<_>>()?;
+    let g = geometry(&truths, opts)?;
+    let n = g.bins;
+    let nn = n * n;
+    let fft = Fft2::new(n);
+    let rule = opts.pixel_rule();
+    let spectra: Vec<Vec<Vec<Complex64>>> = samples
+        .par_iter()
+        .enumerate()
+        .map(|(i, s)| {
+            let h = histograms(s.image, &g, opts.working_size, &rule)
+                .map_err(|e| Error::Empty(format!("training image {i}: {e}")))?;
+            Ok(h.iter().map(|x| fft.of_real(x)).collect())
+        })
+        .collect::<Result<_>>()?;
+    let soft: Vec<Vec<f64>> = truths.iter().map(|t| features::point(&g, *t)).collect();
+    let losses: Vec<Vec<f64>> = if opts.iterations > 0 {
+        samples
+            .par_iter()
+            .zip(&truths)
+            .map(|(s, t)| loss_map(&g, *t, s.truth))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let problem = |stage, targets| Problem {
+        n,
+        fft: &fft,
+        spectra: &spectra,
+        targets,
+        stage,
+        kf: Problem::whitening(n, opts.filter_tv, opts.filter_l2),
+        kb: Problem::whitening(n, opts.bias_tv, opts.bias_l2),
+        cache: Mutex::new(None),
+    };
+    let x0 = vec![0.0; (FEATURES.len() + 1) * nn];
+    let (mut x, mut objective, it1) = minimise(problem(Stage::Convex, &soft), x0, opts.convex_iterations)?;
+    let mut it2 = 0;
+    if opts.iterations > 0 {
+        let (x2, f2, i2) = minimise(problem(Stage::Expected, &losses), x, opts.iterations)?;
+        x = x2;
+        objective = f2;
+        it2 = i2;
+    }
+    // Back from the whitened basis to the filters and the bias.
+    let p = problem(Stage::Convex, &soft);
+    let (fhat, bias) = p.maps(&x);
+    let filters: Vec<Vec<f32>> = fhat
+        .into_iter()
+        .map(|mut s| {
+            fft.inverse(&mut s);
+            s.iter().map(|v| v.re as f32).collect()
+        })
+        .collect();
+    let info = ModelInfo {
+        format: "photoform-ffcc".into(),
+        version: super::FORMAT_VERSION,
+        geometry: g,
+        features: FEATURES.iter().map(|s| s.to_string()).collect(),
+        working_size: opts.working_size,
+        training: TrainingInfo {
+            command: command.to_string(),
+            datasets: datasets.to_vec(),
+            images: samples.len(),
+            options: *opts,
+            iterations: [it1, it2],
+            objective,
+        },
+    };
+    Model::new(info, filters, bias.iter().map(|&v| v as f32).collect())
+}
+
+/// The angular error (degrees) of each cell's illuminant against the
+/// truth, the cell unwrapped to its copy nearest the truth.
+fn loss_map(g: &Geometry, t: [f64; 2], truth: [f64; 3]) -> Vec<f64> {
+    let n = g.bins;
+    let nf = n as f64;
+    let a = [(t[0] - g.origin[0]) / g.bin_size, (t[1] - g.origin[1]) / g.bin_size];
+    let mut l = vec![0.0; n * n];
+    for i in 0..n {
+        let u = t[0] + g.bin_size * wrap(i as f64 - a[0], nf);
+        for j in 0..n {
+            let v = t[1] + g.bin_size * wrap(j as f64 - a[1], nf);
+            l[i * n + j] = recovery_error(rgb_of([u, v]), truth).unwrap_or(90.0);
+        }
+    }
+    l
+}
+
+/// How images are dealt into cross-validation folds, within each dataset
+/// (so every fold holds a share of every dataset).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum FoldRule {
+    /// Image `i` of `n` goes to fold `floor(i k / n)`: contiguous blocks,
+    /// so consecutive shots of one scene mostly share a fold (the
+    /// conservative default).
+    Blocks,
+    /// Image `i` goes to fold `i mod k`.
+    Interleaved,
+}
+
+impl std::str::FromStr for FoldRule {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "blocks" => Ok(FoldRule::Blocks),
+            "interleaved" => Ok(FoldRule::Interleaved),
+            _ => Err(Error::parameter("fold_rule", format!("{s:?}: expected blocks or interleaved"))),
+        }
+    }
+}
+
+/// The fold of each image for `k`-fold cross-validation; `groups` gives
+/// each image's dataset, images in their datasets' order.
+pub fn folds(groups: &[usize], k: usize, rule: FoldRule) -> Vec<usize> {
+    let mut count = std::collections::BTreeMap::<usize, usize>::new();
+    for g in groups {
+        *count.entry(*g).or_default() += 1;
+    }
+    let mut seen = std::collections::BTreeMap::<usize, usize>::new();
+    groups
+        .iter()
+        .map(|g| {
+            let i = seen.entry(*g).or_default();
+            let f = match rule {
+                FoldRule::Blocks => *i * k / count[g],
+                FoldRule::Interleaved => *i % k,
+            };
+            *i += 1;
+            f
+        })
+        .collect()
+}
+
+/// `k`-fold cross-validation: for each fold, trains on the others and
+/// estimates its images. Returns the estimate of every sample (in order)
+/// and the models' training iterations.
+///
+/// # Errors
+/// As [`train`]; [`Error::Parameter`] for `k < 2` or a fold with no image.
+pub fn cross_validate(
+    samples: &[Sample<'_>],
+    fold_of: &[usize],
+    opts: &TrainOptions,
+) -> Result<Vec<super::Estimate>> {
+    let k = fold_of.iter().copied().max().map_or(0, |m| m + 1);
+    if k < 2 || fold_of.len() != samples.len() {
+        return Err(Error::parameter("folds", format!("{k}: expected at least 2 folds, one entry per image")));
+    }
+    let mut out = vec![None; samples.len()];
+    for f in 0..k {
+        let train_set: Vec<Sample<'_>> = samples
+            .iter()
+            .zip(fold_of)
+            .filter(|(_, g)| **g != f)
+            .map(|(s, _)| *s)
+            .collect();
+        if train_set.len() == samples.len() {
+            return Err(Error::parameter("folds", format!("fold {f} holds no image")));
+        }
+        let model = train(&train_set, opts, "", &[])?;
+        let rule = opts.pixel_rule();
+        let est: Vec<(usize, super::Estimate)> = samples
+            .par_iter()
+            .enumerate()
+            .filter(|(i, _)| fold_of[*i] == f)
+            .map(|(i, s)| Ok((i, model.estimate(s.image, &rule).map_err(|e| Error::Empty(format!("image {i}: {e}")))?)))
+            .collect::<Result<_>>()?;
+        for (i, e) in est {
+            out[i] = Some(e);
+        }
+    }
+    Ok(out.into_iter().map(|e| e.expect("every image is in one fold")).collect())
+}
+
