@@ -642,7 +642,8 @@ fn cc2018_statistics_per_method() {
     let set = load_constancy_set(&data.join("cc2018-dev")).unwrap();
     assert_eq!(set.layout, "cc2018");
     assert_eq!(set.items.len(), 86);
-    let results = evaluate(&set, &Method::all(), &EstimateOptions::default(), false).unwrap();
+    let all: Vec<_> = Method::all().into_iter().map(Into::into).collect();
+    let results = evaluate(&set, &all, &EstimateOptions::default(), false).unwrap();
     for r in &results {
         let s = r.stats;
         eprintln!(

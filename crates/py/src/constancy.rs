@@ -4,7 +4,7 @@ use crate::convert::Input;
 use crate::error::core;
 use numpy::IntoPyArray;
 use photoform::colour::Image;
-use photoform::constancy::{self as cc, Correction, EstimateOptions, Method, OutputType};
+use photoform::constancy::{self as cc, Correction, EstimateOptions, Estimator, Method, OutputType};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
@@ -13,9 +13,12 @@ use pyo3::types::{PyDict, PyList};
 /// Args:
 ///     image: uint8 / uint16 (scaled by their maximum), float32 or float64.
 ///     method: ``"grey-world"``, ``"white-patch"``, ``"shades-of-grey"``,
-///         ``"general-grey-world"``, ``"grey-edge-1"`` or ``"grey-edge-2"``.
+///         ``"general-grey-world"``, ``"grey-edge-1"``, ``"grey-edge-2"``,
+///         ``"grey-pixel"`` or ``"ffcc"``.
 ///     p, sigma, percentile: the method's parameters (defaults: p = 6,
-///         sigma = 2, the maximum for White-Patch).
+///         sigma = 2, the maximum for White-Patch; grey-pixel: percentile is
+///         the percent of grey pixels, 1, and sigma 1).
+///     model: ffcc's model file (default: the built-in model).
 ///     saturation: pixels with any channel at or above it are excluded.
 ///     black: pixels with every channel at or below it are excluded.
 ///
@@ -25,7 +28,7 @@ use pyo3::types::{PyDict, PyList};
 /// Raises:
 ///     PhotoformError when no pixel is usable; ShapeError, DTypeError, ParameterError.
 #[pyfunction]
-#[pyo3(signature = (image, method = "grey-world", *, p = None, sigma = None, percentile = None, saturation = 0.95, black = 0.0))]
+#[pyo3(signature = (image, method = "grey-world", *, p = None, sigma = None, percentile = None, saturation = 0.95, black = 0.0, model = None))]
 #[allow(clippy::too_many_arguments)]
 pub fn estimate_illuminant<'py>(
     py: Python<'py>,
@@ -36,13 +39,81 @@ pub fn estimate_illuminant<'py>(
     percentile: Option<f64>,
     saturation: f32,
     black: f32,
+    model: Option<std::path::PathBuf>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let m = core(Method::from_parts(method, p, sigma, percentile))?;
     let opts = EstimateOptions { saturation, black };
+    if method.eq_ignore_ascii_case("ffcc") {
+        let e = ffcc_details(py, image, model.as_deref(), opts)?;
+        return Ok(ndarray::arr1(&e.rgb).into_pyarray(py).into_any());
+    }
+    if model.is_some() {
+        return Err(crate::error::ParameterError::new_err(format!(
+            "model: only method=\"ffcc\" takes a model, method is {method:?}"
+        )));
+    }
+    let m = core(Method::from_parts(method, p, sigma, percentile))?;
     let input = Input::extract(image, "image")?;
     let view = input.view();
     let e = crate::pool::detach(py, || core(cc::estimate_samples(&view, &m, &opts)))?;
     Ok(ndarray::arr1(&e).into_pyarray(py).into_any())
+}
+
+fn ffcc_model(path: Option<&std::path::Path>) -> PyResult<std::sync::Arc<cc::ffcc::Model>> {
+    Ok(match core(match path {
+        Some(p) => Estimator::ffcc_file(p),
+        None => Estimator::ffcc_builtin(),
+    })? {
+        Estimator::Ffcc { model, .. } => model,
+        Estimator::Statistic(_) => unreachable!("an ffcc estimator"),
+    })
+}
+
+fn ffcc_details(
+    py: Python<'_>,
+    image: &Bound<'_, PyAny>,
+    model: Option<&std::path::Path>,
+    opts: EstimateOptions,
+) -> PyResult<cc::ffcc::Estimate> {
+    let m = ffcc_model(model)?;
+    let input = Input::extract(image, "image")?;
+    let view = input.view();
+    crate::pool::detach(py, || {
+        core((|| {
+            let f = view.floats("image")?;
+            let v = photoform::samples::three(&f.view(), "image", "RGB")?;
+            m.estimate(v, &opts)
+        })())
+    })
+}
+
+/// FFCC's estimate with its confidence.
+///
+/// Args:
+///     image: ``(h, w, 3)`` linear RGB, any accepted dtype.
+///     model: a model file from ``photoform constancy train`` (default: the
+///         built-in model, trained on the Gehler-Shi thumbnails).
+///     saturation, black: the pixel rule, as in ``estimate_illuminant``.
+///
+/// Returns:
+///     ``{"illuminant": (3,) unit RGB, "log_chroma": (ln(g/r), ln(g/b)),
+///     "covariance": 2x2 (log-chroma units squared), "uncertainty": degrees
+///     (one standard deviation along the widest direction)}``.
+#[pyfunction]
+#[pyo3(signature = (image, model = None, *, saturation = 0.95, black = 0.0))]
+pub fn ffcc_estimate<'py>(
+    py: Python<'py>,
+    image: &Bound<'py, PyAny>,
+    model: Option<std::path::PathBuf>,
+    saturation: f32,
+    black: f32,
+) -> PyResult<Bound<'py, PyDict>> {
+    let e = ffcc_details(py, image, model.as_deref(), EstimateOptions { saturation, black })?;
+    let d = PyDict::new(py);
+    d.set_item("illuminant", ndarray::arr1(&e.rgb).into_pyarray(py))?;
+    d.set_item("log_chroma", e.uv)?;
+    d.set_item("covariance", e.covariance)?;
+    d.set_item("uncertainty", e.uncertainty)?;
+    Ok(d)
 }
 
 /// Corrects an image with a von Kries diagonal.
@@ -103,14 +174,16 @@ pub fn recovery_error(estimate: [f64; 3], truth: [f64; 3]) -> PyResult<f64> {
 ///
 /// Args:
 ///     path: the folder.
-///     methods: ``"all"``, one name, or a list of names (default parameters)
-///         or of ``(name, {"p": ..., "sigma": ..., "percentile": ...})``.
+///     methods: ``"all"`` (every learning-free method), one name, or a list
+///         of names (default parameters) or of ``(name, {"p": ...,
+///         "sigma": ..., "percentile": ...})``; ``"ffcc"`` is the FFCC model.
+///     model: ffcc's model file (default: the built-in model).
 ///
 /// Returns:
 ///     A dict ``{label: {"mean", "median", "trimean", "best25", "worst25",
 ///     "max", "count", "images": [(name, estimate, error), ...]}}``.
 #[pyfunction]
-#[pyo3(signature = (path, methods = None, *, saturation = 0.95, black = 0.0, srgb = false))]
+#[pyo3(signature = (path, methods = None, *, saturation = 0.95, black = 0.0, srgb = false, model = None))]
 pub fn evaluate<'py>(
     py: Python<'py>,
     path: std::path::PathBuf,
@@ -118,11 +191,30 @@ pub fn evaluate<'py>(
     saturation: f32,
     black: f32,
     srgb: bool,
+    model: Option<std::path::PathBuf>,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let ms: Vec<Method> = match methods {
-        None => Method::all(),
-        Some(m) if m.extract::<String>().is_ok_and(|s| s == "all") => Method::all(),
-        Some(m) if m.extract::<String>().is_ok() => vec![core(m.extract::<String>()?.parse())?],
+    let by_name = |name: &str| -> PyResult<Estimator> {
+        if name.eq_ignore_ascii_case("ffcc") {
+            Ok(Estimator::Ffcc {
+                model: ffcc_model(model.as_deref())?,
+                label: match &model {
+                    Some(p) => format!(
+                        "ffcc({})",
+                        p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+                    ),
+                    None => "ffcc(built-in)".into(),
+                },
+            })
+        } else {
+            Ok(core(name.parse::<Method>())?.into())
+        }
+    };
+    let ms: Vec<Estimator> = match methods {
+        None => Method::all().into_iter().map(Estimator::from).collect(),
+        Some(m) if m.extract::<String>().is_ok_and(|s| s == "all") => {
+            Method::all().into_iter().map(Estimator::from).collect()
+        }
+        Some(m) if m.extract::<String>().is_ok() => vec![by_name(&m.extract::<String>()?)?],
         Some(m) => {
             let list = m.cast::<PyList>().map_err(|_| {
                 crate::error::ParameterError::new_err("methods: expected \"all\", a name or a list")
@@ -130,7 +222,7 @@ pub fn evaluate<'py>(
             let mut out = Vec::new();
             for item in list.iter() {
                 if let Ok(name) = item.extract::<String>() {
-                    out.push(core(name.parse())?);
+                    out.push(by_name(&name)?);
                 } else {
                     let (name, params): (String, Bound<'py, PyDict>) =
                         item.extract().map_err(|_| {
@@ -152,12 +244,15 @@ pub fn evaluate<'py>(
                             None => None,
                         })
                     };
-                    out.push(core(Method::from_parts(
-                        &name,
-                        get("p")?,
-                        get("sigma")?,
-                        get("percentile")?,
-                    ))?);
+                    out.push(
+                        core(Method::from_parts(
+                            &name,
+                            get("p")?,
+                            get("sigma")?,
+                            get("percentile")?,
+                        ))?
+                        .into(),
+                    );
                 }
             }
             out

@@ -60,6 +60,7 @@ fn _photoform(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(intrinsic::decompose, m)?)?;
     m.add_function(wrap_pyfunction!(intrinsic::lmse, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::estimate_illuminant, m)?)?;
+    m.add_function(wrap_pyfunction!(constancy::ffcc_estimate, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::correct, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::recovery_error, m)?)?;
     m.add_function(wrap_pyfunction!(constancy::evaluate, m)?)?;

@@ -32,6 +32,7 @@ __all__ = [
     "estimate_illuminant",
     "estimate_intensities",
     "evaluate",
+    "ffcc_estimate",
     "get_num_threads",
     "integrability",
     "integrate",
@@ -244,7 +245,15 @@ def estimate_illuminant(
     percentile: Optional[float] = None,
     saturation: float = 0.95,
     black: float = 0.0,
+    model: Union[str, PathLike[str], None] = None,
 ) -> npt.NDArray[np.float64]: ...
+def ffcc_estimate(
+    image: _ArrayLike,
+    model: Union[str, PathLike[str], None] = None,
+    *,
+    saturation: float = 0.95,
+    black: float = 0.0,
+) -> Dict[str, Any]: ...
 def correct(
     image: _ArrayLike,
     illuminant: Optional[Sequence[float]] = None,
@@ -261,6 +270,7 @@ def evaluate(
     saturation: float = 0.95,
     black: float = 0.0,
     srgb: bool = False,
+    model: Union[str, PathLike[str], None] = None,
 ) -> Dict[str, Dict[str, Any]]: ...
 def compose(albedo: _ArrayLike, shading: _ArrayLike, *, dtype: Optional[str] = None) -> npt.NDArray[Any]: ...
 def dominant_colour(albedo: _ArrayLike, *, mask: Optional[_ArrayLike] = None) -> npt.NDArray[np.float64]: ...

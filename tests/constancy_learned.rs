@@ -1,0 +1,243 @@
+//! FFCC and Grey-Pixel: known answers on synthetic sets, determinism, the
+//! model file's checks, and three-fold cross-validation on the shared
+//! Gehler-Shi thumbnails.
+
+#![allow(clippy::unwrap_used)]
+
+use ndarray::Array3;
+use photoform::constancy::ffcc::{self, FoldRule, Model, Sample, TrainOptions};
+use photoform::constancy::{
+    EstimateOptions, Estimator, Method, evaluate, load_constancy_set, read_item, recovery_error,
+    recovery_stats,
+};
+use std::path::{Path, PathBuf};
+
+fn data_dir() -> Option<PathBuf> {
+    let dir = std::env::var_os("PHOTOFORM_DATA")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
+    if dir.join("README.md").is_file() {
+        return Some(dir);
+    }
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "CI is set but the shared data folder {} is missing",
+        dir.display()
+    );
+    eprintln!("skipping: shared data folder {} not found", dir.display());
+    None
+}
+
+/// A small deterministic generator.
+struct Lcg(u64);
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64) / (1u64 << 53) as f64
+    }
+}
+
+/// Scenes whose illuminant is a known function of the histogram: the same
+/// family of (non-grey, greenish) reflectances under a random light, so
+/// the log-chroma histogram is the reflectances' shifted by the light's
+/// chroma. Grey-World is biased here; a learned filter is not.
+fn synthetic(count: usize, seed: u64) -> Vec<(Array3<f32>, [f64; 3])> {
+    let mut r = Lcg(seed);
+    (0..count)
+        .map(|_| {
+            let light = [0.4 + 0.6 * r.next(), 1.0, 0.3 + 0.7 * r.next()];
+            let mut img = Array3::<f32>::zeros((24, 24, 3));
+            for y in 0..24 {
+                for x in 0..24 {
+                    // Reflectance: a greenish mean with texture.
+                    let base = [0.35 + 0.3 * r.next(), 0.6 + 0.3 * r.next(), 0.2 + 0.3 * r.next()];
+                    let shade = 0.3 + 0.6 * r.next();
+                    for c in 0..3 {
+                        img[[y, x, c]] = (base[c] * light[c] * shade * 0.9) as f32;
+                    }
+                }
+            }
+            (img, light)
+        })
+        .collect()
+}
+
+fn samples(set: &[(Array3<f32>, [f64; 3])]) -> Vec<Sample<'_>> {
+    set.iter().map(|(i, t)| Sample { image: i.view(), truth: *t }).collect()
+}
+
+#[test]
+fn learns_a_known_shift_to_near_zero_error_and_beats_grey_world() {
+    let train_set = synthetic(60, 1);
+    let test_set = synthetic(30, 2);
+    let opts = TrainOptions::default();
+    let model = ffcc::train(&samples(&train_set), &opts, "test", &["synthetic".into()]).unwrap();
+    let rule = EstimateOptions::default();
+    let errs: Vec<f64> = test_set
+        .iter()
+        .map(|(img, t)| recovery_error(model.estimate(img.view(), &rule).unwrap().rgb, *t).unwrap())
+        .collect();
+    let s = recovery_stats(&errs).unwrap();
+    let gw: Vec<f64> = test_set
+        .iter()
+        .map(|(img, t)| {
+            recovery_error(photoform::constancy::estimate(img.view(), &Method::GreyWorld, &rule).unwrap(), *t)
+                .unwrap()
+        })
+        .collect();
+    let g = recovery_stats(&gw).unwrap();
+    eprintln!("ffcc held out: {s:?}\ngrey-world: {g:?}");
+    assert!(s.mean < 0.5 && s.max < 1.5, "{s:?}");
+    assert!(g.mean > 5.0 * s.mean, "grey-world {g:?} vs ffcc {s:?}");
+    // The confidence is small where the answer is sharp.
+    let e = model.estimate(test_set[0].0.view(), &rule).unwrap();
+    assert!(e.uncertainty > 0.0 && e.uncertainty < 3.0, "{e:?}");
+}
+
+#[test]
+fn training_is_deterministic_to_the_byte_and_the_file_round_trips() {
+    let set = synthetic(20, 7);
+    let opts = TrainOptions {
+        bins: 32,
+        bin_size: 1.0 / 16.0,
+        iterations: 20,
+        ..Default::default()
+    };
+    let a = ffcc::train(&samples(&set), &opts, "cmd", &["x".into()]).unwrap();
+    let b = ffcc::train(&samples(&set), &opts, "cmd", &["x".into()]).unwrap();
+    let (ba, bb) = (a.to_bytes(), b.to_bytes());
+    assert_eq!(ba, bb, "two trainings differ");
+    assert!(a.info().training.iterations[1] > 0);
+    let back = Model::from_bytes(&ba, Path::new("m.pfcc")).unwrap();
+    assert!(back == a, "the model read back differs");
+    assert_eq!(back.to_bytes(), ba);
+    // And through a file.
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("m.pfcc");
+    std::fs::write(&p, &ba).unwrap();
+    assert!(Model::read(&p).unwrap() == a);
+}
+
+#[test]
+fn corrupt_foreign_newer_and_truncated_files_are_clear_errors() {
+    let set = synthetic(8, 3);
+    let opts = TrainOptions {
+        bins: 16,
+        bin_size: 1.0 / 8.0,
+        convex_iterations: 5,
+        ..Default::default()
+    };
+    let bytes = ffcc::train(&samples(&set), &opts, "", &[]).unwrap().to_bytes();
+    let p = Path::new("model.pfcc");
+    let err = |b: &[u8]| Model::from_bytes(b, p).unwrap_err().to_string();
+    let e = err(b"P3\n2 2\n255\n0 0 0 0 0 0 0 0 0 0 0 0\n");
+    assert!(e.contains("model.pfcc") && e.contains("not a photoform FFCC model"), "{e}");
+    let mut flipped = bytes.clone();
+    let mid = flipped.len() / 2;
+    flipped[mid] ^= 0x10;
+    assert!(err(&flipped).contains("checksum"), "{}", err(&flipped));
+    assert!(err(&bytes[..bytes.len() - 9]).contains("checksum"));
+    assert!(err(&bytes[..12]).contains("not a photoform FFCC model"));
+    let mut newer = bytes.clone();
+    newer[8..12].copy_from_slice(&2u32.to_le_bytes());
+    let e = err(&newer);
+    assert!(e.contains("version 2") && e.contains("upgrade"), "{e}");
+    assert!(err(&[]).contains("not a photoform FFCC model"));
+    // A missing file names itself.
+    let e = Model::read(Path::new("/no/such/model.pfcc")).unwrap_err().to_string();
+    assert!(e.contains("/no/such/model.pfcc"), "{e}");
+}
+
+#[test]
+fn bad_training_input_is_refused() {
+    let set = synthetic(4, 5);
+    let mut s = samples(&set);
+    assert!(ffcc::train(&s[..1], &TrainOptions::default(), "", &[]).is_err());
+    let bad = TrainOptions { bins: 48, ..Default::default() };
+    assert!(ffcc::train(&s, &bad, "", &[]).unwrap_err().to_string().contains("bins"));
+    s[0].truth = [0.0, 1.0, 1.0];
+    assert!(ffcc::train(&s, &TrainOptions::default(), "", &[]).unwrap_err().to_string().contains("illuminant"));
+    // Lights far apart need a wider window than 16 bins of 1/64.
+    let s = samples(&set);
+    let narrow = TrainOptions { bins: 16, bin_size: 1.0 / 64.0, ..Default::default() };
+    let e = ffcc::train(&s, &narrow, "", &[]).unwrap_err().to_string();
+    assert!(e.contains("window"), "{e}");
+    // An image with no usable pixel is named.
+    let black = Array3::<f32>::zeros((8, 8, 3));
+    let mut s = samples(&set);
+    s[2].image = black.view();
+    let e = ffcc::train(&s, &TrainOptions::default(), "", &[]).unwrap_err().to_string();
+    assert!(e.contains("training image 2"), "{e}");
+}
+
+#[test]
+fn folds_keep_each_datasets_share() {
+    let groups = [0, 0, 0, 0, 0, 0, 1, 1, 1];
+    assert_eq!(ffcc::folds(&groups, 3, FoldRule::Blocks), vec![0, 0, 1, 1, 2, 2, 0, 1, 2]);
+    assert_eq!(ffcc::folds(&groups, 3, FoldRule::Interleaved), vec![0, 1, 2, 0, 1, 2, 0, 1, 2]);
+}
+
+#[test]
+fn the_built_in_model_is_small_documented_and_loads() {
+    let m = Model::builtin().unwrap();
+    let info = m.info();
+    assert_eq!(info.training.datasets, vec!["cc2018-dev", "cc2018-5d"]);
+    assert_eq!(info.training.images, 327);
+    assert!(info.training.command.starts_with("photoform constancy train cc2018-dev cc2018-5d"));
+    assert!(m.to_bytes().len() < 300_000);
+    // Its options are the defaults the README documents.
+    assert_eq!(info.training.options, TrainOptions::default());
+}
+
+#[test]
+fn cc2018_three_fold_cross_validation_and_the_table() {
+    let Some(data) = data_dir() else { return };
+    let sets = [
+        load_constancy_set(&data.join("cc2018-dev")).unwrap(),
+        load_constancy_set(&data.join("cc2018-5d")).unwrap(),
+    ];
+    let mut images = Vec::new();
+    let mut truths = Vec::new();
+    let mut groups = Vec::new();
+    for (g, s) in sets.iter().enumerate() {
+        for it in &s.items {
+            images.push(read_item(it, false).unwrap());
+            truths.push(it.truth);
+            groups.push(g);
+        }
+    }
+    assert_eq!(images.len(), 327);
+    let samples: Vec<Sample<'_>> =
+        images.iter().zip(&truths).map(|(i, t)| Sample { image: i.view(), truth: *t }).collect();
+    let opts = TrainOptions::default();
+    let fold_of = ffcc::folds(&groups, 3, FoldRule::Blocks);
+    let est = ffcc::cross_validate(&samples, &fold_of, &opts).unwrap();
+    let errs: Vec<f64> = est.iter().zip(&truths).map(|(e, t)| recovery_error(e.rgb, *t).unwrap()).collect();
+    let ffcc_stats = recovery_stats(&errs).unwrap();
+    // The learning-free family on the same 327 images.
+    let mut both = sets[0].clone();
+    both.items.extend(sets[1].items.iter().cloned());
+    let mut methods: Vec<Estimator> = Method::all().into_iter().map(Into::into).collect();
+    methods.truncate(7);
+    let table = evaluate(&both, &methods, &EstimateOptions::default(), false).unwrap();
+    for r in &table {
+        eprintln!("{:40} {:?}", r.method, r.stats);
+    }
+    eprintln!("ffcc 3-fold: {ffcc_stats:?}");
+    let sog = table.iter().find(|r| r.method.starts_with("shades-of-grey")).unwrap().stats;
+    // Measured 2.50 / 1.58 (blocks); a regression guard, and far below SoG.
+    assert!(ffcc_stats.mean < 2.65 && ffcc_stats.median < 1.75, "{ffcc_stats:?}");
+    assert!(ffcc_stats.mean < 0.7 * sog.mean && ffcc_stats.median < 0.7 * sog.median);
+    // The confidence means something: the least certain third is worse.
+    let mut by_unc: Vec<(f64, f64)> = est.iter().zip(&errs).map(|(e, r)| (e.uncertainty, *r)).collect();
+    by_unc.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let third = by_unc.len() / 3;
+    let mean = |s: &[(f64, f64)]| s.iter().map(|p| p.1).sum::<f64>() / s.len() as f64;
+    let (sure, unsure) = (mean(&by_unc[..third]), mean(&by_unc[by_unc.len() - third..]));
+    eprintln!("error of the most certain third {sure:.2}, of the least certain {unsure:.2}");
+    assert!(unsure > 1.5 * sure, "{sure} vs {unsure}");
+    // Grey-pixel beats grey-world on these.
+    let gp = table.iter().find(|r| r.method.starts_with("grey-pixel")).unwrap().stats;
+    let gw = table[0].stats;
+    assert!(gp.mean < gw.mean && gp.median < gw.median, "{gp:?} vs {gw:?}");
+}
