@@ -524,7 +524,8 @@ fn constancy_correct_and_evaluate() {
     );
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    assert_eq!(j["methods"].as_array().unwrap().len(), 6);
+    // The statistics family and grey-pixel.
+    assert_eq!(j["methods"].as_array().unwrap().len(), 7);
     assert!(j["methods"][0]["stats"]["mean"].as_f64().unwrap() >= 0.0);
     // A malformed CSV line is reported with its line number.
     std::fs::write(ds.join("illuminants.csv"), "a.png,0.5,0.375\n").unwrap();
@@ -546,6 +547,161 @@ fn constancy_correct_and_evaluate() {
         .assert()
         .code(1)
         .stderr(predicates::str::contains("no usable pixel"));
+}
+
+/// A generic constancy set: textured greenish scenes under known lights.
+fn constancy_set(dir: &Path, count: u32) {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut csv = String::from("file,r,g,b\n");
+    let mut s = 99u64;
+    let mut rnd = move || {
+        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((s >> 11) as f64) / (1u64 << 53) as f64
+    };
+    for i in 0..count {
+        let light = [0.4 + 0.6 * rnd(), 1.0, 0.3 + 0.7 * rnd()];
+        let img = image::RgbImage::from_fn(24, 24, |_, _| {
+            let base = [0.35 + 0.3 * rnd(), 0.6 + 0.3 * rnd(), 0.2 + 0.3 * rnd()];
+            let shade = 0.3 + 0.6 * rnd();
+            image::Rgb([0, 1, 2].map(|c| (base[c] * light[c] * shade * 230.0) as u8 + 1))
+        });
+        img.save(dir.join(format!("s{i:02}.png"))).unwrap();
+        csv += &format!("s{i:02}.png,{},{},{}\n", light[0], light[1], light[2]);
+    }
+    std::fs::write(dir.join("illuminants.csv"), csv).unwrap();
+}
+
+#[test]
+fn constancy_train_estimate_correct_evaluate_with_ffcc() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (train, test) = (tmp.path().join("train"), tmp.path().join("test"));
+    constancy_set(&train, 30);
+    constancy_set(&test, 6);
+    let model = tmp.path().join("m.pfcc");
+    let report = tmp.path().join("cv.json");
+    let small = ["--bins", "32", "--bin-size", "0.0625"];
+    let a = cli()
+        .args(["constancy", "train"])
+        .arg(&train)
+        .arg("-o")
+        .arg(&model)
+        .args(small)
+        .args(["--folds", "3", "--report"])
+        .arg(&report)
+        .assert()
+        .success();
+    let stdout = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
+    assert!(stdout.contains("3-fold cross-validation") && stdout.contains("trained on 30 images"), "{stdout}");
+    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["per_image"].as_array().unwrap().len(), 30);
+    assert!(r["stats"]["mean"].as_f64().unwrap() < 2.0, "{}", r["stats"]);
+    // The same command twice gives the same bytes; the output is not replaced without --force.
+    let again = tmp.path().join("m2.pfcc");
+    cli().args(["constancy", "train"]).arg(&train).arg("-o").arg(&again).args(small).assert().success();
+    assert_eq!(std::fs::read(&model).unwrap(), std::fs::read(&again).unwrap());
+    cli()
+        .args(["constancy", "train"])
+        .arg(&train)
+        .arg("-o")
+        .arg(&model)
+        .assert()
+        .code(2)
+        .stderr(predicates::str::contains("--force"));
+    // Estimate, with the confidence, as JSON.
+    let json = tmp.path().join("e.json");
+    cli()
+        .args(["constancy", "estimate"])
+        .arg(test.join("s00.png"))
+        .arg(test.join("s01.png"))
+        .args(["--method", "ffcc,grey-world", "--model"])
+        .arg(&model)
+        .arg("--json")
+        .arg(&json)
+        .assert()
+        .success()
+        .stdout(predicates::str::contains("ffcc(m.pfcc) illuminant"));
+    let e: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = e["estimates"].as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    assert!(rows[0]["uncertainty"].as_f64().unwrap() > 0.0);
+    // Evaluate on held-out scenes: ffcc beats grey-world by far.
+    let ej = tmp.path().join("ev.json");
+    cli()
+        .args(["constancy", "evaluate"])
+        .arg(&test)
+        .args(["--method", "grey-world,ffcc", "--model"])
+        .arg(&model)
+        .arg("--json")
+        .arg(&ej)
+        .assert()
+        .success();
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&ej).unwrap()).unwrap();
+    let (gw, ff) = (v["methods"][0]["stats"]["mean"].as_f64().unwrap(), v["methods"][1]["stats"]["mean"].as_f64().unwrap());
+    assert!(ff < 1.5 && gw > 4.0 * ff, "grey-world {gw}, ffcc {ff}");
+    // Correct with it.
+    let out = tmp.path().join("out");
+    cli()
+        .args(["constancy", "correct"])
+        .arg(test.join("s02.png"))
+        .args(["--method", "ffcc", "--model"])
+        .arg(&model)
+        .arg("-o")
+        .arg(&out)
+        .arg("-q")
+        .assert()
+        .success();
+    assert!(out.join("s02_corrected.png").is_file());
+    // The built-in model needs no --model.
+    cli()
+        .args(["constancy", "estimate"])
+        .arg(test.join("s00.png"))
+        .args(["--method", "ffcc"])
+        .assert()
+        .success()
+        .stdout(predicates::str::contains("ffcc(built-in)"));
+    // Bad models and misuse are clear errors.
+    let junk = tmp.path().join("junk.pfcc");
+    std::fs::write(&junk, b"hello").unwrap();
+    cli()
+        .args(["constancy", "estimate"])
+        .arg(test.join("s00.png"))
+        .args(["--method", "ffcc", "--model"])
+        .arg(&junk)
+        .assert()
+        .failure()
+        .stderr(predicates::prelude::PredicateBooleanExt::and(
+            predicates::str::contains("junk.pfcc"),
+            predicates::str::contains("not a photoform FFCC model"),
+        ));
+    let mut cut = std::fs::read(&model).unwrap();
+    cut.truncate(cut.len() - 100);
+    std::fs::write(&junk, &cut).unwrap();
+    cli()
+        .args(["constancy", "estimate"])
+        .arg(test.join("s00.png"))
+        .args(["--method", "ffcc", "--model"])
+        .arg(&junk)
+        .assert()
+        .failure()
+        .stderr(predicates::str::contains("checksum"));
+    cli()
+        .args(["constancy", "estimate"])
+        .arg(test.join("s00.png"))
+        .args(["--method", "grey-world", "--model"])
+        .arg(&model)
+        .assert()
+        .failure()
+        .stderr(predicates::str::contains("--model is the model of --method ffcc"));
+    cli()
+        .args(["constancy", "train"])
+        .arg(&train)
+        .arg("-o")
+        .arg(tmp.path().join("x.pfcc"))
+        .args(["--bins", "48"])
+        .assert()
+        .failure()
+        .stderr(predicates::str::contains("--bins"));
+    assert!(!tmp.path().join("x.pfcc").exists(), "a refused training wrote its output");
 }
 
 // ---- colour ----------------------------------------------------------------

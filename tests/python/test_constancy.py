@@ -170,3 +170,74 @@ def test_awb_exercise_correction(data):
     neutral = pf.correct(img, e8, dtype="uint8")
     ref = np.clip(np.round(img * pf.correct(np.ones((1, 1, 3), np.float32), e8)[0, 0]), 0, 255)
     assert np.abs(neutral.astype(int) - ref).max() <= 1
+
+
+# ---- learned (FFCC) and grey pixels ----------------------------------------
+
+def test_ffcc_builtin_equals_the_cli_and_reports_confidence(data, cli, tmp_path):
+    import json
+    import subprocess
+
+    files = sorted((data / "cc2018-5d" / "data").glob("*.npy"))[:5]
+    out = tmp_path / "e.json"
+    subprocess.run([str(cli), "constancy", "estimate", *map(str, files), "--method", "ffcc",
+                    "--json", str(out), "-q"], check=True)
+    rows = json.loads(out.read_text())["estimates"]
+    for f, row in zip(files, rows):
+        img = np.load(f)
+        e = pf.estimate_illuminant(img, "ffcc")
+        assert angle(e, row["illuminant"]) < 1e-6
+        d = pf.ffcc_estimate(img)
+        assert angle(d["illuminant"], e) < 1e-12
+        assert d["uncertainty"] == pytest.approx(row["uncertainty"], abs=1e-9)
+        cov = np.array(d["covariance"])
+        assert cov.shape == (2, 2) and np.all(np.linalg.eigvalsh(cov) > 0)
+        # log-chroma and illuminant agree: u = ln(g/r), v = ln(g/b).
+        u, v = d["log_chroma"]
+        assert u == pytest.approx(math.log(e[1] / e[0]), abs=1e-9)
+        assert v == pytest.approx(math.log(e[1] / e[2]), abs=1e-9)
+    # float64, uint16 inputs are accepted and agree with float32.
+    img = np.load(files[0])
+    a = pf.estimate_illuminant(img.astype(np.float64), "ffcc")
+    b = pf.estimate_illuminant(np.round(img * 65535).astype(np.uint16), "ffcc")
+    assert angle(a, rows[0]["illuminant"]) < 1e-6 and angle(b, a) < 0.05
+
+
+def test_ffcc_in_evaluate_and_with_a_model_file(data, cli, tmp_path):
+    import subprocess
+
+    table = pf.evaluate(data / "cc2018-dev", ["shades-of-grey", "ffcc"])
+    assert set(table) == {"shades-of-grey(p=6)", "ffcc(built-in)"}
+    # The built-in model saw these images in training: far better than SoG.
+    assert table["ffcc(built-in)"]["mean"] < 0.8 * table["shades-of-grey(p=6)"]["mean"]
+    model = tmp_path / "dev.pfcc"
+    subprocess.run([str(cli), "constancy", "train", str(data / "cc2018-dev"), "-o", str(model),
+                    "--bins", "32", "--bin-size", "0.0625", "-q"], check=True)
+    t = pf.evaluate(data / "cc2018-dev", ["ffcc"], model=model)
+    assert list(t) == ["ffcc(dev.pfcc)"] and t["ffcc(dev.pfcc)"]["count"] == 86
+    img = np.load(sorted((data / "cc2018-dev" / "data").glob("*.npy"))[0])
+    assert pf.estimate_illuminant(img, "ffcc", model=str(model)).shape == (3,)
+    bad = tmp_path / "bad.pfcc"
+    bad.write_bytes(b"not a model at all")
+    with pytest.raises(pf.PhotoformError, match="not a photoform FFCC model"):
+        pf.estimate_illuminant(img, "ffcc", model=bad)
+    with pytest.raises(pf.ParameterError, match="model"):
+        pf.estimate_illuminant(img, "grey-world", model=model)
+    with pytest.raises(Exception, match="no such|not found|No such"):
+        pf.ffcc_estimate(img, tmp_path / "missing.pfcc")
+
+
+def test_grey_pixel_finds_the_grey_surface():
+    rng = np.random.default_rng(3)
+    light = np.array([0.8, 0.55, 0.3])
+    # Left: a grey surface whose lightness varies; right: a coloured one
+    # whose chroma varies too (each channel its own texture).
+    tex = 0.3 + 0.6 * rng.random((48, 48, 1))
+    coloured = [0.1, 0.9, 0.2] * (0.3 + 0.7 * rng.random((48, 48, 3)))
+    refl = np.where(np.arange(48)[None, :, None] < 24, 0.5 * tex, coloured)
+    img = (refl * light).astype(np.float32)
+    e = pf.estimate_illuminant(img, "grey-pixel", percentile=5)
+    assert angle(e, light) < 1.0
+    assert angle(pf.estimate_illuminant(img), light) > 5
+    with pytest.raises(pf.ParameterError, match="percent"):
+        pf.estimate_illuminant(img, "grey-pixel", percentile=0)

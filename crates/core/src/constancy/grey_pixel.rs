@@ -93,14 +93,14 @@ mod tests {
 
     #[test]
     fn finds_the_grey_surface_under_a_coloured_light() {
-        // Left half: a grey textured surface; right half: a textured
-        // saturated green one. Grey-World is pulled to green; grey pixels
-        // find the light.
+        // Left half: a grey surface whose lightness varies; right half: a
+        // green one whose chroma varies too (a texture per channel).
+        // Grey-World is pulled to green; grey pixels find the light.
         let light = [0.8f32, 0.55, 0.3];
         let img = Array3::from_shape_fn((32, 32, 3), |(r, c, ch)| {
-            let tex = 0.4 + 0.3 * (((r * 7 + c * 3) % 5) as f32 / 5.0);
-            let refl = if c < 16 { [0.5, 0.5, 0.5] } else { [0.1, 0.9, 0.2] };
-            light[ch] * refl[ch] * tex
+            let tex = |k: usize| 0.4 + 0.3 * (((r * 7 + c * 3 + k * (r + 2 * c)) % 5) as f32 / 5.0);
+            let refl = if c < 16 { 0.5 * tex(0) } else { [0.1, 0.9, 0.2][ch] * tex(ch + 1) };
+            light[ch] * refl
         });
         let o = EstimateOptions::default();
         let e = estimate(img.view(), 5.0, 1.0, &o).unwrap();
