@@ -38,5 +38,29 @@ fn bench_colour(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, bench_colour);
+/// FFCC with the built-in model: one 64x64 thumbnail, one 4K frame.
+fn bench_ffcc(c: &mut Criterion) {
+    use photoform::constancy::{EstimateOptions, ffcc::Model};
+    let model = Model::builtin().unwrap();
+    let opts = EstimateOptions::default();
+    let scene = |h: usize, w: usize| {
+        Array3::from_shape_fn((h, w, 3), |(r, x, k)| {
+            let t = ((r / 4 * 7 + x / 4 * 13 + k * 101) % 97) as f32 / 97.0;
+            [0.3f32, 0.6, 0.4][k] * (0.05 + 0.8 * t)
+        })
+    };
+    let small = scene(64, 64);
+    let big = scene(2160, 3840);
+    let mut g = c.benchmark_group("constancy/ffcc");
+    g.sample_size(20);
+    g.bench_function("estimate-64x64", |b| {
+        b.iter(|| black_box(model.estimate(small.view(), &opts).unwrap()))
+    });
+    g.bench_function("estimate-3840x2160", |b| {
+        b.iter(|| black_box(model.estimate(big.view(), &opts).unwrap()))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench_colour, bench_ffcc);
 criterion_main!(benches);

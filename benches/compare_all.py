@@ -25,6 +25,7 @@ SCRIPTS = [
     ("integrate", "compare_integrate.py", [], ["--repeat", "3"]),
     ("colour", "compare_colour.py", [], ["--repeat", "5"]),
     ("constancy", "compare_constancy.py", [], ["--repeat", "3"]),
+    ("ffcc", "compare_ffcc.py", [], ["--repeat", "1"]),
     ("concurrency", "concurrency.py", [], ["--repeat", "5"]),
     ("dask", "dask_process.py", [], ["--datasets", "8"]),
     ("memory", "memory.py", [], []),

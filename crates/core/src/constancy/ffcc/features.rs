@@ -63,25 +63,28 @@ pub(crate) fn thumbnail(
     Some(out)
 }
 
-/// Splats `(u, v)` bilinearly into the wrapped `n x n` histogram.
+/// Splats `(u, v)` bilinearly into the wrapped `n x n` histogram (`n` a
+/// power of two, so the wrap is a mask).
 #[inline]
 fn splat(hist: &mut [f64], g: &Geometry, u: f64, v: f64, weight: f64) {
-    let n = g.bins as i64;
-    let fu = (u - g.origin[0]) / g.bin_size;
-    let fv = (v - g.origin[1]) / g.bin_size;
-    if !(fu.is_finite() && fv.is_finite()) {
+    let mask = g.bins as i64 - 1;
+    let inv = 1.0 / g.bin_size;
+    let fu = (u - g.origin[0]) * inv;
+    let fv = (v - g.origin[1]) * inv;
+    if !(fu.abs() < 1e15 && fv.abs() < 1e15) {
         return;
     }
     let (iu, iv) = (fu.floor(), fv.floor());
     let (tu, tv) = (fu - iu, fv - iv);
-    let (iu, iv) = ((iu as i64).rem_euclid(n), (iv as i64).rem_euclid(n));
-    let (ju, jv) = ((iu + 1) % n, (iv + 1) % n);
-    let n = n as usize;
-    let (iu, iv, ju, jv) = (iu as usize, iv as usize, ju as usize, jv as usize);
-    hist[iu * n + iv] += weight * (1.0 - tu) * (1.0 - tv);
-    hist[iu * n + jv] += weight * (1.0 - tu) * tv;
-    hist[ju * n + iv] += weight * tu * (1.0 - tv);
-    hist[ju * n + jv] += weight * tu * tv;
+    let (iu, iv) = (iu as i64, iv as i64);
+    let n = g.bins;
+    let (i0, i1) = ((iu & mask) as usize * n, ((iu + 1) & mask) as usize * n);
+    let (j0, j1) = ((iv & mask) as usize, ((iv + 1) & mask) as usize);
+    let (a, b) = (weight * (1.0 - tu), weight * tu);
+    hist[i0 + j0] += a * (1.0 - tv);
+    hist[i0 + j1] += a * tv;
+    hist[i1 + j0] += b * (1.0 - tv);
+    hist[i1 + j1] += b * tv;
 }
 
 /// `(u, v) = (ln(g / r), ln(g / b))` of an RGB triple with every channel

@@ -201,10 +201,15 @@ impl Model {
     pub fn new(info: ModelInfo, filters: Vec<Vec<f32>>, bias: Vec<f32>) -> Result<Self> {
         let g = info.geometry;
         let nn = g.bins * g.bins;
-        if !(g.bins >= 4 && g.bins <= 512 && g.bin_size > 0.0 && g.bin_size.is_finite()) {
+        if !(g.bins >= 4 && g.bins <= 512 && g.bins.is_power_of_two() && g.bin_size > 0.0 && g.bin_size.is_finite())
+            || !g.origin.iter().all(|o| o.is_finite())
+        {
             return Err(Error::parameter(
                 "model",
-                format!("grid of {} bins of {}: expected 4..=512 bins of a positive size", g.bins, g.bin_size),
+                format!(
+                    "grid of {} bins of {} from {:?}: expected a power of two in 4..=512 bins of a positive size",
+                    g.bins, g.bin_size, g.origin
+                ),
             ));
         }
         if filters.len() != info.features.len()
