@@ -555,7 +555,9 @@ fn constancy_set(dir: &Path, count: u32) {
     let mut csv = String::from("file,r,g,b\n");
     let mut s = 99u64;
     let mut rnd = move || {
-        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((s >> 11) as f64) / (1u64 << 53) as f64
     };
     for i in 0..count {
@@ -591,14 +593,28 @@ fn constancy_train_estimate_correct_evaluate_with_ffcc() {
         .assert()
         .success();
     let stdout = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
-    assert!(stdout.contains("3-fold cross-validation") && stdout.contains("trained on 30 images"), "{stdout}");
-    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert!(
+        stdout.contains("3-fold cross-validation") && stdout.contains("trained on 30 images"),
+        "{stdout}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     assert_eq!(r["per_image"].as_array().unwrap().len(), 30);
     assert!(r["stats"]["mean"].as_f64().unwrap() < 2.0, "{}", r["stats"]);
     // The same command twice gives the same bytes; the output is not replaced without --force.
     let again = tmp.path().join("m2.pfcc");
-    cli().args(["constancy", "train"]).arg(&train).arg("-o").arg(&again).args(small).assert().success();
-    assert_eq!(std::fs::read(&model).unwrap(), std::fs::read(&again).unwrap());
+    cli()
+        .args(["constancy", "train"])
+        .arg(&train)
+        .arg("-o")
+        .arg(&again)
+        .args(small)
+        .assert()
+        .success();
+    assert_eq!(
+        std::fs::read(&model).unwrap(),
+        std::fs::read(&again).unwrap()
+    );
     cli()
         .args(["constancy", "train"])
         .arg(&train)
@@ -620,7 +636,8 @@ fn constancy_train_estimate_correct_evaluate_with_ffcc() {
         .assert()
         .success()
         .stdout(predicates::str::contains("ffcc(m.pfcc) illuminant"));
-    let e: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let e: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let rows = e["estimates"].as_array().unwrap();
     assert_eq!(rows.len(), 4);
     assert!(rows[0]["uncertainty"].as_f64().unwrap() > 0.0);
@@ -635,8 +652,12 @@ fn constancy_train_estimate_correct_evaluate_with_ffcc() {
         .arg(&ej)
         .assert()
         .success();
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&ej).unwrap()).unwrap();
-    let (gw, ff) = (v["methods"][0]["stats"]["mean"].as_f64().unwrap(), v["methods"][1]["stats"]["mean"].as_f64().unwrap());
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&ej).unwrap()).unwrap();
+    let (gw, ff) = (
+        v["methods"][0]["stats"]["mean"].as_f64().unwrap(),
+        v["methods"][1]["stats"]["mean"].as_f64().unwrap(),
+    );
     assert!(ff < 1.5 && gw > 4.0 * ff, "grey-world {gw}, ffcc {ff}");
     // Correct with it.
     let out = tmp.path().join("out");
@@ -691,7 +712,9 @@ fn constancy_train_estimate_correct_evaluate_with_ffcc() {
         .arg(&model)
         .assert()
         .failure()
-        .stderr(predicates::str::contains("--model is the model of --method ffcc"));
+        .stderr(predicates::str::contains(
+            "--model is the model of --method ffcc",
+        ));
     cli()
         .args(["constancy", "train"])
         .arg(&train)
@@ -701,7 +724,10 @@ fn constancy_train_estimate_correct_evaluate_with_ffcc() {
         .assert()
         .failure()
         .stderr(predicates::str::contains("--bins"));
-    assert!(!tmp.path().join("x.pfcc").exists(), "a refused training wrote its output");
+    assert!(
+        !tmp.path().join("x.pfcc").exists(),
+        "a refused training wrote its output"
+    );
 }
 
 // ---- colour ----------------------------------------------------------------

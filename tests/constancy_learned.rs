@@ -32,7 +32,10 @@ fn data_dir() -> Option<PathBuf> {
 struct Lcg(u64);
 impl Lcg {
     fn next(&mut self) -> f64 {
-        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         ((self.0 >> 11) as f64) / (1u64 << 53) as f64
     }
 }
@@ -50,7 +53,11 @@ fn synthetic(count: usize, seed: u64) -> Vec<(Array3<f32>, [f64; 3])> {
             for y in 0..24 {
                 for x in 0..24 {
                     // Reflectance: a greenish mean with texture.
-                    let base = [0.35 + 0.3 * r.next(), 0.6 + 0.3 * r.next(), 0.2 + 0.3 * r.next()];
+                    let base = [
+                        0.35 + 0.3 * r.next(),
+                        0.6 + 0.3 * r.next(),
+                        0.2 + 0.3 * r.next(),
+                    ];
                     let shade = 0.3 + 0.6 * r.next();
                     for c in 0..3 {
                         img[[y, x, c]] = (base[c] * light[c] * shade * 0.9) as f32;
@@ -63,7 +70,12 @@ fn synthetic(count: usize, seed: u64) -> Vec<(Array3<f32>, [f64; 3])> {
 }
 
 fn samples(set: &[(Array3<f32>, [f64; 3])]) -> Vec<Sample<'_>> {
-    set.iter().map(|(i, t)| Sample { image: i.view(), truth: *t }).collect()
+    set.iter()
+        .map(|(i, t)| Sample {
+            image: i.view(),
+            truth: *t,
+        })
+        .collect()
 }
 
 #[test]
@@ -81,8 +93,11 @@ fn learns_a_known_shift_to_near_zero_error_and_beats_grey_world() {
     let gw: Vec<f64> = test_set
         .iter()
         .map(|(img, t)| {
-            recovery_error(photoform::constancy::estimate(img.view(), &Method::GreyWorld, &rule).unwrap(), *t)
-                .unwrap()
+            recovery_error(
+                photoform::constancy::estimate(img.view(), &Method::GreyWorld, &rule).unwrap(),
+                *t,
+            )
+            .unwrap()
         })
         .collect();
     let g = recovery_stats(&gw).unwrap();
@@ -127,11 +142,16 @@ fn corrupt_foreign_newer_and_truncated_files_are_clear_errors() {
         convex_iterations: 5,
         ..Default::default()
     };
-    let bytes = ffcc::train(&samples(&set), &opts, "", &[]).unwrap().to_bytes();
+    let bytes = ffcc::train(&samples(&set), &opts, "", &[])
+        .unwrap()
+        .to_bytes();
     let p = Path::new("model.pfcc");
     let err = |b: &[u8]| Model::from_bytes(b, p).unwrap_err().to_string();
     let e = err(b"P3\n2 2\n255\n0 0 0 0 0 0 0 0 0 0 0 0\n");
-    assert!(e.contains("model.pfcc") && e.contains("not a photoform FFCC model"), "{e}");
+    assert!(
+        e.contains("model.pfcc") && e.contains("not a photoform FFCC model"),
+        "{e}"
+    );
     let mut flipped = bytes.clone();
     let mid = flipped.len() / 2;
     flipped[mid] ^= 0x10;
@@ -144,7 +164,9 @@ fn corrupt_foreign_newer_and_truncated_files_are_clear_errors() {
     assert!(e.contains("version 2") && e.contains("upgrade"), "{e}");
     assert!(err(&[]).contains("not a photoform FFCC model"));
     // A missing file names itself.
-    let e = Model::read(Path::new("/no/such/model.pfcc")).unwrap_err().to_string();
+    let e = Model::read(Path::new("/no/such/model.pfcc"))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("/no/such/model.pfcc"), "{e}");
 }
 
@@ -153,28 +175,53 @@ fn bad_training_input_is_refused() {
     let set = synthetic(4, 5);
     let mut s = samples(&set);
     assert!(ffcc::train(&s[..1], &TrainOptions::default(), "", &[]).is_err());
-    let bad = TrainOptions { bins: 48, ..Default::default() };
-    assert!(ffcc::train(&s, &bad, "", &[]).unwrap_err().to_string().contains("bins"));
+    let bad = TrainOptions {
+        bins: 48,
+        ..Default::default()
+    };
+    assert!(
+        ffcc::train(&s, &bad, "", &[])
+            .unwrap_err()
+            .to_string()
+            .contains("bins")
+    );
     s[0].truth = [0.0, 1.0, 1.0];
-    assert!(ffcc::train(&s, &TrainOptions::default(), "", &[]).unwrap_err().to_string().contains("illuminant"));
+    assert!(
+        ffcc::train(&s, &TrainOptions::default(), "", &[])
+            .unwrap_err()
+            .to_string()
+            .contains("illuminant")
+    );
     // Lights far apart need a wider window than 16 bins of 1/64.
     let s = samples(&set);
-    let narrow = TrainOptions { bins: 16, bin_size: 1.0 / 64.0, ..Default::default() };
+    let narrow = TrainOptions {
+        bins: 16,
+        bin_size: 1.0 / 64.0,
+        ..Default::default()
+    };
     let e = ffcc::train(&s, &narrow, "", &[]).unwrap_err().to_string();
     assert!(e.contains("window"), "{e}");
     // An image with no usable pixel is named.
     let black = Array3::<f32>::zeros((8, 8, 3));
     let mut s = samples(&set);
     s[2].image = black.view();
-    let e = ffcc::train(&s, &TrainOptions::default(), "", &[]).unwrap_err().to_string();
+    let e = ffcc::train(&s, &TrainOptions::default(), "", &[])
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("training image 2"), "{e}");
 }
 
 #[test]
 fn folds_keep_each_datasets_share() {
     let groups = [0, 0, 0, 0, 0, 0, 1, 1, 1];
-    assert_eq!(ffcc::folds(&groups, 3, FoldRule::Blocks), vec![0, 0, 1, 1, 2, 2, 0, 1, 2]);
-    assert_eq!(ffcc::folds(&groups, 3, FoldRule::Interleaved), vec![0, 1, 2, 0, 1, 2, 0, 1, 2]);
+    assert_eq!(
+        ffcc::folds(&groups, 3, FoldRule::Blocks),
+        vec![0, 0, 1, 1, 2, 2, 0, 1, 2]
+    );
+    assert_eq!(
+        ffcc::folds(&groups, 3, FoldRule::Interleaved),
+        vec![0, 1, 2, 0, 1, 2, 0, 1, 2]
+    );
 }
 
 #[test]
@@ -183,7 +230,11 @@ fn the_built_in_model_is_small_documented_and_loads() {
     let info = m.info();
     assert_eq!(info.training.datasets, vec!["cc2018-dev", "cc2018-5d"]);
     assert_eq!(info.training.images, 327);
-    assert!(info.training.command.starts_with("photoform constancy train cc2018-dev cc2018-5d"));
+    assert!(
+        info.training
+            .command
+            .starts_with("photoform constancy train cc2018-dev cc2018-5d")
+    );
     assert!(m.to_bytes().len() < 300_000);
     // Its options are the defaults the README documents.
     assert_eq!(info.training.options, TrainOptions::default());
@@ -207,12 +258,22 @@ fn cc2018_three_fold_cross_validation_and_the_table() {
         }
     }
     assert_eq!(images.len(), 327);
-    let samples: Vec<Sample<'_>> =
-        images.iter().zip(&truths).map(|(i, t)| Sample { image: i.view(), truth: *t }).collect();
+    let samples: Vec<Sample<'_>> = images
+        .iter()
+        .zip(&truths)
+        .map(|(i, t)| Sample {
+            image: i.view(),
+            truth: *t,
+        })
+        .collect();
     let opts = TrainOptions::default();
     let fold_of = ffcc::folds(&groups, 3, FoldRule::Blocks);
     let est = ffcc::cross_validate(&samples, &fold_of, &opts).unwrap();
-    let errs: Vec<f64> = est.iter().zip(&truths).map(|(e, t)| recovery_error(e.rgb, *t).unwrap()).collect();
+    let errs: Vec<f64> = est
+        .iter()
+        .zip(&truths)
+        .map(|(e, t)| recovery_error(e.rgb, *t).unwrap())
+        .collect();
     let ffcc_stats = recovery_stats(&errs).unwrap();
     // The learning-free family on the same 327 images.
     let mut both = sets[0].clone();
@@ -224,20 +285,41 @@ fn cc2018_three_fold_cross_validation_and_the_table() {
         eprintln!("{:40} {:?}", r.method, r.stats);
     }
     eprintln!("ffcc 3-fold: {ffcc_stats:?}");
-    let sog = table.iter().find(|r| r.method.starts_with("shades-of-grey")).unwrap().stats;
+    let sog = table
+        .iter()
+        .find(|r| r.method.starts_with("shades-of-grey"))
+        .unwrap()
+        .stats;
     // Measured 2.50 / 1.58 (blocks); a regression guard, and far below SoG.
-    assert!(ffcc_stats.mean < 2.65 && ffcc_stats.median < 1.75, "{ffcc_stats:?}");
+    assert!(
+        ffcc_stats.mean < 2.65 && ffcc_stats.median < 1.75,
+        "{ffcc_stats:?}"
+    );
     assert!(ffcc_stats.mean < 0.7 * sog.mean && ffcc_stats.median < 0.7 * sog.median);
     // The confidence means something: the least certain third is worse.
-    let mut by_unc: Vec<(f64, f64)> = est.iter().zip(&errs).map(|(e, r)| (e.uncertainty, *r)).collect();
+    let mut by_unc: Vec<(f64, f64)> = est
+        .iter()
+        .zip(&errs)
+        .map(|(e, r)| (e.uncertainty, *r))
+        .collect();
     by_unc.sort_by(|a, b| a.0.total_cmp(&b.0));
     let third = by_unc.len() / 3;
     let mean = |s: &[(f64, f64)]| s.iter().map(|p| p.1).sum::<f64>() / s.len() as f64;
-    let (sure, unsure) = (mean(&by_unc[..third]), mean(&by_unc[by_unc.len() - third..]));
+    let (sure, unsure) = (
+        mean(&by_unc[..third]),
+        mean(&by_unc[by_unc.len() - third..]),
+    );
     eprintln!("error of the most certain third {sure:.2}, of the least certain {unsure:.2}");
     assert!(unsure > 1.5 * sure, "{sure} vs {unsure}");
     // Grey-pixel beats grey-world on these.
-    let gp = table.iter().find(|r| r.method.starts_with("grey-pixel")).unwrap().stats;
+    let gp = table
+        .iter()
+        .find(|r| r.method.starts_with("grey-pixel"))
+        .unwrap()
+        .stats;
     let gw = table[0].stats;
-    assert!(gp.mean < gw.mean && gp.median < gw.median, "{gp:?} vs {gw:?}");
+    assert!(
+        gp.mean < gw.mean && gp.median < gw.median,
+        "{gp:?} vs {gw:?}"
+    );
 }

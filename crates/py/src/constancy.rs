@@ -4,7 +4,9 @@ use crate::convert::Input;
 use crate::error::core;
 use numpy::IntoPyArray;
 use photoform::colour::Image;
-use photoform::constancy::{self as cc, Correction, EstimateOptions, Estimator, Method, OutputType};
+use photoform::constancy::{
+    self as cc, Correction, EstimateOptions, Estimator, Method, OutputType,
+};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
@@ -59,13 +61,15 @@ pub fn estimate_illuminant<'py>(
 }
 
 fn ffcc_model(path: Option<&std::path::Path>) -> PyResult<std::sync::Arc<cc::ffcc::Model>> {
-    Ok(match core(match path {
-        Some(p) => Estimator::ffcc_file(p),
-        None => Estimator::ffcc_builtin(),
-    })? {
-        Estimator::Ffcc { model, .. } => model,
-        Estimator::Statistic(_) => unreachable!("an ffcc estimator"),
-    })
+    Ok(
+        match core(match path {
+            Some(p) => Estimator::ffcc_file(p),
+            None => Estimator::ffcc_builtin(),
+        })? {
+            Estimator::Ffcc { model, .. } => model,
+            Estimator::Statistic(_) => unreachable!("an ffcc estimator"),
+        },
+    )
 }
 
 fn ffcc_details(
@@ -107,7 +111,12 @@ pub fn ffcc_estimate<'py>(
     saturation: f32,
     black: f32,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let e = ffcc_details(py, image, model.as_deref(), EstimateOptions { saturation, black })?;
+    let e = ffcc_details(
+        py,
+        image,
+        model.as_deref(),
+        EstimateOptions { saturation, black },
+    )?;
     let d = PyDict::new(py);
     d.set_item("illuminant", ndarray::arr1(&e.rgb).into_pyarray(py))?;
     d.set_item("log_chroma", e.uv)?;
@@ -200,7 +209,9 @@ pub fn evaluate<'py>(
                 label: match &model {
                     Some(p) => format!(
                         "ffcc({})",
-                        p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+                        p.file_name()
+                            .map(|n| n.to_string_lossy().into_owned())
+                            .unwrap_or_default()
                     ),
                     None => "ffcc(built-in)".into(),
                 },

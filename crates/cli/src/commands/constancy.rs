@@ -18,12 +18,20 @@ use std::path::Path;
 /// The estimators `--method` names: one, or (`many`) a comma-separated
 /// list and `all` (every learning-free method).
 fn methods(a: &ConstancyMethodArgs, many: bool) -> Result<Vec<Estimator>> {
-    let names: Vec<&str> = a.method.split(',').map(str::trim).filter(|s| !s.is_empty()).collect();
+    let names: Vec<&str> = a
+        .method
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .collect();
     if names.len() != 1 && !many {
         bail!("--method {:?}: pick one method to correct with", a.method);
     }
     if a.model.is_some() && !names.iter().any(|n| n.eq_ignore_ascii_case("ffcc")) {
-        bail!("--model is the model of --method ffcc; --method is {:?}", a.method);
+        bail!(
+            "--model is the model of --method ffcc; --method is {:?}",
+            a.method
+        );
     }
     let mut out = Vec::new();
     for name in names {
@@ -243,12 +251,20 @@ fn load_sets(dirs: &[std::path::PathBuf]) -> Result<(ConstancySet, Vec<usize>)> 
         let groups = vec![0; s.items.len()];
         return Ok((s, groups));
     }
-    let layout = if sets.iter().all(|s| s.layout == sets[0].layout) { sets[0].layout } else { "mixed" };
+    let layout = if sets.iter().all(|s| s.layout == sets[0].layout) {
+        sets[0].layout
+    } else {
+        "mixed"
+    };
     let mut items = Vec::new();
     let mut groups = Vec::new();
     let mut names = Vec::new();
     for (g, s) in sets.into_iter().enumerate() {
-        let folder = s.path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let folder = s
+            .path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         names.push(s.path.display().to_string());
         for mut it in s.items {
             it.name = format!("{folder}/{}", it.name);
@@ -270,7 +286,11 @@ pub(crate) fn run_estimate(a: &ConstancyEstimateArgs, force: bool) -> Result<Sta
     let ms = methods(&a.method, true)?;
     let opts = estimate_options(&a.method)?;
     let inputs: Vec<&Path> = a.images.iter().map(|p| p.as_path()).collect();
-    let mut json_out = a.json.as_deref().map(|p| OutFile::claim(p, &inputs, force)).transpose()?;
+    let mut json_out = a
+        .json
+        .as_deref()
+        .map(|p| OutFile::claim(p, &inputs, force))
+        .transpose()?;
     let mut rows = Vec::new();
     let mut failed = 0usize;
     for path in &a.images {
@@ -293,7 +313,9 @@ pub(crate) fn run_estimate(a: &ConstancyEstimateArgs, force: bool) -> Result<Sta
             };
             match rgb {
                 Ok(e) => {
-                    let unc = extra.map(|x| format!(", uncertainty {:.2} deg", x.uncertainty)).unwrap_or_default();
+                    let unc = extra
+                        .map(|x| format!(", uncertainty {:.2} deg", x.uncertainty))
+                        .unwrap_or_default();
                     say(&format!(
                         "{}: {} illuminant {:.4} {:.4} {:.4}{unc}",
                         path.display(),
@@ -337,7 +359,11 @@ pub(crate) fn run_estimate(a: &ConstancyEstimateArgs, force: bool) -> Result<Sta
                 .map_err(|e| photoform::Error::io(tmp, e).into())
         })?;
     }
-    Ok(if failed == 0 { Status::Success } else { Status::PartialFailure })
+    Ok(if failed == 0 {
+        Status::Success
+    } else {
+        Status::PartialFailure
+    })
 }
 
 fn train_options(a: &ConstancyTrainArgs) -> Result<TrainOptions> {
@@ -381,7 +407,10 @@ fn training_command(a: &ConstancyTrainArgs, o: &TrainOptions) -> String {
     let d = TrainOptions::default();
     let mut cmd = String::from("photoform constancy train");
     for p in &a.datasets {
-        let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         cmd.push(' ');
         cmd.push_str(&name);
     }
@@ -392,14 +421,38 @@ fn training_command(a: &ConstancyTrainArgs, o: &TrainOptions) -> String {
     };
     opt("bins", o.bins.to_string(), d.bins.to_string());
     opt("bin-size", o.bin_size.to_string(), d.bin_size.to_string());
-    opt("filter-tv", o.filter_tv.to_string(), d.filter_tv.to_string());
-    opt("filter-l2", o.filter_l2.to_string(), d.filter_l2.to_string());
+    opt(
+        "filter-tv",
+        o.filter_tv.to_string(),
+        d.filter_tv.to_string(),
+    );
+    opt(
+        "filter-l2",
+        o.filter_l2.to_string(),
+        d.filter_l2.to_string(),
+    );
     opt("bias-tv", o.bias_tv.to_string(), d.bias_tv.to_string());
     opt("bias-l2", o.bias_l2.to_string(), d.bias_l2.to_string());
-    opt("convex-iterations", o.convex_iterations.to_string(), d.convex_iterations.to_string());
-    opt("iterations", o.iterations.to_string(), d.iterations.to_string());
-    opt("working-size", o.working_size.to_string(), d.working_size.to_string());
-    opt("saturation", o.saturation.to_string(), d.saturation.to_string());
+    opt(
+        "convex-iterations",
+        o.convex_iterations.to_string(),
+        d.convex_iterations.to_string(),
+    );
+    opt(
+        "iterations",
+        o.iterations.to_string(),
+        d.iterations.to_string(),
+    );
+    opt(
+        "working-size",
+        o.working_size.to_string(),
+        d.working_size.to_string(),
+    );
+    opt(
+        "saturation",
+        o.saturation.to_string(),
+        d.saturation.to_string(),
+    );
     opt("black", o.black.to_string(), d.black.to_string());
     if a.srgb {
         cmd.push_str(" --srgb");
@@ -414,7 +467,11 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
     }
     let inputs: Vec<&Path> = a.datasets.iter().map(|p| p.as_path()).collect();
     let mut model_out = OutFile::claim(&a.output, &inputs, force)?;
-    let mut report_out = a.report.as_deref().map(|p| OutFile::claim(p, &inputs, force)).transpose()?;
+    let mut report_out = a
+        .report
+        .as_deref()
+        .map(|p| OutFile::claim(p, &inputs, force))
+        .transpose()?;
     if a.report.is_some() && a.folds == 0 {
         bail!("--report holds the cross-validation results: give --folds (e.g. 3)");
     }
@@ -434,7 +491,11 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         })
         .collect();
     if samples.len() < 2 {
-        bail!("{}: {} image(s); training needs at least 2", set.path.display(), samples.len());
+        bail!(
+            "{}: {} image(s); training needs at least 2",
+            set.path.display(),
+            samples.len()
+        );
     }
     let rule = EstimateOptions {
         saturation: opts.saturation,
@@ -443,10 +504,17 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
     let mut report = None;
     if a.folds >= 2 {
         if a.folds > samples.len() {
-            bail!("--folds {}: more folds than the {} images", a.folds, samples.len());
+            bail!(
+                "--folds {}: more folds than the {} images",
+                a.folds,
+                samples.len()
+            );
         }
         let t = std::time::Instant::now();
-        let rule_of_folds: ffcc::FoldRule = a.fold_rule.parse().map_err(|e| flag(e, &[("fold_rule", "--fold-rule")]))?;
+        let rule_of_folds: ffcc::FoldRule = a
+            .fold_rule
+            .parse()
+            .map_err(|e| flag(e, &[("fold_rule", "--fold-rule")]))?;
         let fold_of = ffcc::folds(&groups, a.folds, rule_of_folds);
         let est = ffcc::cross_validate(&samples, &fold_of, &opts).context("cross-validation")?;
         let secs = t.elapsed().as_secs_f64();
@@ -471,7 +539,13 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
             ));
             say(&format!(
                 "{:12} {:7.3} {:7.3} {:8.3} {:7.3} {:8.3} {:7.3}",
-                "ffcc", stats.mean, stats.median, stats.trimean, stats.best25, stats.worst25, stats.max
+                "ffcc",
+                stats.mean,
+                stats.median,
+                stats.trimean,
+                stats.best25,
+                stats.worst25,
+                stats.max
             ));
         }
         report = Some(serde_json::json!({
@@ -495,7 +569,11 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
     let names: Vec<String> = a
         .datasets
         .iter()
-        .map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+        .map(|p| {
+            p.file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        })
         .collect();
     let model = ffcc::train(&samples, &opts, &training_command(a, &opts), &names)?;
     let secs = t.elapsed().as_secs_f64();
@@ -504,10 +582,12 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
     let train_err: Vec<f64> = samples
         .par_iter()
         .zip(&set.items)
-        .map(|(s, it)| Ok(recovery_error(model.estimate(s.image, &rule)?.rgb, it.truth)?))
+        .map(|(s, it)| recovery_error(model.estimate(s.image, &rule)?.rgb, it.truth))
         .collect::<photoform::Result<_>>()?;
     let ts = recovery_stats(&train_err).context("no image")?;
-    model_out.write(|tmp| std::fs::write(tmp, &bytes).map_err(|e| photoform::Error::io(tmp, e).into()))?;
+    model_out.write(|tmp| {
+        std::fs::write(tmp, &bytes).map_err(|e| photoform::Error::io(tmp, e).into())
+    })?;
     if let (Some(file), Some(r)) = (&mut report_out, &report) {
         file.write(|tmp| {
             std::fs::write(tmp, serde_json::to_string_pretty(r)? + "\n")

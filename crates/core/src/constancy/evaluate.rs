@@ -107,7 +107,8 @@ pub fn evaluate(
                 .par_iter()
                 .zip(images.par_iter())
                 .map(|(it, img)| {
-                    let e = m.estimate(img.view(), opts)
+                    let e = m
+                        .estimate(img.view(), opts)
                         .map_err(|err| Error::dataset(&it.path, err.to_string()))?;
                     Ok((it.name.clone(), e, recovery_error(e, it.truth)?))
                 })

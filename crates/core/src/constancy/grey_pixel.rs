@@ -99,17 +99,27 @@ mod tests {
         let light = [0.8f32, 0.55, 0.3];
         let img = Array3::from_shape_fn((32, 32, 3), |(r, c, ch)| {
             let tex = |k: usize| 0.4 + 0.3 * (((r * 7 + c * 3 + k * (r + 2 * c)) % 5) as f32 / 5.0);
-            let refl = if c < 16 { 0.5 * tex(0) } else { [0.1, 0.9, 0.2][ch] * tex(ch + 1) };
+            let refl = if c < 16 {
+                0.5 * tex(0)
+            } else {
+                [0.1, 0.9, 0.2][ch] * tex(ch + 1)
+            };
             light[ch] * refl
         });
         let o = EstimateOptions::default();
         let e = estimate(img.view(), 5.0, 1.0, &o).unwrap();
         let err = crate::constancy::recovery_error(e, light.map(f64::from)).unwrap();
         assert!(err < 0.5, "{err} deg: {e:?}");
-        let gw = crate::constancy::estimate(img.view(), &crate::constancy::Method::GreyWorld, &o).unwrap();
+        let gw = crate::constancy::estimate(img.view(), &crate::constancy::Method::GreyWorld, &o)
+            .unwrap();
         assert!(crate::constancy::recovery_error(gw, light.map(f64::from)).unwrap() > 5.0);
         // A flat image has no contrast: a clear error.
         let flat = Array3::from_elem((16, 16, 3), 0.5f32);
-        assert!(estimate(flat.view(), 1.0, 1.0, &o).unwrap_err().to_string().contains("contrast"));
+        assert!(
+            estimate(flat.view(), 1.0, 1.0, &o)
+                .unwrap_err()
+                .to_string()
+                .contains("contrast")
+        );
     }
 }

@@ -25,9 +25,9 @@
 //! so is every pixel whose filter support reaches one of them.
 
 mod correct;
-pub mod ffcc;
 mod estimate;
 mod evaluate;
+pub mod ffcc;
 pub(crate) mod filter;
 mod grey_pixel;
 mod u8;
@@ -202,10 +202,12 @@ impl Method {
                 p: p.unwrap_or(6.0),
                 sigma: sigma.unwrap_or(2.0),
             },
-            "grey-pixel" | "gray-pixel" | "grayness-index" | "greyness-index" | "gi" => Method::GreyPixel {
-                percent: percentile.unwrap_or(grey_pixel::DEFAULT_PERCENT),
-                sigma: sigma.unwrap_or(grey_pixel::DEFAULT_SIGMA),
-            },
+            "grey-pixel" | "gray-pixel" | "grayness-index" | "greyness-index" | "gi" => {
+                Method::GreyPixel {
+                    percent: percentile.unwrap_or(grey_pixel::DEFAULT_PERCENT),
+                    sigma: sigma.unwrap_or(grey_pixel::DEFAULT_SIGMA),
+                }
+            }
             _ => {
                 return Err(Error::parameter(
                     "method",
@@ -245,7 +247,9 @@ impl Method {
         {
             return Err(Error::parameter(
                 "percentile",
-                format!("grey-pixel keeps {percent}% of the pixels at sigma {sigma}: expected a percent in (0, 100] and sigma > 0"),
+                format!(
+                    "grey-pixel keeps {percent}% of the pixels at sigma {sigma}: expected a percent in (0, 100] and sigma > 0"
+                ),
             ));
         }
         if let Method::WhitePatch {

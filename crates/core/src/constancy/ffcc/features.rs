@@ -167,7 +167,9 @@ pub(crate) fn histograms(
     let mut ecount = 0.0;
     for r in 1..h.saturating_sub(1) {
         for c in 1..w.saturating_sub(1) {
-            let Some(centre) = ok[r * w + c] else { continue };
+            let Some(centre) = ok[r * w + c] else {
+                continue;
+            };
             let mut dev = [0.0f64; 3];
             let mut all = true;
             'nb: for dr in [-1i64, 0, 1] {

@@ -58,12 +58,17 @@ impl Model {
                 String::from_utf8_lossy(MAGIC)
             )));
         }
-        let u32_at = |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
+        let u32_at =
+            |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
         let version = u32_at(8);
         if version != FORMAT_VERSION {
             return Err(bad(format!(
                 "FFCC model format version {version}; this photoform reads version {FORMAT_VERSION}{}",
-                if version > FORMAT_VERSION { " (the file is newer: upgrade photoform)" } else { "" }
+                if version > FORMAT_VERSION {
+                    " (the file is newer: upgrade photoform)"
+                } else {
+                    ""
+                }
             )));
         }
         let body = &bytes[..bytes.len() - 4];
@@ -76,7 +81,10 @@ impl Model {
         }
         let hl = u32_at(12) as usize;
         if 16 + hl > body.len() {
-            return Err(bad(format!("corrupt FFCC model: a header of {hl} bytes in a {}-byte file", bytes.len())));
+            return Err(bad(format!(
+                "corrupt FFCC model: a header of {hl} bytes in a {}-byte file",
+                bytes.len()
+            )));
         }
         let info: ModelInfo = serde_json::from_slice(&body[16..16 + hl])
             .map_err(|e| bad(format!("corrupt FFCC model header: {e}")))?;
@@ -86,7 +94,7 @@ impl Model {
                 info.format, info.version
             )));
         }
-        let nn = info.geometry.bins.checked_mul(info.geometry.bins).unwrap_or(usize::MAX);
+        let nn = info.geometry.bins.saturating_mul(info.geometry.bins);
         let maps = info.features.len() + 1;
         let data = &body[16 + hl..];
         if nn > 1 << 20 || data.len() != 4 * nn * maps {

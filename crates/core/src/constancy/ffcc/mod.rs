@@ -200,10 +200,12 @@ impl Model {
     /// [`Error::Parameter`] for inconsistent sizes or non-finite values.
     pub fn new(info: ModelInfo, filters: Vec<Vec<f32>>, bias: Vec<f32>) -> Result<Self> {
         let g = info.geometry;
-        let nn = g.bins * g.bins;
-        if !(g.bins >= 4 && g.bins <= 512 && g.bins.is_power_of_two() && g.bin_size > 0.0 && g.bin_size.is_finite())
-            || !g.origin.iter().all(|o| o.is_finite())
-        {
+        let grid_ok = (4..=512).contains(&g.bins)
+            && g.bins.is_power_of_two()
+            && g.bin_size > 0.0
+            && g.bin_size.is_finite()
+            && g.origin.iter().all(|o| o.is_finite());
+        if !grid_ok {
             return Err(Error::parameter(
                 "model",
                 format!(
@@ -212,20 +214,35 @@ impl Model {
                 ),
             ));
         }
+        let nn = g.bins * g.bins;
         if filters.len() != info.features.len()
             || info.features.iter().zip(FEATURES).any(|(a, b)| a != b)
             || filters.len() != FEATURES.len()
         {
             return Err(Error::parameter(
                 "model",
-                format!("features {:?}: this version reads {FEATURES:?}", info.features),
+                format!(
+                    "features {:?}: this version reads {FEATURES:?}",
+                    info.features
+                ),
             ));
         }
         if filters.iter().any(|f| f.len() != nn) || bias.len() != nn {
-            return Err(Error::parameter("model", format!("filters and bias must hold {nn} values each")));
+            return Err(Error::parameter(
+                "model",
+                format!("filters and bias must hold {nn} values each"),
+            ));
         }
-        if filters.iter().flatten().chain(&bias).any(|v| !v.is_finite()) {
-            return Err(Error::parameter("model", "a filter or the bias holds a value that is not finite"));
+        if filters
+            .iter()
+            .flatten()
+            .chain(&bias)
+            .any(|v| !v.is_finite())
+        {
+            return Err(Error::parameter(
+                "model",
+                "a filter or the bias holds a value that is not finite",
+            ));
         }
         let fft = Arc::new(Fft2::new(g.bins));
         let spectra = filters
@@ -311,7 +328,10 @@ impl Model {
             }
         }
         self.fft.inverse(&mut acc);
-        acc.iter().zip(&self.bias64).map(|(a, b)| a.re + b).collect()
+        acc.iter()
+            .zip(&self.bias64)
+            .map(|(a, b)| a.re + b)
+            .collect()
     }
 }
 
@@ -455,6 +475,10 @@ mod tests {
         assert!((wrap(mu_u - 15.5, 16.0)).abs() < 1e-9, "{mu_u}");
         assert!(((e.uv[1] - g.origin[1]) / g.bin_size - 3.5).abs() < 1e-9);
         assert!(e.covariance[0][0] > 0.0 && e.uncertainty > 0.0);
-        assert!((e.covariance[0][0] - 0.25 * 0.01).abs() < 1e-12, "{:?}", e.covariance);
+        assert!(
+            (e.covariance[0][0] - 0.25 * 0.01).abs() < 1e-12,
+            "{:?}",
+            e.covariance
+        );
     }
 }

@@ -68,32 +68,47 @@ impl TrainOptions {
     /// [`Error::Parameter`] naming the option.
     pub fn check(&self) -> Result<()> {
         if !(8..=256).contains(&self.bins) || !self.bins.is_power_of_two() {
-            return Err(Error::parameter("bins", format!("{}: expected a power of two in 8..=256", self.bins)));
+            return Err(Error::parameter(
+                "bins",
+                format!("{}: expected a power of two in 8..=256", self.bins),
+            ));
         }
         if !(self.bin_size > 0.0 && self.bin_size <= 1.0) {
-            return Err(Error::parameter("bin_size", format!("{}: expected (0, 1]", self.bin_size)));
+            return Err(Error::parameter(
+                "bin_size",
+                format!("{}: expected (0, 1]", self.bin_size),
+            ));
         }
-        for (name, v) in [
-            ("filter_tv", self.filter_tv),
-            ("bias_tv", self.bias_tv),
-        ] {
+        for (name, v) in [("filter_tv", self.filter_tv), ("bias_tv", self.bias_tv)] {
             if !(v >= 0.0 && v.is_finite()) {
-                return Err(Error::parameter(name, format!("{v}: expected a finite value >= 0")));
+                return Err(Error::parameter(
+                    name,
+                    format!("{v}: expected a finite value >= 0"),
+                ));
             }
         }
         for (name, v) in [("filter_l2", self.filter_l2), ("bias_l2", self.bias_l2)] {
             if !(v > 0.0 && v.is_finite()) {
-                return Err(Error::parameter(name, format!("{v}: expected a finite value > 0")));
+                return Err(Error::parameter(
+                    name,
+                    format!("{v}: expected a finite value > 0"),
+                ));
             }
         }
-        if self.convex_iterations == 0 || self.convex_iterations > 100_000 || self.iterations > 100_000 {
+        if self.convex_iterations == 0
+            || self.convex_iterations > 100_000
+            || self.iterations > 100_000
+        {
             return Err(Error::parameter(
                 "iterations",
                 "expected 1..=100000 convex iterations and 0..=100000 expected-loss iterations",
             ));
         }
         if !(4..=4096).contains(&self.working_size) {
-            return Err(Error::parameter("working_size", format!("{}: expected 4..=4096", self.working_size)));
+            return Err(Error::parameter(
+                "working_size",
+                format!("{}: expected 4..=4096", self.working_size),
+            ));
         }
         EstimateOptions {
             saturation: self.saturation,
@@ -126,7 +141,10 @@ fn geometry(truths: &[[f64; 2]], o: &TrainOptions) -> Result<Geometry> {
     let mut origin = [0.0; 2];
     for a in 0..2 {
         let lo = truths.iter().map(|t| t[a]).fold(f64::INFINITY, f64::min);
-        let hi = truths.iter().map(|t| t[a]).fold(f64::NEG_INFINITY, f64::max);
+        let hi = truths
+            .iter()
+            .map(|t| t[a])
+            .fold(f64::NEG_INFINITY, f64::max);
         if hi - lo > span - 4.0 * o.bin_size {
             return Err(Error::parameter(
                 "bin_size",
@@ -161,6 +179,9 @@ enum Stage {
     Expected,
 }
 
+/// A parameter vector with its objective and gradient.
+type Evaluation = (Vec<f64>, f64, Vec<f64>);
+
 struct Problem<'a> {
     n: usize,
     fft: &'a Fft2,
@@ -172,7 +193,7 @@ struct Problem<'a> {
     /// The whitening spectra `K̂` of the filters and of the bias.
     kf: Vec<f64>,
     kb: Vec<f64>,
-    cache: Mutex<Option<(Vec<f64>, f64, Vec<f64>)>>,
+    cache: Mutex<Option<Evaluation>>,
 }
 
 /// Images per accumulation chunk: fixed, so the sums' order does not
@@ -185,7 +206,8 @@ impl Problem<'_> {
         let mut k = vec![0.0; n * n];
         for i in 0..n {
             for j in 0..n {
-                let d = (2.0 - 2.0 * (step * i as f64).cos()) + (2.0 - 2.0 * (step * j as f64).cos());
+                let d =
+                    (2.0 - 2.0 * (step * i as f64).cos()) + (2.0 - 2.0 * (step * j as f64).cos());
                 k[i * n + j] = 1.0 / (tv * d + l2).sqrt();
             }
         }
@@ -322,7 +344,8 @@ impl Gradient for Problem<'_> {
 }
 
 fn minimise(problem: Problem<'_>, x0: Vec<f64>, iterations: u64) -> Result<(Vec<f64>, f64, u64)> {
-    let fail = |e: argmin::core::Error| Error::Empty(format!("ffcc training: the optimiser failed: {e}"));
+    let fail =
+        |e: argmin::core::Error| Error::Empty(format!("ffcc training: the optimiser failed: {e}"));
     let ls = MoreThuenteLineSearch::new();
     let solver = LBFGS::new(ls, 10)
         .with_tolerance_grad(1e-9)
@@ -345,17 +368,28 @@ fn minimise(problem: Problem<'_>, x0: Vec<f64>, iterations: u64) -> Result<(Vec<
 /// [`Error::Parameter`] for bad options or illuminants outside the window;
 /// [`Error::Empty`] for fewer than 2 images, or an image with no usable
 /// pixel (naming its index).
-pub fn train(samples: &[Sample<'_>], opts: &TrainOptions, command: &str, datasets: &[String]) -> Result<Model> {
+pub fn train(
+    samples: &[Sample<'_>],
+    opts: &TrainOptions,
+    command: &str,
+    datasets: &[String],
+) -> Result<Model> {
     opts.check()?;
     if samples.len() < 2 {
-        return Err(Error::Empty(format!("ffcc training needs at least 2 images, got {}", samples.len())));
+        return Err(Error::Empty(format!(
+            "ffcc training needs at least 2 images, got {}",
+            samples.len()
+        )));
     }
     let truths: Vec<[f64; 2]> = samples
         .iter()
         .enumerate()
         .map(|(i, s)| {
             log_chroma(s.truth).ok_or_else(|| {
-                Error::parameter("illuminant", format!("image {i}: {:?} must be positive in every channel", s.truth))
+                Error::parameter(
+                    "illuminant",
+                    format!("image {i}: {:?} must be positive in every channel", s.truth),
+                )
             })
         })
         .collect::<Result<_>>()?;
@@ -394,7 +428,8 @@ pub fn train(samples: &[Sample<'_>], opts: &TrainOptions, command: &str, dataset
         cache: Mutex::new(None),
     };
     let x0 = vec![0.0; (FEATURES.len() + 1) * nn];
-    let (mut x, mut objective, it1) = minimise(problem(Stage::Convex, &soft), x0, opts.convex_iterations)?;
+    let (mut x, mut objective, it1) =
+        minimise(problem(Stage::Convex, &soft), x0, opts.convex_iterations)?;
     let mut it2 = 0;
     if opts.iterations > 0 {
         let (x2, f2, i2) = minimise(problem(Stage::Expected, &losses), x, opts.iterations)?;
@@ -435,7 +470,10 @@ pub fn train(samples: &[Sample<'_>], opts: &TrainOptions, command: &str, dataset
 fn loss_map(g: &Geometry, t: [f64; 2], truth: [f64; 3]) -> Vec<f64> {
     let n = g.bins;
     let nf = n as f64;
-    let a = [(t[0] - g.origin[0]) / g.bin_size, (t[1] - g.origin[1]) / g.bin_size];
+    let a = [
+        (t[0] - g.origin[0]) / g.bin_size,
+        (t[1] - g.origin[1]) / g.bin_size,
+    ];
     let mut l = vec![0.0; n * n];
     for i in 0..n {
         let u = t[0] + g.bin_size * wrap(i as f64 - a[0], nf);
@@ -465,7 +503,10 @@ impl std::str::FromStr for FoldRule {
         match s {
             "blocks" => Ok(FoldRule::Blocks),
             "interleaved" => Ok(FoldRule::Interleaved),
-            _ => Err(Error::parameter("fold_rule", format!("{s:?}: expected blocks or interleaved"))),
+            _ => Err(Error::parameter(
+                "fold_rule",
+                format!("{s:?}: expected blocks or interleaved"),
+            )),
         }
     }
 }
@@ -505,7 +546,10 @@ pub fn cross_validate(
 ) -> Result<Vec<super::Estimate>> {
     let k = fold_of.iter().copied().max().map_or(0, |m| m + 1);
     if k < 2 || fold_of.len() != samples.len() {
-        return Err(Error::parameter("folds", format!("{k}: expected at least 2 folds, one entry per image")));
+        return Err(Error::parameter(
+            "folds",
+            format!("{k}: expected at least 2 folds, one entry per image"),
+        ));
     }
     let mut out = vec![None; samples.len()];
     for f in 0..k {
@@ -516,7 +560,10 @@ pub fn cross_validate(
             .map(|(s, _)| *s)
             .collect();
         if train_set.len() == samples.len() {
-            return Err(Error::parameter("folds", format!("fold {f} holds no image")));
+            return Err(Error::parameter(
+                "folds",
+                format!("fold {f} holds no image"),
+            ));
         }
         let model = train(&train_set, opts, "", &[])?;
         let rule = opts.pixel_rule();
@@ -524,12 +571,21 @@ pub fn cross_validate(
             .par_iter()
             .enumerate()
             .filter(|(i, _)| fold_of[*i] == f)
-            .map(|(i, s)| Ok((i, model.estimate(s.image, &rule).map_err(|e| Error::Empty(format!("image {i}: {e}")))?)))
+            .map(|(i, s)| {
+                Ok((
+                    i,
+                    model
+                        .estimate(s.image, &rule)
+                        .map_err(|e| Error::Empty(format!("image {i}: {e}")))?,
+                ))
+            })
             .collect::<Result<_>>()?;
         for (i, e) in est {
             out[i] = Some(e);
         }
     }
-    Ok(out.into_iter().map(|e| e.expect("every image is in one fold")).collect())
+    Ok(out
+        .into_iter()
+        .map(|e| e.expect("every image is in one fold"))
+        .collect())
 }
-
