@@ -133,6 +133,22 @@ pub fn npy(data: &[u8]) {
     }
 }
 
+/// FFCC model files (`.pfcc`): a file that loads writes back the same
+/// bytes and estimates without a panic.
+pub fn ffcc_model(data: &[u8]) {
+    setup();
+    use photoform::constancy::{EstimateOptions, ffcc::Model};
+    if let Ok(m) = Model::from_bytes(data, Path::new("fuzz-input")) {
+        let b = m.to_bytes();
+        let back = Model::from_bytes(&b, Path::new("again")).expect("a model's own bytes load");
+        assert!(back == m);
+        let img = ndarray::Array3::from_shape_fn((8, 8, 3), |(r, c, k)| {
+            0.1 + 0.01 * (r * 8 + c + k) as f32
+        });
+        let _ = m.estimate(img.view(), &EstimateOptions::default());
+    }
+}
+
 /// An image file as `read_image` decodes it (format from the content).
 fn decode(data: &[u8]) {
     setup();
@@ -186,6 +202,7 @@ pub const TARGETS: &[(&str, Harness)] = &[
     ("dataset_names", dataset_names),
     ("mat", mat),
     ("npy", npy),
+    ("ffcc_model", ffcc_model),
     ("pgm", pgm),
     ("png", png),
     ("exr", exr),
