@@ -4,29 +4,16 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+use common::data_dir;
+
 use ndarray::Array3;
 use photoform::constancy::ffcc::{self, FoldRule, Model, Sample, TrainOptions};
 use photoform::constancy::{
     EstimateOptions, Estimator, Method, evaluate, load_constancy_set, read_item, recovery_error,
     recovery_stats,
 };
-use std::path::{Path, PathBuf};
-
-fn data_dir() -> Option<PathBuf> {
-    let dir = std::env::var_os("PHOTOFORM_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
-    if dir.join("README.md").is_file() {
-        return Some(dir);
-    }
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI is set but the shared data folder {} is missing",
-        dir.display()
-    );
-    eprintln!("skipping: shared data folder {} not found", dir.display());
-    None
-}
+use std::path::Path;
 
 /// A small deterministic generator.
 struct Lcg(u64);

@@ -6,28 +6,14 @@
 
 #![allow(clippy::unwrap_used)]
 
+mod common;
+use common::data_dir;
+
 use assert_cmd::Command;
 use ndarray::Array3;
 use photoform::io::{LoadOptions, ReadOptions, load_dataset, read_image, read_mat_variable};
 use photoform::photometric::{Method, SolveOptions, angular_error, error_stats, solve_stack};
 use std::path::{Path, PathBuf};
-
-fn data_dir() -> Option<PathBuf> {
-    let dir = std::env::var_os("PHOTOFORM_DATA")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data"));
-    if dir.join("README.md").is_file() {
-        return Some(dir);
-    }
-    if std::env::var_os("CI").is_some() {
-        panic!(
-            "CI is set but the shared data folder {} is missing",
-            dir.display()
-        );
-    }
-    eprintln!("skipping: shared data folder {} not found", dir.display());
-    None
-}
 
 fn ball(data: &Path) -> PathBuf {
     data.join("diligent/ballPNG")

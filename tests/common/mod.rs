@@ -1,4 +1,26 @@
-//! Helpers shared by the core's root tests.
+//! Helpers shared by the root tests.
+
+/// The shared data folder: `PHOTOFORM_DATA`, default `../shared/data`
+/// beside the project. When it is missing the tests fail if `CI` is set,
+/// and are skipped with a message otherwise (`None`).
+#[allow(dead_code)]
+pub fn data_dir() -> Option<std::path::PathBuf> {
+    let dir = std::env::var_os("PHOTOFORM_DATA")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| {
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data")
+        });
+    if dir.join("README.md").is_file() {
+        return Some(dir);
+    }
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "CI is set but the shared data folder {} is missing",
+        dir.display()
+    );
+    eprintln!("skipping: shared data folder {} not found", dir.display());
+    None
+}
 
 /// The RMS of `estimate - truth` over the pairs after removing the mean
 /// offset (integration is defined up to a constant).

@@ -347,13 +347,21 @@ pub struct ConstancyMethodArgs {
     /// grey-pixel: the percent of pixels kept as grey (default 1).
     #[arg(long)]
     pub percentile: Option<f64>,
+    /// The pixel rule and the decoding.
+    #[command(flatten)]
+    pub pixels: PixelArgs,
+}
+
+/// Which pixels constancy uses, and how images are decoded (estimation and training).
+#[derive(Debug, Clone, ClapArgs)]
+pub struct PixelArgs {
     /// Exclude pixels with any channel at or above this ([0, 1] units).
     #[arg(long, default_value_t = photoform::constancy::DEFAULT_SATURATION)]
     pub saturation: f32,
     /// Exclude pixels with every channel at or below this.
     #[arg(long, default_value_t = photoform::constancy::DEFAULT_BLACK)]
     pub black: f32,
-    /// Decode sRGB to linear first (and re-encode the PNG outputs).
+    /// Decode sRGB to linear first (correct re-encodes its PNG outputs).
     #[arg(long)]
     pub srgb: bool,
 }
@@ -440,15 +448,9 @@ pub struct ConstancyTrainArgs {
     /// Images are box-averaged to about this size (longer side) first.
     #[arg(long)]
     pub working_size: Option<usize>,
-    /// Exclude pixels with any channel at or above this ([0, 1] units).
-    #[arg(long, default_value_t = photoform::constancy::DEFAULT_SATURATION)]
-    pub saturation: f32,
-    /// Exclude pixels with every channel at or below this.
-    #[arg(long, default_value_t = photoform::constancy::DEFAULT_BLACK)]
-    pub black: f32,
-    /// Decode sRGB images to linear first.
-    #[arg(long)]
-    pub srgb: bool,
+    /// The pixel rule and the decoding.
+    #[command(flatten)]
+    pub pixels: PixelArgs,
 }
 
 /// `photoform constancy evaluate`.

@@ -907,6 +907,19 @@ impl OutFile {
     }
 }
 
+impl OutFile {
+    /// Writes `value` as pretty JSON with a final newline (through [`OutFile::write`]).
+    ///
+    /// # Errors
+    /// As [`OutFile::write`].
+    pub fn write_json(&mut self, value: &impl serde::Serialize) -> Result<()> {
+        let text = serde_json::to_string_pretty(value)? + "\n";
+        self.write(|tmp| {
+            std::fs::write(tmp, &text).map_err(|e| photoform::Error::io(tmp, e).into())
+        })
+    }
+}
+
 impl Drop for OutFile {
     fn drop(&mut self) {
         remove_created(&self.created, self.written);

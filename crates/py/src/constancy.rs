@@ -61,15 +61,10 @@ pub fn estimate_illuminant<'py>(
 }
 
 fn ffcc_model(path: Option<&std::path::Path>) -> PyResult<std::sync::Arc<cc::ffcc::Model>> {
-    Ok(
-        match core(match path {
-            Some(p) => Estimator::ffcc_file(p),
-            None => Estimator::ffcc_builtin(),
-        })? {
-            Estimator::Ffcc { model, .. } => model,
-            Estimator::Statistic(_) => unreachable!("an ffcc estimator"),
-        },
-    )
+    core(match path {
+        Some(p) => cc::ffcc::Model::read(p).map(std::sync::Arc::new),
+        None => cc::ffcc::Model::builtin(),
+    })
 }
 
 fn ffcc_details(
@@ -204,17 +199,9 @@ pub fn evaluate<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let by_name = |name: &str| -> PyResult<Estimator> {
         if name.eq_ignore_ascii_case("ffcc") {
-            Ok(Estimator::Ffcc {
-                model: ffcc_model(model.as_deref())?,
-                label: match &model {
-                    Some(p) => format!(
-                        "ffcc({})",
-                        p.file_name()
-                            .map(|n| n.to_string_lossy().into_owned())
-                            .unwrap_or_default()
-                    ),
-                    None => "ffcc(built-in)".into(),
-                },
+            core(match &model {
+                Some(p) => Estimator::ffcc_file(p),
+                None => Estimator::ffcc_builtin(),
             })
         } else {
             Ok(core(name.parse::<Method>())?.into())

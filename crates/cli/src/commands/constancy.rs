@@ -10,9 +10,9 @@ use ndarray::{Array3, Axis, concatenate};
 use photoform::constancy::ffcc::{self, Sample, TrainOptions};
 use photoform::constancy::{
     ConstancySet, Correction, EstimateOptions, Estimator, Method, apply_gains, evaluate, gains,
-    load_constancy_set, read_item, recovery_error, recovery_stats,
+    load_constancy_set, read_item, read_rgb, recovery_error, recovery_stats,
 };
-use photoform::io::{ReadOptions, linear_to_srgb, read_image, read_npy, write_exr, write_png};
+use photoform::io::{ReadOptions, linear_to_srgb, read_image, write_exr, write_png};
 use std::path::Path;
 
 /// The estimators `--method` names: one, or (`many`) a comma-separated
@@ -68,30 +68,10 @@ fn methods(a: &ConstancyMethodArgs, many: bool) -> Result<Vec<Estimator>> {
     Ok(out)
 }
 
-/// A linear RGB image from an image file or an `(h, w, 3)` .npy array.
-fn read_rgb(path: &Path, srgb: bool) -> Result<Array3<f32>> {
-    let img = if path.extension().and_then(|e| e.to_str()) == Some("npy") {
-        read_npy(path)?
-            .mapv(|v| v as f32)
-            .into_dimensionality::<ndarray::Ix3>()
-            .map_err(|_| photoform::Error::format(path, "expected an (h, w, 3) array"))?
-    } else {
-        read_image(path, &ReadOptions { srgb })?.data
-    };
-    if img.dim().2 != 3 {
-        return Err(photoform::Error::format(
-            path,
-            format!("expected an RGB image, got {} channel(s)", img.dim().2),
-        )
-        .into());
-    }
-    Ok(img)
-}
-
 fn estimate_options(a: &ConstancyMethodArgs) -> Result<EstimateOptions> {
     let opts = EstimateOptions {
-        saturation: a.saturation,
-        black: a.black,
+        saturation: a.pixels.saturation,
+        black: a.pixels.black,
     };
     opts.check()
         .map_err(|e| flag(e, &[("saturation", "--saturation"), ("black", "--black")]))?;
@@ -109,7 +89,7 @@ pub(crate) fn run_correct(a: &ConstancyCorrectArgs, quiet: bool, force: bool) ->
         opts,
         form,
         clip: a.clip,
-        srgb: a.method.srgb,
+        srgb: a.method.pixels.srgb,
     };
     batch_files(&a.images, &mut out, quiet, |path, dir, stem| {
         correct_one(path, dir, stem, &job)
@@ -203,7 +183,7 @@ pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs, force: bool) -> Result<Sta
         .map(|p| OutFile::claim(p, &inputs, force))
         .transpose()?;
     let (set, _) = load_sets(&a.datasets)?;
-    let results = evaluate(&set, &ms, &opts, a.method.srgb)?;
+    let results = evaluate(&set, &ms, &opts, a.method.pixels.srgb)?;
     say(&format!(
         "{} ({} layout, {} images): recovery angular error in degrees",
         set.path.display(),
@@ -231,10 +211,7 @@ pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs, force: bool) -> Result<Sta
             "black": opts.black,
             "methods": results,
         });
-        file.write(|tmp| {
-            std::fs::write(tmp, serde_json::to_string_pretty(&json)? + "\n")
-                .map_err(|e| photoform::Error::io(tmp, e).into())
-        })?;
+        file.write_json(&json)?;
     }
     Ok(Status::Success)
 }
@@ -294,7 +271,7 @@ pub(crate) fn run_estimate(a: &ConstancyEstimateArgs, force: bool) -> Result<Sta
     let mut rows = Vec::new();
     let mut failed = 0usize;
     for path in &a.images {
-        let img = match read_rgb(path, a.method.srgb) {
+        let img = match read_rgb(path, a.method.pixels.srgb) {
             Ok(i) => i,
             Err(e) => {
                 eprintln!("error: {e:#}");
@@ -354,10 +331,7 @@ pub(crate) fn run_estimate(a: &ConstancyEstimateArgs, force: bool) -> Result<Sta
             "black": opts.black,
             "estimates": rows,
         });
-        file.write(|tmp| {
-            std::fs::write(tmp, serde_json::to_string_pretty(&json)? + "\n")
-                .map_err(|e| photoform::Error::io(tmp, e).into())
-        })?;
+        file.write_json(&json)?;
     }
     Ok(if failed == 0 {
         Status::Success
@@ -378,8 +352,8 @@ fn train_options(a: &ConstancyTrainArgs) -> Result<TrainOptions> {
         convex_iterations: a.convex_iterations.unwrap_or(d.convex_iterations),
         iterations: a.iterations.unwrap_or(d.iterations),
         working_size: a.working_size.unwrap_or(d.working_size),
-        saturation: a.saturation,
-        black: a.black,
+        saturation: a.pixels.saturation,
+        black: a.pixels.black,
     };
     o.check().map_err(|e| {
         flag(
@@ -454,7 +428,7 @@ fn training_command(a: &ConstancyTrainArgs, o: &TrainOptions) -> String {
         d.saturation.to_string(),
     );
     opt("black", o.black.to_string(), d.black.to_string());
-    if a.srgb {
+    if a.pixels.srgb {
         cmd.push_str(" --srgb");
     }
     cmd
@@ -480,7 +454,7 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
     let images: Vec<Array3<f32>> = set
         .items
         .par_iter()
-        .map(|it| read_item(it, a.srgb))
+        .map(|it| read_item(it, a.pixels.srgb))
         .collect::<photoform::Result<_>>()?;
     let samples: Vec<Sample<'_>> = images
         .iter()
@@ -589,10 +563,7 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         std::fs::write(tmp, &bytes).map_err(|e| photoform::Error::io(tmp, e).into())
     })?;
     if let (Some(file), Some(r)) = (&mut report_out, &report) {
-        file.write(|tmp| {
-            std::fs::write(tmp, serde_json::to_string_pretty(r)? + "\n")
-                .map_err(|e| photoform::Error::io(tmp, e).into())
-        })?;
+        file.write_json(r)?;
     }
     say(&format!(
         "trained on {} images in {:.1} s ({} + {} L-BFGS iterations; training error mean {:.3} / median {:.3} deg) -> {} ({} bytes)",

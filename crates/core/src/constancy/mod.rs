@@ -32,7 +32,7 @@ pub(crate) mod filter;
 mod grey_pixel;
 mod u8;
 
-pub use crate::io::constancy_set::{ConstancySet, Item, load_constancy_set, read_item};
+pub use crate::io::constancy_set::{ConstancySet, Item, load_constancy_set, read_item, read_rgb};
 pub use correct::{Correction, EXERCISE_TARGET, apply_gains, correct, gains};
 pub use estimate::estimate;
 pub use evaluate::{AngularStats, MethodResult, evaluate, recovery_error, recovery_stats};
@@ -301,7 +301,7 @@ impl Estimator {
     /// As [`ffcc::Model::builtin`].
     pub fn ffcc_builtin() -> Result<Estimator> {
         Ok(Estimator::Ffcc {
-            model: std::sync::Arc::new(ffcc::Model::builtin()?.clone()),
+            model: ffcc::Model::builtin()?,
             label: "ffcc(built-in)".into(),
         })
     }

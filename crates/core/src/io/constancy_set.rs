@@ -190,19 +190,27 @@ pub fn parse_illuminants_csv(text: &str, dir: &Path, csv: &Path) -> Result<Vec<I
 /// Reads an item's image as linear `(h, w, 3)` f32.
 ///
 /// # Errors
-/// As [`read_image`] / [`read_npy`]; [`Error::Shape`] if not RGB.
+/// As [`read_rgb`].
 pub fn read_item(item: &Item, srgb: bool) -> Result<Array3<f32>> {
-    let img = if item.path.extension().and_then(|e| e.to_str()) == Some("npy") {
-        read_npy(&item.path)?
+    read_rgb(&item.path, srgb)
+}
+
+/// Reads an RGB image file or an `(h, w, 3)` `.npy` array as linear f32.
+///
+/// # Errors
+/// As [`read_image`] / [`read_npy`]; [`Error::Format`] if not RGB.
+pub fn read_rgb(path: &Path, srgb: bool) -> Result<Array3<f32>> {
+    let img = if path.extension().and_then(|e| e.to_str()) == Some("npy") {
+        read_npy(path)?
             .mapv(|v| v as f32)
             .into_dimensionality::<Ix3>()
-            .map_err(|_| Error::format(&item.path, "expected an (h, w, 3) array"))?
+            .map_err(|_| Error::format(path, "expected an (h, w, 3) array"))?
     } else {
-        read_image(&item.path, &ReadOptions { srgb })?.data
+        read_image(path, &ReadOptions { srgb })?.data
     };
     if img.dim().2 != 3 {
         return Err(Error::format(
-            &item.path,
+            path,
             format!("expected 3 channels, got {}", img.dim().2),
         ));
     }

@@ -281,15 +281,16 @@ impl Model {
     ///
     /// # Errors
     /// Only if the built-in bytes do not load (a packaging fault).
-    pub fn builtin() -> Result<&'static Model> {
-        static BUILTIN: OnceLock<std::result::Result<Model, String>> = OnceLock::new();
+    pub fn builtin() -> Result<Arc<Model>> {
+        static BUILTIN: OnceLock<std::result::Result<Arc<Model>, String>> = OnceLock::new();
         BUILTIN
             .get_or_init(|| {
                 Model::from_bytes(BUILTIN_BYTES, std::path::Path::new("<built-in ffcc model>"))
+                    .map(Arc::new)
                     .map_err(|e| e.to_string())
             })
-            .as_ref()
-            .map_err(|e| Error::Empty(e.clone()))
+            .clone()
+            .map_err(Error::Empty)
     }
 
     /// Reads a model file.

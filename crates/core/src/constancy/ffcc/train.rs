@@ -497,19 +497,10 @@ pub enum FoldRule {
     Interleaved,
 }
 
-impl std::str::FromStr for FoldRule {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "blocks" => Ok(FoldRule::Blocks),
-            "interleaved" => Ok(FoldRule::Interleaved),
-            _ => Err(Error::parameter(
-                "fold_rule",
-                format!("{s:?}: expected blocks or interleaved"),
-            )),
-        }
-    }
-}
+named_enum!(FoldRule, "fold_rule", "fold rule", {
+    Blocks => "blocks",
+    Interleaved => "interleaved",
+});
 
 /// The fold of each image for `k`-fold cross-validation; `groups` gives
 /// each image's dataset, images in their datasets' order.
