@@ -734,10 +734,15 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
     let (n_images, h, w, c) = staged.as_ref().map_or(ds.images.dim(), |s| s.dim());
     let band_note = staged.as_ref().map(|s| {
         format!(
-            "solved in {} bands of up to {} rows (--max-memory; {} per band)",
+            "solved in {} bands of up to {} rows (--max-memory; {} per band, staged {})",
             s.bands().len(),
             s.bands().iter().map(|(a, b)| b - a).max().unwrap_or(0),
-            photoform::limits::human(s.band_bytes() as u128)
+            photoform::limits::human(s.band_bytes() as u128),
+            if s.direct() {
+                "with direct I/O"
+            } else {
+                "through the page cache"
+            }
         )
     });
     drop(staged);

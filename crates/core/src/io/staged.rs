@@ -6,6 +6,15 @@
 //! image, so reading one band back is one contiguous read. A band is then
 //! an ordinary [`Stack`] of its rows, for
 //! [`crate::photometric::solve_bands`].
+//!
+//! The file is written and read past the page cache (`O_DIRECT`, Linux)
+//! where its file system allows it: a stack staged because it does not fit
+//! in memory gains nothing from being cached, and fresh page-cache memory
+//! can be far slower to get than the disk (on one VM: 115 MB/s through the
+//! cache, 1.7 GB/s direct). Each image's piece of a band is therefore
+//! padded to [`BLOCK`] bytes and moved through block-aligned buffers; where
+//! direct I/O is refused (tmpfs, some network file systems) the same layout
+//! is written through the cache.
 
 use crate::error::{Error, Result};
 use crate::io::dataset::StackHeader;
@@ -17,6 +26,51 @@ use std::fs::File;
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+
+/// The alignment (and padding) of every transfer to and from the staging
+/// file: a multiple of every logical block size `O_DIRECT` asks for.
+pub const BLOCK: usize = 4096;
+
+/// One block of a block-aligned buffer.
+#[derive(Clone, Copy, bytemuck::Zeroable, bytemuck::Pod)]
+#[repr(C, align(4096))]
+struct Block([u8; BLOCK]);
+
+/// A zeroed buffer of at least `bytes` bytes, aligned to [`BLOCK`].
+fn blocks(bytes: usize) -> Result<Vec<Block>> {
+    crate::limits::try_vec("a staging buffer", bytes.div_ceil(BLOCK), Block([0; BLOCK]))
+}
+
+/// `bytes` rounded up to a whole number of blocks.
+fn padded(bytes: usize) -> usize {
+    bytes.div_ceil(BLOCK) * BLOCK
+}
+
+/// Switches `file` to direct I/O if its file system takes it (a probe
+/// write of one block at offset 0, which the staging overwrites or never
+/// reads); otherwise leaves it buffered. Returns whether it is direct.
+#[cfg(target_os = "linux")]
+fn go_direct(file: &File) -> bool {
+    use rustix::fs::{OFlags, fcntl_getfl, fcntl_setfl};
+    let Ok(flags) = fcntl_getfl(file) else {
+        return false;
+    };
+    if fcntl_setfl(file, flags | OFlags::DIRECT).is_err() {
+        return false;
+    }
+    let probe = [Block([0; BLOCK])];
+    if file.write_all_at(bytemuck::cast_slice(&probe), 0).is_ok() {
+        return true;
+    }
+    // Accepted as a flag but refused on I/O: back to the page cache.
+    let _ = fcntl_setfl(file, flags);
+    false
+}
+
+#[cfg(not(target_os = "linux"))]
+fn go_direct(_file: &File) -> bool {
+    false
+}
 
 /// The stored sample type of a staged stack.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -51,9 +105,13 @@ pub struct StagedStack {
     grey: bool,
     mask: Option<Array2<bool>>,
     bands: Vec<(usize, usize)>,
-    /// Byte offset of each band, and the stored pixels of one image in it.
+    /// Byte offset of each band, the stored pixels of one image in it, and
+    /// the bytes of one image's piece of it (padded to [`BLOCK`]).
     offsets: Vec<u64>,
     pixels: Vec<usize>,
+    piece: Vec<usize>,
+    /// The file is read and written past the page cache.
+    direct: bool,
     /// The per-pixel maximum over the images (grey: channel mean).
     max: Option<Array2<f32>>,
 }
@@ -88,6 +146,19 @@ impl StagedStack {
         dir: &Path,
         want_max: bool,
     ) -> Result<StagedStack> {
+        Self::stage_with(paths, read, mask, rows_per_band, dir, want_max, true)
+    }
+
+    /// [`StagedStack::stage`], trying direct I/O only if `try_direct`.
+    fn stage_with(
+        paths: &[PathBuf],
+        read: &ReadOptions,
+        mask: Option<&Array2<bool>>,
+        rows_per_band: usize,
+        dir: &Path,
+        want_max: bool,
+        try_direct: bool,
+    ) -> Result<StagedStack> {
         let head = StackHeader::read(paths, read)?;
         let (w, h, c, bits) = (head.width, head.height, head.channels, head.bits);
         crate::check::mask(mask.map(|m| m.view()).as_ref(), h, w, "the images'")?;
@@ -109,13 +180,18 @@ impl StagedStack {
                 None => (r1 - r0) * w,
             })
             .collect();
+        let piece: Vec<usize> = pixels
+            .iter()
+            .map(|&p| padded(p * c * kind.bytes()))
+            .collect();
         let mut offsets = Vec::with_capacity(bands.len());
         let mut at = 0u64;
-        for &p in &pixels {
+        for &p in &piece {
             offsets.push(at);
-            at += (n * p * c * kind.bytes()) as u64;
+            at += (n * p) as u64;
         }
         let file = tempfile::tempfile_in(dir).map_err(|e| Error::io(dir, e))?;
+        let direct = try_direct && go_direct(&file);
         // The automatic mask's maxima as the in-memory stack computes them:
         // the channel mean over the stack's channels (a grey image in a
         // colour stack replicated), or the one channel if every image turns
@@ -143,6 +219,8 @@ impl StagedStack {
             bands,
             offsets,
             pixels,
+            piece,
+            direct,
             max: None,
         };
         let one = |k: usize| -> Result<()> {
@@ -208,10 +286,14 @@ impl StagedStack {
     fn write_image<D: Sample>(&self, k: usize, src: &[D], cs: usize) -> Result<()> {
         let c = self.c;
         let at = |i: usize, ch: usize| src[i * cs + if cs == 1 { 0 } else { ch }];
-        let mut buf: Vec<D> = Vec::new();
+        let mut buf = blocks(self.piece.iter().max().copied().unwrap_or(0))?;
         for (b, &(r0, r1)) in self.bands.iter().enumerate() {
-            buf.clear();
-            buf.reserve(self.pixels[b] * c);
+            let bytes = &mut bytemuck::cast_slice_mut::<Block, u8>(&mut buf)[..self.piece[b]];
+            let used = self.pixels[b] * c * size_of::<D>();
+            let (data, pad) = bytes.split_at_mut(used);
+            pad.fill(0);
+            let out: &mut [D] = bytemuck::cast_slice_mut(data);
+            let mut j = 0;
             for r in r0..r1 {
                 for col in 0..self.w {
                     if self.mask.as_ref().is_some_and(|m| !m[[r, col]]) {
@@ -219,17 +301,22 @@ impl StagedStack {
                     }
                     let i = r * self.w + col;
                     for ch in 0..c {
-                        buf.push(at(i, ch));
+                        out[j] = at(i, ch);
+                        j += 1;
                     }
                 }
             }
-            let bytes: &[u8] = bytemuck::cast_slice(&buf);
-            let off = self.offsets[b] + (k * bytes.len()) as u64;
+            let off = self.offsets[b] + (k * self.piece[b]) as u64;
             self.file
                 .write_all_at(bytes, off)
                 .map_err(|e| Error::io(Path::new("the staging file"), e))?;
         }
         Ok(())
+    }
+
+    /// Whether the file is read and written past the page cache.
+    pub fn direct(&self) -> bool {
+        self.direct
     }
 
     /// `(n, h, w, c)` of the stack as it will be solved (one channel if
@@ -266,21 +353,32 @@ impl StagedStack {
     pub fn band(&self, i: usize) -> Result<Stack> {
         let (r0, r1) = self.bands[i];
         let len = self.n * self.pixels[i] * self.c;
-        fn read<T: bytemuck::Pod + Default + Clone>(
-            file: &File,
-            off: u64,
+        let (off, piece) = (self.offsets[i], self.piece[i]);
+        let mut scratch = blocks(piece)?;
+        // Image after image through one block-aligned piece.
+        let read = |dst: &mut [u8]| -> Result<()> {
+            let one = dst.len() / self.n.max(1);
+            let bytes = &mut bytemuck::cast_slice_mut::<Block, u8>(&mut scratch)[..piece];
+            for (k, d) in dst.chunks_exact_mut(one.max(1)).enumerate() {
+                self.file
+                    .read_exact_at(bytes, off + (k * piece) as u64)
+                    .map_err(|e| Error::io(Path::new("the staging file"), e))?;
+                d.copy_from_slice(&bytes[..one]);
+            }
+            Ok(())
+        };
+        fn filled<T: bytemuck::Pod>(
             len: usize,
+            mut read: impl FnMut(&mut [u8]) -> Result<()>,
         ) -> Result<Vec<T>> {
-            let mut v = vec![T::default(); len];
-            file.read_exact_at(bytemuck::cast_slice_mut(&mut v), off)
-                .map_err(|e| Error::io(Path::new("the staging file"), e))?;
+            let mut v = crate::limits::try_vec("a band of the staged stack", len, T::zeroed())?;
+            read(bytemuck::cast_slice_mut(&mut v))?;
             Ok(v)
         }
-        let off = self.offsets[i];
         let store = match self.kind {
-            Kind::U8 => Store::U8(read(&self.file, off, len)?),
-            Kind::U16 => Store::U16(read(&self.file, off, len)?),
-            Kind::F32 => Store::F32(read(&self.file, off, len)?),
+            Kind::U8 => Store::U8(filled(len, read)?),
+            Kind::U16 => Store::U16(filled(len, read)?),
+            Kind::F32 => Store::F32(filled(len, read)?),
         };
         let mut stack = match &self.mask {
             Some(m) => {
@@ -306,6 +404,89 @@ fn accumulate_max<D: Sample>(max: &[AtomicU32], v: &[D], cs: usize, c: usize) {
             / c as f32;
         if g.is_finite() && g > 0.0 {
             m.fetch_max(g.to_bits(), Ordering::Relaxed);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Three 16-bit grey images of 7x5 (rows not a whole block) and 8-bit
+    /// RGB ones, staged in bands of 2 rows with and without a mask, direct
+    /// and through the page cache: every band holds the images' pixels.
+    #[test]
+    fn bands_hold_the_images_pixels_direct_or_buffered() {
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h, n) = (7usize, 5usize, 3usize);
+        let value =
+            |k: usize, r: usize, col: usize, ch: usize| (k * 1000 + r * 40 + col * 3 + ch) as u16;
+        let mut grey = Vec::new();
+        let mut rgb = Vec::new();
+        for k in 0..n {
+            let g =
+                image::ImageBuffer::<image::Luma<u16>, _>::from_fn(w as u32, h as u32, |x, y| {
+                    image::Luma([value(k, y as usize, x as usize, 0) + 1])
+                });
+            let p = dir.path().join(format!("g{k}.png"));
+            g.save(&p).unwrap();
+            grey.push(p);
+            let c = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+                image::Rgb([0, 1, 2].map(|ch| (value(k, y as usize, x as usize, ch) % 251) as u8))
+            });
+            let p = dir.path().join(format!("c{k}.png"));
+            c.save(&p).unwrap();
+            rgb.push(p);
+        }
+        let mask = Array2::from_shape_fn((h, w), |(r, col)| (r + 2 * col) % 3 != 0);
+        for direct in [true, false] {
+            for m in [None, Some(&mask)] {
+                for (paths, c) in [(&grey, 1usize), (&rgb, 3)] {
+                    let st = StagedStack::stage_with(
+                        paths,
+                        &ReadOptions::default(),
+                        m,
+                        2,
+                        dir.path(),
+                        true,
+                        direct,
+                    )
+                    .unwrap();
+                    assert_eq!(st.dim(), (n, h, w, c));
+                    assert!(direct || !st.direct());
+                    for (b, &(r0, r1)) in st.bands().iter().enumerate() {
+                        let band = st.band(b).unwrap();
+                        let mut want = Vec::new();
+                        for k in 0..n {
+                            for r in r0..r1 {
+                                for col in 0..w {
+                                    if m.is_some_and(|m| !m[[r, col]]) {
+                                        continue;
+                                    }
+                                    for ch in 0..c {
+                                        want.push(if c == 1 {
+                                            u32::from(value(k, r, col, 0) + 1)
+                                        } else {
+                                            u32::from((value(k, r, col, ch) % 251) as u8)
+                                        });
+                                    }
+                                }
+                            }
+                        }
+                        let got: Vec<u32> = match band.store() {
+                            Store::U16(v) => v.iter().map(|&x| u32::from(x)).collect(),
+                            Store::U8(v) => v.iter().map(|&x| u32::from(x)).collect(),
+                            Store::F32(_) => panic!("stored as float"),
+                        };
+                        assert_eq!(
+                            got,
+                            want,
+                            "band {b}, direct {direct}, mask {}, {c} channels",
+                            m.is_some()
+                        );
+                    }
+                }
+            }
         }
     }
 }
