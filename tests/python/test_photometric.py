@@ -1,6 +1,8 @@
 """photometric_stereo and friends against numpy references, every dtype and
 layout, every bad input, and threads."""
 
+import json
+import subprocess
 import sys
 import threading
 import time
@@ -423,3 +425,27 @@ def test_reject_images_drops_lights_behind_and_unlit_images():
         pf.reject_images(images, lights, min_lit_fraction=2.0)
     with pytest.raises(pf.ShapeError):
         pf.reject_images(images[:4], lights[:4], min_lit_fraction=1.0)
+
+
+def test_ps_task_with_max_memory_solves_in_bands_with_the_in_memory_bits(cli, tmp_path):
+    # A stack larger than the budget from Python: the CLI's `ps` as a call,
+    # staged in a file band by band; the normals equal the in-memory run's.
+    data = tmp_path / "big"
+    subprocess.run([str(cli), "render", "--shape", "bumps", "--size", "400x300", "--lights", "60",
+                    "--bits", "16", "-q", "-o", str(data)], check=True)
+    runs = {}
+    for name, extra in [("memory", []), ("bands", ["--max-memory", "12M"])]:
+        out = tmp_path / name
+        summary = json.loads(pf.ps_task(["ps", str(data), "-o", str(out), "-q", "--mask", "none",
+                                         "--outputs", "normals-exr,albedo", *extra]))
+        runs[name] = (summary, out / "big")
+    note = runs["bands"][0].get("note") or ""
+    assert "bands" in note and "staged" in note, runs["bands"][0]
+    assert "bands" not in (runs["memory"][0].get("note") or "")
+    for f in ["normals.exr", "albedo.png"]:
+        assert (runs["memory"][1] / f).read_bytes() == (runs["bands"][1] / f).read_bytes(), f
+    assert runs["memory"][0]["pixels_solved"] == runs["bands"][0]["pixels_solved"] == 400 * 300
+    # A budget below what the outputs need is refused with the figure.
+    with pytest.raises(pf.PhotoformError, match="too small"):
+        pf.ps_task(["ps", str(data), "-o", str(tmp_path / "tiny"), "-q", "--max-memory", "1M"])
+    assert not (tmp_path / "tiny" / "big").exists()
