@@ -3,7 +3,7 @@
 //! Each image is decoded once (in parallel, one image per worker thread in
 //! memory) and its rows are written, at their stored precision, into the
 //! file's bands: the file holds band after band, each band image after
-//! image, so reading one band back is one contiguous read. A band is then
+//! image, so reading one band back reads one contiguous range. A band is then
 //! an ordinary [`Stack`] of its rows, for
 //! [`crate::photometric::solve_bands`].
 //!
@@ -12,9 +12,12 @@
 //! in memory gains nothing from being cached, and fresh page-cache memory
 //! can be far slower to get than the disk (on one VM: 115 MB/s through the
 //! cache, 1.7 GB/s direct). Each image's piece of a band is therefore
-//! padded to [`BLOCK`] bytes and moved through block-aligned buffers; where
-//! direct I/O is refused (tmpfs, some network file systems) the same layout
-//! is written through the cache.
+//! padded to [`BLOCK`] bytes and moved in transfers of at most
+//! [`TRANSFER`] bytes through block-aligned buffers (one per decoding
+//! thread, one for reading a band back: the memory beside the band is
+//! bounded whatever the band's shape); where direct I/O is refused (some
+//! network and older file systems) the same layout goes through the cache,
+//! and a band is read straight into its stack.
 
 use crate::error::{Error, Result};
 use crate::io::dataset::StackHeader;
@@ -30,6 +33,10 @@ use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 /// The alignment (and padding) of every transfer to and from the staging
 /// file: a multiple of every logical block size `O_DIRECT` asks for.
 pub const BLOCK: usize = 4096;
+
+/// The most bytes one read or write of the staging file moves (a multiple
+/// of [`BLOCK`], and so of every sample size).
+pub const TRANSFER: usize = 1 << 20;
 
 /// One block of a block-aligned buffer.
 #[derive(Clone, Copy, bytemuck::Zeroable, bytemuck::Pod)]
@@ -58,8 +65,12 @@ fn go_direct(file: &File) -> bool {
     if fcntl_setfl(file, flags | OFlags::DIRECT).is_err() {
         return false;
     }
-    let probe = [Block([0; BLOCK])];
-    if file.write_all_at(bytemuck::cast_slice(&probe), 0).is_ok() {
+    let mut probe = [Block([0; BLOCK])];
+    if file.write_all_at(bytemuck::cast_slice(&probe), 0).is_ok()
+        && file
+            .read_exact_at(bytemuck::cast_slice_mut(&mut probe), 0)
+            .is_ok()
+    {
         return true;
     }
     // Accepted as a flag but refused on I/O: back to the page cache.
@@ -282,17 +293,17 @@ impl StagedStack {
         Ok(())
     }
 
-    /// Writes image `k`'s rows (`cs` channels) into every band.
+    /// Writes image `k`'s rows (`cs` channels) into every band, in
+    /// transfers of at most [`TRANSFER`] bytes, each band's piece padded
+    /// with zeros to its whole number of blocks.
     fn write_image<D: Sample>(&self, k: usize, src: &[D], cs: usize) -> Result<()> {
         let c = self.c;
         let at = |i: usize, ch: usize| src[i * cs + if cs == 1 { 0 } else { ch }];
-        let mut buf = blocks(self.piece.iter().max().copied().unwrap_or(0))?;
+        let mut buf = blocks(TRANSFER.min(self.piece.iter().max().copied().unwrap_or(0)))?;
+        let out: &mut [D] = bytemuck::cast_slice_mut(&mut buf);
+        let cap = out.len();
         for (b, &(r0, r1)) in self.bands.iter().enumerate() {
-            let bytes = &mut bytemuck::cast_slice_mut::<Block, u8>(&mut buf)[..self.piece[b]];
-            let used = self.pixels[b] * c * size_of::<D>();
-            let (data, pad) = bytes.split_at_mut(used);
-            pad.fill(0);
-            let out: &mut [D] = bytemuck::cast_slice_mut(data);
+            let mut off = self.offsets[b] + (k * self.piece[b]) as u64;
             let mut j = 0;
             for r in r0..r1 {
                 for col in 0..self.w {
@@ -303,15 +314,36 @@ impl StagedStack {
                     for ch in 0..c {
                         out[j] = at(i, ch);
                         j += 1;
+                        if j == cap {
+                            self.write_at(bytemuck::cast_slice(&out[..]), off)?;
+                            off += size_of_val(out) as u64;
+                            j = 0;
+                        }
                     }
                 }
             }
-            let off = self.offsets[b] + (k * self.piece[b]) as u64;
-            self.file
-                .write_all_at(bytes, off)
-                .map_err(|e| Error::io(Path::new("the staging file"), e))?;
+            // The last transfer: whole blocks, zeros past the samples.
+            let tail = padded(j * size_of::<D>()) / size_of::<D>();
+            out[j..tail].fill(D::zeroed());
+            self.write_at(bytemuck::cast_slice(&out[..tail]), off)?;
         }
         Ok(())
+    }
+
+    /// The staging file's I/O errors, naming the file and its mode.
+    fn io_error(&self, e: std::io::Error) -> Error {
+        let name = if self.direct {
+            "the staging file (direct I/O)"
+        } else {
+            "the staging file"
+        };
+        Error::io(Path::new(name), e)
+    }
+
+    fn write_at(&self, bytes: &[u8], off: u64) -> Result<()> {
+        self.file
+            .write_all_at(bytes, off)
+            .map_err(|e| self.io_error(e))
     }
 
     /// Whether the file is read and written past the page cache.
@@ -354,16 +386,36 @@ impl StagedStack {
         let (r0, r1) = self.bands[i];
         let len = self.n * self.pixels[i] * self.c;
         let (off, piece) = (self.offsets[i], self.piece[i]);
-        let mut scratch = blocks(piece)?;
-        // Image after image through one block-aligned piece.
+        let chunk = TRANSFER.min(piece);
+        let mut scratch = if self.direct {
+            blocks(chunk)?
+        } else {
+            Vec::new()
+        };
+        // Image after image: straight into the band through the page cache;
+        // direct, through one block-aligned transfer buffer (whole blocks,
+        // the padding past each piece's samples not read).
         let read = |dst: &mut [u8]| -> Result<()> {
             let one = dst.len() / self.n.max(1);
-            let bytes = &mut bytemuck::cast_slice_mut::<Block, u8>(&mut scratch)[..piece];
+            let bytes: &mut [u8] = bytemuck::cast_slice_mut(&mut scratch);
             for (k, d) in dst.chunks_exact_mut(one.max(1)).enumerate() {
-                self.file
-                    .read_exact_at(bytes, off + (k * piece) as u64)
-                    .map_err(|e| Error::io(Path::new("the staging file"), e))?;
-                d.copy_from_slice(&bytes[..one]);
+                let at = off + (k * piece) as u64;
+                if !self.direct {
+                    self.file
+                        .read_exact_at(d, at)
+                        .map_err(|e| self.io_error(e))?;
+                    continue;
+                }
+                let mut o = 0;
+                while o < one {
+                    let want = chunk.min(piece - o);
+                    self.file
+                        .read_exact_at(&mut bytes[..want], at + o as u64)
+                        .map_err(|e| self.io_error(e))?;
+                    let take = want.min(one - o);
+                    d[o..o + take].copy_from_slice(&bytes[..take]);
+                    o += want;
+                }
             }
             Ok(())
         };
@@ -412,78 +464,100 @@ fn accumulate_max<D: Sample>(max: &[AtomicU32], v: &[D], cs: usize, c: usize) {
 mod tests {
     use super::*;
 
-    /// Three 16-bit grey images of 7x5 (rows not a whole block) and 8-bit
-    /// RGB ones, staged in bands of 2 rows with and without a mask, direct
-    /// and through the page cache: every band holds the images' pixels.
+    /// 16-bit grey and 8-bit RGB images staged in bands, with and without
+    /// a mask (one with a band of no pixels), direct and through the page
+    /// cache: every band holds the images' pixels. Shapes: pieces under one
+    /// block, pieces of several blocks with a partial last one, and pieces
+    /// of more than one [`TRANSFER`].
     #[test]
     fn bands_hold_the_images_pixels_direct_or_buffered() {
         let dir = tempfile::tempdir().unwrap();
-        let (w, h, n) = (7usize, 5usize, 3usize);
+        let n = 3usize;
         let value =
             |k: usize, r: usize, col: usize, ch: usize| (k * 1000 + r * 40 + col * 3 + ch) as u16;
-        let mut grey = Vec::new();
-        let mut rgb = Vec::new();
-        for k in 0..n {
-            let g =
-                image::ImageBuffer::<image::Luma<u16>, _>::from_fn(w as u32, h as u32, |x, y| {
-                    image::Luma([value(k, y as usize, x as usize, 0) + 1])
-                });
-            let p = dir.path().join(format!("g{k}.png"));
-            g.save(&p).unwrap();
-            grey.push(p);
-            let c = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
-                image::Rgb([0, 1, 2].map(|ch| (value(k, y as usize, x as usize, ch) % 251) as u8))
+        for (w, h, rows, rgb) in [
+            (7usize, 5usize, 2usize, true),
+            (1500, 9, 2, false),
+            (1500, 400, 400, false),
+        ] {
+            let mut grey = Vec::new();
+            let mut colour = Vec::new();
+            for k in 0..n {
+                let g = image::ImageBuffer::<image::Luma<u16>, _>::from_fn(
+                    w as u32,
+                    h as u32,
+                    |x, y| image::Luma([value(k, y as usize, x as usize, 0).wrapping_add(1)]),
+                );
+                let p = dir.path().join(format!("g{w}x{h}-{k}.png"));
+                g.save(&p).unwrap();
+                grey.push(p);
+                if rgb {
+                    let c = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+                        image::Rgb(
+                            [0, 1, 2].map(|ch| (value(k, y as usize, x as usize, ch) % 251) as u8),
+                        )
+                    });
+                    let p = dir.path().join(format!("c{w}x{h}-{k}.png"));
+                    c.save(&p).unwrap();
+                    colour.push(p);
+                }
+            }
+            let pattern = Array2::from_shape_fn((h, w), |(r, col)| (r + 2 * col) % 3 != 0);
+            // Rows 2 and 3 (the second band of two rows) have no pixels.
+            let holed = Array2::from_shape_fn((h, w), |(r, col)| {
+                !(2..4).contains(&r) && (r + col) % 2 == 0
             });
-            let p = dir.path().join(format!("c{k}.png"));
-            c.save(&p).unwrap();
-            rgb.push(p);
-        }
-        let mask = Array2::from_shape_fn((h, w), |(r, col)| (r + 2 * col) % 3 != 0);
-        for direct in [true, false] {
-            for m in [None, Some(&mask)] {
-                for (paths, c) in [(&grey, 1usize), (&rgb, 3)] {
-                    let st = StagedStack::stage_with(
-                        paths,
-                        &ReadOptions::default(),
-                        m,
-                        2,
-                        dir.path(),
-                        true,
-                        direct,
-                    )
-                    .unwrap();
-                    assert_eq!(st.dim(), (n, h, w, c));
-                    assert!(direct || !st.direct());
-                    for (b, &(r0, r1)) in st.bands().iter().enumerate() {
-                        let band = st.band(b).unwrap();
-                        let mut want = Vec::new();
-                        for k in 0..n {
-                            for r in r0..r1 {
-                                for col in 0..w {
-                                    if m.is_some_and(|m| !m[[r, col]]) {
-                                        continue;
-                                    }
-                                    for ch in 0..c {
-                                        want.push(if c == 1 {
-                                            u32::from(value(k, r, col, 0) + 1)
-                                        } else {
-                                            u32::from((value(k, r, col, ch) % 251) as u8)
-                                        });
+            let mut sets = vec![(&grey, 1usize)];
+            if rgb {
+                sets.push((&colour, 3));
+            }
+            for direct in [true, false] {
+                for m in [None, Some(&pattern), Some(&holed)] {
+                    for &(paths, c) in &sets {
+                        let st = StagedStack::stage_with(
+                            paths,
+                            &ReadOptions::default(),
+                            m,
+                            rows,
+                            dir.path(),
+                            true,
+                            direct,
+                        )
+                        .unwrap();
+                        assert_eq!(st.dim(), (n, h, w, c));
+                        assert!(direct || !st.direct());
+                        for (b, &(r0, r1)) in st.bands().iter().enumerate() {
+                            let band = st.band(b).unwrap();
+                            let mut want = Vec::new();
+                            for k in 0..n {
+                                for r in r0..r1 {
+                                    for col in 0..w {
+                                        if m.is_some_and(|m| !m[[r, col]]) {
+                                            continue;
+                                        }
+                                        for ch in 0..c {
+                                            want.push(if c == 1 {
+                                                u32::from(value(k, r, col, 0).wrapping_add(1))
+                                            } else {
+                                                u32::from((value(k, r, col, ch) % 251) as u8)
+                                            });
+                                        }
                                     }
                                 }
                             }
+                            let got: Vec<u32> = match band.store() {
+                                Store::U16(v) => v.iter().map(|&x| u32::from(x)).collect(),
+                                Store::U8(v) => v.iter().map(|&x| u32::from(x)).collect(),
+                                Store::F32(_) => panic!("stored as float"),
+                            };
+                            assert_eq!(
+                                got,
+                                want,
+                                "{w}x{h}, band {b}, direct {direct} (taken: {}), mask {}, {c} channels",
+                                st.direct(),
+                                m.is_some()
+                            );
                         }
-                        let got: Vec<u32> = match band.store() {
-                            Store::U16(v) => v.iter().map(|&x| u32::from(x)).collect(),
-                            Store::U8(v) => v.iter().map(|&x| u32::from(x)).collect(),
-                            Store::F32(_) => panic!("stored as float"),
-                        };
-                        assert_eq!(
-                            got,
-                            want,
-                            "band {b}, direct {direct}, mask {}, {c} channels",
-                            m.is_some()
-                        );
                     }
                 }
             }
