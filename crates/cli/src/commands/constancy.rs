@@ -395,53 +395,31 @@ fn training_command(a: &ConstancyTrainArgs, o: &TrainOptions) -> String {
         cmd.push(' ');
         cmd.push_str(&name);
     }
-    let mut opt = |flag: &str, v: String, dv: String| {
-        if v != dv {
-            cmd.push_str(&format!(" --{flag} {v}"));
-        }
-    };
-    opt("bins", o.bins.to_string(), d.bins.to_string());
-    opt("bin-size", o.bin_size.to_string(), d.bin_size.to_string());
-    opt(
-        "filter-tv",
-        o.filter_tv.to_string(),
-        d.filter_tv.to_string(),
+    // `--flag value` for each field that differs from its default (as written).
+    macro_rules! opt {
+        ($($flag:literal => $field:ident),* $(,)?) => {$(
+            let (v, dv) = (o.$field.to_string(), d.$field.to_string());
+            if v != dv {
+                cmd.push_str(&format!(" --{} {v}", $flag));
+            }
+        )*};
+    }
+    opt!(
+        "bins" => bins,
+        "bin-size" => bin_size,
+        "filter-tv" => filter_tv,
+        "filter-l2" => filter_l2,
+        "bias-tv" => bias_tv,
+        "bias-l2" => bias_l2,
+        "convex-iterations" => convex_iterations,
+        "iterations" => iterations,
+        "gain-tv" => gain_tv,
+        "gain-l2" => gain_l2,
+        "gain-iterations" => gain_iterations,
+        "working-size" => working_size,
+        "saturation" => saturation,
+        "black" => black,
     );
-    opt(
-        "filter-l2",
-        o.filter_l2.to_string(),
-        d.filter_l2.to_string(),
-    );
-    opt("bias-tv", o.bias_tv.to_string(), d.bias_tv.to_string());
-    opt("bias-l2", o.bias_l2.to_string(), d.bias_l2.to_string());
-    opt(
-        "convex-iterations",
-        o.convex_iterations.to_string(),
-        d.convex_iterations.to_string(),
-    );
-    opt(
-        "iterations",
-        o.iterations.to_string(),
-        d.iterations.to_string(),
-    );
-    opt("gain-tv", o.gain_tv.to_string(), d.gain_tv.to_string());
-    opt("gain-l2", o.gain_l2.to_string(), d.gain_l2.to_string());
-    opt(
-        "gain-iterations",
-        o.gain_iterations.to_string(),
-        d.gain_iterations.to_string(),
-    );
-    opt(
-        "working-size",
-        o.working_size.to_string(),
-        d.working_size.to_string(),
-    );
-    opt(
-        "saturation",
-        o.saturation.to_string(),
-        d.saturation.to_string(),
-    );
-    opt("black", o.black.to_string(), d.black.to_string());
     if a.pixels.srgb {
         cmd.push_str(" --srgb");
     }
