@@ -10,7 +10,9 @@ One run, one machine: a rendered 512x612 scene under 96 lights (float32,
   * shadow trick, vectorised: per-pixel A = Vᵀ diag(i²) V and b = Vᵀ diag(i²) i
     with einsum, then one batched np.linalg.solve.
 Each includes albedo = |g| and normals = g / |g|. photoform is timed through
-the Python call (conversion and call overhead included). Best of N runs.
+the Python call (conversion and call overhead included). The two sides
+are timed interleaved, N rounds (each the best of 3 calls of each side): the
+ratio printed is the median of the rounds' ratios, with their range.
 """
 
 import argparse
@@ -18,7 +20,7 @@ import argparse
 import numpy as np
 
 import photoform as pf
-from timing import best
+from timing import best, paired
 
 
 def numpy_ls(images, v):
@@ -49,7 +51,8 @@ def numpy_shadow_trick(images, v):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--repeat", type=int, default=7)
+    ap.add_argument("--repeat", type=int, default=7,
+                    help="interleaved rounds per comparison (each the best of 3 calls of each side)")
     args = ap.parse_args()
     scene = pf.render("bumps", size=(512, 612), n_lights=95, elevation=50.0)
     images, v = scene.images, scene.lights
@@ -76,10 +79,14 @@ def main():
     rho, g = numpy_ls(images, v)
     out = pf.photometric_stereo(images, v)
     assert np.allclose(out.albedo.ravel(), rho, rtol=1e-4, atol=1e-5)
-    print(f"{'comparison':48s} {'numpy ms':>9s} {'photoform ms':>13s} {'ratio':>7s}")
+    # Interleaved rounds: the ratio is the median of the rounds' ratios (each
+    # round the best of 3 calls of each side), with their range beside it;
+    # the times are each side's best over all rounds.
+    print(f"{'comparison':48s} {'numpy ms':>9s} {'photoform ms':>13s} {'ratio':>7s}  rounds' range")
     for name, ref, ours in rows:
-        t_ref, t_ours = best(ref, args.repeat), best(ours, args.repeat)
-        print(f"{name:48s} {t_ref * 1e3:9.1f} {t_ours * 1e3:13.1f} {t_ref / t_ours:6.1f}x")
+        t_ref, t_ours, ratios = paired(ref, ours, args.repeat)
+        print(f"{name:48s} {t_ref * 1e3:9.1f} {t_ours * 1e3:13.1f} {np.median(ratios):6.1f}x"
+              f"  {min(ratios):.1f}-{max(ratios):.1f} over {len(ratios)}")
     t_thr = best(lambda: pf.photometric_stereo(images, v, method="threshold"), args.repeat)
     print(f"{'threshold (no numpy counterpart)':48s} {'':9s} {t_thr * 1e3:13.1f}")
 
