@@ -15,8 +15,13 @@ def best(f, repeat):
     one warm-up call), in seconds."""
     time.sleep(SETTLE)
     f()
+    return fastest(f, repeat)
+
+
+def fastest(f, calls):
+    """Best wall time of `calls` calls of `f`, in seconds, no pause."""
     t = []
-    for _ in range(repeat):
+    for _ in range(calls):
         s = time.perf_counter()
         f()
         t.append(time.perf_counter() - s)
@@ -41,12 +46,7 @@ def paired(ref, ours, rounds, inner=3):
         times = {}
         for name, f in ((("ref", ref), ("ours", ours)) if r % 2 == 0 else (("ours", ours), ("ref", ref))):
             time.sleep(SETTLE)
-            t = []
-            for _ in range(inner):
-                s = time.perf_counter()
-                f()
-                t.append(time.perf_counter() - s)
-            times[name] = min(t)
+            times[name] = fastest(f, inner)
         t_ref.append(times["ref"])
         t_ours.append(times["ours"])
         ratios.append(times["ref"] / times["ours"])
