@@ -1179,17 +1179,23 @@ fn max_memory_bands_equal_the_in_memory_run() {
         .assert()
         .success();
     // "dataset": the render's mask.png, the stack staged packed to it.
-    for (method, mask) in [
-        ("least-squares", "none"),
-        ("cauchy", "auto"),
-        ("lobes", "dataset"),
-    ] {
+    // lobes' profile passes: one profile from the sums of every band.
+    for (case, (method, mask, flags)) in [
+        ("least-squares", "none", &[][..]),
+        ("cauchy", "auto", &[]),
+        ("lobes", "dataset", &[]),
+        ("lobes", "none", &["--lobe-profile", "2"]),
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let run = |name: &str, extra: &[&str]| -> PathBuf {
-            let out = tmp.path().join(format!("{name}-{method}-{mask}"));
+            let out = tmp.path().join(format!("{name}-{case}-{method}-{mask}"));
             cli()
                 .arg("ps")
                 .arg(&data)
                 .args(["-q", "--method", method])
+                .args(flags)
                 .args(if mask == "dataset" {
                     vec![]
                 } else {

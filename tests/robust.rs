@@ -280,3 +280,57 @@ fn low_rank_recovers_a_lambertian_stack_with_shadows_and_highlights() {
     assert!(lr < 0.6 * ls, "{lr} vs {ls}");
     assert_eq!(out.pixels_unsolved, 0);
 }
+
+#[test]
+fn lobes_profile_learns_a_shared_diffuse_falloff() {
+    // A Lambertian scene whose diffuse falls off towards grazing light
+    // faster than the cosine (as a smooth dielectric's does, Fresnel
+    // transmission): i = ρ s h(s), h(s) = 0.6 + 0.4 s, the same on every
+    // pixel. A Lambertian fit tilts the normals outwards; lobes' per-pixel
+    // falloff term takes part of it, the shared profile more.
+    let base = scene(0.0, 1.0, false);
+    let mut scene = base.clone();
+    let l = scene.lights.directions().to_vec();
+    for ((k, r, c, ch), v) in scene.images.indexed_iter_mut() {
+        let n = [
+            base.normals[[r, c, 0]] as f64,
+            base.normals[[r, c, 1]] as f64,
+            base.normals[[r, c, 2]] as f64,
+        ];
+        if !base.mask[[r, c]] {
+            continue;
+        }
+        let s = (n[0] * l[k][0] + n[1] * l[k][1] + n[2] * l[k][2]).max(0.0);
+        let _ = ch;
+        *v = (base.albedo[[r, c, 0]] as f64 * s * (0.6 + 0.4 * s)) as f32;
+    }
+    let with = |profile: usize| {
+        run_with(
+            &scene,
+            &SolveOptions {
+                method: Method::Lobes,
+                robust: Robust {
+                    lobe_profile: profile,
+                    ..Default::default()
+                },
+                ..Default::default()
+            },
+        )
+    };
+    let (_, ls) = run(&scene, Method::LeastSquares);
+    let (_, plain) = with(0);
+    let (out, profiled) = with(2);
+    eprintln!("least squares {ls:.3}, lobes {plain:.3}, with the profile {profiled:.3}");
+    assert!(ls > 1.0, "the falloff should bias least squares: {ls}");
+    assert!(
+        profiled < 0.5 * plain && profiled < 0.2,
+        "profile {profiled} vs per-pixel falloff {plain} (least squares {ls})"
+    );
+    assert_eq!(out.pixels_unsolved, 0);
+    // Deterministic whatever the thread count (the profile's sums are
+    // integers): one thread gives the same bits.
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let (one, _) = pool.install(|| with(2));
+    assert_eq!(one.normals, out.normals);
+    assert_eq!(one.albedo, out.albedo);
+}

@@ -70,6 +70,8 @@ def test_refusals(scene):
     stack = da.from_array(scene.images, chunks=(20, 45, 55))
     with pytest.raises(ValueError, match="low-rank"):
         pfd.photometric_stereo(stack, scene.lights, method="low-rank")
+    with pytest.raises(ValueError, match="lobe_profile"):
+        pfd.photometric_stereo(stack, scene.lights, method="lobes", lobe_profile=2)
     with pytest.raises(ValueError, match="lights"):
         pfd.photometric_stereo(stack, scene.lights[:5])
     with pytest.raises(pf.ParameterError):

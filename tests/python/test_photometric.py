@@ -395,7 +395,8 @@ def test_robust_parameters_raise_the_documented_error():
                        ({"tukey_c": float("nan")}, "tukey_c"),
                        ({"clip": -1.0}, "clip"),
                        ({"lobe_spread": 3.0}, "lobe_spread"),
-                       ({"lobe_propagate": 17}, "lobe_propagate")]:
+                       ({"lobe_propagate": 17}, "lobe_propagate"),
+                       ({"lobe_profile": 9}, "lobe_profile")]:
         with pytest.raises(pf.ParameterError, match=needle):
             pf.photometric_stereo(images, lights, method="cauchy", **kw)
     with pytest.raises(pf.ParameterError, match="max_iterations"):
@@ -404,6 +405,18 @@ def test_robust_parameters_raise_the_documented_error():
         pf.photometric_stereo(images, lights, method="l1", max_iterations=2.5)
     with pytest.raises(pf.ParameterError, match="lobes"):
         pf.photometric_stereo(images, lights, method="lobe")
+
+
+def test_lobes_profile_is_a_keyword_and_changes_the_answer():
+    scene = pf.render("sphere", size=40, n_lights=20, elevation=45.0)
+    # A diffuse falloff shared by every pixel: i = ρ s (0.6 + 0.4 s).
+    s = np.clip(np.einsum("hwc,kc->khw", np.nan_to_num(scene.normals), scene.lights), 0, None)
+    images = (scene.images * (0.6 + 0.4 * s)).astype(np.float32)
+    err = {}
+    for p in (0, 2):
+        out = pf.photometric_stereo(images, scene.lights, mask=scene.mask, method="lobes", lobe_profile=p)
+        err[p] = pf.error_stats(pf.angular_error(out.normals, scene.normals, scene.mask))["mean"]
+    assert err[2] < 0.75 * err[0], err  # 1.54 against 2.34 when written
 
 
 def test_reject_images_drops_lights_behind_and_unlit_images():

@@ -258,6 +258,11 @@ pub struct RobustArgs {
     /// neighbours' normals (0: off).
     #[arg(long, default_value_t = photoform::photometric::Robust::default().lobe_propagate, value_name = "N")]
     pub lobe_propagate: usize,
+    /// `lobes`: passes with the object's diffuse profile, one falloff of
+    /// `n·l` shared by every pixel, fitted to the previous pass (0: off; 2
+    /// is the measured choice).
+    #[arg(long, default_value_t = photoform::photometric::Robust::default().lobe_profile, value_name = "N")]
+    pub lobe_profile: usize,
 }
 
 /// `photoform integrate`.

@@ -308,6 +308,7 @@ pub(crate) fn parse_robust(a: &RobustArgs) -> Result<(Robust, Option<Option<f32>
         lobe_starts: a.lobe_starts,
         lobe_spread: a.lobe_spread,
         lobe_propagate: a.lobe_propagate,
+        lobe_profile: a.lobe_profile,
     };
     robust.check().map_err(|e| {
         flag(
@@ -323,6 +324,7 @@ pub(crate) fn parse_robust(a: &RobustArgs) -> Result<(Robust, Option<Option<f32>
                 ("lobe_starts", "--lobe-starts"),
                 ("lobe_spread", "--lobe-spread"),
                 ("lobe_propagate", "--lobe-propagate"),
+                ("lobe_profile", "--lobe-profile"),
             ],
         )
     })?;

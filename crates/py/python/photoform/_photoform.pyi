@@ -159,6 +159,7 @@ def photometric_stereo(
     lobe_starts: int = 6,
     lobe_spread: float = 0.12,
     lobe_propagate: int = 1,
+    lobe_profile: int = 0,
 ) -> NormalMap: ...
 def reject_images(
     images: _ArrayLike,

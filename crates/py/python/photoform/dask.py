@@ -85,6 +85,12 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
             "low-rank solves the whole stack as one matrix: chunks would change its answer; "
             "call photoform.photometric_stereo on a numpy array"
         )
+    if method == "lobes" and int(options.get("lobe_profile", 0) or 0) > 0:
+        raise ValueError(
+            f"lobe_profile={options['lobe_profile']}: lobes' profile passes fit one diffuse profile over "
+            "every pixel of the object, which chunks cannot share; call photoform.photometric_stereo on a "
+            "numpy array, or pass lobe_profile=0"
+        )
     if method != "lobes" and method not in _PIXEL_METHODS:
         # Let photoform name the valid methods.
         _pf.photometric_stereo(np.zeros((3, 1, 1), np.float32), np.eye(3), method=method)

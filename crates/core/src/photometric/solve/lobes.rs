@@ -62,6 +62,137 @@ pub(super) struct Fit {
     w: Vec<f64>,
     cur: Basis,
     trial: Basis,
+    /// The object's diffuse profile, when the plan has one.
+    profile: Option<Profile>,
+    /// This thread's share of the sums of the next profile fit.
+    pub(super) sums: ProfileSums,
+}
+
+/// Knots of the diffuse profile `h`, evenly spaced on `s = n · l` in
+/// `[0, 1]`.
+pub(super) const KNOTS: usize = 9;
+
+/// Smoothness of the profile: the weight of its squared second differences
+/// per observation of the fit (the data term of one observation is about
+/// `s² hat²`, at most 1). Strong enough that the profile is close to a
+/// line in `s` where the data are sparse, weak enough that a falloff
+/// concentrated near the terminator shows.
+const PROFILE_SMOOTHNESS: f64 = 0.025;
+
+/// Bounds of `h` (which is 1 at `s = 1`).
+const PROFILE_RANGE: (f64, f64) = (0.05, 4.0);
+
+/// The fewest fit observations for a profile (fewer: none is fitted and
+/// the diffuse term stays the cosine).
+const PROFILE_MIN_OBSERVATIONS: u64 = 1000;
+
+/// The object's diffuse profile: the diffuse term is `s h(s)` in place of
+/// the cosine `s`, with `h` piecewise linear between [`KNOTS`] knots and
+/// `h(1) = 1` (so the albedo is the brightness at normal incidence). Fitted
+/// over every pixel of the object at once (one material's falloff shared
+/// by all its pixels: per pixel, a free falloff trades off against the
+/// normal's tilt).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Profile {
+    /// `h` at the knots `s = j / (KNOTS - 1)`.
+    pub h: [f64; KNOTS],
+}
+
+impl Profile {
+    /// `(h(s), h(s) + s h'(s))`: the profile and the derivative of `s h(s)`.
+    #[inline(always)]
+    fn at(&self, s: f64) -> (f64, f64) {
+        let (j, u) = knot(s);
+        let slope = (self.h[j + 1] - self.h[j]) * (KNOTS - 1) as f64;
+        let h = self.h[j] + u * (self.h[j + 1] - self.h[j]);
+        (h, h + s * slope)
+    }
+}
+
+/// The segment of `s` and the position in it.
+#[inline(always)]
+fn knot(s: f64) -> (usize, f64) {
+    let x = s.clamp(0.0, 1.0) * (KNOTS - 1) as f64;
+    let j = (x as usize).min(KNOTS - 2);
+    (j, x - j as f64)
+}
+
+/// Fixed-point units of [`ProfileSums`].
+const SUM_SCALE: f64 = (1u64 << 32) as f64;
+
+/// The normal equations of a profile fit, `Σ w a aᵀ` (tridiagonal: each
+/// observation touches two neighbouring knots) and `Σ w a y`, in fixed
+/// point: integer sums do not depend on the order of addition, so the
+/// profile is the same whatever the threads, chunks or bands.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ProfileSums {
+    diag: [i128; KNOTS],
+    off: [i128; KNOTS - 1],
+    rhs: [i128; KNOTS],
+    count: u64,
+}
+
+#[inline(always)]
+fn fixed(v: f64) -> i128 {
+    // A saturating cast; the weights keep every term far inside.
+    (v * SUM_SCALE).round() as i128
+}
+
+impl ProfileSums {
+    /// Adds another share.
+    pub fn add(&mut self, o: &ProfileSums) {
+        for j in 0..KNOTS {
+            self.diag[j] += o.diag[j];
+            self.rhs[j] += o.rhs[j];
+        }
+        for j in 0..KNOTS - 1 {
+            self.off[j] += o.off[j];
+        }
+        self.count += o.count;
+    }
+
+    /// The smoothed least-squares profile, `h(1) = 1`, or `None` when there
+    /// are too few observations or the system is singular.
+    pub fn fit(&self) -> Option<Profile> {
+        if self.count < PROFILE_MIN_OBSERVATIONS {
+            return None;
+        }
+        let mut a = nalgebra::SMatrix::<f64, KNOTS, KNOTS>::zeros();
+        let mut b = nalgebra::SVector::<f64, KNOTS>::zeros();
+        for j in 0..KNOTS {
+            a[(j, j)] = self.diag[j] as f64 / SUM_SCALE;
+            b[j] = self.rhs[j] as f64 / SUM_SCALE;
+        }
+        for j in 0..KNOTS - 1 {
+            let v = self.off[j] as f64 / SUM_SCALE;
+            a[(j, j + 1)] = v;
+            a[(j + 1, j)] = v;
+        }
+        // Second differences, weighted per observation.
+        let mu = PROFILE_SMOOTHNESS * self.count as f64;
+        for j in 0..KNOTS - 2 {
+            let d = [1.0, -2.0, 1.0];
+            for p in 0..3 {
+                for q in 0..3 {
+                    a[(j + p, j + q)] += mu * d[p] * d[q];
+                }
+            }
+        }
+        let x = a.cholesky()?.solve(&b);
+        let top = x[KNOTS - 1];
+        if !(top.is_finite() && top > 0.0) {
+            return None;
+        }
+        let mut h = [0.0; KNOTS];
+        for j in 0..KNOTS {
+            let v = x[j] / top;
+            if !v.is_finite() {
+                return None;
+            }
+            h[j] = v.clamp(PROFILE_RANGE.0, PROFILE_RANGE.1);
+        }
+        Some(Profile { h })
+    }
 }
 
 /// The basis `s [1, s^p, x^e_1, ...]`, `s = max(0, n · l)`, `x = n · h`, of
@@ -70,13 +201,19 @@ pub(super) struct Fit {
 struct Basis {
     a: Vec<[f64; M]>,
     d: Vec<[f64; L]>,
+    /// With a profile: `[s, h(s) + s h'(s)]` (the diffuse term is then
+    /// `a[0] = s h(s)`).
+    ds: Vec<[f64; 2]>,
 }
 
 impl Basis {
-    fn eval(&mut self, l: &[[f64; 3]], h: &[[f64; 3]], n: &Vector3<f64>) {
+    fn eval(&mut self, l: &[[f64; 3]], h: &[[f64; 3]], n: &Vector3<f64>, profile: Option<&Profile>) {
         let m = l.len();
         self.a.resize(m, [0.0; M]);
         self.d.resize(m, [0.0; L]);
+        if profile.is_some() {
+            self.ds.resize(m, [0.0; 2]);
+        }
         for t in 0..m {
             let (lt, ht) = (&l[t], &h[t]);
             let s = n[0] * lt[0] + n[1] * lt[1] + n[2] * lt[2];
@@ -96,6 +233,11 @@ impl Basis {
             let s2 = s * s;
             self.a[t] = [s, s * s2 * s2, s * x16, s * x63 * x];
             self.d[t] = [16.0 * x15, 64.0 * x63];
+            if let Some(p) = profile {
+                let (hs, dp) = p.at(s);
+                self.a[t][0] = s * hs;
+                self.ds[t] = [s, dp];
+            }
         }
     }
 
@@ -140,6 +282,7 @@ pub(super) fn refine(
         fit.i.push(px.obs[k] as f64);
     }
     fit.w.resize(fit.i.len(), 0.0);
+    fit.profile = plan.profile;
     let starts = plan.robust.lobe_starts;
     let spread = plan.robust.lobe_spread as f64;
     let cc = plan.robust.cauchy_c as f64;
@@ -189,6 +332,9 @@ pub(super) fn refine(
         (n, c) = refine_from(fit, n, sigma0, cc, OUTER).unwrap_or((n, c));
     }
     cauchy_loss(fit, &n, &c, sigma0, cc);
+    if plan.collect_profile {
+        accumulate_profile(fit, &c);
+    }
     // The final weights, back in the pixel's observation order.
     px.w.fill(0.0);
     for (t, &k) in px.idx.iter().enumerate() {
@@ -206,10 +352,46 @@ pub(super) fn refine(
     n.iter().all(|v| v.is_finite()).then_some((n * albedo, rms))
 }
 
+/// Adds the pixel's final fit (basis in `fit.cur`, weights in `fit.w`) to
+/// the profile sums: each observation's diffuse part, `(i - the other
+/// terms) / c0`, against `s hat(s)`, under its Cauchy weight (divided by
+/// the albedo, every pixel counts alike whatever its brightness).
+fn accumulate_profile(fit: &mut Fit, c: &[f64; M]) {
+    let c0 = c[0];
+    if !(c0 > 0.0 && c0.is_finite()) {
+        return;
+    }
+    let sums = &mut fit.sums;
+    for t in 0..fit.i.len() {
+        let a = &fit.cur.a[t];
+        if a[0] <= 0.0 {
+            continue;
+        }
+        let s = if fit.profile.is_some() {
+            fit.cur.ds[t][0]
+        } else {
+            a[0]
+        };
+        let y = (fit.i[t] - (a[1] * c[1] + a[2] * c[2] + a[3] * c[3])) / c0;
+        let w = fit.w[t];
+        if !(y.is_finite() && w > 0.0) {
+            continue;
+        }
+        let (j, u) = knot(s);
+        let (x0, x1) = (s * (1.0 - u), s * u);
+        sums.diag[j] += fixed(w * x0 * x0);
+        sums.diag[j + 1] += fixed(w * x1 * x1);
+        sums.off[j] += fixed(w * x0 * x1);
+        sums.rhs[j] += fixed(w * x0 * y);
+        sums.rhs[j + 1] += fixed(w * x1 * y);
+        sums.count += 1;
+    }
+}
+
 /// Cauchy weights of the model `(n, c)` into `fit.w` (the basis at `n` in
 /// `fit.cur`); returns the Cauchy loss.
 fn cauchy_loss(fit: &mut Fit, n: &Vector3<f64>, c: &[f64; M], sigma: f64, cc: f64) -> f64 {
-    fit.cur.eval(&fit.l, &fit.h, n);
+    fit.cur.eval(&fit.l, &fit.h, n, fit.profile.as_ref());
     cauchy_weights(fit, c, sigma, cc);
     // Σ ln(1 + u²) = -Σ ln w, one logarithm per product of eight weights
     // (each in (0, 1], so a product underflows only for absurd residuals).
@@ -239,7 +421,7 @@ fn refine_from(
     let mut n = n0.normalize();
     // Start: unit weights, coefficients for the start normal.
     fit.w.fill(1.0);
-    fit.cur.eval(&fit.l, &fit.h, &n);
+    fit.cur.eval(&fit.l, &fit.h, &n, fit.profile.as_ref());
     let mut c = coefficients(fit)?;
     let mut damping = 1e-3;
     for _ in 0..iterations {
@@ -256,23 +438,31 @@ fn refine_from(
                 continue;
             }
             let d = &fit.cur.d[t];
-            let s = a[0];
-            // model = s ρ, ρ = c0 + c1 s^p + Σ c_j x^e_j: its gradient is
-            // l (ρ + p c1 s^p) + h s Σ c_j e_j x^(e_j - 1).
-            let rho = c[0] + (a[1] * c[1] + a[2] * c[2] + a[3] * c[3]) / s;
-            let fall = DIFFUSE_POWER as f64 * c[1] * a[1] / s;
             let drho = d[0] * c[2] + d[1] * c[3];
+            // model = s ρ, ρ = c0 + c1 s^p + Σ c_j x^e_j: its gradient is
+            // l (ρ + p c1 s^p) + h s Σ c_j e_j x^(e_j - 1). With a profile
+            // the diffuse term is c0 s h(s), whose gradient is
+            // l c0 (h + s h').
+            let (lc, r, sd) = if fit.profile.is_some() {
+                let [s, dp] = fit.cur.ds[t];
+                let lc = c[0] * dp
+                    + ((DIFFUSE_POWER + 1) as f64 * a[1] * c[1] + a[2] * c[2] + a[3] * c[3]) / s;
+                (lc, fit.cur.model(t, &c) - fit.i[t], s * drho)
+            } else {
+                let s = a[0];
+                let rho = c[0] + (a[1] * c[1] + a[2] * c[2] + a[3] * c[3]) / s;
+                let fall = DIFFUSE_POWER as f64 * c[1] * a[1] / s;
+                (rho + fall, s * rho - fit.i[t], s * drho)
+            };
             let (l, h) = (&fit.l[t], &fit.h[t]);
-            let sd = s * drho;
             let grad = [
-                l[0] * (rho + fall) + h[0] * sd,
-                l[1] * (rho + fall) + h[1] * sd,
-                l[2] * (rho + fall) + h[2] * sd,
+                l[0] * lc + h[0] * sd,
+                l[1] * lc + h[1] * sd,
+                l[2] * lc + h[2] * sd,
             ];
             let j1 = grad[0] * t1[0] + grad[1] * t1[1] + grad[2] * t1[2];
             let j2 = grad[0] * t2[0] + grad[1] * t2[1] + grad[2] * t2[2];
             let w = fit.w[t];
-            let r = s * rho - fit.i[t];
             a11 += w * j1 * j1;
             a12 += w * j1 * j2;
             a22 += w * j2 * j2;
@@ -295,7 +485,7 @@ fn refine_from(
                 damping *= 10.0;
                 continue;
             }
-            fit.trial.eval(&fit.l, &fit.h, &trial);
+            fit.trial.eval(&fit.l, &fit.h, &trial, fit.profile.as_ref());
             if fit.trial.cost(&fit.i, &fit.w, &c) <= cost {
                 let step = (trial - n).norm();
                 n = trial;

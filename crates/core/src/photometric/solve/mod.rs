@@ -400,8 +400,8 @@ pub(crate) fn solve_source<S: Source + ?Sized>(
         lowrank::solve_low_rank(&plan, images, mask.as_ref(), w, chunk)?;
     } else {
         let mut plan = plan;
-        for _ in 0..passes(opts) {
-            out.start_pass(&mut plan, w);
+        for pass in 0..passes(opts) {
+            out.start_pass(&mut plan, w, pass);
             run_pass(
                 &plan,
                 images,
@@ -415,10 +415,11 @@ pub(crate) fn solve_source<S: Source + ?Sized>(
 }
 
 /// Passes of a method: `lobes` solves each pixel, then re-solves it from
-/// its own and its neighbours' first answers.
+/// its own and its neighbours' previous answers (the propagation passes,
+/// then the passes with the object's diffuse profile).
 fn passes(opts: &SolveOptions) -> usize {
     if opts.method == Method::Lobes {
-        1 + opts.robust.lobe_propagate
+        1 + opts.robust.lobe_propagate + opts.robust.lobe_profile
     } else {
         1
     }
@@ -470,11 +471,29 @@ impl Outputs {
         }
     }
 
-    /// Before a pass: `lobes` reads the previous pass's normals.
-    fn start_pass(&self, plan: &mut Plan, w: usize) {
-        if plan.method == Method::Lobes && self.solved.iter().any(|&s| s) {
+    /// Before pass `pass`: `lobes` reads the previous pass's normals, and
+    /// in its profile passes the profile fitted to the previous pass's fits.
+    fn start_pass(&self, plan: &mut Plan, w: usize, pass: usize) {
+        if plan.method != Method::Lobes {
+            return;
+        }
+        if self.solved.iter().any(|&s| s) {
             plan.prior = Some((self.normals.clone(), w));
         }
+        let sums = std::mem::take(
+            &mut *plan
+                .profile_sums
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner),
+        );
+        let first_profile = 1 + plan.robust.lobe_propagate;
+        if pass >= first_profile
+            && let Some(p) = sums.fit()
+        {
+            plan.profile = Some(p);
+        }
+        let last = first_profile + plan.robust.lobe_profile;
+        plan.collect_profile = pass + 1 >= first_profile && pass + 1 < last;
     }
 
     fn finish(
@@ -579,8 +598,8 @@ pub fn solve_bands(
     };
     let mut plan = Plan::new(lights, c, opts);
     let mut out = Outputs::new(h, w, ca)?;
-    for _ in 0..passes(opts) {
-        out.start_pass(&mut plan, w);
+    for pass in 0..passes(opts) {
+        out.start_pass(&mut plan, w, pass);
         for (i, &(r0, r1)) in bands.iter().enumerate() {
             let stack = band(i)?;
             let (bn, bh, bw, bc) = stack.dim();

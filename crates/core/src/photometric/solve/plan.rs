@@ -38,6 +38,13 @@ pub(super) struct Plan {
     /// where unsolved) and its width; each pixel then starts from its own
     /// and its four neighbours' normals.
     pub(super) prior: Option<(Vec<f32>, usize)>,
+    /// `lobes`: the object's diffuse profile (from the previous pass's
+    /// fits), in place of the cosine.
+    pub(super) profile: Option<super::lobes::Profile>,
+    /// `lobes`: whether this pass sums its fits for the next profile.
+    pub(super) collect_profile: bool,
+    /// The sums of this pass (every chunk adds its share).
+    pub(super) profile_sums: std::sync::Mutex<super::lobes::ProfileSums>,
     /// The image row of the source's row 0 (a band of a larger image): the
     /// prior is indexed by image rows.
     pub(super) row0: usize,
@@ -110,6 +117,9 @@ impl Plan {
                 .map(|d| nalgebra::Vector3::from(*d))
                 .collect(),
             prior: None,
+            profile: None,
+            collect_profile: false,
+            profile_sums: Default::default(),
             row0: 0,
         }
     }

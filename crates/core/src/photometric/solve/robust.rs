@@ -52,6 +52,15 @@ pub struct Robust {
     /// has the lowest Cauchy loss (a better optimum of its own loss, not a
     /// smoothing: its observations alone decide). Default 1; 0 turns it off.
     pub lobe_propagate: usize,
+    /// `lobes`: passes with the object's diffuse profile after the
+    /// propagation. Each fits one falloff `h(n · l)` shared by every pixel
+    /// (the diffuse term becomes `s h(s)`; smooth, `h(1) = 1`) to the
+    /// previous pass's fits, then refines every pixel with it from its own
+    /// previous normal. It needs the whole object (one fit over every
+    /// pixel), so chunked runs (`photoform.dask`) refuse it. Default 0
+    /// (off); 2 is the measured choice (DiLiGenT five-object average 7.26
+    /// -> 7.17, at about 1.6x the time).
+    pub lobe_profile: usize,
 }
 
 impl Default for Robust {
@@ -67,6 +76,7 @@ impl Default for Robust {
             lobe_starts: 6,
             lobe_spread: 0.12,
             lobe_propagate: 1,
+            lobe_profile: 0,
         }
     }
 }
@@ -113,6 +123,12 @@ impl Robust {
             return Err(Error::parameter(
                 "lobe_propagate",
                 format!("{}: expected at most 16 passes", self.lobe_propagate),
+            ));
+        }
+        if self.lobe_profile > 8 {
+            return Err(Error::parameter(
+                "lobe_profile",
+                format!("{}: expected at most 8 passes", self.lobe_profile),
             ));
         }
         if self.lobe_starts > 64 {
@@ -226,6 +242,13 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
             }
         }
     }
+    if plan.collect_profile {
+        let share = std::mem::take(&mut px.fit.sums);
+        plan.profile_sums
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .add(&share);
+    }
 }
 
 /// `lobes`' second pass: the first pass's normals at the pixel and its four
@@ -244,7 +267,13 @@ fn prior_starts(plan: &Plan, r: usize, c: usize) -> ([Vector3<f64>; 5], usize) {
         (r as isize, c as isize - 1),
         (r as isize, c as isize + 1),
     ];
-    for (rr, cc) in cells {
+    // A profile pass refines each pixel from its own normal only.
+    let cells = if plan.profile.is_some() {
+        &cells[..1]
+    } else {
+        &cells[..]
+    };
+    for &(rr, cc) in cells {
         if rr < 0 || cc < 0 || rr as usize >= h || cc as usize >= w {
             continue;
         }
