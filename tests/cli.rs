@@ -1231,9 +1231,16 @@ fn max_memory_bands_equal_the_in_memory_run() {
             "angular_error_deg",
             "mask",
             "mask_threshold",
+            "diffuse_profile",
         ] {
             assert_eq!(sa[k], sb[k], "{method} {mask}: {k}");
         }
+        assert_eq!(
+            sa["diffuse_profile"].as_array().map(Vec::len),
+            (!flags.is_empty()).then_some(9),
+            "{method} {mask}: {}",
+            sa["diffuse_profile"]
+        );
     }
     // low-rank cannot run in bands; a budget below the outputs is refused.
     for (extra, needle) in [

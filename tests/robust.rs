@@ -327,6 +327,26 @@ fn lobes_profile_learns_a_shared_diffuse_falloff() {
         "profile {profiled} vs per-pixel falloff {plain} (least squares {ls})"
     );
     assert_eq!(out.pixels_unsolved, 0);
+    // The profile falls towards grazing light (the per-pixel falloff term
+    // takes part of the shape, so it is not the rendered h itself)...
+    let h = out.diffuse_profile.clone().unwrap();
+    assert_eq!(h.len(), 9);
+    assert!(h[0] < 0.9 && h[0] < h[4] && h[8] == 1.0, "{h:?}");
+    assert!(with(0).0.diffuse_profile.is_none());
+    // ... and on the Lambertian scene it stays the cosine's, h = 1.
+    let (flat, _) = run_with(
+        &base,
+        &SolveOptions {
+            method: Method::Lobes,
+            robust: Robust {
+                lobe_profile: 2,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
+    );
+    let hf = flat.diffuse_profile.unwrap();
+    assert!(hf.iter().all(|v| (v - 1.0).abs() < 0.03), "{hf:?}");
     // Deterministic whatever the thread count (the profile's sums are
     // integers): one thread gives the same bits.
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();

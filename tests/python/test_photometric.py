@@ -416,6 +416,11 @@ def test_lobes_profile_is_a_keyword_and_changes_the_answer():
     for p in (0, 2):
         out = pf.photometric_stereo(images, scene.lights, mask=scene.mask, method="lobes", lobe_profile=p)
         err[p] = pf.error_stats(pf.angular_error(out.normals, scene.normals, scene.mask))["mean"]
+        if p == 0:
+            assert out.diffuse_profile is None
+        else:
+            h = out.diffuse_profile
+            assert len(h) == 9 and h[-1] == 1.0 and h[0] < 0.97 and h[0] < h[4], h  # 0.94 when written
     assert err[2] < 0.75 * err[0], err  # 1.54 against 2.34 when written
 
 

@@ -37,6 +37,10 @@ pub struct NormalMap {
     /// Pixels inside the input mask that could not be solved.
     #[pyo3(get)]
     pixels_unsolved: usize,
+    /// ``lobes`` with ``lobe_profile``: the fitted diffuse profile ``h`` at
+    /// ``n·l = j / 8``, ``j = 0..8`` (``h(1) = 1``); ``None`` otherwise.
+    #[pyo3(get)]
+    diffuse_profile: Option<Vec<f64>>,
 }
 
 #[pymethods]
@@ -186,6 +190,7 @@ pub fn photometric_stereo(
         residual: out.residual.into_pyarray(py).into_any().unbind(),
         pixels_solved: out.pixels_solved,
         pixels_unsolved: out.pixels_unsolved,
+        diffuse_profile: out.diffuse_profile,
     })
 }
 

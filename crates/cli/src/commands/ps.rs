@@ -544,6 +544,10 @@ pub struct Summary {
     pub pixels_solved: usize,
     /// Pixels in the mask not solved.
     pub pixels_unsolved: usize,
+    /// `lobes --lobe-profile N`: the fitted diffuse profile `h` at `n·l =
+    /// j / 8`, `j = 0..=8`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub diffuse_profile: Option<Vec<f64>>,
     /// Pixels with SE above the threshold.
     pub integrability_outliers: usize,
     /// The SE threshold.
@@ -807,6 +811,7 @@ pub fn process_dataset(dataset: &Path, dir: &Path, cfg: &PsConfig) -> Result<Sum
         mask_threshold: auto_level,
         pixels_solved: nm.pixels_solved,
         pixels_unsolved: nm.pixels_unsolved,
+        diffuse_profile: nm.diffuse_profile.clone(),
         integrability_outliers: integ.outliers,
         integrability_threshold: integ.threshold,
         integration: cfg.integrate.method.to_string(),

@@ -256,6 +256,10 @@ pub struct NormalMap {
     pub pixels_solved: usize,
     /// Pixels inside the input mask that could not be solved.
     pub pixels_unsolved: usize,
+    /// `lobes` with profile passes: the object's diffuse profile `h` at
+    /// `s = n · l = j / 8`, `j = 0..=8` (`h(1) = 1`; the diffuse term is
+    /// `albedo s h(s)`); `None` otherwise.
+    pub diffuse_profile: Option<Vec<f64>>,
 }
 
 impl NormalMap {
@@ -395,6 +399,7 @@ pub(crate) fn solve_source<S: Source + ?Sized>(
     let plan = Plan::new(lights, c, opts);
 
     let mut out = Outputs::new(h, w, albedo_channels)?;
+    let mut profile = None;
     if opts.method == Method::LowRank {
         let chunk = out.chunk(0, h, w, albedo_channels);
         lowrank::solve_low_rank(&plan, images, mask.as_ref(), w, chunk)?;
@@ -410,8 +415,9 @@ pub(crate) fn solve_source<S: Source + ?Sized>(
                 out.chunk(0, h, w, albedo_channels),
             );
         }
+        profile = plan.profile;
     }
-    out.finish(h, w, albedo_channels, mask)
+    out.finish(h, w, albedo_channels, mask, profile)
 }
 
 /// Passes of a method: `lobes` solves each pixel, then re-solves it from
@@ -502,6 +508,7 @@ impl Outputs {
         w: usize,
         ca: usize,
         mask: Option<ArrayView2<'_, bool>>,
+        profile: Option<lobes::Profile>,
     ) -> Result<NormalMap> {
         let pixels_solved = self.solved.iter().filter(|&&s| s).count();
         let inside = match &mask {
@@ -518,6 +525,7 @@ impl Outputs {
             residual: Array2::from_shape_vec((h, w), self.residual).map_err(shape_err)?,
             pixels_solved,
             pixels_unsolved: inside - pixels_solved,
+            diffuse_profile: profile.map(|p| p.h.to_vec()),
         })
     }
 }
@@ -616,7 +624,7 @@ pub fn solve_bands(
         }
         plan.row0 = 0;
     }
-    out.finish(h, w, ca, mask)
+    out.finish(h, w, ca, mask, plan.profile)
 }
 
 #[cfg(test)]
