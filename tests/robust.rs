@@ -349,7 +349,10 @@ fn lobes_profile_learns_a_shared_diffuse_falloff() {
     assert!(hf.iter().all(|v| (v - 1.0).abs() < 0.03), "{hf:?}");
     // Deterministic whatever the thread count (the profile's sums are
     // integers): one thread gives the same bits.
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
     let (one, _) = pool.install(|| with(2));
     assert_eq!(one.normals, out.normals);
     assert_eq!(one.albedo, out.albedo);

@@ -207,7 +207,13 @@ struct Basis {
 }
 
 impl Basis {
-    fn eval(&mut self, l: &[[f64; 3]], h: &[[f64; 3]], n: &Vector3<f64>, profile: Option<&Profile>) {
+    fn eval(
+        &mut self,
+        l: &[[f64; 3]],
+        h: &[[f64; 3]],
+        n: &Vector3<f64>,
+        profile: Option<&Profile>,
+    ) {
         let m = l.len();
         self.a.resize(m, [0.0; M]);
         self.d.resize(m, [0.0; L]);
