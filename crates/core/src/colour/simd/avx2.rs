@@ -1,5 +1,6 @@
 //! AVX2 kernels for the hot conversions on interleaved RGB: HSV and
-//! Y'CbCr for 8-bit (16 pixels per step) and float32 (8 pixels per step).
+//! Y'CbCr for 8-bit (16 pixels per step) and float32 (8 pixels per step),
+//! and XYZ / L*a*b* for float32.
 //!
 //! The `unsafe` in the crate's colour code lives here, in two forms,
 //! each with its reason: calling a `#[target_feature]` function after the
@@ -9,12 +10,15 @@
 //! through `bytemuck` casts of arrays, so no raw pointer is used.
 //!
 //! The float kernels perform the scalar path's operations in the same
-//! order (no fused multiply-add), so their results are bit-identical to it.
+//! order (no fused multiply-add), so their results are bit-identical to it;
+//! the XYZ / L*a*b* kernel is the exception (its powers and cube roots are
+//! polynomial `log2` / `exp2`, as in the AVX-512 module: within 1e-5 of the
+//! scalar path, tested).
 //! The 8-bit kernels work on 0..255 values with the scale folded into the
 //! coefficients; they agree with the scalar path except where a value is
 //! within rounding noise of a half level (tested: at most 1 level).
 
-use super::{F32Kernel, U8Kernel};
+use super::{F32Kernel, LabKernel, U8Kernel};
 use crate::colour::scalar::Affine;
 use std::arch::x86_64::*;
 use std::mem::MaybeUninit;
@@ -495,4 +499,130 @@ pub(super) fn task_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &F32Kernel,
     per_f32_variant!(k, |k| for_blocks!(src, dst, 24, 0.0f32, |s| block_f32(
         s, &k, bgr
     )));
+}
+
+// ---- XYZ / L*a*b* ---------------------------------------------------------
+
+/// `log2 x` for finite `x > 0` (the AVX-512 kernel's method on 8 lanes):
+/// exponent and mantissa in [√½, √2) from the bits, then `ln m = 2
+/// atanh((m - 1)/(m + 1))` by its series to s⁹.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn log2(x: __m256) -> __m256 {
+    let bits = _mm256_castps_si256(x);
+    let e = _mm256_sub_epi32(
+        _mm256_and_si256(_mm256_srli_epi32::<23>(bits), _mm256_set1_epi32(0xff)),
+        _mm256_set1_epi32(127),
+    );
+    let e = _mm256_cvtepi32_ps(e);
+    let m = _mm256_castsi256_ps(_mm256_or_si256(
+        _mm256_and_si256(bits, _mm256_set1_epi32(0x007f_ffff)),
+        _mm256_set1_epi32(0x3f80_0000),
+    ));
+    let big = _mm256_cmp_ps::<_CMP_GT_OQ>(m, _mm256_set1_ps(std::f32::consts::SQRT_2));
+    let m = _mm256_blendv_ps(m, _mm256_mul_ps(m, _mm256_set1_ps(0.5)), big);
+    let e = _mm256_add_ps(e, _mm256_and_ps(big, _mm256_set1_ps(1.0)));
+    let one = _mm256_set1_ps(1.0);
+    let s = _mm256_div_ps(_mm256_sub_ps(m, one), _mm256_add_ps(m, one));
+    let s2 = _mm256_mul_ps(s, s);
+    let p = _mm256_fmadd_ps(s2, _mm256_set1_ps(1.0 / 9.0), _mm256_set1_ps(1.0 / 7.0));
+    let p = _mm256_fmadd_ps(p, s2, _mm256_set1_ps(1.0 / 5.0));
+    let p = _mm256_fmadd_ps(p, s2, _mm256_set1_ps(1.0 / 3.0));
+    let p = _mm256_fmadd_ps(p, s2, one);
+    _mm256_fmadd_ps(
+        _mm256_mul_ps(s, p),
+        _mm256_set1_ps(2.0 * std::f32::consts::LOG2_E),
+        e,
+    )
+}
+
+/// `2^t` for `t` in [-126, 127]: `2^n` (built in the exponent bits) times
+/// `e^(f ln 2)`, `n` the nearest integer, |f| <= ½ (Taylor to the 7th power).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn exp2(t: __m256) -> __m256 {
+    let t = _mm256_max_ps(
+        _mm256_min_ps(t, _mm256_set1_ps(127.0)),
+        _mm256_set1_ps(-126.0),
+    );
+    let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(t);
+    let u = _mm256_mul_ps(_mm256_sub_ps(t, n), _mm256_set1_ps(std::f32::consts::LN_2));
+    let mut p = _mm256_set1_ps(1.0 / 5040.0);
+    for c in [
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = _mm256_fmadd_ps(p, u, _mm256_set1_ps(c));
+    }
+    let scale = _mm256_slli_epi32::<23>(_mm256_add_epi32(
+        _mm256_cvtps_epi32(n),
+        _mm256_set1_epi32(127),
+    ));
+    _mm256_mul_ps(p, _mm256_castsi256_ps(scale))
+}
+
+/// [`crate::colour::scalar::srgb_decode`] on 8 lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn srgb_decode(v: __m256) -> __m256 {
+    let sign = _mm256_set1_ps(-0.0);
+    let a = _mm256_andnot_ps(sign, v);
+    let lin = _mm256_mul_ps(a, _mm256_set1_ps(1.0 / 12.92));
+    let y = _mm256_mul_ps(
+        _mm256_add_ps(a, _mm256_set1_ps(0.055)),
+        _mm256_set1_ps(1.0 / 1.055),
+    );
+    let pow = exp2(_mm256_mul_ps(log2(y), _mm256_set1_ps(2.4)));
+    let low = _mm256_cmp_ps::<_CMP_LE_OQ>(a, _mm256_set1_ps(0.04045));
+    let mag = _mm256_blendv_ps(pow, lin, low);
+    _mm256_or_ps(mag, _mm256_and_ps(sign, v))
+}
+
+/// The L*a*b* companding `f(t)`: the cube root above ε, the line below.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn lab_f(t: __m256, k: &crate::colour::scalar::LabConstants) -> __m256 {
+    let root = exp2(_mm256_mul_ps(log2(t), _mm256_set1_ps(1.0 / 3.0)));
+    let line = _mm256_fmadd_ps(_mm256_set1_ps(k.slope), t, _mm256_set1_ps(16.0 / 116.0));
+    let above = _mm256_cmp_ps::<_CMP_GT_OQ>(t, _mm256_set1_ps(k.epsilon));
+    _mm256_blendv_ps(line, root, above)
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn kernel_lab(k: &LabKernel, rgb: [__m256; 3]) -> [__m256; 3] {
+    let [r, g, b] = if k.decode {
+        rgb.map(|v| srgb_decode(v))
+    } else {
+        rgb
+    };
+    let xyz = [0, 1, 2].map(|j| affine_row(&k.xyz, j, r, g, b));
+    let Some((white, lk)) = &k.lab else {
+        return xyz;
+    };
+    let [fx, fy, fz] =
+        [0, 1, 2].map(|j| lab_f(_mm256_mul_ps(xyz[j], _mm256_set1_ps(1.0 / white[j])), lk));
+    [
+        _mm256_fmsub_ps(_mm256_set1_ps(116.0), fy, _mm256_set1_ps(16.0)),
+        _mm256_mul_ps(_mm256_set1_ps(500.0), _mm256_sub_ps(fx, fy)),
+        _mm256_mul_ps(_mm256_set1_ps(200.0), _mm256_sub_ps(fy, fz)),
+    ]
+}
+
+/// One task of the XYZ / L*a*b* kernel (8 pixels per step).
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_lab(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &LabKernel, bgr: bool) {
+    let k = *k;
+    for_blocks!(src, dst, 24, 0.0f32, |s| {
+        let mut ch = deinterleave_f32(s);
+        if bgr {
+            ch.swap(0, 2);
+        }
+        interleave_f32(kernel_lab(&k, ch))
+    });
 }

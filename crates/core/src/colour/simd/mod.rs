@@ -162,7 +162,7 @@ fn kernel_for(conv: &Conversion) -> Result<Option<Kernel>> {
     }))
 }
 
-/// The XYZ / L*a*b* kernel for `conv` (float input, AVX-512 only).
+/// The XYZ / L*a*b* kernel for `conv` (float input, AVX-512 or AVX2).
 #[cfg(target_arch = "x86_64")]
 fn lab_kernel(conv: &Conversion) -> Option<LabKernel> {
     let lab = match conv.space {
@@ -170,7 +170,7 @@ fn lab_kernel(conv: &Conversion) -> Option<LabKernel> {
         Space::Lab => Some((conv.white(), conv.lab_constants())),
         _ => return None,
     };
-    avx512::available().then_some(LabKernel {
+    (avx512::available() || avx2::available()).then_some(LabKernel {
         decode: conv.encoding() == super::Encoding::Srgb,
         xyz: super::scalar::XYZ_FROM_RGB,
         lab,
@@ -436,7 +436,7 @@ mod level {
     }
 
     /// XYZ / L*a*b* of float RGB into a new vector (call only when
-    /// `avx512::available()`).
+    /// `avx512::available()` or `avx2::available()`).
     pub(super) fn run_lab(src: &[f32], kernel: &LabKernel, bgr: bool) -> Vec<f32> {
         filled(src.len(), |d| fill_lab(src, d, kernel, bgr))
     }
@@ -448,10 +448,19 @@ mod level {
 
     fn fill_lab(src: &[f32], dst: &mut [MaybeUninit<f32>], kernel: &LabKernel, bgr: bool) {
         let stream = 4 * src.len() >= super::avx512::STREAM_MIN;
+        let wide = super::avx512::available();
         dst.par_chunks_mut(3 * TASK)
             .zip(src.par_chunks(3 * TASK))
-            // SAFETY: the caller checked `avx512::available()`.
-            .for_each(|(d, s)| unsafe { super::avx512::task_lab(s, d, kernel, bgr, stream) });
+            .for_each(|(d, s)| {
+                if wide {
+                    // SAFETY: `avx512::available()` was checked.
+                    unsafe { super::avx512::task_lab(s, d, kernel, bgr, stream) }
+                } else {
+                    // SAFETY: the caller checked `avx2::available()` (the
+                    // kernel exists only when one of the two is).
+                    unsafe { super::avx2::task_lab(s, d, kernel, bgr) }
+                }
+            });
     }
 
     /// An initialised slice seen as the kernels' destination type.

@@ -110,8 +110,8 @@ fn avx512_path_agrees_with_the_scalar_path() {
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn lab_path_is_within_1e5_of_the_scalar_path() {
-    if !avx512::available() {
-        eprintln!("skipping: no AVX-512 here");
+    if !(avx512::available() || avx2::available()) {
+        eprintln!("skipping: neither AVX-512 nor AVX2 here");
         return;
     }
     let (_, f) = lattice(5);
