@@ -291,7 +291,7 @@ fn lobes_profile_learns_a_shared_diffuse_falloff() {
     let base = scene(0.0, 1.0, false);
     let mut scene = base.clone();
     let l = scene.lights.directions().to_vec();
-    for ((k, r, c, ch), v) in scene.images.indexed_iter_mut() {
+    for ((k, r, c, _), v) in scene.images.indexed_iter_mut() {
         let n = [
             base.normals[[r, c, 0]] as f64,
             base.normals[[r, c, 1]] as f64,
@@ -301,7 +301,6 @@ fn lobes_profile_learns_a_shared_diffuse_falloff() {
             continue;
         }
         let s = (n[0] * l[k][0] + n[1] * l[k][1] + n[2] * l[k][2]).max(0.0);
-        let _ = ch;
         *v = (base.albedo[[r, c, 0]] as f64 * s * (0.6 + 0.4 * s)) as f32;
     }
     let with = |profile: usize| {
