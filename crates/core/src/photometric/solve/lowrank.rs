@@ -193,11 +193,17 @@ fn fit_column<S: Source + ?Sized>(
 /// the data are, and half the memory traffic and twice the SIMD width of
 /// the `n x n x P` products are what the iteration's time is). `X` and `A`
 /// share that buffer: a missing entry's error is whatever `A` leaves, so its
-/// `X` is the previous `A` and needs no update; the sparse errors `E` and
-/// the multipliers `Y` are kept (and change) only on observed entries. The
-/// elementwise updates run in parallel over pixel columns, the update of
-/// `E` and `Y` fused with the next iteration's `X`. Norms and the `n x n`
-/// eigen-decomposition are in double precision.
+/// `X` is the previous `A` and needs no update; the multipliers `Y` are kept
+/// (and change) only on observed entries, and the sparse errors `E` are not
+/// kept at all (the next `X` is `D - E + Y/μ`, so `D - E` is read back from
+/// it at the end).
+///
+/// An iteration is one pass over `X` for `F U_rᵀ X` and one fused pass over
+/// blocks of pixel columns that stay in cache: the block of `A = U_r (F
+/// U_rᵀ X)`, the updates of `E` and `Y`, the error, the next `X` and that
+/// block's share of the next Gram matrix `X Xᵀ` (summed in double
+/// precision). Norms and the `n x n` eigen-decomposition are in double
+/// precision.
 fn recover(d: &[f32], xa: &mut [f32], n: usize, p: usize) -> Result<()> {
     let lambda = 1.0 / (n.max(p) as f64).sqrt();
     // ‖D‖_F of every entry, observed or not (xa holds all of D now).
@@ -211,68 +217,163 @@ fn recover(d: &[f32], xa: &mut [f32], n: usize, p: usize) -> Result<()> {
         return Ok(());
     }
     let mut svt = Svt::new(n, p)?;
-    let spectral = svt.top_singular_value(MatRef::from_column_major_slice(xa, n, p))?;
+    // The Gram matrix of the first X (all of D) gives the spectral norm too.
+    let mut gram = gram_of(MatRef::from_column_major_slice(xa, n, p));
+    let mut eig = eigen(&gram)?;
+    let spectral = {
+        let s = eig.S().column_vector();
+        let top = (0..s.nrows()).map(|i| s[i]).fold(0.0, f64::max);
+        top.max(0.0).sqrt().max(f64::MIN_POSITIVE)
+    };
     let mut mu = 1.25 / spectral;
     let mu_max = mu * 1e7;
-    let mut y = crate::limits::try_vec("the low-rank solve", n * p, 0.0f32)?;
-    let mut e = crate::limits::try_vec("the low-rank solve", n * p, 0.0f32)?;
-    for _ in 0..MAX_ITERATIONS {
+    let mut y = crate::limits::try_vec_par("the low-rank solve", n * p, 0.0f32)?;
+    let mut next = (1.0 / mu) as f32;
+    for iteration in 0..MAX_ITERATIONS {
+        if iteration > 0 {
+            eig = eigen(&gram)?;
+        }
         let inv = 1.0 / mu;
-        svt.apply(MatMut::from_column_major_slice_mut(xa, n, p), inv)?;
-        let s = (lambda * inv) as f32;
-        let (mu32, next) = (mu as f32, (1.0 / (mu * RHO).min(mu_max)) as f32);
-        // E and Y from A; the error; and, in the same pass, the next X.
-        let err: f64 = e
-            .par_chunks_mut(n)
-            .zip(y.par_chunks_mut(n))
-            .zip(d.par_chunks(n).zip(xa.par_chunks_mut(n)))
-            .map(|((e, y), (d, a))| {
-                let mut err = 0.0f64;
-                for k in 0..n {
-                    if d[k].is_nan() {
-                        continue;
-                    }
-                    let t = d[k] - a[k];
-                    let u = t + y[k] * inv as f32;
-                    let ev = u.signum() * (u.abs() - s).max(0.0);
-                    let z = t - ev;
-                    let yk = y[k] + mu32 * z;
-                    e[k] = ev;
-                    y[k] = yk;
-                    err += z as f64 * z as f64;
-                    // The next X (undone below when the iteration stops).
-                    a[k] = d[k] - ev + yk * next;
-                }
-                err
-            })
-            .sum();
+        let r = svt.threshold(&eig, inv);
+        svt.project(MatRef::from_column_major_slice(xa, n, p), r);
+        next = (1.0 / (mu * RHO).min(mu_max)) as f32;
+        let step = Step {
+            inv: inv as f32,
+            shrink: (lambda * inv) as f32,
+            mu: mu as f32,
+            next,
+        };
+        let (err, g) = svt.fused(d, xa, &mut y, n, r, step);
+        gram = g;
         mu = (mu * RHO).min(mu_max);
         if err.sqrt() <= TOL * norm_d {
             break;
         }
     }
     // The observed entries of A are D - E, which meets the constraint
-    // exactly (the iteration's A misses it by its last Z, below TOL).
+    // exactly (the iteration's A misses it by its last Z, below TOL): the
+    // last pass left D - E + Y/μ there.
     xa.par_chunks_mut(n)
-        .zip(d.par_chunks(n).zip(e.par_chunks(n)))
-        .for_each(|(a, (d, e))| {
+        .zip(d.par_chunks(n).zip(y.par_chunks(n)))
+        .for_each(|(a, (d, y))| {
             for k in 0..n {
                 if !d[k].is_nan() {
-                    a[k] = d[k] - e[k];
+                    a[k] -= y[k] * next;
                 }
             }
         });
     Ok(())
 }
 
+/// Pixel columns per block of the fused pass (a block of `X`, `D` and `Y`
+/// is 3 x 96 KB at 96 lights: within a core's L2 cache).
+const BLOCK_COLUMNS: usize = 256;
+
+/// The scalars of one iteration's elementwise update.
+#[derive(Clone, Copy)]
+struct Step {
+    /// `1/μ`.
+    inv: f32,
+    /// The shrinkage `λ/μ`.
+    shrink: f32,
+    mu: f32,
+    /// `1/μ` of the next iteration.
+    next: f32,
+}
+
+/// The elementwise update of a block whose `a` holds the iteration's `A`:
+/// on each observed entry (`d` not NaN) `E = shrink(D - A + Y/μ, λ/μ)`,
+/// `Z = D - A - E`, `Y += μ Z`, and `a` becomes the next `X = D - E +
+/// Y/μ'`; missing entries keep their `A` (their next `X`) and `Y` (0).
+/// Returns `Σ Z²` over the observed entries. Branch-free, so that it runs
+/// in SIMD lanes.
+#[multiversion::multiversion(targets = "simd")]
+fn update_block(d: &[f32], a: &mut [f32], y: &mut [f32], k: Step) -> f64 {
+    const L: usize = 16;
+    #[inline(always)]
+    fn one(d: f32, a: &mut f32, y: &mut f32, k: Step) -> f32 {
+        let t = d - *a;
+        let u = t + *y * k.inv;
+        let ev = (u.abs() - k.shrink).max(0.0).copysign(u);
+        let z = t - ev;
+        let yk = *y + k.mu * z;
+        let observed = !d.is_nan();
+        *y = if observed { yk } else { *y };
+        *a = if observed { d - ev + yk * k.next } else { *a };
+        if observed { z } else { 0.0 }
+    }
+    let mut total = 0.0f64;
+    // Lane sums in single precision over at most 64 vectors, then double.
+    for ((d, a), y) in d
+        .chunks(64 * L)
+        .zip(a.chunks_mut(64 * L))
+        .zip(y.chunks_mut(64 * L))
+    {
+        let mut lanes = [0.0f32; L];
+        let mut dv = d.chunks_exact(L);
+        let mut av = a.chunks_exact_mut(L);
+        let mut yv = y.chunks_exact_mut(L);
+        for ((d, a), y) in dv.by_ref().zip(av.by_ref()).zip(yv.by_ref()) {
+            for j in 0..L {
+                let z = one(d[j], &mut a[j], &mut y[j], k);
+                lanes[j] += z * z;
+            }
+        }
+        for ((&d, a), y) in dv
+            .remainder()
+            .iter()
+            .zip(av.into_remainder())
+            .zip(yv.into_remainder())
+        {
+            let z = one(d, a, y, k);
+            lanes[0] += z * z;
+        }
+        total += lanes.iter().map(|&v| v as f64).sum::<f64>();
+    }
+    total
+}
+
+/// `x xᵀ` in double precision, for the first `X`: split over blocks of
+/// pixels (the inner dimension is the long one and the output small), each
+/// block's partial computed sequentially and summed.
+fn gram_of(x: MatRef<'_, f32>) -> Mat<f64> {
+    let (n, p) = (x.nrows(), x.ncols());
+    let blocks = (2 * rayon::current_num_threads()).clamp(1, p.div_ceil(GRAM_BLOCK_MIN).max(1));
+    let step = p.div_ceil(blocks);
+    (0..blocks)
+        .into_par_iter()
+        .map(|b| {
+            let (lo, hi) = (b * step, ((b + 1) * step).min(p));
+            let mut g = Mat::<f32>::zeros(n, n);
+            if lo < hi {
+                let xb = x.subcols(lo, hi - lo);
+                matmul(
+                    g.as_mut(),
+                    Accum::Replace,
+                    xb,
+                    xb.transpose(),
+                    1.0,
+                    Par::Seq,
+                );
+            }
+            Mat::<f64>::from_fn(n, n, |i, j| g[(i, j)] as f64)
+        })
+        .reduce(|| Mat::<f64>::zeros(n, n), |a, b| a + b)
+}
+
+/// The eigen-decomposition of a Gram matrix.
+fn eigen(gram: &Mat<f64>) -> Result<faer::linalg::solvers::SelfAdjointEigen<f64>> {
+    gram.self_adjoint_eigen(Side::Lower)
+        .map_err(|e| Error::parameter("images", format!("low-rank solve: {e:?}")))
+}
+
 /// Singular-value thresholding `U max(Σ - τ, 0) Vᵀ` of `x`, through the
-/// eigen-decomposition of the Gram matrix `x xᵀ` (single precision
-/// products, the `n x n` eigen-decomposition in double): with the
-/// `r` eigenvectors `U_r` whose singular values exceed `τ`, the result is
+/// eigen-decomposition of the Gram matrix `x xᵀ`: with the `r`
+/// eigenvectors `U_r` whose singular values exceed `τ`, the result is
 /// `U_r F U_rᵀ x`, `F = diag(max(σ - τ, 0) / σ)`: two `r x n x P` products
-/// instead of one `n x n x P`.
+/// instead of one `n x n x P`, the second one block by block in the fused
+/// pass.
 struct Svt {
-    gram: Mat<f32>,
     ur: Mat<f32>,
     urf: Mat<f32>,
     /// `F U_rᵀ x`, `r x P` (grown to the largest `r` seen).
@@ -290,66 +391,16 @@ impl Svt {
             ),
         })?;
         Ok(Svt {
-            gram: Mat::zeros(n, n),
             ur: Mat::zeros(n, 0),
             urf: Mat::zeros(n, 0),
             b,
         })
     }
 
-    /// The eigen-decomposition of `x xᵀ`.
-    fn eigen(
-        &mut self,
-        x: MatRef<'_, f32>,
-    ) -> Result<faer::linalg::solvers::SelfAdjointEigen<f64>> {
-        let n = x.nrows();
-        // The product's inner dimension is the long one (P) and its output
-        // small, so it is split over blocks of pixels, each block's partial
-        // Gram computed sequentially (faer's general kernel runs the full
-        // square faster than its triangular one the lower half) and summed.
-        let p = x.ncols();
-        let blocks = (2 * rayon::current_num_threads()).clamp(1, p.div_ceil(GRAM_BLOCK_MIN).max(1));
-        let step = p.div_ceil(blocks);
-        let zero = || Mat::<f32>::zeros(n, n);
-        let g = (0..blocks)
-            .into_par_iter()
-            .map(|b| {
-                let (lo, hi) = (b * step, ((b + 1) * step).min(p));
-                let mut g = zero();
-                if lo < hi {
-                    let xb = x.subcols(lo, hi - lo);
-                    matmul(
-                        g.as_mut(),
-                        Accum::Replace,
-                        xb,
-                        xb.transpose(),
-                        1.0,
-                        Par::Seq,
-                    );
-                }
-                g
-            })
-            .reduce(zero, |a, b| a + b);
-        self.gram = g;
-        let g = Mat::<f64>::from_fn(n, n, |i, j| self.gram[(i, j)] as f64);
-        g.self_adjoint_eigen(Side::Lower)
-            .map_err(|e| Error::parameter("images", format!("low-rank solve: {e:?}")))
-    }
-
-    /// The largest singular value of `x`.
-    fn top_singular_value(&mut self, x: MatRef<'_, f32>) -> Result<f64> {
-        let eig = self.eigen(x)?;
-        let s = eig.S().column_vector();
-        let top = (0..s.nrows()).map(|i| s[i]).fold(0.0, f64::max);
-        Ok(top.max(0.0).sqrt().max(f64::MIN_POSITIVE))
-    }
-
-    /// Replaces `x` by its thresholded reconstruction.
-    fn apply(&mut self, mut x: MatMut<'_, f32>, tau: f64) -> Result<()> {
-        let (n, p) = (x.nrows(), x.ncols());
-        let par = faer::get_global_parallelism();
-        let eig = self.eigen(x.as_ref())?;
+    /// `U_r` and `U_r F` for the threshold `tau`; returns `r`.
+    fn threshold(&mut self, eig: &faer::linalg::solvers::SelfAdjointEigen<f64>, tau: f64) -> usize {
         let (u, s) = (eig.U(), eig.S().column_vector());
+        let n = u.nrows();
         let keep: Vec<(usize, f32)> = (0..n)
             .filter_map(|i| {
                 let sigma = s[i].max(0.0).sqrt();
@@ -357,11 +408,6 @@ impl Svt {
             })
             .collect();
         let r = keep.len();
-        if r == 0 {
-            x.fill(0.0);
-            return Ok(());
-        }
-        // U_r and U_r F.
         self.ur.resize_with(n, r, |_, _| 0.0);
         self.urf.resize_with(n, r, |_, _| 0.0);
         for (c, &(i, f)) in keep.iter().enumerate() {
@@ -370,21 +416,83 @@ impl Svt {
                 self.urf[(k, c)] = u[(k, i)] as f32 * f;
             }
         }
+        r
+    }
+
+    /// `B = F U_rᵀ x` (`r x P`).
+    fn project(&mut self, x: MatRef<'_, f32>, r: usize) {
+        if r == 0 {
+            return;
+        }
+        let p = x.ncols();
         if self.b.len() < r * p {
             // Within the capacity reserved in `new`: only the new pages are
             // touched.
             self.b.resize(r * p, 0.0);
         }
-        let mut b = MatMut::from_column_major_slice_mut(&mut self.b[..r * p], r, p);
+        let b = MatMut::from_column_major_slice_mut(&mut self.b[..r * p], r, p);
         matmul(
-            b.as_mut(),
+            b,
             Accum::Replace,
             self.urf.transpose(),
-            x.as_ref(),
+            x,
             1.0,
-            par,
+            faer::get_global_parallelism(),
         );
-        matmul(x, Accum::Replace, self.ur.as_ref(), b.as_ref(), 1.0, par);
-        Ok(())
+    }
+
+    /// The fused pass (see [`recover`]): `xa` becomes the next `X`, `y` the
+    /// new multipliers. Returns `‖P_Ω(Z)‖²` and the next Gram matrix.
+    fn fused(
+        &self,
+        d: &[f32],
+        xa: &mut [f32],
+        y: &mut [f32],
+        n: usize,
+        r: usize,
+        step: Step,
+    ) -> (f64, Mat<f64>) {
+        let p = xa.len() / n;
+        let b = MatRef::from_column_major_slice(&self.b[..r * p], r, p);
+        let chunk = n * BLOCK_COLUMNS;
+        let zero = || (0.0f64, Mat::<f64>::zeros(n, n), Mat::<f32>::zeros(n, n));
+        let (err, gram, _) = xa
+            .par_chunks_mut(chunk)
+            .zip(d.par_chunks(chunk).zip(y.par_chunks_mut(chunk)))
+            .enumerate()
+            .fold(zero, |(err, mut gram, mut part), (i, (a, (d, y)))| {
+                let cols = a.len() / n;
+                let mut am = MatMut::from_column_major_slice_mut(a, n, cols);
+                if r == 0 {
+                    am.fill(0.0);
+                } else {
+                    matmul(
+                        am.as_mut(),
+                        Accum::Replace,
+                        self.ur.as_ref(),
+                        b.subcols(i * BLOCK_COLUMNS, cols),
+                        1.0,
+                        Par::Seq,
+                    );
+                }
+                let e = update_block(d, a, y, step);
+                let x = MatRef::from_column_major_slice(a, n, cols);
+                matmul(
+                    part.as_mut(),
+                    Accum::Replace,
+                    x,
+                    x.transpose(),
+                    1.0,
+                    Par::Seq,
+                );
+                for j in 0..n {
+                    for i in 0..n {
+                        gram[(i, j)] += part[(i, j)] as f64;
+                    }
+                }
+                (err + e, gram, part)
+            })
+            .reduce(zero, |a, b| (a.0 + b.0, a.1 + b.1, a.2));
+        (err, gram)
     }
 }
