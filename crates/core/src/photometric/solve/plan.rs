@@ -177,7 +177,11 @@ thread_local! {
     /// concurrent solves (Python threads, Dask's threaded scheduler) then
     /// neither allocate nor fault in fresh pages per chunk, which is where
     /// they used to contend (`mmap`/`munmap` serialise page faults).
-    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+    /// Boxed: thread-locals of a Python extension live in the static TLS
+    /// block that glibc reserves for `dlopen`ed libraries (under 2 KB);
+    /// the scratch itself (dozens of buffers) does not fit there ("cannot
+    /// allocate memory in static TLS block" on import).
+    static SCRATCH: std::cell::RefCell<Box<Scratch>> = std::cell::RefCell::new(Box::default());
 }
 
 /// Runs `f` with this thread's [`Scratch`] (a fresh one if it is in use:
