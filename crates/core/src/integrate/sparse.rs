@@ -80,7 +80,11 @@ impl Cholesky {
             m.symbolic(),
             Side::Lower,
             SymmetricOrdering::Custom(perm),
-            Default::default(),
+            faer::sparse::linalg::cholesky::CholeskySymbolicParams {
+                supernodal_flop_ratio_threshold:
+                    faer::sparse::linalg::SupernodalThreshold::FORCE_SUPERNODAL,
+                ..Default::default()
+            },
         )
         .map_err(|e| fail("ordering", &e))?;
         let par = faer::get_global_parallelism();

@@ -261,6 +261,12 @@ pub struct NativeImage {
 pub fn read_image_native(path: &Path, opts: &ReadOptions) -> Result<NativeImage> {
     read_image_info(path)?;
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    decode_native(&bytes, path, opts)
+}
+
+/// Decodes an image file held in memory as [`read_image_native`] reads it
+/// from disk; `path` names it in errors.
+pub(crate) fn decode_native(bytes: &[u8], path: &Path, opts: &ReadOptions) -> Result<NativeImage> {
     let floats = |img: DecodedImage| {
         let (h, w, c) = img.data.dim();
         NativeImage {
@@ -271,9 +277,9 @@ pub fn read_image_native(path: &Path, opts: &ReadOptions) -> Result<NativeImage>
         }
     };
     if opts.srgb || bytes.starts_with(&EXR_MAGIC) {
-        return decode_image(&bytes, path, opts).map(floats);
+        return decode_image(bytes, path, opts).map(floats);
     }
-    let img = decode_dynamic(&bytes, path)?;
+    let img = decode_dynamic(bytes, path)?;
     let (w, h) = (img.width() as usize, img.height() as usize);
     fn drop_alpha<T: Copy>(raw: Vec<T>, c_in: usize, c_out: usize) -> Vec<T> {
         if c_in == c_out {

@@ -6,6 +6,7 @@ pub mod image;
 pub mod mat;
 pub mod mesh;
 pub mod npy;
+mod png_rows;
 pub mod staged;
 pub mod write;
 

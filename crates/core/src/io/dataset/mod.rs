@@ -643,11 +643,7 @@ pub fn read_stack(
         let results: Vec<Result<()>> = v
             .par_chunks_mut(per.max(1))
             .enumerate()
-            .map(|(k, dst)| {
-                let (src, cs) = head.decode::<D>(paths, k, read)?;
-                put(dst, &src, cs, head.channels, keep);
-                Ok(())
-            })
+            .map(|(k, dst)| head.decode_into::<D>(paths, k, read, dst, keep))
             .collect();
         // The first error in the images' order.
         results.into_iter().collect::<Result<()>>()?;
@@ -737,6 +733,38 @@ impl StackHeader {
         })
     }
 
+    /// Decodes image `k` into `dst`, its share of the stack (all pixels,
+    /// or those of `keep`): 8- and 16-bit PNGs row by row straight into it
+    /// (see [`crate::io::png_rows`]), anything else through [`Self::decode`].
+    ///
+    /// # Errors
+    /// As [`Self::decode`].
+    pub(crate) fn decode_into<D: crate::photometric::Sample>(
+        &self,
+        paths: &[PathBuf],
+        k: usize,
+        read: &ReadOptions,
+        dst: &mut [D],
+        keep: Option<&[usize]>,
+    ) -> Result<()> {
+        let path = &paths[k];
+        let (src, cs) = if read.srgb {
+            self.decode::<D>(paths, k, read)?
+        } else {
+            let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+            let size = (self.width, self.height);
+            if crate::io::png_rows::stream_into(&bytes, size, self.channels, dst, keep).is_some() {
+                return Ok(());
+            }
+            // As `decode`, from the bytes already read.
+            crate::io::image::read_image_info(path)?;
+            let img = crate::io::image::decode_native(&bytes, path, read)?;
+            self.samples(paths, k, img)?
+        };
+        put(dst, &src, cs, self.channels, keep);
+        Ok(())
+    }
+
     /// Decodes image `k` as samples of type `D` and its channel count,
     /// checking its size against the headers'.
     ///
@@ -749,6 +777,17 @@ impl StackHeader {
         read: &ReadOptions,
     ) -> Result<(Vec<D>, usize)> {
         let img = crate::io::image::read_image_native(&paths[k], read)?;
+        self.samples(paths, k, img)
+    }
+
+    /// The samples of image `k`, decoded as `img`, as type `D`, and its
+    /// channel count, checking its size against the headers'.
+    fn samples<D: crate::photometric::Sample>(
+        &self,
+        paths: &[PathBuf],
+        k: usize,
+        img: crate::io::image::NativeImage,
+    ) -> Result<(Vec<D>, usize)> {
         let size = (self.width, self.height);
         check_size(&paths[k], &paths[0], (img.width, img.height), size)?;
         let cs = img.channels;
