@@ -321,29 +321,38 @@ fn is_exr(path: &Path) -> Result<bool> {
 
 fn from_dynamic(img: DynamicImage, srgb: bool) -> DecodedImage {
     let (w, h) = (img.width() as usize, img.height() as usize);
+    // The first `c_out` of every `c_in` samples, through `f`, as (h, w, c_out).
+    fn shaped<T: Copy>(
+        raw: &[T],
+        (h, w): (usize, usize),
+        c_in: usize,
+        c_out: usize,
+        f: impl Fn(T) -> f32,
+    ) -> Array3<f32> {
+        let v: Vec<f32> = if c_in == c_out {
+            raw.iter().map(|&x| f(x)).collect()
+        } else {
+            raw.chunks_exact(c_in)
+                .flat_map(|p| p[..c_out].iter().map(|&x| f(x)))
+                .collect()
+        };
+        Array3::from_shape_vec((h, w, c_out), v)
+            .expect("the image crate's buffer holds width x height x channels samples")
+    }
     let eight = |raw: &[u8], c_in: usize, c_out: usize| {
         let t = lut8(srgb);
-        Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| {
-            t[raw[(r * w + c) * c_in + ch] as usize]
-        })
+        shaped(raw, (h, w), c_in, c_out, |b| t[b as usize])
     };
     let sixteen = |raw: &[u16], c_in: usize, c_out: usize| {
         if srgb {
             let t = lut16_srgb();
-            Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| {
-                t[raw[(r * w + c) * c_in + ch] as usize]
-            })
+            shaped(raw, (h, w), c_in, c_out, |v| t[v as usize])
         } else {
-            Array3::from_shape_fn((h, w, c_out), |(r, c, ch)| {
-                raw[(r * w + c) * c_in + ch] as f32 / 65535.0
-            })
+            shaped(raw, (h, w), c_in, c_out, |v| v as f32 / 65535.0)
         }
     };
     let float = |raw: &[f32], c_in: usize| {
-        Array3::from_shape_fn((h, w, 3), |(r, c, ch)| {
-            let v = raw[(r * w + c) * c_in + ch];
-            if srgb { srgb_to_linear(v) } else { v }
-        })
+        shaped(raw, (h, w), c_in, 3, |v| if srgb { srgb_to_linear(v) } else { v })
     };
     let (data, bits) = match img {
         DynamicImage::ImageLuma8(b) => (eight(b.as_raw(), 1, 1), 8),
@@ -428,10 +437,9 @@ fn decode_exr(bytes: &[u8], path: &Path) -> Result<DecodedImage> {
 /// As [`read_image`].
 pub fn read_mask(path: &Path) -> Result<Array2<bool>> {
     let img = read_image(path, &ReadOptions::default())?;
-    let (h, w, c) = img.data.dim();
-    Ok(Array2::from_shape_fn((h, w), |(r, col)| {
-        (0..c).any(|ch| img.data[[r, col, ch]] > 0.0)
-    }))
+    Ok(img
+        .data
+        .map_axis(ndarray::Axis(2), |p| p.iter().any(|&v| v > 0.0)))
 }
 
 /// Reads a normal map: an EXR with the normals as stored, or an integer
@@ -448,21 +456,18 @@ pub fn read_normal_map(path: &Path, directx: bool) -> Result<Array3<f32>> {
     }
     let encoded = img.bits != 32;
     let mut n = img.data;
-    let (h, w, _) = n.dim();
-    for r in 0..h {
-        for c in 0..w {
-            let mut v = [n[[r, c, 0]], n[[r, c, 1]], n[[r, c, 2]]];
-            if encoded {
-                v = v.map(|x| 2.0 * x - 1.0);
-            }
-            if directx {
-                v[1] = -v[1];
-            }
-            let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-            let ok = len.is_finite() && (len - 1.0).abs() < 0.1;
-            for ch in 0..3 {
-                n[[r, c, ch]] = if ok { v[ch] / len } else { f32::NAN };
-            }
+    for mut px in n.lanes_mut(ndarray::Axis(2)) {
+        let mut v = [px[0], px[1], px[2]];
+        if encoded {
+            v = v.map(|x| 2.0 * x - 1.0);
+        }
+        if directx {
+            v[1] = -v[1];
+        }
+        let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let ok = len.is_finite() && (len - 1.0).abs() < 0.1;
+        for ch in 0..3 {
+            px[ch] = if ok { v[ch] / len } else { f32::NAN };
         }
     }
     Ok(n)

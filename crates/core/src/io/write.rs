@@ -29,12 +29,49 @@ pub fn atomic_write(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Res
     result
 }
 
-fn quantise(v: f32, top: f32) -> f32 {
+/// `v` clipped to [0, 1] and scaled to `0..=top`, rounded half up (NaN: 0).
+/// In f64 and by truncation, which rounds exactly as `round` for these
+/// non-negative values and is one instruction (`round` is a libm call on
+/// baseline x86-64).
+#[inline]
+fn quantise(v: f32, top: f64) -> u32 {
     if v.is_finite() {
-        (v.clamp(0.0, 1.0) * top).round()
+        (f64::from(v.clamp(0.0, 1.0)) * top + 0.5) as u32
     } else {
-        0.0
+        0
     }
+}
+
+/// Encodes `pixels` (native-endian samples) as a PNG into `path` (through
+/// a temporary file). The png crate's fast deflate (fdeflate) with adaptive
+/// row filters: on DiLiGenT's ball the normal map encodes several times
+/// faster than at the default level, in a somewhat larger file.
+fn encode_png(
+    path: &Path,
+    pixels: &[u8],
+    (w, h): (usize, usize),
+    color: image::ExtendedColorType,
+) -> Result<()> {
+    use image::ImageEncoder;
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    let want = w * h * usize::from(color.bits_per_pixel()) / 8;
+    if pixels.len() != want {
+        return Err(Error::parameter(
+            "png",
+            format!(
+                "{} bytes for a {w}x{h} {color:?} picture; expected {want}",
+                pixels.len()
+            ),
+        ));
+    }
+    atomic_write(path, |tmp| {
+        let file = std::fs::File::create(tmp).map_err(|e| Error::io(path, e))?;
+        let mut out = std::io::BufWriter::new(file);
+        PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
+            .write_image(pixels, w as u32, h as u32, color)
+            .map_err(|e| Error::format(path, format!("cannot write PNG: {e}")))?;
+        std::io::Write::flush(&mut out).map_err(|e| Error::io(path, e))
+    })
 }
 
 /// Writes `(h, w, c)` data in [0, 1] (c = 1 or 3) as an 8- or 16-bit PNG;
@@ -44,7 +81,6 @@ fn quantise(v: f32, top: f32) -> f32 {
 /// [`Error::Parameter`] for other channel counts or bit depths; [`Error::Io`].
 pub fn write_png(path: &Path, data: ArrayView3<'_, f32>, bits: u8) -> Result<()> {
     let (h, w, c) = data.dim();
-    let (wu, hu) = (w as u32, h as u32);
     let color = match (c, bits) {
         (1, 8) => image::ExtendedColorType::L8,
         (3, 8) => image::ExtendedColorType::Rgb8,
@@ -66,10 +102,7 @@ pub fn write_png(path: &Path, data: ArrayView3<'_, f32>, bits: u8) -> Result<()>
             .flat_map(|&v| (quantise(v, 65535.0) as u16).to_ne_bytes())
             .collect()
     };
-    atomic_write(path, |tmp| {
-        image::save_buffer_with_format(tmp, &bytes, wu, hu, color, image::ImageFormat::Png)
-            .map_err(|e| Error::format(path, format!("cannot write PNG: {e}")))
-    })
+    encode_png(path, &bytes, (w, h), color)
 }
 
 /// Writes RGB 8-bit pixels (row-major, `w * h * 3` bytes) as a PNG.
@@ -77,17 +110,7 @@ pub fn write_png(path: &Path, data: ArrayView3<'_, f32>, bits: u8) -> Result<()>
 /// # Errors
 /// [`Error::Io`] / [`Error::Format`] naming the file.
 pub fn write_rgb8(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
-    atomic_write(path, |tmp| {
-        image::save_buffer_with_format(
-            tmp,
-            rgb,
-            width as u32,
-            height as u32,
-            image::ExtendedColorType::Rgb8,
-            image::ImageFormat::Png,
-        )
-        .map_err(|e| Error::format(path, format!("cannot write PNG: {e}")))
-    })
+    encode_png(path, rgb, (width, height), image::ExtendedColorType::Rgb8)
 }
 
 /// Writes `(h, w, c)` float data as an EXR: channels R, G, B for c = 3, or

@@ -97,7 +97,12 @@ pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result
             ));
         }
         let (h, w) = (m.dims[0], m.dims[1]);
-        let mut n = Array3::from_shape_fn((h, w, 3), |(r, c, ch)| m.at(&[r, c, ch]) as f32);
+        // MATLAB's column-major h x w x 3: axes reversed, a (3, w, h) array.
+        let col = ndarray::ArrayView3::from_shape((3, w, h), &m.data[..])
+            .map_err(|e| Error::format(&gt, format!("Normal_gt: {e}")))?
+            .reversed_axes();
+        let mut n = Array3::<f32>::zeros((h, w, 3));
+        n.zip_mut_with(&col, |d, &s| *d = s as f32);
         for mut px in n.lanes_mut(Axis(2)) {
             let len = px.dot(&px).sqrt();
             if !(len > 0.5) {
