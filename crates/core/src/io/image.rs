@@ -352,7 +352,9 @@ fn from_dynamic(img: DynamicImage, srgb: bool) -> DecodedImage {
         }
     };
     let float = |raw: &[f32], c_in: usize| {
-        shaped(raw, (h, w), c_in, 3, |v| if srgb { srgb_to_linear(v) } else { v })
+        shaped(raw, (h, w), c_in, 3, |v| {
+            if srgb { srgb_to_linear(v) } else { v }
+        })
     };
     let (data, bits) = match img {
         DynamicImage::ImageLuma8(b) => (eight(b.as_raw(), 1, 1), 8),

@@ -347,11 +347,18 @@ fn solve_pixel(
     .ranks(n - zeros, true)
     .1 + zeros;
     // Only the rank ranges are used: partial selections at their bounds
-    // (O(n) each) instead of a full sort.
-    let mut cuts = [zeros, lo_irls, lo, hi, hi_fit];
+    // (O(n) each) instead of a full sort, and only at the bounds the
+    // method reads (trimmed: its kept ranks; IRLS: also the candidates
+    // above the dark cut; lobes: also the zeros and its own bright cut).
+    let mut all = [lo, hi, lo_irls, zeros, hi_fit];
+    let cuts = match plan.method {
+        Method::Trimmed => &mut all[..2],
+        Method::Lobes => &mut all[..],
+        _ => &mut all[..3],
+    };
     cuts.sort_unstable();
     let mut start = 0;
-    for cut in cuts {
+    for &cut in cuts.iter() {
         if cut > start && cut < n {
             px.keys[start..].select_nth_unstable(cut - start);
         }
@@ -363,9 +370,9 @@ fn solve_pixel(
     for &k in &px.order[lo..hi] {
         px.w[k as usize] = 1.0;
     }
-    let g = weighted_solve(plan, &px.obs, &px.w)?;
+    let g = subset_solve(plan, &px.obs, &px.order[lo..hi])?;
     if plan.method == Method::Trimmed {
-        let rms = weighted_rms(plan, px, &g);
+        let rms = subset_rms(plan, &px.obs, &px.order[lo..hi], &g);
         return Some((g, hi - lo, rms));
     }
 
@@ -398,7 +405,7 @@ fn solve_pixel(
             px.w[k as usize] = 1.0;
         }
         // A second start: the Lambertian fit on those observations.
-        let lambertian = weighted_solve(plan, &px.obs, &px.w);
+        let lambertian = subset_solve(plan, &px.obs, &px.order[zeros..hi]);
         let (g, rms) = super::lobes::refine(plan, px, g, lambertian, starts, sigma)?;
         let used = px.cand.iter().filter(|&&c| c).count();
         return Some((g, used, rms));
@@ -497,22 +504,36 @@ fn order_bits(v: f32) -> u32 {
     if b >> 31 == 1 { !b } else { b | 0x8000_0000 }
 }
 
-/// `argmin_g Σ w_k (v_k · g - i_k)²`, or `None` if singular or zero.
-fn weighted_solve(plan: &Plan, obs: &[f32], w: &[f64]) -> Option<Vector3<f64>> {
+/// `argmin_g Σ_{k ∈ keep} (v_k · g - i_k)²` (the observations of `keep`
+/// only, gathered: no pass over the others), or `None` if singular or zero.
+fn subset_solve(plan: &Plan, obs: &[f32], keep: &[u32]) -> Option<Vector3<f64>> {
     let (mut a, mut b) = ([0.0f64; 6], [0.0f64; 3]);
-    for ((&wk, &i), (v, vv)) in w.iter().zip(obs).zip(plan.v.iter().zip(&plan.vv)) {
-        if wk == 0.0 {
-            continue;
+    for &k in keep {
+        let k = k as usize;
+        for (acc, &x) in a.iter_mut().zip(&plan.vv[k]) {
+            *acc += x as f64;
         }
-        for (acc, &x) in a.iter_mut().zip(vv) {
-            *acc += wk * x as f64;
-        }
-        let wi = wk * i as f64;
-        for (acc, &x) in b.iter_mut().zip(v) {
-            *acc += wi * x as f64;
+        let i = obs[k] as f64;
+        for (acc, &x) in b.iter_mut().zip(&plan.v[k]) {
+            *acc += i * x as f64;
         }
     }
     solve_normal(&a, &b)
+}
+
+/// `sqrt(Σ_{k ∈ keep} r_k² / |keep|)`.
+fn subset_rms(plan: &Plan, obs: &[f32], keep: &[u32], g: &Vector3<f64>) -> f64 {
+    let mut num = 0.0;
+    for &k in keep {
+        let (v, i) = (plan.v[k as usize], obs[k as usize] as f64);
+        let r = v[0] as f64 * g[0] + v[1] as f64 * g[1] + v[2] as f64 * g[2] - i;
+        num += r * r;
+    }
+    if keep.is_empty() {
+        f64::NAN
+    } else {
+        (num / keep.len() as f64).sqrt()
+    }
 }
 
 fn residuals(plan: &Plan, obs: &[f32], g: &Vector3<f64>, r: &mut [f64]) {
