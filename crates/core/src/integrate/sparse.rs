@@ -80,6 +80,9 @@ impl Cholesky {
             m.symbolic(),
             Side::Lower,
             SymmetricOrdering::Custom(perm),
+            // Supernodal: faer's automatic choice (by a flop ratio) took the
+            // simplicial factorisation on masked grids, at twice the time
+            // on the ball's 15,791 pixels (117-160 ms against 58-80 ms).
             faer::sparse::linalg::cholesky::CholeskySymbolicParams {
                 supernodal_flop_ratio_threshold:
                     faer::sparse::linalg::SupernodalThreshold::FORCE_SUPERNODAL,
