@@ -7,8 +7,12 @@
 //! when a mask is known before decoding the rows below its last pixel are
 //! not decompressed at all (on DiLiGenT's ball, a third of every file). The
 //! chunks left unread are still checked: every chunk's CRC is verified and
-//! the file must end with `IEND`, so a truncated or damaged file is refused
-//! as a full decode would refuse it.
+//! the file must end with `IEND`, so a truncated file, or one damaged after
+//! it was written (a CRC no longer matches), is refused as a full decode
+//! refuses it. What this cannot see is compressed data that is malformed
+//! below the mask under valid CRCs (an encoder's bug, not damage in
+//! storage): that part is never decompressed, so it is not noticed, and the
+//! pixels used are unaffected.
 //!
 //! Anything this path does not handle (interlaced, palette or sub-byte
 //! files, a sample type other than the file's, a file that fails here for
@@ -132,10 +136,22 @@ fn rows_into<T: Copy, const B: usize>(
         rows,
     } = shape;
     let px = spp * B;
-    // Sample `ch` (of the stack's `cd`) of the pixel starting at `p`.
-    let at = |row: &[u8], p: usize, ch: usize| {
-        let s = p + if cs == 1 { 0 } else { ch * B };
-        conv(&row[s..s + B])
+    // The pixels `src` of a row into `out` (`cd` samples each): every
+    // sample in order when the file's are the stack's, else the colour
+    // channels (a grey one replicated), alpha dropped.
+    let convert = |src: &[u8], out: &mut [T]| {
+        if spp == cd {
+            for (d, b) in out.iter_mut().zip(src.chunks_exact(B)) {
+                *d = conv(b);
+            }
+        } else {
+            for (o, p) in out.chunks_exact_mut(cd).zip(src.chunks_exact(px)) {
+                for (ch, d) in o.iter_mut().enumerate() {
+                    let s = if cs == 1 { 0 } else { ch * B };
+                    *d = conv(&p[s..s + B]);
+                }
+            }
+        }
     };
     let mut j = 0;
     for r in 0..rows {
@@ -145,29 +161,24 @@ fn rows_into<T: Copy, const B: usize>(
             return None;
         }
         match keep {
-            None => {
-                let out = &mut dst[r * w * cd..(r + 1) * w * cd];
-                if spp == cd {
-                    // Every sample of the file, in order.
-                    for (d, b) in out.iter_mut().zip(data.chunks_exact(B)) {
-                        *d = conv(b);
-                    }
-                } else {
-                    for (o, p) in out.chunks_exact_mut(cd).zip(data.chunks_exact(px)) {
-                        for (ch, d) in o.iter_mut().enumerate() {
-                            *d = at(p, 0, ch);
-                        }
-                    }
-                }
-            }
+            None => convert(data, &mut dst[r * w * cd..(r + 1) * w * cd]),
             Some(keep) => {
-                let end = (r + 1) * w;
+                let (base, end) = (r * w, (r + 1) * w);
                 while j < keep.len() && keep[j] < end {
-                    let p = (keep[j] - r * w) * px;
-                    for ch in 0..cd {
-                        dst[j * cd + ch] = at(data, p, ch);
+                    // A run of consecutive kept pixels of this row.
+                    let c0 = keep[j] - base;
+                    let mut len = 1;
+                    while j + len < keep.len()
+                        && keep[j + len] == keep[j] + len
+                        && keep[j] + len < end
+                    {
+                        len += 1;
                     }
-                    j += 1;
+                    convert(
+                        &data[c0 * px..(c0 + len) * px],
+                        &mut dst[j * cd..(j + len) * cd],
+                    );
+                    j += len;
                 }
             }
         }
@@ -261,8 +272,13 @@ mod tests {
 
     fn check<D: Sample + std::fmt::Debug>(bits: u8) {
         let (w, h) = (37usize, 23usize);
-        // Pixels of rows 3 to 15 only, so the last rows are skipped.
+        // Pixels of rows 3 to 15 only, so the last rows are skipped: a
+        // scattered pattern (runs of one to three) and a block (long runs
+        // that end at a row's end and start at the next row's start).
         let keep: Vec<usize> = (3 * w..16 * w).filter(|i| (i * 31) % 7 < 3).collect();
+        let block: Vec<usize> = (3 * w + 5..16 * w)
+            .filter(|i| i % w >= 20 || i % w < 6)
+            .collect();
         for spp in 1..=4 {
             for filter in [
                 png::Filter::NoFilter,
@@ -274,7 +290,7 @@ mod tests {
             ] {
                 let bytes = encode(w as u32, h as u32, spp, bits, filter);
                 for cd in [1, 3] {
-                    for k in [None, Some(&keep[..])] {
+                    for k in [None, Some(&keep[..]), Some(&block[..])] {
                         let cs = if spp >= 3 { 3 } else { 1 };
                         let mut got = vec![D::default(); k.map_or(w * h, <[usize]>::len) * cd];
                         let r = stream_into(&bytes, (w, h), cd, &mut got, k);
