@@ -218,7 +218,7 @@ fn chunks_intact(bytes: &[u8]) -> bool {
 mod tests {
     use super::*;
     use crate::io::dataset::put;
-    use crate::io::image::{NativeSamples, ReadOptions, decode_native};
+    use crate::io::image::{ReadOptions, decode_native};
     use std::path::Path;
 
     /// A PNG of `w x h` with `spp` samples per pixel at `bits`, its samples
@@ -258,13 +258,8 @@ mod tests {
     ) -> (Vec<D>, usize) {
         let img = decode_native(bytes, Path::new("t.png"), &ReadOptions::default()).unwrap();
         let cs = img.channels;
-        let src = D::from_native(match (img.samples, std::mem::size_of::<D>()) {
-            (NativeSamples::U8(v), 2) => {
-                NativeSamples::U16(v.iter().map(|&b| u16::from(b) * 257).collect())
-            }
-            (s, _) => s,
-        })
-        .unwrap();
+        // 8-bit samples widen into a 16-bit stack as the general path widens them.
+        let src = D::from_native(img.samples).unwrap();
         let mut dst = vec![D::default(); keep.map_or(w * h, <[usize]>::len) * cd];
         put(&mut dst, &src, cs, cd, keep);
         (dst, cs)

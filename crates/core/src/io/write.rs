@@ -43,9 +43,9 @@ fn quantise(v: f32, top: f64) -> u32 {
 }
 
 /// Encodes `pixels` (native-endian samples) as a PNG into `path` (through
-/// a temporary file). The png crate's fast deflate (fdeflate) with adaptive
-/// row filters: on DiLiGenT's ball the normal map encodes several times
-/// faster than at the default level, in a somewhat larger file.
+/// a temporary file), at the image crate's default settings (its `Fast`
+/// deflate and adaptive row filters), with the buffer's length checked
+/// first (the encoder panics on a wrong length).
 fn encode_png(
     path: &Path,
     pixels: &[u8],
