@@ -51,21 +51,46 @@ const SCOUT: usize = 3;
 /// The normal has converged when its step is below this (radians).
 const STEP: f64 = 1e-4;
 
+/// Observations per block of the fit's loops ([`F8`] lanes: each loop runs
+/// over blocks of `W` observations with `W` independent partial sums, lane
+/// `q` summing the observations `q, q + W, ...`, so that it vectorises, and
+/// its result does not depend on the instruction set).
+use super::f8::{F8, W};
+
 /// Per-thread scratch of the fit, reused across pixels: the fit's
-/// observations gathered contiguously, and the model's basis at the current
-/// and at the trial normal.
+/// observations gathered in blocks of [`W`] (the last padded with
+/// observations of zero light and intensity, which add nothing to any sum
+/// and have weight 1, a factor 1 in the loss), the weights, and the model's
+/// basis at the current and at the trial normal.
 #[derive(Default)]
 pub(super) struct Fit {
-    l: Vec<[f64; 3]>,
-    h: Vec<[f64; 3]>,
-    i: Vec<f64>,
-    w: Vec<f64>,
+    /// The number of real observations.
+    m: usize,
+    obs: Vec<Obs>,
+    w: Vec<F8>,
     cur: Basis,
     trial: Basis,
     /// The object's diffuse profile, when the plan has one.
     profile: Option<Profile>,
     /// This thread's share of the sums of the next profile fit.
     pub(super) sums: ProfileSums,
+}
+
+/// A block of the fit's observations: light directions, half vectors and
+/// intensities.
+#[derive(Clone, Copy, Default)]
+struct Obs {
+    l: [F8; 3],
+    h: [F8; 3],
+    i: F8,
+}
+
+impl Fit {
+    /// The weight of observation `t`.
+    #[inline(always)]
+    fn w_at(&self, t: usize) -> f64 {
+        self.w[t / W].0[t % W]
+    }
 }
 
 /// Knots of the diffuse profile `h`, evenly spaced on `s = n · l` in
@@ -99,12 +124,34 @@ pub struct Profile {
 }
 
 impl Profile {
-    /// `(h(s), h(s) + s h'(s))`: the profile and the derivative of `s h(s)`.
-    #[inline(always)]
+    /// `(h(s), h(s) + s h'(s))`: the profile and the derivative of `s h(s)`
+    /// (the reference of [`Profile::at8`]).
+    #[cfg(test)]
     fn at(&self, s: f64) -> (f64, f64) {
         let (j, u) = knot(s);
         let slope = (self.h[j + 1] - self.h[j]) * (KNOTS - 1) as f64;
         let h = self.h[j] + u * (self.h[j + 1] - self.h[j]);
+        (h, h + s * slope)
+    }
+}
+
+impl Profile {
+    /// [`Profile::at`] of each lane (the same arithmetic; the knots'
+    /// values picked by comparisons instead of an index, so that it
+    /// vectorises).
+    #[inline(always)]
+    fn at8(&self, s: F8) -> (F8, F8) {
+        let x = s.clamp01() * (KNOTS - 1) as f64;
+        let j = x.map(|v| v.floor().min((KNOTS - 2) as f64));
+        let (mut h0, mut h1) = (F8::splat(self.h[0]), F8::splat(self.h[1]));
+        for k in 1..KNOTS - 1 {
+            let at = j - (k as f64 - 0.5);
+            h0 = F8::splat(self.h[k]).where_positive(at) + h0.where_positive(-at);
+            h1 = F8::splat(self.h[k + 1]).where_positive(at) + h1.where_positive(-at);
+        }
+        let u = x - j;
+        let slope = (h1 - h0) * (KNOTS - 1) as f64;
+        let h = h0 + u * (h1 - h0);
         (h, h + s * slope)
     }
 }
@@ -134,8 +181,14 @@ pub struct ProfileSums {
 
 #[inline(always)]
 fn fixed(v: f64) -> i128 {
-    // A saturating cast; the weights keep every term far inside.
-    (v * SUM_SCALE).round() as i128
+    // A saturating cast; the weights keep every term far inside (and
+    // within i64, whose conversion is one instruction, not a call).
+    let x = (v * SUM_SCALE).round();
+    if x.abs() < 9.0e18 {
+        x as i64 as i128
+    } else {
+        x as i128
+    }
 }
 
 impl ProfileSums {
@@ -195,72 +248,106 @@ impl ProfileSums {
     }
 }
 
-/// The basis `s [1, s^p, x^e_1, ...]`, `s = max(0, n · l)`, `x = n · h`, of
-/// every observation, and the lobes' derivatives `e_j x^(e_j - 1)`.
+/// The basis of the model at one normal, per observation (zero where the
+/// light is behind the surface, `s = n · l <= 0`: model and gradient are
+/// zero there): `s`, the diffuse term `a0 = s h(s)` (`s` without a
+/// profile), `dp = h(s) + s h'(s)` (1 without a profile), the powers
+/// `p = [s^p, x^e_1, x^e_2]` (`x = n · h`; the other terms are `s p`), and
+/// the lobes' derivatives `d = e_j x^(e_j - 1)`.
+#[derive(Clone, Copy, Default)]
+struct Block {
+    s: F8,
+    a0: F8,
+    dp: F8,
+    p: [F8; 3],
+    d: [F8; L],
+}
+
 #[derive(Default)]
 struct Basis {
-    a: Vec<[f64; M]>,
-    d: Vec<[f64; L]>,
-    /// With a profile: `[s, h(s) + s h'(s)]` (the diffuse term is then
-    /// `a[0] = s h(s)`).
-    ds: Vec<[f64; 2]>,
+    b: Vec<Block>,
+}
+
+impl Block {
+    /// The block's basis at `n`.
+    #[inline(always)]
+    fn eval(&mut self, o: &Obs, n: &[f64; 3], profile: Option<&Profile>) {
+        let s = o.l[0] * n[0] + o.l[1] * n[1] + o.l[2] * n[2];
+        let x = (o.h[0] * n[0] + o.h[1] * n[1] + o.h[2] * n[2]).clamp01();
+        let x2 = x * x;
+        let x3 = x2 * x;
+        let x4 = x2 * x2;
+        let x15 = x4 * x4 * x4 * x3;
+        let x16 = x15 * x;
+        let x63 = x16 * x16 * x16 * x15;
+        let s2 = s * s;
+        let (hs, dp) = match profile {
+            Some(p) => p.at8(s),
+            None => (F8::splat(1.0), F8::splat(1.0)),
+        };
+        // Branch-free: the unlit lanes are zeroed.
+        self.s = s.where_positive(s);
+        self.a0 = (s * hs).where_positive(s);
+        self.dp = dp.where_positive(s);
+        self.p = [
+            (s2 * s2).where_positive(s),
+            x16.where_positive(s),
+            (x63 * x).where_positive(s),
+        ];
+        self.d = [
+            (x15 * 16.0).where_positive(s),
+            (x63 * 64.0).where_positive(s),
+        ];
+    }
+
+    /// The model `a0 c0 + s (p · c[1..])`.
+    #[inline(always)]
+    fn model(&self, c: &[f64; M]) -> F8 {
+        self.a0 * c[0] + self.s * (self.p[0] * c[1] + self.p[1] * c[2] + self.p[2] * c[3])
+    }
+
+    /// The basis terms `[a0, s p]`.
+    #[inline(always)]
+    fn terms(&self) -> [F8; M] {
+        [
+            self.a0,
+            self.s * self.p[0],
+            self.s * self.p[1],
+            self.s * self.p[2],
+        ]
+    }
 }
 
 impl Basis {
-    fn eval(
+    /// The basis at `n` of every observation.
+    #[inline(always)]
+    fn eval(&mut self, obs: &[Obs], n: &Vector3<f64>, profile: Option<&Profile>) {
+        self.b.resize(obs.len(), Block::default());
+        let n = [n[0], n[1], n[2]];
+        for (b, o) in self.b.iter_mut().zip(obs) {
+            b.eval(o, &n, profile);
+        }
+    }
+
+    /// The basis at `n`, and `Σ w (model - i)²` with the coefficients `c`.
+    #[inline(always)]
+    fn eval_cost(
         &mut self,
-        l: &[[f64; 3]],
-        h: &[[f64; 3]],
+        obs: &[Obs],
+        w: &[F8],
         n: &Vector3<f64>,
         profile: Option<&Profile>,
-    ) {
-        let m = l.len();
-        self.a.resize(m, [0.0; M]);
-        self.d.resize(m, [0.0; L]);
-        if profile.is_some() {
-            self.ds.resize(m, [0.0; 2]);
+        c: &[f64; M],
+    ) -> f64 {
+        self.b.resize(obs.len(), Block::default());
+        let n = [n[0], n[1], n[2]];
+        let mut cost = F8::default();
+        for ((b, o), &w) in self.b.iter_mut().zip(obs).zip(w) {
+            b.eval(o, &n, profile);
+            let r = b.model(c) - o.i;
+            cost += w * r * r;
         }
-        for t in 0..m {
-            let (lt, ht) = (&l[t], &h[t]);
-            let s = n[0] * lt[0] + n[1] * lt[1] + n[2] * lt[2];
-            if s <= 0.0 {
-                // Attached shadow: model and gradient are zero.
-                self.a[t] = [0.0; M];
-                self.d[t] = [0.0; L];
-                continue;
-            }
-            let x = (n[0] * ht[0] + n[1] * ht[1] + n[2] * ht[2]).clamp(0.0, 1.0);
-            let x2 = x * x;
-            let x3 = x2 * x;
-            let x4 = x2 * x2;
-            let x15 = x4 * x4 * x4 * x3;
-            let x16 = x15 * x;
-            let x63 = x16 * x16 * x16 * x15;
-            let s2 = s * s;
-            self.a[t] = [s, s * s2 * s2, s * x16, s * x63 * x];
-            self.d[t] = [16.0 * x15, 64.0 * x63];
-            if let Some(p) = profile {
-                let (hs, dp) = p.at(s);
-                self.a[t][0] = s * hs;
-                self.ds[t] = [s, dp];
-            }
-        }
-    }
-
-    #[inline(always)]
-    fn model(&self, t: usize, c: &[f64; M]) -> f64 {
-        let a = &self.a[t];
-        a[0] * c[0] + a[1] * c[1] + a[2] * c[2] + a[3] * c[3]
-    }
-
-    /// `Σ w (model - i)²`.
-    fn cost(&self, i: &[f64], w: &[f64], c: &[f64; M]) -> f64 {
-        let mut cost = 0.0;
-        for t in 0..i.len() {
-            let r = self.model(t, c) - i[t];
-            cost += w[t] * r * r;
-        }
-        cost
+        cost.sum()
     }
 }
 
@@ -277,17 +364,21 @@ pub(super) fn refine(
     sigma0: f64,
 ) -> Option<(Vector3<f64>, f64)> {
     let fit = &mut px.fit;
-    fit.l.clear();
-    fit.h.clear();
-    fit.i.clear();
-    for &k in &px.idx {
+    let m = px.idx.len();
+    fit.m = m;
+    fit.obs.clear();
+    fit.obs.resize(m.div_ceil(W), Obs::default());
+    for (t, &k) in px.idx.iter().enumerate() {
         let k = k as usize;
         let (l, h) = (plan.l64[k], plan.half[k]);
-        fit.l.push([l[0], l[1], l[2]]);
-        fit.h.push([h[0], h[1], h[2]]);
-        fit.i.push(px.obs[k] as f64);
+        let (o, q) = (&mut fit.obs[t / W], t % W);
+        for e in 0..3 {
+            o.l[e].0[q] = l[e];
+            o.h[e].0[q] = h[e];
+        }
+        o.i.0[q] = px.obs[k] as f64;
     }
-    fit.w.resize(fit.i.len(), 0.0);
+    fit.w.resize(fit.obs.len(), F8::default());
     fit.profile = plan.profile;
     let starts = plan.robust.lobe_starts;
     let spread = plan.robust.lobe_spread as f64;
@@ -296,9 +387,10 @@ pub(super) fn refine(
     let (t1, t2) = tangents(&n0);
     let mut best: Option<(f64, Vector3<f64>, [f64; M])> = None;
     // The second pass: the pixel's and its neighbours' first-pass normals.
+    // (`refine_from` leaves the basis of its answer in `fit.cur`.)
     for &start in prior {
         if let Some((n, c)) = refine_from(fit, start, sigma0, cc, SCOUT) {
-            let loss = cauchy_loss(fit, &n, &c, sigma0, cc);
+            let loss = cauchy_loss(fit, None, &c, sigma0, cc);
             if best.is_none_or(|b| loss < b.0) {
                 best = Some((loss, n, c));
             }
@@ -326,7 +418,7 @@ pub(super) fn refine(
             SCOUT
         };
         if let Some((n, c)) = refine_from(fit, start, sigma0, cc, iters) {
-            let loss = cauchy_loss(fit, &n, &c, sigma0, cc);
+            let loss = cauchy_loss(fit, None, &c, sigma0, cc);
             if best.is_none_or(|b| loss < b.0) {
                 best = Some((loss, n, c));
             }
@@ -337,17 +429,22 @@ pub(super) fn refine(
         // The winner, refined to convergence.
         (n, c) = refine_from(fit, n, sigma0, cc, OUTER).unwrap_or((n, c));
     }
-    cauchy_loss(fit, &n, &c, sigma0, cc);
+    cauchy_loss(fit, Some(&n), &c, sigma0, cc);
     if plan.collect_profile {
         accumulate_profile(fit, &c);
     }
-    // The final weights, back in the pixel's observation order.
+    // The final weights, back in the pixel's observation order, and the
+    // weighted cost of the real observations.
     px.w.fill(0.0);
+    let (mut cost, mut wsum) = (0.0, 0.0);
     for (t, &k) in px.idx.iter().enumerate() {
-        px.w[k as usize] = fit.w[t];
+        let w = fit.w_at(t);
+        px.w[k as usize] = w;
+        let (b, q) = (&fit.cur.b[t / W], t % W);
+        let r = b.model(&c).0[q] - fit.obs[t / W].i.0[q];
+        cost += w * r * r;
+        wsum += w;
     }
-    let cost = fit.cur.cost(&fit.i, &fit.w, &c);
-    let wsum: f64 = fit.w.iter().sum();
     let mean = px.obs.iter().map(|&v| v as f64).sum::<f64>() / plan.n() as f64;
     let albedo = c[0].max(MIN_SCALE * mean.abs().max(f64::MIN_POSITIVE));
     let rms = if wsum > 0.0 {
@@ -367,24 +464,21 @@ fn accumulate_profile(fit: &mut Fit, c: &[f64; M]) {
     if !(c0 > 0.0 && c0.is_finite()) {
         return;
     }
-    let sums = &mut fit.sums;
-    for t in 0..fit.i.len() {
-        let a = &fit.cur.a[t];
-        if a[0] <= 0.0 {
+    for t in 0..fit.m {
+        let (b, q) = (&fit.cur.b[t / W], t % W);
+        let s = b.s.0[q];
+        if b.a0.0[q] <= 0.0 {
             continue;
         }
-        let s = if fit.profile.is_some() {
-            fit.cur.ds[t][0]
-        } else {
-            a[0]
-        };
-        let y = (fit.i[t] - (a[1] * c[1] + a[2] * c[2] + a[3] * c[3])) / c0;
-        let w = fit.w[t];
+        let a = b.terms().map(|v| v.0[q]);
+        let y = (fit.obs[t / W].i.0[q] - (a[1] * c[1] + a[2] * c[2] + a[3] * c[3])) / c0;
+        let w = fit.w_at(t);
         if !(y.is_finite() && w > 0.0) {
             continue;
         }
         let (j, u) = knot(s);
         let (x0, x1) = (s * (1.0 - u), s * u);
+        let sums = &mut fit.sums;
         sums.diag[j] += fixed(w * x0 * x0);
         sums.diag[j + 1] += fixed(w * x1 * x1);
         sums.off[j] += fixed(w * x0 * x1);
@@ -394,29 +488,125 @@ fn accumulate_profile(fit: &mut Fit, c: &[f64; M]) {
     }
 }
 
-/// Cauchy weights of the model `(n, c)` into `fit.w` (the basis at `n` in
-/// `fit.cur`); returns the Cauchy loss.
-fn cauchy_loss(fit: &mut Fit, n: &Vector3<f64>, c: &[f64; M], sigma: f64, cc: f64) -> f64 {
-    fit.cur.eval(&fit.l, &fit.h, n, fit.profile.as_ref());
-    cauchy_weights(fit, c, sigma, cc);
-    // Σ ln(1 + u²) = -Σ ln w, one logarithm per product of eight weights
-    // (each in (0, 1], so a product underflows only for absurd residuals).
+/// Cauchy weights `1 / (1 + u²)` of the model `(n, c)` into `fit.w` (the
+/// basis at `n` evaluated into `fit.cur` if `n` is given, else the one
+/// there); returns the Cauchy loss.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma",
+    "x86_64+sse4.1",
+    "aarch64+neon"
+))]
+fn cauchy_loss(fit: &mut Fit, n: Option<&Vector3<f64>>, c: &[f64; M], sigma: f64, cc: f64) -> f64 {
+    if let Some(n) = n {
+        fit.cur.eval(&fit.obs, n, fit.profile.as_ref());
+    }
+    let scale = 1.0 / (sigma * cc);
+    // Σ ln(1 + u²) = -Σ ln w, one logarithm per product of a block's
+    // weights (each in (0, 1], so a product underflows only for absurd
+    // residuals).
     let mut loss = 0.0;
-    for chunk in fit.w.chunks(8) {
-        loss -= chunk.iter().product::<f64>().max(f64::MIN_POSITIVE).ln();
+    for ((b, o), w) in fit.cur.b.iter().zip(&fit.obs).zip(fit.w.iter_mut()) {
+        let u = (b.model(c) - o.i) * scale;
+        *w = F8::splat(1.0) / (u * u + 1.0);
+        loss -= w.product().max(f64::MIN_POSITIVE).ln();
     }
     loss
 }
 
-/// Cauchy weights `1 / (1 + u²)` from the residuals at `fit.cur`.
-fn cauchy_weights(fit: &mut Fit, c: &[f64; M], sigma: f64, cc: f64) {
-    let scale = 1.0 / (sigma * cc);
-    for t in 0..fit.i.len() {
-        let u = (fit.cur.model(t, c) - fit.i[t]) * scale;
-        fit.w[t] = 1.0 / (1.0 + u * u);
+/// The weighted normal equations `Σ w a aᵀ` (upper triangle) and `Σ w i a`
+/// of the coefficients at the basis in `fit.cur`; with `reweight = (c,
+/// 1 / (σ c_c))` the Cauchy weights of the residuals of `c` are computed
+/// first (into `fit.w`, in the same pass).
+#[inline(always)]
+fn normal_equations(
+    fit: &mut Fit,
+    reweight: Option<(&[f64; M], f64)>,
+) -> ([[f64; M]; M], [f64; M]) {
+    let mut gl = [F8::default(); M * (M + 1) / 2];
+    let mut fl = [F8::default(); M];
+    for ((b, o), w) in fit.cur.b.iter().zip(&fit.obs).zip(fit.w.iter_mut()) {
+        if let Some((c, scale)) = reweight {
+            let u = (b.model(c) - o.i) * scale;
+            *w = F8::splat(1.0) / (u * u + 1.0);
+        }
+        let w = *w;
+        let a = b.terms();
+        let wi = w * o.i;
+        let mut e = 0;
+        for p in 0..M {
+            let wa = w * a[p];
+            fl[p] += a[p] * wi;
+            for r in p..M {
+                gl[e] += wa * a[r];
+                e += 1;
+            }
+        }
     }
+    let (mut g, mut f) = ([[0.0f64; M]; M], [0.0f64; M]);
+    let mut e = 0;
+    for p in 0..M {
+        f[p] = fl[p].sum();
+        for r in p..M {
+            g[p][r] = gl[e].sum();
+            e += 1;
+        }
+    }
+    (g, f)
 }
 
+/// The Gauss-Newton normal equations of the normal in its tangent plane
+/// `(t1, t2)` at the basis in `fit.cur` with the coefficients `c` and the
+/// weights in `fit.w`: `[a11, a12, a22, b1, b2]`, and the weighted cost
+/// `Σ w (model - i)²`.
+#[inline(always)]
+fn gauss_newton(fit: &Fit, c: &[f64; M], t1: &Vector3<f64>, t2: &Vector3<f64>) -> ([f64; 5], f64) {
+    let mut acc = [F8::default(); 6];
+    let p1 = (DIFFUSE_POWER + 1) as f64;
+    for ((b, o), &w) in fit.cur.b.iter().zip(&fit.obs).zip(&fit.w) {
+        // model = a0 c0 + s (c1 s^p + Σ c_j x^e_j): its gradient is
+        // l (c0 dp + (p + 1) c1 s^p + Σ c_j x^e_j) + h s Σ c_j e_j
+        // x^(e_j - 1), with dp = h + s h' the derivative of the diffuse
+        // term s h(s) (1 without a profile). Zero where unlit.
+        let lc = b.dp * c[0] + b.p[0] * (p1 * c[1]) + b.p[1] * c[2] + b.p[2] * c[3];
+        let sd = b.s * (b.d[0] * c[2] + b.d[1] * c[3]);
+        let r = b.model(c) - o.i;
+        let grad = [
+            o.l[0] * lc + o.h[0] * sd,
+            o.l[1] * lc + o.h[1] * sd,
+            o.l[2] * lc + o.h[2] * sd,
+        ];
+        let j1 = grad[0] * t1[0] + grad[1] * t1[1] + grad[2] * t1[2];
+        let j2 = grad[0] * t2[0] + grad[1] * t2[1] + grad[2] * t2[2];
+        let (wj1, wj2) = (w * j1, w * j2);
+        acc[0] += wj1 * j1;
+        acc[1] += wj1 * j2;
+        acc[2] += wj2 * j2;
+        acc[3] -= wj1 * r;
+        acc[4] -= wj2 * r;
+        acc[5] += w * r * r;
+    }
+    (
+        [
+            acc[0].sum(),
+            acc[1].sum(),
+            acc[2].sum(),
+            acc[3].sum(),
+            acc[4].sum(),
+        ],
+        acc[5].sum(),
+    )
+}
+
+/// Alternates Cauchy weights, coefficients and damped Gauss-Newton steps on
+/// the normal from `n0`, at most `iterations` times; leaves the basis at
+/// the returned normal in `fit.cur`.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma",
+    "x86_64+sse4.1",
+    "aarch64+neon"
+))]
 fn refine_from(
     fit: &mut Fit,
     n0: Vector3<f64>,
@@ -425,56 +615,20 @@ fn refine_from(
     iterations: usize,
 ) -> Option<(Vector3<f64>, [f64; M])> {
     let mut n = n0.normalize();
+    let scale = 1.0 / (sigma * cc);
     // Start: unit weights, coefficients for the start normal.
-    fit.w.fill(1.0);
-    fit.cur.eval(&fit.l, &fit.h, &n, fit.profile.as_ref());
-    let mut c = coefficients(fit)?;
+    fit.w.fill(F8::splat(1.0));
+    fit.cur.eval(&fit.obs, &n, fit.profile.as_ref());
+    let (g, f) = normal_equations(fit, None);
+    let mut c = coefficients(&g, &f)?;
     let mut damping = 1e-3;
     for _ in 0..iterations {
         // Cauchy weights from the current residuals, then the coefficients.
-        cauchy_weights(fit, &c, sigma, cc);
-        c = coefficients(fit).unwrap_or(c);
-        let cost = fit.cur.cost(&fit.i, &fit.w, &c);
+        let (g, f) = normal_equations(fit, Some((&c, scale)));
+        c = coefficients(&g, &f).unwrap_or(c);
         // Gauss-Newton on the normal in its tangent plane.
         let (t1, t2) = tangents(&n);
-        let (mut a11, mut a12, mut a22, mut b1, mut b2) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for t in 0..fit.i.len() {
-            let a = &fit.cur.a[t];
-            if a[0] <= 0.0 {
-                continue;
-            }
-            let d = &fit.cur.d[t];
-            let drho = d[0] * c[2] + d[1] * c[3];
-            // model = s ρ, ρ = c0 + c1 s^p + Σ c_j x^e_j: its gradient is
-            // l (ρ + p c1 s^p) + h s Σ c_j e_j x^(e_j - 1). With a profile
-            // the diffuse term is c0 s h(s), whose gradient is
-            // l c0 (h + s h').
-            let (lc, r, sd) = if fit.profile.is_some() {
-                let [s, dp] = fit.cur.ds[t];
-                let lc = c[0] * dp
-                    + ((DIFFUSE_POWER + 1) as f64 * a[1] * c[1] + a[2] * c[2] + a[3] * c[3]) / s;
-                (lc, fit.cur.model(t, &c) - fit.i[t], s * drho)
-            } else {
-                let s = a[0];
-                let rho = c[0] + (a[1] * c[1] + a[2] * c[2] + a[3] * c[3]) / s;
-                let fall = DIFFUSE_POWER as f64 * c[1] * a[1] / s;
-                (rho + fall, s * rho - fit.i[t], s * drho)
-            };
-            let (l, h) = (&fit.l[t], &fit.h[t]);
-            let grad = [
-                l[0] * lc + h[0] * sd,
-                l[1] * lc + h[1] * sd,
-                l[2] * lc + h[2] * sd,
-            ];
-            let j1 = grad[0] * t1[0] + grad[1] * t1[1] + grad[2] * t1[2];
-            let j2 = grad[0] * t2[0] + grad[1] * t2[1] + grad[2] * t2[2];
-            let w = fit.w[t];
-            a11 += w * j1 * j1;
-            a12 += w * j1 * j2;
-            a22 += w * j2 * j2;
-            b1 -= w * j1 * r;
-            b2 -= w * j2 * r;
-        }
+        let ([a11, a12, a22, b1, b2], cost) = gauss_newton(fit, &c, &t1, &t2);
         let mut accepted = false;
         for _ in 0..8 {
             let d = damping * (a11 + a22).max(1e-300) * 0.5;
@@ -491,8 +645,10 @@ fn refine_from(
                 damping *= 10.0;
                 continue;
             }
-            fit.trial.eval(&fit.l, &fit.h, &trial, fit.profile.as_ref());
-            if fit.trial.cost(&fit.i, &fit.w, &c) <= cost {
+            let trial_cost =
+                fit.trial
+                    .eval_cost(&fit.obs, &fit.w, &trial, fit.profile.as_ref(), &c);
+            if trial_cost <= cost {
                 let step = (trial - n).norm();
                 n = trial;
                 // The trial's basis is the next iteration's.
@@ -513,31 +669,12 @@ fn refine_from(
     Some((n, c))
 }
 
-/// Weighted non-negative least squares for the coefficients at the current
-/// normal (`fit.cur`): the unconstrained solution if it is feasible (then it
-/// is the optimum), else every subset of free coefficients is solved (at
-/// most 2^M small Cholesky solves) and the feasible one with the lowest
-/// cost kept.
-fn coefficients(fit: &Fit) -> Option<[f64; M]> {
-    let m = M;
-    let mut g = [[0.0f64; M]; M];
-    let mut f = [0.0f64; M];
-    for t in 0..fit.i.len() {
-        let w = fit.w[t];
-        let a = &fit.cur.a[t];
-        if a[0] <= 0.0 {
-            continue;
-        }
-        let wi = w * fit.i[t];
-        for p in 0..m {
-            let wa = w * a[p];
-            f[p] += a[p] * wi;
-            for q in p..m {
-                g[p][q] += wa * a[q];
-            }
-        }
-    }
-    let scale = (0..m).map(|p| g[p][p]).fold(0.0, f64::max);
+/// Weighted non-negative least squares for the coefficients from their
+/// normal equations `g c = f` (upper triangle): the unconstrained solution
+/// if it is feasible (then it is the optimum), else the active-set
+/// solution ([`nnls`]). `None` when `g` is zero.
+fn coefficients(g: &[[f64; M]; M], f: &[f64; M]) -> Option<[f64; M]> {
+    let scale = (0..M).map(|p| g[p][p]).fold(0.0, f64::max);
     if !(scale > 0.0) {
         return None;
     }
@@ -550,12 +687,12 @@ fn coefficients(fit: &Fit) -> Option<[f64; M]> {
         }
         all
     };
-    if let Some(sol) = cholesky_solve(&g, &f, &ALL, scale)
+    if let Some(sol) = cholesky_solve(g, f, &ALL, scale)
         && sol.iter().all(|&v| v >= 0.0)
     {
         return Some(sol);
     }
-    nnls(&g, &f, scale)
+    nnls(g, f, scale)
 }
 
 /// Non-negative least squares on the normal equations `g c = f` (`g`'s
@@ -711,6 +848,35 @@ mod tests {
             }
         }
         best
+    }
+
+    #[test]
+    fn the_lane_profile_is_the_scalar_one() {
+        let p = Profile {
+            h: [0.3, 0.5, 0.55, 0.8, 0.7, 0.9, 1.2, 1.1, 1.0],
+        };
+        let mut rng = crate::rng::Rng::new(3);
+        for _ in 0..2000 {
+            let mut s = F8::default();
+            for q in 0..W {
+                // Inside, on the knots and outside [0, 1].
+                s.0[q] = match rng.below(4) {
+                    0 => rng.below(KNOTS) as f64 / (KNOTS - 1) as f64,
+                    1 => rng.next_f32() as f64 * 1.4 - 0.2,
+                    _ => rng.next_f32() as f64,
+                };
+            }
+            let (h, dp) = p.at8(s);
+            for q in 0..W {
+                let (hq, dq) = p.at(s.0[q]);
+                assert_eq!(
+                    (h.0[q].to_bits(), dp.0[q].to_bits()),
+                    (hq.to_bits(), dq.to_bits()),
+                    "{}",
+                    s.0[q]
+                );
+            }
+        }
     }
 
     #[test]

@@ -22,6 +22,7 @@
 //! allocation) and streams over the lights once to accumulate the normal
 //! equations, then once more for the residual.
 
+mod f8;
 mod kernels;
 mod lobes;
 mod lowrank;
