@@ -8,6 +8,7 @@
 //! chunk's weight buffer, so the per-channel albedo uses the same
 //! observations with the same weights.
 
+use super::f8::F8;
 use super::kernels::solve_sym3;
 use super::plan::*;
 use super::*;
@@ -200,8 +201,10 @@ pub(super) struct Pixel {
     pub(super) obs: Vec<f32>,
     order: Vec<u32>,
     keys: Vec<u64>,
-    /// IRLS: the candidates' `[v, i, w]`.
-    irls: Vec<[f64; 5]>,
+    /// IRLS: each light's candidate lanes of the block (1 / 0), and the
+    /// lanes' final weights.
+    lane_cand: Vec<F8>,
+    lane_w: Vec<F8>,
     pub(super) w: Vec<f64>,
     pub(super) cand: Vec<bool>,
     pub(super) r: Vec<f64>,
@@ -212,7 +215,9 @@ pub(super) struct Pixel {
     pub(super) fit: super::lobes::Fit,
 }
 
-/// Solves every pixel of the chunk with the plan's robust method.
+/// Solves every pixel of the chunk with the plan's robust method: each
+/// pixel ranked and started alone, the IRLS iterations of a block of
+/// [`LANES`] pixels in lanes ([`irls_lanes`]).
 pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
     let n = plan.n();
     for v in [&mut s.gx, &mut s.gy, &mut s.gz, &mut s.count, &mut s.sq] {
@@ -220,44 +225,91 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
     }
     fit(&mut s.ok, mp);
     fit(&mut s.flags, n * mp);
-    let px = &mut s.pixel;
+    let Scratch {
+        pixels,
+        r0,
+        grey,
+        flags,
+        gx,
+        gy,
+        gz,
+        count,
+        ok,
+        sq,
+        pixel: px,
+        ..
+    } = s;
+    let mut out = Answers {
+        gx,
+        gy,
+        gz,
+        count,
+        ok,
+        sq,
+    };
     for buf in [&mut px.w, &mut px.r] {
         fit(buf, n);
     }
     fit(&mut px.obs, n);
     fit(&mut px.cand, n);
-    for j in 0..mp {
-        let result = if s.pixels[j].1 == PADDING {
-            px.w.fill(0.0);
-            None
-        } else {
+    fit(&mut px.lane_cand, n);
+    fit(&mut px.lane_w, n);
+    for b in 0..mp / LANES {
+        // Lanes waiting for their IRLS: the trimmed start and 1 / σ.
+        let mut lanes = IrlsLanes::default();
+        px.lane_cand.fill(F8::default());
+        for q in 0..LANES {
+            let j = b * LANES + q;
+            let result = if pixels[j].1 == PADDING {
+                px.w.fill(0.0);
+                None
+            } else {
+                for k in 0..n {
+                    px.obs[k] = grey[at(n, k, j)];
+                }
+                let (dr, col) = pixels[j];
+                let (starts, len) = prior_starts(plan, plan.row0 + *r0 + dr, col);
+                match solve_pixel(plan, px, &starts[..len]) {
+                    Solved::Done(result) => result,
+                    Solved::Irls(g, sigma) => {
+                        for k in 0..n {
+                            px.lane_cand[k].0[q] = if px.cand[k] { 1.0 } else { 0.0 };
+                        }
+                        for e in 0..3 {
+                            lanes.g[e].0[q] = g[e];
+                        }
+                        lanes.inv.0[q] = 1.0 / sigma;
+                        lanes.active[q] = true;
+                        lanes.used[q] = px.cand.iter().filter(|&&c| c).count();
+                        continue;
+                    }
+                }
+            };
             for k in 0..n {
-                px.obs[k] = s.grey[at(n, k, j)];
+                flags[at(n, k, j)] = px.w[k] as f32;
             }
-            let (dr, col) = s.pixels[j];
-            let (starts, len) = prior_starts(plan, plan.row0 + s.r0 + dr, col);
-            solve_pixel(plan, px, &starts[..len])
-        };
-        for k in 0..n {
-            s.flags[at(n, k, j)] = px.w[k] as f32;
+            out.set(j, result, &px.w);
         }
-        match result {
-            Some((g, count, rms)) => {
-                s.gx[j] = g[0] as f32;
-                s.gy[j] = g[1] as f32;
-                s.gz[j] = g[2] as f32;
-                s.ok[j] = true;
-                s.count[j] = count as f32;
-                s.sq[j] = rms as f32;
+        if !lanes.active.iter().any(|&a| a) {
+            continue;
+        }
+        let block = &grey[b * n * LANES..(b + 1) * n * LANES];
+        let (num, den) = irls_lanes(plan, block, &px.lane_cand, &mut lanes, &mut px.lane_w);
+        for q in 0..LANES {
+            if !lanes.active[q] {
+                continue;
             }
-            None => {
-                s.gx[j] = 0.0;
-                s.gy[j] = 0.0;
-                s.gz[j] = 0.0;
-                s.ok[j] = false;
-                s.count[j] = px.w.iter().filter(|&&w| w > 0.0).count() as f32;
-                s.sq[j] = f32::NAN;
+            let j = b * LANES + q;
+            for k in 0..n {
+                flags[at(n, k, j)] = px.lane_w[k].0[q] as f32;
             }
+            let g = Vector3::new(lanes.g[0].0[q], lanes.g[1].0[q], lanes.g[2].0[q]);
+            let rms = if den.0[q] > 0.0 {
+                (num.0[q] / den.0[q]).sqrt()
+            } else {
+                f64::NAN
+            };
+            out.set(j, Some((g, lanes.used[q], rms)), &px.w);
         }
     }
     if plan.collect_profile {
@@ -267,6 +319,59 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
             .unwrap_or_else(std::sync::PoisonError::into_inner)
             .add(&share);
     }
+}
+
+/// The chunk's per-pixel answers.
+struct Answers<'a> {
+    gx: &'a mut [f32],
+    gy: &'a mut [f32],
+    gz: &'a mut [f32],
+    count: &'a mut [f32],
+    ok: &'a mut [bool],
+    sq: &'a mut [f32],
+}
+
+impl Answers<'_> {
+    /// Pixel `j`'s answer: `Some((g, observations used, RMS residual))`,
+    /// or unsolved (the observations with a weight in `w` counted).
+    fn set(&mut self, j: usize, result: Option<(Vector3<f64>, usize, f64)>, w: &[f64]) {
+        match result {
+            Some((g, count, rms)) => {
+                self.gx[j] = g[0] as f32;
+                self.gy[j] = g[1] as f32;
+                self.gz[j] = g[2] as f32;
+                self.ok[j] = true;
+                self.count[j] = count as f32;
+                self.sq[j] = rms as f32;
+            }
+            None => {
+                self.gx[j] = 0.0;
+                self.gy[j] = 0.0;
+                self.gz[j] = 0.0;
+                self.ok[j] = false;
+                self.count[j] = w.iter().filter(|&&w| w > 0.0).count() as f32;
+                self.sq[j] = f32::NAN;
+            }
+        }
+    }
+}
+
+/// A block's pixels waiting for their IRLS: `g` (the trimmed start, then
+/// the answer), `1 / σ`, which lanes take part, and their candidates'
+/// count.
+#[derive(Default)]
+struct IrlsLanes {
+    g: [F8; 3],
+    inv: F8,
+    active: [bool; LANES],
+    used: [usize; LANES],
+}
+
+/// What [`solve_pixel`] leaves: an answer, or an IRLS to run from `g` with
+/// the residual scale `σ` (the candidates in `px.cand`).
+enum Solved {
+    Done(Option<(Vector3<f64>, usize, f64)>),
+    Irls(Vector3<f64>, f64),
 }
 
 /// `lobes`' second pass: the first pass's normals at the pixel and its four
@@ -307,11 +412,7 @@ fn prior_starts(plan: &Plan, r: usize, c: usize) -> ([Vector3<f64>; 5], usize) {
 
 /// One pixel: `Some((g, observations used, weighted RMS residual))`, and the
 /// final weights in `px.w`. `starts`: `lobes`' second-pass starts.
-fn solve_pixel(
-    plan: &Plan,
-    px: &mut Pixel,
-    starts: &[Vector3<f64>],
-) -> Option<(Vector3<f64>, usize, f64)> {
+fn solve_pixel(plan: &Plan, px: &mut Pixel, starts: &[Vector3<f64>]) -> Solved {
     let n = plan.n();
     // Rank by integer keys: the value's order-preserving bits above the
     // index (ties broken by index, so the ranks are deterministic and every
@@ -370,10 +471,12 @@ fn solve_pixel(
     for &k in &px.order[lo..hi] {
         px.w[k as usize] = 1.0;
     }
-    let g = subset_solve(plan, &px.obs, &px.order[lo..hi])?;
+    let Some(g) = subset_solve(plan, &px.obs, &px.order[lo..hi]) else {
+        return Solved::Done(None);
+    };
     if plan.method == Method::Trimmed {
         let rms = subset_rms(plan, &px.obs, &px.order[lo..hi], &g);
-        return Some((g, hi - lo, rms));
+        return Solved::Done(Some((g, hi - lo, rms)));
     }
 
     // IRLS over the observations above the dark cut.
@@ -406,64 +509,96 @@ fn solve_pixel(
         }
         // A second start: the Lambertian fit on those observations.
         let lambertian = subset_solve(plan, &px.obs, &px.order[zeros..hi]);
-        let (g, rms) = super::lobes::refine(plan, px, g, lambertian, starts, sigma)?;
+        let Some((g, rms)) = super::lobes::refine(plan, px, g, lambertian, starts, sigma) else {
+            return Solved::Done(None);
+        };
         let used = px.cand.iter().filter(|&&c| c).count();
-        return Some((g, used, rms));
+        return Solved::Done(Some((g, used, rms)));
     }
+    Solved::Irls(g, sigma)
+}
+
+/// The IRLS iterations of a block's active lanes ([`LANES`] pixels; `grey`
+/// the block's intensities `[light][lane]`, `cand` each light's candidate
+/// lanes as 1 / 0) from `lanes.g`, with the method's weight `weight(r / σ)`
+/// over the candidates: each step one pass over the lights accumulates
+/// every lane's normal equations. A lane stops when `|Δg| <= tolerance
+/// |g|`, after `max_iterations`, or when its weighted system becomes
+/// singular (keeping its last `g`), as the per-pixel iteration did; the
+/// others go on. Leaves the answers in `lanes.g` and the final weights (of
+/// the last step's pass) in `w`; returns each lane's `Σ w r²` and `Σ w`
+/// at its answer.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma",
+    "x86_64+sse4.1",
+    "aarch64+neon"
+))]
+fn irls_lanes(
+    plan: &Plan,
+    grey: &[f32],
+    cand: &[F8],
+    lanes: &mut IrlsLanes,
+    w: &mut [F8],
+) -> (F8, F8) {
     let c = match plan.method {
         Method::Huber => plan.robust.huber_k,
         Method::Tukey => plan.robust.tukey_c,
         _ => plan.robust.cauchy_c,
     } as f64;
-    // The candidates, gathered contiguously for the reweighting passes.
-    px.irls.clear();
-    for &k in &px.order[lo_irls..] {
-        let (v, i) = (plan.v[k as usize], px.obs[k as usize] as f64);
-        px.irls
-            .push([v[0] as f64, v[1] as f64, v[2] as f64, i, 0.0]);
-    }
-    let g = match plan.method {
-        Method::Cauchy => irls(plan, px, g, sigma, |u| 1.0 / (1.0 + (u / c) * (u / c))),
-        Method::Huber => irls(plan, px, g, sigma, |u| (c / u.abs()).min(1.0)),
-        Method::Tukey => irls(plan, px, g, sigma, |u| {
-            let q = 1.0 - (u / c) * (u / c);
-            if q > 0.0 { q * q } else { 0.0 }
+    let ci = 1.0 / c;
+    match plan.method {
+        Method::Cauchy => irls_steps(plan, grey, cand, lanes, w, |u| {
+            let t = u * ci;
+            F8::splat(1.0) / (t * t + 1.0)
         }),
-        _ => irls(plan, px, g, sigma, |u| 1.0 / u.abs().max(1e-3)),
-    };
-    // The final weights, back in observation order.
-    px.w.fill(0.0);
-    for (t, &k) in px.order[lo_irls..].iter().enumerate() {
-        px.w[k as usize] = px.irls[t][4];
+        Method::Huber => irls_steps(plan, grey, cand, lanes, w, |u| {
+            (F8::splat(c) / u.map(f64::abs)).map(|v| v.min(1.0))
+        }),
+        Method::Tukey => irls_steps(plan, grey, cand, lanes, w, |u| {
+            let t = u * ci;
+            let q = F8::splat(1.0) - t * t;
+            (q * q).where_positive(q)
+        }),
+        _ => irls_steps(plan, grey, cand, lanes, w, |u| {
+            F8::splat(1.0) / u.map(|v| v.abs().max(1e-3))
+        }),
     }
-    let rms = weighted_rms(plan, px, &g);
-    let used = px.cand.iter().filter(|&&c| c).count();
-    Some((g, used, rms))
 }
 
-/// Iteratively reweighted least squares over the gathered candidates
-/// `px.irls` (`[v, i, w]` rows) from `g`, with the weight `weight(r / σ)`:
-/// one pass per step computes the residuals, the weights and the normal
-/// equations. Stops when `|Δg| <= tolerance |g|`, after `max_iterations`,
-/// or when the weighted system becomes singular (keeping the last `g`).
+/// The light `k` of a block: its direction and the lanes' intensities.
 #[inline(always)]
-fn irls(
+fn light(plan: &Plan, grey: &[f32], k: usize) -> ([f64; 3], F8) {
+    let v = plan.v[k];
+    let mut i = F8::default();
+    for (o, &x) in i.0.iter_mut().zip(&grey[k * LANES..(k + 1) * LANES]) {
+        *o = x as f64;
+    }
+    ([v[0] as f64, v[1] as f64, v[2] as f64], i)
+}
+
+#[inline(always)]
+fn irls_steps(
     plan: &Plan,
-    px: &mut Pixel,
-    mut g: Vector3<f64>,
-    sigma: f64,
-    weight: impl Fn(f64) -> f64,
-) -> Vector3<f64> {
-    let inv = 1.0 / sigma;
+    grey: &[f32],
+    cand: &[F8],
+    lanes: &mut IrlsLanes,
+    w: &mut [F8],
+    weight: impl Fn(F8) -> F8,
+) -> (F8, F8) {
+    let n = plan.n();
     let tol = plan.robust.tolerance as f64;
+    let mut active = lanes.active;
+    // The `g` each lane's final weights come from.
+    let mut gw = lanes.g;
     for _ in 0..plan.robust.max_iterations {
-        let (mut a, mut b) = ([0.0f64; 6], [0.0f64; 3]);
-        for row in px.irls.iter_mut() {
-            let [x, y, z, i, _] = *row;
-            let r = x * g[0] + y * g[1] + z * g[2] - i;
-            let w = weight(r * inv);
-            row[4] = w;
-            let (wx, wy, wz) = (w * x, w * y, w * z);
+        let g = lanes.g;
+        let (mut a, mut b) = ([F8::default(); 6], [F8::default(); 3]);
+        for k in 0..n {
+            let ([x, y, z], i) = light(plan, grey, k);
+            let r = g[0] * x + g[1] * y + g[2] * z - i;
+            let wk = weight(r * lanes.inv).where_positive(cand[k]);
+            let (wx, wy, wz) = (wk * x, wk * y, wk * z);
             a[0] += wx * x;
             a[1] += wx * y;
             a[2] += wx * z;
@@ -474,16 +609,42 @@ fn irls(
             b[1] += wy * i;
             b[2] += wz * i;
         }
-        let Some(next) = solve_normal(&a, &b) else {
-            break;
-        };
-        let step = (next - g).norm();
-        g = next;
-        if step <= tol * g.norm() {
+        for q in 0..LANES {
+            if !active[q] {
+                continue;
+            }
+            let gq = Vector3::new(g[0].0[q], g[1].0[q], g[2].0[q]);
+            for e in 0..3 {
+                gw[e].0[q] = gq[e];
+            }
+            let Some(next) = solve_normal(&a.map(|v| v.0[q]), &b.map(|v| v.0[q])) else {
+                active[q] = false;
+                continue;
+            };
+            for e in 0..3 {
+                lanes.g[e].0[q] = next[e];
+            }
+            if (next - gq).norm() <= tol * next.norm() {
+                active[q] = false;
+            }
+        }
+        if !active.iter().any(|&a| a) {
             break;
         }
     }
-    g
+    // The final weights, and the weighted residuals at the answers.
+    let g = lanes.g;
+    let (mut num, mut den) = (F8::default(), F8::default());
+    for k in 0..n {
+        let ([x, y, z], i) = light(plan, grey, k);
+        let rw = gw[0] * x + gw[1] * y + gw[2] * z - i;
+        let wk = weight(rw * lanes.inv).where_positive(cand[k]);
+        w[k] = wk;
+        let r = g[0] * x + g[1] * y + g[2] * z - i;
+        num += wk * r * r;
+        den += wk;
+    }
+    (num, den)
 }
 
 /// The solution of the normal equations `[a] g = b` (`a` the upper triangle
@@ -539,21 +700,6 @@ fn subset_rms(plan: &Plan, obs: &[f32], keep: &[u32], g: &Vector3<f64>) -> f64 {
 fn residuals(plan: &Plan, obs: &[f32], g: &Vector3<f64>, r: &mut [f64]) {
     for ((rk, &i), v) in r.iter_mut().zip(obs).zip(&plan.v) {
         *rk = v[0] as f64 * g[0] + v[1] as f64 * g[1] + v[2] as f64 * g[2] - i as f64;
-    }
-}
-
-/// `sqrt(Σ w r² / Σ w)` with the current weights.
-fn weighted_rms(plan: &Plan, px: &mut Pixel, g: &Vector3<f64>) -> f64 {
-    residuals(plan, &px.obs, g, &mut px.r);
-    let (mut num, mut den) = (0.0, 0.0);
-    for (&w, &r) in px.w.iter().zip(&px.r) {
-        num += w * r * r;
-        den += w;
-    }
-    if den > 0.0 {
-        (num / den).sqrt()
-    } else {
-        f64::NAN
     }
 }
 
