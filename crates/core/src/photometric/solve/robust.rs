@@ -2,11 +2,14 @@
 //! M-estimators (Cauchy, L1, Huber, Tukey's biweight) started from the
 //! trimmed solution.
 //!
-//! Each pixel's `n` observations are copied from the blocked buffer into
-//! per-thread scratch (no allocation per pixel), ranked, and solved with 3x3
-//! weighted normal equations in f64. The final weights are left in the
-//! chunk's weight buffer, so the per-channel albedo uses the same
-//! observations with the same weights.
+//! Each pixel's `n` observations are ranked alone in per-thread scratch (no
+//! allocation per pixel: partial selections at the rank bounds); the
+//! weighted 3x3 normal equations (f64) of a block of [`LANES`] pixels are
+//! then accumulated in lanes ([`F8`]) in one pass over the lights: the
+//! trimmed fit, and each IRLS step, where every lane stops on its own
+//! convergence test. The final weights are left in the chunk's weight
+//! buffer, so the per-channel albedo uses the same observations with the
+//! same weights.
 
 use super::f8::F8;
 use super::kernels::solve_sym3;
@@ -254,6 +257,12 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
     fit(&mut px.cand, n);
     fit(&mut px.lane_cand, n);
     fit(&mut px.lane_w, n);
+    if plan.method == Method::Trimmed {
+        for b in 0..mp / LANES {
+            trimmed_block(plan, px, pixels, grey, flags, &mut out, b);
+        }
+        return;
+    }
     for b in 0..mp / LANES {
         // Lanes waiting for their IRLS: the trimmed start and 1 / σ.
         let mut lanes = IrlsLanes::default();
@@ -319,6 +328,135 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
             .unwrap_or_else(std::sync::PoisonError::into_inner)
             .add(&share);
     }
+}
+
+/// `trimmed` on block `b`: each pixel's kept ranks by two partial
+/// selections, then the least squares of the kept observations of every
+/// lane in one pass over the lights.
+fn trimmed_block(
+    plan: &Plan,
+    px: &mut Pixel,
+    pixels: &[(usize, usize)],
+    grey: &[f32],
+    flags: &mut [f32],
+    out: &mut Answers,
+    b: usize,
+) {
+    let n = plan.n();
+    let block = &grey[b * n * LANES..(b + 1) * n * LANES];
+    px.lane_cand.fill(F8::default());
+    let mut kept = [0usize; LANES];
+    let zero = order_bits(0.0);
+    for q in 0..LANES {
+        if pixels[b * LANES + q].1 == PADDING {
+            continue;
+        }
+        // Exact zeros (attached shadows, values below the quantisation)
+        // are never used; the fractions are of the rest. Ranked by integer
+        // keys: the value's order-preserving bits above the index (ties
+        // broken by index, so the ranks are deterministic).
+        px.keys.resize(n, 0);
+        let mut m = 0;
+        for k in 0..n {
+            // Branch-free: every key is written, the non-zero ones kept.
+            let bits = order_bits(block[k * LANES + q]);
+            px.keys[m] = ((bits as u64) << 32) | k as u64;
+            m += (bits > zero) as usize;
+        }
+        px.keys.truncate(m);
+        let (lo, hi) = plan.robust.ranks(m, true);
+        if lo > 0 && lo < m {
+            px.keys.select_nth_unstable(lo);
+        }
+        if hi > lo && hi < m {
+            px.keys[lo..].select_nth_unstable(hi - lo);
+        }
+        for &key in &px.keys[lo..hi] {
+            px.lane_cand[key as u32 as usize].0[q] = 1.0;
+        }
+        kept[q] = hi - lo;
+    }
+    let flags = &mut flags[b * n * LANES..(b + 1) * n * LANES];
+    let answers = trimmed_lanes(plan, block, &px.lane_cand, flags);
+    for q in 0..LANES {
+        let j = b * LANES + q;
+        match answers[q] {
+            Some((g, rms)) => out.set(j, Some((g, kept[q], rms)), &[]),
+            None => {
+                out.set(j, None, &[]);
+                out.count[j] = kept[q] as f32;
+            }
+        }
+    }
+}
+
+/// The least squares of each lane's observations of weight 1 in `w`
+/// (`block`: the intensities `[light][lane]`; `w`: 0 / 1 per light and
+/// lane), the weights into `flags`: `Some((g, RMS residual))`, `None` if
+/// singular or zero.
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma",
+    "x86_64+sse4.1",
+    "aarch64+neon"
+))]
+fn trimmed_lanes(
+    plan: &Plan,
+    block: &[f32],
+    w: &[F8],
+    flags: &mut [f32],
+) -> [Option<(Vector3<f64>, f64)>; LANES] {
+    let n = plan.n();
+    let (mut a, mut rhs) = ([F8::default(); 6], [F8::default(); 3]);
+    for k in 0..n {
+        let wk = w[k];
+        let i = lanes_f64(block, k);
+        for (f, &wq) in flags[k * LANES..(k + 1) * LANES].iter_mut().zip(&wk.0) {
+            *f = wq as f32;
+        }
+        let (vv, v) = (plan.vv[k], plan.v[k]);
+        for e in 0..6 {
+            a[e] += wk * vv[e] as f64;
+        }
+        let wi = wk * i;
+        for e in 0..3 {
+            rhs[e] += wi * v[e] as f64;
+        }
+    }
+    let mut g = [None; LANES];
+    let mut gl = [F8::default(); 3];
+    for q in 0..LANES {
+        g[q] = solve_normal(&a.map(|v| v.0[q]), &rhs.map(|v| v.0[q]));
+        if let Some(gq) = g[q] {
+            for e in 0..3 {
+                gl[e].0[q] = gq[e];
+            }
+        }
+    }
+    // The RMS residual of the kept observations.
+    let (mut num, mut den) = (F8::default(), F8::default());
+    for k in 0..n {
+        let i = lanes_f64(block, k);
+        let v = plan.v[k];
+        let r = gl[0] * v[0] as f64 + gl[1] * v[1] as f64 + gl[2] * v[2] as f64 - i;
+        num += w[k] * r * r;
+        den += w[k];
+    }
+    let mut answers = [None; LANES];
+    for q in 0..LANES {
+        answers[q] = g[q].map(|g| (g, (num.0[q] / den.0[q]).sqrt()));
+    }
+    answers
+}
+
+/// Light `k`'s intensities of a block (`[light][lane]`) in f64.
+#[inline(always)]
+fn lanes_f64(block: &[f32], k: usize) -> F8 {
+    let mut i = F8::default();
+    for (o, &x) in i.0.iter_mut().zip(&block[k * LANES..(k + 1) * LANES]) {
+        *o = x as f64;
+    }
+    i
 }
 
 /// The chunk's per-pixel answers.
@@ -410,7 +548,9 @@ fn prior_starts(plan: &Plan, r: usize, c: usize) -> ([Vector3<f64>; 5], usize) {
     (out, len)
 }
 
-/// One pixel: `Some((g, observations used, weighted RMS residual))`, and the
+/// One pixel of the IRLS methods (ranked, its trimmed start and residual
+/// scale: the IRLS itself runs in lanes) or of `lobes` (solved here):
+/// `Done(Some((g, observations used, weighted RMS residual)))` with the
 /// final weights in `px.w`. `starts`: `lobes`' second-pass starts.
 fn solve_pixel(plan: &Plan, px: &mut Pixel, starts: &[Vector3<f64>]) -> Solved {
     let n = plan.n();
@@ -449,11 +589,10 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel, starts: &[Vector3<f64>]) -> Solved {
     .1 + zeros;
     // Only the rank ranges are used: partial selections at their bounds
     // (O(n) each) instead of a full sort, and only at the bounds the
-    // method reads (trimmed: its kept ranks; IRLS: also the candidates
+    // method reads (IRLS: the trimmed start's ranks and the candidates
     // above the dark cut; lobes: also the zeros and its own bright cut).
     let mut all = [lo, hi, lo_irls, zeros, hi_fit];
     let cuts = match plan.method {
-        Method::Trimmed => &mut all[..2],
         Method::Lobes => &mut all[..],
         _ => &mut all[..3],
     };
@@ -474,10 +613,6 @@ fn solve_pixel(plan: &Plan, px: &mut Pixel, starts: &[Vector3<f64>]) -> Solved {
     let Some(g) = subset_solve(plan, &px.obs, &px.order[lo..hi]) else {
         return Solved::Done(None);
     };
-    if plan.method == Method::Trimmed {
-        let rms = subset_rms(plan, &px.obs, &px.order[lo..hi], &g);
-        return Solved::Done(Some((g, hi - lo, rms)));
-    }
 
     // IRLS over the observations above the dark cut.
     px.cand.fill(false);
@@ -570,11 +705,7 @@ fn irls_lanes(
 #[inline(always)]
 fn light(plan: &Plan, grey: &[f32], k: usize) -> ([f64; 3], F8) {
     let v = plan.v[k];
-    let mut i = F8::default();
-    for (o, &x) in i.0.iter_mut().zip(&grey[k * LANES..(k + 1) * LANES]) {
-        *o = x as f64;
-    }
-    ([v[0] as f64, v[1] as f64, v[2] as f64], i)
+    ([v[0] as f64, v[1] as f64, v[2] as f64], lanes_f64(grey, k))
 }
 
 #[inline(always)]
@@ -680,21 +811,6 @@ fn subset_solve(plan: &Plan, obs: &[f32], keep: &[u32]) -> Option<Vector3<f64>> 
         }
     }
     solve_normal(&a, &b)
-}
-
-/// `sqrt(Σ_{k ∈ keep} r_k² / |keep|)`.
-fn subset_rms(plan: &Plan, obs: &[f32], keep: &[u32], g: &Vector3<f64>) -> f64 {
-    let mut num = 0.0;
-    for &k in keep {
-        let (v, i) = (plan.v[k as usize], obs[k as usize] as f64);
-        let r = v[0] as f64 * g[0] + v[1] as f64 * g[1] + v[2] as f64 * g[2] - i;
-        num += r * r;
-    }
-    if keep.is_empty() {
-        f64::NAN
-    } else {
-        (num / keep.len() as f64).sqrt()
-    }
 }
 
 fn residuals(plan: &Plan, obs: &[f32], g: &Vector3<f64>, r: &mut [f64]) {
