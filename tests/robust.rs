@@ -368,3 +368,69 @@ fn lobes_profile_learns_a_shared_diffuse_falloff() {
     assert_eq!(one.normals, out.normals);
     assert_eq!(one.albedo, out.albedo);
 }
+
+#[test]
+fn values_a_method_does_not_use_do_not_reach_its_fit() {
+    // A non-finite value where a method does not look (-NaN sorts with the
+    // zeros, which no method uses; +inf as a pixel's brightest, which
+    // `trimmed` cuts) gives exactly the answer a finite value there gives.
+    let scene = scene(0.6, 40.0, true);
+    let (n, h, w, c) = scene.images.dim();
+    let solve_on = |images: &ndarray::Array4<f32>, method: Method| {
+        solve(
+            images.view(),
+            &scene.lights,
+            Some(scene.mask.view()),
+            &SolveOptions {
+                method,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    };
+    let same = |a: &NormalMap, b: &NormalMap, what: &str| {
+        assert_eq!(a.pixels_solved, b.pixels_solved, "{what}");
+        assert_eq!(a.lights_used, b.lights_used, "{what}");
+        let bits = |m: &NormalMap| m.normals.mapv(f32::to_bits);
+        assert_eq!(bits(a), bits(b), "{what}");
+    };
+    let with_first = |v: f32| {
+        let mut s = scene.images.clone();
+        s.slice_mut(ndarray::s![0, .., .., ..]).fill(v);
+        s
+    };
+    let (zero, nan) = (with_first(0.0), with_first(-f32::NAN));
+    for method in [
+        Method::Trimmed,
+        Method::Cauchy,
+        Method::L1,
+        Method::Huber,
+        Method::Tukey,
+    ] {
+        let a = solve_on(&zero, method);
+        assert!(a.pixels_solved > 1000, "{method:?}");
+        same(&a, &solve_on(&nan, method), &format!("{method:?}, -NaN"));
+    }
+    let (mut big, mut inf) = (scene.images.clone(), scene.images.clone());
+    for y in 0..h {
+        for x in 0..w {
+            // `trimmed` cuts the brightest of five or more non-zero values.
+            let lit = (0..n).filter(|&k| scene.images[[k, y, x, 0]] > 0.0).count();
+            if lit < 5 {
+                continue;
+            }
+            let k = (0..n)
+                .max_by(|&a, &b| scene.images[[a, y, x, 0]].total_cmp(&scene.images[[b, y, x, 0]]))
+                .unwrap();
+            for ch in 0..c {
+                big[[k, y, x, ch]] = 1e6;
+                inf[[k, y, x, ch]] = f32::INFINITY;
+            }
+        }
+    }
+    same(
+        &solve_on(&big, Method::Trimmed),
+        &solve_on(&inf, Method::Trimmed),
+        "trimmed, +inf",
+    );
+}

@@ -28,7 +28,7 @@ use super::robust::{MIN_SCALE, Pixel};
 use nalgebra::Vector3;
 
 /// The lobes' exponents `e_j` (a broad sheen and a sharper one).
-/// ([`Basis::eval`] expands these powers by squaring.)
+/// ([`Block::eval`] expands these powers by squaring.)
 pub(super) const EXPONENTS: [i32; 2] = [16, 64];
 
 /// The power `p` of the falloff term `(n · l)^p`. (Measured on DiLiGenT:
@@ -51,10 +51,10 @@ const SCOUT: usize = 3;
 /// The normal has converged when its step is below this (radians).
 const STEP: f64 = 1e-4;
 
-/// Observations per block of the fit's loops ([`F8`] lanes: each loop runs
-/// over blocks of `W` observations with `W` independent partial sums, lane
-/// `q` summing the observations `q, q + W, ...`, so that it vectorises, and
-/// its result does not depend on the instruction set).
+// The fit's loops run over blocks of `W` observations in `F8` lanes, with
+// `W` independent partial sums (lane `q` sums the observations `q, q + W,
+// ...`), so that they vectorise, and their results do not depend on the
+// instruction set.
 use super::f8::{F8, W};
 
 /// Per-thread scratch of the fit, reused across pixels: the fit's

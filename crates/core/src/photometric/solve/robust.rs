@@ -11,7 +11,10 @@
 //! buffer, so the per-channel albedo uses the same observations with the
 //! same weights.
 
-use super::f8::F8;
+use super::f8::{F8, W};
+
+// The lanes of a pixel block are the lanes of an `F8`.
+const _: () = assert!(LANES == W);
 use super::kernels::solve_sym3;
 use super::plan::*;
 use super::*;
@@ -204,8 +207,9 @@ pub(super) struct Pixel {
     pub(super) obs: Vec<f32>,
     order: Vec<u32>,
     keys: Vec<u64>,
-    /// IRLS: each light's candidate lanes of the block (1 / 0), and the
-    /// lanes' final weights.
+    /// Each light's lanes of the block that take part (1 / 0): the IRLS
+    /// candidates, or `trimmed`'s kept observations; and the IRLS lanes'
+    /// final weights.
     lane_cand: Vec<F8>,
     lane_w: Vec<F8>,
     pub(super) w: Vec<f64>,
@@ -410,7 +414,9 @@ fn trimmed_lanes(
     let (mut a, mut rhs) = ([F8::default(); 6], [F8::default(); 3]);
     for k in 0..n {
         let wk = w[k];
-        let i = lanes_f64(block, k);
+        // The intensity selected, not multiplied, by the weight: a value
+        // outside the kept ranks may be infinite or NaN (0 x inf is NaN).
+        let i = lanes_f64(block, k).where_positive(wk);
         for (f, &wq) in flags[k * LANES..(k + 1) * LANES].iter_mut().zip(&wk.0) {
             *f = wq as f32;
         }
@@ -436,7 +442,7 @@ fn trimmed_lanes(
     // The RMS residual of the kept observations.
     let (mut num, mut den) = (F8::default(), F8::default());
     for k in 0..n {
-        let i = lanes_f64(block, k);
+        let i = lanes_f64(block, k).where_positive(w[k]);
         let v = plan.v[k];
         let r = gl[0] * v[0] as f64 + gl[1] * v[1] as f64 + gl[2] * v[2] as f64 - i;
         num += w[k] * r * r;
@@ -726,7 +732,10 @@ fn irls_steps(
         let g = lanes.g;
         let (mut a, mut b) = ([F8::default(); 6], [F8::default(); 3]);
         for k in 0..n {
+            // Non-candidates' intensities selected away (they may be
+            // infinite or NaN: 0 x inf is NaN).
             let ([x, y, z], i) = light(plan, grey, k);
+            let i = i.where_positive(cand[k]);
             let r = g[0] * x + g[1] * y + g[2] * z - i;
             let wk = weight(r * lanes.inv).where_positive(cand[k]);
             let (wx, wy, wz) = (wk * x, wk * y, wk * z);
@@ -768,6 +777,7 @@ fn irls_steps(
     let (mut num, mut den) = (F8::default(), F8::default());
     for k in 0..n {
         let ([x, y, z], i) = light(plan, grey, k);
+        let i = i.where_positive(cand[k]);
         let rw = gw[0] * x + gw[1] * y + gw[2] * z - i;
         let wk = weight(rw * lanes.inv).where_positive(cand[k]);
         w[k] = wk;
