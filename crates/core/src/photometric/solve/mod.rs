@@ -27,6 +27,7 @@ mod kernels;
 mod lobes;
 mod lowrank;
 mod plan;
+mod ranks;
 mod robust;
 
 pub use robust::Robust;

@@ -17,6 +17,7 @@ use super::f8::{F8, W};
 const _: () = assert!(LANES == W);
 use super::kernels::solve_sym3;
 use super::plan::*;
+use super::ranks;
 use super::*;
 
 /// Parameters of the robust methods ([`Method::Trimmed`], the IRLS methods
@@ -207,6 +208,10 @@ pub(super) struct Pixel {
     pub(super) obs: Vec<f32>,
     order: Vec<u32>,
     keys: Vec<u64>,
+    /// `trimmed`: each light's order-preserving bits of the block's lanes,
+    /// and their ranks.
+    bits: Vec<[i32; LANES]>,
+    rank: Vec<[i32; LANES]>,
     /// Each light's lanes of the block that take part (1 / 0): the IRLS
     /// candidates, or `trimmed`'s kept observations; and the IRLS lanes'
     /// final weights.
@@ -334,8 +339,8 @@ pub(super) fn robust(plan: &Plan, s: &mut Scratch, mp: usize) {
     }
 }
 
-/// `trimmed` on block `b`: each pixel's kept ranks by two partial
-/// selections, then the least squares of the kept observations of every
+/// `trimmed` on block `b`: each pixel's kept ranks ([`trimmed_ranks`], all
+/// lanes at once), then the least squares of the kept observations of every
 /// lane in one pass over the lights.
 fn trimmed_block(
     plan: &Plan,
@@ -348,38 +353,11 @@ fn trimmed_block(
 ) {
     let n = plan.n();
     let block = &grey[b * n * LANES..(b + 1) * n * LANES];
-    px.lane_cand.fill(F8::default());
-    let mut kept = [0usize; LANES];
-    let zero = order_bits(0.0);
-    for q in 0..LANES {
-        if pixels[b * LANES + q].1 == PADDING {
-            continue;
-        }
-        // Exact zeros (attached shadows, values below the quantisation)
-        // are never used; the fractions are of the rest. Ranked by integer
-        // keys: the value's order-preserving bits above the index (ties
-        // broken by index, so the ranks are deterministic).
-        px.keys.resize(n, 0);
-        let mut m = 0;
-        for k in 0..n {
-            // Branch-free: every key is written, the non-zero ones kept.
-            let bits = order_bits(block[k * LANES + q]);
-            px.keys[m] = ((bits as u64) << 32) | k as u64;
-            m += (bits > zero) as usize;
-        }
-        px.keys.truncate(m);
-        let (lo, hi) = plan.robust.ranks(m, true);
-        if lo > 0 && lo < m {
-            px.keys.select_nth_unstable(lo);
-        }
-        if hi > lo && hi < m {
-            px.keys[lo..].select_nth_unstable(hi - lo);
-        }
-        for &key in &px.keys[lo..hi] {
-            px.lane_cand[key as u32 as usize].0[q] = 1.0;
-        }
-        kept[q] = hi - lo;
+    let mut live = [false; LANES];
+    for (q, l) in live.iter_mut().enumerate() {
+        *l = pixels[b * LANES + q].1 != PADDING;
     }
+    let kept = trimmed_ranks(&plan.robust, block, live, px);
     let flags = &mut flags[b * n * LANES..(b + 1) * n * LANES];
     let answers = trimmed_lanes(plan, block, &px.lane_cand, flags);
     for q in 0..LANES {
@@ -392,6 +370,124 @@ fn trimmed_block(
             }
         }
     }
+}
+
+/// `trimmed`'s kept observations of each live lane of a block (`block`:
+/// the intensities `[light][lane]`) as 1 / 0 in `cand`, and how many each
+/// lane keeps. Exact zeros (attached shadows, values below the
+/// quantisation) and negatives are never kept; the fractions
+/// ([`Robust::ranks`]) are of the rest. The order is that of the values'
+/// order-preserving bits, ties broken by index (deterministic, every rank
+/// distinct). With AVX2 the ranks are counted in lanes
+/// ([`ranks::count`]: `n²` comparisons of eight lanes, no branch),
+/// elsewhere by two partial selections per pixel (the same kept sets; the
+/// selections' branches are unpredictable, and they were most of
+/// `trimmed`'s time).
+fn trimmed_ranks(
+    robust: &Robust,
+    block: &[f32],
+    live: [bool; LANES],
+    px: &mut Pixel,
+) -> [usize; LANES] {
+    if ranks::available() {
+        kept_by_counts(robust, block, live, px)
+    } else {
+        kept_by_selection(robust, block, live, px)
+    }
+}
+
+/// [`trimmed_ranks`] by the ranks counted in lanes ([`ranks::count`]).
+fn kept_by_counts(
+    robust: &Robust,
+    block: &[f32],
+    live: [bool; LANES],
+    px: &mut Pixel,
+) -> [usize; LANES] {
+    let n = block.len() / LANES;
+    let mut kept = [0usize; LANES];
+    // The bits as signed integers in the same order (`ranks::count`
+    // compares signed), and each lane's non-zero observations.
+    let zero = signed_order_bits(0.0);
+    px.bits.clear();
+    let mut nonzero = [0usize; LANES];
+    for k in 0..n {
+        let mut bk = [0i32; LANES];
+        for q in 0..LANES {
+            bk[q] = signed_order_bits(block[k * LANES + q]);
+            nonzero[q] += (bk[q] > zero) as usize;
+        }
+        px.bits.push(bk);
+    }
+    ranks::count(&px.bits, &mut px.rank);
+    // Each lane's kept ranks among all `n`: its zeros come first.
+    let (mut lo, mut hi) = ([0i32; LANES], [0i32; LANES]);
+    for q in 0..LANES {
+        if live[q] {
+            let (l, h) = robust.ranks(nonzero[q], true);
+            let zeros = n - nonzero[q];
+            (lo[q], hi[q]) = ((l + zeros) as i32, (h + zeros) as i32);
+            kept[q] = h - l;
+        }
+    }
+    px.lane_cand.clear();
+    px.lane_cand.resize(n, F8::default());
+    for (c, r) in px.lane_cand.iter_mut().zip(&px.rank) {
+        for q in 0..LANES {
+            c.0[q] = if r[q] >= lo[q] && r[q] < hi[q] {
+                1.0
+            } else {
+                0.0
+            };
+        }
+    }
+    kept
+}
+
+/// [`trimmed_ranks`] by two partial selections per pixel.
+fn kept_by_selection(
+    robust: &Robust,
+    block: &[f32],
+    live: [bool; LANES],
+    px: &mut Pixel,
+) -> [usize; LANES] {
+    let n = block.len() / LANES;
+    px.lane_cand.clear();
+    px.lane_cand.resize(n, F8::default());
+    let mut kept = [0usize; LANES];
+    let zero = order_bits(0.0);
+    for q in 0..LANES {
+        if !live[q] {
+            continue;
+        }
+        // Integer keys: the value's order-preserving bits above the index.
+        px.keys.resize(n, 0);
+        let mut m = 0;
+        for k in 0..n {
+            // Branch-free: every key is written, the non-zero ones kept.
+            let bits = order_bits(block[k * LANES + q]);
+            px.keys[m] = ((bits as u64) << 32) | k as u64;
+            m += (bits > zero) as usize;
+        }
+        px.keys.truncate(m);
+        let (lo, hi) = robust.ranks(m, true);
+        if lo > 0 && lo < m {
+            px.keys.select_nth_unstable(lo);
+        }
+        if hi > lo && hi < m {
+            px.keys[lo..].select_nth_unstable(hi - lo);
+        }
+        for &key in &px.keys[lo..hi] {
+            px.lane_cand[key as u32 as usize].0[q] = 1.0;
+        }
+        kept[q] = hi - lo;
+    }
+    kept
+}
+
+/// [`order_bits`] as a signed integer in the same order.
+#[inline(always)]
+fn signed_order_bits(v: f32) -> i32 {
+    (order_bits(v) ^ 0x8000_0000) as i32
 }
 
 /// The least squares of each lane's observations of weight 1 in `w`
@@ -832,6 +928,65 @@ fn residuals(plan: &Plan, obs: &[f32], g: &Vector3<f64>, r: &mut [f64]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The ranks counted in lanes keep what the partial selections keep:
+    /// ties (few distinct values), zeros of both signs, negatives,
+    /// infinities and NaNs of both signs, dead lanes, any length.
+    #[test]
+    fn the_lane_ranks_keep_what_the_selections_keep() {
+        let values = [
+            0.0f32,
+            -0.0,
+            0.25,
+            0.5,
+            0.5,
+            1.0,
+            -1.0,
+            3.0,
+            1e-40,
+            f32::INFINITY,
+            f32::NAN,
+            -f32::NAN,
+            f32::NEG_INFINITY,
+        ];
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let (mut a, mut b) = (Pixel::default(), Pixel::default());
+        for case in 0..400 {
+            let n = 1 + (next() % 130) as usize;
+            let distinct = 1 + (next() % values.len() as u64) as usize;
+            let block: Vec<f32> = (0..n * LANES)
+                .map(|_| {
+                    let r = next();
+                    if r % 3 == 0 {
+                        values[(r >> 8) as usize % distinct]
+                    } else {
+                        (r >> 40) as f32 / 1024.0 - 2.0
+                    }
+                })
+                .collect();
+            let mut live = [true; LANES];
+            live[(next() % LANES as u64) as usize] = case % 2 == 0;
+            let robust = Robust {
+                trim_dark: (next() % 5) as f32 / 10.0,
+                trim_bright: (next() % 5) as f32 / 10.0,
+                ..Robust::default()
+            };
+            let counted = trimmed_ranks(&robust, &block, live, &mut a);
+            let selected = kept_by_selection(&robust, &block, live, &mut b);
+            assert_eq!(counted, selected, "case {case}: n {n}");
+            assert_eq!(a.lane_cand, b.lane_cand, "case {case}: n {n}");
+            for q in 0..LANES {
+                let marked = a.lane_cand.iter().filter(|c| c.0[q] > 0.0).count();
+                assert_eq!(marked, counted[q], "case {case}: lane {q}");
+            }
+        }
+    }
 
     #[test]
     fn order_bits_sort_as_total_cmp() {
