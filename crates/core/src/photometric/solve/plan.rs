@@ -14,6 +14,9 @@ pub(super) struct Plan {
     pub(super) v: Vec<[f32; 3]>,
     /// Outer products `v vᵀ` (xx, xy, xz, yy, yz, zz) per light.
     pub(super) vv: Vec<[f32; 6]>,
+    /// `v` and `vv` widened to f64 (the lane kernels of `trimmed` and IRLS).
+    pub(super) v_wide: Vec<[f64; 3]>,
+    pub(super) vv_wide: Vec<[f64; 6]>,
     /// `(vx, vy, vz, 1)` as f64 for the least-squares kernel.
     pub(super) coef64: Vec<[f64; 4]>,
     /// `1 / e_kc`, per light and channel (1 where no intensities are given).
@@ -58,10 +61,12 @@ impl Plan {
             .iter()
             .map(|d| [d[0] as f32, d[1] as f32, d[2] as f32])
             .collect();
-        let vv = v
+        let vv: Vec<[f32; 6]> = v
             .iter()
             .map(|&[x, y, z]| [x * x, x * y, x * z, y * y, y * z, z * z])
             .collect();
+        let v_wide = v.iter().map(|d| d.map(f64::from)).collect();
+        let vv_wide = vv.iter().map(|d| d.map(f64::from)).collect();
         let coef64 = lights
             .directions()
             .iter()
@@ -97,6 +102,8 @@ impl Plan {
             per_channel: opts.colour == ColourMode::PerChannel && channels == 3,
             v,
             vv,
+            v_wide,
+            vv_wide,
             coef64,
             inv,
             inv_grey,

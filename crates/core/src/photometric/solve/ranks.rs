@@ -4,9 +4,12 @@
 //! by index. `n²` comparisons of eight lanes and no branch, where a partial
 //! selection per pixel spends its time in mispredicted branches.
 //!
-//! The `unsafe` here is the one call of the `#[target_feature]` kernel
-//! after the CPU was checked at run time; loads and stores are `bytemuck`
-//! casts of arrays (no raw pointer).
+//! Two kernels: AVX2 (one observation's eight lanes per vector) and
+//! AVX-512 (two observations per vector against each other observation
+//! stored twice: half the instructions). Integer counts, so both give the
+//! same ranks. The `unsafe` here is the call of a `#[target_feature]`
+//! kernel after the CPU was checked at run time; loads and stores are
+//! `bytemuck` casts of arrays (no raw pointer).
 #![allow(unsafe_code)]
 
 use super::plan::LANES;
@@ -29,9 +32,20 @@ pub(super) fn available() -> bool {
 ///
 /// # Panics
 /// If [`available`] is false (a caller checks it first).
-pub(super) fn count(bits: &[[i32; LANES]], rank: &mut Vec<[i32; LANES]>) {
+/// `pairs` is scratch (the AVX-512 kernel's doubled observations).
+pub(super) fn count(
+    bits: &[[i32; LANES]],
+    rank: &mut Vec<[i32; LANES]>,
+    pairs: &mut Vec<[i32; 2 * LANES]>,
+) {
     rank.clear();
     rank.resize(bits.len(), [0; LANES]);
+    #[cfg(target_arch = "x86_64")]
+    if avx512::available() && !forced_avx2() {
+        // SAFETY: AVX-512F is present (checked just now).
+        unsafe { avx512::count(bits, rank, pairs) };
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     if available() {
         // SAFETY: AVX2 is present (checked just now).
@@ -39,6 +53,101 @@ pub(super) fn count(bits: &[[i32; LANES]], rank: &mut Vec<[i32; LANES]>) {
         return;
     }
     panic!("ranks::count needs AVX2: check ranks::available() first");
+}
+
+/// Tests run the AVX2 kernel on an AVX-512 machine too.
+#[cfg(test)]
+fn forced_avx2() -> bool {
+    FORCE_AVX2.with(std::cell::Cell::get)
+}
+
+#[cfg(not(test))]
+#[inline(always)]
+fn forced_avx2() -> bool {
+    false
+}
+
+#[cfg(test)]
+thread_local! {
+    pub(super) static FORCE_AVX2: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::LANES;
+    use std::arch::x86_64::*;
+
+    /// Whether the kernel can run here.
+    pub(super) fn available() -> bool {
+        is_x86_feature_detected!("avx512f")
+    }
+
+    /// Observations `k` and `k + 1` of every lane in one vector (the
+    /// low and the high eight lanes) against observation `j` stored twice:
+    /// `j` in `0..=k` counts where `b_j > b_k*` (for `k` itself `b_k > b_k`
+    /// is false; for `k + 1` it is before), `j` in `k + 1..n` where `b_k* >
+    /// b_j` (likewise). One masked comparison and one masked subtraction of
+    /// sixteen lanes per `j`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) fn count(
+        bits: &[[i32; LANES]],
+        rank: &mut [[i32; LANES]],
+        pairs: &mut Vec<[i32; 2 * LANES]>,
+    ) {
+        let n = bits.len();
+        pairs.clear();
+        pairs.extend(bits.iter().map(|b| {
+            let half: __m256i = bytemuck::cast(*b);
+            bytemuck::cast::<__m512i, [i32; 2 * LANES]>(_mm512_broadcast_i64x4(half))
+        }));
+        let ones = _mm512_set1_epi32(1);
+        let mut k = 0;
+        while k < n {
+            // The last observation of an odd `n` pairs with itself; its
+            // second copy is not stored.
+            let k1 = (k + 1).min(n - 1);
+            let (lo, hi): (__m256i, __m256i) = (bytemuck::cast(bits[k]), bytemuck::cast(bits[k1]));
+            let bk = _mm512_inserti64x4::<1>(_mm512_castsi256_si512(lo), hi);
+            let (mut a0, mut a1) = (_mm512_setzero_si512(), _mm512_setzero_si512());
+            let mut two = pairs[..=k].chunks_exact(2);
+            for p in &mut two {
+                let m0 = _mm512_cmpgt_epi32_mask(bytemuck::cast(p[0]), bk);
+                let m1 = _mm512_cmpgt_epi32_mask(bytemuck::cast(p[1]), bk);
+                a0 = _mm512_mask_add_epi32(a0, m0, a0, ones);
+                a1 = _mm512_mask_add_epi32(a1, m1, a1, ones);
+            }
+            for p in two.remainder() {
+                let m = _mm512_cmpgt_epi32_mask(bytemuck::cast(*p), bk);
+                a0 = _mm512_mask_add_epi32(a0, m, a0, ones);
+            }
+            let (mut c0, mut c1) = (_mm512_setzero_si512(), _mm512_setzero_si512());
+            let mut two = pairs[k + 1..].chunks_exact(2);
+            for p in &mut two {
+                let m0 = _mm512_cmpgt_epi32_mask(bk, bytemuck::cast(p[0]));
+                let m1 = _mm512_cmpgt_epi32_mask(bk, bytemuck::cast(p[1]));
+                c0 = _mm512_mask_add_epi32(c0, m0, c0, ones);
+                c1 = _mm512_mask_add_epi32(c1, m1, c1, ones);
+            }
+            for p in two.remainder() {
+                let m = _mm512_cmpgt_epi32_mask(bk, bytemuck::cast(*p));
+                c0 = _mm512_mask_add_epi32(c0, m, c0, ones);
+            }
+            // rank = k* - #greater before + #less after.
+            let mut base = [k as i32; 2 * LANES];
+            base[LANES..].fill(k1 as i32);
+            let greater = _mm512_add_epi32(a0, a1);
+            let less = _mm512_add_epi32(c0, c1);
+            let r: [i32; 2 * LANES] = bytemuck::cast(_mm512_add_epi32(
+                _mm512_sub_epi32(bytemuck::cast(base), greater),
+                less,
+            ));
+            rank[k].copy_from_slice(&r[..LANES]);
+            if k1 > k {
+                rank[k1].copy_from_slice(&r[LANES..]);
+            }
+            k += 2;
+        }
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -85,6 +194,53 @@ mod avx2 {
             let after = _mm256_add_epi32(c0, c1);
             let r = _mm256_sub_epi32(_mm256_add_epi32(_mm256_set1_epi32(k as i32), before), after);
             *out = bytemuck::cast(r);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Both kernels give every observation its rank by the definition
+    /// (ties by index), for odd and even lengths and many ties.
+    #[test]
+    fn the_kernels_count_the_ranks() {
+        if !available() {
+            return;
+        }
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let (mut rank, mut pairs) = (Vec::new(), Vec::new());
+        for case in 0..200 {
+            let n = 1 + (next() % 140) as usize;
+            let spread = [3u64, 50, u32::MAX as u64][case % 3];
+            let bits: Vec<[i32; LANES]> = (0..n)
+                .map(|_| std::array::from_fn(|_| (next() % spread) as u32 as i32 ^ i32::MIN))
+                .collect();
+            for avx2 in [false, true] {
+                FORCE_AVX2.with(|f| f.set(avx2));
+                count(&bits, &mut rank, &mut pairs);
+                for k in 0..n {
+                    for q in 0..LANES {
+                        let want = (0..n)
+                            .filter(|&j| {
+                                bits[j][q] < bits[k][q] || (bits[j][q] == bits[k][q] && j < k)
+                            })
+                            .count() as i32;
+                        assert_eq!(
+                            rank[k][q], want,
+                            "case {case} n {n} avx2 {avx2} k {k} q {q}"
+                        );
+                    }
+                }
+            }
+            FORCE_AVX2.with(|f| f.set(false));
         }
     }
 }

@@ -212,6 +212,7 @@ pub(super) struct Pixel {
     /// and their ranks.
     bits: Vec<[i32; LANES]>,
     rank: Vec<[i32; LANES]>,
+    pairs: Vec<[i32; 2 * LANES]>,
     /// Each light's lanes of the block that take part (1 / 0): the IRLS
     /// candidates, or `trimmed`'s kept observations; and the IRLS lanes'
     /// final weights.
@@ -397,6 +398,10 @@ fn trimmed_ranks(
 }
 
 /// [`trimmed_ranks`] by the ranks counted in lanes ([`ranks::count`]).
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma",
+))]
 fn kept_by_counts(
     robust: &Robust,
     block: &[f32],
@@ -409,16 +414,20 @@ fn kept_by_counts(
     // compares signed), and each lane's non-zero observations.
     let zero = signed_order_bits(0.0);
     px.bits.clear();
-    let mut nonzero = [0usize; LANES];
-    for k in 0..n {
-        let mut bk = [0i32; LANES];
+    px.bits.extend(block.chunks_exact(LANES).map(|c| {
+        let mut b = [0i32; LANES];
         for q in 0..LANES {
-            bk[q] = signed_order_bits(block[k * LANES + q]);
-            nonzero[q] += (bk[q] > zero) as usize;
+            b[q] = signed_order_bits(c[q]);
         }
-        px.bits.push(bk);
+        b
+    }));
+    let mut nonzero = [0usize; LANES];
+    for b in &px.bits {
+        for q in 0..LANES {
+            nonzero[q] += (b[q] > zero) as usize;
+        }
     }
-    ranks::count(&px.bits, &mut px.rank);
+    ranks::count(&px.bits, &mut px.rank, &mut px.pairs);
     // Each lane's kept ranks among all `n`: its zeros come first.
     let (mut lo, mut hi) = ([0i32; LANES], [0i32; LANES]);
     for q in 0..LANES {
@@ -484,10 +493,12 @@ fn kept_by_selection(
     kept
 }
 
-/// [`order_bits`] as a signed integer in the same order.
+/// [`order_bits`] as a signed integer in the same order (branch-free: a
+/// negative value's bits below the sign flipped).
 #[inline(always)]
 fn signed_order_bits(v: f32) -> i32 {
-    (order_bits(v) ^ 0x8000_0000) as i32
+    let s = v.to_bits() as i32;
+    s ^ (((s >> 31) as u32) >> 1) as i32
 }
 
 /// The least squares of each lane's observations of weight 1 in `w`
@@ -516,13 +527,13 @@ fn trimmed_lanes(
         for (f, &wq) in flags[k * LANES..(k + 1) * LANES].iter_mut().zip(&wk.0) {
             *f = wq as f32;
         }
-        let (vv, v) = (plan.vv[k], plan.v[k]);
+        let (vv, v) = (&plan.vv_wide[k], &plan.v_wide[k]);
         for e in 0..6 {
-            a[e] += wk * vv[e] as f64;
+            a[e] += wk * vv[e];
         }
         let wi = wk * i;
         for e in 0..3 {
-            rhs[e] += wi * v[e] as f64;
+            rhs[e] += wi * v[e];
         }
     }
     let mut g = [None; LANES];
@@ -539,8 +550,8 @@ fn trimmed_lanes(
     let (mut num, mut den) = (F8::default(), F8::default());
     for k in 0..n {
         let i = lanes_f64(block, k).where_positive(w[k]);
-        let v = plan.v[k];
-        let r = gl[0] * v[0] as f64 + gl[1] * v[1] as f64 + gl[2] * v[2] as f64 - i;
+        let v = &plan.v_wide[k];
+        let r = gl[0] * v[0] + gl[1] * v[1] + gl[2] * v[2] - i;
         num += w[k] * r * r;
         den += w[k];
     }
@@ -806,8 +817,7 @@ fn irls_lanes(
 /// The light `k` of a block: its direction and the lanes' intensities.
 #[inline(always)]
 fn light(plan: &Plan, grey: &[f32], k: usize) -> ([f64; 3], F8) {
-    let v = plan.v[k];
-    ([v[0] as f64, v[1] as f64, v[2] as f64], lanes_f64(grey, k))
+    (plan.v_wide[k], lanes_f64(grey, k))
 }
 
 #[inline(always)]
@@ -1005,6 +1015,16 @@ mod tests {
         by_bits.sort_by_key(|&x| order_bits(x));
         v.sort_by(f32::total_cmp);
         assert_eq!(v.map(f32::to_bits), by_bits.map(f32::to_bits));
+        for x in v
+            .into_iter()
+            .chain([f32::NAN, -f32::NAN, f32::NEG_INFINITY, -0.0])
+        {
+            assert_eq!(
+                signed_order_bits(x),
+                (order_bits(x) ^ 0x8000_0000) as i32,
+                "{x}"
+            );
+        }
     }
 
     #[test]
