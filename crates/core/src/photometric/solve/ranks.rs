@@ -7,8 +7,8 @@
 //! Two kernels: AVX2 (one observation's eight lanes per vector) and
 //! AVX-512 (two observations per vector against each other observation
 //! stored twice: half the instructions). Integer counts, so both give the
-//! same ranks. The `unsafe` here is the call of a `#[target_feature]`
-//! kernel after the CPU was checked at run time; loads and stores are
+//! same ranks. The `unsafe` here is the two calls of a `#[target_feature]`
+//! kernel, each after the CPU was checked at run time; loads and stores are
 //! `bytemuck` casts of arrays (no raw pointer).
 #![allow(unsafe_code)]
 
@@ -28,11 +28,11 @@ pub(super) fn available() -> bool {
 
 /// Each observation's rank in its lane (`bits`: `[light][lane]`) into
 /// `rank` (resized to `bits.len()`): `Σ_{j<k} [b_j <= b_k] + Σ_{j>k}
-/// [b_j < b_k]`, every rank of a lane distinct.
+/// [b_j < b_k]`, every rank of a lane distinct. `pairs` is scratch (the
+/// AVX-512 kernel's doubled observations).
 ///
 /// # Panics
 /// If [`available`] is false (a caller checks it first).
-/// `pairs` is scratch (the AVX-512 kernel's doubled observations).
 pub(super) fn count(
     bits: &[[i32; LANES]],
     rank: &mut Vec<[i32; LANES]>,
@@ -52,6 +52,7 @@ pub(super) fn count(
         unsafe { avx2::count(bits, rank) };
         return;
     }
+    let _ = pairs;
     panic!("ranks::count needs AVX2: check ranks::available() first");
 }
 
@@ -61,7 +62,7 @@ fn forced_avx2() -> bool {
     FORCE_AVX2.with(std::cell::Cell::get)
 }
 
-#[cfg(not(test))]
+#[cfg(all(not(test), target_arch = "x86_64"))]
 #[inline(always)]
 fn forced_avx2() -> bool {
     false
@@ -86,8 +87,8 @@ mod avx512 {
     /// low and the high eight lanes) against observation `j` stored twice:
     /// `j` in `0..=k` counts where `b_j > b_k*` (for `k` itself `b_k > b_k`
     /// is false; for `k + 1` it is before), `j` in `k + 1..n` where `b_k* >
-    /// b_j` (likewise). One masked comparison and one masked subtraction of
-    /// sixteen lanes per `j`.
+    /// b_j` (likewise). One comparison into a mask and one masked addition
+    /// of sixteen lanes per `j`.
     #[target_feature(enable = "avx512f")]
     pub(super) fn count(
         bits: &[[i32; LANES]],
@@ -170,7 +171,8 @@ mod avx2 {
     /// two chains.
     #[target_feature(enable = "avx2")]
     pub(super) fn count(bits: &[[i32; LANES]], rank: &mut [[i32; LANES]]) {
-        for (k, out) in rank.iter_mut().enumerate().take(bits.len()) {
+        debug_assert_eq!(rank.len(), bits.len());
+        for (k, out) in rank.iter_mut().enumerate() {
             let bk = load(&bits[k]);
             let (mut a0, mut a1) = (_mm256_setzero_si256(), _mm256_setzero_si256());
             let mut pairs = bits[..k].chunks_exact(2);
@@ -202,13 +204,24 @@ mod avx2 {
 mod tests {
     use super::*;
 
-    /// Both kernels give every observation its rank by the definition
-    /// (ties by index), for odd and even lengths and many ties.
+    /// The kernels this machine has (AVX2; AVX-512 too if present) give
+    /// every observation its rank by the definition (ties by index), for
+    /// odd and even lengths and many ties.
     #[test]
     fn the_kernels_count_the_ranks() {
         if !available() {
+            eprintln!("no AVX2 here: the rank kernels are not used, not tested");
             return;
         }
+        #[cfg(target_arch = "x86_64")]
+        let kernels: &[bool] = if avx512::available() {
+            &[false, true]
+        } else {
+            eprintln!("no AVX-512 here: only the AVX2 kernel is tested");
+            &[true]
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let kernels: &[bool] = &[];
         let mut state = 0x9e37_79b9_7f4a_7c15u64;
         let mut next = move || {
             state ^= state << 13;
@@ -223,7 +236,7 @@ mod tests {
             let bits: Vec<[i32; LANES]> = (0..n)
                 .map(|_| std::array::from_fn(|_| (next() % spread) as u32 as i32 ^ i32::MIN))
                 .collect();
-            for avx2 in [false, true] {
+            for &avx2 in kernels {
                 FORCE_AVX2.with(|f| f.set(avx2));
                 count(&bits, &mut rank, &mut pairs);
                 for k in 0..n {

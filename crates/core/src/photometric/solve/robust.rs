@@ -209,7 +209,7 @@ pub(super) struct Pixel {
     order: Vec<u32>,
     keys: Vec<u64>,
     /// `trimmed`: each light's order-preserving bits of the block's lanes,
-    /// and their ranks.
+    /// their ranks, and the AVX-512 kernel's doubled bits.
     bits: Vec<[i32; LANES]>,
     rank: Vec<[i32; LANES]>,
     pairs: Vec<[i32; 2 * LANES]>,
@@ -939,11 +939,17 @@ fn residuals(plan: &Plan, obs: &[f32], g: &Vector3<f64>, r: &mut [f64]) {
 mod tests {
     use super::*;
 
-    /// The ranks counted in lanes keep what the partial selections keep:
+    /// The ranks counted in lanes keep what the partial selections keep,
+    /// with each kernel this machine has (AVX2; AVX-512 too if present):
     /// ties (few distinct values), zeros of both signs, negatives,
-    /// infinities and NaNs of both signs, dead lanes, any length.
+    /// infinities and NaNs of both signs, dead lanes, lanes with no or one
+    /// usable observation, lengths 1 to 130.
     #[test]
     fn the_lane_ranks_keep_what_the_selections_keep() {
+        if !ranks::available() {
+            eprintln!("no AVX2 here: the lane ranks are not used, not tested");
+            return;
+        }
         let values = [
             0.0f32,
             -0.0,
@@ -966,7 +972,31 @@ mod tests {
             state ^= state << 17;
             state
         };
-        let (mut a, mut b) = (Pixel::default(), Pixel::default());
+        let mut cases = Vec::new();
+        // Short stacks, one kind of lane each: all zero, one usable, all
+        // tied, rising, falling, alternate zeros, -0.0s, a NaN.
+        for n in 1..=6 {
+            let block: Vec<f32> = (0..n * LANES)
+                .map(|i| {
+                    let (k, q) = (i / LANES, i % LANES);
+                    match q {
+                        0 => 0.0,
+                        1 if k == n - 1 => 2.0,
+                        1 => -1.0,
+                        2 => 1.0,
+                        3 => k as f32 + 1.0,
+                        4 => (n - k) as f32,
+                        5 if k % 2 == 0 => 0.0,
+                        5 => k as f32,
+                        6 if k % 2 == 1 => -0.0,
+                        6 => 0.5,
+                        _ if k == 0 => f32::NAN,
+                        _ => k as f32,
+                    }
+                })
+                .collect();
+            cases.push((block, [true; LANES], Robust::default()));
+        }
         for case in 0..400 {
             let n = 1 + (next() % 130) as usize;
             let distinct = 1 + (next() % values.len() as u64) as usize;
@@ -987,13 +1017,31 @@ mod tests {
                 trim_bright: (next() % 5) as f32 / 10.0,
                 ..Robust::default()
             };
-            let counted = trimmed_ranks(&robust, &block, live, &mut a);
-            let selected = kept_by_selection(&robust, &block, live, &mut b);
-            assert_eq!(counted, selected, "case {case}: n {n}");
-            assert_eq!(a.lane_cand, b.lane_cand, "case {case}: n {n}");
-            for q in 0..LANES {
-                let marked = a.lane_cand.iter().filter(|c| c.0[q] > 0.0).count();
-                assert_eq!(marked, counted[q], "case {case}: lane {q}");
+            cases.push((block, live, robust));
+        }
+        let (mut a, mut b) = (Pixel::default(), Pixel::default());
+        for (case, (block, live, robust)) in cases.iter().enumerate() {
+            let n = block.len() / LANES;
+            let selected = kept_by_selection(robust, block, *live, &mut b);
+            for avx2 in [true, false] {
+                ranks::FORCE_AVX2.with(|f| f.set(avx2));
+                let counted = kept_by_counts(robust, block, *live, &mut a);
+                assert_eq!(counted, selected, "case {case}: n {n} avx2 {avx2}");
+                assert_eq!(a.lane_cand, b.lane_cand, "case {case}: n {n} avx2 {avx2}");
+                for q in 0..LANES {
+                    let marked = a.lane_cand.iter().filter(|c| c.0[q] > 0.0).count();
+                    assert_eq!(marked, counted[q], "case {case}: lane {q}");
+                }
+            }
+            ranks::FORCE_AVX2.with(|f| f.set(false));
+            // The short stacks: what each kind of lane keeps.
+            if case < 6 {
+                assert_eq!(selected[0], 0, "all zero, n {n}");
+                assert_eq!(selected[1], 1, "one usable, n {n}");
+                assert_eq!(
+                    selected[2],
+                    robust.ranks(n, true).1 - robust.ranks(n, true).0
+                );
             }
         }
     }
