@@ -98,9 +98,12 @@ pub fn write_png(path: &Path, data: ArrayView3<'_, f32>, bits: u8) -> Result<()>
     let bytes: Vec<u8> = if bits == 8 {
         data.iter().map(|&v| quantise(v, 255.0) as u8).collect()
     } else {
-        data.iter()
-            .flat_map(|&v| (quantise(v, 65535.0) as u16).to_ne_bytes())
-            .collect()
+        // Sized once (a `flat_map` collect grows the vector as it goes).
+        let mut bytes = vec![0u8; data.len() * 2];
+        for (o, &v) in bytes.chunks_exact_mut(2).zip(data.iter()) {
+            o.copy_from_slice(&(quantise(v, 65535.0) as u16).to_ne_bytes());
+        }
+        bytes
     };
     encode_png(path, &bytes, (w, h), color)
 }
