@@ -46,6 +46,16 @@ const ROBUST: [Method; 7] = [
     Method::Lobes,
 ];
 
+/// The methods that rank each pixel's observations (trimming, and the
+/// IRLS methods started from it).
+const RANKED: [Method; 5] = [
+    Method::Trimmed,
+    Method::Cauchy,
+    Method::L1,
+    Method::Huber,
+    Method::Tukey,
+];
+
 fn run(scene: &Scene, method: Method) -> (NormalMap, f64) {
     run_with(
         scene,
@@ -115,14 +125,7 @@ fn robust_methods_are_exact_on_lambertian_pixels_without_shadows() {
         )
         .map_collect(|&m, &l| m && l);
     assert!(lit.iter().filter(|&&v| v).count() > 500);
-    for method in [
-        Method::Trimmed,
-        Method::Cauchy,
-        Method::L1,
-        Method::Huber,
-        Method::Tukey,
-        Method::Lobes,
-    ] {
+    for method in RANKED.into_iter().chain([Method::Lobes]) {
         let (out, _) = run(&scene, method);
         let e = angular_error(out.normals.view(), scene.normals.view(), Some(lit.view())).unwrap();
         let s = error_stats(e.iter()).unwrap();
@@ -400,13 +403,7 @@ fn values_a_method_does_not_use_do_not_reach_its_fit() {
         s
     };
     let (zero, nan) = (with_first(0.0), with_first(-f32::NAN));
-    for method in [
-        Method::Trimmed,
-        Method::Cauchy,
-        Method::L1,
-        Method::Huber,
-        Method::Tukey,
-    ] {
+    for method in RANKED {
         let a = solve_on(&zero, method);
         assert!(a.pixels_solved > 1000, "{method:?}");
         same(&a, &solve_on(&nan, method), &format!("{method:?}, -NaN"));

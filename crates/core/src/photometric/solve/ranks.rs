@@ -73,6 +73,17 @@ thread_local! {
     pub(super) static FORCE_AVX2: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
+/// The tests' pseudo-random numbers (xorshift64, from a non-zero seed).
+#[cfg(test)]
+pub(super) fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use super::LANES;
@@ -222,13 +233,7 @@ mod tests {
         };
         #[cfg(not(target_arch = "x86_64"))]
         let kernels: &[bool] = &[];
-        let mut state = 0x9e37_79b9_7f4a_7c15u64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
+        let mut next = xorshift(0x9e37_79b9_7f4a_7c15);
         let (mut rank, mut pairs) = (Vec::new(), Vec::new());
         for case in 0..200 {
             let n = 1 + (next() % 140) as usize;

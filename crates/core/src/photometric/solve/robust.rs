@@ -439,8 +439,8 @@ fn kept_by_counts(
         }
     }
     px.lane_cand.clear();
-    px.lane_cand.resize(n, F8::default());
-    for (c, r) in px.lane_cand.iter_mut().zip(&px.rank) {
+    px.lane_cand.extend(px.rank.iter().map(|r| {
+        let mut c = F8::default();
         for q in 0..LANES {
             c.0[q] = if r[q] >= lo[q] && r[q] < hi[q] {
                 1.0
@@ -448,7 +448,8 @@ fn kept_by_counts(
                 0.0
             };
         }
-    }
+        c
+    }));
     kept
 }
 
@@ -965,13 +966,7 @@ mod tests {
             -f32::NAN,
             f32::NEG_INFINITY,
         ];
-        let mut state = 0x2545_f491_4f6c_dd1du64;
-        let mut next = move || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            state
-        };
+        let mut next = ranks::xorshift(0x2545_f491_4f6c_dd1d);
         let mut cases = Vec::new();
         // Short stacks, one kind of lane each: all zero, one usable, all
         // tied, rising, falling, alternate zeros, -0.0s, a NaN.
@@ -1003,7 +998,7 @@ mod tests {
             let block: Vec<f32> = (0..n * LANES)
                 .map(|_| {
                     let r = next();
-                    if r % 3 == 0 {
+                    if r.is_multiple_of(3) {
                         values[(r >> 8) as usize % distinct]
                     } else {
                         (r >> 40) as f32 / 1024.0 - 2.0
