@@ -14,9 +14,9 @@ pub(super) struct Plan {
     pub(super) v: Vec<[f32; 3]>,
     /// Outer products `v vᵀ` (xx, xy, xz, yy, yz, zz) per light.
     pub(super) vv: Vec<[f32; 6]>,
-    /// `v` widened to f64 (the lane kernels of `trimmed` and IRLS).
+    /// `v` widened to f64 (the robust methods' f64 sums).
     pub(super) v_wide: Vec<[f64; 3]>,
-    /// `vv` widened to f64 (`trimmed`'s lane kernel).
+    /// `vv` widened to f64 (likewise).
     pub(super) vv_wide: Vec<[f64; 6]>,
     /// `(vx, vy, vz, 1)` as f64 for the least-squares kernel.
     pub(super) coef64: Vec<[f64; 4]>,

@@ -2,9 +2,10 @@
 //! M-estimators (Cauchy, L1, Huber, Tukey's biweight) started from the
 //! trimmed solution.
 //!
-//! Each pixel's `n` observations are ranked alone in per-thread scratch (no
-//! allocation per pixel: partial selections at the rank bounds); the
-//! weighted 3x3 normal equations (f64) of a block of [`LANES`] pixels are
+//! `trimmed` ranks the observations of a block of [`LANES`] pixels at once
+//! ([`ranks`]); the IRLS methods rank and start each pixel alone in
+//! per-thread scratch (no allocation per pixel: partial selections at the
+//! rank bounds). The weighted 3x3 normal equations (f64) of a block are
 //! then accumulated in lanes ([`F8`]) in one pass over the lights: the
 //! trimmed fit, and each IRLS step, where every lane stops on its own
 //! convergence test. The final weights are left in the chunk's weight
@@ -12,13 +13,13 @@
 //! same weights.
 
 use super::f8::{F8, W};
-
-// The lanes of a pixel block are the lanes of an `F8`.
-const _: () = assert!(LANES == W);
 use super::kernels::solve_sym3;
 use super::plan::*;
 use super::ranks;
 use super::*;
+
+// The lanes of a pixel block are the lanes of an `F8`.
+const _: () = assert!(LANES == W);
 
 /// Parameters of the robust methods ([`Method::Trimmed`], the IRLS methods
 /// [`Method::Cauchy`], [`Method::L1`], [`Method::Huber`], [`Method::Tukey`],
@@ -919,20 +920,20 @@ fn subset_solve(plan: &Plan, obs: &[f32], keep: &[u32]) -> Option<Vector3<f64>> 
     let (mut a, mut b) = ([0.0f64; 6], [0.0f64; 3]);
     for &k in keep {
         let k = k as usize;
-        for (acc, &x) in a.iter_mut().zip(&plan.vv[k]) {
-            *acc += x as f64;
+        for (acc, &x) in a.iter_mut().zip(&plan.vv_wide[k]) {
+            *acc += x;
         }
         let i = obs[k] as f64;
-        for (acc, &x) in b.iter_mut().zip(&plan.v[k]) {
-            *acc += i * x as f64;
+        for (acc, &x) in b.iter_mut().zip(&plan.v_wide[k]) {
+            *acc += i * x;
         }
     }
     solve_normal(&a, &b)
 }
 
 fn residuals(plan: &Plan, obs: &[f32], g: &Vector3<f64>, r: &mut [f64]) {
-    for ((rk, &i), v) in r.iter_mut().zip(obs).zip(&plan.v) {
-        *rk = v[0] as f64 * g[0] + v[1] as f64 * g[1] + v[2] as f64 * g[2] - i as f64;
+    for ((rk, &i), v) in r.iter_mut().zip(obs).zip(&plan.v_wide) {
+        *rk = v[0] * g[0] + v[1] * g[1] + v[2] * g[2] - i as f64;
     }
 }
 
