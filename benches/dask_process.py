@@ -7,7 +7,7 @@ Renders the datasets once (photoform render), then times
 another, each solved on every core) and ``photoform.dask.process`` with a
 LocalCluster of two single-threaded worker processes, and prints the
 ratio. Also times the chunked solve of one stack as a dask array against
-the in-memory call.
+the in-memory call (best of three each, after a warm-up call).
 """
 
 import argparse
@@ -22,6 +22,7 @@ import numpy as np
 
 import photoform as pf
 import photoform.dask as pfd
+import timing
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,16 +67,18 @@ def main():
 
         scene = pf.render("bumps", size=(1024, 1024), n_lights=40, elevation=45.0)
         stack = da.from_array(scene.images, chunks=(41, 256, 256))
-        t0 = time.perf_counter()
         whole = pf.photometric_stereo(scene.images, scene.lights, method=args.method)
-        t_mem = time.perf_counter() - t0
-        t0 = time.perf_counter()
         n, a, m = dask.compute(*pfd.photometric_stereo(stack, scene.lights, method=args.method),
                                scheduler="threads")
-        t_chunk = time.perf_counter() - t0
         same = np.array_equal(n, whole.normals, equal_nan=True)
+        # Best of three after a warm-up call each (the first call pays the
+        # pool's start and the graph's first build); the dask side includes
+        # building the graph, as a user's call does.
+        t_mem = timing.best(lambda: pf.photometric_stereo(scene.images, scene.lights, method=args.method), 3)
+        t_chunk = timing.best(lambda: dask.compute(
+            *pfd.photometric_stereo(stack, scene.lights, method=args.method), scheduler="threads"), 3)
         print(f"  chunked solve 41x1024x1024 in 16 chunks: {t_chunk:7.3f} s, in memory {t_mem:7.3f} s, "
-              f"ratio {t_chunk / t_mem:.2f}, equal: {same}")
+              f"ratio {t_chunk / t_mem:.2f} (best of 3 each), equal: {same}")
     finally:
         shutil.rmtree(tmp)
 

@@ -147,12 +147,16 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
     else:
         ind_stack = "nhw" if stack.ndim == 3 else "nhwc"
         pairs = [stack, ind_stack] + ([] if mask is None else [mask, "hw"])
+        # `n` (and `c`) are one chunk each, so a task's block comes as a list
+        # of one (per dropped index) and is taken as it is: with
+        # `concatenate=True` dask would copy every block through
+        # `np.concatenate` first (a third of the chunked solve's time).
         res = da.blockwise(
-            (lambda b, m=None: solve_block(b, m)),
+            (lambda b, m=None: solve_block(_single(b), m)),
             "hwk",
             *pairs,
             new_axes={"k": width},
-            concatenate=True,
+            concatenate=False,
             dtype=np.float32,
             meta=np.empty((0, 0, 0), np.float32),
         )
@@ -162,6 +166,15 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
         albedo = albedo[:, :, 0]
     solved = res[:, :, 3 + ca] > 0.5
     return normals, albedo, solved
+
+
+def _single(block):
+    """The one block of a blockwise argument whose dropped indices are one chunk each."""
+    while isinstance(block, list):
+        if len(block) != 1:
+            raise AssertionError(f"expected one chunk over the merged axes, got {len(block)}")
+        block = block[0]
+    return block
 
 
 def _overlap_solve(solve_block, depth, with_mask):
