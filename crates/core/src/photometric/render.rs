@@ -276,6 +276,7 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
         .filter(|v| v.is_finite())
         .cloned()
         .fold(f32::MIN, f32::max);
+    let tiles = opts.cast_shadows.then(|| Tiles::new(&depth));
     images
         .outer_iter_mut()
         .into_par_iter()
@@ -301,7 +302,9 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
                             + normals[[r, col, 2]] * lf[2];
                         let lit = s > 0.0
                             && !(opts.cast_shadows
-                                && in_cast_shadow(&depth, zmax, &mask, r, col, lf));
+                                && tiles.as_ref().is_some_and(|t| {
+                                    in_cast_shadow(&depth, zmax, t, &mask, r, col, lf)
+                                }));
                         if lit { s } else { 0.0 }
                     } else {
                         0.0
@@ -460,11 +463,64 @@ fn set_from_gradient(
     mask[[r, c]] = true;
 }
 
+/// Pixels per side of a [`Tiles`] cell.
+const TILE: usize = 8;
+
+/// An upper bound of the height field's bilinear interpolation in each
+/// `TILE x TILE` cell of pixels: a point whose floored row and column fall
+/// in a cell interpolates between depths of rows and columns up to one past
+/// the cell's, so each cell holds the largest finite depth of its pixels and
+/// of the next row and column, plus a margin for the interpolation's
+/// rounding. A ray above that bound cannot be blocked there, so the march
+/// skips the interpolation (the answer is the same, in far fewer steps).
+struct Tiles {
+    cols: usize,
+    bound: Vec<f32>,
+}
+
+impl Tiles {
+    fn new(depth: &Array2<f32>) -> Tiles {
+        let (h, w) = depth.dim();
+        let (rows, cols) = (h.div_ceil(TILE), w.div_ceil(TILE));
+        let finite = || depth.iter().filter(|v| v.is_finite());
+        // The interpolation is a convex combination computed in f32: it can
+        // exceed its largest input by a few units in the last place of the
+        // largest magnitude in play.
+        let margin = finite().fold(0.0f32, |m, v| m.max(v.abs())) * 1e-5 + f32::MIN_POSITIVE;
+        let mut bound = vec![f32::NEG_INFINITY; rows * cols];
+        for (i, b) in bound.iter_mut().enumerate() {
+            let (tr, tc) = (i / cols, i % cols);
+            let (r0, r1) = (tr * TILE, ((tr + 1) * TILE).min(h - 1));
+            let (c0, c1) = (tc * TILE, ((tc + 1) * TILE).min(w - 1));
+            for r in r0..=r1 {
+                for c in c0..=c1 {
+                    let v = depth[[r, c]];
+                    if v.is_finite() && v > *b {
+                        *b = v;
+                    }
+                }
+            }
+            if b.is_finite() {
+                *b += margin;
+            }
+        }
+        Tiles { cols, bound }
+    }
+
+    /// The bound of the cell of the point whose floored row and column
+    /// are `(r, c)`.
+    #[inline]
+    fn at(&self, r: usize, c: usize) -> f32 {
+        self.bound[(r / TILE) * self.cols + c / TILE]
+    }
+}
+
 /// Marches from the surface point towards the light over the height field;
 /// true if the surface rises above the ray.
 fn in_cast_shadow(
     depth: &Array2<f32>,
     zmax: f32,
+    tiles: &Tiles,
     mask: &Array2<bool>,
     r: usize,
     c: usize,
@@ -485,8 +541,15 @@ fn in_cast_shadow(
         if ray > zmax || fr < 0.0 || fc < 0.0 || fr > (h - 1) as f32 || fc > (w - 1) as f32 {
             return false;
         }
-        let (rr, cc) = (fr.round() as usize, fc.round() as usize);
-        if mask[[rr, cc]] && bilinear(depth, fr, fc).is_some_and(|s| s > ray + 1e-3) {
+        // fr, fc >= 0: truncation is the floor, and the fraction (exact)
+        // rounds half away from zero as `round` does, without a libm call.
+        let (r0, c0) = (fr as usize, fc as usize);
+        let rr = r0 + usize::from(fr - r0 as f32 >= 0.5);
+        let cc = c0 + usize::from(fc - c0 as f32 >= 0.5);
+        if ray + 1e-3 < tiles.at(r0, c0)
+            && mask[[rr, cc]]
+            && bilinear(depth, fr, fc).is_some_and(|s| s > ray + 1e-3)
+        {
             return true;
         }
         t += 0.5;
@@ -581,6 +644,78 @@ mod tests {
         }
         let s2 = render(&lights, &opts).unwrap();
         assert_eq!(s.images, s2.images, "noise is seeded");
+    }
+
+    /// The march as it was before the tiles: every step interpolates.
+    fn in_cast_shadow_every_step(
+        depth: &Array2<f32>,
+        zmax: f32,
+        mask: &Array2<bool>,
+        r: usize,
+        c: usize,
+        l: [f32; 3],
+    ) -> bool {
+        let (h, w) = depth.dim();
+        let horiz = (l[0] * l[0] + l[1] * l[1]).sqrt();
+        if horiz < 1e-6 || l[2] <= 0.0 {
+            return false;
+        }
+        let (dc, dr, dz) = (l[0] / horiz, -l[1] / horiz, l[2] / horiz);
+        let z0 = depth[[r, c]];
+        let mut t = 1.0f32;
+        loop {
+            let (fr, fc) = (r as f32 + dr * t, c as f32 + dc * t);
+            let ray = z0 + dz * t;
+            if ray > zmax || fr < 0.0 || fc < 0.0 || fr > (h - 1) as f32 || fc > (w - 1) as f32 {
+                return false;
+            }
+            let (rr, cc) = (fr.round() as usize, fc.round() as usize);
+            if mask[[rr, cc]] && bilinear(depth, fr, fc).is_some_and(|s| s > ray + 1e-3) {
+                return true;
+            }
+            t += 0.5;
+        }
+    }
+
+    #[test]
+    fn the_tiled_march_answers_as_every_step_does() {
+        let mut shadowed = 0;
+        for (shape, size) in [
+            (Shape::Bumps, 61),
+            (Shape::Sphere { radius: 0.8 }, 48),
+            (Shape::Bumps, 96),
+        ] {
+            let (depth, _, mask) = geometry(&shape, size, size + 7).unwrap();
+            let zmax = depth
+                .iter()
+                .filter(|v| v.is_finite())
+                .fold(f32::MIN, |a, &b| a.max(b));
+            let tiles = Tiles::new(&depth);
+            let lights = ring_lights(13, 20.0, false).unwrap();
+            for l in lights
+                .directions()
+                .iter()
+                .chain(&[[0.7, 0.1, 0.05], [-0.2, -0.9, 0.4]])
+            {
+                let len = (l[0] * l[0] + l[1] * l[1] + l[2] * l[2]).sqrt();
+                let lf = [
+                    (l[0] / len) as f32,
+                    (l[1] / len) as f32,
+                    (l[2] / len) as f32,
+                ];
+                for ((r, c), &m) in mask.indexed_iter() {
+                    if !m {
+                        continue;
+                    }
+                    let a = in_cast_shadow(&depth, zmax, &tiles, &mask, r, c, lf);
+                    let b = in_cast_shadow_every_step(&depth, zmax, &mask, r, c, lf);
+                    assert_eq!(a, b, "pixel ({r}, {c}), light {lf:?}");
+                    shadowed += usize::from(a);
+                }
+            }
+        }
+        // Low lights over the bumps cast many shadows: the march is tested.
+        assert!(shadowed > 1000, "{shadowed}");
     }
 
     #[test]
