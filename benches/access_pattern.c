@@ -33,6 +33,9 @@
 
 static float *stack;
 static double *acc;
+/* Read at run time, so that the compiler keeps the multiply and the three
+ * coefficient sums apart (as the solve's are). */
+static volatile float factor_source = 1.0f;
 
 static double now(void) {
   struct timespec t;
@@ -42,15 +45,20 @@ static double now(void) {
 
 static double plain(void) {
   double s = 0;
-#pragma omp parallel for reduction(+ : s) schedule(static)
-  for (long i = 0; i < (long)N * P; i += 8) {
-    __m256 v = _mm256_loadu_ps(stack + i);
-    s += _mm256_cvtss_f32(v);
+#pragma omp parallel reduction(+ : s)
+  {
+    __m256 a = _mm256_setzero_ps();
+#pragma omp for schedule(static)
+    for (long i = 0; i < (long)N * P; i += 8) a = _mm256_add_ps(a, _mm256_loadu_ps(stack + i));
+    float t[8];
+    _mm256_storeu_ps(t, a);
+    for (int k = 0; k < 8; k++) s += t[k];
   }
   return s;
 }
 
 static void grouped(int L, int G, int D, int fma) {
+  const float factor = factor_source;
 #pragma omp parallel
   {
     int tid = omp_get_thread_num(), nt = omp_get_num_threads();
@@ -67,9 +75,11 @@ static void grouped(int L, int G, int D, int fma) {
             __m256 p0 = _mm256_setzero_ps(), p1 = p0, p2 = p0, p3 = p0;
             for (int q = 0; q < g; q++) {
               __m256 v = _mm256_loadu_ps(s[q] + t);
-              v = _mm256_min_ps(_mm256_max_ps(_mm256_mul_ps(v, _mm256_set1_ps(1.0f)), _mm256_setzero_ps()), _mm256_set1_ps(1e30f));
-              __m256 c = _mm256_set1_ps(0.3f + q);
-              p0 = _mm256_fmadd_ps(c, v, p0); p1 = _mm256_fmadd_ps(c, v, p1); p2 = _mm256_fmadd_ps(c, v, p2); p3 = _mm256_fmadd_ps(v, v, p3);
+              v = _mm256_min_ps(_mm256_max_ps(_mm256_mul_ps(v, _mm256_set1_ps(factor)), _mm256_setzero_ps()), _mm256_set1_ps(1e30f));
+              p0 = _mm256_fmadd_ps(_mm256_set1_ps(0.3f + q), v, p0);
+              p1 = _mm256_fmadd_ps(_mm256_set1_ps(0.5f + q), v, p1);
+              p2 = _mm256_fmadd_ps(_mm256_set1_ps(0.7f + q), v, p2);
+              p3 = _mm256_fmadd_ps(v, v, p3);
             }
             __m256 ps[4] = {p0, p1, p2, p3};
             for (int j = 0; j < 4; j++) {
@@ -87,14 +97,13 @@ static void grouped(int L, int G, int D, int fma) {
           __m256d b2 = _mm256_loadu_pd(a + 2 * L + t), b3 = _mm256_loadu_pd(a + 3 * L + t);
           for (int q = 0; q < g; q++) {
             __m128 v = _mm_loadu_ps(s[q] + t);
-            v = _mm_min_ps(_mm_max_ps(_mm_mul_ps(v, _mm_set1_ps(1.0f)), _mm_setzero_ps()),
+            v = _mm_min_ps(_mm_max_ps(_mm_mul_ps(v, _mm_set1_ps(factor)), _mm_setzero_ps()),
                            _mm_set1_ps(1e30f));
             __m256d x = _mm256_cvtps_pd(v);
             if (fma) {
-              __m256d c = _mm256_set1_pd(0.3 + q);
-              b0 = _mm256_fmadd_pd(c, x, b0);
-              b1 = _mm256_fmadd_pd(c, x, b1);
-              b2 = _mm256_fmadd_pd(c, x, b2);
+              b0 = _mm256_fmadd_pd(_mm256_set1_pd(0.3 + q), x, b0);
+              b1 = _mm256_fmadd_pd(_mm256_set1_pd(0.5 + q), x, b1);
+              b2 = _mm256_fmadd_pd(_mm256_set1_pd(0.7 + q), x, b2);
               b3 = _mm256_fmadd_pd(x, x, b3);
             } else {
               b0 = _mm256_add_pd(x, b0);
@@ -142,7 +151,11 @@ int main(int argc, char **argv) {
   for (int li = 0; li < 3; li++)
     for (int gi = 0; gi < 4; gi++)
       for (int di = 0; di < 3; di++)
-        printf("%6d %3d %5d %9.2f %9.2f %9.2f\n", Ls[li], Gs[gi], Ds[di], best(Ls[li], Gs[gi], Ds[di], 1),
-               best(Ls[li], Gs[gi], Ds[di], 0), best(Ls[li], Gs[gi], Ds[di], 2));
+        if (Ds[di] == 0)
+          printf("%6d %3d %5d %9.2f %9.2f %9.2f\n", Ls[li], Gs[gi], Ds[di], best(Ls[li], Gs[gi], 0, 1),
+                 best(Ls[li], Gs[gi], 0, 0), best(Ls[li], Gs[gi], 0, 2));
+        else /* the f32 variant has no prefetch */
+          printf("%6d %3d %5d %9.2f %9.2f %9s\n", Ls[li], Gs[gi], Ds[di], best(Ls[li], Gs[gi], Ds[di], 1),
+                 best(Ls[li], Gs[gi], Ds[di], 0), "-");
   return 0;
 }

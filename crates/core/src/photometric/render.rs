@@ -546,10 +546,13 @@ fn in_cast_shadow(
         let (r0, c0) = (fr as usize, fc as usize);
         let rr = r0 + usize::from(fr - r0 as f32 >= 0.5);
         let cc = c0 + usize::from(fc - c0 as f32 >= 0.5);
-        if ray + 1e-3 < tiles.at(r0, c0)
-            && mask[[rr, cc]]
-            && bilinear(depth, fr, fc).is_some_and(|s| s > ray + 1e-3)
-        {
+        // Above its tile's bound the ray cannot be blocked at this step.
+        let below = ray + 1e-3 < tiles.at(r0, c0);
+        #[cfg(test)]
+        if !below {
+            tests::SKIPPED.with(|n| n.set(n.get() + 1));
+        }
+        if below && mask[[rr, cc]] && bilinear(depth, fr, fc).is_some_and(|s| s > ray + 1e-3) {
             return true;
         }
         t += 0.5;
@@ -600,6 +603,11 @@ pub fn ring_lights(n: usize, elevation_deg: f64, with_frontal: bool) -> Result<L
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    thread_local! {
+        /// Steps of the march that skipped the interpolation (tests only).
+        pub(super) static SKIPPED: std::cell::Cell<u64> = const { std::cell::Cell::new(0) };
+    }
 
     /// The default scene at `size` x `size` with `shape`.
     fn square(size: usize, shape: Shape) -> RenderOptions {
@@ -679,13 +687,27 @@ mod tests {
 
     #[test]
     fn the_tiled_march_answers_as_every_step_does() {
-        let mut shadowed = 0;
-        for (shape, size) in [
-            (Shape::Bumps, 61),
-            (Shape::Sphere { radius: 0.8 }, 48),
-            (Shape::Bumps, 96),
-        ] {
-            let (depth, _, mask) = geometry(&shape, size, size + 7).unwrap();
+        let (mut shadowed, mut steps) = (0, 0);
+        // Thin and holed height fields: one row, one column, NaN holes.
+        let ramp = |h: usize, w: usize| {
+            Array2::from_shape_fn((h, w), |(r, c)| {
+                if (r * 7 + c * 3) % 11 == 0 {
+                    f32::NAN
+                } else {
+                    ((r + c) as f32 * 0.7).sin() * 4.0 - 1.0
+                }
+            })
+        };
+        let scenes = [
+            (Shape::Bumps, 61, 68),
+            (Shape::Sphere { radius: 0.8 }, 48, 55),
+            (Shape::Bumps, 96, 103),
+            (Shape::HeightField(ramp(1, 40)), 1, 40),
+            (Shape::HeightField(ramp(40, 1)), 40, 1),
+            (Shape::HeightField(ramp(37, 29)), 37, 29),
+        ];
+        for (shape, h, w) in scenes {
+            let (depth, _, mask) = geometry(&shape, h, w).unwrap();
             let zmax = depth
                 .iter()
                 .filter(|v| v.is_finite())
@@ -709,13 +731,20 @@ mod tests {
                     }
                     let a = in_cast_shadow(&depth, zmax, &tiles, &mask, r, c, lf);
                     let b = in_cast_shadow_every_step(&depth, zmax, &mask, r, c, lf);
-                    assert_eq!(a, b, "pixel ({r}, {c}), light {lf:?}");
+                    assert_eq!(a, b, "pixel ({r}, {c}) of {h}x{w}, light {lf:?}");
                     shadowed += usize::from(a);
+                    steps += 1;
                 }
             }
         }
-        // Low lights over the bumps cast many shadows: the march is tested.
+        // Low lights over the bumps cast many shadows, and most steps skip
+        // the interpolation: both branches of the march are tested.
+        let skipped = SKIPPED.with(|n| n.get());
         assert!(shadowed > 1000, "{shadowed}");
+        assert!(
+            skipped > 10 * steps,
+            "{skipped} steps skipped over {steps} marches"
+        );
     }
 
     #[test]

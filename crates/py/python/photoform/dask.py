@@ -119,6 +119,11 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
     width = 3 + ca + 1
 
     def solve_block(block, m=None):
+        if block.dtype.kind in "ui" and not block.flags.c_contiguous:
+            # An 8- or 16-bit stack is read in place only when C-ordered (a
+            # strided view, as dask hands out a numpy array's chunks, would
+            # go through a float32 copy: two or four times the bytes).
+            block = np.ascontiguousarray(block)
         out = _pf.photometric_stereo(block, lights, mask=m, method=method, **options)
         albedo = out.albedo if out.albedo.ndim == 3 else out.albedo[..., None]
         return np.concatenate(
@@ -149,8 +154,9 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
         pairs = [stack, ind_stack] + ([] if mask is None else [mask, "hw"])
         # `n` (and `c`) are one chunk each, so a task's block comes as a list
         # of one (per dropped index) and is taken as it is: with
-        # `concatenate=True` dask would copy every block through
-        # `np.concatenate` first (a third of the chunked solve's time).
+        # `concatenate=True` dask would copy every block first (its
+        # `concatenate3`, even of one block: a third of the chunked solve's
+        # time).
         res = da.blockwise(
             (lambda b, m=None: solve_block(_single(b), m)),
             "hwk",
