@@ -271,11 +271,6 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
     let ones = vec![[1.0f64; 3]; n];
     let e = lights.intensities().unwrap_or(&ones);
     let mut images: Array4<f32> = crate::limits::try_zeros("images", (n, h, w, c))?;
-    let zmax = depth
-        .iter()
-        .filter(|v| v.is_finite())
-        .cloned()
-        .fold(f32::MIN, f32::max);
     let tiles = opts.cast_shadows.then(|| Tiles::new(&depth));
     images
         .outer_iter_mut()
@@ -301,10 +296,9 @@ pub fn render(lights: &Lights, opts: &RenderOptions) -> Result<Scene> {
                             + normals[[r, col, 1]] * lf[1]
                             + normals[[r, col, 2]] * lf[2];
                         let lit = s > 0.0
-                            && !(opts.cast_shadows
-                                && tiles.as_ref().is_some_and(|t| {
-                                    in_cast_shadow(&depth, zmax, t, &mask, r, col, lf)
-                                }));
+                            && !tiles
+                                .as_ref()
+                                .is_some_and(|t| in_cast_shadow(&depth, t, &mask, r, col, lf));
                         if lit { s } else { 0.0 }
                     } else {
                         0.0
@@ -473,9 +467,11 @@ const TILE: usize = 8;
 /// of the next row and column, plus a margin for the interpolation's
 /// rounding. A ray above that bound cannot be blocked there, so the march
 /// skips the interpolation (the answer is the same, in far fewer steps).
+/// Also the largest finite depth of all, where the march stops.
 struct Tiles {
     cols: usize,
     bound: Vec<f32>,
+    zmax: f32,
 }
 
 impl Tiles {
@@ -483,6 +479,7 @@ impl Tiles {
         let (h, w) = depth.dim();
         let (rows, cols) = (h.div_ceil(TILE), w.div_ceil(TILE));
         let finite = || depth.iter().filter(|v| v.is_finite());
+        let zmax = finite().cloned().fold(f32::MIN, f32::max);
         // The interpolation is a convex combination computed in f32: it can
         // exceed its largest input by a few units in the last place of the
         // largest magnitude in play.
@@ -504,7 +501,7 @@ impl Tiles {
                 *b += margin;
             }
         }
-        Tiles { cols, bound }
+        Tiles { cols, bound, zmax }
     }
 
     /// The bound of the cell of the point whose floored row and column
@@ -519,7 +516,6 @@ impl Tiles {
 /// true if the surface rises above the ray.
 fn in_cast_shadow(
     depth: &Array2<f32>,
-    zmax: f32,
     tiles: &Tiles,
     mask: &Array2<bool>,
     r: usize,
@@ -538,7 +534,7 @@ fn in_cast_shadow(
     loop {
         let (fr, fc) = (r as f32 + dr * t, c as f32 + dc * t);
         let ray = z0 + dz * t;
-        if ray > zmax || fr < 0.0 || fc < 0.0 || fr > (h - 1) as f32 || fc > (w - 1) as f32 {
+        if ray > tiles.zmax || fr < 0.0 || fc < 0.0 || fr > (h - 1) as f32 || fc > (w - 1) as f32 {
             return false;
         }
         // fr, fc >= 0: truncation is the floor, and the fraction (exact)
@@ -708,10 +704,6 @@ mod tests {
         ];
         for (shape, h, w) in scenes {
             let (depth, _, mask) = geometry(&shape, h, w).unwrap();
-            let zmax = depth
-                .iter()
-                .filter(|v| v.is_finite())
-                .fold(f32::MIN, |a, &b| a.max(b));
             let tiles = Tiles::new(&depth);
             let lights = ring_lights(13, 20.0, false).unwrap();
             for l in lights
@@ -729,8 +721,8 @@ mod tests {
                     if !m {
                         continue;
                     }
-                    let a = in_cast_shadow(&depth, zmax, &tiles, &mask, r, c, lf);
-                    let b = in_cast_shadow_every_step(&depth, zmax, &mask, r, c, lf);
+                    let a = in_cast_shadow(&depth, &tiles, &mask, r, c, lf);
+                    let b = in_cast_shadow_every_step(&depth, tiles.zmax, &mask, r, c, lf);
                     assert_eq!(a, b, "pixel ({r}, {c}) of {h}x{w}, light {lf:?}");
                     shadowed += usize::from(a);
                     steps += 1;
