@@ -171,6 +171,41 @@ fn corrupt_foreign_newer_and_truncated_files_are_clear_errors() {
     let e = err(&newer);
     assert!(e.contains("version 3") && e.contains("upgrade"), "{e}");
     assert!(err(&[]).contains("not a photoform FFCC model"));
+    // A well-formed file whose header holds an impossible grid or working
+    // size (checksums are over the bytes, not the sense).
+    let m = Model::from_bytes(&bytes, p).unwrap();
+    let remade = |edit: &dyn Fn(&mut ffcc::ModelInfo)| {
+        let mut info = m.info().clone();
+        edit(&mut info);
+        Model::new(
+            info,
+            m.filters().to_vec(),
+            m.bias().to_vec(),
+            m.gain().to_vec(),
+        )
+        .map(|_| ())
+        .map_err(|e| e.to_string())
+    };
+    assert!(remade(&|_| ()).is_ok());
+    for (what, edit) in [
+        (
+            "origin",
+            &(|i: &mut ffcc::ModelInfo| i.geometry.origin = [1e300, -1e300])
+                as &dyn Fn(&mut ffcc::ModelInfo),
+        ),
+        ("size", &|i: &mut ffcc::ModelInfo| {
+            i.geometry.bin_size = 1e300
+        }),
+        ("working size 0", &|i: &mut ffcc::ModelInfo| {
+            i.working_size = 0
+        }),
+        ("working size 1099511627776", &|i: &mut ffcc::ModelInfo| {
+            i.working_size = 1 << 40
+        }),
+    ] {
+        let e = remade(edit).unwrap_err();
+        assert!(e.contains(what), "{what}: {e}");
+    }
     // A missing file names itself.
     let e = Model::read(Path::new("/no/such/model.pfcc"))
         .unwrap_err()

@@ -287,6 +287,23 @@ fn stale_staging_folders_of_ours_are_removed() {
     let stale = out.join(".photoform-staging-4294967000-abc");
     std::fs::create_dir_all(&stale).unwrap();
     std::fs::write(stale.join("albedo.png"), b"half").unwrap();
+    // Ours: it holds the owner file, which nobody holds locked.
+    std::fs::write(stale.join(".photoform-staging-owner"), b"").unwrap();
+    // The user's, merely named like ours (no owner file).
+    let users = out.join(".photoform-staging-99999-abc");
+    std::fs::create_dir_all(&users).unwrap();
+    std::fs::write(users.join("data.txt"), b"mine").unwrap();
+    // Ours and in use by a live run (in another PID namespace or on another
+    // host the process id says nothing): its owner file is locked.
+    let live = out.join(".photoform-staging-4294967001-xyz");
+    std::fs::create_dir_all(&live).unwrap();
+    let owner = std::fs::File::create(live.join(".photoform-staging-owner")).unwrap();
+    owner.lock().unwrap();
+    std::fs::write(live.join("albedo.png"), b"in progress").unwrap();
+    // A replaced result whose manifest is not ours: the user's folder.
+    let old = out.join(".photoform-old-4294967002-0");
+    std::fs::create_dir_all(&old).unwrap();
+    std::fs::write(old.join("notes.txt"), b"mine too").unwrap();
     cli()
         .arg("ps")
         .arg(d.join("scan"))
@@ -296,6 +313,82 @@ fn stale_staging_folders_of_ours_are_removed() {
         .assert()
         .success();
     assert!(!stale.exists(), "stale staging folder kept");
+    assert_eq!(std::fs::read(users.join("data.txt")).unwrap(), b"mine");
+    assert_eq!(
+        std::fs::read(live.join("albedo.png")).unwrap(),
+        b"in progress"
+    );
+    assert_eq!(std::fs::read(old.join("notes.txt")).unwrap(), b"mine too");
+    drop(owner);
+}
+
+#[test]
+fn a_manifest_naming_paths_outside_its_folder_is_not_trusted() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    render_to(&d.join("scan"), &[]);
+    let out = d.join("out");
+    cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .arg("-o")
+        .arg(&out)
+        .arg("-q")
+        .assert()
+        .success();
+    let victim = d.join("victim.txt");
+    std::fs::write(&victim, b"keep me").unwrap();
+    let m = out.join("scan/.photoform");
+    let mut j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&m).unwrap()).unwrap();
+    for e in ["../../victim.txt", victim.to_str().unwrap(), ".."] {
+        j["entries"].as_array_mut().unwrap().push(e.into());
+    }
+    std::fs::write(&m, serde_json::to_string(&j).unwrap()).unwrap();
+    let (code, err) = run(cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .arg("-o")
+        .arg(&out)
+        .arg("-q"));
+    // The altered folder is not taken for ours: refused, nothing deleted.
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("did not write"), "{err}");
+    assert_eq!(std::fs::read(&victim).unwrap(), b"keep me");
+    assert!(out.join("scan/summary.json").is_file());
+}
+
+#[test]
+fn inputs_named_like_our_own_files_get_other_names() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    render_to(&d.join("index.html"), &[]);
+    render_to(&d.join(".photoform-old-99999-0"), &[]);
+    let out = d.join("out");
+    cli()
+        .arg("ps")
+        .arg(d.join("index.html"))
+        .arg(d.join(".photoform-old-99999-0"))
+        .arg("-o")
+        .arg(&out)
+        .arg("-q")
+        .assert()
+        .success();
+    assert!(out.join("_index.html").is_dir());
+    assert!(out.join("index.html").is_file(), "the gallery");
+    let kept = out.join("_.photoform-old-99999-0");
+    assert!(kept.is_dir());
+    // A second run replaces both results (none is taken for a stale folder).
+    cli()
+        .arg("ps")
+        .arg(d.join(".photoform-old-99999-0"))
+        .arg("-o")
+        .arg(&out)
+        .arg("-q")
+        .assert()
+        .success();
+    assert!(kept.join("summary.json").is_file());
+    assert!(out.join("_index.html/summary.json").is_file());
 }
 
 /// Renders a dataset big enough that `ps` on it takes a while.
@@ -519,6 +612,88 @@ fn single_output_files_are_replaced_only_with_force() {
 }
 
 #[test]
+fn single_output_files_never_replace_inputs_special_files_or_each_other() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    // A generic constancy dataset of two images.
+    let ds = d.join("set");
+    std::fs::create_dir(&ds).unwrap();
+    for (k, name) in ["a.png", "b.png"].iter().enumerate() {
+        image::RgbImage::from_fn(24, 24, |x, y| {
+            image::Rgb([(40 + x * 5) as u8, (50 + y * 4) as u8, (60 + 20 * k) as u8])
+        })
+        .save(ds.join(name))
+        .unwrap();
+    }
+    std::fs::write(
+        ds.join("illuminants.csv"),
+        "file,r,g,b\na.png,0.5,0.375,0.25\nb.png,1,1,1\n",
+    )
+    .unwrap();
+    let before = snapshot(&ds);
+    let evaluate = |json: &Path| {
+        run(cli()
+            .args(["constancy", "evaluate"])
+            .arg(&ds)
+            .arg("--json")
+            .arg(json)
+            .arg("--force"))
+    };
+    // An input file, or a new file inside an input folder: refused, --force or not.
+    for target in [
+        ds.join("a.png"),
+        ds.join("illuminants.csv"),
+        ds.join("new.json"),
+    ] {
+        let (code, err) = evaluate(&target);
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains("input"), "{err}");
+    }
+    assert_eq!(snapshot(&ds), before);
+    // A symbolic link or a pipe is not replaced by a regular file.
+    let real = d.join("real.json");
+    std::fs::write(&real, b"{}").unwrap();
+    let link = d.join("link.json");
+    std::os::unix::fs::symlink(&real, &link).unwrap();
+    let (code, err) = evaluate(&link);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("not a regular file"), "{err}");
+    assert!(link.symlink_metadata().unwrap().file_type().is_symlink());
+    assert_eq!(std::fs::read(&real).unwrap(), b"{}");
+    // Two outputs of one command at one path.
+    let same = d.join("same.out");
+    let (code, err) = run(cli()
+        .args(["constancy", "train"])
+        .arg(&ds)
+        .arg("-o")
+        .arg(&same)
+        .args(["--folds", "2", "--report"])
+        .arg(&same));
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("same place"), "{err}");
+    assert!(!same.exists());
+    // ps: an output folder holding the lights file given with --lights.
+    render_to(&d.join("scan"), &[]);
+    let lights_dir = d.join("L");
+    std::fs::create_dir(&lights_dir).unwrap();
+    std::fs::copy(d.join("scan/lights.txt"), lights_dir.join("index.html")).unwrap();
+    let (code, err) = run(cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .arg("--lights")
+        .arg(lights_dir.join("index.html"))
+        .arg("-o")
+        .arg(&lights_dir)
+        .arg("--force"));
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("input"), "{err}");
+    assert_eq!(
+        std::fs::read(lights_dir.join("index.html")).unwrap(),
+        std::fs::read(d.join("scan/lights.txt")).unwrap()
+    );
+}
+
+#[test]
 fn an_output_that_cannot_be_written_is_fatal() {
     let tmp = tempfile::tempdir().unwrap();
     render_to(&tmp.path().join("scan"), &[]);
@@ -617,4 +792,28 @@ fn large_meshes_are_written_only_when_asked() {
         .assert()
         .success();
     assert!(d.join("j/mesh.ply").is_file() && !d.join("j/mesh.obj").exists());
+}
+
+#[test]
+fn an_unreadable_earlier_summary_does_not_stop_later_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    render_to(&d.join("one"), &[]);
+    render_to(&d.join("two"), &[]);
+    let out = d.join("out");
+    let ps = |name: &str| {
+        run(cli()
+            .arg("ps")
+            .arg(d.join(name))
+            .arg("-o")
+            .arg(&out)
+            .arg("-q"))
+    };
+    assert_eq!(ps("one").0, 0);
+    std::fs::write(out.join("one/summary.json"), b"{garbage").unwrap();
+    let (code, err) = ps("two");
+    assert_eq!(code, 0, "{err}");
+    let html = std::fs::read_to_string(out.join("index.html")).unwrap();
+    assert!(html.contains("one/summary.json does not read"), "{html}");
+    assert!(html.contains("id=\"two\""), "{html}");
 }

@@ -163,6 +163,32 @@ def test_too_large_is_a_memory_error_and_a_photoform_error() -> None:
     assert issubclass(pf.TooLargeError, MemoryError)
 
 
+@pytest.mark.parametrize("call", [
+    lambda huge: pf.integrate(huge((100_000, 100_000, 3))),
+    lambda huge: pf.photometric_stereo(IMAGES, huge((3_000_000_000, 3))),
+    lambda huge: pf.convert(huge((100_000, 100_000, 3)), "hsv"),
+    lambda huge: pf.estimate_illuminant(huge((100_000, 100_000, 3))),
+], ids=["integrate", "photometric_stereo lights", "convert", "estimate_illuminant"])
+def test_a_broadcast_view_larger_than_memory_is_refused_before_any_copy(call) -> None:
+    # A read-only broadcast view of a few bytes that stands for 120 GB or
+    # more: refused with TooLargeError (a MemoryError), not an abort.
+    def huge(shape):
+        return np.broadcast_to(np.float64(0.5), shape)
+    with pytest.raises(pf.TooLargeError, match="memory limit"):
+        call(huge)
+
+
+@pytest.mark.parametrize("call", [
+    lambda: pf.spread_lights(np.eye(3), -1),
+    lambda: pf.spread_lights(np.eye(3), 2**70),
+    lambda: pf.render_mirror_sphere(np.eye(3), size=(-1, 5)),
+    lambda: pf.render_mirror_sphere(np.eye(3), supersample=-1),
+], ids=["spread -1", "spread 2**70", "mirror size", "mirror supersample"])
+def test_negative_or_huge_counts_are_parameter_errors(call) -> None:
+    with pytest.raises(pf.ParameterError):
+        call()
+
+
 @pytest.mark.parametrize("kwargs", [dict(window=-1), dict(step=-5), dict(window=10**40)])
 def test_lmse_integer_arguments(kwargs: dict) -> None:
     a = np.ones((30, 30), np.float32)

@@ -1,6 +1,7 @@
 """Light calibration from spheres: rendered spheres with known lights, the
 real UW chrome sphere, and the CLI writing a lights file that `ps` reads."""
 
+import shutil
 import subprocess
 
 import numpy as np
@@ -88,6 +89,19 @@ def test_uw_chrome_sphere_calibrates_and_the_objects_solve(data, cli, tmp_path):
     # A second run refuses to overwrite the file without --force.
     r = subprocess.run([cli, "calibrate", uw / "chrome", "-o", lights, "-q"], capture_output=True, text=True)
     assert r.returncode == 2 and "--force" in r.stderr
+    # Two sphere images are too few lights: the run fails and leaves nothing.
+    two = tmp_path / "two"
+    two.mkdir()
+    for f in ["chrome.0.tga", "chrome.1.tga", "chrome.mask.tga"]:
+        shutil.copy(uw / "chrome" / f, two / f)
+    r = subprocess.run([cli, "calibrate", two, "-o", tmp_path / "few.txt"], capture_output=True, text=True)
+    assert r.returncode == 2 and "at least 3 lights" in r.stderr, r.stderr
+    assert not (tmp_path / "few.txt").exists() and not (tmp_path / "few-calibration").exists()
+    # The lights file and the pictures at one path: refused before any work.
+    r = subprocess.run([cli, "calibrate", uw / "chrome", "-o", tmp_path / "p", "--pictures", tmp_path / "p"],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "same place" in r.stderr, r.stderr
+    assert not (tmp_path / "p").exists()
 
 
 def test_estimated_intensities_match_the_rendered_ones():

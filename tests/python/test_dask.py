@@ -118,3 +118,27 @@ def test_process_on_a_local_cluster(cli, tmp_path):
     assert not (out / "scene07").exists()
     assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == sorted(
         [f"scene{i:02d}" for i in range(20) if i != 7] + ["index.html"])
+
+
+def test_process_names_results_as_the_cli_does(cli, tmp_path):
+    distributed = _need("distributed")
+    base = tmp_path / "base"
+    subprocess.run([str(cli), "render", "-o", str(base), "--size", "32", "--lights", "6", "-q"], check=True)
+    # Two datasets of one name, and one named like the gallery.
+    datasets = [tmp_path / "a" / "scan", tmp_path / "b" / "scan", tmp_path / "c" / "index.html"]
+    for d in datasets:
+        shutil.copytree(base, d)
+    out = tmp_path / "out"
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        result = pfd.process(datasets, out, client, progress=False)
+        assert result.ok, result.failures
+        with pytest.raises(ValueError, match="--name"):
+            pfd.process(datasets, out, client, args=["--name", "x"], progress=False)
+    ref = tmp_path / "ref"
+    subprocess.run([str(cli), "ps", *map(str, datasets), "-o", str(ref), "-q"], check=True)
+    names = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+    assert names == sorted(p.name for p in ref.iterdir() if not p.name.startswith("."))
+    assert names == ["_index.html", "index.html", "scan", "scan-2"]
+    for n in ["scan", "scan-2", "_index.html"]:
+        assert (out / n / "normals.exr").read_bytes() == (ref / n / "normals.exr").read_bytes()

@@ -63,6 +63,10 @@ pub struct PsArgs {
     /// Output folder; each dataset writes OUT/<name>/.
     #[arg(long, short, value_name = "OUT")]
     pub output: PathBuf,
+    /// The result folder's name in OUT, for one dataset (default: the
+    /// dataset folder's name; -2, -3 ... for repeats).
+    #[arg(long, value_name = "NAME")]
+    pub name: Option<String>,
     /// Defaults of the other flags: `default` (masked integration) or
     /// `exercise` (the course's behaviour: least squares, average path
     /// integration, light z = 0.5, values as stored); flags given win.

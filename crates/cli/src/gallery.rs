@@ -213,10 +213,25 @@ pub fn index_html(out: &Path, names: &[String]) -> Result<String> {
     html += "</ul>\n";
     for n in names {
         let dir = out.join(n);
-        let text = std::fs::read_to_string(dir.join("summary.json"))
-            .map_err(|e| photoform::Error::io(dir.join("summary.json"), e))?;
-        let s: serde_json::Value = serde_json::from_str(&text)?;
+        let path = dir.join("summary.json");
         let _ = writeln!(html, "<section id=\"{}\">\n<h2>{}</h2>", url(n), escape(n));
+        // A summary that does not read (altered, or not ours) is shown as
+        // such: it never stops the gallery or the run that refreshes it.
+        let s: serde_json::Value = match std::fs::read_to_string(&path)
+            .map_err(|e| photoform::error::io_text(&e))
+            .and_then(|t| serde_json::from_str(&t).map_err(|e| e.to_string()))
+        {
+            Ok(v) => v,
+            Err(e) => {
+                let _ = writeln!(
+                    html,
+                    "<p>{}/summary.json does not read: {}</p>\n</section>",
+                    escape(n),
+                    escape(&e)
+                );
+                continue;
+            }
+        };
         html += "<table>\n";
         let row = |k: &str, v: String| format!("<tr><th>{}</th><td>{}</td></tr>\n", k, escape(&v));
         html += &row(

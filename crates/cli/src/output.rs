@@ -36,6 +36,9 @@ use std::sync::{Mutex, MutexGuard};
 pub const MARKER: &str = ".photoform";
 /// Prefix of staging folders (followed by `<pid>-<random>`).
 const STAGING: &str = ".photoform-staging-";
+/// The file inside a staging folder that proves it ours: its creator holds
+/// an exclusive lock on it for as long as the folder is in use.
+const OWNER: &str = ".photoform-staging-owner";
 /// Prefix of a replaced result on its way out (followed by `<pid>-<random>`).
 const OLD: &str = ".photoform-old-";
 /// Numbers the replaced results of this process.
@@ -70,7 +73,19 @@ impl Manifest {
     fn read(dir: &Path) -> Option<Manifest> {
         let text = std::fs::read_to_string(dir.join(MARKER)).ok()?;
         let m: Manifest = serde_json::from_str(&text).ok()?;
-        (m.generator == GENERATOR).then_some(m)
+        // Every entry must be a plain name inside the folder: a manifest
+        // naming `..`, a path or an absolute file was not written by us
+        // (or was altered), and the folder is then not recognised as ours.
+        let plain = |e: &String| {
+            !e.is_empty()
+                && e != "."
+                && e != ".."
+                && !e.contains('/')
+                && !e.contains('\\')
+                && !e.contains('\0')
+                && e != MARKER
+        };
+        (m.generator == GENERATOR && m.entries.iter().all(plain)).then_some(m)
     }
 
     /// Writes the manifest into `dir` (temporary file, renamed).
@@ -190,9 +205,12 @@ fn remove_staging(dir: &Path) {
     }
 }
 
-/// A staging folder: removed when dropped unless committed.
+/// A staging folder: removed when dropped unless committed. It holds
+/// [`OWNER`], locked while the folder is in use, so a later run removes it
+/// only once its creator is gone (whatever host or PID namespace that was).
 pub struct Stage {
     dir: Option<tempfile::TempDir>,
+    _owner: Option<File>,
 }
 
 impl Stage {
@@ -207,8 +225,20 @@ impl Stage {
                     io_text(&e)
                 )))
             })?;
+        let owner = File::create(dir.path().join(OWNER))
+            .and_then(|f| f.lock().map(|()| f))
+            .map_err(|e| {
+                anyhow!(OutputError(format!(
+                    "cannot create a staging folder in {}: {}",
+                    parent.display(),
+                    io_text(&e)
+                )))
+            })?;
         registry().staging.push(dir.path().to_path_buf());
-        Ok(Stage { dir: Some(dir) })
+        Ok(Stage {
+            dir: Some(dir),
+            _owner: Some(owner),
+        })
     }
 
     /// The folder to write into.
@@ -397,24 +427,36 @@ fn remove_entry(p: &Path) -> Result<()> {
     }
 }
 
-/// Removes staging and replaced folders of ours in `dir` whose process is gone.
+/// Removes staging and replaced folders of ours in `dir` that their run
+/// left behind. A staging folder is removed only if it holds its [`OWNER`]
+/// file and nobody holds that file's lock (its run is gone, on whatever
+/// host or in whatever PID namespace it ran); a replaced result only if its
+/// manifest is ours and its process is gone, and then only what the
+/// manifest lists. A folder of the user's that merely has such a name is
+/// never touched.
 fn remove_stale(dir: &Path) {
     let Ok(rd) = std::fs::read_dir(dir) else {
         return;
     };
     for e in rd.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        let Some(rest) = name
-            .strip_prefix(STAGING)
-            .or_else(|| name.strip_prefix(OLD))
-        else {
+        if !e.file_type().is_ok_and(|t| t.is_dir()) {
             continue;
-        };
-        let pid: Option<u32> = rest.split('-').next().and_then(|p| p.parse().ok());
-        if pid.is_some_and(|p| p != std::process::id() && !alive(p))
-            && e.file_type().is_ok_and(|t| t.is_dir())
-        {
-            let _ = std::fs::remove_dir_all(e.path());
+        }
+        let name = e.file_name().to_string_lossy().into_owned();
+        if name.starts_with(STAGING) {
+            let Ok(owner) = File::open(e.path().join(OWNER)) else {
+                continue;
+            };
+            if owner.try_lock().is_ok() {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        } else if let Some(rest) = name.strip_prefix(OLD) {
+            let pid: Option<u32> = rest.split('-').next().and_then(|p| p.parse().ok());
+            if pid.is_some_and(|p| p != std::process::id() && !alive(p))
+                && Manifest::read(&e.path()).is_some()
+            {
+                let _ = remove_ours(&e.path());
+            }
         }
     }
 }
@@ -667,6 +709,16 @@ impl OutDir {
     /// lost on error.
     pub fn commit_folder(&mut self, stage: Stage, name: &str) -> Result<PathBuf> {
         mark_tree(stage.path(), &self.manifest.command)?;
+        // The staging folder becomes the result: without its owner file (a
+        // folder without one is never taken for a stale staging folder).
+        let owner = stage.path().join(OWNER);
+        std::fs::remove_file(&owner).map_err(|e| {
+            anyhow!(OutputError(format!(
+                "cannot remove {}: {}",
+                owner.display(),
+                io_text(&e)
+            )))
+        })?;
         let target = self.path.join(name);
         let mut reg = registry();
         match target.symlink_metadata() {
@@ -853,21 +905,38 @@ impl OutFile {
     pub fn claim(path: &Path, inputs: &[&Path], force: bool) -> Result<OutFile> {
         let resolved = resolve(path)?;
         for input in inputs {
-            if resolve(input)? == resolved {
+            let r = resolve(input)?;
+            if r == resolved {
                 bail!(
                     "{} is also an input: choose another output file",
                     path.display()
+                );
+            }
+            if resolved.starts_with(&r) {
+                bail!(
+                    "{} lies inside the input {}: choose an output outside the inputs",
+                    path.display(),
+                    input.display()
                 );
             }
         }
         if path.is_dir() {
             bail!("{}: is a folder; name a file", path.display());
         }
-        if path.symlink_metadata().is_ok() && !force {
-            bail!(
-                "{} exists; photoform replaces a file only when asked: pass --force, or choose another name",
-                path.display()
-            );
+        if let Ok(m) = path.symlink_metadata() {
+            if !m.file_type().is_file() {
+                bail!(
+                    "{} exists and is not a regular file (a symbolic link, device, pipe or socket); \
+                     photoform replaces only regular files: choose another name",
+                    path.display()
+                );
+            }
+            if !force {
+                bail!(
+                    "{} exists; photoform replaces a file only when asked: pass --force, or choose another name",
+                    path.display()
+                );
+            }
         }
         let parent = path
             .parent()
@@ -934,7 +1003,13 @@ pub fn unique_names(inputs: &[PathBuf], name: impl Fn(&Path) -> String) -> Vec<S
     inputs
         .iter()
         .map(|p| {
-            let base = name(p);
+            let mut base = name(p);
+            // Names photoform uses itself (its manifest, staging and
+            // replaced folders, the gallery) are never given to an input's
+            // outputs.
+            if base.starts_with(MARKER) || base == "index.html" {
+                base.insert(0, '_');
+            }
             let k = seen.entry(base.clone()).or_insert(0);
             loop {
                 *k += 1;
@@ -949,6 +1024,33 @@ pub fn unique_names(inputs: &[PathBuf], name: impl Fn(&Path) -> String) -> Vec<S
             }
         })
         .collect()
+}
+
+/// Refuses two outputs of one command at the same place, or one inside
+/// the other (`what` names each, e.g. `-o`, `--report`).
+///
+/// # Errors
+/// The refusal, naming both.
+pub fn refuse_same(outputs: &[(&str, &Path)]) -> Result<()> {
+    let resolved: Vec<PathBuf> = outputs
+        .iter()
+        .map(|(_, p)| resolve(p))
+        .collect::<Result<_>>()?;
+    for i in 0..outputs.len() {
+        for j in i + 1..outputs.len() {
+            let (a, b) = (&resolved[i], &resolved[j]);
+            if a == b || a.starts_with(b) || b.starts_with(a) {
+                bail!(
+                    "{} {} and {} {} are the same place (or one lies inside the other): give each output its own path",
+                    outputs[i].0,
+                    outputs[i].1.display(),
+                    outputs[j].0,
+                    outputs[j].1.display()
+                );
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The paths of `v` as the inputs of a claim.

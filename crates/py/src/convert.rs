@@ -71,6 +71,22 @@ impl<'py> Input<'py> {
         let dtype = untyped.dtype();
         let is = |d: Bound<'py, numpy::PyArrayDescr>| dtype.is_equiv_to(&d);
         let name = || dtype.to_string();
+        // An array that is not read in place (scaled or cast, or strided:
+        // a broadcast view can stand for far more than memory) is copied
+        // into float32: checked against the memory limit before, so a
+        // huge one raises TooLargeError instead of aborting the process.
+        let borrowed = untyped.is_c_contiguous()
+            && (is(numpy::dtype::<f32>(py)) || is(numpy::dtype::<bool>(py)));
+        if !borrowed {
+            core(photoform::limits::check_memory(
+                &format!(
+                    "{what} (a {:?} {} array, copied to float32)",
+                    untyped.shape(),
+                    name()
+                ),
+                photoform::limits::bytes_of(untyped.shape(), 4),
+            ))?;
+        }
         if is(numpy::dtype::<f32>(py)) {
             Ok(Input::F32(arr.cast::<PyArrayDyn<f32>>()?.readonly()))
         } else if is(numpy::dtype::<f64>(py)) {

@@ -830,16 +830,21 @@ pub fn matte_intensities<'py>(
 pub fn render_mirror_sphere<'py>(
     py: Python<'py>,
     lights: &Bound<'py, PyAny>,
-    size: Option<(usize, usize)>,
+    size: Option<Bound<'py, PyAny>>,
     centre: Option<(f64, f64)>,
     radius: f64,
     light_radius_deg: f64,
     brightness: f32,
     ambient: f32,
-    supersample: usize,
+    supersample: i64,
 ) -> PyResult<(Py<PyAny>, Py<PyAny>)> {
     let lights = make_lights(lights, None)?;
-    let (height, width) = size.unwrap_or((256, 256));
+    let (height, width) = match size {
+        Some(s) => parse_size(&s)?,
+        None => (256, 256),
+    };
+    let supersample = usize::try_from(supersample)
+        .map_err(|_| ParameterError::new_err(format!("supersample: {supersample} must be >= 1")))?;
     let opts = ps::MirrorSphereOptions {
         height,
         width,
@@ -940,7 +945,8 @@ pub fn auto_mask(py: Python<'_>, images: &Bound<'_, PyAny>) -> PyResult<(Py<PyAn
 /// Raises:
 ///     LightsError.
 #[pyfunction]
-pub fn spread_lights(lights: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<usize>> {
+pub fn spread_lights(lights: &Bound<'_, PyAny>, n: &Bound<'_, PyAny>) -> PyResult<Vec<usize>> {
+    let n = count(n, "n")?;
     let lights = make_lights(lights, None)?;
     core(lights.spread(n))
 }

@@ -52,6 +52,7 @@ pub(crate) fn run_calibrate(a: &CalibrateArgs, quiet: bool, force: bool) -> Resu
         inputs.push(m);
     }
     // Every output is claimed before any work.
+    crate::output::refuse_same(&[("-o", &a.output), ("--pictures", &check_dir)])?;
     let mut out = OutFile::claim(&a.output, &inputs, force)?;
     let mut pics = OutDir::claim(&check_dir, &inputs, "calibrate", Kind::Result, force)?;
 
@@ -100,7 +101,6 @@ pub(crate) fn run_calibrate(a: &CalibrateArgs, quiet: bool, force: bool) -> Resu
         let (w, h, rgb) = picture(img, mask.view(), &cal.circle, &cal.highlights[k]);
         write_rgb8(&file, w, h, &rgb)?;
     }
-    pics.commit_files(stage)?;
 
     let c = cal.circle;
     let mut text = String::new();
@@ -149,6 +149,8 @@ pub(crate) fn run_calibrate(a: &CalibrateArgs, quiet: bool, force: bool) -> Resu
     // What we write must read back as a lights file.
     photoform::io::dataset::parse_lights_txt(&text, &a.output)
         .context("the calibrated lights are unusable")?;
+    // Only now is anything moved into place: a failure above leaves nothing.
+    pics.commit_files(stage)?;
     out.write(|tmp| std::fs::write(tmp, &text).map_err(|e| photoform::Error::io(tmp, e).into()))?;
     if quiet {
         return Ok(Status::Success);

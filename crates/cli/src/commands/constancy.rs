@@ -82,7 +82,8 @@ pub(crate) fn run_correct(a: &ConstancyCorrectArgs, quiet: bool, force: bool) ->
     let method = methods(&a.method, false)?.remove(0);
     let opts = estimate_options(&a.method)?;
     let form: Correction = a.form.parse()?;
-    let inputs = paths(&a.images);
+    let mut inputs = paths(&a.images);
+    inputs.extend(a.method.model.as_deref());
     let mut out = OutDir::collection(&a.output, &inputs, "constancy correct", force)?;
     let job = Job {
         method,
@@ -176,7 +177,8 @@ fn correct_one(path: &Path, dir: &Path, stem: &str, job: &Job) -> Result<String>
 pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs, force: bool) -> Result<Status> {
     let ms = methods(&a.method, true)?;
     let opts = estimate_options(&a.method)?;
-    let inputs: Vec<&Path> = a.datasets.iter().map(|p| p.as_path()).collect();
+    let mut inputs: Vec<&Path> = a.datasets.iter().map(|p| p.as_path()).collect();
+    inputs.extend(a.method.model.as_deref());
     let mut json_out = a
         .json
         .as_deref()
@@ -262,7 +264,8 @@ fn load_sets(dirs: &[std::path::PathBuf]) -> Result<(ConstancySet, Vec<usize>)> 
 pub(crate) fn run_estimate(a: &ConstancyEstimateArgs, force: bool) -> Result<Status> {
     let ms = methods(&a.method, true)?;
     let opts = estimate_options(&a.method)?;
-    let inputs: Vec<&Path> = a.images.iter().map(|p| p.as_path()).collect();
+    let mut inputs: Vec<&Path> = a.images.iter().map(|p| p.as_path()).collect();
+    inputs.extend(a.method.model.as_deref());
     let mut json_out = a
         .json
         .as_deref()
@@ -432,6 +435,9 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         bail!("--folds 1: cross-validation needs at least 2 folds (0 for none)");
     }
     let inputs: Vec<&Path> = a.datasets.iter().map(|p| p.as_path()).collect();
+    if let Some(r) = &a.report {
+        crate::output::refuse_same(&[("-o", &a.output), ("--report", r)])?;
+    }
     let mut model_out = OutFile::claim(&a.output, &inputs, force)?;
     let mut report_out = a
         .report

@@ -27,6 +27,45 @@ use serde::Serialize;
 use std::path::Path;
 use std::time::Instant;
 
+/// The inputs of a run: the datasets and the files named by `--lights`
+/// and `--mask FILE` (an output never overwrites or lies inside them).
+fn ps_names(a: &PsArgs) -> Result<Vec<String>> {
+    let Some(name) = &a.name else {
+        return Ok(output_names(&a.datasets));
+    };
+    if a.datasets.len() != 1 {
+        bail!(
+            "--name {name}: names the result of one dataset, got {}",
+            a.datasets.len()
+        );
+    }
+    let reserved = name.starts_with(crate::output::MARKER) || name == "index.html";
+    if name.is_empty()
+        || name == "."
+        || name == ".."
+        || name.contains(['/', '\\', '\0'])
+        || reserved
+    {
+        bail!(
+            "--name {name:?}: expected a plain folder name (no path separator, not . or .., not index.html \
+             and not starting with {})",
+            crate::output::MARKER
+        );
+    }
+    Ok(vec![name.clone()])
+}
+
+fn ps_inputs(a: &PsArgs) -> Vec<&Path> {
+    let mut v = paths(&a.datasets);
+    v.extend(a.lights.as_deref());
+    if let Some(m) = a.mask.as_deref()
+        && !matches!(m, "auto" | "none")
+    {
+        v.push(Path::new(m));
+    }
+    v
+}
+
 /// Batch photometric stereo: each dataset is processed in a staging folder
 /// and renamed to `OUT/<name>/`, or reported and skipped.
 ///
@@ -35,8 +74,8 @@ use std::time::Instant;
 /// result folder holding files photoform did not write, an output that
 /// cannot be written. Dataset failures give [`Status::PartialFailure`].
 pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<Status> {
-    let names = output_names(&a.datasets);
-    let inputs = paths(&a.datasets);
+    let names = ps_names(a)?;
+    let inputs = ps_inputs(a);
     let mut out = OutDir::collection(&a.output, &inputs, "ps", force)?;
     for name in &names {
         out.check_folder(name)?;
@@ -133,9 +172,9 @@ pub fn run_ps_task(a: &PsArgs, cfg: &PsConfig, force: bool) -> Result<Summary> {
             a.datasets.len()
         );
     };
-    let names = output_names(&a.datasets);
+    let names = ps_names(a)?;
     let name = &names[0];
-    let inputs = paths(&a.datasets);
+    let inputs = ps_inputs(a);
     let stage = {
         let out = OutDir::collection_waiting(&a.output, &inputs, "ps", force)?;
         out.check_folder(name)?;

@@ -37,10 +37,10 @@ pub struct ConstancySet {
 
 fn three(path: &Path, v: &[f64]) -> Result<[f64; 3]> {
     match v {
-        [r, g, b] if [r, g, b].iter().all(|x| x.is_finite()) => Ok([*r, *g, *b]),
+        [r, g, b] if [r, g, b].iter().all(|x| x.is_finite() && **x >= 0.0) => Ok([*r, *g, *b]),
         _ => Err(Error::format(
             path,
-            format!("expected three finite numbers (r, g, b), got {v:?}"),
+            format!("expected three finite numbers >= 0 (r, g, b), got {v:?}"),
         )),
     }
 }
@@ -151,6 +151,7 @@ pub fn load_constancy_set(dir: &Path) -> Result<ConstancySet> {
 pub fn parse_illuminants_csv(text: &str, dir: &Path, csv: &Path) -> Result<Vec<Item>> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut items = Vec::new();
+    let mut first_line = std::collections::HashMap::<String, usize>::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.split('#').next().unwrap_or("").trim();
         if line.is_empty() {
@@ -184,6 +185,16 @@ pub fn parse_illuminants_csv(text: &str, dir: &Path, csv: &Path) -> Result<Vec<I
             return Err(Error::dataset(
                 csv,
                 format!("line {}: the illuminant is zero", i + 1),
+            ));
+        }
+        if let Some(j) = first_line.insert(f[0].to_string(), i + 1) {
+            return Err(Error::dataset(
+                csv,
+                format!(
+                    "line {}: {} is listed twice (first on line {j}): each image once",
+                    i + 1,
+                    f[0]
+                ),
             ));
         }
         items.push(Item {
@@ -255,5 +266,29 @@ mod tests {
         let names: Vec<&str> = set.items.iter().map(|i| i.name.as_str()).collect();
         assert_eq!(names, ["1_a", "2_b", "10_c", "11_d", "19_e", "100_f"]);
         Ok(())
+    }
+
+    #[test]
+    fn csv_rows_are_checked() {
+        let (dir, csv) = (Path::new("set"), Path::new("set/illuminants.csv"));
+        let ok = parse_illuminants_csv("file,r,g,b\na.png,1,1,1\nb.png,0.5,1,0\n", dir, csv);
+        assert_eq!(ok.map(|v| v.len()).ok(), Some(2));
+        let e = parse_illuminants_csv("a.png,1,1,1\nb.png,1,1,1\na.png,2,1,1\n", dir, csv)
+            .map(|_| ())
+            .map_err(|e| e.to_string());
+        assert!(
+            e.as_ref().is_err_and(|m| m.contains("line 3")
+                && m.contains("a.png is listed twice (first on line 1)")
+                && m.contains("illuminants.csv")),
+            "{e:?}"
+        );
+        let e = parse_illuminants_csv("a.png,1,-0.2,1\n", dir, csv)
+            .map(|_| ())
+            .map_err(|e| e.to_string());
+        assert!(
+            e.as_ref()
+                .is_err_and(|m| m.contains("line 1") && m.contains(">= 0") && m.contains("-0.2")),
+            "{e:?}"
+        );
     }
 }

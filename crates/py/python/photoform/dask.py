@@ -226,8 +226,29 @@ class BatchResult:
         return not self.failures
 
 
-def _ps_task(dataset: str, out: str, args: Sequence[str], force: bool) -> Dict[str, Any]:
-    argv = ["ps", dataset, "-o", out, "-q", *args]
+def _result_names(folders: Sequence[str]) -> List[str]:
+    """The CLI's result names for ``folders`` (``photoform ps A B ...``):
+    each folder's name, ``-2``, ``-3`` ... for repeats, ``_`` before a name
+    photoform uses itself; so two tasks never share a result folder."""
+    seen: Dict[str, int] = {}
+    taken = set()
+    out = []
+    for d in folders:
+        base = Path(d).resolve().name or "dataset"
+        if base.startswith(".photoform") or base == "index.html":
+            base = "_" + base
+        while True:
+            seen[base] = seen.get(base, 0) + 1
+            cand = base if seen[base] == 1 else f"{base}-{seen[base]}"
+            if cand not in taken:
+                taken.add(cand)
+                out.append(cand)
+                break
+    return out
+
+
+def _ps_task(dataset: str, name: str, out: str, args: Sequence[str], force: bool) -> Dict[str, Any]:
+    argv = ["ps", dataset, "-o", out, "--name", name, "-q", *args]
     if force:
         argv.append("--force")
     return json.loads(_pf.ps_task(argv))
@@ -247,7 +268,8 @@ def process(
 
     Each task writes ``OUT/<name>/`` with the CLI's outputs and
     ``summary.json`` (and refreshes ``OUT/index.html``), as ``photoform ps
-    DATASET -o OUT ARGS...`` does; tasks on several workers share ``OUT``
+    DATASETS... -o OUT ARGS...`` does, with the CLI's names (the folder's
+    name, ``-2``, ``-3`` ... when two datasets share one); tasks on several workers share ``OUT``
     (each holds it only to check and commit its result). Paths must be
     reachable from the workers (a shared filesystem).
 
@@ -276,6 +298,9 @@ def process(
         raise ImportError("photoform.dask.process needs distributed: pip install 'photoform[dask]'") from e
     out_dir = str(Path(out))
     folders = [str(Path(d)) for d in datasets]
+    if any(a == "--name" or str(a).startswith("--name=") for a in args):
+        raise ValueError("process names each result itself (as `photoform ps` does): drop --name from args")
+    names = _result_names(folders)
     own = None
     if client is None:
         try:
@@ -290,9 +315,9 @@ def process(
             client = own
     try:
         futures = [
-            client.submit(_ps_task, d, out_dir, list(args), force, key=f"photoform-ps-{i}-{Path(d).name}",
+            client.submit(_ps_task, d, name, out_dir, list(args), force, key=f"photoform-ps-{i}-{name}",
                           retries=retries, pure=False)
-            for i, d in enumerate(folders)
+            for i, (d, name) in enumerate(zip(folders, names))
         ]
         if progress:
             distributed.progress(futures)

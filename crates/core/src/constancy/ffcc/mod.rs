@@ -220,18 +220,27 @@ impl Model {
         gain: Vec<f32>,
     ) -> Result<Self> {
         let g = info.geometry;
+        // Log-chroma beyond ±50 is a colour no camera records (e^50); a
+        // cell beyond 1 unit, a grid no training writes.
         let grid_ok = (4..=512).contains(&g.bins)
             && g.bins.is_power_of_two()
             && g.bin_size > 0.0
-            && g.bin_size.is_finite()
-            && g.origin.iter().all(|o| o.is_finite());
+            && g.bin_size <= 1.0
+            && g.origin.iter().all(|o| o.abs() <= 50.0);
         if !grid_ok {
             return Err(Error::parameter(
                 "model",
                 format!(
-                    "grid of {} bins of {} from {:?}: expected a power of two in 4..=512 bins of a positive size",
+                    "grid of {} bins of {} from {:?}: expected a power of two in 4..=512 bins of a size in (0, 1], \
+                     from an origin within ±50",
                     g.bins, g.bin_size, g.origin
                 ),
+            ));
+        }
+        if !(4..=4096).contains(&info.working_size) {
+            return Err(Error::parameter(
+                "model",
+                format!("working size {}: expected 4..=4096", info.working_size),
             ));
         }
         let nn = g.bins * g.bins;
