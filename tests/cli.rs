@@ -1268,3 +1268,45 @@ fn max_memory_bands_equal_the_in_memory_run() {
         assert!(!out.join("big").exists());
     }
 }
+
+#[test]
+fn constancy_evaluate_measures_the_rest_when_one_image_fails() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ds = tmp.path().join("set");
+    std::fs::create_dir(&ds).unwrap();
+    for (name, k) in [("a.png", 0u32), ("b.png", 1), ("c.png", 2)] {
+        image::RgbImage::from_fn(20, 20, |x, y| {
+            image::Rgb([(40 + x * 5) as u8, (50 + y * 4) as u8, (60 + 30 * k) as u8])
+        })
+        .save(ds.join(name))
+        .unwrap();
+    }
+    // All black: nothing to estimate from.
+    image::RgbImage::new(20, 20).save(ds.join("dark.png")).unwrap();
+    std::fs::write(
+        ds.join("illuminants.csv"),
+        "file,r,g,b\na.png,1,1,1\ndark.png,1,1,1\nb.png,0.5,1,0.8\nc.png,1,0.9,0.7\n",
+    )
+    .unwrap();
+    let json = tmp.path().join("r.json");
+    let out = cli()
+        .args(["constancy", "evaluate"])
+        .arg(&ds)
+        .args(["--method", "grey-world,white-patch", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("dark.png") && stderr.contains("grey-world"), "{stderr}");
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for m in j["methods"].as_array().unwrap() {
+        assert_eq!(m["stats"]["count"], 3, "{m}");
+        assert_eq!(m["images"].as_array().unwrap().len(), 3);
+        let f = m["failures"].as_array().unwrap();
+        assert_eq!(f.len(), 1);
+        assert_eq!(f[0][0], "dark.png");
+        assert!(f[0][1].as_str().unwrap().contains("dark.png"), "{f:?}");
+    }
+}

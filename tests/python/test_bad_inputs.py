@@ -257,6 +257,23 @@ def test_evaluate_refuses_unknown_parameters(tmp_path: Path) -> None:
         pf.evaluate(tmp_path / "nowhere")
     r = pf.evaluate(d, [("shades-of-grey", {"p": 4})])
     assert list(r) == ["shades-of-grey(p=4)"]
+    assert r["shades-of-grey(p=4)"]["failures"] == []
+
+
+def test_evaluate_lists_an_image_it_cannot_estimate_and_measures_the_rest(tmp_path: Path) -> None:
+    d = tmp_path / "set"
+    d.mkdir()
+    import cv2
+
+    cv2.imwrite(str(d / "a.png"), (RGB * 255).astype(np.uint8))
+    cv2.imwrite(str(d / "dark.png"), np.zeros((8, 8, 3), np.uint8))
+    (d / "illuminants.csv").write_text("file,r,g,b\na.png,0.3,0.4,0.3\ndark.png,1,1,1\n")
+    r = pf.evaluate(d, ["grey-world"])["grey-world"]
+    assert r["count"] == 1 and [i[0] for i in r["images"]] == ["a.png"]
+    assert [f[0] for f in r["failures"]] == ["dark.png"] and "dark.png" in r["failures"][0][1]
+    (d / "illuminants.csv").write_text("file,r,g,b\ndark.png,1,1,1\n")
+    with pytest.raises(pf.DatasetError, match="no image could be estimated"):
+        pf.evaluate(d, ["grey-world"])
 
 
 # ---- colour, integration, intrinsic ------------------------------------------

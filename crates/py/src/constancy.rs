@@ -185,7 +185,11 @@ pub fn recovery_error(estimate: [f64; 3], truth: [f64; 3]) -> PyResult<f64> {
 ///
 /// Returns:
 ///     A dict ``{label: {"mean", "median", "trimean", "best25", "worst25",
-///     "max", "count", "images": [(name, estimate, error), ...]}}``.
+///     "max", "count", "images": [(name, estimate, error), ...],
+///     "failures": [(name, reason), ...]}}``: an image a method cannot
+///     estimate (unreadable, no usable pixel) is listed in its
+///     ``failures`` and left out of its statistics (``count``); a method
+///     that estimates no image raises ``DatasetError``.
 #[pyfunction]
 #[pyo3(signature = (path, methods = None, *, saturation = 0.95, black = 0.0, srgb = false, model = None))]
 pub fn evaluate<'py>(
@@ -272,6 +276,7 @@ pub fn evaluate<'py>(
         m.set_item("max", s.max)?;
         m.set_item("count", s.count)?;
         m.set_item("images", r.images)?;
+        m.set_item("failures", r.failures)?;
         d.set_item(r.method, m)?;
     }
     Ok(d)

@@ -196,12 +196,25 @@ pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs, force: bool) -> Result<Sta
         "{:44} {:>7} {:>7} {:>8} {:>7} {:>8} {:>7}",
         "method", "mean", "median", "trimean", "best25", "worst25", "max"
     ));
+    let mut failed = 0usize;
     for r in &results {
         let s = r.stats;
         say(&format!(
             "{:44} {:7.3} {:7.3} {:8.3} {:7.3} {:8.3} {:7.3}",
             r.method, s.mean, s.median, s.trimean, s.best25, s.worst25, s.max
         ));
+        for (name, why) in &r.failures {
+            eprintln!("photoform: error: {name}: {}: {why}", r.method);
+        }
+        failed += r.failures.len();
+        if !r.failures.is_empty() {
+            say(&format!(
+                "  ({} of {} images: {} could not be estimated, listed above)",
+                s.count,
+                set.items.len(),
+                r.failures.len()
+            ));
+        }
     }
     if let Some(file) = &mut json_out {
         let json = serde_json::json!({
@@ -215,7 +228,11 @@ pub(crate) fn run_evaluate(a: &ConstancyEvaluateArgs, force: bool) -> Result<Sta
         });
         file.write_json(&json)?;
     }
-    Ok(Status::Success)
+    Ok(if failed > 0 {
+        Status::PartialFailure
+    } else {
+        Status::Success
+    })
 }
 
 /// Several datasets as one set (item names prefixed by their folder's

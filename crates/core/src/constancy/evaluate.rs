@@ -81,45 +81,67 @@ pub struct MethodResult {
     pub stats: AngularStats,
     /// Per image: name, estimate, error (degrees).
     pub images: Vec<(String, [f64; 3], f64)>,
+    /// The images this method could not estimate (unreadable, or no usable
+    /// pixel): name and reason. They are not in `stats`.
+    pub failures: Vec<(String, String)>,
 }
 
 /// Estimates every image with every estimator and measures against the
-/// truth. Images are read once and processed in parallel.
+/// truth. Images are read once and processed in parallel. An image that
+/// cannot be read or estimated is listed in that method's
+/// [`MethodResult::failures`] and left out of its statistics; the others
+/// are measured.
 ///
 /// # Errors
-/// The first unreadable image, or an image no method can estimate.
+/// A method that estimates no image at all (naming the first failure).
 pub fn evaluate(
     set: &ConstancySet,
     methods: &[Estimator],
     opts: &EstimateOptions,
     srgb: bool,
 ) -> Result<Vec<MethodResult>> {
-    let images: Vec<Array3<f32>> = set
+    let images: Vec<std::result::Result<Array3<f32>, String>> = set
         .items
         .par_iter()
-        .map(|it| read_item(it, srgb))
-        .collect::<Result<_>>()?;
+        .map(|it| read_item(it, srgb).map_err(|e| e.to_string()))
+        .collect();
     methods
         .iter()
         .map(|m| {
-            let per: Vec<(String, [f64; 3], f64)> = set
+            let per: Vec<std::result::Result<(String, [f64; 3], f64), (String, String)>> = set
                 .items
                 .par_iter()
                 .zip(images.par_iter())
                 .map(|(it, img)| {
+                    let fail = |msg: String| (it.name.clone(), msg);
+                    let img = img.as_ref().map_err(|e| fail(e.clone()))?;
                     let e = m
                         .estimate(img.view(), opts)
-                        .map_err(|err| Error::dataset(&it.path, err.to_string()))?;
-                    Ok((it.name.clone(), e, recovery_error(e, it.truth)?))
+                        .map_err(|err| fail(format!("{}: {err}", it.path.display())))?;
+                    let err = recovery_error(e, it.truth)
+                        .map_err(|err| fail(format!("{}: {err}", it.path.display())))?;
+                    Ok((it.name.clone(), e, err))
                 })
-                .collect::<Result<_>>()?;
-            let errs: Vec<f64> = per.iter().map(|p| p.2).collect();
-            let stats =
-                recovery_stats(&errs).ok_or_else(|| Error::Empty("evaluate: no image".into()))?;
+                .collect();
+            let (ok, failed): (Vec<_>, Vec<_>) = per.into_iter().partition(|r| r.is_ok());
+            let images: Vec<(String, [f64; 3], f64)> = ok.into_iter().flatten().collect();
+            let failures: Vec<(String, String)> =
+                failed.into_iter().filter_map(|r| r.err()).collect();
+            let errs: Vec<f64> = images.iter().map(|p| p.2).collect();
+            let stats = recovery_stats(&errs).ok_or_else(|| {
+                let first = failures
+                    .first()
+                    .map_or_else(|| "no image".to_string(), |(n, e)| format!("{n}: {e}"));
+                Error::dataset(
+                    &set.path,
+                    format!("{}: no image could be estimated ({first})", m.label()),
+                )
+            })?;
             Ok(MethodResult {
                 method: m.label(),
                 stats,
-                images: per,
+                images,
+                failures,
             })
         })
         .collect()
