@@ -1282,7 +1282,9 @@ fn constancy_evaluate_measures_the_rest_when_one_image_fails() {
         .unwrap();
     }
     // All black: nothing to estimate from.
-    image::RgbImage::new(20, 20).save(ds.join("dark.png")).unwrap();
+    image::RgbImage::new(20, 20)
+        .save(ds.join("dark.png"))
+        .unwrap();
     std::fs::write(
         ds.join("illuminants.csv"),
         "file,r,g,b\na.png,1,1,1\ndark.png,1,1,1\nb.png,0.5,1,0.8\nc.png,1,0.9,0.7\n",
@@ -1298,7 +1300,10 @@ fn constancy_evaluate_measures_the_rest_when_one_image_fails() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
-    assert!(stderr.contains("dark.png") && stderr.contains("grey-world"), "{stderr}");
+    assert!(
+        stderr.contains("dark.png") && stderr.contains("grey-world"),
+        "{stderr}"
+    );
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     for m in j["methods"].as_array().unwrap() {
