@@ -86,6 +86,9 @@ pub struct MethodResult {
     pub failures: Vec<(String, String)>,
 }
 
+/// One image's name, estimate and error (degrees).
+type Measured = (String, [f64; 3], f64);
+
 /// Estimates every image with every estimator and measures against the
 /// truth. Images are read once and processed in parallel. An image that
 /// cannot be read or estimated is listed in that method's
@@ -108,7 +111,7 @@ pub fn evaluate(
     methods
         .iter()
         .map(|m| {
-            let per: Vec<std::result::Result<(String, [f64; 3], f64), (String, String)>> = set
+            let per: Vec<std::result::Result<Measured, (String, String)>> = set
                 .items
                 .par_iter()
                 .zip(images.par_iter())
@@ -124,7 +127,7 @@ pub fn evaluate(
                 })
                 .collect();
             let (ok, failed): (Vec<_>, Vec<_>) = per.into_iter().partition(|r| r.is_ok());
-            let images: Vec<(String, [f64; 3], f64)> = ok.into_iter().flatten().collect();
+            let images: Vec<Measured> = ok.into_iter().flatten().collect();
             let failures: Vec<(String, String)> =
                 failed.into_iter().filter_map(|r| r.err()).collect();
             let errs: Vec<f64> = images.iter().map(|p| p.2).collect();
