@@ -1315,3 +1315,21 @@ fn constancy_evaluate_measures_the_rest_when_one_image_fails() {
         assert!(f[0][1].as_str().unwrap().contains("dark.png"), "{f:?}");
     }
 }
+
+#[test]
+fn a_memory_limit_that_does_not_parse_is_an_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = cli()
+        .env("PHOTOFORM_MAX_MEMORY", "abc")
+        .args(["render", "--size", "16", "--lights", "3", "-o"])
+        .arg(tmp.path().join("r"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("PHOTOFORM_MAX_MEMORY=\"abc\"") && stderr.contains("4G"),
+        "{stderr}"
+    );
+    assert!(!tmp.path().join("r").exists());
+}

@@ -300,6 +300,17 @@ fn stale_staging_folders_of_ours_are_removed() {
     let owner = std::fs::File::create(live.join(".photoform-staging-owner")).unwrap();
     owner.lock().unwrap();
     std::fs::write(live.join("albedo.png"), b"in progress").unwrap();
+    // A staging-named folder whose owner entry is a pipe: skipped (opening
+    // it would wait forever).
+    let piped = out.join(".photoform-staging-4294967003-p");
+    std::fs::create_dir_all(&piped).unwrap();
+    assert!(
+        std::process::Command::new("mkfifo")
+            .arg(piped.join(".photoform-staging-owner"))
+            .status()
+            .unwrap()
+            .success()
+    );
     // A replaced result whose manifest is not ours: the user's folder.
     let old = out.join(".photoform-old-4294967002-0");
     std::fs::create_dir_all(&old).unwrap();
@@ -378,7 +389,9 @@ fn inputs_named_like_our_own_files_get_other_names() {
     assert!(out.join("index.html").is_file(), "the gallery");
     let kept = out.join("_.photoform-old-99999-0");
     assert!(kept.is_dir());
-    // A second run replaces both results (none is taken for a stale folder).
+    // A second run replaces that result (it is ours, not taken for a stale
+    // folder): the altered summary is rewritten.
+    std::fs::write(kept.join("summary.json"), b"old").unwrap();
     cli()
         .arg("ps")
         .arg(d.join(".photoform-old-99999-0"))
@@ -387,7 +400,9 @@ fn inputs_named_like_our_own_files_get_other_names() {
         .arg("-q")
         .assert()
         .success();
-    assert!(kept.join("summary.json").is_file());
+    let j: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(kept.join("summary.json")).unwrap()).unwrap();
+    assert!(j["pixels_solved"].as_u64().unwrap() > 0);
     assert!(out.join("_index.html/summary.json").is_file());
 }
 
@@ -660,6 +675,18 @@ fn single_output_files_never_replace_inputs_special_files_or_each_other() {
     assert!(err.contains("not a regular file"), "{err}");
     assert!(link.symlink_metadata().unwrap().file_type().is_symlink());
     assert_eq!(std::fs::read(&real).unwrap(), b"{}");
+    let fifo = d.join("fifo.json");
+    assert!(
+        std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let (code, err) = evaluate(&fifo);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("not a regular file"), "{err}");
+    assert!(!fifo.symlink_metadata().unwrap().file_type().is_file());
     // Two outputs of one command at one path.
     let same = d.join("same.out");
     let (code, err) = run(cli()

@@ -189,6 +189,17 @@ def test_negative_or_huge_counts_are_parameter_errors(call) -> None:
         call()
 
 
+def test_numpy_integers_are_counts_and_bools_are_not() -> None:
+    lights = pf.render("sphere", n_lights=8, size=16).lights
+    assert len(pf.spread_lights(lights, np.int64(4))) == 4
+    images, mask = pf.render_mirror_sphere(np.eye(3), size=(np.int32(40), 48), radius=15.0)
+    assert images.shape == (3, 40, 48)
+    with pytest.raises(TypeError):
+        pf.spread_lights(lights, True)
+    with pytest.raises(TypeError):
+        pf.spread_lights(lights, np.bool_(True))
+
+
 @pytest.mark.parametrize("kwargs", [dict(window=-1), dict(step=-5), dict(window=10**40)])
 def test_lmse_integer_arguments(kwargs: dict) -> None:
     a = np.ones((30, 30), np.float32)

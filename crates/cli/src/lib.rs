@@ -94,6 +94,17 @@ pub fn run(args: Args) -> Result<Status> {
             .build_global()
             .context("cannot start the worker threads")?;
     }
+    // A limit that does not parse would be ignored (half the memory
+    // instead): say so rather than run on a limit the user did not set.
+    if let Some(v) = std::env::var_os(photoform::limits::MEMORY_ENV)
+        && !v.is_empty()
+        && v.to_str().and_then(photoform::limits::parse_size).is_none()
+    {
+        bail!(
+            "{}={v:?}: expected a size such as 512M, 4G or 1.5G",
+            photoform::limits::MEMORY_ENV
+        );
+    }
     let (quiet, force) = (args.quiet, args.force);
     match args.command {
         Command::Ps(ps) => {

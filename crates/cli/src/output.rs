@@ -20,7 +20,7 @@
 //!   progress are removed, folders this run created and left empty too, and
 //!   the process exits with 128 + the signal (130, 143, 129); what was
 //!   finished stays. A later run removes stale staging folders of ours that
-//!   it finds (their process is gone).
+//!   it finds: those holding their owner file unlocked (its run is gone).
 //! - One run at a time per output folder: a second run on the same `-o`
 //!   while the first is working is refused (an advisory lock on the folder).
 
@@ -81,7 +81,7 @@ impl Manifest {
                 && e != "."
                 && e != ".."
                 && !e.contains('/')
-                && !e.contains('\\')
+                && (!cfg!(windows) || !e.contains('\\'))
                 && !e.contains('\0')
                 && e != MARKER
         };
@@ -225,8 +225,12 @@ impl Stage {
                     io_text(&e)
                 )))
             })?;
-        let owner = File::create(dir.path().join(OWNER))
+        // Locked under another name first, then renamed: an owner file is
+        // never seen unlocked while its run lives.
+        let fresh = dir.path().join(format!("{OWNER}-new"));
+        let owner = File::create(&fresh)
             .and_then(|f| f.lock().map(|()| f))
+            .and_then(|f| std::fs::rename(&fresh, dir.path().join(OWNER)).map(|()| f))
             .map_err(|e| {
                 anyhow!(OutputError(format!(
                     "cannot create a staging folder in {}: {}",
@@ -239,6 +243,13 @@ impl Stage {
             dir: Some(dir),
             _owner: Some(owner),
         })
+    }
+
+    /// Closes the owner file (its lock goes): just before the folder is
+    /// removed or its owner file deleted, so no open file is left inside
+    /// it (some file systems cannot remove or rename a folder holding one).
+    fn release(&mut self) {
+        self._owner = None;
     }
 
     /// The folder to write into.
@@ -257,6 +268,7 @@ impl Stage {
 
 impl Drop for Stage {
     fn drop(&mut self) {
+        self.release();
         if let Some(d) = self.dir.take() {
             let p = d.path().to_path_buf();
             let mut reg = registry();
@@ -444,7 +456,12 @@ fn remove_stale(dir: &Path) {
         }
         let name = e.file_name().to_string_lossy().into_owned();
         if name.starts_with(STAGING) {
-            let Ok(owner) = File::open(e.path().join(OWNER)) else {
+            // Only a regular file (opening a pipe would wait forever).
+            let path = e.path().join(OWNER);
+            if !path.symlink_metadata().is_ok_and(|m| m.is_file()) {
+                continue;
+            }
+            let Ok(owner) = File::open(&path) else {
                 continue;
             };
             if owner.try_lock().is_ok() {
@@ -707,7 +724,7 @@ impl OutDir {
     /// # Errors
     /// A refusal or an [`OutputError`]; nothing of the earlier result is
     /// lost on error.
-    pub fn commit_folder(&mut self, stage: Stage, name: &str) -> Result<PathBuf> {
+    pub fn commit_folder(&mut self, mut stage: Stage, name: &str) -> Result<PathBuf> {
         mark_tree(stage.path(), &self.manifest.command)?;
         // The staging folder becomes the result: without its owner file (a
         // folder without one is never taken for a stale staging folder).
@@ -719,6 +736,7 @@ impl OutDir {
                 io_text(&e)
             )))
         })?;
+        stage.release();
         let target = self.path.join(name);
         let mut reg = registry();
         match target.symlink_metadata() {
@@ -768,7 +786,7 @@ impl OutDir {
     /// # Errors
     /// A name that exists and is not ours (unless `--force`), or an
     /// [`OutputError`]; checked before anything is moved.
-    pub fn commit_files(&mut self, stage: Stage) -> Result<Vec<PathBuf>> {
+    pub fn commit_files(&mut self, mut stage: Stage) -> Result<Vec<PathBuf>> {
         let new = entries(stage.path())?;
         for n in &new {
             let t = self.path.join(n);
@@ -805,6 +823,7 @@ impl OutDir {
                 self.manifest.entries.remove(&e);
             }
         }
+        stage.release();
         remove_staging(stage.path());
         stage.disarm(&mut reg);
         self.note_commit(&mut reg)?;
@@ -960,12 +979,13 @@ impl OutFile {
     /// # Errors
     /// Whatever `write` returns, or an [`OutputError`].
     pub fn write(&mut self, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-        let stage = Stage::new(&self.parent)?;
+        let mut stage = Stage::new(&self.parent)?;
         let name = self.path.file_name().unwrap_or(std::ffi::OsStr::new("out"));
         let staged = stage.path().join(name);
         write(&staged)?;
         let mut reg = registry();
         rename(&staged, &self.path)?;
+        stage.release();
         remove_staging(stage.path());
         stage.disarm(&mut reg);
         if !self.written {

@@ -15,12 +15,29 @@ use pyo3::prelude::*;
 /// non-integer raises `TypeError`.
 pub fn count(v: &Bound<'_, PyAny>, name: &str) -> PyResult<usize> {
     use pyo3::types::{PyBool, PyInt};
-    if v.is_instance_of::<PyBool>() || !v.is_instance_of::<PyInt>() {
-        return Err(pyo3::exceptions::PyTypeError::new_err(format!(
+    let not_int = || -> PyResult<PyErr> {
+        Ok(pyo3::exceptions::PyTypeError::new_err(format!(
             "{name}: expected an int, got {}",
             v.get_type().name()?
-        )));
+        )))
+    };
+    // Python ints and integer-like objects (numpy integers: `__index__`),
+    // not bools.
+    if v.is_instance_of::<PyBool>() || v.get_type().name()? == "bool" {
+        return Err(not_int()?);
     }
+    let owned;
+    let v = if v.is_instance_of::<PyInt>() {
+        v
+    } else {
+        match v.call_method0("__index__") {
+            Ok(i) if i.is_instance_of::<PyInt>() => {
+                owned = i;
+                &owned
+            }
+            _ => return Err(not_int()?),
+        }
+    };
     match v.extract::<i64>() {
         Ok(n) if n >= 0 => usize::try_from(n).map_err(|_| {
             crate::error::ParameterError::new_err(format!("{name}: {n} is too large"))
@@ -71,12 +88,17 @@ impl<'py> Input<'py> {
         let dtype = untyped.dtype();
         let is = |d: Bound<'py, numpy::PyArrayDescr>| dtype.is_equiv_to(&d);
         let name = || dtype.to_string();
-        // An array that is not read in place (scaled or cast, or strided:
-        // a broadcast view can stand for far more than memory) is copied
+        // An array that is not read in place (float64, or strided: a
+        // broadcast view can stand for far more than memory) is copied
         // into float32: checked against the memory limit before, so a
         // huge one raises TooLargeError instead of aborting the process.
+        // (C-ordered float32, bool, uint8 and uint16 are read in place
+        // where the core can, e.g. the solve's stack.)
         let borrowed = untyped.is_c_contiguous()
-            && (is(numpy::dtype::<f32>(py)) || is(numpy::dtype::<bool>(py)));
+            && (is(numpy::dtype::<f32>(py))
+                || is(numpy::dtype::<bool>(py))
+                || is(numpy::dtype::<u8>(py))
+                || is(numpy::dtype::<u16>(py)));
         if !borrowed {
             core(photoform::limits::check_memory(
                 &format!(

@@ -48,9 +48,9 @@ pub(crate) fn run_calibrate(a: &CalibrateArgs, quiet: bool, force: bool) -> Resu
         a.output.with_file_name(format!("{stem}-calibration"))
     });
     let mut inputs: Vec<&Path> = vec![a.dir.as_path()];
-    if let Some(m) = &a.matte {
-        inputs.push(m);
-    }
+    inputs.extend(a.matte.as_deref());
+    inputs.extend(a.mask.as_deref());
+    inputs.extend(a.matte_mask.as_deref());
     // Every output is claimed before any work.
     crate::output::refuse_same(&[("-o", &a.output), ("--pictures", &check_dir)])?;
     let mut out = OutFile::claim(&a.output, &inputs, force)?;

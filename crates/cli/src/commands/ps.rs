@@ -27,8 +27,8 @@ use serde::Serialize;
 use std::path::Path;
 use std::time::Instant;
 
-/// The inputs of a run: the datasets and the files named by `--lights`
-/// and `--mask FILE` (an output never overwrites or lies inside them).
+/// The result names: the datasets' (see [`output_names`]), or `--name`
+/// for a single dataset (a plain folder name, not one photoform uses).
 fn ps_names(a: &PsArgs) -> Result<Vec<String>> {
     let Some(name) = &a.name else {
         return Ok(output_names(&a.datasets));
@@ -43,7 +43,8 @@ fn ps_names(a: &PsArgs) -> Result<Vec<String>> {
     if name.is_empty()
         || name == "."
         || name == ".."
-        || name.contains(['/', '\\', '\0'])
+        || name.contains(['/', '\0'])
+        || (cfg!(windows) && name.contains('\\'))
         || reserved
     {
         bail!(
@@ -55,6 +56,8 @@ fn ps_names(a: &PsArgs) -> Result<Vec<String>> {
     Ok(vec![name.clone()])
 }
 
+/// The inputs of a run: the datasets and the files named by `--lights`
+/// and `--mask FILE` (an output never overwrites or lies inside them).
 fn ps_inputs(a: &PsArgs) -> Vec<&Path> {
     let mut v = paths(&a.datasets);
     v.extend(a.lights.as_deref());

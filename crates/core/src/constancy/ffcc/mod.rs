@@ -220,19 +220,20 @@ impl Model {
         gain: Vec<f32>,
     ) -> Result<Self> {
         let g = info.geometry;
-        // Log-chroma beyond ±50 is a colour no camera records (e^50); a
-        // cell beyond 1 unit, a grid no training writes.
+        // A window centred beyond ±50 in log-chroma is a colour no camera
+        // records (e^50); a cell beyond 1 unit, a grid no training writes.
+        let half = g.bins as f64 * g.bin_size / 2.0;
         let grid_ok = (4..=512).contains(&g.bins)
             && g.bins.is_power_of_two()
             && g.bin_size > 0.0
             && g.bin_size <= 1.0
-            && g.origin.iter().all(|o| o.abs() <= 50.0);
+            && g.origin.iter().all(|o| (o + half).abs() <= 50.0);
         if !grid_ok {
             return Err(Error::parameter(
                 "model",
                 format!(
-                    "grid of {} bins of {} from {:?}: expected a power of two in 4..=512 bins of a size in (0, 1], \
-                     from an origin within ±50",
+                    "grid of {} bins of {} from origin {:?}: expected a power of two in 4..=512 bins of a size in (0, 1], \
+                     its window centred within ±50",
                     g.bins, g.bin_size, g.origin
                 ),
             ));
