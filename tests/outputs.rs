@@ -49,6 +49,18 @@ fn render_to(dir: &Path, extra: &[&str]) {
     c.assert().success();
 }
 
+/// `photoform ps DATASET -o OUT -q`, which must succeed.
+fn ps_ok(dataset: &Path, out: &Path) {
+    cli()
+        .arg("ps")
+        .arg(dataset)
+        .arg("-o")
+        .arg(out)
+        .arg("-q")
+        .assert()
+        .success();
+}
+
 /// Runs and returns (exit code, stderr).
 fn run(cmd: &mut Command) -> (i32, String) {
     let out = cmd.output().unwrap();
@@ -315,14 +327,7 @@ fn stale_staging_folders_of_ours_are_removed() {
     let old = out.join(".photoform-old-4294967002-0");
     std::fs::create_dir_all(&old).unwrap();
     std::fs::write(old.join("notes.txt"), b"mine too").unwrap();
-    cli()
-        .arg("ps")
-        .arg(d.join("scan"))
-        .arg("-o")
-        .arg(&out)
-        .arg("-q")
-        .assert()
-        .success();
+    ps_ok(&d.join("scan"), &out);
     assert!(!stale.exists(), "stale staging folder kept");
     assert_eq!(std::fs::read(users.join("data.txt")).unwrap(), b"mine");
     assert_eq!(
@@ -339,14 +344,7 @@ fn a_manifest_naming_paths_outside_its_folder_is_not_trusted() {
     let d = tmp.path();
     render_to(&d.join("scan"), &[]);
     let out = d.join("out");
-    cli()
-        .arg("ps")
-        .arg(d.join("scan"))
-        .arg("-o")
-        .arg(&out)
-        .arg("-q")
-        .assert()
-        .success();
+    ps_ok(&d.join("scan"), &out);
     let victim = d.join("victim.txt");
     std::fs::write(&victim, b"keep me").unwrap();
     let m = out.join("scan/.photoform");
@@ -392,14 +390,7 @@ fn inputs_named_like_our_own_files_get_other_names() {
     // A second run replaces that result (it is ours, not taken for a stale
     // folder): the altered summary is rewritten.
     std::fs::write(kept.join("summary.json"), b"old").unwrap();
-    cli()
-        .arg("ps")
-        .arg(d.join(".photoform-old-99999-0"))
-        .arg("-o")
-        .arg(&out)
-        .arg("-q")
-        .assert()
-        .success();
+    ps_ok(&d.join(".photoform-old-99999-0"), &out);
     let j: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(kept.join("summary.json")).unwrap()).unwrap();
     assert!(j["pixels_solved"].as_u64().unwrap() > 0);
@@ -510,14 +501,7 @@ fn a_second_run_on_the_same_output_is_refused_while_the_first_works() {
     assert!(first.wait().unwrap().success());
     assert!(out.join("big/summary.json").is_file() && !out.join("small").exists());
     // Once the first run is done the second goes through.
-    cli()
-        .arg("ps")
-        .arg(d.join("small"))
-        .arg("-o")
-        .arg(&out)
-        .arg("-q")
-        .assert()
-        .success();
+    ps_ok(&d.join("small"), &out);
 }
 
 #[test]

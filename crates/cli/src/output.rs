@@ -215,29 +215,24 @@ pub struct Stage {
 
 impl Stage {
     fn new(parent: &Path) -> Result<Stage> {
+        let failed = |e: std::io::Error| {
+            anyhow!(OutputError(format!(
+                "cannot create a staging folder in {}: {}",
+                parent.display(),
+                io_text(&e)
+            )))
+        };
         let dir = tempfile::Builder::new()
             .prefix(&format!("{STAGING}{}-", std::process::id()))
             .tempdir_in(parent)
-            .map_err(|e| {
-                anyhow!(OutputError(format!(
-                    "cannot create a staging folder in {}: {}",
-                    parent.display(),
-                    io_text(&e)
-                )))
-            })?;
+            .map_err(failed)?;
         // Locked under another name first, then renamed: an owner file is
         // never seen unlocked while its run lives.
         let fresh = dir.path().join(format!("{OWNER}-new"));
         let owner = File::create(&fresh)
             .and_then(|f| f.lock().map(|()| f))
             .and_then(|f| std::fs::rename(&fresh, dir.path().join(OWNER)).map(|()| f))
-            .map_err(|e| {
-                anyhow!(OutputError(format!(
-                    "cannot create a staging folder in {}: {}",
-                    parent.display(),
-                    io_text(&e)
-                )))
-            })?;
+            .map_err(failed)?;
         registry().staging.push(dir.path().to_path_buf());
         Ok(Stage {
             dir: Some(dir),
