@@ -1010,6 +1010,12 @@ impl Drop for OutFile {
     }
 }
 
+/// Whether photoform uses `name` itself in an output folder (its
+/// manifest, staging and replaced folders, the gallery).
+pub fn reserved(name: &str) -> bool {
+    name.starts_with(MARKER) || name == "index.html"
+}
+
 /// Unique output names for `inputs`: `name(input)`, with `-2`, `-3` ... for
 /// repeats, so two inputs never write the same outputs.
 pub fn unique_names(inputs: &[PathBuf], name: impl Fn(&Path) -> String) -> Vec<String> {
@@ -1022,7 +1028,7 @@ pub fn unique_names(inputs: &[PathBuf], name: impl Fn(&Path) -> String) -> Vec<S
             // Names photoform uses itself (its manifest, staging and
             // replaced folders, the gallery) are never given to an input's
             // outputs.
-            if base.starts_with(MARKER) || base == "index.html" {
+            if reserved(&base) {
                 base.insert(0, '_');
             }
             let k = seen.entry(base.clone()).or_insert(0);

@@ -39,7 +39,7 @@ fn ps_names(a: &PsArgs) -> Result<Vec<String>> {
             a.datasets.len()
         );
     }
-    let reserved = name.starts_with(crate::output::MARKER) || name == "index.html";
+    let reserved = crate::output::reserved(name);
     if name.is_empty()
         || name == "."
         || name == ".."
