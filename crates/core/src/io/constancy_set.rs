@@ -7,7 +7,7 @@
 
 use crate::error::{Error, Result};
 use crate::io::dataset::natural_cmp;
-use crate::io::{ReadOptions, read_image, read_npy};
+use crate::io::{ReadOptions, read_image, read_npy, read_npy_image};
 use ndarray::{Array3, Ix3};
 use std::path::{Path, PathBuf};
 
@@ -217,14 +217,15 @@ pub fn read_item(item: &Item, srgb: bool) -> Result<Array3<f32>> {
     read_rgb(&item.path, srgb)
 }
 
-/// Reads an RGB image file or an `(h, w, 3)` `.npy` array as linear f32.
+/// Reads an RGB image file or an `(h, w, 3)` `.npy` array as linear f32
+/// (an integer array scaled as the Python module scales it: uint8 by 1/255,
+/// uint16 by 1/65535).
 ///
 /// # Errors
 /// As [`read_image`] / [`read_npy`]; [`Error::Format`] if not RGB.
 pub fn read_rgb(path: &Path, srgb: bool) -> Result<Array3<f32>> {
     let img = if path.extension().and_then(|e| e.to_str()) == Some("npy") {
-        read_npy(path)?
-            .mapv(|v| v as f32)
+        read_npy_image(path)?
             .into_dimensionality::<Ix3>()
             .map_err(|_| Error::format(path, "expected an (h, w, 3) array"))?
     } else {

@@ -21,6 +21,6 @@ pub use image::{
 };
 pub use mat::{MatArray, read_mat, read_mat_variable};
 pub use mesh::{write_obj, write_ply};
-pub use npy::read_npy;
+pub use npy::{read_npy, read_npy_image};
 pub use staged::StagedStack;
 pub use write::{colourmap, write_colourmapped, write_exr, write_exr_depth, write_png, write_rgb8};

@@ -1,5 +1,5 @@
 //! A reader for NumPy `.npy` files (format versions 1-3) holding numeric
-//! arrays: little- or big-endian `f4`, `f8`, `u1`, `u2`, `i4`, C or Fortran order.
+//! arrays: little- or big-endian `f4`, `f8`, `u1`, `u2`, `i4`, `i8`, C or Fortran order.
 
 use crate::error::{Error, Result};
 use ndarray::{ArrayD, IxDyn, ShapeBuilder};
@@ -21,6 +21,35 @@ pub fn read_npy(path: &Path) -> Result<ArrayD<f64>> {
 /// # Errors
 /// A message for a malformed or unsupported file.
 pub fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
+    parse_typed(b).map(|(a, _)| a)
+}
+
+/// Reads an image stored as a `.npy` array as linear f32, as the Python
+/// module reads an array: float32 / float64 as they are, uint8 scaled by
+/// 1/255 and uint16 by 1/65535 (as an 8- or 16-bit PNG).
+///
+/// # Errors
+/// As [`read_npy`]; [`Error::Format`] for another integer dtype (its scale
+/// is unknown).
+pub fn read_npy_image(path: &Path) -> Result<ArrayD<f32>> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let (a, kind) = parse_typed(&bytes).map_err(|m| Error::format(path, m))?;
+    let scale = match kind {
+        "f4" | "f8" => 1.0,
+        "u1" => 1.0 / 255.0,
+        "u2" => 1.0 / 65535.0,
+        other => {
+            return Err(Error::format(
+                path,
+                format!("an image of dtype {other:?}: expected float32, float64, uint8 or uint16"),
+            ));
+        }
+    };
+    Ok(a.mapv(|v| (v * scale) as f32))
+}
+
+/// [`parse_npy`] with the dtype's kind (`f4`, `f8`, `u1`, `u2`, `i4`, `i8`).
+fn parse_typed(b: &[u8]) -> std::result::Result<(ArrayD<f64>, &'static str), String> {
     if b.len() < 10 || &b[..6] != b"\x93NUMPY" {
         return Err("not a .npy file (bad magic)".into());
     }
@@ -96,13 +125,13 @@ pub fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
     // Each value becomes a float64: bounded by the data the file holds.
     crate::limits::check_memory("the .npy array", crate::limits::bytes_of(&[count], 8))
         .map_err(|e| e.to_string())?;
-    let values = match kind {
-        "f4" => read!(f32, 4),
-        "f8" => read!(f64, 8),
-        "u1" => read!(u8, 1),
-        "u2" => read!(u16, 2),
-        "i4" => read!(i32, 4),
-        "i8" => read!(i64, 8),
+    let (values, kind) = match kind {
+        "f4" => (read!(f32, 4), "f4"),
+        "f8" => (read!(f64, 8), "f8"),
+        "u1" => (read!(u8, 1), "u1"),
+        "u2" => (read!(u16, 2), "u2"),
+        "i4" => (read!(i32, 4), "i4"),
+        "i8" => (read!(i64, 8), "i8"),
         other => return Err(format!("unsupported .npy dtype {other:?}")),
     };
     let dim = IxDyn(&shape);
@@ -111,7 +140,7 @@ pub fn parse_npy(b: &[u8]) -> std::result::Result<ArrayD<f64>, String> {
     } else {
         ArrayD::from_shape_vec(dim, values)
     };
-    arr.map_err(|e| e.to_string())
+    arr.map(|a| (a, kind)).map_err(|e| e.to_string())
 }
 
 /// A version-1 `.npy` file's bytes: a header of `descr`, `shape` (Python
@@ -159,6 +188,28 @@ mod tests {
             .collect();
         let f = parse_npy(&npy("<f8", "(2, 2)", true, &vals)).unwrap();
         assert_eq!(f[[0, 1]], 3.0);
+    }
+
+    #[test]
+    fn integer_images_are_scaled_as_png_samples_are() -> Result<()> {
+        let dir = tempfile::tempdir().map_err(|e| Error::io(Path::new("tempdir"), e))?;
+        let write = |name: &str, descr: &str, data: &[u8]| -> Result<std::path::PathBuf> {
+            let p = dir.path().join(name);
+            std::fs::write(&p, npy(descr, "(1, 1, 3)", false, data)).map_err(|e| Error::io(&p, e))?;
+            Ok(p)
+        };
+        let a = read_npy_image(&write("a.npy", "|u1", &[0, 51, 255])?)?;
+        assert_eq!(a.iter().copied().collect::<Vec<_>>(), [0.0, 0.2, 1.0]);
+        let b: Vec<u8> = [0u16, 13107, 65535].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let b = read_npy_image(&write("b.npy", "<u2", &b)?)?;
+        assert_eq!(b.iter().copied().collect::<Vec<_>>(), [0.0, 0.2, 1.0]);
+        let c: Vec<u8> = [0.5f32, 2.0, 7.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let c = read_npy_image(&write("c.npy", "<f4", &c)?)?;
+        assert_eq!(c.iter().copied().collect::<Vec<_>>(), [0.5, 2.0, 7.0]);
+        let d: Vec<u8> = [1i32, 2, 3].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let e = read_npy_image(&write("d.npy", "<i4", &d)?).unwrap_err().to_string();
+        assert!(e.contains("d.npy") && e.contains("i4") && e.contains("uint16"), "{e}");
+        Ok(())
     }
 
     #[test]
