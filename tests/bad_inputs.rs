@@ -757,6 +757,22 @@ const CASES: &[Case] = &[
         needles: &["Normal_gt.mat", "memory limit"],
     },
     Case {
+        name: "DiLiGenT filenames.txt listing an image twice",
+        setup: |d| {
+            ps_with(d, |d| {
+                std::fs::remove_file(d.join("lights.txt")).unwrap();
+                std::fs::write(d.join("filenames.txt"), "0.png\n1.png\n\n0.png\n2.png\n").unwrap();
+                std::fs::write(
+                    d.join("light_directions.txt"),
+                    "0 0 1\n0.5 0 1\n0.1 0.1 1\n0 0.5 1\n",
+                )
+                .unwrap();
+            })
+        },
+        code: 1,
+        needles: &["filenames.txt", "line 4", "0.png is listed twice (first on line 1)"],
+    },
+    Case {
         name: "DiLiGenT light_intensities.txt with a negative value",
         setup: |d| {
             ps_with(d, |d| {

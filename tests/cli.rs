@@ -962,6 +962,21 @@ fn intrinsic_compose_recolour_decompose() {
         .code(2)
         .stderr(predicates::str::contains("10x10"));
     assert!(!tmp.path().join("x.png").exists());
+    // An output named for another format is refused before anything is
+    // written (it used to get PNG bytes under a .jpg name).
+    for name in ["x.jpg", "x.PNG.tif", "x"] {
+        cli()
+            .args(["intrinsic", "compose", "--albedo"])
+            .arg(&a)
+            .arg("--shading")
+            .arg(&s)
+            .arg("-o")
+            .arg(tmp.path().join(name))
+            .assert()
+            .code(2)
+            .stderr(predicates::str::contains(".png (8 or 16 bits) or .exr"));
+        assert!(!tmp.path().join(name).exists(), "{name}");
+    }
     cli()
         .args(["intrinsic", "recolour", "--albedo"])
         .arg(&a)
@@ -1314,6 +1329,20 @@ fn constancy_evaluate_measures_the_rest_when_one_image_fails() {
         assert_eq!(f[0][0], "dark.png");
         assert!(f[0][1].as_str().unwrap().contains("dark.png"), "{f:?}");
     }
+    // Training cannot leave the image out: it stops, naming the file.
+    let model = tmp.path().join("m.pfcc");
+    cli()
+        .args(["constancy", "train"])
+        .arg(&ds)
+        .arg("-o")
+        .arg(&model)
+        .assert()
+        .code(2)
+        .stderr(predicates::prelude::PredicateBooleanExt::and(
+            predicates::str::contains("dark.png"),
+            predicates::str::contains("no usable pixel"),
+        ));
+    assert!(!model.exists());
 }
 
 #[test]

@@ -59,6 +59,7 @@ fn synthetic(count: usize, seed: u64) -> Vec<(Array3<f32>, [f64; 3])> {
 fn samples(set: &[(Array3<f32>, [f64; 3])]) -> Vec<Sample<'_>> {
     set.iter()
         .map(|(i, t)| Sample {
+            name: "synthetic",
             image: i.view(),
             truth: *t,
         })
@@ -248,10 +249,11 @@ fn bad_training_input_is_refused() {
     let black = Array3::<f32>::zeros((8, 8, 3));
     let mut s = samples(&set);
     s[2].image = black.view();
+    s[2].name = "black.npy";
     let e = ffcc::train(&s, &TrainOptions::default(), "", &[])
         .unwrap_err()
         .to_string();
-    assert!(e.contains("training image 2"), "{e}");
+    assert!(e.contains("training image black.npy (2)"), "{e}");
 }
 
 #[test]
@@ -375,6 +377,7 @@ fn cc2018_three_fold_cross_validation_and_the_table() {
         .iter()
         .zip(&truths)
         .map(|(i, t)| Sample {
+            name: "synthetic",
             image: i.view(),
             truth: *t,
         })

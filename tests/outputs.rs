@@ -223,6 +223,55 @@ fn a_result_folder_holding_user_files_is_never_deleted() {
         b"keep me"
     );
     assert!(out.join("scan/summary.json").is_file());
+    // A folder of the user's where the result has a file (`albedo.png/`)
+    // is never replaced and nothing is merged: the run says so (it used
+    // to skip that file silently).
+    std::fs::remove_file(out.join("scan/albedo.png")).unwrap();
+    std::fs::create_dir(out.join("scan/albedo.png")).unwrap();
+    std::fs::write(out.join("scan/albedo.png/mine.txt"), b"mine").unwrap();
+    std::fs::write(out.join("scan/summary.json"), b"earlier").unwrap();
+    let before = snapshot(&out.join("scan"));
+    let (code, err) = run(cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .arg("-o")
+        .arg(&out)
+        .arg("--force"));
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("albedo.png") && err.contains("nothing was merged"),
+        "{err}"
+    );
+    assert!(snapshot(&out.join("scan")) == before, "the result folder changed");
+}
+
+#[test]
+fn a_gallery_of_the_users_is_refused_before_any_work() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    render_to(&d.join("scan"), &[]);
+    let out = d.join("out");
+    std::fs::create_dir(&out).unwrap();
+    std::fs::write(out.join("index.html"), b"my page").unwrap();
+    let (code, err) = run(cli().arg("ps").arg(d.join("scan")).arg("-o").arg(&out));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("index.html") && err.contains("--force"),
+        "{err}"
+    );
+    assert!(!out.join("scan").exists(), "no result before the refusal");
+    assert_eq!(std::fs::read(out.join("index.html")).unwrap(), b"my page");
+    // --force replaces it with the gallery.
+    cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .arg("-o")
+        .arg(&out)
+        .args(["--force", "-q"])
+        .assert()
+        .success();
+    assert!(out.join("scan/summary.json").is_file());
+    assert_ne!(std::fs::read(out.join("index.html")).unwrap(), b"my page");
 }
 
 #[test]

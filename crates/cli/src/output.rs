@@ -705,6 +705,24 @@ impl OutDir {
         }
     }
 
+    /// Checks, before any work, that the file `name` may be written into
+    /// the output folder: new, ours, or `--force` (the rule of
+    /// [`OutDir::commit_files`]).
+    ///
+    /// # Errors
+    /// The refusal, naming the file.
+    pub fn check_file(&self, name: &str) -> Result<()> {
+        let t = self.path.join(name);
+        if t.symlink_metadata().is_ok() && !self.manifest.entries.contains(name) && !self.force {
+            bail!(
+                "{} exists and photoform did not write it; it is never overwritten: choose another -o, \
+                 or pass --force to replace it",
+                t.display()
+            );
+        }
+        Ok(())
+    }
+
     /// A new staging folder inside the output folder.
     ///
     /// # Errors
@@ -784,14 +802,7 @@ impl OutDir {
     pub fn commit_files(&mut self, mut stage: Stage) -> Result<Vec<PathBuf>> {
         let new = entries(stage.path())?;
         for n in &new {
-            let t = self.path.join(n);
-            if t.symlink_metadata().is_ok() && !self.manifest.entries.contains(n) && !self.force {
-                bail!(
-                    "{} exists and photoform did not write it; it is never overwritten: choose another -o, \
-                     or pass --force to replace it",
-                    t.display()
-                );
-            }
+            self.check_file(n)?;
         }
         mark_subfolders(stage.path(), &self.manifest.command)?;
         let mut reg = registry();
@@ -877,6 +888,38 @@ fn mark_subfolders(dir: &Path, command: &str) -> Result<()> {
 /// replaces our earlier files that the new result does not have, keeps
 /// everything else, and records what is ours.
 fn merge(stage: &Path, target: &Path) -> Result<()> {
+    if let Some(c) = merge_conflict(stage, target)? {
+        bail!(
+            "{} is a folder holding files photoform did not write, where this result has a file of that name; \
+             nothing was merged: move it, or choose another -o",
+            c.display()
+        );
+    }
+    merge_checked(stage, target)
+}
+
+/// The first place where [`merge`] would have to put a staged file over a
+/// folder holding somebody else's files (which it never removes).
+fn merge_conflict(stage: &Path, target: &Path) -> Result<Option<PathBuf>> {
+    let new = Manifest::read(stage).unwrap_or_else(|| Manifest::new(""));
+    for n in &new.entries {
+        let to = target.join(n);
+        if !to.symlink_metadata().is_ok_and(|m| m.is_dir()) || foreign(&to)?.is_empty() {
+            continue;
+        }
+        let from = stage.join(n);
+        if !from.symlink_metadata().is_ok_and(|m| m.is_dir()) {
+            return Ok(Some(to));
+        }
+        if let Some(c) = merge_conflict(&from, &to)? {
+            return Ok(Some(c));
+        }
+    }
+    Ok(None)
+}
+
+/// [`merge`] once [`merge_conflict`] found nothing in the way.
+fn merge_checked(stage: &Path, target: &Path) -> Result<()> {
     let new = Manifest::read(stage).unwrap_or_else(|| Manifest::new(""));
     let old = Manifest::read(target);
     if let Some(old) = &old {
@@ -891,7 +934,7 @@ fn merge(stage: &Path, target: &Path) -> Result<()> {
             if f.is_empty() {
                 remove_entry(&to)?;
             } else {
-                merge(&stage.join(n), &to)?;
+                merge_checked(&stage.join(n), &to)?;
                 continue;
             }
         }

@@ -471,10 +471,17 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         .par_iter()
         .map(|it| read_item(it, a.pixels.srgb))
         .collect::<photoform::Result<_>>()?;
+    let names: Vec<String> = set
+        .items
+        .iter()
+        .map(|it| it.path.display().to_string())
+        .collect();
     let samples: Vec<Sample<'_>> = images
         .iter()
         .zip(&set.items)
-        .map(|(img, it)| Sample {
+        .zip(&names)
+        .map(|((img, it), name)| Sample {
+            name,
             image: img.view(),
             truth: it.truth,
         })

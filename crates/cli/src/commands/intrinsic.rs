@@ -34,6 +34,18 @@ fn write(path: &Path, data: ArrayView3<'_, f32>, bits: u8) -> Result<()> {
 pub(crate) fn run_compose(a: &IntrinsicComposeArgs, force: bool) -> Result<Status> {
     let mut inputs = vec![a.albedo.as_path(), a.shading.as_path()];
     inputs.extend(a.original.as_deref());
+    let ext = a
+        .output
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase());
+    let exr = match ext.as_deref() {
+        Some("exr") => true,
+        Some("png") => false,
+        _ => bail!(
+            "{}: expected a .png (8 or 16 bits) or .exr (float) file name",
+            a.output.display()
+        ),
+    };
     let mut out = OutFile::claim(&a.output, &inputs, force)?;
     let (albedo, ab) = read(&a.albedo)?;
     let (shading, sb) = read(&a.shading)?;
@@ -45,10 +57,6 @@ pub(crate) fn run_compose(a: &IntrinsicComposeArgs, force: bool) -> Result<Statu
     if ![8, 16, 32].contains(&bits) {
         bail!("--bits {bits}: expected 8, 16 or 32 (float EXR)");
     }
-    let exr = a
-        .output
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("exr"));
     if bits == 32 && !exr {
         bail!(
             "{}: float output is written as EXR; name the file .exr or pick --bits 8/16",

@@ -83,6 +83,7 @@ pub fn run_ps(a: &PsArgs, cfg: &PsConfig, quiet: bool, force: bool) -> Result<St
     for name in &names {
         out.check_folder(name)?;
     }
+    out.check_file("index.html")?;
     let status = batch(
         &a.datasets,
         &names,
@@ -181,11 +182,13 @@ pub fn run_ps_task(a: &PsArgs, cfg: &PsConfig, force: bool) -> Result<Summary> {
     let stage = {
         let out = OutDir::collection_waiting(&a.output, &inputs, "ps", force)?;
         out.check_folder(name)?;
+        out.check_file("index.html")?;
         out.stage()?
     };
     let summary = process_dataset(dataset, stage.path(), cfg)?;
     let mut out = OutDir::collection_waiting(&a.output, &inputs, "ps", force)?;
     out.check_folder(name)?;
+    out.check_file("index.html")?;
     out.commit_folder(stage, name)?;
     write_index(&mut out)?;
     Ok(summary)

@@ -169,6 +169,8 @@ pub(super) fn is_zero(v: &u64) -> bool {
 /// One training image and its true illuminant (any scale).
 #[derive(Debug, Clone, Copy)]
 pub struct Sample<'a> {
+    /// What names the image in errors (its file).
+    pub name: &'a str,
     /// Linear RGB `(h, w, 3)`.
     pub image: ArrayView3<'a, f32>,
     /// The ground-truth illuminant.
@@ -474,7 +476,10 @@ pub fn train(
             log_chroma(s.truth).ok_or_else(|| {
                 Error::parameter(
                     "illuminant",
-                    format!("image {i}: {:?} must be positive in every channel", s.truth),
+                    format!(
+                        "image {} ({i}): {:?} must be positive in every channel",
+                        s.name, s.truth
+                    ),
                 )
             })
         })
@@ -489,7 +494,7 @@ pub fn train(
         .enumerate()
         .map(|(i, s)| {
             let h = histograms(s.image, &g, opts.working_size, &rule)
-                .map_err(|e| Error::Empty(format!("training image {i}: {e}")))?;
+                .map_err(|e| Error::Empty(format!("training image {} ({i}): {e}", s.name)))?;
             Ok(h.iter().map(|x| fft.of_real(x)).collect())
         })
         .collect::<Result<_>>()?;
@@ -671,7 +676,7 @@ pub fn cross_validate(
                     i,
                     model
                         .estimate(s.image, &rule)
-                        .map_err(|e| Error::Empty(format!("image {i}: {e}")))?,
+                        .map_err(|e| Error::Empty(format!("image {} ({i}): {e}", s.name)))?,
                 ))
             })
             .collect::<Result<_>>()?;

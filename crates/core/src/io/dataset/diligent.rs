@@ -22,6 +22,28 @@ pub fn parse_filenames(text: &str) -> Vec<String> {
         .collect()
 }
 
+/// A file listed twice would be used twice (its light counted twice).
+fn refuse_repeats(text: &str, file: &Path) -> Result<()> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let mut seen = std::collections::HashMap::new();
+    for (i, l) in text.lines().enumerate() {
+        let l = l.trim();
+        if l.is_empty() {
+            continue;
+        }
+        if let Some(first) = seen.insert(l, i + 1) {
+            return Err(Error::dataset(
+                file,
+                format!(
+                    "line {}: {l} is listed twice (first on line {first})",
+                    i + 1
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Rows of three numbers (`light_directions.txt`, `light_intensities.txt`):
 /// `(line, [a, b, c])`; `#` comments and blank lines skipped.
 ///
@@ -62,7 +84,9 @@ fn same_count(rows: usize, images: usize, what: &str, file: &Path) -> Result<()>
 /// Loads a DiLiGenT-layout folder.
 pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result<Dataset> {
     let names_file = dir.join("filenames.txt");
-    let names = parse_filenames(&read_text(&names_file)?);
+    let text = read_text(&names_file)?;
+    let names = parse_filenames(&text);
+    refuse_repeats(&text, &names_file)?;
     let dir_file = dir.join("light_directions.txt");
     let rows = parse_rows_of_three(&read_text(&dir_file)?, &dir_file)?;
     let dirs: Vec<[f64; 3]> = rows.iter().map(|r| r.1).collect();
