@@ -259,7 +259,7 @@ const CASES: &[Case] = &[
             })
         },
         code: 1,
-        needles: &["0.png"],
+        needles: &["0.png", "100000x1 pixels", "at most 65535"],
     },
     Case {
         name: "PNG header of zero width",
@@ -269,7 +269,7 @@ const CASES: &[Case] = &[
             })
         },
         code: 1,
-        needles: &["0.png"],
+        needles: &["0.png", "dimensions"],
     },
     Case {
         name: "text file named .png",
@@ -386,7 +386,7 @@ const CASES: &[Case] = &[
             ]
         },
         code: 2,
-        needles: &["empty"],
+        needles: &["n.exr", "no pixel is a unit normal", "no finite non-zero vector"],
     },
     Case {
         name: "normal map of infinities (float EXR)",
@@ -401,7 +401,22 @@ const CASES: &[Case] = &[
             ]
         },
         code: 2,
-        needles: &["empty"],
+        needles: &["n.exr", "no pixel is a unit normal", "no finite non-zero vector"],
+    },
+    Case {
+        name: "normal map of vectors that are not unit length (float EXR)",
+        setup: |d| {
+            let p = d.join("n.exr");
+            exr(&p, 0.5);
+            vec![
+                "integrate".into(),
+                p.into(),
+                "-o".into(),
+                d.join("out").into(),
+            ]
+        },
+        code: 2,
+        needles: &["n.exr", "lengths 0.866 to 0.866", "within 0.1 of 1"],
     },
     Case {
         name: "grey image as a normal map",

@@ -138,6 +138,11 @@ fn recolour_finds_and_replaces_the_material() {
     for k in 0..3 {
         assert!((c[k] - truth[k]).abs() < 1e-6, "{c:?} {truth:?}");
     }
+    // Pixels that are not finite (an EXR may hold them) are no colour.
+    let mut holes = albedo.clone();
+    holes[[20, 21, 0]] = f32::INFINITY;
+    holes[[21, 20, 1]] = f32::NAN;
+    assert_eq!(dominant_colour(holes.view(), None).unwrap(), c);
     let (green, old) = recolour(albedo.view(), None, [0.0, 1.0, 0.0]).unwrap();
     assert_eq!(old, c);
     assert_eq!(green[[20, 20, 0]], 0.0);

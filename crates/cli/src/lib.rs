@@ -64,7 +64,7 @@ pub fn ps_task<T: Into<std::ffi::OsString> + Clone>(argv: &[T]) -> Result<String
 }
 
 /// The most worker threads `--jobs` may ask for (each reserves a stack).
-pub const MAX_JOBS: usize = 256;
+pub const MAX_JOBS: usize = photoform::limits::MAX_THREADS;
 
 /// Runs the parsed command.
 ///

@@ -21,6 +21,11 @@ pub const MEMORY_ENV: &str = "PHOTOFORM_MAX_MEMORY";
 /// The largest image side accepted (pixels), as in common decoders.
 pub const MAX_DIMENSION: usize = 65_535;
 
+/// The most worker threads a pool may be asked for (`--jobs`,
+/// `PHOTOFORM_NUM_THREADS`, `photoform.set_num_threads`): each reserves a
+/// stack.
+pub const MAX_THREADS: usize = 256;
+
 /// The most images in one stack or render.
 pub const MAX_IMAGES: usize = 100_000;
 

@@ -12,7 +12,7 @@ mod photometric;
 mod pool;
 
 /// The most threads `set_num_threads` / `PHOTOFORM_NUM_THREADS` accept.
-pub const MAX_THREADS: usize = 1024;
+pub const MAX_THREADS: usize = photoform::limits::MAX_THREADS;
 
 use pyo3::prelude::*;
 

@@ -126,7 +126,8 @@ fn resolve_mask(
 
 /// The material's colour: the most frequent colour inside the mask (default:
 /// where the albedo is not black), found on an 8-bit lattice and refined to
-/// the mean of the pixels within one level of it. RGB in the albedo's units.
+/// the mean of the pixels within one level of it. RGB in the albedo's units;
+/// pixels that are not finite (NaN, infinity) are left out.
 ///
 /// # Errors
 /// [`Error::Shape`] for a non-RGB albedo or a mask of another size;
@@ -148,7 +149,8 @@ pub fn dominant_colour(
     Zip::from(albedo.lanes(Axis(2)))
         .and(&m)
         .for_each(|px, &inside| {
-            if inside {
+            // A NaN or infinite pixel is no colour (an EXR may hold them).
+            if inside && px.iter().all(|v| v.is_finite()) {
                 *counts
                     .entry(q(px[0]) << 16 | q(px[1]) << 8 | q(px[2]))
                     .or_insert(0) += 1;
@@ -158,14 +160,17 @@ pub fn dominant_colour(
     let (&key, _) = counts
         .iter()
         .max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0)))
-        .ok_or_else(|| Error::Empty("no pixel inside the mask".into()))?;
+        .ok_or_else(|| Error::Empty("no finite pixel inside the mask".into()))?;
     let mode = [key >> 16, (key >> 8) & 255, key & 255];
     let mut sum = [0.0f64; 3];
     let mut n = 0usize;
     Zip::from(albedo.lanes(Axis(2)))
         .and(&m)
         .for_each(|px, &inside| {
-            if inside && (0..3).all(|c| q(px[c]).abs_diff(mode[c]) <= 1) {
+            if inside
+                && px.iter().all(|v| v.is_finite())
+                && (0..3).all(|c| q(px[c]).abs_diff(mode[c]) <= 1)
+            {
                 for c in 0..3 {
                     sum[c] += px[c] as f64;
                 }

@@ -152,11 +152,14 @@ fn decoder(path: &Path) -> Result<impl image::ImageDecoder> {
     reader.into_decoder().map_err(|e| decode_error(path, e))
 }
 
-/// The image crate's limits raised to ours (its default caps decoding at 512 MiB).
+/// The image crate's limits raised to ours (its default caps decoding at
+/// 512 MiB). The sides are left to [`check_info`], which says what the
+/// size is and what is accepted (the decoder would say only "Image size
+/// exceeds limit"); the decoder's allocations stay capped.
 fn decoder_limits() -> image::Limits {
     let mut limits = image::Limits::default();
-    limits.max_image_width = Some(crate::limits::MAX_DIMENSION as u32);
-    limits.max_image_height = Some(crate::limits::MAX_DIMENSION as u32);
+    limits.max_image_width = None;
+    limits.max_image_height = None;
     limits.max_alloc = Some(crate::limits::max_memory());
     limits
 }
@@ -450,7 +453,8 @@ pub fn read_mask(path: &Path) -> Result<Array2<bool>> {
 /// `directx` flips y (a y-down map).
 ///
 /// # Errors
-/// As [`read_image`]; [`Error::Format`] for an image without 3 channels.
+/// As [`read_image`]; [`Error::Format`] for an image without 3 channels,
+/// or one in which no pixel is a unit normal (saying what lengths it holds).
 pub fn read_normal_map(path: &Path, directx: bool) -> Result<Array3<f32>> {
     let img = read_image(path, &ReadOptions::default())?;
     if img.data.dim().2 != 3 {
@@ -458,6 +462,7 @@ pub fn read_normal_map(path: &Path, directx: bool) -> Result<Array3<f32>> {
     }
     let encoded = img.bits != 32;
     let mut n = img.data;
+    let (mut valid, mut lo, mut hi) = (0usize, f32::INFINITY, 0.0f32);
     for mut px in n.lanes_mut(ndarray::Axis(2)) {
         let mut v = [px[0], px[1], px[2]];
         if encoded {
@@ -468,9 +473,33 @@ pub fn read_normal_map(path: &Path, directx: bool) -> Result<Array3<f32>> {
         }
         let len = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
         let ok = len.is_finite() && (len - 1.0).abs() < 0.1;
+        if ok {
+            valid += 1;
+        } else if len.is_finite() && len > 0.0 {
+            lo = lo.min(len);
+            hi = hi.max(len);
+        }
         for ch in 0..3 {
             px[ch] = if ok { v[ch] / len } else { f32::NAN };
         }
+    }
+    if valid == 0 {
+        let seen = if lo <= hi {
+            format!("its non-zero vectors have lengths {lo:.3} to {hi:.3}")
+        } else {
+            "it holds no finite non-zero vector".to_string()
+        };
+        return Err(Error::format(
+            path,
+            format!(
+                "no pixel is a unit normal: {seen}; expected lengths within 0.1 of 1 ({})",
+                if encoded {
+                    "an integer normal map encodes (n + 1) / 2"
+                } else {
+                    "a float EXR holds the normals themselves"
+                }
+            ),
+        ));
     }
     Ok(n)
 }
