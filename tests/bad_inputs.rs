@@ -386,7 +386,11 @@ const CASES: &[Case] = &[
             ]
         },
         code: 2,
-        needles: &["n.exr", "no pixel is a unit normal", "no finite non-zero vector"],
+        needles: &[
+            "n.exr",
+            "no pixel is a unit normal",
+            "no finite non-zero vector",
+        ],
     },
     Case {
         name: "normal map of infinities (float EXR)",
@@ -401,7 +405,11 @@ const CASES: &[Case] = &[
             ]
         },
         code: 2,
-        needles: &["n.exr", "no pixel is a unit normal", "no finite non-zero vector"],
+        needles: &[
+            "n.exr",
+            "no pixel is a unit normal",
+            "no finite non-zero vector",
+        ],
     },
     Case {
         name: "normal map of vectors that are not unit length (float EXR)",
@@ -785,7 +793,11 @@ const CASES: &[Case] = &[
             })
         },
         code: 1,
-        needles: &["filenames.txt", "line 4", "0.png is listed twice (first on line 1)"],
+        needles: &[
+            "filenames.txt",
+            "line 4",
+            "0.png is listed twice (first on line 1)",
+        ],
     },
     Case {
         name: "DiLiGenT light_intensities.txt with a negative value",

@@ -242,7 +242,10 @@ fn a_result_folder_holding_user_files_is_never_deleted() {
         err.contains("albedo.png") && err.contains("nothing was merged"),
         "{err}"
     );
-    assert!(snapshot(&out.join("scan")) == before, "the result folder changed");
+    assert!(
+        snapshot(&out.join("scan")) == before,
+        "the result folder changed"
+    );
 }
 
 #[test]

@@ -195,20 +195,32 @@ mod tests {
         let dir = tempfile::tempdir().map_err(|e| Error::io(Path::new("tempdir"), e))?;
         let write = |name: &str, descr: &str, data: &[u8]| -> Result<std::path::PathBuf> {
             let p = dir.path().join(name);
-            std::fs::write(&p, npy(descr, "(1, 1, 3)", false, data)).map_err(|e| Error::io(&p, e))?;
+            std::fs::write(&p, npy(descr, "(1, 1, 3)", false, data))
+                .map_err(|e| Error::io(&p, e))?;
             Ok(p)
         };
         let a = read_npy_image(&write("a.npy", "|u1", &[0, 51, 255])?)?;
         assert_eq!(a.iter().copied().collect::<Vec<_>>(), [0.0, 0.2, 1.0]);
-        let b: Vec<u8> = [0u16, 13107, 65535].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let b: Vec<u8> = [0u16, 13107, 65535]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
         let b = read_npy_image(&write("b.npy", "<u2", &b)?)?;
         assert_eq!(b.iter().copied().collect::<Vec<_>>(), [0.0, 0.2, 1.0]);
-        let c: Vec<u8> = [0.5f32, 2.0, 7.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let c: Vec<u8> = [0.5f32, 2.0, 7.0]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
         let c = read_npy_image(&write("c.npy", "<f4", &c)?)?;
         assert_eq!(c.iter().copied().collect::<Vec<_>>(), [0.5, 2.0, 7.0]);
         let d: Vec<u8> = [1i32, 2, 3].iter().flat_map(|v| v.to_le_bytes()).collect();
-        let e = read_npy_image(&write("d.npy", "<i4", &d)?).unwrap_err().to_string();
-        assert!(e.contains("d.npy") && e.contains("i4") && e.contains("uint16"), "{e}");
+        let e = read_npy_image(&write("d.npy", "<i4", &d)?)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("d.npy") && e.contains("i4") && e.contains("uint16"),
+            "{e}"
+        );
         Ok(())
     }
 
