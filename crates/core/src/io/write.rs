@@ -69,7 +69,11 @@ fn encode_png(
         let mut out = std::io::BufWriter::new(file);
         PngEncoder::new_with_quality(&mut out, CompressionType::Fast, FilterType::Adaptive)
             .write_image(pixels, w as u32, h as u32, color)
-            .map_err(|e| Error::format(path, format!("cannot write PNG: {e}")))?;
+            .map_err(|e| match e {
+                // Disk full, quota, a vanished folder: an I/O error of the file.
+                image::ImageError::IoError(io) => Error::io(path, io),
+                e => Error::format(path, format!("cannot write PNG: {e}")),
+            })?;
         std::io::Write::flush(&mut out).map_err(|e| Error::io(path, e))
     })
 }
@@ -150,7 +154,7 @@ pub fn write_exr(path: &Path, data: ArrayView3<'_, f32>, single: &str) -> Result
                 image
                     .write()
                     .to_file(tmp)
-                    .map_err(|e| crate::Error::format(path, format!("cannot write EXR: {e}")))
+                    .map_err(|e| exr_write_error(path, e))
             });
         }
         _ => {
@@ -171,8 +175,17 @@ pub fn write_exr(path: &Path, data: ArrayView3<'_, f32>, single: &str) -> Result
         image
             .write()
             .to_file(tmp)
-            .map_err(|e| crate::Error::format(path, format!("cannot write EXR: {e}")))
+            .map_err(|e| exr_write_error(path, e))
     })
+}
+
+/// An EXR writer's error: an I/O error of the file (disk full, quota) as
+/// such, anything else as a format error.
+fn exr_write_error(path: &Path, e: exr::error::Error) -> crate::Error {
+    match e {
+        exr::error::Error::Io(io) => crate::Error::io(path, io),
+        e => crate::Error::format(path, format!("cannot write EXR: {e}")),
+    }
 }
 
 /// Writes a single-channel float map (depth) as an EXR channel `Z`.
