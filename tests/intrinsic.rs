@@ -138,11 +138,18 @@ fn recolour_finds_and_replaces_the_material() {
     for k in 0..3 {
         assert!((c[k] - truth[k]).abs() < 1e-6, "{c:?} {truth:?}");
     }
-    // Pixels that are not finite (an EXR may hold them) are no colour.
-    let mut holes = albedo.clone();
-    holes[[20, 21, 0]] = f32::INFINITY;
-    holes[[21, 20, 1]] = f32::NAN;
-    assert_eq!(dominant_colour(holes.view(), None).unwrap(), c);
+    // Pixels that are not finite (an EXR may hold them) are no colour:
+    // infinity quantises to 255 and NaN to 0, the lattice levels of a
+    // material at 1 and 0, so they would join its mean.
+    let mut holes = Array3::<f32>::zeros((10, 10, 3));
+    holes.slice_mut(s![.., .., 0]).fill(1.0);
+    holes.slice_mut(s![.., .., 1]).fill(0.5);
+    holes[[2, 3, 0]] = f32::INFINITY;
+    holes[[4, 5, 2]] = f32::NAN;
+    assert_eq!(
+        dominant_colour(holes.view(), None).unwrap(),
+        [1.0, 0.5, 0.0]
+    );
     let (green, old) = recolour(albedo.view(), None, [0.0, 1.0, 0.0]).unwrap();
     assert_eq!(old, c);
     assert_eq!(green[[20, 20, 0]], 0.0);

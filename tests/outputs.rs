@@ -275,6 +275,23 @@ fn a_gallery_of_the_users_is_refused_before_any_work() {
         .success();
     assert!(out.join("scan/summary.json").is_file());
     assert_ne!(std::fs::read(out.join("index.html")).unwrap(), b"my page");
+    // Our gallery's place taken by a folder of the user's (even empty): it is
+    // never removed, --force or not, and the run stops before any work.
+    std::fs::remove_file(out.join("index.html")).unwrap();
+    std::fs::create_dir(out.join("index.html")).unwrap();
+    let before = snapshot(&out);
+    for force in [false, true] {
+        let mut c = cli();
+        c.arg("ps").arg(d.join("scan")).arg("-o").arg(&out);
+        if force {
+            c.arg("--force");
+        }
+        let (code, err) = run(&mut c);
+        assert_eq!(code, 2, "{err}");
+        assert!(err.contains("is a folder photoform did not write"), "{err}");
+        assert!(out.join("index.html").is_dir());
+        assert!(snapshot(&out) == before, "the output folder changed");
+    }
 }
 
 #[test]

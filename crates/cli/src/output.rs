@@ -404,6 +404,12 @@ fn foreign(dir: &Path) -> Result<Vec<String>> {
     Ok(out)
 }
 
+/// True if `dir` is a folder of ours holding nothing else (a manifest, no
+/// foreign entry).
+fn ours(dir: &Path) -> Result<bool> {
+    Ok(Manifest::read(dir).is_some() && foreign(dir)?.is_empty())
+}
+
 /// Removes what photoform wrote in `dir` (as its manifest lists), then the
 /// manifest and the folder if that left it empty. Nothing else is touched.
 fn remove_ours(dir: &Path) -> Result<()> {
@@ -713,6 +719,14 @@ impl OutDir {
     /// The refusal, naming the file.
     pub fn check_file(&self, name: &str) -> Result<()> {
         let t = self.path.join(name);
+        if t.symlink_metadata().is_ok_and(|m| m.is_dir()) && !ours(&t)? {
+            // Never removed, --force or not (it may hold the user's files).
+            bail!(
+                "{} is a folder photoform did not write, where this output goes; it is never replaced: \
+                 move it, or choose another -o",
+                t.display()
+            );
+        }
         if t.symlink_metadata().is_ok() && !self.manifest.entries.contains(name) && !self.force {
             bail!(
                 "{} exists and photoform did not write it; it is never overwritten: choose another -o, \
@@ -803,6 +817,14 @@ impl OutDir {
         let new = entries(stage.path())?;
         for n in &new {
             self.check_file(n)?;
+            let (from, to) = (stage.path().join(n), self.path.join(n));
+            if from.is_dir() && to.symlink_metadata().is_ok_and(|m| !m.is_dir()) {
+                bail!(
+                    "{} is a file where this result has a folder; it is never replaced: move it, or choose \
+                     another -o",
+                    to.display()
+                );
+            }
         }
         mark_subfolders(stage.path(), &self.manifest.command)?;
         let mut reg = registry();
@@ -890,9 +912,13 @@ fn mark_subfolders(dir: &Path, command: &str) -> Result<()> {
 fn merge(stage: &Path, target: &Path) -> Result<()> {
     if let Some(c) = merge_conflict(stage, target)? {
         bail!(
-            "{} is a folder holding files photoform did not write, where this result has a file of that name; \
-             nothing was merged: move it, or choose another -o",
-            c.display()
+            "{} stands where this result has {} of that name; nothing was merged: move it, or choose another -o",
+            c.display(),
+            if c.is_dir() {
+                "a file (it is a folder holding files photoform did not write)"
+            } else {
+                "a folder (it is a file)"
+            }
         );
     }
     merge_checked(stage, target)
@@ -903,12 +929,15 @@ fn merge(stage: &Path, target: &Path) -> Result<()> {
 fn merge_conflict(stage: &Path, target: &Path) -> Result<Option<PathBuf>> {
     let new = Manifest::read(stage).unwrap_or_else(|| Manifest::new(""));
     for n in &new.entries {
-        let to = target.join(n);
-        if !to.symlink_metadata().is_ok_and(|m| m.is_dir()) || foreign(&to)?.is_empty() {
-            continue;
+        let (from, to) = (stage.join(n), target.join(n));
+        let from_dir = from.symlink_metadata().is_ok_and(|m| m.is_dir());
+        match to.symlink_metadata() {
+            // A file (or link) of anybody's where this result has a folder.
+            Ok(m) if !m.is_dir() && from_dir => return Ok(Some(to)),
+            Ok(m) if m.is_dir() && !ours(&to)? => {}
+            _ => continue,
         }
-        let from = stage.join(n);
-        if !from.symlink_metadata().is_ok_and(|m| m.is_dir()) {
+        if !from_dir {
             return Ok(Some(to));
         }
         if let Some(c) = merge_conflict(&from, &to)? {
@@ -930,8 +959,7 @@ fn merge_checked(stage: &Path, target: &Path) -> Result<()> {
     for n in &new.entries {
         let to = target.join(n);
         if to.symlink_metadata().is_ok_and(|m| m.is_dir()) {
-            let f = foreign(&to)?;
-            if f.is_empty() {
+            if ours(&to)? {
                 remove_entry(&to)?;
             } else {
                 merge_checked(&stage.join(n), &to)?;
@@ -1170,5 +1198,37 @@ mod tests {
         // Only the user's file and the folders holding it are left.
         assert!(d.join("sub/mine.txt").is_file());
         assert!(!d.join("a.png").exists() && !d.join("sub/b.png").exists());
+    }
+
+    #[test]
+    fn a_merge_never_puts_a_folder_over_a_file_or_a_file_over_a_folder() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (stage, target) = (tmp.path().join("stage"), tmp.path().join("target"));
+        std::fs::create_dir_all(stage.join("sub")).unwrap();
+        std::fs::write(stage.join("sub/x.png"), b"new").unwrap();
+        std::fs::write(stage.join("a.png"), b"new").unwrap();
+        mark_tree(&stage, "test").unwrap();
+        // The user's file where the result has a folder.
+        std::fs::create_dir(&target).unwrap();
+        std::fs::write(target.join("sub"), b"mine").unwrap();
+        let e = merge(&stage, &target).unwrap_err().to_string();
+        assert!(
+            e.contains("nothing was merged") && e.contains("a folder (it is a file)"),
+            "{e}"
+        );
+        assert_eq!(std::fs::read(target.join("sub")).unwrap(), b"mine");
+        assert!(!target.join("a.png").exists(), "nothing moved");
+        // The user's folder, even empty, where the result has a file.
+        std::fs::remove_file(target.join("sub")).unwrap();
+        std::fs::create_dir(target.join("a.png")).unwrap();
+        let e = merge(&stage, &target).unwrap_err().to_string();
+        assert!(e.contains("a file (it is a folder"), "{e}");
+        assert!(target.join("a.png").is_dir() && !target.join("sub").exists());
+        // Nothing in the way: merged, the user's folder kept beside.
+        std::fs::remove_dir(target.join("a.png")).unwrap();
+        std::fs::create_dir(target.join("mine")).unwrap();
+        merge(&stage, &target).unwrap();
+        assert_eq!(std::fs::read(target.join("sub/x.png")).unwrap(), b"new");
+        assert!(target.join("mine").is_dir());
     }
 }

@@ -46,6 +46,17 @@ pub(crate) fn run_compose(a: &IntrinsicComposeArgs, force: bool) -> Result<Statu
             a.output.display()
         ),
     };
+    if let Some(b) = a.bits {
+        if ![8, 16, 32].contains(&b) {
+            bail!("--bits {b}: expected 8, 16 or 32 (float EXR)");
+        }
+        if b == 32 && !exr {
+            bail!(
+                "{}: float output is written as EXR; name the file .exr or pick --bits 8/16",
+                a.output.display()
+            );
+        }
+    }
     let mut out = OutFile::claim(&a.output, &inputs, force)?;
     let (albedo, ab) = read(&a.albedo)?;
     let (shading, sb) = read(&a.shading)?;

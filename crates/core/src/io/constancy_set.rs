@@ -219,15 +219,23 @@ pub fn read_item(item: &Item, srgb: bool) -> Result<Array3<f32>> {
 
 /// Reads an RGB image file or an `(h, w, 3)` `.npy` array as linear f32
 /// (an integer array scaled as the Python module scales it: uint8 by 1/255,
-/// uint16 by 1/65535).
+/// uint16 by 1/65535; with `srgb`, its values decoded from sRGB as an
+/// image file's are).
 ///
 /// # Errors
 /// As [`read_image`] / [`read_npy`]; [`Error::Format`] if not RGB.
 pub fn read_rgb(path: &Path, srgb: bool) -> Result<Array3<f32>> {
-    let img = if path.extension().and_then(|e| e.to_str()) == Some("npy") {
-        read_npy_image(path)?
+    let img = if path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("npy"))
+    {
+        let mut a = read_npy_image(path)?
             .into_dimensionality::<Ix3>()
-            .map_err(|_| Error::format(path, "expected an (h, w, 3) array"))?
+            .map_err(|_| Error::format(path, "expected an (h, w, 3) array"))?;
+        if srgb {
+            a.mapv_inplace(crate::io::srgb_to_linear);
+        }
+        a
     } else {
         read_image(path, &ReadOptions { srgb })?.data
     };

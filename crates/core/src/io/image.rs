@@ -456,6 +456,19 @@ pub fn read_mask(path: &Path) -> Result<Array2<bool>> {
 /// As [`read_image`]; [`Error::Format`] for an image without 3 channels,
 /// or one in which no pixel is a unit normal (saying what lengths it holds).
 pub fn read_normal_map(path: &Path, directx: bool) -> Result<Array3<f32>> {
+    normal_map(path, directx, true)
+}
+
+/// [`read_normal_map`] for a ground truth, which is optional: a map with no
+/// unit-length pixel reads as all NaN (scored as missing), not an error.
+///
+/// # Errors
+/// As [`read_image`]; [`Error::Format`] for an image without 3 channels.
+pub fn read_normal_map_lenient(path: &Path, directx: bool) -> Result<Array3<f32>> {
+    normal_map(path, directx, false)
+}
+
+fn normal_map(path: &Path, directx: bool, strict: bool) -> Result<Array3<f32>> {
     let img = read_image(path, &ReadOptions::default())?;
     if img.data.dim().2 != 3 {
         return Err(Error::format(path, "a normal map needs 3 channels (RGB)"));
@@ -483,7 +496,7 @@ pub fn read_normal_map(path: &Path, directx: bool) -> Result<Array3<f32>> {
             px[ch] = if ok { v[ch] / len } else { f32::NAN };
         }
     }
-    if valid == 0 {
+    if valid == 0 && strict {
         let seen = if lo <= hi {
             format!("its non-zero vectors have lengths {lo:.3} to {hi:.3}")
         } else {

@@ -54,6 +54,17 @@ fn encode_png(
 ) -> Result<()> {
     use image::ImageEncoder;
     use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    // Checked here, so that what the encoder still reports is the file's
+    // I/O (the image crate reports every PNG encoding error as one).
+    if w == 0 || h == 0 || w > u32::MAX as usize || h > u32::MAX as usize {
+        return Err(Error::parameter(
+            "png",
+            format!(
+                "a {w}x{h} picture: expected 1 to {} pixels a side",
+                u32::MAX
+            ),
+        ));
+    }
     let want = w * h * usize::from(color.bits_per_pixel()) / 8;
     if pixels.len() != want {
         return Err(Error::parameter(

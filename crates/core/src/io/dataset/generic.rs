@@ -7,7 +7,7 @@ use super::{
     is_side_file, lights_with_context, list_files, number, read_images, read_text, shortlist,
 };
 use crate::error::{Error, Result};
-use crate::io::image::{ReadOptions, read_normal_map};
+use crate::io::image::{ReadOptions, read_normal_map_lenient};
 use crate::photometric::Lights;
 use std::path::{Path, PathBuf};
 
@@ -129,7 +129,7 @@ pub(super) fn load(dir: &Path, read: &ReadOptions, opts: &LoadOptions) -> Result
     ds.mask = mask;
     for gt in ["normals_gt.exr", "normals_gt.png"] {
         if dir.join(gt).is_file() {
-            ds.normals_gt = Some(read_normal_map(&dir.join(gt), opts.directx)?);
+            ds.normals_gt = Some(read_normal_map_lenient(&dir.join(gt), opts.directx)?);
             break;
         }
     }
