@@ -298,7 +298,7 @@ fn bench_dataset(
     let ds = load_dataset(path, load)?;
     let Some(gt) = ds.normals_gt.as_ref() else {
         bail!(
-            "{} has no ground-truth normals (Normal_gt.mat, normals.png/.exr/.npy)",
+            "{} has no ground-truth normals (DiLiGenT Normal_gt.mat, or normals_gt.exr / normals_gt.png)",
             path.display()
         );
     };
