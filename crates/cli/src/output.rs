@@ -925,7 +925,8 @@ fn merge(stage: &Path, target: &Path) -> Result<()> {
 }
 
 /// The first place where [`merge`] would have to put a staged file over a
-/// folder holding somebody else's files (which it never removes).
+/// folder that is not ours, or a staged folder over a file (it replaces
+/// neither).
 fn merge_conflict(stage: &Path, target: &Path) -> Result<Option<PathBuf>> {
     let new = Manifest::read(stage).unwrap_or_else(|| Manifest::new(""));
     for n in &new.entries {
