@@ -46,16 +46,21 @@ pub(crate) fn run_compose(a: &IntrinsicComposeArgs, force: bool) -> Result<Statu
             a.output.display()
         ),
     };
-    if let Some(b) = a.bits {
-        if ![8, 16, 32].contains(&b) {
-            bail!("--bits {b}: expected 8, 16 or 32 (float EXR)");
+    // The bits asked for are checked before any work; the inputs' after reading them.
+    let check_bits = |bits: u8| -> Result<()> {
+        if ![8, 16, 32].contains(&bits) {
+            bail!("--bits {bits}: expected 8, 16 or 32 (float EXR)");
         }
-        if b == 32 && !exr {
+        if bits == 32 && !exr {
             bail!(
                 "{}: float output is written as EXR; name the file .exr or pick --bits 8/16",
                 a.output.display()
             );
         }
+        Ok(())
+    };
+    if let Some(b) = a.bits {
+        check_bits(b)?;
     }
     let mut out = OutFile::claim(&a.output, &inputs, force)?;
     let (albedo, ab) = read(&a.albedo)?;
@@ -65,15 +70,7 @@ pub(crate) fn run_compose(a: &IntrinsicComposeArgs, force: bool) -> Result<Statu
     let bits = a
         .bits
         .unwrap_or(if ab == 32 || sb == 32 { 32 } else { ab.max(sb) });
-    if ![8, 16, 32].contains(&bits) {
-        bail!("--bits {bits}: expected 8, 16 or 32 (float EXR)");
-    }
-    if bits == 32 && !exr {
-        bail!(
-            "{}: float output is written as EXR; name the file .exr or pick --bits 8/16",
-            a.output.display()
-        );
-    }
+    check_bits(bits)?;
     let bits = if exr { 32 } else { bits };
     if let Some(orig) = &a.original {
         let (o, _) = read(orig)?;

@@ -14,30 +14,26 @@ use std::path::{Path, PathBuf};
 
 /// The names of `filenames.txt`, one per non-blank line.
 pub fn parse_filenames(text: &str) -> Vec<String> {
+    numbered_names(text).map(|(_, n)| n.to_string()).collect()
+}
+
+/// The names of `filenames.txt` with their line numbers (from 1).
+fn numbered_names(text: &str) -> impl Iterator<Item = (usize, &str)> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     text.lines()
-        .map(str::trim)
-        .filter(|l| !l.is_empty())
-        .map(String::from)
-        .collect()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty())
 }
 
 /// A file listed twice would be used twice (its light counted twice).
 fn refuse_repeats(text: &str, file: &Path) -> Result<()> {
-    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut seen = std::collections::HashMap::new();
-    for (i, l) in text.lines().enumerate() {
-        let l = l.trim();
-        if l.is_empty() {
-            continue;
-        }
-        if let Some(first) = seen.insert(l, i + 1) {
+    for (line, name) in numbered_names(text) {
+        if let Some(first) = seen.insert(name, line) {
             return Err(Error::dataset(
                 file,
-                format!(
-                    "line {}: {l} is listed twice (first on line {first})",
-                    i + 1
-                ),
+                format!("line {line}: {name} is listed twice (first on line {first})"),
             ));
         }
     }
