@@ -5,6 +5,7 @@
 
 use assert_cmd::Command;
 use photoform::io::{ReadOptions, read_image};
+use predicates::prelude::PredicateBooleanExt;
 use std::path::{Path, PathBuf};
 
 fn cli() -> Command {
@@ -571,6 +572,84 @@ fn constancy_set(dir: &Path, count: u32) {
         csv += &format!("s{i:02}.png,{},{},{}\n", light[0], light[1], light[2]);
     }
     std::fs::write(dir.join("illuminants.csv"), csv).unwrap();
+}
+
+#[test]
+fn constancy_train_cross_validates_over_the_folds_of_a_fold_file() {
+    let tmp = tempfile::tempdir().unwrap();
+    let train = tmp.path().join("train");
+    constancy_set(&train, 12);
+    let small = ["--bins", "32", "--bin-size", "0.0625"];
+    // A published split's layout: more columns, a header, rows for images
+    // that are not here, labels 1-based.
+    let split = tmp.path().join("split.csv");
+    let mut text = String::from("File,R,G,B,Fold\n");
+    for i in 0..14 {
+        text += &format!("s{i:02}.tiff,0.3,0.4,0.3,{}\n", i % 3 + 1);
+    }
+    std::fs::write(&split, &text).unwrap();
+    let (model, report) = (tmp.path().join("m.pfcc"), tmp.path().join("cv.json"));
+    let a = cli()
+        .args(["constancy", "train"])
+        .arg(&train)
+        .arg("-o")
+        .arg(&model)
+        .args(small)
+        .arg("--fold-file")
+        .arg(&split)
+        .arg("--report")
+        .arg(&report)
+        .assert()
+        .success();
+    let stdout = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
+    assert!(
+        stdout.contains("3-fold cross-validation (folds 1, 2, 3 from")
+            && stdout.contains("whose other 2 rows name no image here"),
+        "{stdout}"
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["fold_rule"], "file");
+    assert_eq!(r["folds"], 3);
+    assert_eq!(r["fold_labels"], serde_json::json!(["1", "2", "3"]));
+    assert_eq!(r["fold_file"], split.display().to_string());
+    let folds: Vec<u64> = r["per_image"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["fold"].as_u64().unwrap())
+        .collect();
+    assert_eq!(folds, (0..12).map(|i| i % 3).collect::<Vec<u64>>());
+    // A fold count that disagrees with the file, a fold rule beside it, an
+    // image the file leaves out, the file as the output: refused, nothing written.
+    let out = tmp.path().join("n.pfcc");
+    let run = |extra: &[&str], file: &Path, o: &Path| {
+        cli()
+            .args(["constancy", "train"])
+            .arg(&train)
+            .arg("-o")
+            .arg(o)
+            .args(small)
+            .arg("--fold-file")
+            .arg(file)
+            .args(extra)
+            .assert()
+            .code(2)
+    };
+    run(&["--folds", "2"], &split, &out).stderr(
+        predicates::str::contains("--folds 2")
+            .and(predicates::str::contains("holds 3 folds (1, 2, 3)")),
+    );
+    run(&["--fold-rule", "interleaved"], &split, &out)
+        .stderr(predicates::str::contains("--fold-rule"));
+    let short = tmp.path().join("short.csv");
+    std::fs::write(&short, "s00,1\ns01,2\n").unwrap();
+    run(&[], &short, &out).stderr(predicates::str::contains("short.csv").and(
+        predicates::str::contains("no fold for 10 of the 12 images: s02, s03"),
+    ));
+    assert!(!out.exists());
+    run(&["--force"], &split, &split).stderr(predicates::str::contains("split.csv"));
+    assert_eq!(std::fs::read_to_string(&split).unwrap(), text);
 }
 
 #[test]

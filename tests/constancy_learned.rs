@@ -270,6 +270,63 @@ fn folds_keep_each_datasets_share() {
 }
 
 #[test]
+fn a_fold_table_gives_each_image_its_published_fold() {
+    let src = Path::new("split.csv");
+    let stems = ["1_8D5U5524", "2_8D5U5525", "10_IMG_0281", "other"];
+    // A published split's layout: a header naming File and Fold, more rows
+    // than images, a prefix-free name for the cc2018 `<index>_` files.
+    let t = ffcc::folds_from_table(
+        "\u{feff}File,R,G,B,Fold\n8D5U5524.tiff,0.3,0.4,0.3,2\n\n# note\n8D5U5525.tiff,0.3,0.4,0.3,10\n\
+         IMG_0281.tiff,0.2,0.4,0.3,2\nIMG_0282.tiff,0.2,0.4,0.3,1\nsub/other.png,0.2,0.4,0.3,1\n",
+        src,
+        &stems,
+    )
+    .unwrap();
+    // Numeric labels in numeric order (10 after 2), only those used.
+    assert_eq!(t.labels, ["1", "2", "10"]);
+    assert_eq!(t.fold_of, [1, 2, 1, 0]);
+    assert_eq!(t.unused, 1);
+    // No header: name,fold rows (or whitespace); an exact stem wins over
+    // the prefix rule.
+    let t = ffcc::folds_from_table(
+        "8D5U5524 a\n1_8D5U5524 b\n2_8D5U5525 a\nIMG_0281 b\nother b\n",
+        src,
+        &stems,
+    )
+    .unwrap();
+    assert_eq!(
+        (t.labels.clone(), t.fold_of.clone()),
+        (vec!["a".into(), "b".into()], vec![1, 0, 1, 1])
+    );
+    let err = |text: &str| {
+        ffcc::folds_from_table(text, src, &stems)
+            .unwrap_err()
+            .to_string()
+    };
+    let e = err("8D5U5524,1\n8D5U5525,2\nIMG_0281,1\n");
+    assert!(
+        e.contains("split.csv") && e.contains("no fold for 1 of the 4 images: other"),
+        "{e}"
+    );
+    let e = err("name,fold\n8D5U5524,1\n8D5U5525,2\nIMG_0281,1\nother,1\nother.png,2\n");
+    assert!(
+        e.contains("line 6: other is in fold 2, but line 5 put it in fold 1"),
+        "{e}"
+    );
+    let e = err("8D5U5524,1,3\n");
+    assert!(e.contains("line 1") && e.contains("two fields"), "{e}");
+    let e = err("8D5U5524,1\n8D5U5525,1\nIMG_0281,1\nother,1\n");
+    assert!(e.contains("every image is in fold 1"), "{e}");
+    let e = err("File,Fold\n8D5U5524\n");
+    assert!(
+        e.contains("line 2") && e.contains("at least 2 fields"),
+        "{e}"
+    );
+    let e = err("8D5U5524,\n");
+    assert!(e.contains("empty name or fold"), "{e}");
+}
+
+#[test]
 fn a_version_1_file_reads_with_a_gain_of_one_and_writes_back_unchanged() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../fuzz/corpus/ffcc_model/small.pfcc");

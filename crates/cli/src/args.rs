@@ -430,6 +430,11 @@ pub struct ConstancyTrainArgs {
     /// interleaved (i mod k).
     #[arg(long, default_value = "blocks")]
     pub fold_rule: String,
+    /// Take the folds from a table instead (CSV: `name,fold` rows, or a
+    /// header naming a `fold` column and a `file` or `name` column), such as
+    /// a dataset's published split; cross-validates over its folds.
+    #[arg(long, value_name = "FILE", conflicts_with = "fold_rule")]
+    pub fold_file: Option<PathBuf>,
     /// Write the cross-validation results (statistics, per-image estimates) as JSON.
     #[arg(long, value_name = "FILE")]
     pub report: Option<PathBuf>,

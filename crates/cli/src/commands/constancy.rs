@@ -451,7 +451,8 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
     if a.folds == 1 {
         bail!("--folds 1: cross-validation needs at least 2 folds (0 for none)");
     }
-    let inputs: Vec<&Path> = a.datasets.iter().map(|p| p.as_path()).collect();
+    let mut inputs: Vec<&Path> = a.datasets.iter().map(|p| p.as_path()).collect();
+    inputs.extend(a.fold_file.as_deref());
     if let Some(r) = &a.report {
         crate::output::refuse_same(&[("-o", &a.output), ("--report", r)])?;
     }
@@ -461,10 +462,43 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         .as_deref()
         .map(|p| OutFile::claim(p, &inputs, force))
         .transpose()?;
-    if a.report.is_some() && a.folds == 0 {
-        bail!("--report holds the cross-validation results: give --folds (e.g. 3)");
+    if a.report.is_some() && a.folds == 0 && a.fold_file.is_none() {
+        bail!("--report holds the cross-validation results: give --folds (e.g. 3) or --fold-file");
     }
+    let fold_text = a
+        .fold_file
+        .as_deref()
+        .map(|p| std::fs::read_to_string(p).map_err(|e| photoform::Error::io(p, e)))
+        .transpose()?;
     let (set, groups) = load_sets(&a.datasets)?;
+    let fold_table = match (&a.fold_file, &fold_text) {
+        (Some(p), Some(text)) => {
+            let stems: Vec<String> = set
+                .items
+                .iter()
+                .map(|it| {
+                    it.path
+                        .file_stem()
+                        .map(|s| s.to_string_lossy().into_owned())
+                        .unwrap_or_default()
+                })
+                .collect();
+            let stems: Vec<&str> = stems.iter().map(String::as_str).collect();
+            let t = ffcc::folds_from_table(text, p, &stems)?;
+            if a.folds != 0 && a.folds != t.labels.len() {
+                bail!(
+                    "--folds {}: {} holds {} folds ({}) for these images",
+                    a.folds,
+                    p.display(),
+                    t.labels.len(),
+                    t.labels.join(", ")
+                );
+            }
+            Some(t)
+        }
+        _ => None,
+    };
+    let k = fold_table.as_ref().map_or(a.folds, |t| t.labels.len());
     use rayon::prelude::*;
     let images: Vec<Array3<f32>> = set
         .items
@@ -498,20 +532,37 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         black: opts.black,
     };
     let mut report = None;
-    if a.folds >= 2 {
-        if a.folds > samples.len() {
-            bail!(
-                "--folds {}: more folds than the {} images",
-                a.folds,
-                samples.len()
-            );
+    if k >= 2 {
+        if k > samples.len() {
+            bail!("--folds {k}: more folds than the {} images", samples.len());
         }
         let t = std::time::Instant::now();
-        let rule_of_folds: ffcc::FoldRule = a
-            .fold_rule
-            .parse()
-            .map_err(|e| flag(e, &[("fold_rule", "--fold-rule")]))?;
-        let fold_of = ffcc::folds(&groups, a.folds, rule_of_folds);
+        let fold_of = match &fold_table {
+            Some(t) => t.fold_of.clone(),
+            None => {
+                let rule_of_folds: ffcc::FoldRule = a
+                    .fold_rule
+                    .parse()
+                    .map_err(|e| flag(e, &[("fold_rule", "--fold-rule")]))?;
+                ffcc::folds(&groups, k, rule_of_folds)
+            }
+        };
+        let (rule_name, where_from) = match (&a.fold_file, &fold_table) {
+            (Some(p), Some(t)) => (
+                "file".to_string(),
+                format!(
+                    "folds {} from {}{}",
+                    t.labels.join(", "),
+                    p.display(),
+                    if t.unused > 0 {
+                        format!(", whose other {} rows name no image here", t.unused)
+                    } else {
+                        String::new()
+                    }
+                ),
+            ),
+            _ => (a.fold_rule.clone(), format!("fold rule {}", a.fold_rule)),
+        };
         let est = ffcc::cross_validate(&samples, &fold_of, &opts).context("cross-validation")?;
         let secs = t.elapsed().as_secs_f64();
         let errors: Vec<f64> = est
@@ -522,9 +573,9 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         let stats = recovery_stats(&errors).context("no image")?;
         if !quiet {
             say(&format!(
-                "{}-fold cross-validation (fold rule {}) over {} images ({}; {:.1} s):",
-                a.folds,
-                a.fold_rule,
+                "{}-fold cross-validation ({}) over {} images ({}; {:.1} s):",
+                k,
+                where_from,
                 samples.len(),
                 set.path.display(),
                 secs
@@ -547,8 +598,10 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         report = Some(serde_json::json!({
             "datasets": a.datasets.iter().map(|d| d.display().to_string()).collect::<Vec<_>>(),
             "images": samples.len(),
-            "folds": a.folds,
-            "fold_rule": a.fold_rule,
+            "folds": k,
+            "fold_rule": rule_name,
+            "fold_file": a.fold_file.as_ref().map(|p| p.display().to_string()),
+            "fold_labels": fold_table.as_ref().map(|t| t.labels.clone()),
             "seconds": secs,
             "stats": stats,
             "per_image": est.iter().zip(&set.items).zip(&errors).zip(&fold_of).map(|(((e, it), err), f)| serde_json::json!({

@@ -49,7 +49,9 @@ mod train;
 
 pub use features::FEATURES;
 pub use format::{FORMAT_VERSION, MAGIC};
-pub use train::{FoldRule, Sample, TrainOptions, cross_validate, folds, train};
+pub use train::{
+    FoldRule, FoldTable, Sample, TrainOptions, cross_validate, folds, folds_from_table, train,
+};
 
 use crate::constancy::EstimateOptions;
 use crate::error::{Error, Result};

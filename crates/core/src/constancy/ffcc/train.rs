@@ -633,6 +633,170 @@ pub fn folds(groups: &[usize], k: usize, rule: FoldRule) -> Vec<usize> {
         .collect()
 }
 
+/// Folds given by a table (a "fold file"), such as a dataset's published
+/// cross-validation split.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FoldTable {
+    /// The fold of each image (`0..labels.len()`), in the images' order.
+    pub fold_of: Vec<usize>,
+    /// The table's label of each fold (numeric labels in numeric order,
+    /// others in text order); only labels that some image falls in.
+    pub labels: Vec<String>,
+    /// Rows of the table that name no image (a split of a larger set).
+    pub unused: usize,
+}
+
+/// Reads folds from `text` (the contents of the file `source`, named in
+/// errors) for images whose file names without extension are `stems`.
+///
+/// The table is comma-separated (or whitespace-separated when a line has
+/// no comma); blank lines and lines starting with `#` are skipped. A first
+/// row holding a `fold` field is a header: the fold is that column and the
+/// name the column headed `file`, `name`, `image` or `filename` (any case),
+/// else the first. Without a header every row is `name,fold`. A row's name
+/// is taken without folders and extension (`IMG_0281.tiff` is `IMG_0281`)
+/// and matches the image of that stem, or else the image whose stem is
+/// `<digits>_` and the name (the cc2018 layout's index prefix, as in
+/// `96_IMG_0281`).
+///
+/// # Errors
+/// [`Error::Format`] naming the file and the line for a malformed row or a
+/// name given two different folds; naming the images the table leaves out
+/// (every image needs a fold); when the images fall in fewer than two folds.
+pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) -> Result<FoldTable> {
+    use std::collections::{BTreeMap, BTreeSet, HashMap};
+    let bad = |m: String| Error::format(source, m);
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let fields = |line: &str| -> Vec<String> {
+        if line.contains(',') {
+            line.split(',').map(|f| f.trim().to_string()).collect()
+        } else {
+            line.split_whitespace().map(str::to_string).collect()
+        }
+    };
+    let mut rows = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
+        .peekable();
+    let (mut name_col, mut fold_col, mut width) = (0, 1, Some(2));
+    if let Some((_, first)) = rows.peek() {
+        let head: Vec<String> = fields(first).iter().map(|f| f.to_lowercase()).collect();
+        if let Some(f) = head.iter().position(|h| h == "fold") {
+            fold_col = f;
+            name_col = ["file", "name", "image", "filename"]
+                .iter()
+                .find_map(|n| head.iter().position(|h| h == n))
+                .unwrap_or(0);
+            width = None;
+            rows.next();
+        }
+    }
+    // stem -> (label, line)
+    let mut table: HashMap<String, (String, usize)> = HashMap::new();
+    for (line, row) in rows {
+        let f = fields(row);
+        let need = name_col.max(fold_col) + 1;
+        if f.len() < need || width.is_some_and(|w| f.len() != w) {
+            return Err(bad(format!(
+                "line {line}: {row:?}: expected {}",
+                if width.is_some() {
+                    "two fields, a name and a fold (or a header row naming a `fold` column)"
+                        .to_string()
+                } else {
+                    format!("at least {need} fields, as the header has")
+                }
+            )));
+        }
+        let (name, label) = (&f[name_col], f[fold_col].clone());
+        let base = name.rsplit(['/', '\\']).next().unwrap_or(name);
+        let stem = match base.rfind('.') {
+            Some(i) if i > 0 => &base[..i],
+            _ => base,
+        };
+        if stem.is_empty() || label.is_empty() {
+            return Err(bad(format!("line {line}: {row:?}: an empty name or fold")));
+        }
+        if let Some((was, at)) = table.get(stem) {
+            if *was != label {
+                return Err(bad(format!(
+                    "line {line}: {stem} is in fold {label}, but line {at} put it in fold {was}"
+                )));
+            }
+            continue;
+        }
+        table.insert(stem.to_string(), (label, line));
+    }
+    let unprefixed = |s: &str| -> Option<String> {
+        let (num, rest) = s.split_once('_')?;
+        (!num.is_empty() && num.bytes().all(|b| b.is_ascii_digit())).then(|| rest.to_string())
+    };
+    let mut missing = Vec::new();
+    let mut used = BTreeSet::new();
+    let found: Vec<Option<&String>> = stems
+        .iter()
+        .map(|s| {
+            let hit = table
+                .get_key_value(*s)
+                .or_else(|| unprefixed(s).and_then(|u| table.get_key_value(u.as_str())));
+            match hit {
+                Some((k, (label, _))) => {
+                    used.insert(k.clone());
+                    Some(label)
+                }
+                None => {
+                    missing.push(*s);
+                    None
+                }
+            }
+        })
+        .collect();
+    if !missing.is_empty() {
+        let shown: Vec<&str> = missing.iter().take(5).copied().collect();
+        return Err(bad(format!(
+            "no fold for {} of the {} images: {}{} (a row's name, without folders and extension, matches the image of that file name without extension, or `<digits>_` and that name)",
+            missing.len(),
+            stems.len(),
+            shown.join(", "),
+            if missing.len() > shown.len() {
+                ", ..."
+            } else {
+                ""
+            }
+        )));
+    }
+    let mut labels: Vec<String> = found
+        .iter()
+        .flatten()
+        .map(|l| (*l).clone())
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    if labels.iter().all(|l| l.parse::<i64>().is_ok()) {
+        labels.sort_by_key(|l| l.parse::<i64>().unwrap_or(0));
+    }
+    if labels.len() < 2 {
+        return Err(bad(format!(
+            "every image is in fold {}: cross-validation needs at least two folds",
+            labels.first().map_or("", String::as_str)
+        )));
+    }
+    let index: BTreeMap<&str, usize> = labels
+        .iter()
+        .enumerate()
+        .map(|(i, l)| (l.as_str(), i))
+        .collect();
+    Ok(FoldTable {
+        fold_of: found
+            .iter()
+            .map(|l| index[l.expect("checked").as_str()])
+            .collect(),
+        unused: table.len() - used.len(),
+        labels,
+    })
+}
+
 /// `k`-fold cross-validation: for each fold, trains on the others and
 /// estimates its images. Returns the estimate of every sample (in order)
 /// and the models' training iterations.
