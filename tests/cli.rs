@@ -647,6 +647,24 @@ fn constancy_train_cross_validates_over_the_folds_of_a_fold_file() {
     run(&[], &short, &out).stderr(predicates::str::contains("short.csv").and(
         predicates::str::contains("no fold for 10 of the 12 images: s02, s03"),
     ));
+    // A fold whose complement cannot train; a file that is not UTF-8.
+    let lopsided = tmp.path().join("lopsided.csv");
+    std::fs::write(
+        &lopsided,
+        (0..12)
+            .map(|i| format!("s{i:02},{}\n", 1 + (i == 0) as u8))
+            .collect::<String>(),
+    )
+    .unwrap();
+    run(&[], &lopsided, &out).stderr(predicates::str::contains(
+        "lopsided.csv: fold 1 holds 11 of the 12 images: the other folds leave 1 to train on",
+    ));
+    let latin = tmp.path().join("latin.csv");
+    std::fs::write(&latin, b"s00,1\ns\xe901,2\n").unwrap();
+    run(&[], &latin, &out).stderr(
+        predicates::str::contains("latin.csv")
+            .and(predicates::str::contains("line 2: not UTF-8 text")),
+    );
     assert!(!out.exists());
     run(&["--force"], &split, &split).stderr(predicates::str::contains("split.csv"));
     assert_eq!(std::fs::read_to_string(&split).unwrap(), text);

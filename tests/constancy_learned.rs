@@ -324,6 +324,30 @@ fn a_fold_table_gives_each_image_its_published_fold() {
     );
     let e = err("8D5U5524,\n");
     assert!(e.contains("empty name or fold"), "{e}");
+    // One fold per integer value; quoted fields; a name column found
+    // beside a leading fold column.
+    let t = ffcc::folds_from_table(
+        "\"Fold\";\"Path\"\n01;\"8D5U5524.png\"\n+1;8D5U5525\n2;IMG_0281\n1;other\n",
+        src,
+        &stems,
+    )
+    .unwrap();
+    assert_eq!(
+        (t.labels.clone(), t.fold_of.clone()),
+        (vec!["1".into(), "2".into()], vec![0, 0, 1, 0])
+    );
+    let e = err("fold\n1\n2\n");
+    assert!(
+        e.contains("line 1") && e.contains("no column of names"),
+        "{e}"
+    );
+    let e = err("# nothing\n\n");
+    assert!(e.contains("no rows"), "{e}");
+    // A row may not stand for several images (`a` for `1_a` and `2_a`).
+    let e = ffcc::folds_from_table("a,1\nb,2\n", src, &["1_a", "2_a", "b"])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("line 1: a matches 2 images (1_a, 2_a)"), "{e}");
 }
 
 #[test]

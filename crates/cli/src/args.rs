@@ -421,8 +421,9 @@ pub struct ConstancyTrainArgs {
     /// The model file to write.
     #[arg(long, short, value_name = "MODEL")]
     pub output: PathBuf,
-    /// Cross-validate with this many folds first (0: none) and print the
-    /// statistics; the model written is trained on every image.
+    /// Cross-validate with this many folds first (0: none, or with
+    /// --fold-file as many as the file holds) and print the statistics; the
+    /// model written is trained on every image.
     #[arg(long, default_value_t = 0)]
     pub folds: usize,
     /// How images are dealt into folds, within each dataset: blocks (image
@@ -431,8 +432,9 @@ pub struct ConstancyTrainArgs {
     #[arg(long, default_value = "blocks")]
     pub fold_rule: String,
     /// Take the folds from a table instead (CSV: `name,fold` rows, or a
-    /// header naming a `fold` column and a `file` or `name` column), such as
-    /// a dataset's published split; cross-validates over its folds.
+    /// header naming a `fold` column and a `file`, `name`, `image` or
+    /// `filename` column), such as a dataset's published split;
+    /// cross-validates over its folds (README: the matching rules).
     #[arg(long, value_name = "FILE", conflicts_with = "fold_rule")]
     pub fold_file: Option<PathBuf>,
     /// Write the cross-validation results (statistics, per-image estimates) as JSON.

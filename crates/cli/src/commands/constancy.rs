@@ -468,7 +468,17 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
     let fold_text = a
         .fold_file
         .as_deref()
-        .map(|p| std::fs::read_to_string(p).map_err(|e| photoform::Error::io(p, e)))
+        .map(|p| {
+            let bytes = std::fs::read(p).map_err(|e| photoform::Error::io(p, e))?;
+            String::from_utf8(bytes).map_err(|e| {
+                let at = e.utf8_error().valid_up_to();
+                let line = e.as_bytes()[..at].iter().filter(|b| **b == b'\n').count() + 1;
+                photoform::Error::format(
+                    p,
+                    format!("line {line}: not UTF-8 text (byte {at}); expected a CSV table saved as UTF-8"),
+                )
+            })
+        })
         .transpose()?;
     let (set, groups) = load_sets(&a.datasets)?;
     let fold_table = match (&a.fold_file, &fold_text) {
@@ -547,6 +557,25 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
                 ffcc::folds(&groups, k, rule_of_folds)
             }
         };
+        // Every fold's complement must be able to train a model.
+        let mut in_fold = vec![0usize; k];
+        for f in &fold_of {
+            in_fold[*f] += 1;
+        }
+        if let Some(f) = (0..k).find(|f| samples.len() - in_fold[*f] < 2) {
+            let label = fold_table
+                .as_ref()
+                .map_or_else(|| f.to_string(), |t| t.labels[f].clone());
+            bail!(
+                "{}fold {label} holds {} of the {} images: the other folds leave {} to train on, and training needs at least 2",
+                a.fold_file
+                    .as_ref()
+                    .map_or(String::new(), |p| format!("{}: ", p.display())),
+                in_fold[f],
+                samples.len(),
+                samples.len() - in_fold[f]
+            );
+        }
         let (rule_name, where_from) = match (&a.fold_file, &fold_table) {
             (Some(p), Some(t)) => (
                 "file".to_string(),

@@ -649,30 +649,47 @@ pub struct FoldTable {
 /// Reads folds from `text` (the contents of the file `source`, named in
 /// errors) for images whose file names without extension are `stems`.
 ///
-/// The table is comma-separated (or whitespace-separated when a line has
-/// no comma); blank lines and lines starting with `#` are skipped. A first
-/// row holding a `fold` field is a header: the fold is that column and the
-/// name the column headed `file`, `name`, `image` or `filename` (any case),
-/// else the first. Without a header every row is `name,fold`. A row's name
-/// is taken without folders and extension (`IMG_0281.tiff` is `IMG_0281`)
-/// and matches the image of that stem, or else the image whose stem is
-/// `<digits>_` and the name (the cc2018 layout's index prefix, as in
-/// `96_IMG_0281`).
+/// The table's fields are separated by commas (or semicolons or tabs; by
+/// whitespace when a line has none of those) and may be double-quoted
+/// (without a separator inside); blank lines and lines starting with `#`
+/// are skipped. A first row holding a `fold` field is a header: the fold is
+/// that column and the name the column headed `file`, `name`, `image` or
+/// `filename` (any case), else the first other column. Without a header
+/// every row is `name,fold`. A row's name is taken without folders and
+/// extension (`IMG_0281.tiff` is `IMG_0281`) and matches the image of that
+/// stem, or else the image whose stem is `<digits>_` and the name (the
+/// cc2018 layout's index prefix, as in `96_IMG_0281`); a row may match one
+/// image only. Integer labels are one fold per value (`01` is `1`) and
+/// ordered by value; other labels are text, in text order.
 ///
 /// # Errors
-/// [`Error::Format`] naming the file and the line for a malformed row or a
-/// name given two different folds; naming the images the table leaves out
-/// (every image needs a fold); when the images fall in fewer than two folds.
+/// [`Error::Format`] naming the file and the line for a malformed row, a
+/// name given two different folds or a row matching several images; naming
+/// the images the table leaves out (every image needs a fold); for a table
+/// with no row, or when the images fall in fewer than two folds.
 pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) -> Result<FoldTable> {
     use std::collections::{BTreeMap, BTreeSet, HashMap};
     let bad = |m: String| Error::format(source, m);
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let fields = |line: &str| -> Vec<String> {
-        if line.contains(',') {
-            line.split(',').map(|f| f.trim().to_string()).collect()
+        let unquote = |f: &str| {
+            let f = f.trim();
+            f.strip_prefix('"')
+                .and_then(|f| f.strip_suffix('"'))
+                .unwrap_or(f)
+                .trim()
+                .to_string()
+        };
+        if line.contains([',', ';', '\t']) {
+            line.split([',', ';', '\t']).map(unquote).collect()
         } else {
-            line.split_whitespace().map(str::to_string).collect()
+            line.split_whitespace().map(unquote).collect()
         }
+    };
+    // One fold per integer value; other labels as written.
+    let canonical = |l: &str| {
+        l.parse::<i64>()
+            .map_or_else(|_| l.to_string(), |v| v.to_string())
     };
     let mut rows = text
         .lines()
@@ -681,14 +698,19 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
         .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
         .peekable();
     let (mut name_col, mut fold_col, mut width) = (0, 1, Some(2));
-    if let Some((_, first)) = rows.peek() {
+    if let Some((line, first)) = rows.peek() {
         let head: Vec<String> = fields(first).iter().map(|f| f.to_lowercase()).collect();
         if let Some(f) = head.iter().position(|h| h == "fold") {
             fold_col = f;
             name_col = ["file", "name", "image", "filename"]
                 .iter()
                 .find_map(|n| head.iter().position(|h| h == n))
-                .unwrap_or(0);
+                .or_else(|| (0..head.len()).find(|c| *c != f))
+                .ok_or_else(|| {
+                    bad(format!(
+                        "line {line}: the header names a fold column but no column of names (file, name, image or filename)"
+                    ))
+                })?;
             width = None;
             rows.next();
         }
@@ -709,7 +731,7 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
                 }
             )));
         }
-        let (name, label) = (&f[name_col], f[fold_col].clone());
+        let (name, label) = (&f[name_col], canonical(&f[fold_col]));
         let base = name.rsplit(['/', '\\']).next().unwrap_or(name);
         let stem = match base.rfind('.') {
             Some(i) if i > 0 => &base[..i],
@@ -728,12 +750,18 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
         }
         table.insert(stem.to_string(), (label, line));
     }
+    if table.is_empty() {
+        return Err(bad(
+            "no rows: expected `name,fold` rows (or a header naming a `fold` column)".into(),
+        ));
+    }
     let unprefixed = |s: &str| -> Option<String> {
         let (num, rest) = s.split_once('_')?;
         (!num.is_empty() && num.bytes().all(|b| b.is_ascii_digit())).then(|| rest.to_string())
     };
     let mut missing = Vec::new();
-    let mut used = BTreeSet::new();
+    // row key -> the images it matched
+    let mut matched: BTreeMap<String, Vec<&str>> = BTreeMap::new();
     let found: Vec<Option<&String>> = stems
         .iter()
         .map(|s| {
@@ -742,7 +770,7 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
                 .or_else(|| unprefixed(s).and_then(|u| table.get_key_value(u.as_str())));
             match hit {
                 Some((k, (label, _))) => {
-                    used.insert(k.clone());
+                    matched.entry(k.clone()).or_default().push(s);
                     Some(label)
                 }
                 None => {
@@ -752,6 +780,14 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
             }
         })
         .collect();
+    if let Some((k, images)) = matched.iter().find(|(_, v)| v.len() > 1) {
+        return Err(bad(format!(
+            "line {}: {k} matches {} images ({}): each image needs a row of its own",
+            table[k].1,
+            images.len(),
+            images.join(", ")
+        )));
+    }
     if !missing.is_empty() {
         let shown: Vec<&str> = missing.iter().take(5).copied().collect();
         return Err(bad(format!(
@@ -792,7 +828,7 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
             .iter()
             .map(|l| index[l.expect("checked").as_str()])
             .collect(),
-        unused: table.len() - used.len(),
+        unused: table.len() - matched.len(),
         labels,
     })
 }
