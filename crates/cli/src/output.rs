@@ -1046,18 +1046,62 @@ impl OutFile {
     /// # Errors
     /// Whatever `write` returns, or an [`OutputError`].
     pub fn write(&mut self, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-        let mut stage = Stage::new(&self.parent)?;
+        self.prepare(write)?.commit()
+    }
+
+    /// The first half of [`OutFile::write`]: writes the staged file and
+    /// keeps it staged until [`Prepared::commit`] (dropped uncommitted, it
+    /// is removed). Several outputs of one run are all written before any
+    /// is put in place, so a full disk leaves none of them half-done.
+    ///
+    /// # Errors
+    /// Whatever `write` returns, or an [`OutputError`].
+    pub fn prepare(&mut self, write: impl FnOnce(&Path) -> Result<()>) -> Result<Prepared<'_>> {
+        let stage = Stage::new(&self.parent)?;
         let name = self.path.file_name().unwrap_or(std::ffi::OsStr::new("out"));
         let staged = stage.path().join(name);
-        write(&staged)?;
+        // An I/O error of the staged file is told of the file asked for.
+        write(&staged).map_err(|e| match e.downcast::<photoform::Error>() {
+            Ok(photoform::Error::Io { path, source }) if path == staged => {
+                photoform::Error::io(&self.path, source).into()
+            }
+            Ok(other) => other.into(),
+            Err(e) => e,
+        })?;
+        Ok(Prepared {
+            out: self,
+            stage,
+            staged,
+        })
+    }
+}
+
+/// A written, not yet committed output file ([`OutFile::prepare`]).
+pub struct Prepared<'a> {
+    out: &'a mut OutFile,
+    stage: Stage,
+    staged: PathBuf,
+}
+
+impl Prepared<'_> {
+    /// Renames the staged file into place.
+    ///
+    /// # Errors
+    /// An [`OutputError`].
+    pub fn commit(self) -> Result<()> {
+        let Prepared {
+            out,
+            mut stage,
+            staged,
+        } = self;
         let mut reg = registry();
-        rename(&staged, &self.path)?;
+        rename(&staged, &out.path)?;
         stage.release();
         remove_staging(stage.path());
         stage.disarm(&mut reg);
-        if !self.written {
-            self.written = true;
-            reg.created.retain(|c| !self.created.contains(c));
+        if !out.written {
+            out.written = true;
+            reg.created.retain(|c| !out.created.contains(c));
         }
         Ok(())
     }
@@ -1069,8 +1113,16 @@ impl OutFile {
     /// # Errors
     /// As [`OutFile::write`].
     pub fn write_json(&mut self, value: &impl serde::Serialize) -> Result<()> {
+        self.prepare_json(value)?.commit()
+    }
+
+    /// [`OutFile::prepare`] of `value` as [`OutFile::write_json`] writes it.
+    ///
+    /// # Errors
+    /// As [`OutFile::prepare`].
+    pub fn prepare_json(&mut self, value: &impl serde::Serialize) -> Result<Prepared<'_>> {
         let text = serde_json::to_string_pretty(value)? + "\n";
-        self.write(|tmp| {
+        self.prepare(|tmp| {
             std::fs::write(tmp, &text).map_err(|e| photoform::Error::io(tmp, e).into())
         })
     }
@@ -1163,6 +1215,42 @@ pub fn stem(p: &Path) -> String {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+
+    #[test]
+    fn prepared_files_are_put_in_place_together_or_not_at_all() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (a, b) = (tmp.path().join("a.bin"), tmp.path().join("b.json"));
+        let mut fa = OutFile::claim(&a, &[], false).unwrap();
+        let mut fb = OutFile::claim(&b, &[], false).unwrap();
+        let pa = fa
+            .prepare(|t| std::fs::write(t, b"model").map_err(|e| photoform::Error::io(t, e).into()))
+            .unwrap();
+        // The second fails (as a full disk would): its error names the file
+        // asked for, not the staged one, and the first is never put in place.
+        let e = fb
+            .prepare(|t| {
+                Err(
+                    photoform::Error::io(t, std::io::Error::from(std::io::ErrorKind::StorageFull))
+                        .into(),
+                )
+            })
+            .err()
+            .unwrap();
+        assert!(e.to_string().starts_with(&b.display().to_string()), "{e}");
+        drop(pa);
+        assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 0);
+        // Both written, then both committed.
+        let pa = fa
+            .prepare(|t| std::fs::write(t, b"model").map_err(|e| photoform::Error::io(t, e).into()))
+            .unwrap();
+        let pb = fb.prepare_json(&serde_json::json!({"k": 1})).unwrap();
+        assert!(!a.exists() && !b.exists());
+        pa.commit().unwrap();
+        pb.commit().unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), b"model");
+        assert_eq!(std::fs::read_to_string(&b).unwrap(), "{\n  \"k\": 1\n}\n");
+        assert_eq!(std::fs::read_dir(tmp.path()).unwrap().count(), 2);
+    }
 
     #[test]
     fn unique_names_suffix_repeats_and_avoid_clashes() {

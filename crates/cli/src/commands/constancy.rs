@@ -663,11 +663,18 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         .map(|(s, it)| recovery_error(model.estimate(s.image, &rule)?.rgb, it.truth))
         .collect::<photoform::Result<_>>()?;
     let ts = recovery_stats(&train_err).context("no image")?;
-    model_out.write(|tmp| {
+    // Both files written before either is put in place: a full disk leaves
+    // neither (nor a model without its report).
+    let model_file = model_out.prepare(|tmp| {
         std::fs::write(tmp, &bytes).map_err(|e| photoform::Error::io(tmp, e).into())
     })?;
-    if let (Some(file), Some(r)) = (&mut report_out, &report) {
-        file.write_json(r)?;
+    let report_file = match (&mut report_out, &report) {
+        (Some(file), Some(r)) => Some(file.prepare_json(r)?),
+        _ => None,
+    };
+    model_file.commit()?;
+    if let Some(f) = report_file {
+        f.commit()?;
     }
     say(&format!(
         "trained on {} images in {:.1} s ({} convex + {} gain + {} expected-loss L-BFGS iterations; training error mean {:.3} / median {:.3} deg) -> {} ({} bytes)",
