@@ -895,7 +895,7 @@ const CASES: &[Case] = &[
             a
         },
         code: 2,
-        needles: &["--jobs", "1 to 256"],
+        needles: &["--jobs", "1 to 1024"],
     },
     Case {
         name: "zero worker threads",

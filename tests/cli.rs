@@ -1459,3 +1459,33 @@ fn a_memory_limit_that_does_not_parse_is_an_error() {
     );
     assert!(!tmp.path().join("r").exists());
 }
+
+#[test]
+fn more_worker_threads_than_cores_is_allowed_with_a_note() {
+    let tmp = tempfile::tempdir().unwrap();
+    let img = tmp.path().join("a.png");
+    image::RgbImage::from_fn(8, 8, |x, y| image::Rgb([40 + x as u8, 60 + y as u8, 80]))
+        .save(&img)
+        .unwrap();
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let many = (4 * cores).min(1024).to_string();
+    let a = cli()
+        .args(["--jobs", &many, "constancy", "estimate"])
+        .arg(&img)
+        .assert()
+        .success();
+    let err = String::from_utf8_lossy(&a.get_output().stderr).into_owned();
+    assert!(
+        err.contains(&format!(
+            "note: {many} worker threads for the {cores} hardware threads"
+        )),
+        "{err}"
+    );
+    // Within twice the cores: no note.
+    let a = cli()
+        .args(["--jobs", "1", "constancy", "estimate"])
+        .arg(&img)
+        .assert()
+        .success();
+    assert!(a.get_output().stderr.is_empty());
+}

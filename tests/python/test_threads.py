@@ -28,7 +28,7 @@ def test_set_num_threads_changes_the_pool(restore_threads):
     assert pf.get_num_threads() == default
 
 
-@pytest.mark.parametrize("bad", [0, -1, 257, 5000])
+@pytest.mark.parametrize("bad", [0, -1, 1025, 5000])
 def test_set_num_threads_refuses_bad_counts(bad, restore_threads):
     with pytest.raises(pf.ParameterError, match="thread|n"):
         pf.set_num_threads(bad)

@@ -89,6 +89,13 @@ pub fn run(args: Args) -> Result<Status> {
         if n == 0 || n > MAX_JOBS {
             bail!("--jobs {n}: expected 1 to {MAX_JOBS} worker threads");
         }
+        let cores = std::thread::available_parallelism().map_or(1, usize::from);
+        if n > 2 * cores {
+            eprintln!(
+                "note: {n} worker threads for the {cores} hardware threads this process may use: \
+                 an oversubscribed pool runs slower, not faster"
+            );
+        }
         rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build_global()

@@ -24,7 +24,7 @@ pub const MAX_DIMENSION: usize = 65_535;
 /// The most worker threads a pool may be asked for (`--jobs`,
 /// `PHOTOFORM_NUM_THREADS`, `photoform.set_num_threads`): each reserves a
 /// stack.
-pub const MAX_THREADS: usize = 256;
+pub const MAX_THREADS: usize = 1024;
 
 /// The most images in one stack or render.
 pub const MAX_IMAGES: usize = 100_000;

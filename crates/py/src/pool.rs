@@ -79,7 +79,7 @@ pub fn init_from_env() -> PyResult<()> {
 /// two. ``PHOTOFORM_NUM_THREADS`` sets the same at import.
 ///
 /// Raises:
-///     ParameterError: ``n`` is not in 1 to 256 (as ``--jobs``).
+///     ParameterError: ``n`` is not in 1 to 1024 (as ``--jobs``).
 #[pyfunction]
 #[pyo3(signature = (n))]
 pub fn set_num_threads(n: Option<&Bound<'_, PyAny>>) -> PyResult<()> {
