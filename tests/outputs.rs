@@ -195,6 +195,42 @@ fn an_output_that_is_contains_or_lies_in_an_input_is_refused() {
 }
 
 #[test]
+fn an_empty_folder_of_the_users_receives_the_result_and_stays() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let (tmp, _) = user_folder();
+    let d = tmp.path();
+    let out = d.join("out");
+    std::fs::create_dir_all(out.join("scan")).unwrap();
+    std::fs::set_permissions(out.join("scan"), std::fs::Permissions::from_mode(0o750)).unwrap();
+    let ino = std::fs::metadata(out.join("scan")).unwrap().ino();
+    cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .arg("-o")
+        .arg(&out)
+        .arg("-q")
+        .assert()
+        .success();
+    let m = std::fs::metadata(out.join("scan")).unwrap();
+    // The same folder (it used to be replaced by the staging folder), its
+    // mode kept, the result inside.
+    assert_eq!(m.ino(), ino);
+    assert_eq!(m.permissions().mode() & 0o777, 0o750);
+    assert!(out.join("scan/summary.json").is_file());
+    assert!(out.join("scan/normals.png").is_file());
+    // A second run treats it as the earlier result of ours that it now is.
+    cli()
+        .arg("ps")
+        .arg(d.join("scan"))
+        .arg("-o")
+        .arg(&out)
+        .arg("-q")
+        .assert()
+        .success();
+    assert!(out.join("scan/summary.json").is_file());
+}
+
+#[test]
 fn a_result_folder_holding_user_files_is_never_deleted() {
     let (tmp, _) = user_folder();
     let d = tmp.path();

@@ -774,7 +774,12 @@ impl OutDir {
             ),
             Ok(_) => {
                 let f = foreign(&target)?;
-                if f.is_empty() {
+                if f.is_empty() && Manifest::read(&target).is_none() {
+                    // An empty folder of the user's: the result goes into
+                    // it (the folder itself, its permissions, stay).
+                    merge(stage.path(), &target)?;
+                    remove_staging(stage.path());
+                } else if f.is_empty() {
                     let old = self.path.join(format!(
                         "{OLD}{}-{}",
                         std::process::id(),
