@@ -604,7 +604,7 @@ fn constancy_train_cross_validates_over_the_folds_of_a_fold_file() {
     let stdout = String::from_utf8_lossy(&a.get_output().stdout).into_owned();
     assert!(
         stdout.contains("3-fold cross-validation (folds 1, 2, 3 from")
-            && stdout.contains("whose other 2 rows name no image here"),
+            && stdout.contains("where 2 other names match no image here"),
         "{stdout}"
     );
     let r: serde_json::Value =

@@ -286,10 +286,10 @@ fn a_fold_table_gives_each_image_its_published_fold() {
     assert_eq!(t.labels, ["1", "2", "10"]);
     assert_eq!(t.fold_of, [1, 2, 1, 0]);
     assert_eq!(t.unused, 1);
-    // No header: name,fold rows (or whitespace); an exact stem wins over
-    // the prefix rule.
+    // No header: name,fold rows (or whitespace); an exact stem and the
+    // prefix rule may both name an image if they agree.
     let t = ffcc::folds_from_table(
-        "8D5U5524 a\n1_8D5U5524 b\n2_8D5U5525 a\nIMG_0281 b\nother b\n",
+        "8D5U5524 b\n1_8D5U5524 b\n2_8D5U5525 a\nIMG_0281 b\nother b\n",
         src,
         &stems,
     )
@@ -298,6 +298,25 @@ fn a_fold_table_gives_each_image_its_published_fold() {
         (t.labels.clone(), t.fold_of.clone()),
         (vec!["a".into(), "b".into()], vec![1, 0, 1, 1])
     );
+    let e = ffcc::folds_from_table(
+        "8D5U5524 a\n1_8D5U5524 b\n2_8D5U5525 a\nIMG_0281 b\nother b\n",
+        src,
+        &stems,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("line 2 puts 1_8D5U5524 in fold b, line 1 puts it (8D5U5524) in fold a"),
+        "{e}"
+    );
+    // One separator per file: a `;` table's decimal commas stay in their fields.
+    let t = ffcc::folds_from_table(
+        "File;R;G;B;Fold\n8D5U5524.tiff;0,3;0,4;0,3;1\n8D5U5525.tiff;0,3;0,4;0,3;2\nIMG_0281;0,2;0,5;0,3;1\nother;0,2;0,5;0,3;3\n",
+        src,
+        &stems,
+    )
+    .unwrap();
+    assert_eq!(t.fold_of, [0, 1, 0, 2]);
     let err = |text: &str| {
         ffcc::folds_from_table(text, src, &stems)
             .unwrap_err()
@@ -314,12 +333,20 @@ fn a_fold_table_gives_each_image_its_published_fold() {
         "{e}"
     );
     let e = err("8D5U5524,1,3\n");
-    assert!(e.contains("line 1") && e.contains("two fields"), "{e}");
+    assert!(
+        e.contains("line 1") && e.contains("3 fields; expected two, a name and a fold"),
+        "{e}"
+    );
+    let e = err("\"a,b\",1\n");
+    assert!(
+        e.contains("line 1") && e.contains("a quoted field holding the separator ','"),
+        "{e}"
+    );
     let e = err("8D5U5524,1\n8D5U5525,1\nIMG_0281,1\nother,1\n");
     assert!(e.contains("every image is in fold 1"), "{e}");
     let e = err("File,Fold\n8D5U5524\n");
     assert!(
-        e.contains("line 2") && e.contains("at least 2 fields"),
+        e.contains("line 2") && e.contains("1 fields; expected 2, as the header has"),
         "{e}"
     );
     let e = err("8D5U5524,\n");

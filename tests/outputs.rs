@@ -218,7 +218,8 @@ fn an_empty_folder_of_the_users_receives_the_result_and_stays() {
     assert_eq!(m.permissions().mode() & 0o777, 0o750);
     assert!(out.join("scan/summary.json").is_file());
     assert!(out.join("scan/normals.png").is_file());
-    // A second run treats it as the earlier result of ours that it now is.
+    // A second run treats it as the earlier result of ours that it now is,
+    // and the new result keeps the folder's mode.
     cli()
         .arg("ps")
         .arg(d.join("scan"))
@@ -228,6 +229,24 @@ fn an_empty_folder_of_the_users_receives_the_result_and_stays() {
         .assert()
         .success();
     assert!(out.join("scan/summary.json").is_file());
+    let m = std::fs::metadata(out.join("scan")).unwrap();
+    assert_eq!(m.permissions().mode() & 0o777, 0o750);
+    // An empty folder holding a `.photoform` that is no manifest of ours is
+    // not taken: the dataset fails naming the file, which stays.
+    let other = d.join("out2");
+    std::fs::create_dir_all(other.join("scan")).unwrap();
+    std::fs::write(other.join("scan/.photoform"), b"my own notes").unwrap();
+    let (code, err) = run(cli().arg("ps").arg(d.join("scan")).arg("-o").arg(&other));
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains(".photoform") && err.contains("not a manifest"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(other.join("scan/.photoform")).unwrap(),
+        b"my own notes"
+    );
+    assert_eq!(std::fs::read_dir(other.join("scan")).unwrap().count(), 1);
 }
 
 #[test]
@@ -467,7 +486,10 @@ fn a_manifest_naming_paths_outside_its_folder_is_not_trusted() {
         .arg("-q"));
     // The altered folder is not taken for ours: refused, nothing deleted.
     assert_eq!(code, 2, "{err}");
-    assert!(err.contains("did not write"), "{err}");
+    assert!(
+        err.contains(".photoform is not a manifest photoform can read"),
+        "{err}"
+    );
     assert_eq!(std::fs::read(&victim).unwrap(), b"keep me");
     assert!(out.join("scan/summary.json").is_file());
 }

@@ -699,6 +699,7 @@ impl OutDir {
                 "{} exists and is not a folder photoform wrote; choose another -o",
                 target.display()
             ),
+            Ok(_) if unreadable_manifest(&target) => Err(not_a_manifest(&target)),
             Ok(_) if self.force => Ok(()),
             Ok(_) => {
                 let f = foreign(&target)?;
@@ -746,7 +747,8 @@ impl OutDir {
     }
 
     /// Renames the staged folder into place as `name`, replacing an earlier
-    /// result of ours (with `--force`, merging into somebody else's folder).
+    /// result of ours (keeping its permissions), merging into an empty
+    /// folder of the user's, and with `--force` into somebody else's folder.
     ///
     /// # Errors
     /// A refusal or an [`OutputError`]; nothing of the earlier result is
@@ -774,12 +776,24 @@ impl OutDir {
             ),
             Ok(_) => {
                 let f = foreign(&target)?;
-                if f.is_empty() && Manifest::read(&target).is_none() {
+                let manifest = Manifest::read(&target);
+                if unreadable_manifest(&target) {
+                    return Err(not_a_manifest(&target));
+                }
+                if f.is_empty() && manifest.is_none() {
                     // An empty folder of the user's: the result goes into
-                    // it (the folder itself, its permissions, stay).
-                    merge(stage.path(), &target)?;
+                    // it (the folder itself, its permissions, stay). Should
+                    // the merge fail halfway, what it moved goes back.
+                    if let Err(e) = merge(stage.path(), &target) {
+                        unmerge(stage.path(), &target);
+                        return Err(e);
+                    }
                     remove_staging(stage.path());
                 } else if f.is_empty() {
+                    // The new result keeps the folder's permissions.
+                    if let Ok(m) = target.metadata() {
+                        let _ = std::fs::set_permissions(stage.path(), m.permissions());
+                    }
                     let old = self.path.join(format!(
                         "{OLD}{}-{}",
                         std::process::id(),
@@ -911,7 +925,39 @@ fn mark_subfolders(dir: &Path, command: &str) -> Result<()> {
     Ok(())
 }
 
-/// `--force` into somebody else's folder: moves the staged entries over,
+/// Whether `dir` holds a `.photoform` that is no manifest photoform can
+/// read (the user's, or altered): the folder is then not known to be ours.
+fn unreadable_manifest(dir: &Path) -> bool {
+    dir.join(MARKER).symlink_metadata().is_ok() && Manifest::read(dir).is_none()
+}
+
+/// The refusal for [`unreadable_manifest`].
+fn not_a_manifest(dir: &Path) -> anyhow::Error {
+    anyhow!(
+        "{} is not a manifest photoform can read, so {} is not known to be ours: move it, or choose another -o",
+        dir.join(MARKER).display(),
+        dir.display()
+    )
+}
+
+/// Undoes a [`merge`] into a folder that was empty: moves the staged
+/// entries that reached `target` back into `stage` (which is then removed),
+/// and `target`'s manifest if the merge wrote one.
+fn unmerge(stage: &Path, target: &Path) {
+    let new = Manifest::read(stage).unwrap_or_else(|| Manifest::new(""));
+    for n in &new.entries {
+        let (from, to) = (stage.join(n), target.join(n));
+        if from.symlink_metadata().is_err() && to.symlink_metadata().is_ok() {
+            let _ = std::fs::rename(&to, &from);
+        }
+    }
+    if Manifest::read(target).is_some() {
+        let _ = std::fs::remove_file(target.join(MARKER));
+    }
+}
+
+/// Moves the staged entries into `target`: `--force` into somebody else's
+/// folder, or into an empty folder of the user's. It moves them over,
 /// replaces our earlier files that the new result does not have, keeps
 /// everything else, and records what is ours.
 fn merge(stage: &Path, target: &Path) -> Result<()> {
@@ -1070,6 +1116,9 @@ impl OutFile {
             Ok(photoform::Error::Io { path, source }) if path == staged => {
                 photoform::Error::io(&self.path, source).into()
             }
+            Ok(photoform::Error::Format { path, message }) if path == staged => {
+                photoform::Error::format(&self.path, message).into()
+            }
             Ok(other) => other.into(),
             Err(e) => e,
         })?;
@@ -1082,6 +1131,7 @@ impl OutFile {
 }
 
 /// A written, not yet committed output file ([`OutFile::prepare`]).
+#[must_use = "a prepared file is removed unless committed"]
 pub struct Prepared<'a> {
     out: &'a mut OutFile,
     stage: Stage,
@@ -1094,21 +1144,47 @@ impl Prepared<'_> {
     /// # Errors
     /// An [`OutputError`].
     pub fn commit(self) -> Result<()> {
-        let Prepared {
-            out,
-            mut stage,
-            staged,
-        } = self;
-        let mut reg = registry();
-        rename(&staged, &out.path)?;
+        Prepared::commit_all(vec![self])
+    }
+
+    /// Renames the staged files into place, one after another under one
+    /// hold of the registry (an interrupt waits until all are in place).
+    ///
+    /// # Errors
+    /// An [`OutputError`] (the files before it are in place; it and those
+    /// after it are removed).
+    pub fn commit_all(files: Vec<Prepared<'_>>) -> Result<()> {
+        let mut result = Ok(());
+        let mut left = Vec::new();
+        {
+            let mut reg = registry();
+            let mut it = files.into_iter();
+            for f in it.by_ref() {
+                if let Err(e) = rename(&f.staged, &f.out.path) {
+                    result = Err(e);
+                    left.push(f);
+                    break;
+                }
+                f.placed(&mut reg);
+            }
+            left.extend(it);
+        }
+        // Dropped without the registry held: each removes its staging
+        // folder, which takes the registry itself.
+        drop(left);
+        result
+    }
+
+    /// The bookkeeping once the file is in place; the caller holds the registry.
+    fn placed(self, reg: &mut Registry) {
+        let Prepared { out, mut stage, .. } = self;
         stage.release();
         remove_staging(stage.path());
-        stage.disarm(&mut reg);
+        stage.disarm(reg);
         if !out.written {
             out.written = true;
             reg.created.retain(|c| !out.created.contains(c));
         }
-        Ok(())
     }
 }
 
@@ -1220,6 +1296,26 @@ pub fn stem(p: &Path) -> String {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+
+    #[test]
+    fn an_unmerge_moves_back_what_a_merge_moved() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (stage, target) = (tmp.path().join("stage"), tmp.path().join("target"));
+        std::fs::create_dir_all(stage.join("sub")).unwrap();
+        std::fs::create_dir(&target).unwrap();
+        std::fs::write(stage.join("a.png"), b"a").unwrap();
+        std::fs::write(stage.join("sub/b.png"), b"b").unwrap();
+        let mut m = Manifest::new("ps");
+        m.entries.extend(["a.png".to_string(), "sub".to_string()]);
+        m.write(&stage).unwrap();
+        // Halfway: `a.png` moved and the target's manifest written.
+        std::fs::rename(stage.join("a.png"), target.join("a.png")).unwrap();
+        m.write(&target).unwrap();
+        unmerge(&stage, &target);
+        assert_eq!(std::fs::read_dir(&target).unwrap().count(), 0);
+        assert_eq!(std::fs::read(stage.join("a.png")).unwrap(), b"a");
+        assert_eq!(std::fs::read(stage.join("sub/b.png")).unwrap(), b"b");
+    }
 
     #[test]
     fn prepared_files_are_put_in_place_together_or_not_at_all() {

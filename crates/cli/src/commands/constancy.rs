@@ -449,7 +449,9 @@ fn training_command(a: &ConstancyTrainArgs, o: &TrainOptions) -> String {
 pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Result<Status> {
     let opts = train_options(a)?;
     if a.folds == 1 {
-        bail!("--folds 1: cross-validation needs at least 2 folds (0 for none)");
+        bail!(
+            "--folds 1: cross-validation needs at least 2 folds (0 for none, or for as many as --fold-file holds)"
+        );
     }
     let mut inputs: Vec<&Path> = a.datasets.iter().map(|p| p.as_path()).collect();
     inputs.extend(a.fold_file.as_deref());
@@ -509,6 +511,45 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         _ => None,
     };
     let k = fold_table.as_ref().map_or(a.folds, |t| t.labels.len());
+    // The folds, checked before any image is decoded.
+    let n = set.items.len();
+    let fold_of = if k >= 2 {
+        if k > n {
+            bail!("--folds {k}: more folds than the {n} images");
+        }
+        let fold_of = match &fold_table {
+            Some(t) => t.fold_of.clone(),
+            None => {
+                let rule_of_folds: ffcc::FoldRule = a
+                    .fold_rule
+                    .parse()
+                    .map_err(|e| flag(e, &[("fold_rule", "--fold-rule")]))?;
+                ffcc::folds(&groups, k, rule_of_folds)
+            }
+        };
+        // Every fold's complement must be able to train a model.
+        let mut in_fold = vec![0usize; k];
+        for f in &fold_of {
+            in_fold[*f] += 1;
+        }
+        if let Some(f) = (0..k).find(|f| n - in_fold[*f] < 2) {
+            let label = fold_table
+                .as_ref()
+                .map_or_else(|| f.to_string(), |t| t.labels[f].clone());
+            bail!(
+                "{}fold {label} holds {} of the {} images: the other folds leave {} to train on, and training needs at least 2",
+                a.fold_file
+                    .as_ref()
+                    .map_or(String::new(), |p| format!("{}: ", p.display())),
+                in_fold[f],
+                n,
+                n - in_fold[f]
+            );
+        }
+        Some(fold_of)
+    } else {
+        None
+    };
     use rayon::prelude::*;
     let images: Vec<Array3<f32>> = set
         .items
@@ -542,40 +583,8 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         black: opts.black,
     };
     let mut report = None;
-    if k >= 2 {
-        if k > samples.len() {
-            bail!("--folds {k}: more folds than the {} images", samples.len());
-        }
+    if let Some(fold_of) = fold_of {
         let t = std::time::Instant::now();
-        let fold_of = match &fold_table {
-            Some(t) => t.fold_of.clone(),
-            None => {
-                let rule_of_folds: ffcc::FoldRule = a
-                    .fold_rule
-                    .parse()
-                    .map_err(|e| flag(e, &[("fold_rule", "--fold-rule")]))?;
-                ffcc::folds(&groups, k, rule_of_folds)
-            }
-        };
-        // Every fold's complement must be able to train a model.
-        let mut in_fold = vec![0usize; k];
-        for f in &fold_of {
-            in_fold[*f] += 1;
-        }
-        if let Some(f) = (0..k).find(|f| samples.len() - in_fold[*f] < 2) {
-            let label = fold_table
-                .as_ref()
-                .map_or_else(|| f.to_string(), |t| t.labels[f].clone());
-            bail!(
-                "{}fold {label} holds {} of the {} images: the other folds leave {} to train on, and training needs at least 2",
-                a.fold_file
-                    .as_ref()
-                    .map_or(String::new(), |p| format!("{}: ", p.display())),
-                in_fold[f],
-                samples.len(),
-                samples.len() - in_fold[f]
-            );
-        }
         let (rule_name, where_from) = match (&a.fold_file, &fold_table) {
             (Some(p), Some(t)) => (
                 "file".to_string(),
@@ -584,7 +593,7 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
                     t.labels.join(", "),
                     p.display(),
                     if t.unused > 0 {
-                        format!(", whose other {} rows name no image here", t.unused)
+                        format!(", where {} other names match no image here", t.unused)
                     } else {
                         String::new()
                     }
@@ -672,10 +681,7 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
         (Some(file), Some(r)) => Some(file.prepare_json(r)?),
         _ => None,
     };
-    model_file.commit()?;
-    if let Some(f) = report_file {
-        f.commit()?;
-    }
+    crate::output::Prepared::commit_all(std::iter::once(model_file).chain(report_file).collect())?;
     say(&format!(
         "trained on {} images in {:.1} s ({} convex + {} gain + {} expected-loss L-BFGS iterations; training error mean {:.3} / median {:.3} deg) -> {} ({} bytes)",
         samples.len(),

@@ -649,18 +649,21 @@ pub struct FoldTable {
 /// Reads folds from `text` (the contents of the file `source`, named in
 /// errors) for images whose file names without extension are `stems`.
 ///
-/// The table's fields are separated by commas (or semicolons or tabs; by
-/// whitespace when a line has none of those) and may be double-quoted
-/// (without a separator inside); blank lines and lines starting with `#`
-/// are skipped. A first row holding a `fold` field is a header: the fold is
-/// that column and the name the column headed `file`, `name`, `image` or
-/// `filename` (any case), else the first other column. Without a header
-/// every row is `name,fold`. A row's name is taken without folders and
-/// extension (`IMG_0281.tiff` is `IMG_0281`) and matches the image of that
-/// stem, or else the image whose stem is `<digits>_` and the name (the
-/// cc2018 layout's index prefix, as in `96_IMG_0281`); a row may match one
-/// image only. Integer labels are one fold per value (`01` is `1`) and
-/// ordered by value; other labels are text, in text order.
+/// The table's separator is the first row's: a comma, else a semicolon,
+/// else a tab, else whitespace; fields may be double-quoted (without the
+/// separator inside); blank lines and lines starting with `#` are skipped.
+/// A first row holding a `fold` field is a header: the fold is that column
+/// and the name the column headed `file`, `name`, `image` or `filename`
+/// (any case), else the first other column, and every row has the header's
+/// width. Without a header every row is `name,fold`. A row's name is taken
+/// without folders and extension (`IMG_0281.tiff` is `IMG_0281`) and
+/// matches the image of that stem, or else the image whose stem is
+/// `<digits>_` and the name (the cc2018 layout's index prefix, as in
+/// `96_IMG_0281`); a row may match one image only, and an image matched by
+/// two rows (exactly and by the prefix rule) with different folds is
+/// refused. Integer labels are one fold per value (`01` is `1`) and, when
+/// every label is an integer, ordered by value; otherwise all are text, in
+/// text order.
 ///
 /// # Errors
 /// [`Error::Format`] naming the file and the line for a malformed row, a
@@ -671,20 +674,39 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
     use std::collections::{BTreeMap, BTreeSet, HashMap};
     let bad = |m: String| Error::format(source, m);
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let fields = |line: &str| -> Vec<String> {
-        let unquote = |f: &str| {
-            let f = f.trim();
-            f.strip_prefix('"')
-                .and_then(|f| f.strip_suffix('"'))
-                .unwrap_or(f)
-                .trim()
-                .to_string()
+    // One separator for the whole file, from its first row: a comma, else
+    // a semicolon, else a tab, else runs of whitespace (so a `;` file's
+    // decimal commas stay inside their fields).
+    let first_row = text
+        .lines()
+        .map(str::trim)
+        .find(|l| !l.is_empty() && !l.starts_with('#'))
+        .unwrap_or("");
+    let sep = [',', ';', '\t']
+        .into_iter()
+        .find(|c| first_row.contains(*c));
+    let fields = |line: &str, at: usize| -> Result<Vec<String>> {
+        let raw: Vec<&str> = match sep {
+            Some(c) => line.split(c).collect(),
+            None => line.split_whitespace().collect(),
         };
-        if line.contains([',', ';', '\t']) {
-            line.split([',', ';', '\t']).map(unquote).collect()
-        } else {
-            line.split_whitespace().map(unquote).collect()
-        }
+        raw.iter()
+            .map(|f| {
+                let f = f.trim();
+                match f.strip_prefix('"') {
+                    Some(rest) => rest
+                        .strip_suffix('"')
+                        .map(|v| v.trim().to_string())
+                        .ok_or_else(|| {
+                            bad(format!(
+                                "line {at}: {line:?}: a quoted field holding the separator {}; expected fields without it",
+                                sep.map_or("(whitespace)".to_string(), |c| format!("{c:?}"))
+                            ))
+                        }),
+                    None => Ok(f.to_string()),
+                }
+            })
+            .collect()
     };
     // One fold per integer value; other labels as written.
     let canonical = |l: &str| {
@@ -697,9 +719,13 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
         .map(|(i, l)| (i + 1, l.trim()))
         .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'))
         .peekable();
-    let (mut name_col, mut fold_col, mut width) = (0, 1, Some(2));
+    let (mut name_col, mut fold_col, mut width) = (0, 1, 2);
+    let mut header = false;
     if let Some((line, first)) = rows.peek() {
-        let head: Vec<String> = fields(first).iter().map(|f| f.to_lowercase()).collect();
+        let head: Vec<String> = fields(first, *line)?
+            .iter()
+            .map(|f| f.to_lowercase())
+            .collect();
         if let Some(f) = head.iter().position(|h| h == "fold") {
             fold_col = f;
             name_col = ["file", "name", "image", "filename"]
@@ -711,23 +737,23 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
                         "line {line}: the header names a fold column but no column of names (file, name, image or filename)"
                     ))
                 })?;
-            width = None;
+            width = head.len();
+            header = true;
             rows.next();
         }
     }
     // stem -> (label, line)
     let mut table: HashMap<String, (String, usize)> = HashMap::new();
     for (line, row) in rows {
-        let f = fields(row);
-        let need = name_col.max(fold_col) + 1;
-        if f.len() < need || width.is_some_and(|w| f.len() != w) {
+        let f = fields(row, line)?;
+        if f.len() != width {
             return Err(bad(format!(
-                "line {line}: {row:?}: expected {}",
-                if width.is_some() {
-                    "two fields, a name and a fold (or a header row naming a `fold` column)"
-                        .to_string()
+                "line {line}: {row:?}: {} fields; expected {}",
+                f.len(),
+                if header {
+                    format!("{width}, as the header has")
                 } else {
-                    format!("at least {need} fields, as the header has")
+                    "two, a name and a fold (or a header row naming a `fold` column)".to_string()
                 }
             )));
         }
@@ -760,14 +786,22 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
         (!num.is_empty() && num.bytes().all(|b| b.is_ascii_digit())).then(|| rest.to_string())
     };
     let mut missing = Vec::new();
+    let mut conflict = None;
     // row key -> the images it matched
     let mut matched: BTreeMap<String, Vec<&str>> = BTreeMap::new();
     let found: Vec<Option<&String>> = stems
         .iter()
         .map(|s| {
-            let hit = table
-                .get_key_value(*s)
-                .or_else(|| unprefixed(s).and_then(|u| table.get_key_value(u.as_str())));
+            let exact = table.get_key_value(*s);
+            let prefixed = unprefixed(s).and_then(|u| table.get_key_value(u.as_str()));
+            if let (Some((_, (a, la))), Some((k, (b, lb)))) = (exact, prefixed)
+                && a != b
+            {
+                conflict.get_or_insert(format!(
+                    "line {la} puts {s} in fold {a}, line {lb} puts it ({k}) in fold {b}"
+                ));
+            }
+            let hit = exact.or(prefixed);
             match hit {
                 Some((k, (label, _))) => {
                     matched.entry(k.clone()).or_default().push(s);
@@ -780,6 +814,9 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
             }
         })
         .collect();
+    if let Some(c) = conflict {
+        return Err(bad(c));
+    }
     if let Some((k, images)) = matched.iter().find(|(_, v)| v.len() > 1) {
         return Err(bad(format!(
             "line {}: {k} matches {} images ({}): each image needs a row of its own",

@@ -676,7 +676,7 @@ pub(crate) struct StackHeader {
     /// (float files, or sRGB decoding).
     pub(crate) sample_bytes: usize,
     /// The most that decoding holds at once: one file and its decoded
-    /// image per worker thread.
+    /// image per worker thread (no more threads than images).
     pub(crate) decoding_bytes: u128,
 }
 
@@ -714,7 +714,7 @@ impl StackHeader {
             .map(|i| i.decoded_bytes() + 2 * i.native_bytes as u128)
             .max()
             .unwrap_or(0)
-            * rayon::current_num_threads() as u128;
+            * rayon::current_num_threads().min(paths.len()) as u128;
         Ok(StackHeader {
             width: w,
             height: h,
