@@ -203,14 +203,7 @@ fn an_empty_folder_of_the_users_receives_the_result_and_stays() {
     std::fs::create_dir_all(out.join("scan")).unwrap();
     std::fs::set_permissions(out.join("scan"), std::fs::Permissions::from_mode(0o750)).unwrap();
     let ino = std::fs::metadata(out.join("scan")).unwrap().ino();
-    cli()
-        .arg("ps")
-        .arg(d.join("scan"))
-        .arg("-o")
-        .arg(&out)
-        .arg("-q")
-        .assert()
-        .success();
+    ps_ok(&d.join("scan"), &out);
     let m = std::fs::metadata(out.join("scan")).unwrap();
     // The same folder (it used to be replaced by the staging folder), its
     // mode kept, the result inside.
@@ -220,14 +213,7 @@ fn an_empty_folder_of_the_users_receives_the_result_and_stays() {
     assert!(out.join("scan/normals.png").is_file());
     // A second run treats it as the earlier result of ours that it now is,
     // and the new result keeps the folder's mode.
-    cli()
-        .arg("ps")
-        .arg(d.join("scan"))
-        .arg("-o")
-        .arg(&out)
-        .arg("-q")
-        .assert()
-        .success();
+    ps_ok(&d.join("scan"), &out);
     assert!(out.join("scan/summary.json").is_file());
     let m = std::fs::metadata(out.join("scan")).unwrap();
     assert_eq!(m.permissions().mode() & 0o777, 0o750);

@@ -470,17 +470,7 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
     let fold_text = a
         .fold_file
         .as_deref()
-        .map(|p| {
-            let bytes = std::fs::read(p).map_err(|e| photoform::Error::io(p, e))?;
-            String::from_utf8(bytes).map_err(|e| {
-                let at = e.utf8_error().valid_up_to();
-                let line = e.as_bytes()[..at].iter().filter(|b| **b == b'\n').count() + 1;
-                photoform::Error::format(
-                    p,
-                    format!("line {line}: not UTF-8 text (byte {at}); expected a CSV table saved as UTF-8"),
-                )
-            })
-        })
+        .map(photoform::io::read_text)
         .transpose()?;
     let (set, groups) = load_sets(&a.datasets)?;
     let fold_table = match (&a.fold_file, &fold_text) {

@@ -132,7 +132,7 @@ pub(crate) fn parse_camera(
         ));
     }
     if let Some(path) = k_file {
-        let text = std::fs::read_to_string(path).map_err(|e| photoform::Error::io(path, e))?;
+        let text = photoform::io::read_text(path)?;
         return Ok(Camera::Perspective(Intrinsics::from_text(&text, path)?));
     }
     let cam = Camera::Orthographic { pixel_pitch: pitch };

@@ -132,7 +132,7 @@ pub fn load_constancy_set(dir: &Path) -> Result<ConstancySet> {
             ));
         }
     };
-    let text = std::fs::read_to_string(&csv).map_err(|e| Error::io(&csv, e))?;
+    let text = crate::io::read_text(&csv)?;
     let items = parse_illuminants_csv(&text, dir, &csv)?;
     Ok(ConstancySet {
         path: dir.to_path_buf(),

@@ -24,3 +24,20 @@ pub use mesh::{write_obj, write_ply};
 pub use npy::{read_npy, read_npy_image};
 pub use staged::StagedStack;
 pub use write::{colourmap, write_colourmapped, write_exr, write_exr_depth, write_png, write_rgb8};
+
+/// Reads a text file (lights, ground truth, intrinsics, fold tables).
+///
+/// # Errors
+/// [`crate::Error::Io`] if it cannot be read; [`crate::Error::Format`]
+/// naming the line and byte of the first bytes that are not UTF-8.
+pub fn read_text(path: &std::path::Path) -> crate::Result<String> {
+    let bytes = std::fs::read(path).map_err(|e| crate::Error::io(path, e))?;
+    String::from_utf8(bytes).map_err(|e| {
+        let at = e.utf8_error().valid_up_to();
+        let line = e.as_bytes()[..at].iter().filter(|b| **b == b'\n').count() + 1;
+        crate::Error::format(
+            path,
+            format!("line {line}: not UTF-8 text (byte {at}); expected text saved as UTF-8"),
+        )
+    })
+}

@@ -520,9 +520,7 @@ pub(super) fn lights_with_context(dirs: &[[f64; 3]], file: &Path) -> Result<Ligh
     })
 }
 
-pub(super) fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
-}
+pub(super) use crate::io::read_text;
 
 /// Data lines of a text file: `(line number, fields)`, `#` comments and blank lines skipped.
 /// A leading byte-order mark (as Windows editors write) is ignored.
