@@ -15,6 +15,10 @@
  *     ("f32": not the solve's arithmetic, whose bits it would change), with
  *     and without a software prefetch D floats ahead in every image's row
  *     (the prefetch only in the first two).
+ * First it measures the arithmetic alone: eight-lane f32 FMAs on registers
+ * (ten independent chains, no memory), on one thread and on two at once.
+ * Two cores double the figure; two hardware threads of one core (or
+ * virtual processors the host runs on one) share its FMA units and do not.
  * Each figure is the best of three; `--thp` asks for transparent huge
  * pages for the stack (madvise). Not part of the build or of CI: an x86-64
  * tool for the README's figures (Performance).
@@ -55,6 +59,29 @@ static double plain(void) {
     for (int k = 0; k < 8; k++) s += t[k];
   }
   return s;
+}
+
+/* FMAs per second on `threads` threads, registers only. */
+static double fma_rate(int threads) {
+  const long iters = 20000000;
+  volatile float sink = 0;
+  double t0 = now();
+#pragma omp parallel num_threads(threads)
+  {
+    __m256 a[10];
+    for (int i = 0; i < 10; i++) a[i] = _mm256_set1_ps(factor_source * (float)i * 1e-3f);
+    const __m256 m = _mm256_set1_ps(0.9999f), c = _mm256_set1_ps(1e-4f);
+    for (long it = 0; it < iters; it++)
+      for (int i = 0; i < 10; i++) a[i] = _mm256_fmadd_ps(a[i], m, c);
+    float t[8], s = 0;
+    for (int i = 0; i < 10; i++) {
+      _mm256_storeu_ps(t, a[i]);
+      s += t[0];
+    }
+#pragma omp atomic
+    sink += s;
+  }
+  return (double)threads * iters * 10 * 8 / (now() - t0);
 }
 
 static void grouped(int L, int G, int D, int fma) {
@@ -146,6 +173,14 @@ int main(int argc, char **argv) {
     double t = now() - t0;
     if (t < b) b = t;
   }
+  double f1 = 0, f2 = 0;
+  for (int r = 0; r < 3; r++) {
+    double x = fma_rate(1), y = fma_rate(2);
+    if (x > f1) f1 = x;
+    if (y > f2) f2 = y;
+  }
+  printf("f32 FMAs, registers only: 1 thread %.1f G/s, 2 threads %.1f G/s (%.2fx)\n", f1 * 1e-9, f2 * 1e-9,
+         f2 / f1);
   printf("plain read, %d threads: %.2f ms\n", omp_get_max_threads(), b * 1e3);
   printf("%6s %3s %5s %9s %9s %9s\n", "L", "G", "D", "fma ms", "loads ms", "f32 ms");
   for (int li = 0; li < 3; li++)

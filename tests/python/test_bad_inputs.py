@@ -183,7 +183,10 @@ def test_a_broadcast_view_larger_than_memory_is_refused_before_any_copy(call) ->
     lambda: pf.spread_lights(np.eye(3), 2**70),
     lambda: pf.render_mirror_sphere(np.eye(3), size=(-1, 5)),
     lambda: pf.render_mirror_sphere(np.eye(3), supersample=-1),
-], ids=["spread -1", "spread 2**70", "mirror size", "mirror supersample"])
+    lambda: pf.render_mirror_sphere(np.eye(3), supersample=2**70),
+    lambda: pf.render_mirror_sphere(np.eye(3), supersample=17),
+], ids=["spread -1", "spread 2**70", "mirror size", "mirror supersample", "mirror supersample 2**70",
+        "mirror supersample 17"])
 def test_negative_or_huge_counts_are_parameter_errors(call) -> None:
     with pytest.raises(pf.ParameterError):
         call()

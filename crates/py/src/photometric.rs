@@ -825,7 +825,7 @@ pub fn matte_intensities<'py>(
 /// Raises:
 ///     ParameterError, LightsError.
 #[pyfunction]
-#[pyo3(signature = (lights, *, size = None, centre = None, radius = 100.0, light_radius_deg = 1.0, brightness = 4.0, ambient = 0.05, supersample = 4))]
+#[pyo3(signature = (lights, *, size = None, centre = None, radius = 100.0, light_radius_deg = 1.0, brightness = 4.0, ambient = 0.05, supersample = None))]
 #[allow(clippy::too_many_arguments, clippy::type_complexity)]
 pub fn render_mirror_sphere<'py>(
     py: Python<'py>,
@@ -836,15 +836,17 @@ pub fn render_mirror_sphere<'py>(
     light_radius_deg: f64,
     brightness: f32,
     ambient: f32,
-    supersample: i64,
+    supersample: Option<Bound<'py, PyAny>>,
 ) -> PyResult<(Py<PyAny>, Py<PyAny>)> {
     let lights = make_lights(lights, None)?;
     let (height, width) = match size {
         Some(s) => parse_size(&s)?,
         None => (256, 256),
     };
-    let supersample = usize::try_from(supersample)
-        .map_err(|_| ParameterError::new_err(format!("supersample: {supersample} must be >= 1")))?;
+    let supersample = match supersample {
+        Some(v) => crate::convert::count(&v, "supersample")?,
+        None => 4,
+    };
     let opts = ps::MirrorSphereOptions {
         height,
         width,
