@@ -634,6 +634,41 @@ mod tests {
     use super::*;
     use ndarray::{Array4, s};
 
+    #[test]
+    fn the_clamp_answers_as_the_nested_form_bit_for_bit() {
+        let nested = |v: f32, clip: f32| {
+            if v < 0.0 {
+                0.0
+            } else if v > clip {
+                clip
+            } else {
+                v
+            }
+        };
+        let values = [
+            f32::NAN,
+            -f32::NAN,
+            0.0,
+            -0.0,
+            -1e-45,
+            1e-45,
+            0.5,
+            1.0,
+            1.0 + f32::EPSILON,
+            -3.0,
+            7.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MAX,
+        ];
+        for clip in [1.0, 1e-30, 0.75, f32::MAX, f32::INFINITY] {
+            for v in values {
+                let (a, b) = (plan::clamp_grey(v, clip), nested(v, clip));
+                assert_eq!(a.to_bits(), b.to_bits(), "clamp({v}, {clip})");
+            }
+        }
+    }
+
     fn lights5() -> Lights {
         Lights::new(&[
             [0.0, 0.0, 1.0],

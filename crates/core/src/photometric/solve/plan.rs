@@ -330,13 +330,13 @@ impl Plan {
 /// unsolved).
 #[inline(always)]
 pub(super) fn clamp_grey(v: f32, clip: f32) -> f32 {
-    if v < 0.0 {
-        0.0
-    } else if v > clip {
-        clip
-    } else {
-        v
-    }
+    // Two selects one after the other: for `clip > 0` (the options check
+    // it; else infinity) the same answers as `if v < 0 {0} else if v > clip
+    // {clip} else {v}`, bit for bit (-0 and NaN pass through both), but
+    // each compiles to one max / min instruction, where the nested form took
+    // a compare, a blend and two masks.
+    let v = if v < 0.0 { 0.0 } else { v };
+    if v > clip { clip } else { v }
 }
 
 /// Writes `value(t)` for pixels `j0 + t`, `t < len`, of light `k` into a
