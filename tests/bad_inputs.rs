@@ -374,6 +374,23 @@ const CASES: &[Case] = &[
         needles: &["n.exr"],
     },
     Case {
+        name: "integrate asked for an output of ps only",
+        setup: |d| {
+            let p = d.join("n.exr");
+            exr(&p, 0.5);
+            vec![
+                "integrate".into(),
+                p.into(),
+                "-o".into(),
+                d.join("out").into(),
+                "--outputs".into(),
+                "depth,albedo".into(),
+            ]
+        },
+        code: 2,
+        needles: &["--outputs", "\"albedo\"", "depth maps and the meshes only"],
+    },
+    Case {
         name: "normal map that is all NaN (float EXR)",
         setup: |d| {
             let p = d.join("n.exr");

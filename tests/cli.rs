@@ -791,6 +791,39 @@ fn constancy_train_estimate_correct_evaluate_with_ffcc() {
     let rows = e["estimates"].as_array().unwrap();
     assert_eq!(rows.len(), 4);
     assert!(rows[0]["uncertainty"].as_f64().unwrap() > 0.0);
+    // An image that cannot be read: one failure record per method (with
+    // the method, as the README's schema has it), the others go on, exit 1.
+    let missing = tmp.path().join("missing.png");
+    cli()
+        .args(["constancy", "estimate"])
+        .arg(test.join("s00.png"))
+        .arg(&missing)
+        .arg(test.join("s01.png"))
+        .args(["--method", "ffcc,grey-world", "--model"])
+        .arg(&model)
+        .arg("--json")
+        .arg(&json)
+        .arg("--force")
+        .assert()
+        .code(1)
+        .stderr(
+            predicates::str::contains("photoform: error: ")
+                .and(predicates::str::contains("missing.png")),
+        );
+    let e: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = e["estimates"].as_array().unwrap();
+    assert_eq!(rows.len(), 6);
+    for (row, method) in rows[2..4].iter().zip(["ffcc(m.pfcc)", "grey-world"]) {
+        assert_eq!(row["image"], missing.display().to_string());
+        assert_eq!(row["method"], method);
+        assert!(
+            row["error"].as_str().unwrap().contains("missing.png"),
+            "{row}"
+        );
+        assert!(row.get("illuminant").is_none());
+    }
+    assert!(rows[4]["illuminant"].is_array() && rows[5]["illuminant"].is_array());
     // Evaluate on held-out scenes: ffcc beats grey-world by far.
     let ej = tmp.path().join("ev.json");
     cli()

@@ -119,9 +119,9 @@ pub struct PsArgs {
     #[arg(long)]
     pub keep_ambient: bool,
     /// Files to write, comma-separated: all, albedo, normals, normals-png,
-    /// normals-exr, integrability, error (with ground truth), depth,
-    /// depth-exr, depth-png, mesh, mesh-ply, mesh-obj (default: all; meshes
-    /// up to 1,000,000 vertices).
+    /// normals-exr, integrability, error (with ground truth), overview,
+    /// depth, depth-exr, depth-png, mesh, mesh-ply, mesh-obj (default: all;
+    /// meshes up to 1,000,000 vertices).
     #[arg(long, value_name = "LIST")]
     pub outputs: Option<String>,
     /// Write no mesh.
@@ -296,10 +296,9 @@ pub struct IntegrateArgs {
     /// Image whose colours go on the mesh vertices (same size).
     #[arg(long)]
     pub colours: Option<PathBuf>,
-    /// Files to write, comma-separated: all, albedo, normals, normals-png,
-    /// normals-exr, integrability, error (with ground truth), depth,
-    /// depth-exr, depth-png, mesh, mesh-ply, mesh-obj (default: all; meshes
-    /// up to 1,000,000 vertices).
+    /// Files to write, comma-separated: all, depth, depth-exr, depth-png,
+    /// mesh, mesh-ply, mesh-obj (default: all, that is the depth maps and
+    /// the meshes up to 1,000,000 vertices).
     #[arg(long, value_name = "LIST")]
     pub outputs: Option<String>,
     /// Write no mesh.
@@ -458,7 +457,7 @@ pub struct ConstancyTrainArgs {
     /// L2 weight of the bias map.
     #[arg(long)]
     pub bias_l2: Option<f64>,
-    /// L-BFGS iterations on the convex surrogate.
+    /// L-BFGS iterations on the convex surrogate, at most (default 400).
     #[arg(long)]
     pub convex_iterations: Option<u64>,
     /// L-BFGS iterations on the expected loss (0: convex only).
@@ -470,10 +469,12 @@ pub struct ConstancyTrainArgs {
     /// L2 weight of the gain map (towards 1).
     #[arg(long)]
     pub gain_l2: Option<f64>,
-    /// L-BFGS iterations of the gain stage (0: no gain map).
+    /// L-BFGS iterations of the gain stage, at most (default 400; 0: no
+    /// gain map).
     #[arg(long)]
     pub gain_iterations: Option<u64>,
-    /// Images are box-averaged to about this size (longer side) first.
+    /// Images are box-averaged to about this size (longer side) first
+    /// (default 64).
     #[arg(long)]
     pub working_size: Option<usize>,
     /// The pixel rule and the decoding.

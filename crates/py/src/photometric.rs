@@ -103,8 +103,8 @@ pub fn make_lights(
 ///     lobe_profile: ``lobes``' passes with the object's diffuse profile:
 ///         one falloff of ``n·l`` shared by every pixel, fitted to the
 ///         previous pass, then every pixel refined with it (default 1; 0:
-///         off; 2 lowers the DiLiGenT five-object average from 7.17 to
-///         7.00 at 1.2x the time). Not available per chunk:
+///         off; 2 lowers the DiLiGenT five-object average from 7.16 to
+///         7.00 at 1.4x the time). Not available per chunk:
 ///         ``photoform.dask`` runs ``lobes`` with ``lobe_profile=0``.
 ///     lobe_bright: ``lobes``' fraction of each pixel's brightest
 ///         observations left out of its start and its fit (default 0.1).
@@ -825,7 +825,10 @@ pub fn matte_intensities<'py>(
 /// Raises:
 ///     ParameterError, LightsError.
 #[pyfunction]
-#[pyo3(signature = (lights, *, size = None, centre = None, radius = 100.0, light_radius_deg = 1.0, brightness = 4.0, ambient = 0.05, supersample = None))]
+#[pyo3(
+    signature = (lights, *, size = None, centre = None, radius = 100.0, light_radius_deg = 1.0, brightness = 4.0, ambient = 0.05, supersample = None),
+    text_signature = "(lights, *, size=None, centre=None, radius=100.0, light_radius_deg=1.0, brightness=4.0, ambient=0.05, supersample=4)"
+)]
 #[allow(clippy::too_many_arguments, clippy::type_complexity)]
 pub fn render_mirror_sphere<'py>(
     py: Python<'py>,

@@ -294,9 +294,17 @@ pub(crate) fn run_estimate(a: &ConstancyEstimateArgs, force: bool) -> Result<Sta
         let img = match read_rgb(path, a.method.pixels.srgb) {
             Ok(i) => i,
             Err(e) => {
-                eprintln!("error: {e:#}");
-                failed += 1;
-                rows.push(serde_json::json!({"image": path.display().to_string(), "error": format!("{e:#}")}));
+                eprintln!("photoform: error: {e:#}");
+                // One failure record per method asked for, as when a method
+                // fails: every (image, method) pair has its row.
+                for m in &ms {
+                    failed += 1;
+                    rows.push(serde_json::json!({
+                        "image": path.display().to_string(),
+                        "method": m.label(),
+                        "error": format!("{e:#}"),
+                    }));
+                }
                 continue;
             }
         };
@@ -334,7 +342,7 @@ pub(crate) fn run_estimate(a: &ConstancyEstimateArgs, force: bool) -> Result<Sta
                     rows.push(row);
                 }
                 Err(e) => {
-                    eprintln!("error: {}: {}: {e}", path.display(), m.label());
+                    eprintln!("photoform: error: {}: {}: {e}", path.display(), m.label());
                     failed += 1;
                     rows.push(serde_json::json!({
                         "image": path.display().to_string(),

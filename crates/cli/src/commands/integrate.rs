@@ -29,7 +29,7 @@ pub(crate) fn run_integrate(a: &IntegrateArgs, force: bool) -> Result<Status> {
         ..Default::default()
     };
     opts.check().map_err(|e| flag(e, CAMERA_FLAGS))?;
-    let outputs = Outputs::parse(a.outputs.as_deref(), a.no_mesh)?;
+    let outputs = Outputs::parse_surface(a.outputs.as_deref(), a.no_mesh)?;
     let mut inputs = vec![a.normals.as_path()];
     inputs.extend(a.mask.as_deref());
     inputs.extend(a.colours.as_deref());

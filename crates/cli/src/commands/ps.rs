@@ -1274,6 +1274,9 @@ impl Default for Outputs {
 pub const OUTPUT_NAMES: &str = "all, albedo, normals, normals-png, normals-exr, integrability, \
      error, overview, depth, depth-exr, depth-png, mesh, mesh-ply, mesh-obj";
 
+/// The names `integrate --outputs` accepts (it writes the surface only).
+pub const SURFACE_OUTPUT_NAMES: &str = "all, depth, depth-exr, depth-png, mesh, mesh-ply, mesh-obj";
+
 impl Outputs {
     /// Whether any file asked for needs the integrated depth.
     pub fn needs_depth(&self) -> bool {
@@ -1283,6 +1286,50 @@ impl Outputs {
             || self.mesh_obj
             || self.mesh_auto
             || self.overview
+    }
+
+    /// `integrate --outputs LIST`: as [`Outputs::parse`], of the depth maps
+    /// and meshes only (a name of another output of `ps` is refused rather
+    /// than silently writing nothing).
+    ///
+    /// # Errors
+    /// An unknown name, or one `integrate` cannot write.
+    pub fn parse_surface(list: Option<&str>, no_mesh: bool) -> Result<Outputs> {
+        let surface = [
+            "all",
+            "depth",
+            "depth-exr",
+            "depth-png",
+            "mesh",
+            "meshes",
+            "mesh-ply",
+            "ply",
+            "mesh-obj",
+            "obj",
+        ];
+        for name in list
+            .unwrap_or("")
+            .split(',')
+            .map(str::trim)
+            .filter(|n| !n.is_empty())
+        {
+            if !surface.contains(&name.to_ascii_lowercase().as_str()) {
+                bail!(
+                    "--outputs: integrate writes the depth maps and the meshes only, not {name:?}; expected \
+                     {SURFACE_OUTPUT_NAMES}"
+                );
+            }
+        }
+        let mut o = Outputs::parse(list, no_mesh)?;
+        (
+            o.albedo,
+            o.normals_png,
+            o.normals_exr,
+            o.integrability,
+            o.error,
+            o.overview,
+        ) = (false, false, false, false, false, false);
+        Ok(o)
     }
 
     /// `--outputs LIST` (comma-separated names; `all` is the default set,

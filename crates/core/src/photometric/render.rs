@@ -569,11 +569,18 @@ fn bilinear(z: &Array2<f32>, r: f32, c: f32) -> Option<f32> {
 /// `elevation_deg` above the image plane, evenly spread in azimuth, plus one
 /// from the camera direction when `with_frontal`.
 pub fn ring_lights(n: usize, elevation_deg: f64, with_frontal: bool) -> Result<Lights> {
-    if n > crate::limits::MAX_IMAGES {
+    // The frontal light is an image too: the stack must stay readable.
+    let most = crate::limits::MAX_IMAGES - usize::from(with_frontal);
+    if n > most {
         return Err(Error::TooLarge {
             what: "n_lights".into(),
             message: format!(
-                "{n} lights; at most {} are rendered",
+                "{n} lights{}; at most {} images are rendered (the most a stack may hold)",
+                if with_frontal {
+                    " and the frontal one"
+                } else {
+                    ""
+                },
                 crate::limits::MAX_IMAGES
             ),
         });
@@ -629,6 +636,18 @@ mod tests {
         // A pixel on the right has nx > 0 and one at the top ny > 0.
         assert!(s.normals[[32, 55, 0]] > 0.5);
         assert!(s.normals[[9, 32, 1]] > 0.5);
+    }
+
+    #[test]
+    fn the_frontal_light_counts_towards_the_image_limit() {
+        let most = crate::limits::MAX_IMAGES;
+        assert_eq!(ring_lights(most, 45.0, false).unwrap().len(), most);
+        assert_eq!(ring_lights(most - 1, 45.0, true).unwrap().len(), most);
+        let e = ring_lights(most, 45.0, true).unwrap_err().to_string();
+        assert!(
+            e.contains("and the frontal one") && e.contains("100000"),
+            "{e}"
+        );
     }
 
     #[test]

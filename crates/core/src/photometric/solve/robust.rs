@@ -61,8 +61,8 @@ pub struct Robust {
     /// has the lowest Cauchy loss (a better optimum of its own loss, not a
     /// smoothing: its observations alone decide). Default 0 (off): with the
     /// default profile pass it lowers the DiLiGenT five-object average from
-    /// 7.17 to 7.00 degrees at 1.4x the time, as a second profile pass does
-    /// at 1.2x.
+    /// 7.16 to 7.00 degrees at 1.3x the time, as a second profile pass does
+    /// at 1.4x (README, Robust photometric stereo).
     pub lobe_propagate: usize,
     /// `lobes`: passes with the object's diffuse profile after the
     /// propagation. Each fits one falloff `h(n · l)` shared by every pixel
@@ -71,8 +71,8 @@ pub struct Robust {
     /// previous normal. It needs the whole object (one fit over every
     /// pixel), so chunked runs (`photoform.dask`) run without it. Default 1
     /// (0: off; the passes do not settle: each moves the profile on, and 2
-    /// lowers the DiLiGenT five-object average from 7.17 to 7.00 degrees at
-    /// 1.2x the time).
+    /// lowers the DiLiGenT five-object average from 7.16 to 7.00 degrees at
+    /// 1.4x the time).
     pub lobe_profile: usize,
     /// `lobes`: fraction of each pixel's brightest non-zero observations
     /// left out of its trimmed start and of its fit (the sharp highlights
