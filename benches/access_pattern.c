@@ -61,25 +61,40 @@ static double plain(void) {
   return s;
 }
 
-/* FMAs per second on `threads` threads, registers only. */
+/* FMAs per second on `threads` threads, registers only: ten named chains
+ * (an array could live in memory at -O2, and its stores would set the
+ * pace). */
 static double fma_rate(int threads) {
   const long iters = 20000000;
   volatile float sink = 0;
   double t0 = now();
 #pragma omp parallel num_threads(threads)
   {
-    __m256 a[10];
-    for (int i = 0; i < 10; i++) a[i] = _mm256_set1_ps(factor_source * (float)i * 1e-3f);
+    const float f = factor_source;
+    __m256 a0 = _mm256_set1_ps(f * 1e-3f), a1 = _mm256_set1_ps(f * 2e-3f), a2 = _mm256_set1_ps(f * 3e-3f),
+           a3 = _mm256_set1_ps(f * 4e-3f), a4 = _mm256_set1_ps(f * 5e-3f), a5 = _mm256_set1_ps(f * 6e-3f),
+           a6 = _mm256_set1_ps(f * 7e-3f), a7 = _mm256_set1_ps(f * 8e-3f), a8 = _mm256_set1_ps(f * 9e-3f),
+           a9 = _mm256_set1_ps(f * 1e-2f);
     const __m256 m = _mm256_set1_ps(0.9999f), c = _mm256_set1_ps(1e-4f);
-    for (long it = 0; it < iters; it++)
-      for (int i = 0; i < 10; i++) a[i] = _mm256_fmadd_ps(a[i], m, c);
-    float t[8], s = 0;
-    for (int i = 0; i < 10; i++) {
-      _mm256_storeu_ps(t, a[i]);
-      s += t[0];
+    for (long it = 0; it < iters; it++) {
+      a0 = _mm256_fmadd_ps(a0, m, c);
+      a1 = _mm256_fmadd_ps(a1, m, c);
+      a2 = _mm256_fmadd_ps(a2, m, c);
+      a3 = _mm256_fmadd_ps(a3, m, c);
+      a4 = _mm256_fmadd_ps(a4, m, c);
+      a5 = _mm256_fmadd_ps(a5, m, c);
+      a6 = _mm256_fmadd_ps(a6, m, c);
+      a7 = _mm256_fmadd_ps(a7, m, c);
+      a8 = _mm256_fmadd_ps(a8, m, c);
+      a9 = _mm256_fmadd_ps(a9, m, c);
     }
+    __m256 t = _mm256_add_ps(_mm256_add_ps(_mm256_add_ps(a0, a1), _mm256_add_ps(a2, a3)),
+                             _mm256_add_ps(_mm256_add_ps(a4, a5), _mm256_add_ps(_mm256_add_ps(a6, a7),
+                                                                                _mm256_add_ps(a8, a9))));
+    float v[8];
+    _mm256_storeu_ps(v, t);
 #pragma omp atomic
-    sink += s;
+    sink += v[0];
   }
   return (double)threads * iters * 10 * 8 / (now() - t0);
 }
