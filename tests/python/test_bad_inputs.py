@@ -130,11 +130,15 @@ RENDER_CASES = [
     ("negative n_lights", dict(n_lights=-1), pf.ParameterError, "n_lights: -1"),
     ("10^9 lights", dict(n_lights=10**9), pf.TooLargeError, "n_lights"),
     ("float n_lights", dict(n_lights=1.5), TypeError, "n_lights"),
+    ("float size", dict(size=2.5), TypeError, "size"),
+    ("string size", dict(size="big"), TypeError, "size"),
+    ("float in a size pair", dict(size=(16, 2.5)), TypeError, "size"),
     ("bool n_lights", dict(n_lights=True), TypeError, "n_lights"),
     ("bits 12", dict(bits=12), pf.ParameterError, "bits"),
     ("bits -8", dict(bits=-8), pf.ParameterError, "bits"),
     ("bits 300", dict(bits=300), pf.ParameterError, "bits"),
     ("negative seed", dict(seed=-1), pf.ParameterError, "seed"),
+    ("seed 2**64", dict(seed=2**64), pf.ParameterError, "seed"),
     ("NaN noise", dict(noise=float("nan")), pf.ParameterError, "noise"),
     ("zero elevation", dict(elevation=0.0), pf.ParameterError, "elevation"),
     ("unknown shape", dict(shape="teapot"), pf.ParameterError, "teapot"),
@@ -185,8 +189,14 @@ def test_a_broadcast_view_larger_than_memory_is_refused_before_any_copy(call) ->
     lambda: pf.render_mirror_sphere(np.eye(3), supersample=-1),
     lambda: pf.render_mirror_sphere(np.eye(3), supersample=2**70),
     lambda: pf.render_mirror_sphere(np.eye(3), supersample=17),
+    lambda: pf.render_mirror_sphere(np.eye(3), brightness=float("nan")),
+    lambda: pf.render_mirror_sphere(np.eye(3), ambient=-1.0),
+    lambda: pf.render_mirror_sphere(np.eye(3), centre=(float("nan"), 3.0)),
+    lambda: pf.render(size=16, elevation=90.0),
+    lambda: pf.lmse(np.ones((30, 30, 3)), np.ones((30, 30, 3)), step=0),
 ], ids=["spread -1", "spread 2**70", "mirror size", "mirror supersample", "mirror supersample 2**70",
-        "mirror supersample 17"])
+        "mirror supersample 17", "mirror brightness nan", "mirror ambient -1", "mirror centre nan",
+        "render elevation 90", "lmse step 0"])
 def test_negative_or_huge_counts_are_parameter_errors(call) -> None:
     with pytest.raises(pf.ParameterError):
         call()
@@ -197,6 +207,9 @@ def test_numpy_integers_are_counts_and_bools_are_not() -> None:
     assert len(pf.spread_lights(lights, np.int64(4))) == 4
     images, mask = pf.render_mirror_sphere(np.eye(3), size=(np.int32(40), 48), radius=15.0)
     assert images.shape == (3, 40, 48)
+    assert pf.render("sphere", n_lights=4, size=np.int64(12)).images.shape == (5, 12, 12)
+    # Seeds are u64: the top of the range is a seed like any other.
+    assert pf.render("sphere", n_lights=4, size=8, noise=0.01, seed=2**64 - 1).images.shape == (5, 8, 8)
     with pytest.raises(TypeError):
         pf.spread_lights(lights, True)
     with pytest.raises(TypeError):

@@ -48,6 +48,13 @@ def test_matte_sphere_intensities_within_one_percent():
     np.testing.assert_allclose(est[:, 0], e / e.mean(), rtol=0.01)
     with pytest.raises(pf.ParameterError, match="sphere"):
         pf.matte_intensities(scene.images, scene.mask, truth, shape="cube")
+    bad = truth.copy()
+    bad[3] = np.nan
+    with pytest.raises(pf.LightsError, match="light 4 "):  # numbered from 1
+        pf.matte_intensities(scene.images, scene.mask, bad)
+    bad[3] = 0.0
+    with pytest.raises(pf.LightsError):
+        pf.matte_intensities(scene.images, scene.mask, bad)
 
 
 def test_bad_spheres_are_clear_errors():

@@ -223,7 +223,9 @@ def test_out_errors():
     img = np.zeros((4, 5, 3), np.float32)
     with pytest.raises(pf.ShapeError, match=r"\(4, 5, 3\) float32.*\(4, 6, 3\) float32"):
         pf.convert(img, "hsv", out=np.zeros((4, 6, 3), np.float32))
-    with pytest.raises(pf.ShapeError, match="uint8"):
+    # The right shape of another (supported) dtype is a dtype error, a
+    # TypeError as every DTypeError.
+    with pytest.raises(pf.DTypeError, match=r"expected \(4, 5, 3\) float32, got \(4, 5, 3\) uint8"):
         pf.convert(img, "hsv", out=np.zeros((4, 5, 3), np.uint8))
     with pytest.raises(pf.DTypeError, match="float64"):
         pf.convert(img, "hsv", out=np.zeros((4, 5, 3)))

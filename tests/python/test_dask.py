@@ -61,6 +61,30 @@ def test_chunked_colour_per_channel_and_uint16(scene):
     np.testing.assert_array_equal(a, whole.albedo)
 
 
+def test_aliases_are_the_methods_and_colour_modes_they_name(scene):
+    # "rgb" is per-channel (three albedo channels), "rpca" is low-rank
+    # (refused), "non-lambertian" is lobes (without the profile pass, and
+    # with the overlap its neighbour pass needs).
+    colour = np.stack([scene.images * f for f in (1.0, 0.8, 0.6)], axis=-1)
+    whole = pf.photometric_stereo(colour, scene.lights, colour="rgb")
+    n, a, m = dask.compute(*pfd.photometric_stereo(da.from_array(colour, chunks=(20, 45, 55, 3)),
+                                                   scene.lights, colour="rgb"))
+    assert a.shape == (90, 110, 3)
+    np.testing.assert_array_equal(a, whole.albedo)
+    np.testing.assert_array_equal(m, whole.mask)
+    stack = da.from_array(scene.images, chunks=(7, 32, 40))
+    for alias in ("rpca", "wu"):
+        with pytest.raises(ValueError, match="low-rank"):
+            pfd.photometric_stereo(stack, scene.lights, method=alias)
+    with pytest.raises(ValueError, match="lobe_profile"):
+        pfd.photometric_stereo(stack, scene.lights, method="non-lambertian", lobe_profile=1)
+    whole = pf.photometric_stereo(scene.images, scene.lights, method="lobes", lobe_profile=0,
+                                  lobe_propagate=1)
+    n, a, m = dask.compute(*pfd.photometric_stereo(stack, scene.lights, method="non-lambertian",
+                                                   lobe_propagate=1))
+    np.testing.assert_array_equal(n, whole.normals)
+
+
 def test_zarr_store_is_read_lazily(scene, tmp_path):
     zarr = _need("zarr")
     z = zarr.open(str(tmp_path / "stack.zarr"), mode="w", shape=scene.images.shape,
@@ -135,6 +159,12 @@ def test_process_names_results_as_the_cli_does(cli, tmp_path):
         assert result.ok, result.failures
         with pytest.raises(ValueError, match="--name"):
             pfd.process(datasets, out, client, args=["--name", "x"], progress=False)
+        # One folder twice (also through another spelling of its path): its
+        # two results would share one key of the summaries.
+        twice = [datasets[0], tmp_path / "a" / ".." / "a" / "scan"]
+        with pytest.raises(ValueError, match="listed twice"):
+            pfd.process(twice, tmp_path / "twice", client, progress=False)
+        assert not (tmp_path / "twice").exists()
     ref = tmp_path / "ref"
     subprocess.run([str(cli), "ps", *map(str, datasets), "-o", str(ref), "-q"], check=True)
     names = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))

@@ -468,3 +468,20 @@ def test_ps_task_with_max_memory_solves_in_bands_with_the_in_memory_bits(cli, tm
     with pytest.raises(pf.PhotoformError, match="too small"):
         pf.ps_task(["ps", str(data), "-o", str(tmp_path / "tiny"), "-q", "--max-memory", "1M"])
     assert not (tmp_path / "tiny" / "big").exists()
+    # The command's message, each cause once.
+    with pytest.raises(pf.PhotoformError) as e:
+        pf.ps_task(["ps", str(tmp_path / "nope"), "-o", str(tmp_path / "o2"), "-q"])
+    assert str(e.value) == f"{tmp_path / 'nope'}: no such folder"
+
+
+def test_integer_masks_are_non_zero_inside():
+    scene = pf.render("sphere", size=(24, 30), n_lights=8)
+    want = pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask)
+    for dtype in (np.int64, np.int32, np.int8, np.uint32):
+        got = pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask.astype(dtype) * 3)
+        np.testing.assert_array_equal(got.mask, want.mask)
+        np.testing.assert_array_equal(got.normals, want.normals)
+    assert pf.integrability(want.normals, mask=scene.mask.astype(np.int64)).evaluated == \
+        pf.integrability(want.normals, mask=scene.mask).evaluated
+    with pytest.raises(pf.DTypeError, match="bool, uint8"):
+        pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask.astype(np.complex64))

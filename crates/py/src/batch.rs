@@ -20,5 +20,5 @@ use pyo3::prelude::*;
 #[pyfunction]
 pub fn ps_task(py: Python<'_>, argv: Vec<String>) -> PyResult<String> {
     crate::pool::detach(py, || photoform_cli::ps_task(&argv))
-        .map_err(|e| crate::error::PhotoformError::new_err(format!("{e:#}")))
+        .map_err(|e| crate::error::PhotoformError::new_err(photoform_cli::error_line(None, &e)))
 }

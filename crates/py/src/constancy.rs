@@ -8,7 +8,7 @@ use photoform::constancy::{
     self as cc, Correction, EstimateOptions, Estimator, Method, OutputType,
 };
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::PyDict;
 
 /// Estimates the illuminant colour of a linear RGB image ``(h, w, 3)``.
 ///
@@ -129,8 +129,9 @@ pub fn ffcc_estimate<'py>(
 ///         luminance) or ``"exercise"`` (every channel's mean over the image
 ///         becomes 128/255; the illuminant is not used).
 ///     clip: clip to [0, 1] (off: float output keeps values above 1).
-///     dtype: ``None`` (float32 output), ``"uint8"`` or ``"uint16"``
-///         (rounded, hence clipped).
+///     dtype: ``None`` or ``"float32"`` (float32 output), ``"uint8"`` or
+///         ``"uint16"`` (rounded, hence clipped); another name is a
+///         ``DTypeError``.
 #[pyfunction]
 #[pyo3(signature = (image, illuminant = None, *, form = "neutral", clip = false, dtype = None))]
 pub fn correct<'py>(
@@ -181,7 +182,21 @@ pub fn recovery_error(estimate: [f64; 3], truth: [f64; 3]) -> PyResult<f64> {
 ///     methods: ``"all"`` (every learning-free method), one name, or a list
 ///         of names (default parameters) or of ``(name, {"p": ...,
 ///         "sigma": ..., "percentile": ...})``; ``"ffcc"`` is the FFCC model.
-///     model: ffcc's model file (default: the built-in model).
+///         A ``("ffcc", {})`` pair is ffcc too (it takes no parameters).
+///     saturation: pixels with any channel at or above it are excluded
+///         (default 0.95).
+///     black: pixels with every channel at or below it are excluded
+///         (default 0).
+///     srgb: decode the images from sRGB to linear first (default: values
+///         as stored).
+///     model: ffcc's model file (default: the built-in model); only with
+///         ``ffcc`` among the methods.
+///
+/// Raises:
+///     ParameterError: an unknown method or parameter, ``saturation`` /
+///         ``black`` out of their domain, or a model without ``ffcc``.
+///     DatasetError: the folder is no dataset, or a method estimated no
+///         image.
 ///
 /// Returns:
 ///     A dict ``{label: {"mean", "median", "trimean", "best25", "worst25",
@@ -218,11 +233,17 @@ pub fn evaluate<'py>(
         }
         Some(m) if m.extract::<String>().is_ok() => vec![by_name(&m.extract::<String>()?)?],
         Some(m) => {
-            let list = m.cast::<PyList>().map_err(|_| {
-                crate::error::ParameterError::new_err("methods: expected \"all\", a name or a list")
-            })?;
+            // A list, a tuple or any other sequence (not a str: above).
+            let items: Vec<Bound<'py, PyAny>> = m
+                .try_iter()
+                .and_then(|it| it.collect::<PyResult<Vec<_>>>())
+                .map_err(|_| {
+                    crate::error::ParameterError::new_err(
+                        "methods: expected \"all\", a name or a sequence of names",
+                    )
+                })?;
             let mut out = Vec::new();
-            for item in list.iter() {
+            for item in items {
                 if let Ok(name) = item.extract::<String>() {
                     out.push(by_name(&name)?);
                 } else {
@@ -232,6 +253,15 @@ pub fn evaluate<'py>(
                                 "methods: expected a name or a (name, {{parameters}}) pair, got {item}"
                             ))
                         })?;
+                    if name.eq_ignore_ascii_case("ffcc") {
+                        if !params.is_empty() {
+                            return Err(crate::error::ParameterError::new_err(
+                                "methods: ffcc takes no parameters (its model holds them)",
+                            ));
+                        }
+                        out.push(by_name(&name)?);
+                        continue;
+                    }
                     for key in params.keys() {
                         let k: String = key.extract()?;
                         if !["p", "sigma", "percentile"].contains(&k.as_str()) {
@@ -260,6 +290,11 @@ pub fn evaluate<'py>(
             out
         }
     };
+    if model.is_some() && !ms.iter().any(|m| matches!(m, Estimator::Ffcc { .. })) {
+        return Err(crate::error::ParameterError::new_err(
+            "model: only the ffcc method takes a model, and methods has no ffcc",
+        ));
+    }
     let opts = EstimateOptions { saturation, black };
     let results = crate::pool::detach(py, || {
         core(cc::load_constancy_set(&path).and_then(|set| cc::evaluate(&set, &ms, &opts, srgb)))

@@ -121,10 +121,27 @@ impl<'py> Input<'py> {
             Ok(Input::Bool(arr.cast::<PyArrayDyn<bool>>()?.readonly()))
         } else {
             Err(DTypeError::new_err(format!(
-                "{what}: dtype {} is not supported; expected uint8, uint16, float32 or float64",
+                "{what}: dtype {} is not supported; expected bool, uint8, uint16, float32 or float64",
                 name()
             )))
         }
+    }
+
+    /// A mask: as [`Input::extract`], and an integer array of another
+    /// width (numpy's default int64, int32, ...) is taken as `!= 0` (one
+    /// bool copy), so that any numeric mask is "non-zero inside".
+    pub fn extract_mask(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<Self> {
+        let py = obj.py();
+        let np = py.import("numpy")?;
+        let arr = np.call_method1("asarray", (obj,))?;
+        let kind: String = arr.getattr("dtype")?.getattr("kind")?.extract()?;
+        let size: usize = arr.getattr("dtype")?.getattr("itemsize")?.extract()?;
+        let native = kind == "u" && (size == 1 || size == 2);
+        if (kind == "i" || kind == "u") && !native {
+            let b = np.call_method1("not_equal", (arr, 0))?;
+            return Input::extract(&b, what);
+        }
+        Input::extract(obj, what)
     }
 
     /// The borrowed view.
@@ -155,7 +172,7 @@ pub fn intensity_rows(obj: &Bound<'_, PyAny>) -> PyResult<Vec<Vec<f64>>> {
 
 /// An owned 2-d bool array from any mask input.
 pub fn mask_owned(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Array2<bool>> {
-    core(Input::extract(obj, what)?.view().mask2(what))
+    core(Input::extract_mask(obj, what)?.view().mask2(what))
 }
 
 /// Drops the channel axis of `(h, w, 1)` data.

@@ -72,7 +72,8 @@ pub fn compose<'py>(
         Some("uint16") => 16,
         Some("float32") => 32,
         Some(d) => {
-            return Err(ParameterError::new_err(format!(
+            // As `correct`: an output type photoform does not write.
+            return Err(crate::error::DTypeError::new_err(format!(
                 "dtype: {d:?}; expected uint8, uint16 or float32"
             )));
         }

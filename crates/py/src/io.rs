@@ -70,7 +70,9 @@ impl Dataset {
 ///     directx: ground-truth normal maps are y-down.
 ///
 /// Raises:
-///     FileNotFoundError, DatasetError, ShapeError, LightsError.
+///     FileNotFoundError, DatasetError, ShapeError, LightsError;
+///     ParameterError for an unknown ``layout`` or a ``light_z`` that is not
+///     finite and positive.
 #[pyfunction]
 #[pyo3(signature = (path, layout = "auto", *, lights = None, srgb = false, light_z = 0.5, subtract_ambient = true, directx = false))]
 #[allow(clippy::too_many_arguments)]

@@ -51,6 +51,7 @@ fn _photoform(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<photometric::Scene>()?;
     m.add_class::<io::Dataset>()?;
     m.add_function(wrap_pyfunction!(photometric::photometric_stereo, m)?)?;
+    m.add_function(wrap_pyfunction!(photometric::_canonical_name, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::reject_images, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::calibrate_lights, m)?)?;
     m.add_function(wrap_pyfunction!(photometric::matte_intensities, m)?)?;

@@ -57,6 +57,23 @@ fn parse<T: std::str::FromStr<Err = photoform::Error>>(s: &str) -> PyResult<T> {
     core(s.parse::<T>())
 }
 
+/// The canonical name of a solve method (``kind="method"``) or colour mode
+/// (``kind="colour"``) given any of its accepted spellings, for
+/// ``photoform.dask`` (which treats some methods apart).
+///
+/// Raises:
+///     ParameterError: an unknown name (listing the accepted ones) or kind.
+#[pyfunction]
+pub fn _canonical_name(kind: &str, name: &str) -> PyResult<&'static str> {
+    match kind {
+        "method" => Ok(parse::<Method>(name)?.name()),
+        "colour" => Ok(parse::<ColourMode>(name)?.name()),
+        _ => Err(ParameterError::new_err(format!(
+            "kind: {kind:?}; expected \"method\" or \"colour\""
+        ))),
+    }
+}
+
 /// Builds validated lights from array-likes.
 pub fn make_lights(
     lights: &Bound<'_, PyAny>,
@@ -178,7 +195,7 @@ pub fn photometric_stereo(
     core(opts.check())?;
     let input = Input::extract(images, "images")?;
     let lights = make_lights(lights, intensities)?;
-    let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
+    let mask_input = mask.map(|m| Input::extract_mask(m, "mask")).transpose()?;
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
     let out = crate::pool::detach(py, || {
@@ -307,7 +324,7 @@ pub fn reject_images(
     core(opts.check())?;
     let input = Input::extract(images, "images")?;
     let lights = make_lights(lights, None)?;
-    let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
+    let mask_input = mask.map(|m| Input::extract_mask(m, "mask")).transpose()?;
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
     let r = crate::pool::detach(py, || {
@@ -374,7 +391,7 @@ pub fn integrability(
     threshold: f32,
 ) -> PyResult<Integrability> {
     let input = Input::extract(normals, "normals")?;
-    let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
+    let mask_input = mask.map(|m| Input::extract_mask(m, "mask")).transpose()?;
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
     let (g, res) = crate::pool::detach(py, || -> PyResult<_> {
@@ -495,7 +512,7 @@ pub fn angular_error<'py>(
 ) -> PyResult<Bound<'py, PyAny>> {
     let a = Input::extract(normals, "normals")?;
     let b = Input::extract(normals_gt, "normals_gt")?;
-    let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
+    let mask_input = mask.map(|m| Input::extract_mask(m, "mask")).transpose()?;
     let (va, vb) = (a.view(), b.view());
     let mask_view = mask_input.as_ref().map(|m| m.view());
     let e = crate::pool::detach(py, || -> PyResult<Array2<f32>> {
@@ -573,13 +590,23 @@ fn parse_size(size: &Bound<'_, PyAny>) -> PyResult<(usize, usize)> {
     if let Ok((h, w)) = size.extract::<(Bound<'_, PyAny>, Bound<'_, PyAny>)>() {
         return Ok((count(&h, "size")?, count(&w, "size")?));
     }
-    if size.is_instance_of::<pyo3::types::PyInt>() {
-        let s = count(size, "size")?;
-        return Ok((s, s));
-    }
-    Err(ParameterError::new_err(
-        "size: expected an int or a (height, width) tuple",
-    ))
+    // One int (or numpy integer) for a square; `count` words the refusal
+    // of anything else (a TypeError for a float or a bool, as for the
+    // other counts).
+    let s = count(size, "size").map_err(|e| {
+        if e.is_instance_of::<pyo3::exceptions::PyTypeError>(size.py()) {
+            pyo3::exceptions::PyTypeError::new_err(format!(
+                "size: expected an int or a (height, width) pair of ints, got {}",
+                size.get_type()
+                    .name()
+                    .map(|n| n.to_string())
+                    .unwrap_or_default()
+            ))
+        } else {
+            e
+        }
+    })?;
+    Ok((s, s))
 }
 
 fn parse_albedo(albedo: &Bound<'_, PyAny>) -> PyResult<Albedo> {
@@ -634,7 +661,23 @@ pub fn render(
     shininess: f32,
 ) -> PyResult<Scene> {
     let n_lights = n_lights.map_or(Ok(12), |v| count(v, "n_lights"))?;
-    let seed = seed.map_or(Ok(1), |v| count(v, "seed"))? as u64;
+    // Any u64 (a count's i64 range and beyond); bools and floats refused
+    // as for every count.
+    let seed = match seed {
+        None => 1,
+        Some(v) => match count(v, "seed") {
+            Ok(s) => s as u64,
+            Err(e) => match v.extract::<u64>() {
+                Ok(s)
+                    if v.is_instance_of::<pyo3::types::PyInt>()
+                        && !v.is_instance_of::<pyo3::types::PyBool>() =>
+                {
+                    s
+                }
+                _ => return Err(e),
+            },
+        },
+    };
     let bits = bits
         .map(|b| {
             let b = count(b, "bits")?;
@@ -733,7 +776,7 @@ pub fn calibrate_lights<'py>(
     mask: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let input = Input::extract(images, "images")?;
-    let mask_input = Input::extract(mask, "mask")?;
+    let mask_input = Input::extract_mask(mask, "mask")?;
     let view = input.view();
     let mask_view = mask_input.view();
     let cal = crate::pool::detach(py, || {
@@ -795,8 +838,11 @@ pub fn matte_intensities<'py>(
         }
     };
     let dirs = lights_rows(directions)?;
+    // Finite, non-zero directions, as every other lights argument (a
+    // LightsError naming the row).
+    core(Lights::new(&dirs))?;
     let input = Input::extract(images, "images")?;
-    let mask_input = Input::extract(mask, "mask")?;
+    let mask_input = Input::extract_mask(mask, "mask")?;
     let view = input.view();
     let mask_view = mask_input.view();
     let e = crate::pool::detach(py, || {
@@ -898,7 +944,7 @@ pub fn estimate_intensities<'py>(
 ) -> PyResult<Bound<'py, numpy::PyArray2<f64>>> {
     let lights = make_lights(lights, None)?;
     let input = Input::extract(images, "images")?;
-    let mask_input = mask.map(|m| Input::extract(m, "mask")).transpose()?;
+    let mask_input = mask.map(|m| Input::extract_mask(m, "mask")).transpose()?;
     let view = input.view();
     let mask_view = mask_input.as_ref().map(|m| m.view());
     let e = crate::pool::detach(py, || {
@@ -923,7 +969,9 @@ pub fn estimate_intensities<'py>(
 ///     ``(mask, level)``: the ``(h, w)`` bool mask and the threshold used.
 ///
 /// Raises:
-///     ParameterError (black or flat images), DTypeError.
+///     ParameterError (black images: nothing to find), DTypeError. Images
+///     whose per-pixel maxima are the same everywhere (an object filling
+///     the frame) give a mask of the whole frame.
 #[pyfunction]
 pub fn auto_mask(py: Python<'_>, images: &Bound<'_, PyAny>) -> PyResult<(Py<PyAny>, f32)> {
     let input = Input::extract(images, "images")?;

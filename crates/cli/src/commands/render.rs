@@ -39,8 +39,11 @@ pub(crate) fn run_render(r: &RenderArgs, force: bool) -> Result<Status> {
             r.lights
         );
     }
-    if !(r.elevation > 0.0 && r.elevation <= 90.0) {
-        bail!("--elevation {}: expected (0, 90] degrees", r.elevation);
+    if !(r.elevation > 0.0 && r.elevation < 90.0) {
+        bail!(
+            "--elevation {}: expected (0, 90) degrees (at 90 every light is the view direction)",
+            r.elevation
+        );
     }
     let names = [
         ("noise", "--noise"),

@@ -100,19 +100,24 @@ pub fn convert_into(
 /// Copies `image` into `out`, which must have its shape and element type.
 ///
 /// # Errors
-/// [`Error::Shape`] if `out` has another shape or element type (naming both).
+/// [`Error::Shape`] if `out` has another shape, [`Error::DType`] if it has
+/// the shape but another element type (naming both).
 pub fn copy_into(image: &Image, mut out: ImageViewMut<'_>) -> Result<()> {
     let ((oh, ow, oc), odt) = (out.dim(), out.dtype());
-    let mismatch = || {
-        let (h, w, c) = image.dim();
-        Error::shape(
+    let (h, w, c) = image.dim();
+    let mismatch = || Error::DType {
+        what: "out".into(),
+        message: format!(
+            "expected ({h}, {w}, {c}) {}, got ({oh}, {ow}, {oc}) {odt}",
+            image.dtype()
+        ),
+    };
+    if image.dim() != out.dim() {
+        return Err(Error::shape(
             "out",
             format!("({h}, {w}, {c}) {}", image.dtype()),
             format!("({oh}, {ow}, {oc}) {odt}"),
-        )
-    };
-    if image.dim() != out.dim() {
-        return Err(mismatch());
+        ));
     }
     match (image, &mut out) {
         (Image::U8(g), ImageViewMut::U8(o)) => o.assign(g),

@@ -103,6 +103,9 @@ pub fn evaluate(
     opts: &EstimateOptions,
     srgb: bool,
 ) -> Result<Vec<MethodResult>> {
+    // Options out of their domain are the caller's error, not every
+    // image's failure.
+    opts.check()?;
     let images: Vec<std::result::Result<Array3<f32>, String>> = set
         .items
         .par_iter()

@@ -34,11 +34,10 @@ pub fn lmse(
     crate::check::same_shape(correct.shape(), estimate.shape(), "estimate", "the truth's")?;
     let (h, w, c) = correct.dim();
     crate::check::mask(mask.as_ref(), h, w, "the images'")?;
-    if window == 0 || step == 0 {
-        return Err(Error::parameter(
-            "window",
-            "window and step must be at least 1",
-        ));
+    for (name, v) in [("window", window), ("step", step)] {
+        if v == 0 {
+            return Err(Error::parameter(name, "0: expected at least 1 pixel"));
+        }
     }
     if h < window || w < window {
         return Err(Error::shape(

@@ -30,7 +30,8 @@ pub const MIN_COMPONENT: f64 = 0.1;
 ///
 /// # Errors
 /// [`Error::Empty`] for an empty stack; [`Error::Parameter`] (`images`)
-/// when the images are black or flat (no object stands out).
+/// when the images are black (nothing to find). Maxima that are the same
+/// everywhere (an object filling the frame) give the whole frame.
 pub fn auto_mask<S: Source + ?Sized>(images: &S) -> Result<(Array2<bool>, f32)> {
     let (n, h, w, c) = images.dims();
     if n == 0 || h == 0 || w == 0 || c == 0 {

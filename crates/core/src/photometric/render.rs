@@ -585,10 +585,14 @@ pub fn ring_lights(n: usize, elevation_deg: f64, with_frontal: bool) -> Result<L
             ),
         });
     }
-    if !(elevation_deg.is_finite() && elevation_deg > 0.0 && elevation_deg <= 90.0) {
+    // At 90 degrees every ring light is the camera's direction: one
+    // direction, no solve.
+    if !(elevation_deg.is_finite() && elevation_deg > 0.0 && elevation_deg < 90.0) {
         return Err(Error::parameter(
             "elevation",
-            format!("{elevation_deg}: expected (0, 90] degrees"),
+            format!(
+                "{elevation_deg}: expected (0, 90) degrees (at 90 every light is the view direction)"
+            ),
         ));
     }
     let mut dirs = Vec::with_capacity(n + 1);
@@ -636,6 +640,15 @@ mod tests {
         // A pixel on the right has nx > 0 and one at the top ny > 0.
         assert!(s.normals[[32, 55, 0]] > 0.5);
         assert!(s.normals[[9, 32, 1]] > 0.5);
+    }
+
+    #[test]
+    fn lights_straight_above_are_refused() {
+        for e in [90.0, 0.0, -1.0, f64::NAN, 91.0] {
+            let err = ring_lights(8, e, true).unwrap_err().to_string();
+            assert!(err.contains("expected (0, 90) degrees"), "{e}: {err}");
+        }
+        assert!(ring_lights(8, 89.0, true).is_ok());
     }
 
     #[test]
@@ -897,6 +910,22 @@ pub fn render_mirror_sphere(
         return Err(Error::parameter(
             "supersample",
             format!("{}: expected 1 to 16", o.supersample),
+        ));
+    }
+    for (name, v) in [("brightness", o.brightness), ("ambient", o.ambient)] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(Error::parameter(
+                name,
+                format!("{v}: expected a finite value >= 0"),
+            ));
+        }
+    }
+    if let Some((x, y)) = o.centre
+        && !(x.is_finite() && y.is_finite())
+    {
+        return Err(Error::parameter(
+            "centre",
+            format!("({x}, {y}): expected finite pixel coordinates"),
         ));
     }
     let n = lights.len();

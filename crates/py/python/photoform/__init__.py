@@ -14,8 +14,11 @@ Conventions
 * Frame: x to the image right, y to the image top, z towards the camera;
   light vectors point from the surface towards the light.
 * Intensities are linear. ``uint8`` and ``uint16`` images are divided by
-  255 and 65535, ``float64`` is cast to ``float32``; ``float32`` input is
-  used in place, whatever its memory order.
+  255 and 65535, ``float64`` is cast to ``float32``. C-ordered ``float32``,
+  ``uint8``, ``uint16`` and ``bool`` arrays are read in place; ``float64``
+  and other memory orders (a transposed or strided view) may be copied to
+  ``float32`` first, and a copy over the memory limit is refused before it
+  is made.
 """
 
 # The exported names are the extension's own list (every class, function

@@ -140,6 +140,7 @@ class Dataset:
     @property
     def bits(self) -> int: ...
 
+def _canonical_name(kind: str, name: str) -> str: ...
 def photometric_stereo(
     images: _ArrayLike,
     lights: _ArrayLike,

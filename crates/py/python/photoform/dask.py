@@ -45,7 +45,7 @@ from . import _photoform as _pf
 __all__ = ["photometric_stereo", "process", "BatchResult"]
 
 _PIXEL_METHODS = {
-    "least-squares", "shadow-trick", "threshold", "trim", "cauchy", "l1", "huber", "tukey",
+    "least-squares", "shadow-trick", "threshold", "trimmed", "cauchy", "l1", "huber", "tukey",
 }
 
 
@@ -61,7 +61,8 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
         lights: ``(n, 3)`` light directions (numpy).
         mask: optional ``(h, w)`` mask (numpy or dask); it is chunked like
             the stack.
-        method: any per-pixel method, or ``lobes`` (without the profile
+        method: any per-pixel method (any spelling the in-memory call
+            accepts), or ``lobes`` (without the profile
             pass, which needs the whole object: ``lobe_profile=0`` unless
             given, and a given one is refused; with ``lobe_propagate=N`` its
             neighbour passes read N pixels of overlap). ``low-rank`` works on the
@@ -84,6 +85,11 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
     lights = np.asarray(lights, dtype=np.float64)
     if lights.shape != (stack.shape[0], 3):
         raise ValueError(f"lights: expected ({stack.shape[0]}, 3) for {stack.shape[0]} images, got {lights.shape}")
+    # The core's name for any accepted spelling ("rpca", "non-lambertian",
+    # "rgb", ...), so the methods treated apart below are recognised.
+    method = _pf._canonical_name("method", method)
+    if "colour" in options:
+        options["colour"] = _pf._canonical_name("colour", options["colour"])
     if method == "low-rank":
         raise ValueError(
             "low-rank solves the whole stack as one matrix: chunks would change its answer; "
@@ -291,6 +297,10 @@ def process(
     Returns:
         A :class:`BatchResult`: the summaries of the good datasets and the
         message of every failure. Nothing is raised for a failed dataset.
+
+    Raises:
+        ValueError: a dataset listed twice (its two results would share one
+            key of the result), or ``--name`` in ``args``.
     """
     try:
         import distributed
@@ -300,6 +310,14 @@ def process(
     folders = [str(Path(d)) for d in datasets]
     if any(a == "--name" or str(a).startswith("--name=") for a in args):
         raise ValueError("process names each result itself (as `photoform ps` does): drop --name from args")
+    seen = set()
+    for d in folders:
+        key = os.path.realpath(d)
+        if key in seen:
+            raise ValueError(
+                f"datasets: {d} is listed twice; BatchResult keys each result by its dataset, so list it once"
+            )
+        seen.add(key)
     names = _result_names(folders)
     own = None
     if client is None:
