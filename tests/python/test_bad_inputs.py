@@ -209,7 +209,9 @@ def test_numpy_integers_are_counts_and_bools_are_not() -> None:
     assert images.shape == (3, 40, 48)
     assert pf.render("sphere", n_lights=4, size=np.int64(12)).images.shape == (5, 12, 12)
     # Seeds are u64: the top of the range is a seed like any other.
-    assert pf.render("sphere", n_lights=4, size=8, noise=0.01, seed=2**64 - 1).images.shape == (5, 8, 8)
+    top = pf.render("sphere", n_lights=4, size=8, noise=0.01, seed=2**64 - 1).images
+    np.testing.assert_array_equal(top, pf.render("sphere", n_lights=4, size=8, noise=0.01,
+                                                 seed=np.uint64(2**64 - 1)).images)
     with pytest.raises(TypeError):
         pf.spread_lights(lights, True)
     with pytest.raises(TypeError):

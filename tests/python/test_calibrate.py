@@ -55,6 +55,11 @@ def test_matte_sphere_intensities_within_one_percent():
     bad[3] = 0.0
     with pytest.raises(pf.LightsError):
         pf.matte_intensities(scene.images, scene.mask, bad)
+    # Each light is fitted on its own: two lights are enough, and the
+    # directions' lengths do not matter.
+    two = pf.matte_intensities(scene.images[:2], scene.mask, truth[:2])
+    long = pf.matte_intensities(scene.images[:2], scene.mask, truth[:2] * np.array([[3.0], [0.5]]))
+    np.testing.assert_allclose(two, long, rtol=1e-9)
 
 
 def test_bad_spheres_are_clear_errors():

@@ -223,6 +223,17 @@ def test_ffcc_in_evaluate_and_with_a_model_file(data, cli, tmp_path):
         pf.estimate_illuminant(img, "ffcc", model=bad)
     with pytest.raises(pf.ParameterError, match="model"):
         pf.estimate_illuminant(img, "grey-world", model=model)
+    # evaluate: a tuple of names and an ("ffcc", {}) pair as a list does;
+    # a dict (its parameters would be dropped), a model without ffcc and
+    # options out of their domain are refused before any image is read.
+    t = pf.evaluate(data / "cc2018-dev", ("grey-world", ("ffcc", {})))
+    assert set(t) == {"grey-world", "ffcc(built-in)"}
+    with pytest.raises(pf.ParameterError, match="not a dict"):
+        pf.evaluate(data / "cc2018-dev", {"shades-of-grey": {"p": 2}})
+    with pytest.raises(pf.ParameterError, match="model"):
+        pf.evaluate(data / "cc2018-dev", "grey-world", model=model)
+    with pytest.raises(pf.ParameterError, match="saturation"):
+        pf.evaluate(tmp_path / "no-such-folder", "grey-world", saturation=0.0)
     with pytest.raises(Exception, match="no such|not found|No such"):
         pf.ffcc_estimate(img, tmp_path / "missing.pfcc")
 

@@ -78,6 +78,11 @@ def test_aliases_are_the_methods_and_colour_modes_they_name(scene):
             pfd.photometric_stereo(stack, scene.lights, method=alias)
     with pytest.raises(ValueError, match="lobe_profile"):
         pfd.photometric_stereo(stack, scene.lights, method="non-lambertian", lobe_profile=1)
+    # None is the default, as in the in-memory call: here no profile pass.
+    none = dask.compute(*pfd.photometric_stereo(stack, scene.lights, method="lobes", lobe_profile=None,
+                                                lobe_propagate=None))
+    zero = dask.compute(*pfd.photometric_stereo(stack, scene.lights, method="lobes", lobe_profile=0))
+    np.testing.assert_array_equal(none[0], zero[0])
     whole = pf.photometric_stereo(scene.images, scene.lights, method="lobes", lobe_profile=0,
                                   lobe_propagate=1)
     n, a, m = dask.compute(*pfd.photometric_stereo(stack, scene.lights, method="non-lambertian",
@@ -162,7 +167,7 @@ def test_process_names_results_as_the_cli_does(cli, tmp_path):
         # One folder twice (also through another spelling of its path): its
         # two results would share one key of the summaries.
         twice = [datasets[0], tmp_path / "a" / ".." / "a" / "scan"]
-        with pytest.raises(ValueError, match="listed twice"):
+        with pytest.raises(ValueError, match="same folder"):
             pfd.process(twice, tmp_path / "twice", client, progress=False)
         assert not (tmp_path / "twice").exists()
     ref = tmp_path / "ref"

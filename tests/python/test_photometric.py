@@ -477,11 +477,11 @@ def test_ps_task_with_max_memory_solves_in_bands_with_the_in_memory_bits(cli, tm
 def test_integer_masks_are_non_zero_inside():
     scene = pf.render("sphere", size=(24, 30), n_lights=8)
     want = pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask)
-    for dtype in (np.int64, np.int32, np.int8, np.uint32):
+    for dtype in (np.int64, np.int32, np.int8, np.uint32, np.float16, ">u2", ">f4"):
         got = pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask.astype(dtype) * 3)
         np.testing.assert_array_equal(got.mask, want.mask)
         np.testing.assert_array_equal(got.normals, want.normals)
     assert pf.integrability(want.normals, mask=scene.mask.astype(np.int64)).evaluated == \
         pf.integrability(want.normals, mask=scene.mask).evaluated
     with pytest.raises(pf.DTypeError, match="bool, uint8"):
-        pf.photometric_stereo(scene.images, scene.lights, mask=scene.mask.astype(np.complex64))
+        pf.photometric_stereo(scene.images, scene.lights, mask=np.full((24, 30), "x"))

@@ -216,6 +216,9 @@ pub fn evaluate<'py>(
     srgb: bool,
     model: Option<std::path::PathBuf>,
 ) -> PyResult<Bound<'py, PyDict>> {
+    // The options first: before the model or any image is read.
+    let opts = EstimateOptions { saturation, black };
+    core(opts.check())?;
     let by_name = |name: &str| -> PyResult<Estimator> {
         if name.eq_ignore_ascii_case("ffcc") {
             core(match &model {
@@ -233,7 +236,18 @@ pub fn evaluate<'py>(
         }
         Some(m) if m.extract::<String>().is_ok() => vec![by_name(&m.extract::<String>()?)?],
         Some(m) => {
-            // A list, a tuple or any other sequence (not a str: above).
+            // A list, a tuple or any other sequence (not a str: above); a
+            // dict or a set would iterate its keys, unordered, and drop
+            // the parameters: refused.
+            if m.is_instance_of::<PyDict>()
+                || m.is_instance_of::<pyo3::types::PySet>()
+                || m.is_instance_of::<pyo3::types::PyFrozenSet>()
+            {
+                return Err(crate::error::ParameterError::new_err(
+                    "methods: expected \"all\", a name or a sequence of names and (name, {parameters}) pairs, \
+                     not a dict or a set",
+                ));
+            }
             let items: Vec<Bound<'py, PyAny>> = m
                 .try_iter()
                 .and_then(|it| it.collect::<PyResult<Vec<_>>>())
@@ -295,7 +309,6 @@ pub fn evaluate<'py>(
             "model: only the ffcc method takes a model, and methods has no ffcc",
         ));
     }
-    let opts = EstimateOptions { saturation, black };
     let results = crate::pool::detach(py, || {
         core(cc::load_constancy_set(&path).and_then(|set| cc::evaluate(&set, &ms, &opts, srgb)))
     })?;

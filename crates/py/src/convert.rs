@@ -127,21 +127,33 @@ impl<'py> Input<'py> {
         }
     }
 
-    /// A mask: as [`Input::extract`], and an integer array of another
-    /// width (numpy's default int64, int32, ...) is taken as `!= 0` (one
-    /// bool copy), so that any numeric mask is "non-zero inside".
+    /// A mask: as [`Input::extract`] for the dtypes it reads (bool,
+    /// uint8, uint16, float32, float64, native byte order); any other
+    /// numeric array (numpy's default int64, int32, float16, a
+    /// byte-swapped one, ...) is taken as `!= 0`, one bool byte a pixel,
+    /// that copy checked against the memory limit before it is made.
     pub fn extract_mask(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<Self> {
         let py = obj.py();
         let np = py.import("numpy")?;
         let arr = np.call_method1("asarray", (obj,))?;
-        let kind: String = arr.getattr("dtype")?.getattr("kind")?.extract()?;
-        let size: usize = arr.getattr("dtype")?.getattr("itemsize")?.extract()?;
-        let native = kind == "u" && (size == 1 || size == 2);
-        if (kind == "i" || kind == "u") && !native {
+        let dt = arr.getattr("dtype")?;
+        let kind: String = dt.getattr("kind")?.extract()?;
+        let size: usize = dt.getattr("itemsize")?.extract()?;
+        let native: bool = dt.getattr("isnative")?.extract()?;
+        let read = kind == "b"
+            || native
+                && ((kind == "u" && (size == 1 || size == 2))
+                    || (kind == "f" && (size == 4 || size == 8)));
+        if !read && "iufc".contains(kind.as_str()) && kind.len() == 1 {
+            let shape: Vec<usize> = arr.getattr("shape")?.extract()?;
+            core(photoform::limits::check_memory(
+                &format!("{what} (a {shape:?} {dt} array, compared with 0)"),
+                photoform::limits::bytes_of(&shape, 1),
+            ))?;
             let b = np.call_method1("not_equal", (arr, 0))?;
             return Input::extract(&b, what);
         }
-        Input::extract(obj, what)
+        Input::extract(&arr, what)
     }
 
     /// The borrowed view.

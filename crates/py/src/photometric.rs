@@ -667,14 +667,13 @@ pub fn render(
         None => 1,
         Some(v) => match count(v, "seed") {
             Ok(s) => s as u64,
-            Err(e) => match v.extract::<u64>() {
-                Ok(s)
-                    if v.is_instance_of::<pyo3::types::PyInt>()
-                        && !v.is_instance_of::<pyo3::types::PyBool>() =>
-                {
-                    s
-                }
-                _ => return Err(e),
+            // A count's range is i64; above it, any int (or numpy
+            // integer) to 2**64 - 1. `count` already refused bools and
+            // non-integers (its TypeError stands for those).
+            Err(e) if e.is_instance_of::<pyo3::exceptions::PyTypeError>(v.py()) => return Err(e),
+            Err(e) => match v.call_method0("__index__").and_then(|i| i.extract::<u64>()) {
+                Ok(s) => s,
+                Err(_) => return Err(e),
             },
         },
     };
@@ -837,10 +836,20 @@ pub fn matte_intensities<'py>(
             )));
         }
     };
-    let dirs = lights_rows(directions)?;
-    // Finite, non-zero directions, as every other lights argument (a
-    // LightsError naming the row).
-    core(Lights::new(&dirs))?;
+    // Finite, non-zero directions, normalised as every other lights
+    // argument (a LightsError naming the light, numbered from 1); each
+    // light is fitted on its own, so any count and geometry is fine.
+    let mut dirs = lights_rows(directions)?;
+    for (i, d) in dirs.iter_mut().enumerate() {
+        let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        if !(len.is_finite() && len > 0.0) {
+            return Err(crate::error::LightsError::new_err(format!(
+                "directions: light {} has no direction: {d:?} (expected a finite non-zero vector)",
+                i + 1
+            )));
+        }
+        d.iter_mut().for_each(|v| *v /= len);
+    }
     let input = Input::extract(images, "images")?;
     let mask_input = Input::extract_mask(mask, "mask")?;
     let view = input.view();

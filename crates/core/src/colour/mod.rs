@@ -73,8 +73,9 @@ pub fn convert(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
 /// copied.
 ///
 /// # Errors
-/// As [`convert`]; [`Error::Shape`] if `out` has another shape or element
-/// type (naming both).
+/// As [`convert`]; [`Error::Shape`] if `out` has another shape,
+/// [`Error::DType`] if it has the shape and another element type (naming
+/// both).
 ///
 /// # Examples
 /// ```

@@ -884,7 +884,9 @@ impl Default for MirrorSphereOptions {
 ///
 /// # Errors
 /// [`Error::Parameter`] for an empty size, a radius that is not positive,
-/// a light radius outside (0, 30] degrees or no sub-samples.
+/// a light radius outside (0, 30] degrees, sub-samples outside 1 to 16, a
+/// brightness or ambient that is not finite and >= 0, or a centre that is
+/// not finite.
 pub fn render_mirror_sphere(
     lights: &Lights,
     o: &MirrorSphereOptions,

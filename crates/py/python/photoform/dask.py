@@ -88,7 +88,7 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
     # The core's name for any accepted spelling ("rpca", "non-lambertian",
     # "rgb", ...), so the methods treated apart below are recognised.
     method = _pf._canonical_name("method", method)
-    if "colour" in options:
+    if options.get("colour") is not None:
         options["colour"] = _pf._canonical_name("colour", options["colour"])
     if method == "low-rank":
         raise ValueError(
@@ -98,7 +98,9 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
     if method == "lobes":
         # The profile pass fits one falloff over the whole object: chunks
         # run lobes without it (its default is 1 on a numpy array).
-        options.setdefault("lobe_profile", 0)
+        # (None is "the default" to photoform: here that is 0 too.)
+        if options.get("lobe_profile") is None:
+            options["lobe_profile"] = 0
     if method == "lobes" and int(options.get("lobe_profile", 0) or 0) > 0:
         raise ValueError(
             f"lobe_profile={options['lobe_profile']}: lobes' profile passes fit one diffuse profile over "
@@ -121,7 +123,7 @@ def photometric_stereo(stack, lights, *, mask=None, method: str = "least-squares
         if mask.shape != stack.shape[1:3]:
             raise ValueError(f"mask: expected {stack.shape[1:3]}, got {mask.shape}")
         mask = mask.rechunk((h_chunks, w_chunks))
-    depth = int(options.get("lobe_propagate", 0)) if method == "lobes" else 0
+    depth = int(options.get("lobe_propagate") or 0) if method == "lobes" else 0
     width = 3 + ca + 1
 
     def solve_block(block, m=None):
@@ -299,8 +301,9 @@ def process(
         message of every failure. Nothing is raised for a failed dataset.
 
     Raises:
-        ValueError: a dataset listed twice (its two results would share one
-            key of the result), or ``--name`` in ``args``.
+        ValueError: one dataset folder listed twice (under any spelling of
+            its path; ``photoform ps`` would solve it twice, as ``scan`` and
+            ``scan-2``), or ``--name`` in ``args``.
     """
     try:
         import distributed
@@ -310,14 +313,15 @@ def process(
     folders = [str(Path(d)) for d in datasets]
     if any(a == "--name" or str(a).startswith("--name=") for a in args):
         raise ValueError("process names each result itself (as `photoform ps` does): drop --name from args")
-    seen = set()
+    seen: Dict[str, str] = {}
     for d in folders:
         key = os.path.realpath(d)
         if key in seen:
             raise ValueError(
-                f"datasets: {d} is listed twice; BatchResult keys each result by its dataset, so list it once"
+                f"datasets: {d} and {seen[key]} are the same folder; a batch solves each dataset once "
+                "(its result and summary under one name): list it once"
             )
-        seen.add(key)
+        seen[key] = d
     names = _result_names(folders)
     own = None
     if client is None:
