@@ -130,6 +130,20 @@ fn exr(path: &Path, v: f32) {
     photoform::io::write_exr(path, a.view(), "Y").unwrap();
 }
 
+/// `integrate d/n.exr -o d/out EXTRA...` on a 6x8 normal map of `v`.
+fn integrate_exr(d: &Path, v: f32, extra: &[&str]) -> Vec<OsString> {
+    let p = d.join("n.exr");
+    exr(&p, v);
+    let mut a: Vec<OsString> = vec![
+        "integrate".into(),
+        p.into(),
+        "-o".into(),
+        d.join("out").into(),
+    ];
+    a.extend(extra.iter().map(OsString::from));
+    a
+}
+
 /// Patches the EXR `dataWindow` (box2i) to `w x h`.
 fn lie_about_exr_size(path: &Path, w: i32, h: i32) {
     let mut b = std::fs::read(path).unwrap();
@@ -375,33 +389,13 @@ const CASES: &[Case] = &[
     },
     Case {
         name: "integrate asked for an output of ps only",
-        setup: |d| {
-            let p = d.join("n.exr");
-            exr(&p, 0.5);
-            vec![
-                "integrate".into(),
-                p.into(),
-                "-o".into(),
-                d.join("out").into(),
-                "--outputs".into(),
-                "depth,albedo".into(),
-            ]
-        },
+        setup: |d| integrate_exr(d, 0.5, &["--outputs", "depth,albedo"]),
         code: 2,
         needles: &["--outputs", "\"albedo\"", "depth maps and the meshes only"],
     },
     Case {
         name: "normal map that is all NaN (float EXR)",
-        setup: |d| {
-            let p = d.join("n.exr");
-            exr(&p, f32::NAN);
-            vec![
-                "integrate".into(),
-                p.into(),
-                "-o".into(),
-                d.join("out").into(),
-            ]
-        },
+        setup: |d| integrate_exr(d, f32::NAN, &[]),
         code: 2,
         needles: &[
             "n.exr",
@@ -411,16 +405,7 @@ const CASES: &[Case] = &[
     },
     Case {
         name: "normal map of infinities (float EXR)",
-        setup: |d| {
-            let p = d.join("n.exr");
-            exr(&p, f32::INFINITY);
-            vec![
-                "integrate".into(),
-                p.into(),
-                "-o".into(),
-                d.join("out").into(),
-            ]
-        },
+        setup: |d| integrate_exr(d, f32::INFINITY, &[]),
         code: 2,
         needles: &[
             "n.exr",
@@ -430,16 +415,7 @@ const CASES: &[Case] = &[
     },
     Case {
         name: "normal map of vectors that are not unit length (float EXR)",
-        setup: |d| {
-            let p = d.join("n.exr");
-            exr(&p, 0.5);
-            vec![
-                "integrate".into(),
-                p.into(),
-                "-o".into(),
-                d.join("out").into(),
-            ]
-        },
+        setup: |d| integrate_exr(d, 0.5, &[]),
         code: 2,
         needles: &["n.exr", "lengths 0.866 to 0.866", "within 0.1 of 1"],
     },

@@ -836,20 +836,8 @@ pub fn matte_intensities<'py>(
             )));
         }
     };
-    // Finite, non-zero directions, normalised as every other lights
-    // argument (a LightsError naming the light, numbered from 1); each
-    // light is fitted on its own, so any count and geometry is fine.
-    let mut dirs = lights_rows(directions)?;
-    for (i, d) in dirs.iter_mut().enumerate() {
-        let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-        if !(len.is_finite() && len > 0.0) {
-            return Err(crate::error::LightsError::new_err(format!(
-                "directions: light {} has no direction: {d:?} (expected a finite non-zero vector)",
-                i + 1
-            )));
-        }
-        d.iter_mut().for_each(|v| *v /= len);
-    }
+    // Validated and normalised by the core (any count and geometry).
+    let dirs = lights_rows(directions)?;
     let input = Input::extract(images, "images")?;
     let mask_input = Input::extract_mask(mask, "mask")?;
     let view = input.view();

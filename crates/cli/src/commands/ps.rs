@@ -1278,6 +1278,16 @@ pub const OUTPUT_NAMES: &str = "all, albedo, normals, normals-png, normals-exr, 
 pub const SURFACE_OUTPUT_NAMES: &str = "all, depth, depth-exr, depth-png, mesh, mesh-ply, mesh-obj";
 
 impl Outputs {
+    /// Whether any file other than the depth maps and meshes is asked for.
+    fn image_outputs(&self) -> bool {
+        self.albedo
+            || self.normals_png
+            || self.normals_exr
+            || self.integrability
+            || self.error
+            || self.overview
+    }
+
     /// Whether any file asked for needs the integrated depth.
     pub fn needs_depth(&self) -> bool {
         self.depth_exr
@@ -1295,25 +1305,19 @@ impl Outputs {
     /// # Errors
     /// An unknown name, or one `integrate` cannot write.
     pub fn parse_surface(list: Option<&str>, no_mesh: bool) -> Result<Outputs> {
-        let surface = [
-            "all",
-            "depth",
-            "depth-exr",
-            "depth-png",
-            "mesh",
-            "meshes",
-            "mesh-ply",
-            "ply",
-            "mesh-obj",
-            "obj",
-        ];
+        // Each name through the one table of names: anything but `all`
+        // that turns on a file other than the surface's is refused.
         for name in list
             .unwrap_or("")
             .split(',')
             .map(str::trim)
             .filter(|n| !n.is_empty())
         {
-            if !surface.contains(&name.to_ascii_lowercase().as_str()) {
+            let surface_only = match Outputs::parse(Some(name), false) {
+                Ok(one) => name.eq_ignore_ascii_case("all") || !one.image_outputs(),
+                Err(_) => false,
+            };
+            if !surface_only {
                 bail!(
                     "--outputs: integrate writes the depth maps and the meshes only, not {name:?}; expected \
                      {SURFACE_OUTPUT_NAMES}"

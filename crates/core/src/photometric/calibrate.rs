@@ -381,8 +381,12 @@ pub const MATTE_MIN_SHADING: f64 = 0.1;
 /// intensity per channel (`[r, g, b]`), grey ones the same value three
 /// times.
 ///
+/// The directions are taken as unit vectors ([`super::unit_directions`]:
+/// any count and geometry, each light is fitted on its own).
+///
 /// # Errors
 /// [`Error::Shape`] for a mask or light count that does not match;
+/// [`Error::Lights`] for a direction that is not finite or is zero;
 /// [`fit_circle`]'s errors for a sphere; [`Error::Parameter`] naming the
 /// image for one with no usable pixel.
 pub fn matte_intensities(
@@ -406,6 +410,7 @@ pub fn matte_intensities(
             directions.len().to_string(),
         ));
     }
+    let directions = &super::unit_directions(directions)?;
     let circle = match shape {
         MatteShape::Sphere => Some(fit_circle(mask)?),
         MatteShape::Plane => None,

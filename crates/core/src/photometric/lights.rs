@@ -23,6 +23,40 @@ pub struct Lights {
     intensities: Option<Vec<[f64; 3]>>,
 }
 
+/// Each direction as a unit vector (unit ones kept bit for bit, so
+/// validating twice changes nothing), whatever their count and geometry:
+/// what [`Lights::new`] checks of each row, for callers that fit each light
+/// on its own (the matte intensities).
+///
+/// # Errors
+/// [`Error::Lights`] naming a row (from 1) that is not finite or is zero.
+pub fn unit_directions(directions: &[[f64; 3]]) -> Result<Vec<[f64; 3]>> {
+    let mut out = Vec::with_capacity(directions.len());
+    for (i, d) in directions.iter().enumerate() {
+        if d.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Lights(format!(
+                "light {} has a non-finite direction {:?}",
+                i + 1,
+                d
+            )));
+        }
+        let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        if norm <= f64::EPSILON {
+            return Err(Error::Lights(format!(
+                "light {} has a zero direction {:?}",
+                i + 1,
+                d
+            )));
+        }
+        if (norm - 1.0).abs() <= 4.0 * f64::EPSILON {
+            out.push(*d);
+        } else {
+            out.push([d[0] / norm, d[1] / norm, d[2] / norm]);
+        }
+    }
+    Ok(out)
+}
+
 impl Lights {
     /// Validates `directions` (n x 3): every row finite and non-zero (each is
     /// normalised), at least [`MIN_LIGHTS`] rows, rank 3.
@@ -38,30 +72,7 @@ impl Lights {
     /// assert!(Lights::new(&[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]]).is_err());
     /// ```
     pub fn new(directions: &[[f64; 3]]) -> Result<Self> {
-        let mut out = Vec::with_capacity(directions.len());
-        for (i, d) in directions.iter().enumerate() {
-            if d.iter().any(|v| !v.is_finite()) {
-                return Err(Error::Lights(format!(
-                    "light {} has a non-finite direction {:?}",
-                    i + 1,
-                    d
-                )));
-            }
-            let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-            if norm <= f64::EPSILON {
-                return Err(Error::Lights(format!(
-                    "light {} has a zero direction {:?}",
-                    i + 1,
-                    d
-                )));
-            }
-            // Unit vectors are kept bit for bit, so validating twice changes nothing.
-            if (norm - 1.0).abs() <= 4.0 * f64::EPSILON {
-                out.push(*d);
-            } else {
-                out.push([d[0] / norm, d[1] / norm, d[2] / norm]);
-            }
-        }
+        let out = unit_directions(directions)?;
         if out.len() < MIN_LIGHTS {
             return Err(Error::Lights(format!(
                 "need at least {MIN_LIGHTS} lights, got {}",

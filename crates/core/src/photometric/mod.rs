@@ -19,7 +19,7 @@ pub use calibrate::{
 };
 pub use evaluate::{ErrorStats, angular_error, benchmark_error, error_stats};
 pub use intensities::estimate_intensities;
-pub use lights::{COPLANAR_TOLERANCE, Lights, MIN_LIGHTS};
+pub use lights::{COPLANAR_TOLERANCE, Lights, MIN_LIGHTS, unit_directions};
 pub use mask::{
     LEVEL as AUTO_MASK_LEVEL, MIN_COMPONENT, MIN_LEVEL as AUTO_MASK_MIN_LEVEL, auto_mask,
     auto_mask_of_max,
