@@ -4,7 +4,7 @@
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use ndarray::Array3;
-use photoform::colour::{Conversion, ImageView, Order, Preset, convert};
+use photoform::colour::{Conversion, Encoding, ImageView, Order, Preset, convert};
 use std::hint::black_box;
 
 fn bench_colour(c: &mut Criterion) {
@@ -32,6 +32,19 @@ fn bench_colour(c: &mut Criterion) {
             b.iter(|| black_box(convert(ImageView::U8(img8.view()), &conv).unwrap()))
         });
         g.bench_function(format!("{space}-{preset:?}-f32"), |b| {
+            b.iter(|| black_box(convert(ImageView::F32(img32.view()), &conv).unwrap()))
+        });
+    }
+    // L*a*b* and XYZ from sRGB-encoded floats (the decode's power and the
+    // cube root: the costly float conversions).
+    for space in ["lab", "xyz"] {
+        let conv = Conversion {
+            space: space.parse().unwrap(),
+            preset: Preset::Default,
+            order: Order::Rgb,
+            encoding: Some(Encoding::Srgb),
+        };
+        g.bench_function(format!("{space}-srgb-f32"), |b| {
             b.iter(|| black_box(convert(ImageView::F32(img32.view()), &conv).unwrap()))
         });
     }

@@ -11,9 +11,10 @@
 //!
 //! The float kernels perform the scalar path's operations in the same
 //! order (no fused multiply-add), so their results are bit-identical to it;
-//! the XYZ / L*a*b* kernel is the exception (its powers and cube roots are
-//! polynomial `log2` / `exp2`, as in the AVX-512 module: within 1e-5 of the
-//! scalar path, tested).
+//! the XYZ / L*a*b* kernel is the exception (the sRGB decode's power is
+//! a polynomial `log2` and `exp2`, the cube root three Newton steps, none
+//! with a division: within 1e-5 of the scalar path, tested, and NaN, the
+//! infinities and overflow as the scalar path gives them).
 //! The 8-bit kernels work on 0..255 values with the scale folded into the
 //! coefficients; they agree with the scalar path except where a value is
 //! within rounding noise of a half level (tested: at most 1 level).
@@ -503,126 +504,239 @@ pub(super) fn task_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &F32Kernel,
 
 // ---- XYZ / L*a*b* ---------------------------------------------------------
 
-/// `log2 x` for finite `x > 0` (the AVX-512 kernel's method on 8 lanes):
-/// exponent and mantissa in [√½, √2) from the bits, then `ln m = 2
-/// atanh((m - 1)/(m + 1))` by its series to s⁹.
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-fn log2(x: __m256) -> __m256 {
-    let bits = _mm256_castps_si256(x);
-    let e = _mm256_sub_epi32(
-        _mm256_and_si256(_mm256_srli_epi32::<23>(bits), _mm256_set1_epi32(0xff)),
-        _mm256_set1_epi32(127),
-    );
-    let e = _mm256_cvtepi32_ps(e);
-    let m = _mm256_castsi256_ps(_mm256_or_si256(
-        _mm256_and_si256(bits, _mm256_set1_epi32(0x007f_ffff)),
-        _mm256_set1_epi32(0x3f80_0000),
-    ));
-    let big = _mm256_cmp_ps::<_CMP_GT_OQ>(m, _mm256_set1_ps(std::f32::consts::SQRT_2));
-    let m = _mm256_blendv_ps(m, _mm256_mul_ps(m, _mm256_set1_ps(0.5)), big);
-    let e = _mm256_add_ps(e, _mm256_and_ps(big, _mm256_set1_ps(1.0)));
-    let one = _mm256_set1_ps(1.0);
-    let s = _mm256_div_ps(_mm256_sub_ps(m, one), _mm256_add_ps(m, one));
-    let s2 = _mm256_mul_ps(s, s);
-    let p = _mm256_fmadd_ps(s2, _mm256_set1_ps(1.0 / 9.0), _mm256_set1_ps(1.0 / 7.0));
-    let p = _mm256_fmadd_ps(p, s2, _mm256_set1_ps(1.0 / 5.0));
-    let p = _mm256_fmadd_ps(p, s2, _mm256_set1_ps(1.0 / 3.0));
-    let p = _mm256_fmadd_ps(p, s2, one);
-    _mm256_fmadd_ps(
-        _mm256_mul_ps(s, p),
-        _mm256_set1_ps(2.0 * std::f32::consts::LOG2_E),
-        e,
-    )
+/// Vectors the XYZ / L*a*b* kernel works on at once: two steps of eight
+/// pixels, three channels each.
+const LAB_N: usize = 6;
+
+/// `LAB_N` vectors.
+type V = [__m256; LAB_N];
+
+/// `[$e for $i in 0..LAB_N]`, written as a loop over a short body, so that
+/// each operation of the kernel is issued for all six vectors before the
+/// next one: six independent chains of dependent operations in flight at
+/// once. (The same code as one long chain per vector, inside one loop or
+/// through `array::map`'s closures, ran the chains one after another: 1.9x
+/// slower on the first Zen.)
+macro_rules! each {
+    (|$i:ident| $e:expr) => {{
+        let mut out = [_mm256_setzero_ps(); LAB_N];
+        for $i in 0..LAB_N {
+            out[$i] = $e;
+        }
+        out
+    }};
 }
 
-/// `2^t` for `t` in [-126, 127]: `2^n` (built in the exponent bits) times
-/// `e^(f ln 2)`, `n` the nearest integer, |f| <= ½ (Taylor to the 7th power).
+/// [`each!`] for integer vectors.
+macro_rules! each_int {
+    (|$i:ident| $e:expr) => {{
+        let mut out = [_mm256_setzero_si256(); LAB_N];
+        for $i in 0..LAB_N {
+            out[$i] = $e;
+        }
+        out
+    }};
+}
+
+/// The polynomial `c[0] x^(d) + ... + c[d]` (highest power first, `d` up
+/// to 7) by Estrin's scheme: pairs `c[k] x + c[k+1]`, combined with `x²`
+/// and `x⁴`, three multiply-adds deep where Horner's rule is `d`.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn exp2(t: __m256) -> __m256 {
-    let t = _mm256_max_ps(
-        _mm256_min_ps(t, _mm256_set1_ps(127.0)),
-        _mm256_set1_ps(-126.0),
-    );
-    let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(t);
-    let u = _mm256_mul_ps(_mm256_sub_ps(t, n), _mm256_set1_ps(std::f32::consts::LN_2));
-    let mut p = _mm256_set1_ps(1.0 / 5040.0);
-    for c in [
-        1.0 / 720.0,
-        1.0 / 120.0,
-        1.0 / 24.0,
-        1.0 / 6.0,
-        0.5,
-        1.0,
-        1.0,
-    ] {
-        p = _mm256_fmadd_ps(p, u, _mm256_set1_ps(c));
+fn estrin(c: &[f32], x: V) -> V {
+    // Coefficients lowest power first, padded with zeros to degree 7.
+    let mut a = [0.0f32; 8];
+    for (k, v) in c.iter().rev().enumerate().take(8) {
+        a[k] = *v;
     }
-    let scale = _mm256_slli_epi32::<23>(_mm256_add_epi32(
-        _mm256_cvtps_epi32(n),
-        _mm256_set1_epi32(127),
+    let [a0, a1, a2, a3, a4, a5, a6, a7] = a.map(|v| _mm256_set1_ps(v));
+    let x2 = each!(|i| _mm256_mul_ps(x[i], x[i]));
+    let x4 = each!(|i| _mm256_mul_ps(x2[i], x2[i]));
+    let p01 = each!(|i| _mm256_fmadd_ps(a1, x[i], a0));
+    let p23 = each!(|i| _mm256_fmadd_ps(a3, x[i], a2));
+    let p45 = each!(|i| _mm256_fmadd_ps(a5, x[i], a4));
+    let p67 = each!(|i| _mm256_fmadd_ps(a7, x[i], a6));
+    let lo = each!(|i| _mm256_fmadd_ps(p23[i], x2[i], p01[i]));
+    let hi = each!(|i| _mm256_fmadd_ps(p67[i], x2[i], p45[i]));
+    each!(|i| _mm256_fmadd_ps(hi[i], x4[i], lo[i]))
+}
+
+/// `log2 x` for `x > 0` (NaN stays NaN; `+inf` gives 128, which [`exp2`]
+/// of any multiple above 1 turns back into `+inf`): the exponent and the
+/// mantissa `m` in [√½, √2) from the bits, then `log2 m = (m - 1) P(m -
+/// 1)` with a degree-7 polynomial fitted (least squares, reweighted towards
+/// minimax) to `log2(1 + x) / x` on [√½ - 1, √2 - 1]: within 6e-8 absolute
+/// with its f32 coefficients. No division (the `atanh` form's division was
+/// the longest step on processors that split 256-bit operations).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn log2(x: V) -> V {
+    const P: [f32; 8] = [
+        -0.145_746_26,
+        0.236_890_93,
+        -0.250_068_6,
+        0.286_707_34,
+        -0.360_087_25,
+        0.480_939_45,
+        -0.721_357_17,
+        1.442_694_8,
+    ];
+    let bits = each_int!(|i| _mm256_castps_si256(x[i]));
+    // The exponent of x / √½, so that the mantissa left is in [√½, √2).
+    let sqrt_half = _mm256_set1_epi32(0x3f35_04f3);
+    let e = each_int!(|i| _mm256_srai_epi32::<23>(_mm256_sub_epi32(bits[i], sqrt_half)));
+    let one = _mm256_set1_ps(1.0);
+    let t = each!(|i| _mm256_sub_ps(
+        _mm256_castsi256_ps(_mm256_sub_epi32(bits[i], _mm256_slli_epi32::<23>(e[i]))),
+        one
     ));
-    _mm256_mul_ps(p, _mm256_castsi256_ps(scale))
+    let p = estrin(&P, t);
+    let r = each!(|i| _mm256_fmadd_ps(p[i], t[i], _mm256_cvtepi32_ps(e[i])));
+    each!(|i| _mm256_blendv_ps(r[i], x[i], _mm256_cmp_ps::<_CMP_UNORD_Q>(x[i], x[i])))
 }
 
-/// [`crate::colour::scalar::srgb_decode`] on 8 lanes.
+/// `2^t` for `t >= -125` (below: `2^-125`), `+inf` from 128 up, NaN for
+/// NaN: `2^n` for the nearest integer `n` (built in the exponent bits, as
+/// `2^(n-1) 2` so that `n = 128` stays in range) times `2^f`, |f| <= ½, by
+/// a degree-6 polynomial fitted as [`log2`]'s (within 2e-8 relative).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn srgb_decode(v: __m256) -> __m256 {
-    let sign = _mm256_set1_ps(-0.0);
-    let a = _mm256_andnot_ps(sign, v);
-    let lin = _mm256_mul_ps(a, _mm256_set1_ps(1.0 / 12.92));
-    let y = _mm256_mul_ps(
-        _mm256_add_ps(a, _mm256_set1_ps(0.055)),
-        _mm256_set1_ps(1.0 / 1.055),
+fn exp2(t: V) -> V {
+    const P: [f32; 7] = [
+        1.534_580_7e-4,
+        1.339_993_1e-3,
+        9.618_489e-3,
+        5.550_328_6e-2,
+        2.402_264_6e-1,
+        std::f32::consts::LN_2,
+        1.0,
+    ];
+    let (hi, lo) = (_mm256_set1_ps(129.0), _mm256_set1_ps(-125.0));
+    let c = each!(|i| _mm256_max_ps(_mm256_min_ps(t[i], hi), lo));
+    let n = each!(|i| _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(c[i]));
+    let f = each!(|i| _mm256_sub_ps(c[i], n[i]));
+    let p = estrin(&P, f);
+    // n - 1 in [-126, 128]: 128 is the bits of +inf.
+    let bias = _mm256_set1_epi32(126);
+    let scale = each!(
+        |i| _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+            _mm256_cvtps_epi32(n[i]),
+            bias
+        )))
     );
-    let pow = exp2(_mm256_mul_ps(log2(y), _mm256_set1_ps(2.4)));
-    let low = _mm256_cmp_ps::<_CMP_LE_OQ>(a, _mm256_set1_ps(0.04045));
-    let mag = _mm256_blendv_ps(pow, lin, low);
-    _mm256_or_ps(mag, _mm256_and_ps(sign, v))
+    let two = _mm256_set1_ps(2.0);
+    let r = each!(|i| _mm256_mul_ps(_mm256_mul_ps(p[i], scale[i]), two));
+    each!(|i| _mm256_blendv_ps(r[i], t[i], _mm256_cmp_ps::<_CMP_UNORD_Q>(t[i], t[i])))
 }
 
-/// The L*a*b* companding `f(t)`: the cube root above ε, the line below.
+/// [`crate::colour::scalar::srgb_decode`] on `LAB_N` vectors.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn lab_f(t: __m256, k: &crate::colour::scalar::LabConstants) -> __m256 {
-    let root = exp2(_mm256_mul_ps(log2(t), _mm256_set1_ps(1.0 / 3.0)));
-    let line = _mm256_fmadd_ps(_mm256_set1_ps(k.slope), t, _mm256_set1_ps(16.0 / 116.0));
-    let above = _mm256_cmp_ps::<_CMP_GT_OQ>(t, _mm256_set1_ps(k.epsilon));
-    _mm256_blendv_ps(line, root, above)
+fn srgb_decode(v: V) -> V {
+    let sign = _mm256_set1_ps(-0.0);
+    let a = each!(|i| _mm256_andnot_ps(sign, v[i]));
+    let (offset, scale) = (_mm256_set1_ps(0.055), _mm256_set1_ps(1.0 / 1.055));
+    let y = each!(|i| _mm256_mul_ps(_mm256_add_ps(a[i], offset), scale));
+    let l = log2(y);
+    let gamma = _mm256_set1_ps(2.4);
+    let pow = exp2(each!(|i| _mm256_mul_ps(l[i], gamma)));
+    let (slope, knee) = (_mm256_set1_ps(1.0 / 12.92), _mm256_set1_ps(0.04045));
+    each!(|i| {
+        let lin = _mm256_mul_ps(a[i], slope);
+        let low = _mm256_cmp_ps::<_CMP_LE_OQ>(a[i], knee);
+        _mm256_or_ps(
+            _mm256_blendv_ps(pow[i], lin, low),
+            _mm256_and_ps(sign, v[i]),
+        )
+    })
 }
 
+/// The cube root of `t > 0` (`+inf` stays `+inf`): `r = t^(-1/3)` from the
+/// bits (`K - bits / 3`, a few per cent off), three Newton steps `r <- r
+/// (4 - t r³) / 3` (no division), then `y = t r²` and one Newton step on
+/// `y` itself, `y + (t - y³) r² / 3`, which takes it from 9e-7 to 8e-8
+/// relative of the exact root (`f32::cbrt`: 6e-8), measured over [ε, 1e37].
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn kernel_lab(k: &LabKernel, rgb: [__m256; 3]) -> [__m256; 3] {
-    let [r, g, b] = if k.decode {
-        rgb.map(|v| srgb_decode(v))
-    } else {
-        rgb
-    };
-    let xyz = [0, 1, 2].map(|j| affine_row(&k.xyz, j, r, g, b));
-    let Some((white, lk)) = &k.lab else {
+fn cbrt(t: V) -> V {
+    // The bits of 1.0, times 4/3: the magic constant of the bit estimate.
+    let k = _mm256_set1_ps(4.0 / 3.0 * 1_065_353_216.0);
+    let third = _mm256_set1_ps(1.0 / 3.0);
+    let mut r = each!(|i| _mm256_castsi256_ps(_mm256_cvtps_epi32(_mm256_fnmadd_ps(
+        _mm256_cvtepi32_ps(_mm256_castps_si256(t[i])),
+        third,
+        k
+    ))));
+    let four = _mm256_set1_ps(4.0);
+    for _ in 0..3 {
+        let r3 = each!(|i| _mm256_mul_ps(_mm256_mul_ps(r[i], r[i]), r[i]));
+        let f = each!(|i| _mm256_fnmadd_ps(t[i], r3[i], four));
+        r = each!(|i| _mm256_mul_ps(_mm256_mul_ps(r[i], f[i]), third));
+    }
+    let r2 = each!(|i| _mm256_mul_ps(r[i], r[i]));
+    let y = each!(|i| _mm256_mul_ps(t[i], r2[i]));
+    let residual = each!(|i| _mm256_fnmadd_ps(_mm256_mul_ps(y[i], y[i]), y[i], t[i]));
+    let inf = _mm256_set1_ps(f32::INFINITY);
+    each!(|i| {
+        let root = _mm256_fmadd_ps(residual[i], _mm256_mul_ps(r2[i], third), y[i]);
+        // +inf: the step's inf - inf is NaN.
+        _mm256_blendv_ps(root, t[i], _mm256_cmp_ps::<_CMP_EQ_OQ>(t[i], inf))
+    })
+}
+
+/// The XYZ / L*a*b* kernel on two steps of eight pixels, `[R, G, B, R, G,
+/// B]`. `inv_white` is `1 / white`, once per task.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn kernel_lab(k: &LabKernel, inv_white: [f32; 3], px: V) -> V {
+    let px = if k.decode { srgb_decode(px) } else { px };
+    let xyz = each!(|i| {
+        let p = i - i % 3;
+        affine_row(&k.xyz, i % 3, px[p], px[p + 1], px[p + 2])
+    });
+    let Some((_, lk)) = &k.lab else {
         return xyz;
     };
-    let [fx, fy, fz] =
-        [0, 1, 2].map(|j| lab_f(_mm256_mul_ps(xyz[j], _mm256_set1_ps(1.0 / white[j])), lk));
-    [
-        _mm256_fmsub_ps(_mm256_set1_ps(116.0), fy, _mm256_set1_ps(16.0)),
-        _mm256_mul_ps(_mm256_set1_ps(500.0), _mm256_sub_ps(fx, fy)),
-        _mm256_mul_ps(_mm256_set1_ps(200.0), _mm256_sub_ps(fy, fz)),
-    ]
+    let t = each!(|i| _mm256_mul_ps(xyz[i], _mm256_set1_ps(inv_white[i % 3])));
+    let root = cbrt(t);
+    // f(t): the cube root above ε, the line below (NaN: the line, so NaN).
+    let (slope, offset) = (_mm256_set1_ps(lk.slope), _mm256_set1_ps(16.0 / 116.0));
+    let epsilon = _mm256_set1_ps(lk.epsilon);
+    let f = each!(|i| _mm256_blendv_ps(
+        _mm256_fmadd_ps(slope, t[i], offset),
+        root[i],
+        _mm256_cmp_ps::<_CMP_GT_OQ>(t[i], epsilon)
+    ));
+    each!(|i| {
+        let p = i - i % 3;
+        let (fx, fy, fz) = (f[p], f[p + 1], f[p + 2]);
+        match i % 3 {
+            0 => _mm256_fmsub_ps(_mm256_set1_ps(116.0), fy, _mm256_set1_ps(16.0)),
+            1 => _mm256_mul_ps(_mm256_set1_ps(500.0), _mm256_sub_ps(fx, fy)),
+            _ => _mm256_mul_ps(_mm256_set1_ps(200.0), _mm256_sub_ps(fy, fz)),
+        }
+    })
 }
 
-/// One task of the XYZ / L*a*b* kernel (8 pixels per step).
+/// One task of the XYZ / L*a*b* kernel (16 pixels per step).
 #[target_feature(enable = "avx2,fma")]
 pub(super) fn task_lab(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &LabKernel, bgr: bool) {
     let k = *k;
-    for_blocks!(src, dst, 24, 0.0f32, |s| {
-        let mut ch = deinterleave_f32(s);
+    let inv_white = match &k.lab {
+        Some((w, _)) => w.map(|c| 1.0 / c),
+        None => [1.0; 3],
+    };
+    for_blocks!(src, dst, 48, 0.0f32, |s| {
+        let [a, b] = bytemuck::cast_ref::<[f32; 48], [[f32; 24]; 2]>(s);
+        let [mut p, mut q] = [deinterleave_f32(a), deinterleave_f32(b)];
         if bgr {
-            ch.swap(0, 2);
+            p.swap(0, 2);
+            q.swap(0, 2);
         }
-        interleave_f32(kernel_lab(&k, ch))
+        let v = kernel_lab(&k, inv_white, [p[0], p[1], p[2], q[0], q[1], q[2]]);
+        bytemuck::cast::<[[f32; 24]; 2], [f32; 48]>([
+            interleave_f32([v[0], v[1], v[2]]),
+            interleave_f32([v[3], v[4], v[5]]),
+        ])
     });
 }

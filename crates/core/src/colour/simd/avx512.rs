@@ -637,7 +637,7 @@ pub(super) fn task_f32(
 
 // ---- float32 XYZ and L*a*b* ----------------------------------------------
 
-/// `log2 x` for finite `x > 0`: exponent and mantissa in [√½, √2), then
+/// `log2 x` for `x > 0` (`+inf` and NaN as they are): exponent and mantissa in [√½, √2), then
 /// `ln m = 2 atanh((m - 1)/(m + 1))` by its series to s⁹ (|s| <= 0.172,
 /// truncation 4e-10).
 #[inline]
@@ -659,15 +659,19 @@ fn log2(x: __m512) -> __m512 {
     let p = _mm512_fmadd_ps(p, s2, _mm512_set1_ps(1.0 / 3.0));
     let p = _mm512_fmadd_ps(p, s2, one);
     // log2 x = e + 2 s p / ln 2.
-    _mm512_fmadd_ps(
+    let r = _mm512_fmadd_ps(
         _mm512_mul_ps(s, p),
         _mm512_set1_ps(2.0 * std::f32::consts::LOG2_E),
         e,
-    )
+    );
+    // +inf and NaN as they are (not through getmant's special cases).
+    let special = _mm512_cmp_ps_mask::<_CMP_NLT_UQ>(x, _mm512_set1_ps(f32::INFINITY));
+    _mm512_mask_mov_ps(r, special, x)
 }
 
 /// `2^t`: `2^n` times `e^(f ln 2)` for the nearest integer `n` and
-/// |f| <= ½ (Taylor to the 7th power, truncation 6e-9).
+/// |f| <= ½ (Taylor to the 7th power, truncation 6e-9); `+inf` for
+/// `+inf`, 0 for `-inf`, NaN for NaN (set apart: `t - n` is NaN there).
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vbmi")]
 fn exp2(t: __m512) -> __m512 {
@@ -685,7 +689,11 @@ fn exp2(t: __m512) -> __m512 {
     ] {
         p = _mm512_fmadd_ps(p, u, _mm512_set1_ps(c));
     }
-    _mm512_scalef_ps(p, n)
+    let r = _mm512_scalef_ps(p, n);
+    // max(0, t) is t for NaN (the second operand), +inf and 0 for -inf.
+    let special =
+        _mm512_cmp_ps_mask::<_CMP_NLT_UQ>(_mm512_abs_ps(t), _mm512_set1_ps(f32::INFINITY));
+    _mm512_mask_mov_ps(r, special, _mm512_max_ps(_mm512_setzero_ps(), t))
 }
 
 /// `x` with the sign of `sign`.

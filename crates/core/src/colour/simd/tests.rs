@@ -152,6 +152,66 @@ fn lab_path_is_within_1e5_of_the_scalar_path() {
     }
 }
 
+/// The vector XYZ / L*a*b* path on NaN, the infinities and values whose
+/// powers overflow: the scalar path's NaN and infinities, lane for lane
+/// (the AVX2 kernel turned NaN and +inf into 2^127-sized numbers once).
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn lab_path_keeps_nan_infinity_and_overflow() {
+    if !(avx512::available() || avx2::available()) {
+        eprintln!("skipping: neither AVX-512 nor AVX2 here");
+        return;
+    }
+    let special = [
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        1e30,
+        -1e30,
+        3e38,
+        f32::MAX,
+        2e16,
+        0.5,
+        0.0,
+    ];
+    // Every pair of specials in two channels, the third 0.5, every order.
+    let mut px = Vec::new();
+    for a in special {
+        for b in special {
+            px.extend([a, b, 0.5, 0.5, a, b, b, 0.5, a]);
+        }
+    }
+    let n = px.len() / 3;
+    let f = ndarray::Array3::from_shape_vec((1, n, 3), px).unwrap();
+    for space in ["xyz", "lab"] {
+        for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
+            for encoding in [None, Some(Encoding::Srgb)] {
+                let conv = Conversion {
+                    space: space.parse().unwrap(),
+                    preset,
+                    order: Order::Rgb,
+                    encoding,
+                };
+                let img = ImageView::F32(f.view());
+                let (Some(Image::F32(fast)), Image::F32(want)) =
+                    (convert(&img, &conv).unwrap(), slow(img, &conv))
+                else {
+                    panic!("{conv:?}: no float output")
+                };
+                for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
+                    let input = &f.as_slice().unwrap()[3 * (i / 3)..3 * (i / 3) + 3];
+                    let same = if y.is_finite() {
+                        x.is_finite() && (x - y).abs() <= 1e-5 * y.abs().max(100.0)
+                    } else {
+                        x.is_nan() == y.is_nan() && (y.is_nan() || x == y)
+                    };
+                    assert!(same, "{conv:?}: pixel {input:?}: {x} vs the scalar {y}");
+                }
+            }
+        }
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 fn simd_agrees(at: Level, level: &str) {
     let f = |image: &ImageView<'_>, conv: &Conversion| {
