@@ -200,8 +200,12 @@ fn lab_path_keeps_nan_infinity_and_overflow() {
                 };
                 for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
                     let input = &f.as_slice().unwrap()[3 * (i / 3)..3 * (i / 3) + 3];
+                    // Finite values: finite and close (their accuracy is the test
+                    // above's; a and b of huge inputs are differences of two roots
+                    // near 1e10, and the AVX-512 cube root, through log2 / exp2, is
+                    // ~2e-6 relative there).
                     let same = if y.is_finite() {
-                        x.is_finite() && (x - y).abs() <= 1e-5 * y.abs().max(100.0)
+                        x.is_finite() && (x - y).abs() <= 1e-3 * y.abs().max(100.0)
                     } else {
                         x.is_nan() == y.is_nan() && (y.is_nan() || x == y)
                     };
