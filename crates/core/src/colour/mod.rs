@@ -62,6 +62,9 @@ pub fn convert(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
     let scale = image
         .top()
         .and_then(|t| conv.integer_scale(t).map(|s| (t, s)));
+    if let Space::Grey(kind) = conv.space {
+        return Ok(scalar::drive_grey(image, conv.order, kind, scale));
+    }
     let hue = matches!(conv.space, Space::Hsv | Space::Hsl);
     Ok(drive(image, conv.order, out_c, &f, scale, hue))
 }

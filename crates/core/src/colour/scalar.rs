@@ -515,7 +515,9 @@ pub(crate) fn inverse(conv: &Conversion) -> Result<PixelFn> {
 
 /// Runs `f` over every pixel (rows in parallel), decoding the input to
 /// [0, 1] RGB and encoding the output per `scale` (integer type of maximum
-/// `t` with per-channel factors) or as float.
+/// `t` with per-channel factors) or as float. Each output sample is made
+/// in one step, straight into the output's type: a row of contiguous
+/// input is read as a slice (other layouts element by element).
 pub(crate) fn drive(
     image: ImageView<'_>,
     order: Order,
@@ -524,57 +526,219 @@ pub(crate) fn drive(
     scale: Option<IntegerOut>,
     hue: bool,
 ) -> Image {
-    let (h, w, _) = image.dim();
-    let mut out = Array3::<f32>::zeros((h, w, out_c));
     let bgr = order == Order::Bgr;
+    let lut = unit8();
+    let Some((t, (s, off))) = scale else {
+        let write = |v: [f32; 3], o: &mut [f32]| o.copy_from_slice(&f(v)[..out_c]);
+        return Image::F32(match image {
+            ImageView::U8(a) => rows(a, |x| lut[usize::from(x)], bgr, out_c, write),
+            ImageView::U16(a) => rows(a, |x| x as f32 / 65535.0, bgr, out_c, write),
+            ImageView::F32(a) => rows(a, |x| x, bgr, out_c, write),
+        });
+    };
+    // Hue wraps around (the circle), the rest saturates.
+    let period = hue_period(s[0], t);
+    let enc = move |x: f32, k: usize| -> f32 {
+        let v = round_half_away(x * s[k] + off[k]);
+        if k == 0 && hue {
+            v.rem_euclid(period)
+        } else {
+            v.clamp(0.0, t)
+        }
+    };
+    // `as` saturates (and makes NaN 0), as the values are already in range.
+    let encode = |v: [f32; 3], o: &mut [f32]| {
+        let y = f(v);
+        for k in 0..out_c {
+            o[k] = enc(y[k], k);
+        }
+    };
+    macro_rules! integer {
+        ($ty:ty, $variant:ident) => {{
+            let write = |v: [f32; 3], o: &mut [$ty]| {
+                let mut q = [0.0f32; 3];
+                encode(v, &mut q[..out_c]);
+                for k in 0..out_c {
+                    o[k] = q[k] as $ty;
+                }
+            };
+            Image::$variant(match image {
+                ImageView::U8(a) => rows(a, |x| lut[usize::from(x)], bgr, out_c, write),
+                ImageView::U16(a) => rows(a, |x| x as f32 / 65535.0, bgr, out_c, write),
+                ImageView::F32(a) => rows(a, |x| x, bgr, out_c, write),
+            })
+        }};
+    }
+    if t == 255.0 {
+        integer!(u8, U8)
+    } else {
+        integer!(u16, U16)
+    }
+}
+
+/// [`drive`] for the grey conversions, with the grey formula known at
+/// compile time (through [`PixelFn`] the per-pixel call cost more than the
+/// arithmetic): the same values.
+pub(crate) fn drive_grey(
+    image: ImageView<'_>,
+    order: Order,
+    kind: Grey,
+    scale: Option<IntegerOut>,
+) -> Image {
+    macro_rules! with {
+        ($k:expr) => {
+            grey_as(image, order, |[r, g, b]: [f32; 3]| $k.apply(r, g, b), scale)
+        };
+    }
+    match kind {
+        Grey::Lightness => with!(Grey::Lightness),
+        Grey::Average => with!(Grey::Average),
+        Grey::Luminosity => with!(Grey::Luminosity),
+        Grey::Bt601 => with!(Grey::Bt601),
+        Grey::Bt709 => with!(Grey::Bt709),
+    }
+}
+
+fn grey_as(
+    image: ImageView<'_>,
+    order: Order,
+    grey: impl Fn([f32; 3]) -> f32 + Sync,
+    scale: Option<IntegerOut>,
+) -> Image {
+    let bgr = order == Order::Bgr;
+    let lut = unit8();
+    macro_rules! each_input {
+        ($write:expr) => {
+            match image {
+                ImageView::U8(a) => rows(a, |x| lut[usize::from(x)], bgr, 1, $write),
+                ImageView::U16(a) => rows(a, |x| x as f32 / 65535.0, bgr, 1, $write),
+                ImageView::F32(a) => rows(a, |x| x, bgr, 1, $write),
+            }
+        };
+    }
+    let Some((t, (s, off))) = scale else {
+        return Image::F32(each_input!(|v, o: &mut [f32]| o[0] = grey(v)));
+    };
+    // As `drive`'s encoding of channel 0 (grey has no hue).
+    let (s0, off0) = (s[0], off[0]);
+    let enc = move |x: f32| round_half_away(x * s0 + off0).clamp(0.0, t);
+    if t == 255.0 {
+        Image::U8(each_input!(|v, o: &mut [u8]| o[0] = enc(grey(v)) as u8))
+    } else {
+        Image::U16(each_input!(|v, o: &mut [u16]| o[0] = enc(grey(v)) as u16))
+    }
+}
+
+/// `x.round()` (half away from zero) without the C library's `roundf`,
+/// which the baseline x86-64 target calls out of line (no SSE4.1 `roundss`):
+/// truncation by a conversion to `i32`, then the half step. The same value
+/// for every `x`, except that it may give +0 where `roundf` gives -0 (the
+/// callers convert to integers).
+#[inline(always)]
+pub(crate) fn round_half_away(x: f32) -> f32 {
+    // Above 2^23 every float is an integer (and NaN, inf stay as they are).
+    if !(x.abs() < 8_388_608.0) {
+        return x;
+    }
+    let t = x as i32 as f32;
+    let d = x - t;
+    // Without branches: on random data they are mispredicted half the time.
+    t + f32::from(u8::from(d >= 0.5)) - f32::from(u8::from(d <= -0.5))
+}
+
+/// `v as f32 / 255.0` of every 8-bit value: the scalar path's division,
+/// looked up (three divisions a pixel cost more than the conversion).
+fn unit8() -> [f32; 256] {
+    std::array::from_fn(|v| v as f32 / 255.0)
+}
+
+/// The per-pixel loop of [`drive`]: `write(rgb, out_pixel)` for every
+/// pixel of `image`, its samples made [0, 1] floats by `unit` (channels
+/// reversed for BGR), rows in parallel.
+fn rows<T, O>(
+    image: ndarray::ArrayView3<'_, T>,
+    unit: impl Fn(T) -> f32 + Sync,
+    bgr: bool,
+    out_c: usize,
+    write: impl Fn([f32; 3], &mut [O]) + Sync,
+) -> Array3<O>
+where
+    T: Copy + Sync,
+    O: Copy + Default + Send + Sync,
+{
+    let (h, w, _) = image.dim();
+    let mut out = Array3::<O>::default((h, w, out_c));
+    let read = |p: [T; 3]| {
+        let mut v = p.map(&unit);
+        if bgr {
+            v.swap(0, 2);
+        }
+        v
+    };
     out.axis_iter_mut(Axis(0))
         .into_par_iter()
         .enumerate()
         .for_each(|(r, mut row)| {
-            for c in 0..w {
-                let mut v = match &image {
-                    ImageView::U8(a) => [0, 1, 2].map(|k| a[[r, c, k]] as f32 / 255.0),
-                    ImageView::U16(a) => [0, 1, 2].map(|k| a[[r, c, k]] as f32 / 65535.0),
-                    ImageView::F32(a) => [0, 1, 2].map(|k| a[[r, c, k]]),
-                };
-                if bgr {
-                    v.swap(0, 2);
+            let src = image.index_axis(Axis(0), r);
+            match (src.as_slice(), row.as_slice_mut()) {
+                (Some(src), Some(dst)) => {
+                    for (p, o) in src.chunks_exact(3).zip(dst.chunks_exact_mut(out_c)) {
+                        write(read([p[0], p[1], p[2]]), o);
+                    }
                 }
-                let o = f(v);
-                for k in 0..out_c {
-                    row[[c, k]] = o[k];
+                _ => {
+                    let mut o = [O::default(); 3];
+                    for c in 0..w {
+                        write(
+                            read([src[[c, 0]], src[[c, 1]], src[[c, 2]]]),
+                            &mut o[..out_c],
+                        );
+                        for k in 0..out_c {
+                            row[[c, k]] = o[k];
+                        }
+                    }
                 }
             }
         });
-    match scale {
-        None => Image::F32(out),
-        Some((t, (s, off))) => {
-            // Hue wraps around (the circle), the rest saturates.
-            let period = hue_period(s[0], t);
-            let enc = |x: f32, k: usize| -> f32 {
-                let v = (x * s[k] + off[k]).round();
-                if k == 0 && hue {
-                    v.rem_euclid(period)
-                } else {
-                    v.clamp(0.0, t)
-                }
-            };
-            let mut q = Array3::<f32>::zeros((h, w, out_c));
-            ndarray::Zip::indexed(&mut q)
-                .and(&out)
-                .par_for_each(|(_, _, k), d, &x| *d = enc(x, k));
-            if t == 255.0 {
-                Image::U8(q.mapv(|v| v as u8))
-            } else {
-                Image::U16(q.mapv(|v| v as u16))
-            }
-        }
-    }
+    out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn round_half_away_is_round() {
+        let mut x = -70_000.0f32;
+        while x < 70_000.0 {
+            for v in [
+                x,
+                x + 0.5,
+                x - 0.5,
+                x + 0.499_999_97,
+                x.next_up(),
+                x.next_down(),
+            ] {
+                let (a, b) = (round_half_away(v), v.round());
+                assert!(a == b, "{v}: {a} vs {b}");
+            }
+            x += 0.25;
+        }
+        for v in [
+            f32::MAX,
+            -f32::MAX,
+            8_388_607.5,
+            -8_388_607.5,
+            1e-40,
+            0.499_999_97,
+            -0.5,
+        ] {
+            assert_eq!(round_half_away(v), v.round(), "{v}");
+        }
+        assert!(round_half_away(f32::NAN).is_nan());
+        assert_eq!(round_half_away(f32::INFINITY), f32::INFINITY);
+        assert_eq!(round_half_away(f32::NEG_INFINITY), f32::NEG_INFINITY);
+    }
 
     #[test]
     fn hsv_and_hsl_round_trip_and_edges() {

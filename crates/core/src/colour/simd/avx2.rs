@@ -543,10 +543,11 @@ macro_rules! each_int {
 /// and `x⁴`, three multiply-adds deep where Horner's rule is `d`.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn estrin(c: &[f32], x: V) -> V {
+fn estrin<const D: usize>(c: &[f32; D], x: V) -> V {
+    const { assert!(D <= 8, "estrin: degree 7 at most") };
     // Coefficients lowest power first, padded with zeros to degree 7.
     let mut a = [0.0f32; 8];
-    for (k, v) in c.iter().rev().enumerate().take(8) {
+    for (k, v) in c.iter().rev().enumerate() {
         a[k] = *v;
     }
     let [a0, a1, a2, a3, a4, a5, a6, a7] = a.map(|v| _mm256_set1_ps(v));
@@ -561,13 +562,15 @@ fn estrin(c: &[f32], x: V) -> V {
     each!(|i| _mm256_fmadd_ps(hi[i], x4[i], lo[i]))
 }
 
-/// `log2 x` for `x > 0` (NaN stays NaN; `+inf` gives 128, which [`exp2`]
-/// of any multiple above 1 turns back into `+inf`): the exponent and the
-/// mantissa `m` in [√½, √2) from the bits, then `log2 m = (m - 1) P(m -
-/// 1)` with a degree-7 polynomial fitted (least squares, reweighted towards
-/// minimax) to `log2(1 + x) / x` on [√½ - 1, √2 - 1]: within 6e-8 absolute
-/// with its f32 coefficients. No division (the `atanh` form's division was
-/// the longest step on processors that split 256-bit operations).
+/// `log2 x` for normal `x > 0` (here the sRGB decode's `y >= 0.052`; 0 and
+/// subnormals give about -127; NaN stays NaN; `+inf` gives 128, which
+/// [`exp2`] of any multiple above 1 turns back into `+inf`): the exponent
+/// and the mantissa `m` in [√½, √2) from the bits, then `log2 m = (m - 1)
+/// P(m - 1)` with a degree-7 polynomial fitted (least squares, reweighted
+/// towards minimax) to `log2(1 + x) / x` on [√½ - 1, √2 - 1] (6e-8
+/// absolute in exact arithmetic, 1.2e-7 evaluated in f32). No division (the
+/// `atanh` form's division was the longest step on processors that split
+/// 256-bit operations).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn log2(x: V) -> V {
@@ -598,7 +601,8 @@ fn log2(x: V) -> V {
 /// `2^t` for `t >= -125` (below: `2^-125`), `+inf` from 128 up, NaN for
 /// NaN: `2^n` for the nearest integer `n` (built in the exponent bits, as
 /// `2^(n-1) 2` so that `n = 128` stays in range) times `2^f`, |f| <= ½, by
-/// a degree-6 polynomial fitted as [`log2`]'s (within 2e-8 relative).
+/// a degree-6 polynomial fitted as [`log2`]'s (2e-8 relative in exact
+/// arithmetic, 1.7e-7 evaluated in f32).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn exp2(t: V) -> V {
@@ -651,11 +655,13 @@ fn srgb_decode(v: V) -> V {
     })
 }
 
-/// The cube root of `t > 0` (`+inf` stays `+inf`): `r = t^(-1/3)` from the
-/// bits (`K - bits / 3`, a few per cent off), three Newton steps `r <- r
-/// (4 - t r³) / 3` (no division), then `y = t r²` and one Newton step on
-/// `y` itself, `y + (t - y³) r² / 3`, which takes it from 9e-7 to 8e-8
-/// relative of the exact root (`f32::cbrt`: 6e-8), measured over [ε, 1e37].
+/// The cube root of normal `t > 0` (`+inf` stays `+inf`; 0, subnormal,
+/// negative and NaN `t` give garbage, which [`kernel_lab`] never keeps:
+/// they take the line below ε): `r = t^(-1/3)` from the bits (`K - bits /
+/// 3`, up to 8 % off), three Newton steps `r <- r (4 - t r³) / 3` (no
+/// division), then `y = t r²` and one Newton step on `y` itself, `y + (t -
+/// y³) r² / 3`, which takes it from 9e-7 to 8e-8 relative of the exact
+/// root (`f32::cbrt`: 6e-8), measured over [ε, f32::MAX].
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn cbrt(t: V) -> V {
@@ -669,8 +675,12 @@ fn cbrt(t: V) -> V {
     ))));
     let four = _mm256_set1_ps(4.0);
     for _ in 0..3 {
-        let r3 = each!(|i| _mm256_mul_ps(_mm256_mul_ps(r[i], r[i]), r[i]));
-        let f = each!(|i| _mm256_fnmadd_ps(t[i], r3[i], four));
+        // t r times r², not t times r³: r³ is subnormal for t above ~8e37,
+        // which a flush-to-zero mode (set by some libraries in a process)
+        // would make 0.
+        let tr = each!(|i| _mm256_mul_ps(t[i], r[i]));
+        let r2 = each!(|i| _mm256_mul_ps(r[i], r[i]));
+        let f = each!(|i| _mm256_fnmadd_ps(tr[i], r2[i], four));
         r = each!(|i| _mm256_mul_ps(_mm256_mul_ps(r[i], f[i]), third));
     }
     let r2 = each!(|i| _mm256_mul_ps(r[i], r[i]));

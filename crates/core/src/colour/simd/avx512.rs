@@ -664,7 +664,8 @@ fn log2(x: __m512) -> __m512 {
         _mm512_set1_ps(2.0 * std::f32::consts::LOG2_E),
         e,
     );
-    // +inf and NaN as they are (not through getmant's special cases).
+    // +inf and NaN as they are (getexp / getmant give them too; this does
+    // not depend on their special cases).
     let special = _mm512_cmp_ps_mask::<_CMP_NLT_UQ>(x, _mm512_set1_ps(f32::INFINITY));
     _mm512_mask_mov_ps(r, special, x)
 }

@@ -1,12 +1,13 @@
-//! The SIMD paths of the hot conversions (HSV, HSL, Y'CbCr; XYZ and
-//! L*a*b* on AVX-512) on contiguous 8-bit and float32 images: the kernel
+//! The SIMD paths of the hot conversions (HSV, HSL, Y'CbCr; float XYZ
+//! and L*a*b* on AVX-512 or AVX2) on contiguous 8-bit and float32 images: the kernel
 //! descriptions, the choice of level (AVX-512, AVX2, or the portable
 //! lane-blocked path), the output buffers and the parallel dispatch. The
 //! kernels themselves are in `portable.rs`, `avx2.rs` and `avx512.rs`,
 //! which depend on this module only, not on each other.
 //!
-//! Every path performs the scalar reference's operations ([`super::scalar`])
-//! in the same order, so float results are bit-identical to it; the 8-bit
+//! Every path but XYZ / L*a*b* performs the scalar reference's operations
+//! ([`super::scalar`]) in the same order, so float results are
+//! bit-identical to it (XYZ / L*a*b*: within 1e-5, see [`LabKernel`]); the 8-bit
 //! kernels work on 0..255 values and differ from it by at most one level,
 //! at rounding ties.
 //!
@@ -511,7 +512,8 @@ mod level {
 
     /// Linear or sRGB-encoded float RGB -> CIE XYZ, or on to L*a*b*: the
     /// formulas of [`crate::colour::scalar`] with the powers (the sRGB decode's 2.4 and
-    /// the cube root) from vector `log2` / `exp2` (relative error ~2e-7), so
+    /// the cube root) from vector `log2` / `exp2` (AVX-512) or fitted
+    /// polynomials and Newton steps (AVX2), relative error ~2e-7, so
     /// within ~1e-5 of the scalar path (tested), not bit-identical.
     #[derive(Debug, Clone, Copy)]
     pub(super) struct LabKernel {

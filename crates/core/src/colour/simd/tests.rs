@@ -105,7 +105,39 @@ fn avx512_path_agrees_with_the_scalar_path() {
     simd_agrees(Level::Avx512, "AVX-512");
 }
 
-/// The vector XYZ / L*a*b* path against the scalar formulas, every
+/// Every XYZ / L*a*b* kernel this processor can run (AVX2, and AVX-512
+/// where present), each called directly on the whole of `image` (which
+/// `convert` would send to the best one only), with its name.
+#[cfg(target_arch = "x86_64")]
+fn lab_kernels(image: &Array3<f32>, conv: &Conversion) -> Vec<(&'static str, Vec<f32>)> {
+    use std::mem::MaybeUninit;
+    let src = image.as_slice().unwrap();
+    let kernel = lab_kernel(conv).unwrap();
+    let bgr = conv.order == Order::Bgr;
+    let mut out = Vec::new();
+    for level in ["AVX2", "AVX-512"] {
+        let mut dst = vec![MaybeUninit::<f32>::uninit(); src.len()];
+        if level == "AVX2" && avx2::available() {
+            // SAFETY: `avx2::available()` was checked.
+            unsafe { avx2::task_lab(src, &mut dst, &kernel, bgr) }
+        } else if level == "AVX-512" && avx512::available() {
+            // SAFETY: `avx512::available()` was checked.
+            unsafe { avx512::task_lab(src, &mut dst, &kernel, bgr, false) }
+        } else {
+            continue;
+        }
+        // SAFETY: the kernels write every element of `dst`.
+        out.push((
+            level,
+            dst.into_iter()
+                .map(|v| unsafe { v.assume_init() })
+                .collect(),
+        ));
+    }
+    out
+}
+
+/// The vector XYZ / L*a*b* kernels against the scalar formulas, every
 /// preset, encoding and order, on a lattice with out-of-range values.
 #[cfg(target_arch = "x86_64")]
 #[test]
@@ -130,22 +162,21 @@ fn lab_path_is_within_1e5_of_the_scalar_path() {
                         order,
                         encoding,
                     };
-                    let img = ImageView::F32(f.view());
-                    let (Some(Image::F32(fast)), Image::F32(want)) =
-                        (convert(&img, &conv).unwrap(), slow(img, &conv))
-                    else {
+                    let Image::F32(want) = slow(ImageView::F32(f.view()), &conv) else {
                         panic!("{conv:?}: no float output")
                     };
-                    let mut worst = 0.0f32;
-                    for (x, y) in fast.iter().zip(want.iter()) {
-                        // Relative to the channel's scale (L: 100, XYZ: 1).
-                        let scale = if space == "lab" { 100.0 } else { 1.0 };
-                        let e = (x - y).abs() / y.abs().max(scale);
-                        assert!(e.is_finite(), "{conv:?}: {x} vs {y}");
-                        worst = worst.max(e);
+                    for (level, fast) in lab_kernels(&f, &conv) {
+                        let mut worst = 0.0f32;
+                        for (x, y) in fast.iter().zip(want.iter()) {
+                            // Relative to the channel's scale (L: 100, XYZ: 1).
+                            let scale = if space == "lab" { 100.0 } else { 1.0 };
+                            let e = (x - y).abs() / y.abs().max(scale);
+                            assert!(e.is_finite(), "{level} {conv:?}: {x} vs {y}");
+                            worst = worst.max(e);
+                        }
+                        assert!(worst < 1e-5, "{level} {conv:?}: worst {worst}");
+                        eprintln!("{level} {space} {preset:?} {encoding:?}: worst {worst:.2e}");
                     }
-                    assert!(worst < 1e-5, "{conv:?}: worst {worst}");
-                    eprintln!("{space} {preset:?} {encoding:?}: worst {worst:.2e}");
                 }
             }
         }
@@ -154,7 +185,8 @@ fn lab_path_is_within_1e5_of_the_scalar_path() {
 
 /// The vector XYZ / L*a*b* path on NaN, the infinities and values whose
 /// powers overflow: the scalar path's NaN and infinities, lane for lane
-/// (the AVX2 kernel turned NaN and +inf into 2^127-sized numbers once).
+/// (the AVX2 kernel turned NaN and +inf into 2^127-sized numbers once),
+/// every kernel this processor can run.
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn lab_path_keeps_nan_infinity_and_overflow() {
@@ -171,6 +203,9 @@ fn lab_path_keeps_nan_infinity_and_overflow() {
         3e38,
         f32::MAX,
         2e16,
+        // Decoded into the last binade below overflow, 2^127..2^128.
+        1e16,
+        -5e15,
         0.5,
         0.0,
     ];
@@ -192,24 +227,26 @@ fn lab_path_keeps_nan_infinity_and_overflow() {
                     order: Order::Rgb,
                     encoding,
                 };
-                let img = ImageView::F32(f.view());
-                let (Some(Image::F32(fast)), Image::F32(want)) =
-                    (convert(&img, &conv).unwrap(), slow(img, &conv))
-                else {
+                let Image::F32(want) = slow(ImageView::F32(f.view()), &conv) else {
                     panic!("{conv:?}: no float output")
                 };
-                for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
-                    let input = &f.as_slice().unwrap()[3 * (i / 3)..3 * (i / 3) + 3];
-                    // Finite values: finite and close (their accuracy is the test
-                    // above's; a and b of huge inputs are differences of two roots
-                    // near 1e10, and the AVX-512 cube root, through log2 / exp2, is
-                    // ~2e-6 relative there).
-                    let same = if y.is_finite() {
-                        x.is_finite() && (x - y).abs() <= 1e-3 * y.abs().max(100.0)
-                    } else {
-                        x.is_nan() == y.is_nan() && (y.is_nan() || x == y)
-                    };
-                    assert!(same, "{conv:?}: pixel {input:?}: {x} vs the scalar {y}");
+                for (level, fast) in lab_kernels(&f, &conv) {
+                    for (i, (x, y)) in fast.iter().zip(want.iter()).enumerate() {
+                        let input = &f.as_slice().unwrap()[3 * (i / 3)..3 * (i / 3) + 3];
+                        // Finite values: finite and close (their accuracy is the test
+                        // above's; a and b of huge inputs are differences of two roots
+                        // near 1e10, and the AVX-512 cube root, through log2 / exp2, is
+                        // ~2e-6 relative there).
+                        let same = if y.is_finite() {
+                            x.is_finite() && (x - y).abs() <= 1e-3 * y.abs().max(100.0)
+                        } else {
+                            x.is_nan() == y.is_nan() && (y.is_nan() || x == y)
+                        };
+                        assert!(
+                            same,
+                            "{level} {conv:?}: pixel {input:?}: {x} vs the scalar {y}"
+                        );
+                    }
                 }
             }
         }
