@@ -60,6 +60,10 @@ def main():
         ("YCrCb float32", pair(cv2.COLOR_RGB2YCrCb, "ycbcr", img32), lambda: skc.rgb2ycbcr(img32)),
         ("HLS float32", pair(cv2.COLOR_RGB2HLS, "hsl", img32), None),
         ("Lab float32 (sRGB)", pair(cv2.COLOR_RGB2Lab, "lab", img32, encoding="srgb"), lambda: skc.rgb2lab(img32)),
+        # The scalar per-pixel path (no SIMD kernel yet).
+        ("grey uint8", pair(cv2.COLOR_RGB2GRAY, "grey", img8), None),
+        ("grey float32", pair(cv2.COLOR_RGB2GRAY, "grey", img32), lambda: skc.rgb2gray(img32)),
+        ("Lab uint8 (sRGB)", pair(cv2.COLOR_RGB2Lab, "lab", img8, encoding="srgb"), None),
     ]
     print(f"{'':<20} {'allocating':^31} {'preallocated (dst= / out=)':^31}")
     print(f"{'conversion':<20} {'OpenCV':>8} {'ours':>8} {'ratio':>7} {'Gpx/s':>6} "
