@@ -518,26 +518,18 @@ type V = [__m256; LAB_N];
 /// through `array::map`'s closures, ran the chains one after another: 1.9x
 /// slower on the first Zen.)
 macro_rules! each {
-    (|$i:ident| $e:expr) => {{
-        let mut out = [_mm256_setzero_ps(); LAB_N];
+    (|$i:ident| $e:expr) => {
+        each!(_mm256_setzero_ps(), |$i| $e)
+    };
+    // Integer vectors: `each!(_mm256_setzero_si256(), |i| ...)`.
+    ($zero:expr, |$i:ident| $e:expr) => {{
+        let mut out = [$zero; LAB_N];
         for $i in 0..LAB_N {
             out[$i] = $e;
         }
         out
     }};
 }
-
-/// [`each!`] for integer vectors.
-macro_rules! each_int {
-    (|$i:ident| $e:expr) => {{
-        let mut out = [_mm256_setzero_si256(); LAB_N];
-        for $i in 0..LAB_N {
-            out[$i] = $e;
-        }
-        out
-    }};
-}
-
 /// The polynomial `c[0] x^(d) + ... + c[d]` (highest power first, `d` up
 /// to 7) by Estrin's scheme: pairs `c[k] x + c[k+1]`, combined with `x²`
 /// and `x⁴`, three multiply-adds deep where Horner's rule is `d`.
@@ -584,10 +576,12 @@ fn log2(x: V) -> V {
         -0.721_357_17,
         1.442_694_8,
     ];
-    let bits = each_int!(|i| _mm256_castps_si256(x[i]));
+    let bits = each!(_mm256_setzero_si256(), |i| _mm256_castps_si256(x[i]));
     // The exponent of x / √½, so that the mantissa left is in [√½, √2).
     let sqrt_half = _mm256_set1_epi32(0x3f35_04f3);
-    let e = each_int!(|i| _mm256_srai_epi32::<23>(_mm256_sub_epi32(bits[i], sqrt_half)));
+    let e = each!(_mm256_setzero_si256(), |i| _mm256_srai_epi32::<23>(
+        _mm256_sub_epi32(bits[i], sqrt_half)
+    ));
     let one = _mm256_set1_ps(1.0);
     let t = each!(|i| _mm256_sub_ps(
         _mm256_castsi256_ps(_mm256_sub_epi32(bits[i], _mm256_slli_epi32::<23>(e[i]))),
