@@ -21,6 +21,9 @@ fn bench_colour(c: &mut Criterion) {
         ("hsv", Preset::Default),
         ("ycbcr", Preset::OpenCv),
         ("hsl", Preset::OpenCv),
+        ("grey-bt601", Preset::Default),
+        ("grey-lightness", Preset::Default),
+        ("lab", Preset::OpenCv),
     ] {
         let conv = Conversion {
             space: space.parse().unwrap(),

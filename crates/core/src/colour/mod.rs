@@ -17,7 +17,7 @@ pub use types::*;
 use crate::error::{Error, Result};
 use ndarray::{Array3, Axis};
 use rayon::prelude::*;
-use scalar::{drive, forward, inverse};
+use scalar::inverse;
 
 fn check(img: &ImageView<'_>, channels: usize, what: &str) -> Result<()> {
     let (_, _, c) = img.dim();
@@ -53,20 +53,7 @@ pub fn convert(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
     if let Some(out) = simd::convert(&image, conv)? {
         return Ok(out);
     }
-    let out_c = if matches!(conv.space, Space::Grey(_)) {
-        1
-    } else {
-        3
-    };
-    let f = forward(conv)?;
-    let scale = image
-        .top()
-        .and_then(|t| conv.integer_scale(t).map(|s| (t, s)));
-    if let Space::Grey(kind) = conv.space {
-        return Ok(scalar::drive_grey(image, conv.order, kind, scale));
-    }
-    let hue = matches!(conv.space, Space::Hsv | Space::Hsl);
-    Ok(drive(image, conv.order, out_c, &f, scale, hue))
+    scalar::convert(image, conv)
 }
 
 /// As [`convert`], writing into `out`, which must have the shape and the

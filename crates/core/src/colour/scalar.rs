@@ -409,11 +409,38 @@ pub(crate) type PixelFn = Box<dyn Fn([f32; 3]) -> [f32; 3] + Send + Sync>;
 /// Integer output: the type's maximum, then per-channel scale and offset.
 pub(crate) type IntegerOut = (f32, ([f32; 3], [f32; 3]));
 
+/// The per-pixel path of [`super::convert`], for every input and space.
+pub(crate) fn convert(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
+    let scale = image
+        .top()
+        .and_then(|t| conv.integer_scale(t).map(|s| (t, s)));
+    if let Space::Grey(kind) = conv.space {
+        return Ok(drive_grey(image, conv.order, kind, scale));
+    }
+    // 8-bit samples sRGB-decoded by a table of the 256 values (the same
+    // values: the decode is a function of the sample alone).
+    let decode8 = matches!(image, ImageView::U8(_)) && decodes_input(conv);
+    let f = forward(conv, decode8)?;
+    let hue = matches!(conv.space, Space::Hsv | Space::Hsl);
+    Ok(drive(image, conv.order, 3, &f, scale, hue, decode8))
+}
+
+/// Whether the forward conversion begins with the sRGB decode of each sample.
+fn decodes_input(conv: &Conversion) -> bool {
+    match conv.space {
+        Space::LinearRgb => true,
+        Space::Xyz | Space::Lab => conv.encoding() == Encoding::Srgb,
+        _ => false,
+    }
+}
+
 /// RGB in [0, 1] (RGB order) -> the float representation (hue in degrees
-/// for the default and OpenCV presets).
-pub(crate) fn forward(conv: &Conversion) -> Result<PixelFn> {
+/// for the default and OpenCV presets). With `decoded`, the input has been
+/// sRGB-decoded already where the conversion starts with the decode
+/// ([`decodes_input`]).
+fn forward(conv: &Conversion, decoded: bool) -> Result<PixelFn> {
     let preset = conv.preset;
-    let decode = conv.encoding() == Encoding::Srgb;
+    let decode = conv.encoding() == Encoding::Srgb && !decoded;
     let white = conv.white();
     let lk = conv.lab_constants();
     let hue_scale = if preset == Preset::Skimage {
@@ -447,6 +474,7 @@ pub(crate) fn forward(conv: &Conversion) -> Result<PixelFn> {
         Space::Opponent => Box::new(|v| OPPONENT.apply(v)),
         Space::NormalisedRgb => Box::new(|[r, g, b]| normalised_rgb(r, g, b)),
         Space::Grey(kind) => Box::new(move |[r, g, b]| [kind.apply(r, g, b), 0.0, 0.0]),
+        Space::LinearRgb if decoded => Box::new(|v| v),
         Space::LinearRgb => Box::new(|v| v.map(srgb_decode)),
         Space::Srgb => Box::new(|v| v.map(srgb_encode)),
         Space::Xyz => Box::new(move |v| {
@@ -517,7 +545,9 @@ pub(crate) fn inverse(conv: &Conversion) -> Result<PixelFn> {
 /// [0, 1] RGB and encoding the output per `scale` (integer type of maximum
 /// `t` with per-channel factors) or as float. Each output sample is made
 /// in one step, straight into the output's type: a row of contiguous
-/// input is read as a slice (other layouts element by element).
+/// input is read as a slice (other layouts element by element). With
+/// `decode8`, 8-bit samples are read sRGB-decoded (`f` then starts
+/// after the decode).
 pub(crate) fn drive(
     image: ImageView<'_>,
     order: Order,
@@ -525,9 +555,14 @@ pub(crate) fn drive(
     f: &PixelFn,
     scale: Option<IntegerOut>,
     hue: bool,
+    decode8: bool,
 ) -> Image {
     let bgr = order == Order::Bgr;
-    let lut = unit8();
+    let lut = if decode8 {
+        unit8().map(srgb_decode)
+    } else {
+        unit8()
+    };
     let Some((t, (s, off))) = scale else {
         let write = |v: [f32; 3], o: &mut [f32]| o.copy_from_slice(&f(v)[..out_c]);
         return Image::F32(match image {
@@ -706,6 +741,41 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The decode of 8-bit samples by table gives the values the float
+    /// path gives for `v / 255` (every 8-bit value in each channel).
+    #[test]
+    fn decoded_8bit_samples_are_the_float_path_values() {
+        let a8 = Array3::from_shape_fn((1, 256 * 3, 3), |(_, i, c)| {
+            [i % 256, (i * 7 + 3) % 256, (i * 101 + 5) % 256][c] as u8
+        });
+        let af = a8.mapv(|v| v as f32 / 255.0);
+        for (space, encoding) in [
+            ("linear-rgb", None),
+            ("xyz", Some(Encoding::Srgb)),
+            ("lab", Some(Encoding::Srgb)),
+            ("lab", None),
+        ] {
+            let conv = Conversion {
+                space: space.parse().unwrap_or_else(|e| panic!("{space}: {e}")),
+                preset: Preset::Default,
+                order: Order::Bgr,
+                encoding,
+            };
+            assert!(decodes_input(&conv) == (encoding.is_some() || space == "linear-rgb"));
+            let by_table =
+                convert(ImageView::U8(a8.view()), &conv).unwrap_or_else(|e| panic!("{e}"));
+            let by_formula =
+                convert(ImageView::F32(af.view()), &conv).unwrap_or_else(|e| panic!("{e}"));
+            let (Image::F32(x), Image::F32(y)) = (by_table, by_formula) else {
+                panic!("{space}: float outputs expected")
+            };
+            assert!(
+                x.iter().zip(&y).all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{space}"
+            );
+        }
+    }
 
     #[test]
     fn round_half_away_is_round() {

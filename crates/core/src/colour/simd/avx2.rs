@@ -19,8 +19,8 @@
 //! coefficients; they agree with the scalar path except where a value is
 //! within rounding noise of a half level (tested: at most 1 level).
 
-use super::{F32Kernel, LabKernel, U8Kernel};
-use crate::colour::scalar::Affine;
+use super::{F32Kernel, GreyKernel, LabKernel, U8Kernel};
+use crate::colour::scalar::{Affine, Grey};
 use std::arch::x86_64::*;
 use std::mem::MaybeUninit;
 
@@ -742,5 +742,114 @@ pub(super) fn task_lab(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &LabKernel,
             interleave_f32([v[0], v[1], v[2]]),
             interleave_f32([v[3], v[4], v[5]]),
         ])
+    });
+}
+
+// ---- grey -----------------------------------------------------------------
+
+/// `f32::max(a, b)`: the other operand where one is NaN.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn max_num(a: __m256, b: __m256) -> __m256 {
+    // maxps gives its second operand where either is NaN.
+    let m = _mm256_max_ps(a, b);
+    _mm256_blendv_ps(m, a, _mm256_cmp_ps::<_CMP_UNORD_Q>(b, b))
+}
+
+/// `f32::min(a, b)`, as [`max_num`].
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn min_num(a: __m256, b: __m256) -> __m256 {
+    let m = _mm256_min_ps(a, b);
+    _mm256_blendv_ps(m, a, _mm256_cmp_ps::<_CMP_UNORD_Q>(b, b))
+}
+
+/// [`Grey::apply`] of eight pixels, its operations in its order.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn grey8(kind: Grey, [r, g, b]: [__m256; 3]) -> __m256 {
+    let mul = |w: f32, x: __m256| _mm256_mul_ps(_mm256_set1_ps(w), x);
+    let dot = |w: [f32; 3]| _mm256_add_ps(_mm256_add_ps(mul(w[0], r), mul(w[1], g)), mul(w[2], b));
+    match kind {
+        Grey::Lightness => {
+            let max = max_num(max_num(r, g), b);
+            let min = min_num(min_num(r, g), b);
+            mul(0.5, _mm256_add_ps(max, min))
+        }
+        Grey::Average => _mm256_div_ps(_mm256_add_ps(_mm256_add_ps(r, g), b), _mm256_set1_ps(3.0)),
+        Grey::Luminosity => dot([0.21, 0.72, 0.07]),
+        Grey::Bt601 => dot(crate::standards::BT601),
+        Grey::Bt709 => dot(crate::standards::BT709),
+    }
+}
+
+/// `scalar::round_half_away` (`f32::round`): truncation, then the half step.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn round_half_away(x: __m256) -> __m256 {
+    let t = _mm256_round_ps::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(x);
+    let d = _mm256_sub_ps(x, t);
+    let one = _mm256_set1_ps(1.0);
+    let up = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(d, _mm256_set1_ps(0.5)), one);
+    let down = _mm256_and_ps(_mm256_cmp_ps::<_CMP_LE_OQ>(d, _mm256_set1_ps(-0.5)), one);
+    _mm256_sub_ps(_mm256_add_ps(t, up), down)
+}
+
+/// Grey of 8-bit RGB: 32 pixels (as `v / 255`, the scalar path's values)
+/// to 32 grey values.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn grey_block_u8(block: &[u8; 96], k: &GreyKernel) -> [[f32; 8]; 4] {
+    let ch = deinterleave_u8(block, k.bgr);
+    let (r, g, b) = (widen(ch[0]), widen(ch[1]), widen(ch[2]));
+    let c255 = _mm256_set1_ps(255.0);
+    let unit = |x: __m256| _mm256_div_ps(x, c255);
+    let mut out = [[0.0; 8]; 4];
+    for (q, o) in out.iter_mut().enumerate() {
+        let y = grey8(k.kind, [unit(r[q]), unit(g[q]), unit(b[q])]);
+        *o = bytemuck::cast(y);
+    }
+    out
+}
+
+/// One task of the grey kernel on 8-bit RGB `src` (32 pixels per step)
+/// to 8-bit grey, `round(x scale + offset)` clamped to 0..255.
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_grey_u8(
+    src: &[u8],
+    dst: &mut [MaybeUninit<u8>],
+    k: &GreyKernel,
+    (scale, offset): (f32, f32),
+) {
+    let (scale, offset) = (_mm256_set1_ps(scale), _mm256_set1_ps(offset));
+    let (zero, top) = (_mm256_setzero_ps(), _mm256_set1_ps(255.0));
+    for_blocks!(src => 96, dst => 32, 0u8, |s| {
+        let y = grey_block_u8(s, k).map(|v| {
+            let v: __m256 = bytemuck::cast(v);
+            let e = round_half_away(_mm256_add_ps(_mm256_mul_ps(v, scale), offset));
+            _mm256_min_ps(_mm256_max_ps(e, zero), top)
+        });
+        // Whole numbers in 0..255: the conversion and the packs are exact.
+        bytemuck::cast::<__m256i, [u8; 32]>(narrow(y))
+    });
+}
+
+/// As [`task_grey_u8`] to float grey.
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_grey_u8_f32(src: &[u8], dst: &mut [MaybeUninit<f32>], k: &GreyKernel) {
+    for_blocks!(src => 96, dst => 32, 0u8, |s| {
+        bytemuck::cast::<[[f32; 8]; 4], [f32; 32]>(grey_block_u8(s, k))
+    });
+}
+
+/// One task of the grey kernel on float RGB `src` (8 pixels per step).
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_grey_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &GreyKernel) {
+    for_blocks!(src => 24, dst => 8, 0.0f32, |s| {
+        let mut ch = deinterleave_f32(s);
+        if k.bgr {
+            ch.swap(0, 2);
+        }
+        bytemuck::cast::<__m256, [f32; 8]>(grey8(k.kind, ch))
     });
 }

@@ -19,11 +19,15 @@
 #![allow(unsafe_code)]
 
 /// Expands to the block loop over `$src` / `$dst` (blocks of `$n` samples,
-/// the tail padded with zeros) with `$block` applied to each block, inline.
+/// the tail padded with zeros) with `$block` applied to each block, inline;
+/// `$src => $n, $dst => $m`: blocks of `$n` input samples to `$m` outputs.
 macro_rules! for_blocks {
-    ($src:expr, $dst:expr, $n:expr, $zero:expr, |$s:ident| $block:expr) => {{
+    ($src:expr, $dst:expr, $n:expr, $zero:expr, |$s:ident| $block:expr) => {
+        for_blocks!($src => $n, $dst => $n, $zero, |$s| $block)
+    };
+    ($src:expr => $n:expr, $dst:expr => $m:expr, $zero:expr, |$s:ident| $block:expr) => {{
         let mut sc = $src.chunks_exact($n);
-        let mut dc = $dst.chunks_exact_mut($n);
+        let mut dc = $dst.chunks_exact_mut($m);
         for (s, d) in (&mut sc).zip(&mut dc) {
             let Ok($s) = <&[_; $n]>::try_from(s) else {
                 continue;
@@ -108,7 +112,7 @@ mod avx2;
 mod avx512;
 mod portable;
 
-use super::scalar::{Affine, hue_period};
+use super::scalar::{Affine, Grey, hue_period};
 use super::{Conversion, Image, ImageView, ImageViewMut, Order, Preset, Space};
 use crate::error::Result;
 use ndarray::Array3;
@@ -178,10 +182,26 @@ fn lab_kernel(conv: &Conversion) -> Option<LabKernel> {
     })
 }
 
+/// The grey kernel for `conv` and the encoding of 8-bit input (`None`:
+/// not grey, or no AVX2).
+#[cfg(target_arch = "x86_64")]
+fn grey_kernel(conv: &Conversion) -> Option<(GreyKernel, Option<(f32, f32)>)> {
+    let Space::Grey(kind) = conv.space else {
+        return None;
+    };
+    let bgr = conv.order == Order::Bgr;
+    let encode = conv.integer_scale(255.0).map(|(s, o)| (s[0], o[0]));
+    avx2::available().then_some((GreyKernel { kind, bgr }, encode))
+}
+
 /// `Some` when a fast path applies.
 pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
     let bgr = conv.order == Order::Bgr;
     let (h, w, _) = image.dim();
+    #[cfg(target_arch = "x86_64")]
+    if let Some((k, encode)) = grey_kernel(conv) {
+        return Ok(run_grey(image, &k, encode));
+    }
     #[cfg(target_arch = "x86_64")]
     if let (ImageView::F32(a), Some(k)) = (image, lab_kernel(conv))
         && let Some(src) = a.as_slice()
@@ -208,6 +228,11 @@ pub(super) fn convert_into(
     conv: &Conversion,
     out: &mut ImageViewMut<'_>,
 ) -> Result<bool> {
+    #[cfg(target_arch = "x86_64")]
+    if let Some((k, encode)) = grey_kernel(conv) {
+        let (h, w, _) = image.dim();
+        return Ok(out.dim() == (h, w, 1) && run_grey_into(image, out, &k, encode));
+    }
     if image.dim() != out.dim() {
         return Ok(false);
     }
@@ -310,6 +335,10 @@ fn simd_convert(
         }
         ImageView::U16(_) => None,
     }
+}
+
+fn grey_shaped<T>(v: Vec<T>, h: usize, w: usize) -> Array3<T> {
+    Array3::from_shape_vec((h, w, 1), v).unwrap_or_else(|_| unreachable!("length is h * w"))
 }
 
 pub(super) fn shaped<T>(v: Vec<T>, h: usize, w: usize) -> Array3<T> {
@@ -508,6 +537,105 @@ mod level {
                 // SAFETY: as above.
                 Level::Avx512 => unsafe { super::avx512::task_f32(s, d, kernel, bgr, stream) },
             });
+    }
+
+    /// A grey conversion: [`Grey::apply`]'s operations in its order, so
+    /// the same values as the scalar path (8-bit input read as `v / 255`).
+    #[derive(Debug, Clone, Copy)]
+    pub(super) struct GreyKernel {
+        pub kind: Grey,
+        pub bgr: bool,
+    }
+
+    /// Grey of contiguous 8-bit or float RGB `image` (`None`: not
+    /// contiguous, or 16-bit): 8-bit output for 8-bit input when `encode`
+    /// (the scale and offset of its one channel), float otherwise.
+    pub(super) fn run_grey(
+        image: &ImageView<'_>,
+        k: &GreyKernel,
+        encode: Option<(f32, f32)>,
+    ) -> Option<Image> {
+        let (h, w, _) = image.dim();
+        match (image, encode) {
+            (ImageView::U8(a), Some(e)) => {
+                let src = a.as_slice()?;
+                Some(Image::U8(grey_shaped(
+                    filled(h * w, |d| fill_grey_u8(src, d, k, e)),
+                    h,
+                    w,
+                )))
+            }
+            (ImageView::U8(a), None) => {
+                let src = a.as_slice()?;
+                Some(Image::F32(grey_shaped(
+                    filled(h * w, |d| fill_grey_u8_f32(src, d, k)),
+                    h,
+                    w,
+                )))
+            }
+            (ImageView::F32(a), _) => {
+                let src = a.as_slice()?;
+                Some(Image::F32(grey_shaped(
+                    filled(h * w, |d| fill_grey_f32(src, d, k)),
+                    h,
+                    w,
+                )))
+            }
+            (ImageView::U16(_), _) => None,
+        }
+    }
+
+    /// As [`run_grey`] into `out` (`false`: not contiguous, or not the
+    /// element type [`run_grey`] gives).
+    pub(super) fn run_grey_into(
+        image: &ImageView<'_>,
+        out: &mut ImageViewMut<'_>,
+        k: &GreyKernel,
+        encode: Option<(f32, f32)>,
+    ) -> bool {
+        match (image, out, encode) {
+            (ImageView::U8(a), ImageViewMut::U8(o), Some(e)) => {
+                let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut()) else {
+                    return false;
+                };
+                fill_grey_u8(src, as_uninit(dst), k, e);
+            }
+            (ImageView::U8(a), ImageViewMut::F32(o), None) => {
+                let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut()) else {
+                    return false;
+                };
+                fill_grey_u8_f32(src, as_uninit(dst), k);
+            }
+            (ImageView::F32(a), ImageViewMut::F32(o), _) => {
+                let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut()) else {
+                    return false;
+                };
+                fill_grey_f32(src, as_uninit(dst), k);
+            }
+            _ => return false,
+        }
+        true
+    }
+
+    fn fill_grey_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], k: &GreyKernel, e: (f32, f32)) {
+        dst.par_chunks_mut(TASK)
+            .zip(src.par_chunks(3 * TASK))
+            // SAFETY: the caller checked `avx2::available()`.
+            .for_each(|(d, s)| unsafe { super::avx2::task_grey_u8(s, d, k, e) });
+    }
+
+    fn fill_grey_u8_f32(src: &[u8], dst: &mut [MaybeUninit<f32>], k: &GreyKernel) {
+        dst.par_chunks_mut(TASK)
+            .zip(src.par_chunks(3 * TASK))
+            // SAFETY: the caller checked `avx2::available()`.
+            .for_each(|(d, s)| unsafe { super::avx2::task_grey_u8_f32(s, d, k) });
+    }
+
+    fn fill_grey_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &GreyKernel) {
+        dst.par_chunks_mut(TASK)
+            .zip(src.par_chunks(3 * TASK))
+            // SAFETY: the caller checked `avx2::available()`.
+            .for_each(|(d, s)| unsafe { super::avx2::task_grey_f32(s, d, k) });
     }
 
     /// Linear or sRGB-encoded float RGB -> CIE XYZ, or on to L*a*b*: the

@@ -5,24 +5,11 @@
 #![allow(clippy::unwrap_used)]
 
 use super::*;
-use crate::colour::scalar::{drive, forward};
 use crate::colour::{Encoding, Image};
 
 /// The scalar path, bypassing the fast one.
 fn slow(image: ImageView<'_>, conv: &Conversion) -> Image {
-    let f = forward(conv).unwrap();
-    let scale = match image {
-        ImageView::U8(_) => conv.integer_scale(255.0).map(|s| (255.0, s)),
-        _ => None,
-    };
-    drive(
-        image,
-        conv.order,
-        3,
-        &f,
-        scale,
-        matches!(conv.space, Space::Hsv),
-    )
+    crate::colour::scalar::convert(image, conv).unwrap()
 }
 
 fn lattice(step: usize) -> (Array3<u8>, Array3<f32>) {
@@ -320,5 +307,79 @@ fn simd_agrees(at: Level, level: &str) {
             conv.preset,
             fast.len()
         );
+    }
+}
+
+/// Equal images, ±0 taken as one, NaN as NaN (the scalar `f32::max`
+/// leaves the sign of a max of zeros open).
+fn same_grey(a: &Image, b: &Image) -> bool {
+    match (a, b) {
+        (Image::U8(x), Image::U8(y)) => x == y,
+        (Image::F32(x), Image::F32(y)) => {
+            x.dim() == y.dim()
+                && x.iter()
+                    .zip(y)
+                    .all(|(a, b)| a == b || (a.is_nan() && b.is_nan()))
+        }
+        _ => false,
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn grey_kernel_gives_the_scalar_values() {
+    if !avx2::available() {
+        eprintln!("skipping: no AVX2 here");
+        return;
+    }
+    // Every 8-bit colour; floats with the lattice, out-of-range values and
+    // non-finite ones, an odd tail (not a multiple of the 32-pixel step).
+    let (a8, _) = lattice(1);
+    let (_, mut af) = lattice(3);
+    let odd = [
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        -0.0,
+        0.0,
+        -3.5,
+        1e30,
+    ];
+    for (i, v) in odd.iter().enumerate() {
+        for c in 0..3 {
+            af[[0, 100 + 7 * i + c, c]] = *v;
+            af[[0, 300 + 3 * i, c]] = odd[(i + c) % odd.len()];
+        }
+    }
+    for kind in Grey::ALL {
+        for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
+            for order in [Order::Rgb, Order::Bgr] {
+                let conv = Conversion {
+                    space: Space::Grey(kind),
+                    preset,
+                    order,
+                    encoding: None,
+                };
+                for image in [ImageView::U8(a8.view()), ImageView::F32(af.view())] {
+                    let fast = convert(&image, &conv).unwrap().unwrap();
+                    let want = slow(image, &conv);
+                    assert!(same_grey(&fast, &want), "{conv:?} {:?}", image.top());
+                    // Into a caller's buffer: the same.
+                    let (h, w, _) = image.dim();
+                    let mut o8 = Array3::<u8>::zeros((h, w, 1));
+                    let mut of = Array3::<f32>::zeros((h, w, 1));
+                    let mut out = match want {
+                        Image::U8(_) => ImageViewMut::U8(o8.view_mut()),
+                        _ => ImageViewMut::F32(of.view_mut()),
+                    };
+                    assert!(convert_into(&image, &conv, &mut out).unwrap());
+                    let out = match want {
+                        Image::U8(_) => Image::U8(o8),
+                        _ => Image::F32(of),
+                    };
+                    assert!(same_grey(&out, &fast), "{conv:?} {:?} into", image.top());
+                }
+            }
+        }
     }
 }
