@@ -726,10 +726,7 @@ fn kernel_lab(k: &LabKernel, inv_white: [f32; 3], px: V) -> V {
 #[target_feature(enable = "avx2,fma")]
 pub(super) fn task_lab(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &LabKernel, bgr: bool) {
     let k = *k;
-    let inv_white = match &k.lab {
-        Some((w, _)) => w.map(|c| 1.0 / c),
-        None => [1.0; 3],
-    };
+    let inv_white = inverse_white(&k);
     for_blocks!(src, dst, 48, 0.0f32, |s| {
         let [a, b] = bytemuck::cast_ref::<[f32; 48], [[f32; 24]; 2]>(s);
         let [mut p, mut q] = [deinterleave_f32(a), deinterleave_f32(b)];
@@ -742,6 +739,95 @@ pub(super) fn task_lab(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &LabKernel,
             interleave_f32([v[0], v[1], v[2]]),
             interleave_f32([v[3], v[4], v[5]]),
         ])
+    });
+}
+
+/// 32 pixels of 8-bit RGB through [`kernel_lab`] on `v / 255`: twelve
+/// vectors of interleaved outputs (pixel order, three samples a pixel).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn lab_block_u8(block: &[u8; 96], k: &LabKernel, inv_white: [f32; 3], bgr: bool) -> [__m256; 12] {
+    let c255 = _mm256_set1_ps(255.0);
+    let bytes: &[[u8; 8]; 12] = bytemuck::cast_ref(block);
+    let unit: [__m256; 12] = std::array::from_fn(|j| {
+        let x = _mm_cvtsi64_si128(i64::from_le_bytes(bytes[j]));
+        _mm256_div_ps(_mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)), c255)
+    });
+    let mut out = [_mm256_setzero_ps(); 12];
+    for step in 0..2 {
+        let part = |p: usize| -> [f32; 24] {
+            let v = [unit[3 * p], unit[3 * p + 1], unit[3 * p + 2]];
+            bytemuck::cast(v)
+        };
+        let [mut p, mut q] = [
+            deinterleave_f32(&part(2 * step)),
+            deinterleave_f32(&part(2 * step + 1)),
+        ];
+        if bgr {
+            p.swap(0, 2);
+            q.swap(0, 2);
+        }
+        let v = kernel_lab(k, inv_white, [p[0], p[1], p[2], q[0], q[1], q[2]]);
+        for (h, px) in [[v[0], v[1], v[2]], [v[3], v[4], v[5]]]
+            .into_iter()
+            .enumerate()
+        {
+            let o: [__m256; 3] = bytemuck::cast(interleave_f32(px));
+            out[6 * step + 3 * h..6 * step + 3 * h + 3].copy_from_slice(&o);
+        }
+    }
+    out
+}
+
+/// `1 / white` of the kernel's L*a*b* (ones for XYZ).
+fn inverse_white(k: &LabKernel) -> [f32; 3] {
+    match &k.lab {
+        Some((w, _)) => w.map(|c| 1.0 / c),
+        None => [1.0; 3],
+    }
+}
+
+/// One task of the XYZ / L*a*b* kernel on 8-bit RGB (32 pixels per step)
+/// to float.
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_lab_u8_f32(src: &[u8], dst: &mut [MaybeUninit<f32>], k: &LabKernel, bgr: bool) {
+    let k = *k;
+    let inv_white = inverse_white(&k);
+    for_blocks!(src, dst, 96, 0u8, |s| {
+        bytemuck::cast::<[__m256; 12], [f32; 96]>(lab_block_u8(s, &k, inv_white, bgr))
+    });
+}
+
+/// As [`task_lab_u8_f32`] to 8-bit samples, `round(x scale[c] + offset[c])`
+/// clamped to 0..255 (OpenCV's 8-bit L*a*b*).
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_lab_u8(
+    src: &[u8],
+    dst: &mut [MaybeUninit<u8>],
+    k: &LabKernel,
+    bgr: bool,
+    (scale, offset): ([f32; 3], [f32; 3]),
+) {
+    let k = *k;
+    let inv_white = inverse_white(&k);
+    // Lane t of interleaved vector j holds channel (8 j + t) % 3: three patterns.
+    let pattern = |c: [f32; 3], j: usize| -> __m256 {
+        bytemuck::cast::<[f32; 8], __m256>(std::array::from_fn(|t| c[(8 * j + t) % 3]))
+    };
+    let s = [0, 1, 2].map(|j| pattern(scale, j));
+    let o = [0, 1, 2].map(|j| pattern(offset, j));
+    let (zero, top) = (_mm256_setzero_ps(), _mm256_set1_ps(255.0));
+    for_blocks!(src, dst, 96, 0u8, |b| {
+        let v = lab_block_u8(b, &k, inv_white, bgr);
+        let e: [__m256; 12] = std::array::from_fn(|j| {
+            let x = round_half_away(_mm256_add_ps(_mm256_mul_ps(v[j], s[j % 3]), o[j % 3]));
+            _mm256_min_ps(_mm256_max_ps(x, zero), top)
+        });
+        // Whole numbers in 0..255: the conversions and the packs are exact.
+        let q: [[u8; 32]; 3] = std::array::from_fn(|i| {
+            bytemuck::cast(narrow([e[4 * i], e[4 * i + 1], e[4 * i + 2], e[4 * i + 3]]))
+        });
+        bytemuck::cast::<[[u8; 32]; 3], [u8; 96]>(q)
     });
 }
 

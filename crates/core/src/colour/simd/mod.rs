@@ -209,6 +209,25 @@ pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option
         let out = run_lab(src, &k, bgr);
         return Ok(Some(Image::F32(shaped(out, h, w))));
     }
+    #[cfg(target_arch = "x86_64")]
+    if let (ImageView::U8(a), Some(k)) = (image, lab_kernel(conv))
+        && avx2::available()
+        && let Some(src) = a.as_slice()
+    {
+        let out = match conv.integer_scale(255.0) {
+            Some(e) => Image::U8(shaped(
+                filled(src.len(), |d| fill_lab_u8(src, d, &k, bgr, e)),
+                h,
+                w,
+            )),
+            None => Image::F32(shaped(
+                filled(src.len(), |d| fill_lab_u8_f32(src, d, &k, bgr)),
+                h,
+                w,
+            )),
+        };
+        return Ok(Some(out));
+    }
     let Some(kernel) = kernel_for(conv)? else {
         return Ok(None);
     };
@@ -242,6 +261,28 @@ pub(super) fn convert_into(
         && let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut())
     {
         run_lab_into(src, dst, &k, bgr);
+        return Ok(true);
+    }
+    #[cfg(target_arch = "x86_64")]
+    if let (ImageView::U8(a), Some(k)) = (image, lab_kernel(conv))
+        && avx2::available()
+        && let Some(src) = a.as_slice()
+    {
+        match (&mut *out, conv.integer_scale(255.0)) {
+            (ImageViewMut::U8(o), Some(e)) => {
+                let Some(dst) = o.as_slice_mut() else {
+                    return Ok(false);
+                };
+                fill_lab_u8(src, as_uninit(dst), &k, bgr, e);
+            }
+            (ImageViewMut::F32(o), None) => {
+                let Some(dst) = o.as_slice_mut() else {
+                    return Ok(false);
+                };
+                fill_lab_u8_f32(src, as_uninit(dst), &k, bgr);
+            }
+            _ => return Ok(false),
+        }
         return Ok(true);
     }
     let Some(kernel) = kernel_for(conv)? else {
@@ -423,7 +464,7 @@ mod level {
     }
 
     /// A new vector of `len` elements, every one written by `fill`.
-    fn filled<T>(len: usize, fill: impl FnOnce(&mut [MaybeUninit<T>])) -> Vec<T> {
+    pub(super) fn filled<T>(len: usize, fill: impl FnOnce(&mut [MaybeUninit<T>])) -> Vec<T> {
         let mut out: Vec<T> = output(len);
         fill(&mut out.spare_capacity_mut()[..len]);
         // SAFETY: every caller's `fill` writes all of the first `len` elements.
@@ -476,6 +517,34 @@ mod level {
         fill_lab(src, as_uninit(dst), kernel, bgr);
     }
 
+    /// XYZ / L*a*b* of 8-bit RGB to 8-bit samples (`encode`: the scale and
+    /// offset per channel), call only when `avx2::available()`.
+    pub(super) fn fill_lab_u8(
+        src: &[u8],
+        dst: &mut [MaybeUninit<u8>],
+        kernel: &LabKernel,
+        bgr: bool,
+        encode: ([f32; 3], [f32; 3]),
+    ) {
+        dst.par_chunks_mut(3 * TASK)
+            .zip(src.par_chunks(3 * TASK))
+            // SAFETY: the caller checked `avx2::available()`.
+            .for_each(|(d, s)| unsafe { super::avx2::task_lab_u8(s, d, kernel, bgr, encode) });
+    }
+
+    /// As [`fill_lab_u8`] to float samples.
+    pub(super) fn fill_lab_u8_f32(
+        src: &[u8],
+        dst: &mut [MaybeUninit<f32>],
+        kernel: &LabKernel,
+        bgr: bool,
+    ) {
+        dst.par_chunks_mut(3 * TASK)
+            .zip(src.par_chunks(3 * TASK))
+            // SAFETY: the caller checked `avx2::available()`.
+            .for_each(|(d, s)| unsafe { super::avx2::task_lab_u8_f32(s, d, kernel, bgr) });
+    }
+
     fn fill_lab(src: &[f32], dst: &mut [MaybeUninit<f32>], kernel: &LabKernel, bgr: bool) {
         let stream = 4 * src.len() >= super::avx512::STREAM_MIN;
         let wide = super::avx512::available();
@@ -494,7 +563,7 @@ mod level {
     }
 
     /// An initialised slice seen as the kernels' destination type.
-    fn as_uninit<T>(s: &mut [T]) -> &mut [MaybeUninit<T>] {
+    pub(super) fn as_uninit<T>(s: &mut [T]) -> &mut [MaybeUninit<T>] {
         // SAFETY: `MaybeUninit<T>` has the layout of `T`; the slice is only
         // passed to `fill_*`, whose kernels write initialised values only, so it
         // stays initialised.

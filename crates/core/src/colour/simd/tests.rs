@@ -383,3 +383,74 @@ fn grey_kernel_gives_the_scalar_values() {
         }
     }
 }
+
+/// The XYZ / L*a*b* kernel on 8-bit input against the scalar path, every
+/// 8-bit colour: float outputs within 1e-5 (as on float input), OpenCV's
+/// 8-bit L*a*b* within one level and only at rounding ties; into a
+/// caller's buffer the same.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn lab_kernel_on_8bit_input_agrees_with_the_scalar_path() {
+    if !avx2::available() {
+        eprintln!("skipping: no AVX2 here");
+        return;
+    }
+    let (all, _) = lattice(1);
+    let (small, _) = lattice(7);
+    for space in ["xyz", "lab"] {
+        for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
+            for encoding in [None, Some(Encoding::Linear), Some(Encoding::Srgb)] {
+                for order in [Order::Rgb, Order::Bgr] {
+                    let conv = Conversion {
+                        space: space.parse().unwrap(),
+                        preset,
+                        order,
+                        encoding,
+                    };
+                    // Every colour in one order; a smaller lattice in the other.
+                    let image = if order == Order::Rgb { &all } else { &small };
+                    let u = ImageView::U8(image.view());
+                    let fast = convert(&u, &conv).unwrap().unwrap();
+                    let (h, w, _) = image.dim();
+                    match (&fast, slow(u, &conv)) {
+                        (Image::F32(x), Image::F32(y)) => {
+                            let scale = if space == "lab" { 100.0 } else { 1.0 };
+                            let worst = x
+                                .iter()
+                                .zip(&y)
+                                .map(|(a, b)| (a - b).abs() / b.abs().max(scale))
+                                .fold(0.0f32, f32::max);
+                            assert!(worst < 1e-5, "{conv:?}: worst {worst}");
+                            let mut o = Array3::<f32>::zeros((h, w, 3));
+                            assert!(
+                                convert_into(&u, &conv, &mut ImageViewMut::F32(o.view_mut()))
+                                    .unwrap()
+                            );
+                            assert!(o == *x, "{conv:?}: into");
+                        }
+                        (Image::U8(x), Image::U8(y)) => {
+                            let mut differ = 0usize;
+                            for (i, (a, b)) in x.iter().zip(&y).enumerate() {
+                                let d = (i32::from(*a) - i32::from(*b)).abs();
+                                assert!(d <= 1, "{conv:?}: sample {i}: {a} vs {b}");
+                                differ += usize::from(d != 0);
+                            }
+                            assert!(differ * 1000 < x.len(), "{conv:?}: {differ} samples differ");
+                            eprintln!(
+                                "{conv:?}: {differ} of {} samples differ by one level",
+                                x.len()
+                            );
+                            let mut o = Array3::<u8>::zeros((h, w, 3));
+                            assert!(
+                                convert_into(&u, &conv, &mut ImageViewMut::U8(o.view_mut()))
+                                    .unwrap()
+                            );
+                            assert!(o == *x, "{conv:?}: into");
+                        }
+                        _ => panic!("{conv:?}: output types differ"),
+                    }
+                }
+            }
+        }
+    }
+}
