@@ -407,8 +407,10 @@ fn lab_kernel_on_8bit_input_agrees_with_the_scalar_path() {
                         order,
                         encoding,
                     };
-                    // Every colour in one order; a smaller lattice in the other.
-                    let image = if order == Order::Rgb { &all } else { &small };
+                    // Every colour for the 8-bit output (one order); a smaller
+                    // lattice otherwise (the float kernel's own test is finer).
+                    let every = order == Order::Rgb && preset == Preset::OpenCv && space == "lab";
+                    let image = if every { &all } else { &small };
                     let u = ImageView::U8(image.view());
                     let fast = convert(&u, &conv).unwrap().unwrap();
                     let (h, w, _) = image.dim();
