@@ -747,11 +747,10 @@ pub(super) fn task_lab(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &LabKernel,
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn lab_block_u8(block: &[u8; 96], k: &LabKernel, inv_white: [f32; 3], bgr: bool) -> [__m256; 12] {
-    let c255 = _mm256_set1_ps(255.0);
     let bytes: &[[u8; 8]; 12] = bytemuck::cast_ref(block);
     let unit: [__m256; 12] = std::array::from_fn(|j| {
         let x = _mm_cvtsi64_si128(i64::from_le_bytes(bytes[j]));
-        _mm256_div_ps(_mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)), c255)
+        unit255(_mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)))
     });
     let mut out = [_mm256_setzero_ps(); 12];
     for step in 0..2 {
@@ -850,10 +849,25 @@ fn min_num(a: __m256, b: __m256) -> __m256 {
     _mm256_blendv_ps(m, a, _mm256_cmp_ps::<_CMP_UNORD_Q>(b, b))
 }
 
-/// [`Grey::apply`] of eight pixels, its operations in its order.
+/// [`Grey::apply`] of eight pixels, its operations in its order (`NAN`:
+/// the input may hold NaN, which `f32::max` and `min` step over).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn grey8(kind: Grey, [r, g, b]: [__m256; 3]) -> __m256 {
+fn grey8<const NAN: bool>(kind: Grey, [r, g, b]: [__m256; 3]) -> __m256 {
+    let max_num = |a, b| {
+        if NAN {
+            max_num(a, b)
+        } else {
+            _mm256_max_ps(a, b)
+        }
+    };
+    let min_num = |a, b| {
+        if NAN {
+            min_num(a, b)
+        } else {
+            _mm256_min_ps(a, b)
+        }
+    };
     let mul = |w: f32, x: __m256| _mm256_mul_ps(_mm256_set1_ps(w), x);
     let dot = |w: [f32; 3]| _mm256_add_ps(_mm256_add_ps(mul(w[0], r), mul(w[1], g)), mul(w[2], b));
     match kind {
@@ -881,6 +895,18 @@ fn round_half_away(x: __m256) -> __m256 {
     _mm256_sub_ps(_mm256_add_ps(t, up), down)
 }
 
+/// `v / 255` of whole numbers 0..255, correctly rounded (the scalar path's
+/// values, tested for all 256) without a division: the product with the
+/// rounded reciprocal, then one correction by its exact remainder.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn unit255(v: __m256) -> __m256 {
+    let r = _mm256_set1_ps(1.0 / 255.0);
+    let q = _mm256_mul_ps(v, r);
+    let rem = _mm256_fnmadd_ps(q, _mm256_set1_ps(255.0), v);
+    _mm256_fmadd_ps(rem, r, q)
+}
+
 /// Grey of 8-bit RGB: 32 pixels (as `v / 255`, the scalar path's values)
 /// to 32 grey values.
 #[inline]
@@ -888,34 +914,31 @@ fn round_half_away(x: __m256) -> __m256 {
 fn grey_block_u8(block: &[u8; 96], k: &GreyKernel) -> [[f32; 8]; 4] {
     let ch = deinterleave_u8(block, k.bgr);
     let (r, g, b) = (widen(ch[0]), widen(ch[1]), widen(ch[2]));
-    let c255 = _mm256_set1_ps(255.0);
-    let unit = |x: __m256| _mm256_div_ps(x, c255);
+    let unit = |x: __m256| unit255(x);
     let mut out = [[0.0; 8]; 4];
     for (q, o) in out.iter_mut().enumerate() {
-        let y = grey8(k.kind, [unit(r[q]), unit(g[q]), unit(b[q])]);
+        let y = grey8::<false>(k.kind, [unit(r[q]), unit(g[q]), unit(b[q])]);
         *o = bytemuck::cast(y);
     }
     out
 }
 
 /// One task of the grey kernel on 8-bit RGB `src` (32 pixels per step)
-/// to 8-bit grey, `round(x scale + offset)` clamped to 0..255.
+/// to 8-bit grey, `round(x scale)` (`scale` > 0: the grey of 8-bit input is
+/// a number >= 0, so the rounding's half step is only up and the clamp only
+/// at 255, which the packs do).
 #[target_feature(enable = "avx2,fma")]
-pub(super) fn task_grey_u8(
-    src: &[u8],
-    dst: &mut [MaybeUninit<u8>],
-    k: &GreyKernel,
-    (scale, offset): (f32, f32),
-) {
-    let (scale, offset) = (_mm256_set1_ps(scale), _mm256_set1_ps(offset));
-    let (zero, top) = (_mm256_setzero_ps(), _mm256_set1_ps(255.0));
+pub(super) fn task_grey_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], k: &GreyKernel, scale: f32) {
+    let scale = _mm256_set1_ps(scale);
+    let (half, one) = (_mm256_set1_ps(0.5), _mm256_set1_ps(1.0));
     for_blocks!(src => 96, dst => 32, 0u8, |s| {
         let y = grey_block_u8(s, k).map(|v| {
-            let v: __m256 = bytemuck::cast(v);
-            let e = round_half_away(_mm256_add_ps(_mm256_mul_ps(v, scale), offset));
-            _mm256_min_ps(_mm256_max_ps(e, zero), top)
+            let x = _mm256_mul_ps(bytemuck::cast(v), scale);
+            let t = _mm256_round_ps::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(x);
+            let up = _mm256_and_ps(_mm256_cmp_ps::<_CMP_GE_OQ>(_mm256_sub_ps(x, t), half), one);
+            _mm256_add_ps(t, up)
         });
-        // Whole numbers in 0..255: the conversion and the packs are exact.
+        // Whole numbers >= 0: the conversion is exact, the packs saturate at 255.
         bytemuck::cast::<__m256i, [u8; 32]>(narrow(y))
     });
 }
@@ -936,6 +959,6 @@ pub(super) fn task_grey_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &GreyK
         if k.bgr {
             ch.swap(0, 2);
         }
-        bytemuck::cast::<__m256, [f32; 8]>(grey8(k.kind, ch))
+        bytemuck::cast::<__m256, [f32; 8]>(grey8::<true>(k.kind, ch))
     });
 }

@@ -185,12 +185,17 @@ fn lab_kernel(conv: &Conversion) -> Option<LabKernel> {
 /// The grey kernel for `conv` and the encoding of 8-bit input (`None`:
 /// not grey, or no AVX2).
 #[cfg(target_arch = "x86_64")]
-fn grey_kernel(conv: &Conversion) -> Option<(GreyKernel, Option<(f32, f32)>)> {
+fn grey_kernel(conv: &Conversion) -> Option<(GreyKernel, Option<f32>)> {
     let Space::Grey(kind) = conv.space else {
         return None;
     };
     let bgr = conv.order == Order::Bgr;
-    let encode = conv.integer_scale(255.0).map(|(s, o)| (s[0], o[0]));
+    let encode = match conv.integer_scale(255.0) {
+        // The kernel's encoding is `round(x scale)` with a positive scale.
+        Some((s, o)) if s[0] > 0.0 && o[0] == 0.0 => Some(s[0]),
+        Some(_) => return None,
+        None => None,
+    };
     avx2::available().then_some((GreyKernel { kind, bgr }, encode))
 }
 
@@ -618,11 +623,11 @@ mod level {
 
     /// Grey of contiguous 8-bit or float RGB `image` (`None`: not
     /// contiguous, or 16-bit): 8-bit output for 8-bit input when `encode`
-    /// (the scale and offset of its one channel), float otherwise.
+    /// (the scale of its one channel, > 0), float otherwise.
     pub(super) fn run_grey(
         image: &ImageView<'_>,
         k: &GreyKernel,
-        encode: Option<(f32, f32)>,
+        encode: Option<f32>,
     ) -> Option<Image> {
         let (h, w, _) = image.dim();
         match (image, encode) {
@@ -660,7 +665,7 @@ mod level {
         image: &ImageView<'_>,
         out: &mut ImageViewMut<'_>,
         k: &GreyKernel,
-        encode: Option<(f32, f32)>,
+        encode: Option<f32>,
     ) -> bool {
         match (image, out, encode) {
             (ImageView::U8(a), ImageViewMut::U8(o), Some(e)) => {
@@ -686,7 +691,7 @@ mod level {
         true
     }
 
-    fn fill_grey_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], k: &GreyKernel, e: (f32, f32)) {
+    fn fill_grey_u8(src: &[u8], dst: &mut [MaybeUninit<u8>], k: &GreyKernel, e: f32) {
         dst.par_chunks_mut(TASK)
             .zip(src.par_chunks(3 * TASK))
             // SAFETY: the caller checked `avx2::available()`.

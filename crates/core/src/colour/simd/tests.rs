@@ -456,3 +456,27 @@ fn lab_kernel_on_8bit_input_agrees_with_the_scalar_path() {
         }
     }
 }
+
+/// The kernels' division-free `v / 255` is the division for every 8-bit value.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn unit255_is_the_division() {
+    if !avx2::available() {
+        eprintln!("skipping: no AVX2 here");
+        return;
+    }
+    for v in 0..32 {
+        let x: [f32; 8] = std::array::from_fn(|i| (8 * v + i) as f32);
+        // SAFETY: `avx2::available()` was checked.
+        let q: [f32; 8] = unsafe { avx2_unit255(x) };
+        for (a, b) in x.iter().zip(q) {
+            assert_eq!((a / 255.0).to_bits(), b.to_bits(), "{a} / 255");
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn avx2_unit255(x: [f32; 8]) -> [f32; 8] {
+    bytemuck::cast(avx2::unit255(bytemuck::cast(x)))
+}
