@@ -677,6 +677,52 @@ fn inputs_with_the_same_name_never_share_outputs() {
     assert_eq!(s("scan-2")["albedo_scale"].as_f64().unwrap().round(), 1.0);
 }
 
+/// An input given twice (by another path, as a shell glob and a name can
+/// overlap) is processed once, with a note; a different input of the same
+/// name still gets its own `-2` outputs.
+#[test]
+fn an_input_given_twice_is_processed_once() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    render_to(
+        &d.join("a/scan"),
+        &["--albedo", "0.9,0.2,0.1", "--lights", "4"],
+    );
+    render_to(&d.join("b/scan"), &["--lights", "4"]);
+    let again = d.join("a/../a/scan");
+    let out = cli()
+        .arg("ps")
+        .arg(d.join("a/scan"))
+        .arg(&again)
+        .arg(d.join("b/scan"))
+        .args(["-q", "-o"])
+        .arg(d.join("ps"))
+        .assert()
+        .success();
+    let err = String::from_utf8_lossy(&out.get_output().stderr).into_owned();
+    assert!(
+        err.contains("given again: processed once") && err.contains("a/../a/scan"),
+        "{err}"
+    );
+    let mut made: Vec<String> = std::fs::read_dir(d.join("ps"))
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| !n.starts_with('.'))
+        .collect();
+    made.sort();
+    assert_eq!(made, ["index.html", "scan", "scan-2"]);
+    let img = d.join("a/scan/001.png");
+    cli()
+        .args(["colour", "convert", "--to", "hsv", "--no-sheet"])
+        .arg(&img)
+        .arg(&img)
+        .args(["-q", "-o"])
+        .arg(d.join("hsv"))
+        .assert()
+        .success();
+    assert!(d.join("hsv/001_hsv.png").is_file() && !d.join("hsv/001-2_hsv.png").exists());
+}
+
 #[test]
 fn single_output_files_are_replaced_only_with_force() {
     let tmp = tempfile::tempdir().unwrap();

@@ -66,6 +66,41 @@ pub fn ps_task<T: Into<std::ffi::OsString> + Clone>(argv: &[T]) -> Result<String
 /// The most worker threads `--jobs` may ask for (each reserves a stack).
 pub const MAX_JOBS: usize = photoform::limits::MAX_THREADS;
 
+/// Drops the inputs of a batch given again (the same file or folder by
+/// another path, e.g. `data/* data/ball`), each with a note: every input
+/// is processed once.
+fn distinct_inputs(command: &mut Command) {
+    let inputs = match command {
+        Command::Ps(a) => &mut a.datasets,
+        Command::Benchmark(a) => &mut a.datasets,
+        Command::Constancy(ConstancyCommand::Correct(a)) => &mut a.images,
+        Command::Constancy(ConstancyCommand::Estimate(a)) => &mut a.images,
+        Command::Constancy(ConstancyCommand::Train(a)) => &mut a.datasets,
+        Command::Constancy(ConstancyCommand::Evaluate(a)) => &mut a.datasets,
+        Command::Colour(ColourCommand::Convert(a)) => &mut a.images,
+        Command::Intrinsic(IntrinsicCommand::Decompose(a)) => &mut a.inputs,
+        _ => return,
+    };
+    let mut seen = std::collections::HashMap::<PathBuf, PathBuf>::new();
+    inputs.retain(|p| {
+        let key = p.canonicalize().unwrap_or_else(|_| p.clone());
+        match seen.get(&key) {
+            Some(first) => {
+                eprintln!(
+                    "note: {} is {} given again: processed once",
+                    p.display(),
+                    first.display()
+                );
+                false
+            }
+            None => {
+                seen.insert(key, p.clone());
+                true
+            }
+        }
+    });
+}
+
 /// Runs the parsed command.
 ///
 /// # Errors
@@ -113,7 +148,9 @@ pub fn run(args: Args) -> Result<Status> {
         );
     }
     let (quiet, force) = (args.quiet, args.force);
-    match args.command {
+    let mut command = args.command;
+    distinct_inputs(&mut command);
+    match command {
         Command::Ps(ps) => {
             let cfg = PsConfig::from_args(&ps)?;
             ps::run_ps(&ps, &cfg, quiet, force)
