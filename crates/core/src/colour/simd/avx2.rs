@@ -742,16 +742,39 @@ pub(super) fn task_lab(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &LabKernel,
     });
 }
 
-/// 32 pixels of 8-bit RGB through [`kernel_lab`] on `v / 255`: twelve
-/// vectors of interleaved outputs (pixel order, three samples a pixel).
+/// How the 8-bit XYZ / L*a*b* kernel reads a sample `v`: `v / 255`, or
+/// the sRGB decode of it looked up (the scalar path's values; the kernel
+/// then has its own decode off).
+#[derive(Clone, Copy)]
+pub(super) enum Unit8<'a> {
+    Linear,
+    Decoded(&'a [f32; 256]),
+}
+
+/// 32 pixels of 8-bit RGB through [`kernel_lab`] on `v / 255` (or its
+/// decode, per `unit`): twelve vectors of interleaved outputs (pixel
+/// order, three samples a pixel).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-fn lab_block_u8(block: &[u8; 96], k: &LabKernel, inv_white: [f32; 3], bgr: bool) -> [__m256; 12] {
-    let bytes: &[[u8; 8]; 12] = bytemuck::cast_ref(block);
-    let unit: [__m256; 12] = std::array::from_fn(|j| {
-        let x = _mm_cvtsi64_si128(i64::from_le_bytes(bytes[j]));
-        unit255(_mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)))
-    });
+fn lab_block_u8(
+    block: &[u8; 96],
+    k: &LabKernel,
+    inv_white: [f32; 3],
+    bgr: bool,
+    unit: Unit8<'_>,
+) -> [__m256; 12] {
+    let unit: [__m256; 12] = match unit {
+        Unit8::Decoded(table) => {
+            bytemuck::cast::<[f32; 96], _>(std::array::from_fn(|i| table[usize::from(block[i])]))
+        }
+        Unit8::Linear => {
+            let bytes: &[[u8; 8]; 12] = bytemuck::cast_ref(block);
+            std::array::from_fn(|j| {
+                let x = _mm_cvtsi64_si128(i64::from_le_bytes(bytes[j]));
+                unit255(_mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)))
+            })
+        }
+    };
     let mut out = [_mm256_setzero_ps(); 12];
     for step in 0..2 {
         let part = |p: usize| -> [f32; 24] {
@@ -789,11 +812,17 @@ fn inverse_white(k: &LabKernel) -> [f32; 3] {
 /// One task of the XYZ / L*a*b* kernel on 8-bit RGB (32 pixels per step)
 /// to float.
 #[target_feature(enable = "avx2,fma")]
-pub(super) fn task_lab_u8_f32(src: &[u8], dst: &mut [MaybeUninit<f32>], k: &LabKernel, bgr: bool) {
+pub(super) fn task_lab_u8_f32(
+    src: &[u8],
+    dst: &mut [MaybeUninit<f32>],
+    k: &LabKernel,
+    bgr: bool,
+    unit: Unit8<'_>,
+) {
     let k = *k;
     let inv_white = inverse_white(&k);
     for_blocks!(src, dst, 96, 0u8, |s| {
-        bytemuck::cast::<[__m256; 12], [f32; 96]>(lab_block_u8(s, &k, inv_white, bgr))
+        bytemuck::cast::<[__m256; 12], [f32; 96]>(lab_block_u8(s, &k, inv_white, bgr, unit))
     });
 }
 
@@ -805,6 +834,7 @@ pub(super) fn task_lab_u8(
     dst: &mut [MaybeUninit<u8>],
     k: &LabKernel,
     bgr: bool,
+    unit: Unit8<'_>,
     (scale, offset): ([f32; 3], [f32; 3]),
 ) {
     let k = *k;
@@ -817,7 +847,7 @@ pub(super) fn task_lab_u8(
     let o = [0, 1, 2].map(|j| pattern(offset, j));
     let (zero, top) = (_mm256_setzero_ps(), _mm256_set1_ps(255.0));
     for_blocks!(src, dst, 96, 0u8, |b| {
-        let v = lab_block_u8(b, &k, inv_white, bgr);
+        let v = lab_block_u8(b, &k, inv_white, bgr, unit);
         let e: [__m256; 12] = std::array::from_fn(|j| {
             let x = round_half_away(_mm256_add_ps(_mm256_mul_ps(v[j], s[j % 3]), o[j % 3]));
             _mm256_min_ps(_mm256_max_ps(x, zero), top)

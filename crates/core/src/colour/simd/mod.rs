@@ -531,10 +531,36 @@ mod level {
         bgr: bool,
         encode: ([f32; 3], [f32; 3]),
     ) {
+        let (k, table) = decoded(kernel);
+        let unit = unit8(&k, &table);
         dst.par_chunks_mut(3 * TASK)
             .zip(src.par_chunks(3 * TASK))
             // SAFETY: the caller checked `avx2::available()`.
-            .for_each(|(d, s)| unsafe { super::avx2::task_lab_u8(s, d, kernel, bgr, encode) });
+            .for_each(|(d, s)| unsafe { super::avx2::task_lab_u8(s, d, &k, bgr, unit, encode) });
+    }
+
+    /// The kernel for 8-bit input: its sRGB decode replaced by a table of
+    /// the scalar decode of the 256 values (exact, and cheaper than the
+    /// kernel's powers).
+    fn decoded(kernel: &LabKernel) -> (LabKernel, Option<[f32; 256]>) {
+        let table = kernel
+            .decode
+            .then(|| std::array::from_fn(|v| crate::colour::scalar::srgb_decode(v as f32 / 255.0)));
+        (
+            LabKernel {
+                decode: false,
+                ..*kernel
+            },
+            table,
+        )
+    }
+
+    fn unit8<'a>(k: &LabKernel, table: &'a Option<[f32; 256]>) -> super::avx2::Unit8<'a> {
+        debug_assert!(!k.decode);
+        match table {
+            Some(t) => super::avx2::Unit8::Decoded(t),
+            None => super::avx2::Unit8::Linear,
+        }
     }
 
     /// As [`fill_lab_u8`] to float samples.
@@ -544,10 +570,12 @@ mod level {
         kernel: &LabKernel,
         bgr: bool,
     ) {
+        let (k, table) = decoded(kernel);
+        let unit = unit8(&k, &table);
         dst.par_chunks_mut(3 * TASK)
             .zip(src.par_chunks(3 * TASK))
             // SAFETY: the caller checked `avx2::available()`.
-            .for_each(|(d, s)| unsafe { super::avx2::task_lab_u8_f32(s, d, kernel, bgr) });
+            .for_each(|(d, s)| unsafe { super::avx2::task_lab_u8_f32(s, d, &k, bgr, unit) });
     }
 
     fn fill_lab(src: &[f32], dst: &mut [MaybeUninit<f32>], kernel: &LabKernel, bgr: bool) {
