@@ -24,6 +24,8 @@ fn bench_colour(c: &mut Criterion) {
         ("grey-bt601", Preset::Default),
         ("grey-lightness", Preset::Default),
         ("lab", Preset::OpenCv),
+        ("linear", Preset::Default),
+        ("srgb", Preset::Default),
     ] {
         let conv = Conversion {
             space: space.parse().unwrap(),

@@ -649,6 +649,50 @@ fn srgb_decode(v: V) -> V {
     })
 }
 
+/// [`crate::colour::scalar::srgb_encode`] on `LAB_N` vectors (+inf stays
+/// +inf: [`log2`] makes 128 of it).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn srgb_encode(v: V) -> V {
+    let sign = _mm256_set1_ps(-0.0);
+    let a = each!(|i| _mm256_andnot_ps(sign, v[i]));
+    let l = log2(a);
+    let inv_gamma = _mm256_set1_ps(1.0 / 2.4);
+    let pow = exp2(each!(|i| _mm256_mul_ps(l[i], inv_gamma)));
+    let (scale, offset) = (_mm256_set1_ps(1.055), _mm256_set1_ps(0.055));
+    let (slope, knee) = (_mm256_set1_ps(12.92), _mm256_set1_ps(0.003_130_8));
+    let inf = _mm256_set1_ps(f32::INFINITY);
+    each!(|i| {
+        let curve = _mm256_fmsub_ps(pow[i], scale, offset);
+        let curve = _mm256_blendv_ps(curve, inf, _mm256_cmp_ps::<_CMP_EQ_OQ>(a[i], inf));
+        let lin = _mm256_mul_ps(a[i], slope);
+        let low = _mm256_cmp_ps::<_CMP_LE_OQ>(a[i], knee);
+        _mm256_or_ps(_mm256_blendv_ps(curve, lin, low), _mm256_and_ps(sign, v[i]))
+    })
+}
+
+/// One task of the sRGB decode (`encode == false`) or encode of every
+/// float sample (16 pixels per step; `bgr`: the output's channels in RGB
+/// order, as the scalar path writes them).
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_tone(src: &[f32], dst: &mut [MaybeUninit<f32>], encode: bool, bgr: bool) {
+    for_blocks!(src, dst, 48, 0.0f32, |s| {
+        let v: V = bytemuck::cast(*s);
+        let v = if encode {
+            srgb_encode(v)
+        } else {
+            srgb_decode(v)
+        };
+        let mut out = bytemuck::cast::<V, [f32; 48]>(v);
+        if bgr {
+            for p in out.chunks_exact_mut(3) {
+                p.swap(0, 2);
+            }
+        }
+        out
+    });
+}
+
 /// The cube root of normal `t > 0` (`+inf` stays `+inf`; 0, subnormal,
 /// negative and NaN `t` give garbage, which [`kernel_lab`] never keeps:
 /// they take the line below ε): `r = t^(-1/3)` from the bits (`K - bits /

@@ -199,10 +199,77 @@ fn grey_kernel(conv: &Conversion) -> Option<(GreyKernel, Option<f32>)> {
     avx2::available().then_some((GreyKernel { kind, bgr }, encode))
 }
 
+/// `Some(encode)` for the sRGB transfer conversions (decode to linear RGB,
+/// or encode from it).
+#[cfg(target_arch = "x86_64")]
+fn tone(conv: &Conversion) -> Option<bool> {
+    match conv.space {
+        Space::LinearRgb => Some(false),
+        Space::Srgb => Some(true),
+        _ => None,
+    }
+}
+
+/// The samples of an image the sRGB transfer's fast paths take.
+#[cfg(target_arch = "x86_64")]
+enum ToneSrc<'a> {
+    U8(&'a [u8]),
+    F32(&'a [f32]),
+}
+
+/// Contiguous 8-bit (by a table of the scalar values) or float (AVX2)
+/// samples, if a fast path applies.
+#[cfg(target_arch = "x86_64")]
+fn tone_src<'a>(image: &'a ImageView<'_>) -> Option<ToneSrc<'a>> {
+    match image {
+        ImageView::U8(a) => a.as_slice().map(ToneSrc::U8),
+        ImageView::F32(a) if avx2::available() => a.as_slice().map(ToneSrc::F32),
+        _ => None,
+    }
+}
+
+/// The sRGB decode or encode of `src` into every element of `dst` (its
+/// length), channels in RGB order.
+#[cfg(target_arch = "x86_64")]
+fn tone_fill(src: &ToneSrc<'_>, dst: &mut [MaybeUninit<f32>], encode: bool, bgr: bool) {
+    match *src {
+        ToneSrc::U8(src) => {
+            let f = if encode {
+                crate::colour::scalar::srgb_encode
+            } else {
+                crate::colour::scalar::srgb_decode
+            };
+            let table: [f32; 256] = std::array::from_fn(|v| f(v as f32 / 255.0));
+            dst.par_chunks_mut(3 * TASK)
+                .zip(src.par_chunks(3 * TASK))
+                .for_each(|(d, s)| {
+                    for (d, s) in d.chunks_exact_mut(3).zip(s.chunks_exact(3)) {
+                        let p = [s[0], s[1], s[2]].map(|v| table[usize::from(v)]);
+                        let p = if bgr { [p[2], p[1], p[0]] } else { p };
+                        for (d, v) in d.iter_mut().zip(p) {
+                            d.write(v);
+                        }
+                    }
+                });
+        }
+        ToneSrc::F32(src) => {
+            dst.par_chunks_mut(3 * TASK)
+                .zip(src.par_chunks(3 * TASK))
+                // SAFETY: `tone_src` checked `avx2::available()`.
+                .for_each(|(d, s)| unsafe { avx2::task_tone(s, d, encode, bgr) });
+        }
+    }
+}
+
 /// `Some` when a fast path applies.
 pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
     let bgr = conv.order == Order::Bgr;
     let (h, w, _) = image.dim();
+    #[cfg(target_arch = "x86_64")]
+    if let (Some(encode), Some(src)) = (tone(conv), tone_src(image)) {
+        let out = filled(h * w * 3, |d| tone_fill(&src, d, encode, bgr));
+        return Ok(Some(Image::F32(shaped(out, h, w))));
+    }
     #[cfg(target_arch = "x86_64")]
     if let Some((k, encode)) = grey_kernel(conv) {
         return Ok(run_grey(image, &k, encode));
@@ -261,6 +328,16 @@ pub(super) fn convert_into(
         return Ok(false);
     }
     let bgr = conv.order == Order::Bgr;
+    #[cfg(target_arch = "x86_64")]
+    if let (Some(encode), Some(src), ImageViewMut::F32(o)) =
+        (tone(conv), tone_src(image), &mut *out)
+    {
+        let Some(dst) = o.as_slice_mut() else {
+            return Ok(false);
+        };
+        tone_fill(&src, as_uninit(dst), encode, bgr);
+        return Ok(true);
+    }
     #[cfg(target_arch = "x86_64")]
     if let (ImageView::F32(a), ImageViewMut::F32(o), Some(k)) = (image, &mut *out, lab_kernel(conv))
         && let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut())

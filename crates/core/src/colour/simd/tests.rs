@@ -480,3 +480,91 @@ fn unit255_is_the_division() {
 fn avx2_unit255(x: [f32; 8]) -> [f32; 8] {
     bytemuck::cast(avx2::unit255(bytemuck::cast(x)))
 }
+
+/// The sRGB decode and encode: 8-bit input bit-identical to the scalar
+/// path (a table of its values); float input within 1e-6 of the scalar
+/// formula relative to max(|value|, 1), with NaN, the infinities and the
+/// signs of the scalar path, both orders; into a caller's buffer the same.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn srgb_transfer_fast_paths_agree_with_the_scalar_path() {
+    let (a8, mut af) = lattice(3);
+    let odd = [
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        -0.0,
+        0.0,
+        1e-40,
+        -1e-40,
+        0.003_130_8,
+        0.003_130_9,
+        0.040_45,
+        0.040_450_1,
+        -0.5,
+        -2.0,
+        1.0,
+        7.5,
+        1e30,
+        -1e30,
+        f32::MAX,
+    ];
+    for (i, v) in af.iter_mut().enumerate().step_by(7) {
+        *v = odd[(i / 7) % odd.len()];
+    }
+    for space in ["linear", "srgb"] {
+        for order in [Order::Rgb, Order::Bgr] {
+            let conv = Conversion {
+                space: space.parse().unwrap(),
+                preset: Preset::Default,
+                order,
+                encoding: None,
+            };
+            let u = ImageView::U8(a8.view());
+            let (Some(Image::F32(fast)), Image::F32(want)) =
+                (convert(&u, &conv).unwrap(), slow(u, &conv))
+            else {
+                panic!("{conv:?}: float outputs expected")
+            };
+            assert!(
+                fast.iter()
+                    .zip(&want)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{conv:?} u8"
+            );
+            if !avx2::available() {
+                continue;
+            }
+            let f = ImageView::F32(af.view());
+            let (Some(Image::F32(fast)), Image::F32(want)) =
+                (convert(&f, &conv).unwrap(), slow(f, &conv))
+            else {
+                panic!("{conv:?}: float outputs expected")
+            };
+            let mut worst = 0.0f32;
+            for (i, (a, b)) in fast.iter().zip(&want).enumerate() {
+                if !b.is_finite() || !a.is_finite() {
+                    assert!(
+                        a.to_bits() == b.to_bits(),
+                        "{conv:?}: sample {i}: {a} vs {b}"
+                    );
+                    continue;
+                }
+                assert!(
+                    a.is_sign_negative() == b.is_sign_negative(),
+                    "{conv:?}: sample {i}: {a} vs {b}"
+                );
+                worst = worst.max((a - b).abs() / b.abs().max(1.0));
+            }
+            assert!(worst < 1e-6, "{conv:?}: worst {worst}");
+            eprintln!("{conv:?}: worst {worst:.2e}");
+            let (h, w, _) = af.dim();
+            let mut o = Array3::<f32>::zeros((h, w, 3));
+            assert!(convert_into(&f, &conv, &mut ImageViewMut::F32(o.view_mut())).unwrap());
+            assert!(
+                o.iter().zip(&fast).all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{conv:?}: into"
+            );
+        }
+    }
+}
