@@ -26,6 +26,8 @@ fn bench_colour(c: &mut Criterion) {
         ("lab", Preset::OpenCv),
         ("linear", Preset::Default),
         ("srgb", Preset::Default),
+        ("opponent", Preset::Default),
+        ("hsv", Preset::Skimage),
     ] {
         let conv = Conversion {
             space: space.parse().unwrap(),

@@ -502,6 +502,22 @@ pub(super) fn task_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &F32Kernel,
     )));
 }
 
+/// One task of a float kernel on 8-bit RGB (`v / 255`, the scalar path's
+/// values, then the float kernel's operations: the scalar results bit for
+/// bit), 8 pixels per step: the conversions without an 8-bit form
+/// (opponent, scikit-image's float outputs).
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_u8_f32(src: &[u8], dst: &mut [MaybeUninit<f32>], k: &F32Kernel, bgr: bool) {
+    per_f32_variant!(k, |k| for_blocks!(src, dst, 24, 0u8, |s| {
+        let bytes: &[[u8; 8]; 3] = bytemuck::cast_ref(s);
+        let unit: [__m256; 3] = std::array::from_fn(|j| {
+            let x = _mm_cvtsi64_si128(i64::from_le_bytes(bytes[j]));
+            unit255(_mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)))
+        });
+        block_f32(&bytemuck::cast(unit), &k, bgr)
+    }));
+}
+
 // ---- XYZ / L*a*b* ---------------------------------------------------------
 
 /// Vectors the XYZ / L*a*b* kernel works on at once: two steps of eight

@@ -163,6 +163,7 @@ fn kernel_for(conv: &Conversion) -> Result<Option<Kernel>> {
             hue_scale,
         },
         Space::YCbCr { .. } => Kernel::Affine(conv.ycbcr_affine()?),
+        Space::Opponent => Kernel::Affine(super::scalar::OPPONENT),
         _ => return Ok(None),
     }))
 }
@@ -397,6 +398,17 @@ pub(super) fn convert_into(
             }
             portable::portable_u8(src, dst, conv, &kernel, bgr)
         }
+        #[cfg(target_arch = "x86_64")]
+        (ImageView::U8(a), ImageViewMut::F32(o)) if avx2::available() => {
+            let (Some(src), Some(dst)) = (a.as_slice(), o.as_slice_mut()) else {
+                return Ok(false);
+            };
+            if conv.integer_scale(255.0).is_some() {
+                return Ok(false);
+            }
+            fill_u8_f32(src, as_uninit(dst), &f32_kernel(&kernel), bgr);
+            Some(())
+        }
         _ => None,
     };
     Ok(written.is_some())
@@ -453,7 +465,15 @@ fn simd_convert(
         }
         ImageView::U8(a) => {
             let src = a.as_slice()?;
-            let k = u8_kernel(conv, kernel)?;
+            let Some(k) = u8_kernel(conv, kernel) else {
+                // No 8-bit form: float output.
+                let k = f32_kernel(kernel);
+                return Some(Image::F32(shaped(
+                    filled(src.len(), |d| fill_u8_f32(src, d, &k, bgr)),
+                    h,
+                    w,
+                )));
+            };
             Some(Image::U8(shaped(run_u8(src, &k, bgr, level), h, w)))
         }
         ImageView::U16(_) => None,
@@ -697,6 +717,20 @@ mod level {
                 // SAFETY: as above.
                 Level::Avx512 => unsafe { super::avx512::task_u8(s, d, kernel, bgr, stream) },
             });
+    }
+
+    /// A float kernel on 8-bit input into every element of `dst` (call
+    /// only when `avx2::available()`).
+    pub(super) fn fill_u8_f32(
+        src: &[u8],
+        dst: &mut [MaybeUninit<f32>],
+        kernel: &F32Kernel,
+        bgr: bool,
+    ) {
+        dst.par_chunks_mut(3 * TASK)
+            .zip(src.par_chunks(3 * TASK))
+            // SAFETY: the caller checked `avx2::available()`.
+            .for_each(|(d, s)| unsafe { super::avx2::task_u8_f32(s, d, kernel, bgr) });
     }
 
     /// As [`fill_u8`] for float32.

@@ -32,7 +32,7 @@ fn lattice(step: usize) -> (Array3<u8>, Array3<f32>) {
 
 fn conversions() -> Vec<Conversion> {
     let mut v = Vec::new();
-    for space in ["hsv", "hsl", "ycbcr", "ycbcr-709"] {
+    for space in ["hsv", "hsl", "ycbcr", "ycbcr-709", "opponent"] {
         for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
             for order in [Order::Rgb, Order::Bgr] {
                 v.push(Conversion {
@@ -263,7 +263,21 @@ fn simd_agrees(at: Level, level: &str) {
             );
         }
         let u = ImageView::U8(small8.view());
-        let Some(Image::U8(fast)) = f(&u, &conv) else {
+        let fast = f(&u, &conv);
+        if let Some(Image::F32(fast)) = &fast {
+            // No 8-bit form: float output, bit-identical (every colour too).
+            assert!(
+                *fast == slow(u, &conv).to_f32(),
+                "{level} {conv:?} u8 -> f32"
+            );
+            let all = ImageView::U8(a8.view());
+            let (Some(Image::F32(x)), Image::F32(y)) = (f(&all, &conv), slow(all, &conv)) else {
+                panic!("{conv:?}: float outputs expected")
+            };
+            assert!(x == y, "{level} {conv:?} u8 -> f32, every colour");
+            continue;
+        }
+        let Some(Image::U8(fast)) = fast else {
             continue;
         };
         // The small lattice in both orders: one level at most.
