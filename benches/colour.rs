@@ -27,6 +27,7 @@ fn bench_colour(c: &mut Criterion) {
         ("linear", Preset::Default),
         ("srgb", Preset::Default),
         ("opponent", Preset::Default),
+        ("normalised-rgb", Preset::Default),
         ("hsv", Preset::Skimage),
     ] {
         let conv = Conversion {

@@ -518,6 +518,52 @@ pub(super) fn task_u8_f32(src: &[u8], dst: &mut [MaybeUninit<f32>], k: &F32Kerne
     }));
 }
 
+/// `scalar::normalised_rgb` of eight pixels: each channel over the sum
+/// (true divisions, as the scalar path), a third each where the sum is 0,
+/// infinite or NaN.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn normalised8([r, g, b]: [__m256; 3]) -> [__m256; 3] {
+    let s = _mm256_add_ps(_mm256_add_ps(r, g), b);
+    let a = _mm256_andnot_ps(_mm256_set1_ps(-0.0), s);
+    // s != 0 and finite: 0 < |s| < inf (false for NaN).
+    let ok = _mm256_and_ps(
+        _mm256_cmp_ps::<_CMP_GT_OQ>(a, _mm256_setzero_ps()),
+        _mm256_cmp_ps::<_CMP_LT_OQ>(a, _mm256_set1_ps(f32::INFINITY)),
+    );
+    let third = _mm256_set1_ps(1.0 / 3.0);
+    [r, g, b].map(|c| _mm256_blendv_ps(third, _mm256_div_ps(c, s), ok))
+}
+
+/// One task of normalised rgb on float RGB (8 pixels per step).
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_normalised(src: &[f32], dst: &mut [MaybeUninit<f32>], bgr: bool) {
+    for_blocks!(src, dst, 24, 0.0f32, |s| {
+        let mut ch = deinterleave_f32(s);
+        if bgr {
+            ch.swap(0, 2);
+        }
+        interleave_f32(normalised8(ch))
+    });
+}
+
+/// As [`task_normalised`] on 8-bit RGB (`v / 255`, the scalar values).
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_normalised_u8(src: &[u8], dst: &mut [MaybeUninit<f32>], bgr: bool) {
+    for_blocks!(src, dst, 24, 0u8, |s| {
+        let bytes: &[[u8; 8]; 3] = bytemuck::cast_ref(s);
+        let unit: [__m256; 3] = std::array::from_fn(|j| {
+            let x = _mm_cvtsi64_si128(i64::from_le_bytes(bytes[j]));
+            unit255(_mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)))
+        });
+        let mut ch = deinterleave_f32(&bytemuck::cast(unit));
+        if bgr {
+            ch.swap(0, 2);
+        }
+        interleave_f32(normalised8(ch))
+    });
+}
+
 // ---- XYZ / L*a*b* ---------------------------------------------------------
 
 /// Vectors the XYZ / L*a*b* kernel works on at once: two steps of eight

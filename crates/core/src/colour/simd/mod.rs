@@ -211,7 +211,8 @@ fn tone(conv: &Conversion) -> Option<bool> {
     }
 }
 
-/// The samples of an image the sRGB transfer's fast paths take.
+/// The samples of a contiguous image the sRGB transfer's and normalised
+/// rgb's fast paths take.
 #[cfg(target_arch = "x86_64")]
 enum ToneSrc<'a> {
     U8(&'a [u8]),
@@ -262,10 +263,36 @@ fn tone_fill(src: &ToneSrc<'_>, dst: &mut [MaybeUninit<f32>], encode: bool, bgr:
     }
 }
 
+/// Normalised rgb of `src` into every element of `dst` (call only when
+/// `avx2::available()`).
+#[cfg(target_arch = "x86_64")]
+fn normalised_fill(src: &ToneSrc<'_>, dst: &mut [MaybeUninit<f32>], bgr: bool) {
+    match *src {
+        ToneSrc::U8(src) => dst
+            .par_chunks_mut(3 * TASK)
+            .zip(src.par_chunks(3 * TASK))
+            // SAFETY: the caller checked `avx2::available()`.
+            .for_each(|(d, s)| unsafe { avx2::task_normalised_u8(s, d, bgr) }),
+        ToneSrc::F32(src) => dst
+            .par_chunks_mut(3 * TASK)
+            .zip(src.par_chunks(3 * TASK))
+            // SAFETY: as above.
+            .for_each(|(d, s)| unsafe { avx2::task_normalised(s, d, bgr) }),
+    }
+}
+
 /// `Some` when a fast path applies.
 pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
     let bgr = conv.order == Order::Bgr;
     let (h, w, _) = image.dim();
+    #[cfg(target_arch = "x86_64")]
+    if conv.space == Space::NormalisedRgb
+        && avx2::available()
+        && let Some(src) = tone_src(image)
+    {
+        let out = filled(h * w * 3, |d| normalised_fill(&src, d, bgr));
+        return Ok(Some(Image::F32(shaped(out, h, w))));
+    }
     #[cfg(target_arch = "x86_64")]
     if let (Some(encode), Some(src)) = (tone(conv), tone_src(image)) {
         let out = filled(h * w * 3, |d| tone_fill(&src, d, encode, bgr));
@@ -329,6 +356,16 @@ pub(super) fn convert_into(
         return Ok(false);
     }
     let bgr = conv.order == Order::Bgr;
+    #[cfg(target_arch = "x86_64")]
+    if let (Space::NormalisedRgb, true, Some(src), ImageViewMut::F32(o)) =
+        (conv.space, avx2::available(), tone_src(image), &mut *out)
+    {
+        let Some(dst) = o.as_slice_mut() else {
+            return Ok(false);
+        };
+        normalised_fill(&src, as_uninit(dst), bgr);
+        return Ok(true);
+    }
     #[cfg(target_arch = "x86_64")]
     if let (Some(encode), Some(src), ImageViewMut::F32(o)) =
         (tone(conv), tone_src(image), &mut *out)

@@ -495,8 +495,9 @@ fn avx2_unit255(x: [f32; 8]) -> [f32; 8] {
     bytemuck::cast(avx2::unit255(bytemuck::cast(x)))
 }
 
-/// The sRGB decode and encode: 8-bit input bit-identical to the scalar
-/// path (a table of its values); float input within 1e-6 of the scalar
+/// The sRGB decode and encode, and normalised rgb: 8-bit input
+/// bit-identical to the scalar path (a table of its values; `v / 255`);
+/// float input (normalised rgb: bit-identical) within 1e-6 of the scalar
 /// formula relative to max(|value|, 1), with NaN, the infinities and the
 /// signs of the scalar path, both orders; into a caller's buffer the same.
 #[cfg(target_arch = "x86_64")]
@@ -526,7 +527,7 @@ fn srgb_transfer_fast_paths_agree_with_the_scalar_path() {
     for (i, v) in af.iter_mut().enumerate().step_by(7) {
         *v = odd[(i / 7) % odd.len()];
     }
-    for space in ["linear", "srgb"] {
+    for space in ["linear", "srgb", "normalised-rgb"] {
         for order in [Order::Rgb, Order::Bgr] {
             let conv = Conversion {
                 space: space.parse().unwrap(),
@@ -555,6 +556,16 @@ fn srgb_transfer_fast_paths_agree_with_the_scalar_path() {
             else {
                 panic!("{conv:?}: float outputs expected")
             };
+            if space == "normalised-rgb" {
+                // Bit-identical: true divisions in the scalar order.
+                assert!(
+                    fast.iter()
+                        .zip(&want)
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "{conv:?}"
+                );
+                continue;
+            }
             let mut worst = 0.0f32;
             for (i, (a, b)) in fast.iter().zip(&want).enumerate() {
                 if !b.is_finite() || !a.is_finite() {
