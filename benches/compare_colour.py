@@ -60,7 +60,6 @@ def main():
         ("YCrCb float32", pair(cv2.COLOR_RGB2YCrCb, "ycbcr", img32), lambda: skc.rgb2ycbcr(img32)),
         ("HLS float32", pair(cv2.COLOR_RGB2HLS, "hsl", img32), None),
         ("Lab float32 (sRGB)", pair(cv2.COLOR_RGB2Lab, "lab", img32, encoding="srgb"), lambda: skc.rgb2lab(img32)),
-        # The scalar per-pixel path (no SIMD kernel yet).
         ("grey uint8", pair(cv2.COLOR_RGB2GRAY, "grey", img8), None),
         ("grey float32", pair(cv2.COLOR_RGB2GRAY, "grey", img32), lambda: skc.rgb2gray(img32)),
         ("Lab uint8 (sRGB)", pair(cv2.COLOR_RGB2Lab, "lab", img8, encoding="srgb"), None),
@@ -79,6 +78,40 @@ def main():
         print(line)
     print("times in ms, best of --repeat; ratio = other time / photoform time (>1: photoform faster);")
     print("the scikit-image ratio is against photoform allocating")
+
+    # Conversions OpenCV has no call for: the numpy formula a script would
+    # write (float32 throughout, as photoform computes), same image.
+    def decode(a):
+        return np.where(a <= 0.04045, a / np.float32(12.92),
+                        ((a + np.float32(0.055)) / np.float32(1.055)) ** np.float32(2.4))
+
+    def encode(a):
+        return np.where(a <= 0.0031308, a * np.float32(12.92),
+                        np.float32(1.055) * a ** np.float32(1 / 2.4) - np.float32(0.055))
+
+    def normalised(a):
+        s = a.sum(axis=2, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(s != 0, a / s, np.float32(1 / 3))
+
+    opp = np.array([[1, -1, 0], [1, 1, -2], [1, 1, 1]], np.float32) / np.sqrt(
+        np.array([[2], [6], [3]], np.float32))
+    lin32 = decode(img32).astype(np.float32)
+    extra = [
+        ("sRGB decode float32", "linear", img32, lambda: decode(img32)),
+        ("sRGB decode uint8", "linear", img8, lambda: decode(img8.astype(np.float32) / 255)),
+        ("sRGB encode float32", "srgb", lin32, lambda: encode(lin32)),
+        ("normalised float32", "normalised-rgb", img32, lambda: normalised(img32)),
+        ("opponent float32", "opponent", img32, lambda: img32 @ opp.T),
+    ]
+    print()
+    print(f"{'conversion':<20} {'numpy':>8} {'ours':>8} {'ratio':>7}")
+    for name, space, img, np_f in extra:
+        # The same values first (the comparison is of equal work).
+        np.testing.assert_allclose(pf.convert(img, space), np_f(), rtol=1e-5, atol=1e-6, err_msg=name)
+        t_np, t_pf = best(np_f, a.repeat), best(lambda: pf.convert(img, space), a.repeat)
+        print(f"{name:<20} {t_np * 1e3:8.2f} {t_pf * 1e3:8.2f} {t_np / t_pf:6.2f}x")
+    print("numpy: the formula on the whole array; ratio = numpy time / photoform time")
 
 
 if __name__ == "__main__":

@@ -78,7 +78,17 @@ fn distinct_inputs(command: &mut Command) {
         Command::Constancy(ConstancyCommand::Train(a)) => &mut a.datasets,
         Command::Constancy(ConstancyCommand::Evaluate(a)) => &mut a.datasets,
         Command::Colour(ColourCommand::Convert(a)) => &mut a.images,
-        Command::Intrinsic(IntrinsicCommand::Decompose(a)) => &mut a.inputs,
+        // weiss takes its images as one stack (a repeat is a frame, and an
+        // error message should count what was given): only retinex's
+        // images are each their own input.
+        Command::Intrinsic(IntrinsicCommand::Decompose(a))
+            if matches!(
+                a.method.parse(),
+                Ok(photoform::intrinsic::DecompositionMethod::Retinex)
+            ) =>
+        {
+            &mut a.inputs
+        }
         _ => return,
     };
     let mut seen = std::collections::HashMap::<PathBuf, PathBuf>::new();

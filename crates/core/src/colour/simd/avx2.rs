@@ -1,6 +1,8 @@
 //! AVX2 kernels for the hot conversions on interleaved RGB: HSV and
 //! Y'CbCr for 8-bit (16 pixels per step) and float32 (8 pixels per step),
-//! and XYZ / L*a*b* for float32.
+//! XYZ / L*a*b* for float32 and 8-bit, the greys, normalised rgb, the
+//! float kernels on 8-bit input (float output), and the sRGB decode and
+//! encode of float samples.
 //!
 //! The `unsafe` in the crate's colour code lives here, in two forms,
 //! each with its reason: calling a `#[target_feature]` function after the
@@ -11,10 +13,12 @@
 //!
 //! The float kernels perform the scalar path's operations in the same
 //! order (no fused multiply-add), so their results are bit-identical to it;
-//! the XYZ / L*a*b* kernel is the exception (the sRGB decode's power is
-//! a polynomial `log2` and `exp2`, the cube root three Newton steps, none
-//! with a division: within 1e-5 of the scalar path, tested, and NaN, the
-//! infinities and overflow as the scalar path gives them).
+//! the XYZ / L*a*b* kernel and the sRGB transfer are the exceptions (the
+//! sRGB decode's power is a polynomial `log2` and `exp2`, the cube root
+//! three Newton steps, none with a division: within 1e-5 of the scalar path
+//! (the transfer alone within 1e-6), tested, and NaN, the infinities and
+//! overflow as the scalar path gives them). 8-bit samples read as `v /
+//! 255` ([`unit255`]) are the scalar path's values exactly.
 //! The 8-bit kernels work on 0..255 values with the scale folded into the
 //! coefficients; they agree with the scalar path except where a value is
 //! within rounding noise of a half level (tested: at most 1 level).
@@ -968,21 +972,20 @@ pub(super) fn task_lab_u8(
 
 // ---- grey -----------------------------------------------------------------
 
-/// `f32::max(a, b)`: the other operand where one is NaN.
+/// `f32::max(a, b)` as LLVM lowers it on x86: `b` where `a` is NaN, else
+/// `maxps(b, a)`, which gives `a` where `b` is NaN or the two are equal
+/// (zeros of either sign: `a`).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn max_num(a: __m256, b: __m256) -> __m256 {
-    // maxps gives its second operand where either is NaN.
-    let m = _mm256_max_ps(a, b);
-    _mm256_blendv_ps(m, a, _mm256_cmp_ps::<_CMP_UNORD_Q>(b, b))
+    _mm256_blendv_ps(_mm256_max_ps(b, a), b, _mm256_cmp_ps::<_CMP_UNORD_Q>(a, a))
 }
 
 /// `f32::min(a, b)`, as [`max_num`].
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn min_num(a: __m256, b: __m256) -> __m256 {
-    let m = _mm256_min_ps(a, b);
-    _mm256_blendv_ps(m, a, _mm256_cmp_ps::<_CMP_UNORD_Q>(b, b))
+    _mm256_blendv_ps(_mm256_min_ps(b, a), b, _mm256_cmp_ps::<_CMP_UNORD_Q>(a, a))
 }
 
 /// [`Grey::apply`] of eight pixels, its operations in its order (`NAN`:
@@ -994,14 +997,14 @@ fn grey8<const NAN: bool>(kind: Grey, [r, g, b]: [__m256; 3]) -> __m256 {
         if NAN {
             max_num(a, b)
         } else {
-            _mm256_max_ps(a, b)
+            _mm256_max_ps(b, a)
         }
     };
     let min_num = |a, b| {
         if NAN {
             min_num(a, b)
         } else {
-            _mm256_min_ps(a, b)
+            _mm256_min_ps(b, a)
         }
     };
     let mul = |w: f32, x: __m256| _mm256_mul_ps(_mm256_set1_ps(w), x);

@@ -1,15 +1,20 @@
-//! The SIMD paths of the hot conversions (HSV, HSL, Y'CbCr; float XYZ
-//! and L*a*b* on AVX-512 or AVX2) on contiguous 8-bit and float32 images: the kernel
-//! descriptions, the choice of level (AVX-512, AVX2, or the portable
-//! lane-blocked path), the output buffers and the parallel dispatch. The
-//! kernels themselves are in `portable.rs`, `avx2.rs` and `avx512.rs`,
-//! which depend on this module only, not on each other.
+//! The SIMD paths of the hot conversions on contiguous 8-bit and float32
+//! images (HSV, HSL, Y'CbCr, opponent, the greys, normalised rgb, the sRGB
+//! decode and encode, XYZ and L*a*b*): the kernel descriptions, the choice
+//! of level (AVX-512, AVX2, or the portable lane-blocked path), the output
+//! buffers and the parallel dispatch. The kernels themselves are in
+//! `portable.rs`, `avx2.rs` and `avx512.rs`, which depend on this module
+//! only, not on each other.
 //!
-//! Every path but XYZ / L*a*b* performs the scalar reference's operations
-//! ([`super::scalar`]) in the same order, so float results are
-//! bit-identical to it (XYZ / L*a*b*: within 1e-5, see [`LabKernel`]); the 8-bit
-//! kernels work on 0..255 values and differ from it by at most one level,
-//! at rounding ties.
+//! Every float path but XYZ / L*a*b* and the float sRGB decode / encode
+//! performs the scalar reference's operations ([`super::scalar`]) in the
+//! same order, so its results are bit-identical to it (XYZ / L*a*b*:
+//! within 1e-5, see [`LabKernel`]; the sRGB transfer within 1e-6). 8-bit
+//! input with float output (opponent, normalised rgb, scikit-image's float
+//! forms), the greys and the 8-bit sRGB transfer read `v / 255` exactly as
+//! the scalar path does and are bit-identical too; the other 8-bit kernels
+//! work on 0..255 values (8-bit L*a*b* on the float kernel) and differ from
+//! it by at most one level, at rounding ties.
 //!
 //! The `unsafe` of the colour code is confined to these modules: calling a
 //! `#[target_feature]` function after the CPU was checked at run time,

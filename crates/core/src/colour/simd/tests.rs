@@ -324,8 +324,9 @@ fn simd_agrees(at: Level, level: &str) {
     }
 }
 
-/// Equal images, ±0 taken as one, NaN as NaN (the scalar `f32::max`
-/// leaves the sign of a max of zeros open).
+/// Equal images, bit for bit (the signs of zeros too), NaN as NaN (which
+/// NaN operand's payload an operation keeps is left open by Rust, and the
+/// compiler may swap the operands of an addition).
 fn same_grey(a: &Image, b: &Image) -> bool {
     match (a, b) {
         (Image::U8(x), Image::U8(y)) => x == y,
@@ -333,7 +334,7 @@ fn same_grey(a: &Image, b: &Image) -> bool {
             x.dim() == y.dim()
                 && x.iter()
                     .zip(y)
-                    .all(|(a, b)| a == b || (a.is_nan() && b.is_nan()))
+                    .all(|(a, b)| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan()))
         }
         _ => false,
     }
@@ -358,11 +359,18 @@ fn grey_kernel_gives_the_scalar_values() {
         0.0,
         -3.5,
         1e30,
+        -0.0,
     ];
     for (i, v) in odd.iter().enumerate() {
         for c in 0..3 {
             af[[0, 100 + 7 * i + c, c]] = *v;
             af[[0, 300 + 3 * i, c]] = odd[(i + c) % odd.len()];
+        }
+    }
+    // Zeros of every sign pattern (the max / min of ±0 keeps an operand).
+    for i in 0..8 {
+        for c in 0..3 {
+            af[[0, 400 + i, c]] = if i >> c & 1 == 1 { -0.0 } else { 0.0 };
         }
     }
     for kind in Grey::ALL {
