@@ -1132,11 +1132,13 @@ fn a_closed_stdout_ends_quietly() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("d");
     render_to(&data, &[]);
+    let other = tmp.path().join("e");
+    render_to(&other, &[]);
     let out = tmp.path().join("out");
     let mut child = std::process::Command::new(assert_cmd::cargo::cargo_bin("photoform"))
         .arg("ps")
         .arg(&data)
-        .arg(&data)
+        .arg(&other)
         .arg("-o")
         .arg(&out)
         .stdout(std::process::Stdio::piped())
@@ -1151,7 +1153,7 @@ fn a_closed_stdout_ends_quietly() {
         "{}",
         String::from_utf8_lossy(&done.stderr)
     );
-    assert!(out.join("d/summary.json").is_file() && out.join("d-2/summary.json").is_file());
+    assert!(out.join("d/summary.json").is_file() && out.join("e/summary.json").is_file());
 }
 
 #[test]
