@@ -513,11 +513,7 @@ pub(super) fn task_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &F32Kernel,
 #[target_feature(enable = "avx2,fma")]
 pub(super) fn task_u8_f32(src: &[u8], dst: &mut [MaybeUninit<f32>], k: &F32Kernel, bgr: bool) {
     per_f32_variant!(k, |k| for_blocks!(src, dst, 24, 0u8, |s| {
-        let bytes: &[[u8; 8]; 3] = bytemuck::cast_ref(s);
-        let unit: [__m256; 3] = std::array::from_fn(|j| {
-            let x = _mm_cvtsi64_si128(i64::from_le_bytes(bytes[j]));
-            unit255(_mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)))
-        });
+        let unit: [__m256; 3] = units(bytemuck::cast_ref(s));
         block_f32(&bytemuck::cast(unit), &k, bgr)
     }));
 }
@@ -555,11 +551,7 @@ pub(super) fn task_normalised(src: &[f32], dst: &mut [MaybeUninit<f32>], bgr: bo
 #[target_feature(enable = "avx2,fma")]
 pub(super) fn task_normalised_u8(src: &[u8], dst: &mut [MaybeUninit<f32>], bgr: bool) {
     for_blocks!(src, dst, 24, 0u8, |s| {
-        let bytes: &[[u8; 8]; 3] = bytemuck::cast_ref(s);
-        let unit: [__m256; 3] = std::array::from_fn(|j| {
-            let x = _mm_cvtsi64_si128(i64::from_le_bytes(bytes[j]));
-            unit255(_mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)))
-        });
+        let unit: [__m256; 3] = units(bytemuck::cast_ref(s));
         let mut ch = deinterleave_f32(&bytemuck::cast(unit));
         if bgr {
             ch.swap(0, 2);
@@ -877,13 +869,7 @@ fn lab_block_u8(
         Unit8::Decoded(table) => {
             bytemuck::cast::<[f32; 96], _>(std::array::from_fn(|i| table[usize::from(block[i])]))
         }
-        Unit8::Linear => {
-            let bytes: &[[u8; 8]; 12] = bytemuck::cast_ref(block);
-            std::array::from_fn(|j| {
-                let x = _mm_cvtsi64_si128(i64::from_le_bytes(bytes[j]));
-                unit255(_mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)))
-            })
-        }
+        Unit8::Linear => units(bytemuck::cast_ref(block)),
     };
     let mut out = [_mm256_setzero_ps(); 12];
     for step in 0..2 {
@@ -1044,6 +1030,17 @@ pub(super) fn unit255(v: __m256) -> __m256 {
     let q = _mm256_mul_ps(v, r);
     let rem = _mm256_fnmadd_ps(q, _mm256_set1_ps(255.0), v);
     _mm256_fmadd_ps(rem, r, q)
+}
+
+/// Each run of eight bytes as eight floats `v / 255` ([`unit255`]), in
+/// sample order.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn units<const N: usize>(bytes: &[[u8; 8]; N]) -> [__m256; N] {
+    std::array::from_fn(|j| {
+        let x = _mm_cvtsi64_si128(i64::from_le_bytes(bytes[j]));
+        unit255(_mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(x)))
+    })
 }
 
 /// Grey of 8-bit RGB: 32 pixels (as `v / 255`, the scalar path's values)
