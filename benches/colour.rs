@@ -13,6 +13,9 @@ fn bench_colour(c: &mut Criterion) {
         ((r * 7 + x * 13 + k * 101) % 256) as u8
     });
     let img32 = img8.mapv(|v| v as f32 / 255.0);
+    let img16 = Array3::from_shape_fn((h, w, 3), |(r, x, k)| {
+        ((r * 7919 + x * 104_729 + k * 15_485_863) % 65536) as u16
+    });
     let mut g = c.benchmark_group("colour/3840x2160");
     g.throughput(Throughput::Elements((h * w) as u64));
     g.sample_size(20);
@@ -41,6 +44,9 @@ fn bench_colour(c: &mut Criterion) {
         });
         g.bench_function(format!("{space}-{preset:?}-f32"), |b| {
             b.iter(|| black_box(convert(ImageView::F32(img32.view()), &conv).unwrap()))
+        });
+        g.bench_function(format!("{space}-{preset:?}-u16"), |b| {
+            b.iter(|| black_box(convert(ImageView::U16(img16.view()), &conv).unwrap()))
         });
     }
     // L*a*b* and XYZ from sRGB-encoded floats (the decode's power and the

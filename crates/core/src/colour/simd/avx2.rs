@@ -1,8 +1,9 @@
 //! AVX2 kernels for the hot conversions on interleaved RGB: HSV and
 //! Y'CbCr for 8-bit (16 pixels per step) and float32 (8 pixels per step),
 //! XYZ / L*a*b* for float32 and 8-bit, the greys, normalised rgb, the
-//! float kernels on 8-bit input (float output), and the sRGB decode and
-//! encode of float samples.
+//! float kernels on 8-bit input (float output), the sRGB decode and
+//! encode of float samples, and the reading and 16-bit encoding of the
+//! 16-bit path.
 //!
 //! The `unsafe` in the crate's colour code lives here, in two forms,
 //! each with its reason: calling a `#[target_feature]` function after the
@@ -1096,5 +1097,76 @@ pub(super) fn task_grey_f32(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &GreyK
             ch.swap(0, 2);
         }
         bytemuck::cast::<__m256, [f32; 8]>(grey8::<true>(k.kind, ch))
+    });
+}
+
+// ---- 16-bit ---------------------------------------------------------------
+
+/// `v / 65535` of whole numbers 0..65535, correctly rounded (the scalar
+/// path's values, tested for all 65536) without a division, as
+/// [`unit255`].
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn unit65535(v: __m256) -> __m256 {
+    let r = _mm256_set1_ps(1.0 / 65535.0);
+    let q = _mm256_mul_ps(v, r);
+    let rem = _mm256_fnmadd_ps(q, _mm256_set1_ps(65535.0), v);
+    _mm256_fmadd_ps(rem, r, q)
+}
+
+/// 16-bit samples as floats `v / 65535` ([`unit65535`]), `src` into `dst`
+/// (its length), 8 samples per step.
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_unit16(src: &[u16], dst: &mut [MaybeUninit<f32>]) {
+    for_blocks!(src, dst, 8, 0u16, |s| {
+        let x: __m128i = bytemuck::cast(*s);
+        let v = _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(x));
+        bytemuck::cast::<__m256, [f32; 8]>(unit65535(v))
+    });
+}
+
+/// The scalar path's 16-bit encoding of float samples interleaved in
+/// `channels` (1 or 3) channels: `round_half_away(x scale[k] + offset[k])`
+/// for channel `k`, then channel 0 wrapped at 65536 when `hue` (the
+/// `rem_euclid` of a whole number by a power of two, exact), everything
+/// else clamped to 0..65535 (NaN to 0, as the scalar path's `as u16`); 24
+/// samples per step.
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_encode16(
+    src: &[f32],
+    dst: &mut [MaybeUninit<u16>],
+    channels: usize,
+    (scale, offset): ([f32; 3], [f32; 3]),
+    hue: bool,
+) {
+    // Lane i of vector j holds a sample of channel (8 j + i) mod channels.
+    let per_lane = |a: [f32; 3]| -> [__m256; 3] {
+        std::array::from_fn(|j| {
+            bytemuck::cast(std::array::from_fn::<f32, 8, _>(|i| {
+                a[(8 * j + i) % channels]
+            }))
+        })
+    };
+    let all = f32::from_bits(u32::MAX);
+    let (s, o) = (per_lane(scale), per_lane(offset));
+    let wrap = per_lane([if hue { all } else { 0.0 }, 0.0, 0.0]);
+    let (zero, top) = (_mm256_setzero_ps(), _mm256_set1_ps(65535.0));
+    let (period, inv) = (_mm256_set1_ps(65536.0), _mm256_set1_ps(1.0 / 65536.0));
+    for_blocks!(src, dst, 24, 0.0f32, |blk| {
+        let v: [__m256; 3] = bytemuck::cast(*blk);
+        let q: [__m256i; 3] = std::array::from_fn(|j| {
+            let x = round_half_away(_mm256_add_ps(_mm256_mul_ps(v[j], s[j]), o[j]));
+            let below = _mm256_mul_ps(_mm256_floor_ps(_mm256_mul_ps(x, inv)), period);
+            let wrapped = _mm256_sub_ps(x, below);
+            // `maxps` gives its second operand where the first is NaN.
+            let clamped = _mm256_min_ps(_mm256_max_ps(x, zero), top);
+            _mm256_cvttps_epi32(_mm256_blendv_ps(clamped, wrapped, wrap[j]))
+        });
+        // Dwords to words (saturating: NaN's 0x80000000 becomes 0), back
+        // in sample order.
+        let ab = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi32(q[0], q[1]));
+        let c = _mm256_permute4x64_epi64::<0b11_01_10_00>(_mm256_packus_epi32(q[2], q[2]));
+        let (ab, c): ([u16; 16], [u16; 16]) = (bytemuck::cast(ab), bytemuck::cast(c));
+        std::array::from_fn::<u16, 24, _>(|i| if i < 16 { ab[i] } else { c[i - 16] })
     });
 }

@@ -1,6 +1,6 @@
-//! The SIMD paths of the hot conversions on contiguous 8-bit and float32
-//! images (HSV, HSL, Y'CbCr, opponent, the greys, normalised rgb, the sRGB
-//! decode and encode, XYZ and L*a*b*): the kernel descriptions, the choice
+//! The SIMD paths of the hot conversions on contiguous 8-bit, 16-bit and
+//! float32 images (HSV, HSL, Y'CbCr, opponent, the greys, normalised rgb,
+//! the sRGB decode and encode, XYZ and L*a*b*): the kernel descriptions, the choice
 //! of level (AVX-512, AVX2, or the portable lane-blocked path), the output
 //! buffers and the parallel dispatch. The kernels themselves are in
 //! `portable.rs`, `avx2.rs` and `avx512.rs`, which depend on this module
@@ -14,7 +14,11 @@
 //! forms), the greys and the 8-bit sRGB transfer read `v / 255` exactly as
 //! the scalar path does and are bit-identical too; the other 8-bit kernels
 //! work on 0..255 values (8-bit L*a*b* on the float kernel) and differ from
-//! it by at most one level, at rounding ties.
+//! it by at most one level, at rounding ties. 16-bit input is read in
+//! blocks as `v / 65535` exactly (or through a table of the scalar sRGB
+//! decode / encode), run through the float kernels and, where the space has
+//! a 16-bit form, encoded by the scalar path's rule: so bit-identical to the
+//! scalar path, XYZ / L*a*b* within 1e-5 as for float input.
 //!
 //! The `unsafe` of the colour code is confined to these modules: calling a
 //! `#[target_feature]` function after the CPU was checked at run time,
@@ -286,8 +290,287 @@ fn normalised_fill(src: &ToneSrc<'_>, dst: &mut [MaybeUninit<f32>], bgr: bool) {
     }
 }
 
+/// The float step of the 16-bit path: one of the float path's kernels,
+/// run on a block of samples already read by a [`Unit16`].
+#[cfg(target_arch = "x86_64")]
+#[derive(Debug, Clone, Copy)]
+enum FloatStep {
+    Kernel(F32Kernel, Level),
+    Lab(LabKernel),
+    Grey(GreyKernel),
+    Normalised,
+    /// The samples as read (the sRGB transfer, read by a table).
+    Identity,
+}
+
+/// How the 16-bit path reads a sample: `v / 65535` (the scalar path's
+/// value), or a table of the scalar path's sRGB decode or encode of it
+/// (exact, and cheaper than the kernel's powers).
+#[cfg(target_arch = "x86_64")]
+#[derive(Debug, Clone, Copy)]
+enum Unit16 {
+    Scaled,
+    Table(&'static [f32; 65536]),
+}
+
+/// The scalar sRGB decode (or encode) of `v / 65535` for every 16-bit `v`,
+/// made once per process (256 KB each).
+#[cfg(target_arch = "x86_64")]
+fn transfer16(encode: bool) -> &'static [f32; 65536] {
+    use std::sync::OnceLock;
+    static TABLES: [OnceLock<Box<[f32; 65536]>>; 2] = [OnceLock::new(), OnceLock::new()];
+    TABLES[usize::from(encode)].get_or_init(|| {
+        let f = if encode {
+            crate::colour::scalar::srgb_encode
+        } else {
+            crate::colour::scalar::srgb_decode
+        };
+        let v: Vec<f32> = (0..=u16::MAX).map(|v| f(f32::from(v) / 65535.0)).collect();
+        v.into_boxed_slice()
+            .try_into()
+            .unwrap_or_else(|_| unreachable!("65536 values"))
+    })
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Unit16 {
+    /// `src` read into `dst` (its length).
+    fn read(&self, src: &[u16], dst: &mut [f32]) {
+        match self {
+            // SAFETY: a `Unit16` is made only after AVX2 was checked.
+            Unit16::Scaled => unsafe { avx2::task_unit16(src, as_uninit(dst)) },
+            Unit16::Table(t) => {
+                for (d, &v) in dst.iter_mut().zip(src) {
+                    *d = t[usize::from(v)];
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl FloatStep {
+    /// The reading and the step for `conv` (`None`: no float kernel, or no
+    /// AVX2).
+    fn for_conv(conv: &Conversion) -> Result<Option<(Unit16, FloatStep)>> {
+        if !avx2::available() {
+            return Ok(None);
+        }
+        let scaled = |step| Ok(Some((Unit16::Scaled, step)));
+        if conv.space == Space::NormalisedRgb {
+            scaled(FloatStep::Normalised)
+        } else if let Some(encode) = tone(conv) {
+            Ok(Some((
+                Unit16::Table(transfer16(encode)),
+                FloatStep::Identity,
+            )))
+        } else if let Some((k, _)) = grey_kernel(conv) {
+            scaled(FloatStep::Grey(k))
+        } else if let Some(k) = lab_kernel(conv) {
+            // The sRGB decode, if any, by the table (as for 8-bit input).
+            let unit = match k.decode {
+                true => Unit16::Table(transfer16(false)),
+                false => Unit16::Scaled,
+            };
+            let k = LabKernel { decode: false, ..k };
+            Ok(Some((unit, FloatStep::Lab(k))))
+        } else if let Some(k) = kernel_for(conv)? {
+            scaled(FloatStep::Kernel(f32_kernel(&k), Level::best()))
+        } else {
+            Ok(None)
+        }
+    }
+
+    fn channels(&self) -> usize {
+        match self {
+            FloatStep::Grey(_) => 1,
+            _ => 3,
+        }
+    }
+
+    /// Runs the step on `src` (RGB samples) into `dst` (`channels()` per
+    /// pixel).
+    ///
+    /// # Safety
+    /// Only as made by [`FloatStep::for_conv`] on this CPU (it checked the
+    /// features).
+    unsafe fn run(&self, src: &[f32], dst: &mut [MaybeUninit<f32>], bgr: bool) {
+        // SAFETY (all arms): `for_conv` checked AVX2, `Level::best()` and
+        // `lab_kernel` the wider level's features.
+        unsafe {
+            match *self {
+                FloatStep::Kernel(k, Level::Avx2) => avx2::task_f32(src, dst, &k, bgr),
+                FloatStep::Kernel(k, Level::Avx512) => avx512::task_f32(src, dst, &k, bgr, false),
+                FloatStep::Lab(k) if avx512::available() => {
+                    avx512::task_lab(src, dst, &k, bgr, false)
+                }
+                FloatStep::Lab(k) => avx2::task_lab(src, dst, &k, bgr),
+                FloatStep::Grey(k) => avx2::task_grey_f32(src, dst, &k),
+                FloatStep::Normalised => avx2::task_normalised(src, dst, bgr),
+                FloatStep::Identity => {
+                    for (d, s) in dst.chunks_exact_mut(3).zip(src.chunks_exact(3)) {
+                        let p = if bgr {
+                            [s[2], s[1], s[0]]
+                        } else {
+                            [s[0], s[1], s[2]]
+                        };
+                        for (d, v) in d.iter_mut().zip(p) {
+                            d.write(v);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Pixels per block of the 16-bit path's float buffers (two of 12 KB on
+/// each thread's stack).
+#[cfg(target_arch = "x86_64")]
+const BLOCK16: usize = 1024;
+
+/// The 16-bit encoding of `conv` (`None`: float output): scale and offset,
+/// and whether channel 0 is a hue. `Err(())`: a hue period the encoder does
+/// not do (the scalar path then).
+#[cfg(target_arch = "x86_64")]
+type Encode16 = (([f32; 3], [f32; 3]), bool);
+
+#[cfg(target_arch = "x86_64")]
+fn encode16(conv: &Conversion) -> std::result::Result<Option<Encode16>, ()> {
+    let Some((s, o)) = conv.integer_scale(65535.0) else {
+        return Ok(None);
+    };
+    let hue = matches!(conv.space, Space::Hsv | Space::Hsl);
+    if hue && hue_period(s[0], 65535.0) != 65536.0 {
+        return Err(());
+    }
+    Ok(Some(((s, o), hue)))
+}
+
+/// 16-bit RGB `src` through `step` into every element of `dst` (float
+/// output, `step.channels()` per pixel): each block read as `v / 65535`
+/// (the scalar path's values), then the float kernel.
+#[cfg(target_arch = "x86_64")]
+fn fill_u16_f32(
+    src: &[u16],
+    dst: &mut [MaybeUninit<f32>],
+    (unit16, step): &(Unit16, FloatStep),
+    bgr: bool,
+) {
+    let c = step.channels();
+    dst.par_chunks_mut(c * TASK)
+        .zip(src.par_chunks(3 * TASK))
+        .for_each(|(d, s)| {
+            let mut unit = [0.0f32; 3 * BLOCK16];
+            for (d, s) in d.chunks_mut(c * BLOCK16).zip(s.chunks(3 * BLOCK16)) {
+                let u = &mut unit[..s.len()];
+                unit16.read(s, u);
+                // SAFETY: `step` exists, so AVX2 was checked.
+                unsafe { step.run(u, d, bgr) };
+            }
+        });
+}
+
+/// As [`fill_u16_f32`] to 16-bit output, the float results encoded as the
+/// scalar path does.
+#[cfg(target_arch = "x86_64")]
+fn fill_u16(
+    src: &[u16],
+    dst: &mut [MaybeUninit<u16>],
+    (unit16, step): &(Unit16, FloatStep),
+    bgr: bool,
+    (enc, hue): Encode16,
+) {
+    let c = step.channels();
+    dst.par_chunks_mut(c * TASK)
+        .zip(src.par_chunks(3 * TASK))
+        .for_each(|(d, s)| {
+            let (mut unit, mut out) = ([0.0f32; 3 * BLOCK16], [0.0f32; 3 * BLOCK16]);
+            for (d, s) in d.chunks_mut(c * BLOCK16).zip(s.chunks(3 * BLOCK16)) {
+                let (u, o) = (&mut unit[..s.len()], &mut out[..d.len()]);
+                unit16.read(s, u);
+                // SAFETY: `step` exists, so AVX2 was checked.
+                unsafe {
+                    step.run(u, as_uninit(o), bgr);
+                    avx2::task_encode16(o, d, c, enc, hue);
+                }
+            }
+        });
+}
+
+/// 16-bit contiguous `image` through the float kernels (`None`: not
+/// 16-bit, not contiguous, or no kernel).
+#[cfg(target_arch = "x86_64")]
+fn convert_u16(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
+    let ImageView::U16(a) = image else {
+        return Ok(None);
+    };
+    let (Some(src), Some(step), Ok(enc)) =
+        (a.as_slice(), FloatStep::for_conv(conv)?, encode16(conv))
+    else {
+        return Ok(None);
+    };
+    let (h, w, _) = a.dim();
+    let (c, bgr) = (step.1.channels(), conv.order == Order::Bgr);
+    let shape = |n| (h, w, n);
+    Ok(Some(match enc {
+        Some(e) => Image::U16(
+            Array3::from_shape_vec(
+                shape(c),
+                filled(h * w * c, |d| fill_u16(src, d, &step, bgr, e)),
+            )
+            .unwrap_or_else(|_| unreachable!("length is h * w * c")),
+        ),
+        None => Image::F32(
+            Array3::from_shape_vec(
+                shape(c),
+                filled(h * w * c, |d| fill_u16_f32(src, d, &step, bgr)),
+            )
+            .unwrap_or_else(|_| unreachable!("length is h * w * c")),
+        ),
+    }))
+}
+
+/// As [`convert_u16`] into `out` (`None`: no 16-bit fast path; `Some(false)`:
+/// one, but `out` is not contiguous or not of the shape and type it gives).
+#[cfg(target_arch = "x86_64")]
+fn convert_u16_into(
+    image: &ImageView<'_>,
+    conv: &Conversion,
+    out: &mut ImageViewMut<'_>,
+) -> Result<Option<bool>> {
+    let ImageView::U16(a) = image else {
+        return Ok(None);
+    };
+    let (Some(src), Some(step), Ok(enc)) =
+        (a.as_slice(), FloatStep::for_conv(conv)?, encode16(conv))
+    else {
+        return Ok(None);
+    };
+    let (h, w, _) = a.dim();
+    if out.dim() != (h, w, step.1.channels()) {
+        return Ok(Some(false));
+    }
+    let bgr = conv.order == Order::Bgr;
+    Ok(Some(match (out, enc) {
+        (ImageViewMut::U16(o), Some(e)) => o.as_slice_mut().is_some_and(|d| {
+            fill_u16(src, as_uninit(d), &step, bgr, e);
+            true
+        }),
+        (ImageViewMut::F32(o), None) => o.as_slice_mut().is_some_and(|d| {
+            fill_u16_f32(src, as_uninit(d), &step, bgr);
+            true
+        }),
+        _ => false,
+    }))
+}
+
 /// `Some` when a fast path applies.
 pub(super) fn convert(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(out) = convert_u16(image, conv)? {
+        return Ok(Some(out));
+    }
     let bgr = conv.order == Order::Bgr;
     let (h, w, _) = image.dim();
     #[cfg(target_arch = "x86_64")]
@@ -352,6 +635,10 @@ pub(super) fn convert_into(
     conv: &Conversion,
     out: &mut ImageViewMut<'_>,
 ) -> Result<bool> {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(written) = convert_u16_into(image, conv, out)? {
+        return Ok(written);
+    }
     #[cfg(target_arch = "x86_64")]
     if let Some((k, encode)) = grey_kernel(conv) {
         let (h, w, _) = image.dim();

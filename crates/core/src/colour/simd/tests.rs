@@ -601,3 +601,157 @@ fn srgb_transfer_fast_paths_agree_with_the_scalar_path() {
         }
     }
 }
+
+/// The kernels' division-free `v / 65535` is the division for every 16-bit
+/// value.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn unit65535_is_the_division() {
+    if !avx2::available() {
+        eprintln!("skipping: no AVX2 here");
+        return;
+    }
+    let v: Vec<u16> = (0..=u16::MAX).collect();
+    let mut q = vec![0.0f32; v.len()];
+    // SAFETY: `avx2::available()` was checked.
+    unsafe { avx2::task_unit16(&v, level::as_uninit(&mut q)) };
+    for (a, b) in v.iter().zip(q) {
+        let want = f32::from(*a) / 65535.0;
+        assert_eq!(want.to_bits(), b.to_bits(), "{a} / 65535");
+    }
+}
+
+/// 16-bit RGB: every conversion with a float kernel against the scalar
+/// path, in both orders and every preset: integer outputs (HSV, HSL,
+/// Y'CbCr, grey, 16 bits) equal, float outputs bit-identical (the sRGB
+/// transfer too: a table of the scalar values), except XYZ / L*a*b* (within
+/// 1e-5, as for float input); into a caller's buffer the same values, and a
+/// buffer of the wrong type refused.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn u16_path_agrees_with_the_scalar_path() {
+    if !avx2::available() {
+        eprintln!("skipping: no AVX2 here");
+        return;
+    }
+    // A lattice of 16-bit colours with the extremes, the grey axis, values
+    // one step from each other, and an odd tail.
+    let levels = [
+        0u16, 1, 2, 255, 256, 4095, 21845, 32767, 32768, 43690, 65279, 65533, 65534, 65535,
+    ];
+    let k = levels.len();
+    let mut rng = 0x2545_f491_4f6c_dd1du64;
+    let n = k * k * k + 3001;
+    let img = Array3::from_shape_fn((1, n, 3), |(_, i, c)| {
+        if i < k * k * k {
+            levels[i / [1, k, k * k][c] % k]
+        } else {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 48) as u16
+        }
+    });
+    let u = ImageView::U16(img.view());
+    let spaces = [
+        "hsv",
+        "hsl",
+        "ycbcr",
+        "ycbcr-709",
+        "opponent",
+        "normalised-rgb",
+        "linear",
+        "srgb",
+        "xyz",
+        "lab",
+        "grey",
+        "grey-lightness",
+        "grey-average",
+        "grey-luminosity",
+        "grey-bt709",
+    ];
+    let mut checked = 0;
+    for space in spaces {
+        for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
+            for order in [Order::Rgb, Order::Bgr] {
+                for encoding in [None, Some(Encoding::Linear), Some(Encoding::Srgb)] {
+                    if encoding.is_some() && !matches!(space, "xyz" | "lab") {
+                        continue;
+                    }
+                    let conv = Conversion {
+                        space: space.parse().unwrap(),
+                        preset,
+                        order,
+                        encoding,
+                    };
+                    let fast = convert(&u, &conv)
+                        .unwrap()
+                        .unwrap_or_else(|| panic!("{conv:?}: no fast path"));
+                    let want = slow(u, &conv);
+                    let scale = if space == "lab" { 100.0 } else { 1.0 };
+                    let tolerance = match space {
+                        "xyz" | "lab" => 1e-5,
+                        _ => 0.0,
+                    };
+                    match (&fast, &want) {
+                        (Image::U16(a), Image::U16(b)) => assert_eq!(a, b, "{conv:?}"),
+                        (Image::F32(a), Image::F32(b)) if tolerance == 0.0 => {
+                            assert_eq!(a.dim(), b.dim(), "{conv:?}");
+                            assert!(
+                                a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()),
+                                "{conv:?}"
+                            );
+                        }
+                        (Image::F32(a), Image::F32(b)) => {
+                            assert_eq!(a.dim(), b.dim(), "{conv:?}");
+                            let worst = a
+                                .iter()
+                                .zip(b)
+                                // Relative to the channel's scale (L: 100, the others 1).
+                                .map(|(x, y)| (x - y).abs() / y.abs().max(scale))
+                                .fold(0.0f32, f32::max);
+                            assert!(worst <= tolerance, "{conv:?}: worst {worst}");
+                        }
+                        _ => panic!("{conv:?}: {} against {}", fast.dtype(), want.dim().2),
+                    }
+                    // Into a caller's buffer: the same values; the other type refused.
+                    let (h, w, c) = fast.dim();
+                    match &fast {
+                        Image::U16(a) => {
+                            let mut o = Array3::<u16>::zeros((h, w, c));
+                            assert!(
+                                convert_into(&u, &conv, &mut ImageViewMut::U16(o.view_mut()))
+                                    .unwrap()
+                            );
+                            assert_eq!(&o, a, "{conv:?}: into");
+                            let mut f = Array3::<f32>::zeros((h, w, c));
+                            assert!(
+                                !convert_into(&u, &conv, &mut ImageViewMut::F32(f.view_mut()))
+                                    .unwrap()
+                            );
+                        }
+                        Image::F32(a) => {
+                            let mut o = Array3::<f32>::zeros((h, w, c));
+                            assert!(
+                                convert_into(&u, &conv, &mut ImageViewMut::F32(o.view_mut()))
+                                    .unwrap()
+                            );
+                            assert!(
+                                o.iter().zip(a).all(|(x, y)| x.to_bits() == y.to_bits()),
+                                "{conv:?}: into"
+                            );
+                            let mut i = Array3::<u16>::zeros((h, w, c));
+                            assert!(
+                                !convert_into(&u, &conv, &mut ImageViewMut::U16(i.view_mut()))
+                                    .unwrap()
+                            );
+                        }
+                        Image::U8(_) => panic!("{conv:?}: 8-bit output from 16-bit input"),
+                    }
+                    checked += 1;
+                }
+            }
+        }
+    }
+    assert!(checked >= 90, "{checked} conversions checked");
+}
