@@ -53,6 +53,9 @@ pub fn convert(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
     if let Some(out) = simd::convert(&image, conv)? {
         return Ok(out);
     }
+    if let Some(out) = simd::convert_strided(&image, conv)? {
+        return Ok(out);
+    }
     scalar::convert(image, conv)
 }
 
@@ -188,6 +191,82 @@ mod tests {
 
     fn img() -> Array3<f32> {
         Array3::from_shape_fn((4, 5, 3), |(r, c, k)| ((r * 5 + c) * 3 + k) as f32 / 60.0)
+    }
+
+    /// Strided views (a crop, the channels reversed, rows and columns
+    /// swapped) convert to what their contiguous copies convert to, bit for
+    /// bit, for every sample type, over several slabs of rows.
+    #[test]
+    fn strided_views_convert_as_their_contiguous_copies() {
+        use ndarray::s;
+        let (h, w) = (1400, 61);
+        let f = Array3::from_shape_fn((h, w, 3), |(r, c, k)| {
+            ((r * 131 + c * 71 + k * 29) % 1000) as f32 / 999.0
+        });
+        let b = f.mapv(|v| (v * 255.0) as u8);
+        let d = f.mapv(|v| (v * 65535.0) as u16);
+        let spaces = [
+            "hsv",
+            "hsl",
+            "ycbcr",
+            "opponent",
+            "normalised-rgb",
+            "grey",
+            "grey-lightness",
+            "linear",
+            "srgb",
+            "xyz",
+            "lab",
+        ];
+        fn layouts<T: Clone>(a: &Array3<T>) -> Vec<(&'static str, ndarray::ArrayView3<'_, T>)> {
+            vec![
+                ("crop", a.slice(s![3..1390, 5..60, ..])),
+                ("reversed", a.slice(s![.., .., ..;-1])),
+                ("transposed", a.view().permuted_axes([1, 0, 2])),
+            ]
+        }
+        for space in spaces {
+            for preset in [Preset::Default, Preset::OpenCv] {
+                let conv = Conversion {
+                    space: space.parse().unwrap(),
+                    preset,
+                    order: Order::Rgb,
+                    encoding: None,
+                };
+                let check = |view: ImageView<'_>, copy: ImageView<'_>, what: &str| {
+                    // On AVX2 every one of these has a fast path, which the
+                    // strided view must take too.
+                    #[cfg(target_arch = "x86_64")]
+                    if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                        let fast = simd::convert_strided(&view, &conv).unwrap();
+                        assert!(fast.is_some(), "{conv:?} {what}: no strided fast path");
+                    }
+                    let (a, b) = (convert(view, &conv).unwrap(), convert(copy, &conv).unwrap());
+                    let same = match (&a, &b) {
+                        (Image::U8(x), Image::U8(y)) => x == y,
+                        (Image::U16(x), Image::U16(y)) => x == y,
+                        (Image::F32(x), Image::F32(y)) => {
+                            x.dim() == y.dim()
+                                && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
+                        }
+                        _ => false,
+                    };
+                    assert!(same, "{conv:?} {what}");
+                };
+                for (what, v) in layouts(&b) {
+                    let c = v.as_standard_layout();
+                    check(ImageView::U8(v), ImageView::U8(c.view()), what);
+                }
+                for (what, v) in layouts(&d) {
+                    let c = v.as_standard_layout();
+                    check(ImageView::U16(v), ImageView::U16(c.view()), what);
+                }
+                for (what, v) in layouts(&f) {
+                    let c = v.as_standard_layout();
+                    check(ImageView::F32(v), ImageView::F32(c.view()), what);
+                }
+            }
+        }
     }
 
     #[test]

@@ -124,7 +124,7 @@ mod portable;
 use super::scalar::{Affine, Grey, hue_period};
 use super::{Conversion, Image, ImageView, ImageViewMut, Order, Preset, Space};
 use crate::error::Result;
-use ndarray::Array3;
+use ndarray::{Array3, ArrayView3, Axis};
 #[cfg(target_arch = "x86_64")]
 use rayon::prelude::*;
 #[cfg(target_arch = "x86_64")]
@@ -741,6 +741,88 @@ pub(super) fn convert_into(
         _ => None,
     };
     Ok(written.is_some())
+}
+
+/// A strided (not contiguous) image on the fast paths: slabs of rows, each
+/// copied into a contiguous buffer and converted into its rows of a new
+/// contiguous output (`None`: contiguous, empty, or no fast path for this
+/// conversion).
+pub(super) fn convert_strided(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
+    match image {
+        ImageView::U8(a) => strided(a, |v| ImageView::U8(v), conv),
+        ImageView::U16(a) => strided(a, |v| ImageView::U16(v), conv),
+        ImageView::F32(a) => strided(a, |v| ImageView::F32(v), conv),
+    }
+}
+
+/// Pixels per slab of [`convert_strided`] (about one kernel task).
+const SLAB: usize = 32 * 1024;
+
+fn strided<T: Copy + Send + Sync>(
+    a: &ArrayView3<'_, T>,
+    wrap: for<'x> fn(ArrayView3<'x, T>) -> ImageView<'x>,
+    conv: &Conversion,
+) -> Result<Option<Image>> {
+    let (h, w, _) = a.dim();
+    if a.as_slice().is_some() || h == 0 || w == 0 {
+        return Ok(None);
+    }
+    // The output's type and channels: the fast path's on one pixel.
+    // (`as_standard_layout`: `to_owned` would keep a reversed stride.)
+    let pixel = a.slice(ndarray::s![..1, ..1, ..]);
+    let pixel = pixel.as_standard_layout();
+    let Some(probe) = convert(&wrap(pixel.view()), conv)? else {
+        return Ok(None);
+    };
+    let rows = (SLAB / w).clamp(1, h);
+    let c = probe.dim().2;
+    let slabs = |out: ImageSlabs<'_>| -> Result<bool> {
+        let written = |buf: &mut Vec<T>, src: ArrayView3<'_, T>, mut dst: ImageViewMut<'_>| {
+            buf.clear();
+            buf.extend(src.iter().copied());
+            let v = ArrayView3::from_shape(src.dim(), &buf[..])
+                .unwrap_or_else(|_| unreachable!("the slab's own shape"));
+            convert_into(&wrap(v), conv, &mut dst)
+        };
+        let src = a.axis_chunks_iter(Axis(0), rows).into_par_iter();
+        match out {
+            ImageSlabs::U8(o) => o
+                .into_par_iter()
+                .zip(src)
+                .map_init(Vec::new, |b, (d, s)| written(b, s, ImageViewMut::U8(d)))
+                .try_reduce(|| true, |x, y| Ok(x && y)),
+            ImageSlabs::U16(o) => o
+                .into_par_iter()
+                .zip(src)
+                .map_init(Vec::new, |b, (d, s)| written(b, s, ImageViewMut::U16(d)))
+                .try_reduce(|| true, |x, y| Ok(x && y)),
+            ImageSlabs::F32(o) => o
+                .into_par_iter()
+                .zip(src)
+                .map_init(Vec::new, |b, (d, s)| written(b, s, ImageViewMut::F32(d)))
+                .try_reduce(|| true, |x, y| Ok(x && y)),
+        }
+    };
+    let mut out = match probe {
+        Image::U8(_) => Image::U8(Array3::zeros((h, w, c))),
+        Image::U16(_) => Image::U16(Array3::zeros((h, w, c))),
+        Image::F32(_) => Image::F32(Array3::zeros((h, w, c))),
+    };
+    let done = match &mut out {
+        Image::U8(o) => slabs(ImageSlabs::U8(o.axis_chunks_iter_mut(Axis(0), rows)))?,
+        Image::U16(o) => slabs(ImageSlabs::U16(o.axis_chunks_iter_mut(Axis(0), rows)))?,
+        Image::F32(o) => slabs(ImageSlabs::F32(o.axis_chunks_iter_mut(Axis(0), rows)))?,
+    };
+    // Every slab takes the path the probe took; `false` would mean one did
+    // not, and the scalar path then converts the whole image.
+    Ok(done.then_some(out))
+}
+
+/// The output slabs of [`strided`], per element type.
+enum ImageSlabs<'a> {
+    U8(ndarray::iter::AxisChunksIterMut<'a, u8, ndarray::Ix3>),
+    U16(ndarray::iter::AxisChunksIterMut<'a, u16, ndarray::Ix3>),
+    F32(ndarray::iter::AxisChunksIterMut<'a, f32, ndarray::Ix3>),
 }
 
 /// The SIMD form of a float kernel.
