@@ -62,6 +62,31 @@ fn bench_colour(c: &mut Criterion) {
             b.iter(|| black_box(convert(ImageView::F32(img32.view()), &conv).unwrap()))
         });
     }
+    // A 4K crop of a larger image (rows of contiguous pixels, the whole not
+    // contiguous): the strided path's slabs.
+    let big8 = Array3::from_shape_fn((h + 40, w + 60, 3), |(r, x, k)| {
+        ((r * 7 + x * 13 + k * 101) % 256) as u8
+    });
+    let big32 = big8.mapv(|v| v as f32 / 255.0);
+    let crop = ndarray::s![20..20 + h, 30..30 + w, ..];
+    for (space, preset) in [
+        ("grey-bt601", Preset::Default),
+        ("hsv", Preset::OpenCv),
+        ("ycbcr", Preset::OpenCv),
+    ] {
+        let conv = Conversion {
+            space: space.parse().unwrap(),
+            preset,
+            order: Order::Rgb,
+            encoding: None,
+        };
+        g.bench_function(format!("{space}-{preset:?}-u8-crop"), |b| {
+            b.iter(|| black_box(convert(ImageView::U8(big8.slice(crop)), &conv).unwrap()))
+        });
+        g.bench_function(format!("{space}-{preset:?}-f32-crop"), |b| {
+            b.iter(|| black_box(convert(ImageView::F32(big32.slice(crop)), &conv).unwrap()))
+        });
+    }
     g.finish();
 }
 

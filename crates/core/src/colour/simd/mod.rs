@@ -124,10 +124,8 @@ mod portable;
 use super::scalar::{Affine, Grey, hue_period};
 use super::{Conversion, Image, ImageView, ImageViewMut, Order, Preset, Space};
 use crate::error::Result;
-use ndarray::{Array3, ArrayView3, Axis};
-#[cfg(target_arch = "x86_64")]
+use ndarray::{Array3, ArrayView3, ArrayViewMut3, Axis};
 use rayon::prelude::*;
-#[cfg(target_arch = "x86_64")]
 use std::mem::MaybeUninit;
 
 /// Pixels per parallel task of the x86 kernels.
@@ -767,62 +765,91 @@ fn strided<T: Copy + Send + Sync>(
     if a.as_slice().is_some() || h == 0 || w == 0 {
         return Ok(None);
     }
-    // The output's type and channels: the fast path's on one pixel.
-    // (`as_standard_layout`: `to_owned` would keep a reversed stride.)
+    // The output's type and channels: the fast path's on one pixel
+    // (`as_standard_layout`: `to_owned` would keep a reversed stride).
     let pixel = a.slice(ndarray::s![..1, ..1, ..]);
     let pixel = pixel.as_standard_layout();
     let Some(probe) = convert(&wrap(pixel.view()), conv)? else {
         return Ok(None);
     };
-    let rows = (SLAB / w).clamp(1, h);
-    let c = probe.dim().2;
-    let slabs = |out: ImageSlabs<'_>| -> Result<bool> {
-        let written = |buf: &mut Vec<T>, src: ArrayView3<'_, T>, mut dst: ImageViewMut<'_>| {
-            buf.clear();
-            buf.extend(src.iter().copied());
-            let v = ArrayView3::from_shape(src.dim(), &buf[..])
-                .unwrap_or_else(|_| unreachable!("the slab's own shape"));
-            convert_into(&wrap(v), conv, &mut dst)
-        };
-        let src = a.axis_chunks_iter(Axis(0), rows).into_par_iter();
-        match out {
-            ImageSlabs::U8(o) => o
-                .into_par_iter()
-                .zip(src)
-                .map_init(Vec::new, |b, (d, s)| written(b, s, ImageViewMut::U8(d)))
-                .try_reduce(|| true, |x, y| Ok(x && y)),
-            ImageSlabs::U16(o) => o
-                .into_par_iter()
-                .zip(src)
-                .map_init(Vec::new, |b, (d, s)| written(b, s, ImageViewMut::U16(d)))
-                .try_reduce(|| true, |x, y| Ok(x && y)),
-            ImageSlabs::F32(o) => o
-                .into_par_iter()
-                .zip(src)
-                .map_init(Vec::new, |b, (d, s)| written(b, s, ImageViewMut::F32(d)))
-                .try_reduce(|| true, |x, y| Ok(x && y)),
-        }
+    let slabs = Slabs {
+        src: a,
+        wrap,
+        conv,
+        rows: (SLAB / w).clamp(1, h),
+        channels: probe.dim().2,
     };
-    let mut out = match probe {
-        Image::U8(_) => Image::U8(Array3::zeros((h, w, c))),
-        Image::U16(_) => Image::U16(Array3::zeros((h, w, c))),
-        Image::F32(_) => Image::F32(Array3::zeros((h, w, c))),
-    };
-    let done = match &mut out {
-        Image::U8(o) => slabs(ImageSlabs::U8(o.axis_chunks_iter_mut(Axis(0), rows)))?,
-        Image::U16(o) => slabs(ImageSlabs::U16(o.axis_chunks_iter_mut(Axis(0), rows)))?,
-        Image::F32(o) => slabs(ImageSlabs::F32(o.axis_chunks_iter_mut(Axis(0), rows)))?,
-    };
-    // Every slab takes the path the probe took; `false` would mean one did
-    // not, and the scalar path then converts the whole image.
-    Ok(done.then_some(out))
+    Ok(match probe {
+        Image::U8(_) => slabs.run(|v| ImageViewMut::U8(v))?.map(Image::U8),
+        Image::U16(_) => slabs.run(|v| ImageViewMut::U16(v))?.map(Image::U16),
+        Image::F32(_) => slabs.run(|v| ImageViewMut::F32(v))?.map(Image::F32),
+    })
 }
 
-/// The output slabs of [`strided`], per element type.
-enum ImageSlabs<'a> {
-    U8(ndarray::iter::AxisChunksIterMut<'a, u8, ndarray::Ix3>),
-    U16(ndarray::iter::AxisChunksIterMut<'a, u16, ndarray::Ix3>),
-    F32(ndarray::iter::AxisChunksIterMut<'a, f32, ndarray::Ix3>),
+/// The strided path's work: `src` in slabs of `rows` rows.
+struct Slabs<'a, 'v, T> {
+    src: &'a ArrayView3<'v, T>,
+    wrap: for<'x> fn(ArrayView3<'x, T>) -> ImageView<'x>,
+    conv: &'a Conversion,
+    rows: usize,
+    channels: usize,
+}
+
+impl<T: Copy + Send + Sync> Slabs<'_, '_, T> {
+    /// A new `(h, w, channels)` output of `O`, each slab copied into a
+    /// contiguous buffer and converted into its rows (`None`: a slab had no
+    /// fast path, which the probe rules out; the scalar path then).
+    fn run<O: Copy + Default + Send + Sync>(
+        &self,
+        out: for<'x> fn(ArrayViewMut3<'x, O>) -> ImageViewMut<'x>,
+    ) -> Result<Option<Array3<O>>> {
+        let (h, w, _) = self.src.dim();
+        let c = self.channels;
+        let len = h * w * c;
+        #[cfg(target_arch = "x86_64")]
+        let mut v: Vec<O> = output(len);
+        #[cfg(not(target_arch = "x86_64"))]
+        let mut v: Vec<O> = Vec::with_capacity(len);
+        let all = v.spare_capacity_mut()[..len]
+            .par_chunks_mut(self.rows * w * c)
+            .zip(
+                self.src
+                    .axis_chunks_iter(Axis(0), self.rows)
+                    .into_par_iter(),
+            )
+            .map_init(Vec::new, |buf: &mut Vec<T>, (d, s)| {
+                buf.clear();
+                // Rows of contiguous pixels (a crop) are copied as slices.
+                for row in s.outer_iter() {
+                    match row.as_slice() {
+                        Some(r) => buf.extend_from_slice(r),
+                        None => buf.extend(row.iter().copied()),
+                    }
+                }
+                let src = ArrayView3::from_shape(s.dim(), &buf[..])
+                    .unwrap_or_else(|_| unreachable!("the slab's own shape"));
+                // The slab's rows of the output, initialised first (in
+                // cache: the conversion then writes them again).
+                for x in d.iter_mut() {
+                    x.write(O::default());
+                }
+                // SAFETY: every element of `d` was written just above.
+                let d = unsafe { &mut *(d as *mut [MaybeUninit<O>] as *mut [O]) };
+                let dst = ArrayViewMut3::from_shape((s.dim().0, w, c), d)
+                    .unwrap_or_else(|_| unreachable!("rows * w * c elements"));
+                convert_into(&(self.wrap)(src), self.conv, &mut out(dst))
+            })
+            .try_reduce(|| true, |x, y| Ok(x && y))?;
+        if !all {
+            return Ok(None);
+        }
+        // SAFETY: every slab ran (none failed), and each initialised its
+        // chunk; the chunks cover the first `len` elements.
+        unsafe { v.set_len(len) };
+        Ok(Some(
+            Array3::from_shape_vec((h, w, c), v).unwrap_or_else(|_| unreachable!("h * w * c")),
+        ))
+    }
 }
 
 /// The SIMD form of a float kernel.
@@ -935,7 +962,7 @@ mod level {
     /// transparent huge pages (as numpy does for its arrays): for a 100 MB
     /// output that turns ~25,000 page faults into ~50, which otherwise cost more
     /// than the conversion.
-    fn output<T>(n: usize) -> Vec<T> {
+    pub(super) fn output<T>(n: usize) -> Vec<T> {
         let mut v: Vec<T> = Vec::with_capacity(n);
         #[cfg(target_os = "linux")]
         {
