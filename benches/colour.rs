@@ -4,7 +4,9 @@
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use ndarray::Array3;
-use photoform::colour::{Conversion, Encoding, ImageView, Order, Preset, convert};
+use photoform::colour::{
+    Conversion, Encoding, Image, ImageView, Order, Preset, convert, convert_back,
+};
 use std::hint::black_box;
 
 fn bench_colour(c: &mut Criterion) {
@@ -61,6 +63,34 @@ fn bench_colour(c: &mut Criterion) {
         g.bench_function(format!("{space}-srgb-f32"), |b| {
             b.iter(|| black_box(convert(ImageView::F32(img32.view()), &conv).unwrap()))
         });
+    }
+    // The inverse conversions, from each space's own output.
+    for (space, preset) in [
+        ("hsv", Preset::OpenCv),
+        ("hsl", Preset::OpenCv),
+        ("ycbcr", Preset::OpenCv),
+        ("opponent", Preset::Default),
+    ] {
+        let conv = Conversion {
+            space: space.parse().unwrap(),
+            preset,
+            order: Order::Rgb,
+            encoding: None,
+        };
+        let (a8, a32) = (
+            convert(ImageView::U8(img8.view()), &conv).unwrap(),
+            convert(ImageView::F32(img32.view()), &conv).unwrap(),
+        );
+        if let Image::U8(a) = &a8 {
+            g.bench_function(format!("back-{space}-{preset:?}-u8"), |b| {
+                b.iter(|| black_box(convert_back(ImageView::U8(a.view()), &conv).unwrap()))
+            });
+        }
+        if let Image::F32(a) = &a32 {
+            g.bench_function(format!("back-{space}-{preset:?}-f32"), |b| {
+                b.iter(|| black_box(convert_back(ImageView::F32(a.view()), &conv).unwrap()))
+            });
+        }
     }
     // A 4K crop of a larger image (rows of contiguous pixels, the whole not
     // contiguous): the strided path's slabs.

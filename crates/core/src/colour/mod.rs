@@ -138,6 +138,15 @@ pub fn convert_back(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
         ));
     }
     check(&image, 3, &format!("{} image", conv.space))?;
+    if let Some(out) = simd::convert_back(&image, conv)? {
+        return Ok(out);
+    }
+    convert_back_scalar(image, conv)
+}
+
+/// [`convert_back`]'s per-pixel reference path (of an invertible space,
+/// 3 channels).
+pub(crate) fn convert_back_scalar(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
     let inv = inverse(conv)?;
     let (h, w, _) = image.dim();
     let top = image.top();
@@ -194,7 +203,7 @@ mod tests {
     }
 
     /// Strided views (a crop, the channels reversed, rows and columns
-    /// swapped) convert to what their contiguous copies convert to, bit for
+    /// swapped, the rows reversed) convert to what their contiguous copies convert to, bit for
     /// bit, for every sample type, over several slabs of rows.
     #[test]
     fn strided_views_convert_as_their_contiguous_copies() {
@@ -223,14 +232,19 @@ mod tests {
                 ("crop", a.slice(s![3..1390, 5..60, ..])),
                 ("reversed", a.slice(s![.., .., ..;-1])),
                 ("transposed", a.view().permuted_axes([1, 0, 2])),
+                ("flipped", a.slice(s![..;-1, .., ..])),
             ]
         }
         for space in spaces {
-            for preset in [Preset::Default, Preset::OpenCv] {
+            for (preset, order) in [
+                (Preset::Default, Order::Rgb),
+                (Preset::OpenCv, Order::Bgr),
+                (Preset::Skimage, Order::Rgb),
+            ] {
                 let conv = Conversion {
                     space: space.parse().unwrap(),
                     preset,
-                    order: Order::Rgb,
+                    order,
                     encoding: None,
                 };
                 let check = |view: ImageView<'_>, copy: ImageView<'_>, what: &str| {

@@ -1170,3 +1170,177 @@ pub(super) fn task_encode16(
         std::array::from_fn::<u16, 24, _>(|i| if i < 16 { ab[i] } else { c[i - 16] })
     });
 }
+
+// ---- Inverse conversions ----------------------------------------------------
+
+/// The inverse of HSV or HSL (`hsl`; `hls`: OpenCV's H L S order), the
+/// hue first multiplied by `hue_scale` (scikit-image's 0..1 hue: 360).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct HueInverse {
+    pub hsl: bool,
+    pub hls: bool,
+    pub hue_scale: f32,
+}
+
+/// Of eight pixels `[h, a, b]`: `scalar::rgb_from_hsv` / `rgb_from_hsl`,
+/// their operations in their order, where every hue is in `[0, 360)` (the
+/// wrap then leaves it as it is); `None` otherwise (the caller takes the
+/// scalar formula for the eight).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn hue_inverse8(k: &HueInverse, [h, a, b]: [__m256; 3]) -> Option<[__m256; 3]> {
+    let h = if k.hls {
+        h
+    } else {
+        _mm256_mul_ps(h, _mm256_set1_ps(k.hue_scale))
+    };
+    let inside = _mm256_and_ps(
+        _mm256_cmp_ps::<_CMP_GE_OQ>(h, _mm256_setzero_ps()),
+        _mm256_cmp_ps::<_CMP_LT_OQ>(h, _mm256_set1_ps(360.0)),
+    );
+    if _mm256_movemask_ps(inside) != 0xFF {
+        return None;
+    }
+    let one = _mm256_set1_ps(1.0);
+    let hp = _mm256_div_ps(h, _mm256_set1_ps(60.0));
+    let fl = _mm256_floor_ps(hp);
+    // `floor as i32` then `rem_euclid(6)`: 0..=6 here, 6 meaning 0.
+    let i = _mm256_cvttps_epi32(fl);
+    let six = _mm256_set1_epi32(6);
+    let i = _mm256_andnot_si256(_mm256_cmpeq_epi32(i, six), i);
+    let is = |n: i32| _mm256_castsi256_ps(_mm256_cmpeq_epi32(i, _mm256_set1_epi32(n)));
+    // Per sector (0..5) the value of each output channel.
+    let pick = |v: [__m256; 6]| {
+        let mut out = v[5];
+        for (n, x) in v.iter().enumerate().take(5) {
+            out = _mm256_blendv_ps(out, *x, is(n as i32));
+        }
+        out
+    };
+    if !k.hsl {
+        let (s, v) = (a, b);
+        let f = _mm256_sub_ps(hp, fl);
+        let p = _mm256_mul_ps(v, _mm256_sub_ps(one, s));
+        let q = _mm256_mul_ps(v, _mm256_sub_ps(one, _mm256_mul_ps(s, f)));
+        let t = _mm256_mul_ps(
+            v,
+            _mm256_sub_ps(one, _mm256_mul_ps(s, _mm256_sub_ps(one, f))),
+        );
+        return Some([
+            pick([v, q, p, p, t, v]),
+            pick([t, v, v, q, p, p]),
+            pick([p, p, t, v, v, q]),
+        ]);
+    }
+    let (s, l) = if k.hls { (b, a) } else { (a, b) };
+    let sign = _mm256_set1_ps(-0.0);
+    let abs = |x: __m256| _mm256_andnot_ps(sign, x);
+    let two = _mm256_set1_ps(2.0);
+    let c = _mm256_mul_ps(
+        _mm256_sub_ps(one, abs(_mm256_sub_ps(_mm256_mul_ps(two, l), one))),
+        s,
+    );
+    // `hp % 2` of 0 <= hp < 6: hp - 2 trunc(hp / 2), exact.
+    let rem = _mm256_sub_ps(
+        hp,
+        _mm256_mul_ps(
+            two,
+            _mm256_round_ps::<{ _MM_FROUND_TO_ZERO | _MM_FROUND_NO_EXC }>(_mm256_mul_ps(
+                hp,
+                _mm256_set1_ps(0.5),
+            )),
+        ),
+    );
+    let x = _mm256_mul_ps(c, _mm256_sub_ps(one, abs(_mm256_sub_ps(rem, one))));
+    let m = _mm256_sub_ps(l, _mm256_mul_ps(_mm256_set1_ps(0.5), c));
+    let z = _mm256_setzero_ps();
+    Some([
+        _mm256_add_ps(pick([c, x, z, z, x, c]), m),
+        _mm256_add_ps(pick([x, c, c, x, z, z]), m),
+        _mm256_add_ps(pick([z, z, x, c, c, x]), m),
+    ])
+}
+
+/// One task of the HSV / HSL inverse on float samples (8 pixels per step),
+/// RGB out (`bgr`: B G R).
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_hue_inverse(
+    src: &[f32],
+    dst: &mut [MaybeUninit<f32>],
+    k: &HueInverse,
+    bgr: bool,
+) {
+    for_blocks!(src, dst, 24, 0.0f32, |s| {
+        let out = match hue_inverse8(k, deinterleave_f32(s)) {
+            Some(mut ch) => {
+                if bgr {
+                    ch.swap(0, 2);
+                }
+                interleave_f32(ch)
+            }
+            None => {
+                let mut o = [0.0f32; 24];
+                for (o, p) in o.chunks_exact_mut(3).zip(s.chunks_exact(3)) {
+                    let mut rgb = hue_inverse_scalar(k, [p[0], p[1], p[2]]);
+                    if bgr {
+                        rgb.swap(0, 2);
+                    }
+                    o.copy_from_slice(&rgb);
+                }
+                o
+            }
+        };
+        out
+    });
+}
+
+/// `scalar::inverse`'s formula for HSV / HSL, one pixel.
+fn hue_inverse_scalar(k: &HueInverse, [h, a, b]: [f32; 3]) -> [f32; 3] {
+    use crate::colour::scalar::{rgb_from_hsl, rgb_from_hsv};
+    match (k.hsl, k.hls) {
+        (false, _) => rgb_from_hsv(h * k.hue_scale, a, b),
+        (true, true) => rgb_from_hsl(h, b, a),
+        (true, false) => rgb_from_hsl(h * k.hue_scale, a, b),
+    }
+}
+
+/// Integer samples of an inverse conversion's input to its float form,
+/// `(v - offset[k]) / scale[k]` for channel `k` (the scalar path's
+/// operations), 24 samples per step.
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_int_to_float<T: Copy + Default + Into<f32>>(
+    src: &[T],
+    dst: &mut [MaybeUninit<f32>],
+    (scale, offset): ([f32; 3], [f32; 3]),
+) {
+    let per_lane = |a: [f32; 3]| -> [__m256; 3] {
+        std::array::from_fn(|j| {
+            bytemuck::cast(std::array::from_fn::<f32, 8, _>(|i| a[(8 * j + i) % 3]))
+        })
+    };
+    let (s, o) = (per_lane(scale), per_lane(offset));
+    for_blocks!(src, dst, 24, T::default(), |blk| {
+        let v: [f32; 24] = blk.map(Into::into);
+        let v: [__m256; 3] = bytemuck::cast(v);
+        let q: [__m256; 3] =
+            std::array::from_fn(|j| _mm256_div_ps(_mm256_sub_ps(v[j], o[j]), s[j]));
+        bytemuck::cast::<[__m256; 3], [f32; 24]>(q)
+    });
+}
+
+/// Float RGB to 8-bit, `(x 255).round().clamp(0, 255) as u8` (NaN to 0),
+/// 24 samples per step.
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_encode8(src: &[f32], dst: &mut [MaybeUninit<u8>]) {
+    let (zero, top) = (_mm256_setzero_ps(), _mm256_set1_ps(255.0));
+    for_blocks!(src, dst, 24, 0.0f32, |blk| {
+        let v: [__m256; 3] = bytemuck::cast(*blk);
+        let q: [__m256i; 3] = std::array::from_fn(|j| {
+            let x = round_half_away(_mm256_mul_ps(v[j], top));
+            // `maxps` gives its second operand where the first is NaN.
+            _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(x, zero), top))
+        });
+        let q: [[i32; 8]; 3] = bytemuck::cast(q);
+        std::array::from_fn::<u8, 24, _>(|i| q[i / 8][i % 8] as u8)
+    });
+}

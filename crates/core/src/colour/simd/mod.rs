@@ -741,6 +741,154 @@ pub(super) fn convert_into(
     Ok(written.is_some())
 }
 
+/// The inverse step of [`convert_back`]'s fast path (float in, float RGB
+/// out in the output order).
+#[cfg(target_arch = "x86_64")]
+#[derive(Debug, Clone, Copy)]
+enum InverseStep {
+    Hue(avx2::HueInverse),
+    /// The inverse transform, its rows in the output order.
+    Affine(Affine),
+    /// The sRGB transfer (`true`: encode).
+    Tone(bool),
+}
+
+#[cfg(target_arch = "x86_64")]
+impl InverseStep {
+    /// The step for `conv` (`None`: no inverse kernel, or no AVX2; the
+    /// sRGB transfer for float input only).
+    fn for_conv(conv: &Conversion, float_input: bool) -> Result<Option<InverseStep>> {
+        if !avx2::available() {
+            return Ok(None);
+        }
+        let hue_scale = if conv.preset == Preset::Skimage {
+            360.0
+        } else {
+            1.0
+        };
+        // Output B G R: the rows of R and B swapped (each output channel
+        // computed by the same operations).
+        let rows = |mut a: Affine| {
+            if conv.order == Order::Bgr {
+                a.m.swap(0, 2);
+                a.offset.swap(0, 2);
+            }
+            InverseStep::Affine(a)
+        };
+        Ok(Some(match conv.space {
+            Space::Hsv => InverseStep::Hue(avx2::HueInverse {
+                hsl: false,
+                hls: false,
+                hue_scale,
+            }),
+            Space::Hsl => InverseStep::Hue(avx2::HueInverse {
+                hsl: true,
+                hls: conv.preset == Preset::OpenCv,
+                hue_scale,
+            }),
+            Space::YCbCr { .. } => rows(conv.ycbcr_affine()?.inverse()),
+            Space::Opponent => rows(super::scalar::OPPONENT.inverse()),
+            Space::LinearRgb if float_input => InverseStep::Tone(true),
+            Space::Srgb if float_input => InverseStep::Tone(false),
+            _ => return Ok(None),
+        }))
+    }
+
+    /// # Safety
+    /// Only as made by [`InverseStep::for_conv`] on this CPU.
+    unsafe fn run(&self, src: &[f32], dst: &mut [MaybeUninit<f32>], bgr: bool) {
+        // SAFETY (all arms): `for_conv` checked AVX2.
+        unsafe {
+            match self {
+                InverseStep::Hue(k) => avx2::task_hue_inverse(src, dst, k, bgr),
+                InverseStep::Affine(a) => avx2::task_f32(src, dst, &F32Kernel::Affine(*a), false),
+                InverseStep::Tone(encode) => avx2::task_tone(src, dst, *encode, bgr),
+            }
+        }
+    }
+}
+
+/// The inverse conversion of a contiguous image on the vector kernels
+/// (`None`: no fast path): the scalar path's operations (integer input
+/// read as `(v - offset) / scale`, or `v / top`; integer output
+/// `(x top).round()` clamped), so its values bit for bit, the float sRGB
+/// transfer within 1e-6 as forward.
+pub(super) fn convert_back(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let float = matches!(image, ImageView::F32(_));
+        let Some(step) = InverseStep::for_conv(conv, float)? else {
+            return Ok(None);
+        };
+        let bgr = conv.order == Order::Bgr;
+        let (h, w, _) = image.dim();
+        let n = h * w * 3;
+        let decode = |t: f32| conv.integer_scale(t).unwrap_or(([t; 3], [0.0; 3]));
+        Ok(match image {
+            ImageView::F32(a) => a.as_slice().map(|src| {
+                let out = filled(n, |d| {
+                    d.par_chunks_mut(3 * TASK)
+                        .zip(src.par_chunks(3 * TASK))
+                        // SAFETY: `step` exists.
+                        .for_each(|(d, s)| unsafe { step.run(s, d, bgr) })
+                });
+                Image::F32(shaped(out, h, w))
+            }),
+            ImageView::U8(a) => a.as_slice().map(|src| {
+                let out = filled(n, |d| {
+                    // SAFETY: `step` exists, so AVX2 was checked.
+                    back_int(src, d, &step, bgr, decode(255.0), |o, d| unsafe {
+                        avx2::task_encode8(o, d)
+                    })
+                });
+                Image::U8(shaped(out, h, w))
+            }),
+            ImageView::U16(a) => a.as_slice().map(|src| {
+                let out = filled(n, |d| {
+                    // SAFETY: as above. `x 65535 + 0` is `x 65535` but for the
+                    // sign of a zero, which the encoding drops.
+                    back_int(src, d, &step, bgr, decode(65535.0), |o, d| unsafe {
+                        avx2::task_encode16(o, d, 3, ([65535.0; 3], [0.0; 3]), false)
+                    })
+                });
+                Image::U16(shaped(out, h, w))
+            }),
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (image, conv);
+        Ok(None)
+    }
+}
+
+/// Integer `src` through `step` into `dst`, in blocks: the float form, the
+/// inverse, then `encode`.
+#[cfg(target_arch = "x86_64")]
+fn back_int<T: Copy + Default + Into<f32> + Sync, O: Send>(
+    src: &[T],
+    dst: &mut [MaybeUninit<O>],
+    step: &InverseStep,
+    bgr: bool,
+    decode: ([f32; 3], [f32; 3]),
+    encode: impl Fn(&[f32], &mut [MaybeUninit<O>]) + Sync,
+) {
+    dst.par_chunks_mut(3 * TASK)
+        .zip(src.par_chunks(3 * TASK))
+        .for_each(|(d, s)| {
+            let (mut unit, mut out) = ([0.0f32; 3 * BLOCK16], [0.0f32; 3 * BLOCK16]);
+            for (d, s) in d.chunks_mut(3 * BLOCK16).zip(s.chunks(3 * BLOCK16)) {
+                let (u, o) = (&mut unit[..s.len()], &mut out[..s.len()]);
+                // SAFETY: `step` exists, so AVX2 was checked.
+                unsafe {
+                    avx2::task_int_to_float(s, as_uninit(u), decode);
+                    step.run(u, as_uninit(o), bgr);
+                }
+                encode(o, d);
+            }
+        });
+}
+
 /// A strided (not contiguous) image on the fast paths: slabs of rows, each
 /// copied into a contiguous buffer and converted into its rows of a new
 /// contiguous output (`None`: contiguous, empty, or no fast path for this

@@ -602,6 +602,17 @@ fn srgb_transfer_fast_paths_agree_with_the_scalar_path() {
     }
 }
 
+/// A space by name, and `ycbcr-studio` (no name of its own).
+fn space_of(name: &str) -> Space {
+    match name {
+        "ycbcr-studio" => Space::YCbCr {
+            standard: None,
+            range: Some(crate::colour::Range::Studio),
+        },
+        _ => name.parse().unwrap(),
+    }
+}
+
 /// The kernels' division-free `v / 65535` is the division for every 16-bit
 /// value.
 #[cfg(target_arch = "x86_64")]
@@ -641,7 +652,8 @@ fn u16_path_agrees_with_the_scalar_path() {
     ];
     let k = levels.len();
     let mut rng = 0x2545_f491_4f6c_dd1du64;
-    let n = k * k * k + 3001;
+    // Past two kernel tasks, so the tasks' seams are crossed (grey: 1 channel).
+    let n = k * k * k + 2 * TASK + 3001;
     let img = Array3::from_shape_fn((1, n, 3), |(_, i, c)| {
         if i < k * k * k {
             levels[i / [1, k, k * k][c] % k]
@@ -664,6 +676,7 @@ fn u16_path_agrees_with_the_scalar_path() {
         "srgb",
         "xyz",
         "lab",
+        "ycbcr-studio",
         "grey",
         "grey-lightness",
         "grey-average",
@@ -679,7 +692,7 @@ fn u16_path_agrees_with_the_scalar_path() {
                         continue;
                     }
                     let conv = Conversion {
-                        space: space.parse().unwrap(),
+                        space: space_of(space),
                         preset,
                         order,
                         encoding,
@@ -707,8 +720,12 @@ fn u16_path_agrees_with_the_scalar_path() {
                             let worst = a
                                 .iter()
                                 .zip(b)
-                                // Relative to the channel's scale (L: 100, the others 1).
-                                .map(|(x, y)| (x - y).abs() / y.abs().max(scale))
+                                // Relative to the space's scale (L*a*b*: L's 100; XYZ: 1).
+                                .map(|(x, y)| {
+                                    let e = (x - y).abs() / y.abs().max(scale);
+                                    assert!(e.is_finite(), "{conv:?}: {x} vs {y}");
+                                    e
+                                })
                                 .fold(0.0f32, f32::max);
                             assert!(worst <= tolerance, "{conv:?}: worst {worst}");
                         }
@@ -753,5 +770,105 @@ fn u16_path_agrees_with_the_scalar_path() {
             }
         }
     }
-    assert!(checked >= 90, "{checked} conversions checked");
+    assert!(checked >= 96, "{checked} conversions checked");
+}
+
+/// The inverse conversions' fast path against the scalar one, every
+/// invertible space with an inverse kernel, preset and order: 8- and
+/// 16-bit input (the spaces' integer forms, or `v / top`) to integer RGB
+/// equal; float input (forward outputs plus hues outside [0, 360), NaN,
+/// infinities, negative and large values, which take the per-pixel
+/// formula) bit-identical, the sRGB transfer within 1e-6.
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn inverse_fast_path_agrees_with_the_scalar_path() {
+    if !avx2::available() {
+        eprintln!("skipping: no AVX2 here");
+        return;
+    }
+    let (a8, af) = lattice(3);
+    let a16 = Array3::from_shape_fn((1, 2 * TASK + 77, 3), |(_, i, c)| {
+        ((i * 7919 + c * 104_729) % 65536) as u16
+    });
+    let odd = [
+        -30.0f32,
+        360.0,
+        725.5,
+        -0.0,
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        1e30,
+        -2.0,
+        1.5,
+        0.5,
+        359.999_97,
+    ];
+    let same = |a: &Image, b: &Image, tol: f32| match (a, b) {
+        (Image::U8(x), Image::U8(y)) => x == y,
+        (Image::U16(x), Image::U16(y)) => x == y,
+        (Image::F32(x), Image::F32(y)) => {
+            x.dim() == y.dim()
+                && x.iter().zip(y).all(|(p, q)| {
+                    p.to_bits() == q.to_bits()
+                        || (p.is_nan() && q.is_nan())
+                        || (tol > 0.0 && (p - q).abs() <= tol * q.abs().max(1.0))
+                })
+        }
+        _ => false,
+    };
+    let mut checked = 0;
+    for space in [
+        "hsv",
+        "hsl",
+        "ycbcr",
+        "ycbcr-709",
+        "ycbcr-studio",
+        "opponent",
+        "linear",
+        "srgb",
+    ] {
+        for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
+            for order in [Order::Rgb, Order::Bgr] {
+                let conv = Conversion {
+                    space: space_of(space),
+                    preset,
+                    order,
+                    encoding: None,
+                };
+                let tone = matches!(space, "linear" | "srgb");
+                let back = |img: ImageView<'_>| {
+                    (
+                        convert_back(&img, &conv).unwrap(),
+                        crate::colour::convert_back_scalar(img, &conv).unwrap(),
+                    )
+                };
+                for img in [ImageView::U8(a8.view()), ImageView::U16(a16.view())] {
+                    match back(img) {
+                        (Some(fast), want) => {
+                            assert!(same(&fast, &want, 0.0), "{conv:?} {}", want.dtype())
+                        }
+                        (None, _) => assert!(tone, "{conv:?}: no integer fast path"),
+                    }
+                }
+                // Float input: the forward conversion's output, with odd values mixed in.
+                let Image::F32(mut f) =
+                    crate::colour::convert(ImageView::F32(af.view()), &conv).unwrap()
+                else {
+                    panic!("{conv:?}: float forward output expected")
+                };
+                for (i, v) in f.iter_mut().enumerate().step_by(5) {
+                    *v = odd[(i / 5) % odd.len()];
+                }
+                let (fast, want) = back(ImageView::F32(f.view()));
+                let fast = fast.unwrap_or_else(|| panic!("{conv:?}: no float fast path"));
+                assert!(
+                    same(&fast, &want, if tone { 1e-6 } else { 0.0 }),
+                    "{conv:?} f32"
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert_eq!(checked, 48);
 }
