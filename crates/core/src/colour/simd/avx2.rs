@@ -1271,7 +1271,7 @@ pub(super) fn task_hue_inverse(
     bgr: bool,
 ) {
     for_blocks!(src, dst, 24, 0.0f32, |s| {
-        let out = match hue_inverse8(k, deinterleave_f32(s)) {
+        match hue_inverse8(k, deinterleave_f32(s)) {
             Some(mut ch) => {
                 if bgr {
                     ch.swap(0, 2);
@@ -1289,8 +1289,7 @@ pub(super) fn task_hue_inverse(
                 }
                 o
             }
-        };
-        out
+        }
     });
 }
 

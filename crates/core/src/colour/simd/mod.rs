@@ -1,6 +1,8 @@
 //! The SIMD paths of the hot conversions on contiguous 8-bit, 16-bit and
 //! float32 images (HSV, HSL, Y'CbCr, opponent, the greys, normalised rgb,
-//! the sRGB decode and encode, XYZ and L*a*b*): the kernel descriptions, the choice
+//! the sRGB decode and encode, XYZ and L*a*b*; the inverses of HSV, HSL,
+//! Y'CbCr, opponent and the float sRGB transfer), strided images through
+//! them in slabs copied to a contiguous buffer: the kernel descriptions, the choice
 //! of level (AVX-512, AVX2, or the portable lane-blocked path), the output
 //! buffers and the parallel dispatch. The kernels themselves are in
 //! `portable.rs`, `avx2.rs` and `avx512.rs`, which depend on this module
@@ -427,12 +429,13 @@ impl FloatStep {
 #[cfg(target_arch = "x86_64")]
 const BLOCK16: usize = 1024;
 
-/// The 16-bit encoding of `conv` (`None`: float output): scale and offset,
-/// and whether channel 0 is a hue. `Err(())`: a hue period the encoder does
-/// not do (the scalar path then).
+/// A 16-bit encoding: scale and offset, and whether channel 0 is a hue.
 #[cfg(target_arch = "x86_64")]
 type Encode16 = (([f32; 3], [f32; 3]), bool);
 
+/// The 16-bit encoding of `conv` (`None`: float output). `Err(())`: a hue
+/// period the encoder does not do, 65536 being the only one of 16-bit
+/// output (the scalar path then).
 #[cfg(target_arch = "x86_64")]
 fn encode16(conv: &Conversion) -> std::result::Result<Option<Encode16>, ()> {
     let Some((s, o)) = conv.integer_scale(65535.0) else {
