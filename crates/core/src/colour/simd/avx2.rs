@@ -1125,6 +1125,19 @@ pub(super) fn task_unit16(src: &[u16], dst: &mut [MaybeUninit<f32>]) {
     });
 }
 
+/// Per-channel constants `a` laid out for 24 samples interleaved in
+/// `channels` (1 or 3) channels: lane i of vector j holds channel
+/// (8 j + i) mod `channels`'s.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn per_lane(a: [f32; 3], channels: usize) -> [__m256; 3] {
+    std::array::from_fn(|j| {
+        bytemuck::cast(std::array::from_fn::<f32, 8, _>(|i| {
+            a[(8 * j + i) % channels]
+        }))
+    })
+}
+
 /// The scalar path's 16-bit encoding of float samples interleaved in
 /// `channels` (1 or 3) channels: `round_half_away(x scale[k] + offset[k])`
 /// for channel `k`, then channel 0 wrapped at 65536 when `hue` (the
@@ -1139,14 +1152,7 @@ pub(super) fn task_encode16(
     (scale, offset): ([f32; 3], [f32; 3]),
     hue: bool,
 ) {
-    // Lane i of vector j holds a sample of channel (8 j + i) mod channels.
-    let per_lane = |a: [f32; 3]| -> [__m256; 3] {
-        std::array::from_fn(|j| {
-            bytemuck::cast(std::array::from_fn::<f32, 8, _>(|i| {
-                a[(8 * j + i) % channels]
-            }))
-        })
-    };
+    let per_lane = |a| per_lane(a, channels);
     let all = f32::from_bits(u32::MAX);
     let (s, o) = (per_lane(scale), per_lane(offset));
     let wrap = per_lane([if hue { all } else { 0.0 }, 0.0, 0.0]);
@@ -1312,12 +1318,7 @@ pub(super) fn task_int_to_float<T: Copy + Default + Into<f32>>(
     dst: &mut [MaybeUninit<f32>],
     (scale, offset): ([f32; 3], [f32; 3]),
 ) {
-    let per_lane = |a: [f32; 3]| -> [__m256; 3] {
-        std::array::from_fn(|j| {
-            bytemuck::cast(std::array::from_fn::<f32, 8, _>(|i| a[(8 * j + i) % 3]))
-        })
-    };
-    let (s, o) = (per_lane(scale), per_lane(offset));
+    let (s, o) = (per_lane(scale, 3), per_lane(offset, 3));
     for_blocks!(src, dst, 24, T::default(), |blk| {
         let v: [f32; 24] = blk.map(Into::into);
         let v: [__m256; 3] = bytemuck::cast(v);
