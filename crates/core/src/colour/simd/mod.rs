@@ -503,33 +503,69 @@ fn fill_u16(
 /// 16-bit, not contiguous, or no kernel).
 #[cfg(target_arch = "x86_64")]
 fn convert_u16(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
-    let ImageView::U16(a) = image else {
-        return Ok(None);
-    };
-    let (Some(src), Some(step), Ok(enc)) =
-        (a.as_slice(), FloatStep::for_conv(conv)?, encode16(conv))
+    let Some(U16Plan {
+        src,
+        step,
+        enc,
+        h,
+        w,
+    }) = U16Plan::new(image, conv)?
     else {
         return Ok(None);
     };
-    let (h, w, _) = a.dim();
     let (c, bgr) = (step.1.channels(), conv.order == Order::Bgr);
-    let shape = |n| (h, w, n);
+    fn shaped_c<T>(v: Vec<T>, h: usize, w: usize, c: usize) -> Array3<T> {
+        Array3::from_shape_vec((h, w, c), v).unwrap_or_else(|_| unreachable!("length is h * w * c"))
+    }
+    let n = h * w * c;
     Ok(Some(match enc {
-        Some(e) => Image::U16(
-            Array3::from_shape_vec(
-                shape(c),
-                filled(h * w * c, |d| fill_u16(src, d, &step, bgr, e)),
-            )
-            .unwrap_or_else(|_| unreachable!("length is h * w * c")),
-        ),
-        None => Image::F32(
-            Array3::from_shape_vec(
-                shape(c),
-                filled(h * w * c, |d| fill_u16_f32(src, d, &step, bgr)),
-            )
-            .unwrap_or_else(|_| unreachable!("length is h * w * c")),
-        ),
+        Some(e) => Image::U16(shaped_c(
+            filled(n, |d| fill_u16(src, d, &step, bgr, e)),
+            h,
+            w,
+            c,
+        )),
+        None => Image::F32(shaped_c(
+            filled(n, |d| fill_u16_f32(src, d, &step, bgr)),
+            h,
+            w,
+            c,
+        )),
     }))
+}
+
+/// What both 16-bit entry points need: the samples, the reading and the
+/// step, the encoding (`None`: float output) and the size.
+#[cfg(target_arch = "x86_64")]
+struct U16Plan<'a> {
+    src: &'a [u16],
+    step: (Unit16, FloatStep),
+    enc: Option<Encode16>,
+    h: usize,
+    w: usize,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl<'a> U16Plan<'a> {
+    /// `None`: not 16-bit, not contiguous, or no kernel.
+    fn new(image: &'a ImageView<'_>, conv: &Conversion) -> Result<Option<Self>> {
+        let ImageView::U16(a) = image else {
+            return Ok(None);
+        };
+        let (Some(src), Some(step), Ok(enc)) =
+            (a.as_slice(), FloatStep::for_conv(conv)?, encode16(conv))
+        else {
+            return Ok(None);
+        };
+        let (h, w, _) = a.dim();
+        Ok(Some(U16Plan {
+            src,
+            step,
+            enc,
+            h,
+            w,
+        }))
+    }
 }
 
 /// As [`convert_u16`] into `out` (`None`: no 16-bit fast path; `Some(false)`:
@@ -540,15 +576,16 @@ fn convert_u16_into(
     conv: &Conversion,
     out: &mut ImageViewMut<'_>,
 ) -> Result<Option<bool>> {
-    let ImageView::U16(a) = image else {
-        return Ok(None);
-    };
-    let (Some(src), Some(step), Ok(enc)) =
-        (a.as_slice(), FloatStep::for_conv(conv)?, encode16(conv))
+    let Some(U16Plan {
+        src,
+        step,
+        enc,
+        h,
+        w,
+    }) = U16Plan::new(image, conv)?
     else {
         return Ok(None);
     };
-    let (h, w, _) = a.dim();
     if out.dim() != (h, w, step.1.channels()) {
         return Ok(Some(false));
     }
