@@ -70,6 +70,9 @@ fn bench_colour(c: &mut Criterion) {
         ("hsl", Preset::OpenCv),
         ("ycbcr", Preset::OpenCv),
         ("opponent", Preset::Default),
+        ("lab", Preset::OpenCv),
+        ("xyz", Preset::Default),
+        ("linear", Preset::Default),
     ] {
         let conv = Conversion {
             space: space.parse().unwrap(),

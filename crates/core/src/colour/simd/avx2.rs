@@ -1344,3 +1344,70 @@ pub(super) fn task_encode8(src: &[f32], dst: &mut [MaybeUninit<u8>]) {
         std::array::from_fn::<u8, 24, _>(|i| q[i / 8][i % 8] as u8)
     });
 }
+
+/// The inverse of XYZ, or of L*a*b* (`lab`: its white and companding
+/// constants), to RGB: `rgb` (XYZ -> linear RGB, its rows in the output
+/// order), then the sRGB encode when `encode`.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct LabInverse {
+    pub lab: Option<(
+        crate::colour::scalar::White,
+        crate::colour::scalar::LabConstants,
+    )>,
+    pub rgb: Affine,
+    pub encode: bool,
+}
+
+/// [`LabInverse`] on two steps of eight pixels, `[L, a, b, L, a, b]` (or
+/// X Y Z): `scalar::xyz_from_lab` and the matrix with the scalar path's
+/// operations in its order (its divisions too), so bit-identical to it up
+/// to the sRGB encode, which is [`srgb_encode`]'s (within 1e-6).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+fn kernel_lab_inverse(k: &LabInverse, px: V) -> V {
+    let set = _mm256_set1_ps;
+    let xyz = match &k.lab {
+        None => px,
+        Some((white, lk)) => {
+            // fy = (L + 16) / 116, fx = fy + a / 500, fz = fy - b / 200.
+            let fy = [0, 3].map(|p| _mm256_div_ps(_mm256_add_ps(px[p], set(16.0)), set(116.0)));
+            let f = each!(|i| {
+                let fy = fy[i / 3];
+                match i % 3 {
+                    0 => _mm256_add_ps(fy, _mm256_div_ps(px[i + 1], set(500.0))),
+                    1 => fy,
+                    _ => _mm256_sub_ps(fy, _mm256_div_ps(px[i], set(200.0))),
+                }
+            });
+            // f³ above ε, the line below (NaN: the line, so NaN); times the white.
+            let (offset, slope, epsilon) = (set(16.0 / 116.0), set(lk.slope), set(lk.epsilon));
+            each!(|i| {
+                let cube = _mm256_mul_ps(_mm256_mul_ps(f[i], f[i]), f[i]);
+                let line = _mm256_div_ps(_mm256_sub_ps(f[i], offset), slope);
+                let t = _mm256_blendv_ps(line, cube, _mm256_cmp_ps::<_CMP_GT_OQ>(cube, epsilon));
+                _mm256_mul_ps(t, set(white[i % 3]))
+            })
+        }
+    };
+    let rgb = each!(|i| {
+        let p = i - i % 3;
+        affine_row(&k.rgb, i % 3, xyz[p], xyz[p + 1], xyz[p + 2])
+    });
+    if k.encode { srgb_encode(rgb) } else { rgb }
+}
+
+/// One task of the XYZ / L*a*b* inverse on float samples (16 pixels per
+/// step), RGB out in the order of `k.rgb`'s rows.
+#[target_feature(enable = "avx2,fma")]
+pub(super) fn task_lab_inverse(src: &[f32], dst: &mut [MaybeUninit<f32>], k: &LabInverse) {
+    let k = *k;
+    for_blocks!(src, dst, 48, 0.0f32, |s| {
+        let [a, b] = bytemuck::cast_ref::<[f32; 48], [[f32; 24]; 2]>(s);
+        let [p, q] = [deinterleave_f32(a), deinterleave_f32(b)];
+        let v = kernel_lab_inverse(&k, [p[0], p[1], p[2], q[0], q[1], q[2]]);
+        bytemuck::cast::<[[f32; 24]; 2], [f32; 48]>([
+            interleave_f32([v[0], v[1], v[2]]),
+            interleave_f32([v[3], v[4], v[5]]),
+        ])
+    });
+}

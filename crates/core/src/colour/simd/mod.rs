@@ -791,6 +791,8 @@ enum InverseStep {
     Affine(Affine),
     /// The sRGB transfer (`true`: encode).
     Tone(bool),
+    /// XYZ or L*a*b* to RGB, the matrix's rows in the output order.
+    Lab(avx2::LabInverse),
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -813,7 +815,7 @@ impl InverseStep {
                 a.m.swap(0, 2);
                 a.offset.swap(0, 2);
             }
-            InverseStep::Affine(a)
+            a
         };
         Ok(Some(match conv.space {
             Space::Hsv => InverseStep::Hue(avx2::HueInverse {
@@ -826,10 +828,15 @@ impl InverseStep {
                 hls: conv.preset == Preset::OpenCv,
                 hue_scale,
             }),
-            Space::YCbCr { .. } => rows(conv.ycbcr_affine()?.inverse()),
-            Space::Opponent => rows(super::scalar::OPPONENT.inverse()),
+            Space::YCbCr { .. } => InverseStep::Affine(rows(conv.ycbcr_affine()?.inverse())),
+            Space::Opponent => InverseStep::Affine(rows(super::scalar::OPPONENT.inverse())),
             Space::LinearRgb if float_input => InverseStep::Tone(true),
             Space::Srgb if float_input => InverseStep::Tone(false),
+            Space::Xyz | Space::Lab => InverseStep::Lab(avx2::LabInverse {
+                lab: (conv.space == Space::Lab).then(|| (conv.white(), conv.lab_constants())),
+                rgb: rows(super::scalar::XYZ_FROM_RGB.inverse()),
+                encode: conv.encoding() == super::Encoding::Srgb,
+            }),
             _ => return Ok(None),
         }))
     }
@@ -843,6 +850,7 @@ impl InverseStep {
                 InverseStep::Hue(k) => avx2::task_hue_inverse(src, dst, k, bgr),
                 InverseStep::Affine(a) => avx2::task_f32(src, dst, &F32Kernel::Affine(*a), false),
                 InverseStep::Tone(encode) => avx2::task_tone(src, dst, *encode, bgr),
+                InverseStep::Lab(k) => avx2::task_lab_inverse(src, dst, k),
             }
         }
     }
@@ -856,6 +864,9 @@ impl InverseStep {
 pub(super) fn convert_back(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
     #[cfg(target_arch = "x86_64")]
     {
+        if let Some(out) = tone_back_int(image, conv) {
+            return Ok(Some(out));
+        }
         let float = matches!(image, ImageView::F32(_));
         let Some(step) = InverseStep::for_conv(conv, float)? else {
             return Ok(None);
@@ -900,6 +911,64 @@ pub(super) fn convert_back(image: &ImageView<'_>, conv: &Conversion) -> Result<O
         let _ = (image, conv);
         Ok(None)
     }
+}
+
+/// The inverse of `linear` or `srgb` (the sRGB encode or decode) on
+/// contiguous 8- or 16-bit samples (`None`: another space, float or
+/// strided input). Each output sample is a function of one input sample,
+/// so it is looked up in a table of the scalar path's value for each of
+/// the 256 or 65536 (`v / top`, the transfer, `(x top).round()` clamped):
+/// bit-identical, and no vector code.
+#[cfg(target_arch = "x86_64")]
+fn tone_back_int(image: &ImageView<'_>, conv: &Conversion) -> Option<Image> {
+    use super::scalar::{srgb_decode, srgb_encode};
+    let f: fn(f32) -> f32 = match conv.space {
+        Space::LinearRgb => srgb_encode,
+        Space::Srgb => srgb_decode,
+        _ => return None,
+    };
+    let bgr = conv.order == Order::Bgr;
+    let (h, w, _) = image.dim();
+    match image {
+        ImageView::U8(a) => {
+            let src = a.as_slice()?;
+            let table: [u8; 256] = std::array::from_fn(|v| {
+                (f(v as f32 / 255.0) * 255.0).round().clamp(0.0, 255.0) as u8
+            });
+            Some(Image::U8(shaped(looked_up(src, &table, bgr), h, w)))
+        }
+        ImageView::U16(a) => {
+            let src = a.as_slice()?;
+            // The scalar transfer of every `v / 65535`, made once per process.
+            let unit = transfer16(conv.space == Space::LinearRgb);
+            let table: Vec<u16> = unit
+                .iter()
+                .map(|x| (x * 65535.0).round().clamp(0.0, 65535.0) as u16)
+                .collect();
+            Some(Image::U16(shaped(looked_up(src, &table, bgr), h, w)))
+        }
+        ImageView::F32(_) => None,
+    }
+}
+
+/// Interleaved RGB `src` mapped sample by sample through `table` (`bgr`:
+/// each pixel's first and last samples swapped, as the scalar path swaps
+/// its output).
+#[cfg(target_arch = "x86_64")]
+fn looked_up<T: Copy + Send + Sync + Into<usize>>(src: &[T], table: &[T], bgr: bool) -> Vec<T> {
+    filled(src.len(), |d| {
+        d.par_chunks_mut(3 * TASK)
+            .zip(src.par_chunks(3 * TASK))
+            .for_each(|(d, s)| {
+                for (d, s) in d.chunks_exact_mut(3).zip(s.chunks_exact(3)) {
+                    let [a, b, c] = [s[0], s[1], s[2]].map(|v| table[v.into()]);
+                    let px = if bgr { [c, b, a] } else { [a, b, c] };
+                    for (d, v) in d.iter_mut().zip(px) {
+                        d.write(v);
+                    }
+                }
+            })
+    })
 }
 
 /// Integer `src` through `step` into `dst`, in blocks: the float form, the

@@ -804,9 +804,12 @@ fn inverse_fast_path_agrees_with_the_scalar_path() {
         0.5,
         359.999_97,
     ];
-    let same = |a: &Image, b: &Image, tol: f32| match (a, b) {
-        (Image::U8(x), Image::U8(y)) => x == y,
-        (Image::U16(x), Image::U16(y)) => x == y,
+    // `levels`: integer samples may differ by that many levels (at rounding
+    // ties of the vector sRGB encode); at most one sample in a thousand may
+    // (seen: 133 of 196,839 8-bit samples, 9 of 1,908,189 16-bit).
+    let same = |a: &Image, b: &Image, tol: f32, levels: i32| match (a, b) {
+        (Image::U8(x), Image::U8(y)) => near_levels(x, y, levels),
+        (Image::U16(x), Image::U16(y)) => near_levels(x, y, levels),
         (Image::F32(x), Image::F32(y)) => {
             x.dim() == y.dim()
                 && x.iter().zip(y).all(|(p, q)| {
@@ -827,48 +830,75 @@ fn inverse_fast_path_agrees_with_the_scalar_path() {
         "opponent",
         "linear",
         "srgb",
+        "xyz",
+        "lab",
     ] {
         for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
             for order in [Order::Rgb, Order::Bgr] {
-                let conv = Conversion {
-                    space: space_of(space),
-                    preset,
-                    order,
-                    encoding: None,
-                };
-                let tone = matches!(space, "linear" | "srgb");
-                let back = |img: ImageView<'_>| {
-                    (
-                        convert_back(&img, &conv).unwrap(),
-                        crate::colour::convert_back_scalar(img, &conv).unwrap(),
-                    )
-                };
-                for img in [ImageView::U8(a8.view()), ImageView::U16(a16.view())] {
-                    match back(img) {
-                        (Some(fast), want) => {
-                            assert!(same(&fast, &want, 0.0), "{conv:?} {}", want.dtype())
-                        }
-                        (None, _) => assert!(tone, "{conv:?}: no integer fast path"),
+                for encoding in [None, Some(Encoding::Linear), Some(Encoding::Srgb)] {
+                    let lab = matches!(space, "xyz" | "lab");
+                    if encoding.is_some() && !lab {
+                        continue;
                     }
+                    let conv = Conversion {
+                        space: space_of(space),
+                        preset,
+                        order,
+                        encoding,
+                    };
+                    // The vector sRGB transfer: the float inverse of `linear` /
+                    // `srgb` within 1e-6, XYZ / L*a*b* to sRGB within 1e-5 (as
+                    // forward; 1.2e-6 seen on an XYZ of 1e30).
+                    let encodes = lab && conv.encoding() == Encoding::Srgb;
+                    let tol = match space {
+                        "linear" | "srgb" => 1e-6,
+                        _ if encodes => 1e-5,
+                        _ => 0.0,
+                    };
+                    let back = |img: ImageView<'_>| {
+                        (
+                            convert_back(&img, &conv).unwrap().unwrap_or_else(|| {
+                                panic!("{conv:?} {:?}: no fast path", img.dim())
+                            }),
+                            crate::colour::convert_back_scalar(img, &conv).unwrap(),
+                        )
+                    };
+                    for img in [ImageView::U8(a8.view()), ImageView::U16(a16.view())] {
+                        let (fast, want) = back(img);
+                        let levels = i32::from(encodes);
+                        assert!(same(&fast, &want, 0.0, levels), "{conv:?} {}", want.dtype());
+                    }
+                    // Float input: the forward conversion's output, with odd values mixed in.
+                    let Image::F32(mut f) =
+                        crate::colour::convert(ImageView::F32(af.view()), &conv).unwrap()
+                    else {
+                        panic!("{conv:?}: float forward output expected")
+                    };
+                    for (i, v) in f.iter_mut().enumerate().step_by(5) {
+                        *v = odd[(i / 5) % odd.len()];
+                    }
+                    let (fast, want) = back(ImageView::F32(f.view()));
+                    assert!(same(&fast, &want, tol, 0), "{conv:?} f32");
+                    checked += 1;
                 }
-                // Float input: the forward conversion's output, with odd values mixed in.
-                let Image::F32(mut f) =
-                    crate::colour::convert(ImageView::F32(af.view()), &conv).unwrap()
-                else {
-                    panic!("{conv:?}: float forward output expected")
-                };
-                for (i, v) in f.iter_mut().enumerate().step_by(5) {
-                    *v = odd[(i / 5) % odd.len()];
-                }
-                let (fast, want) = back(ImageView::F32(f.view()));
-                let fast = fast.unwrap_or_else(|| panic!("{conv:?}: no float fast path"));
-                assert!(
-                    same(&fast, &want, if tone { 1e-6 } else { 0.0 }),
-                    "{conv:?} f32"
-                );
-                checked += 1;
             }
         }
     }
-    assert_eq!(checked, 48);
+    // 8 spaces x 3 presets x 2 orders, XYZ and L*a*b* in 3 encodings each.
+    assert_eq!(checked, 8 * 6 + 2 * 6 * 3);
+}
+
+/// Equal integer images, or (`levels > 0`) no sample more than `levels`
+/// apart and at most one in a thousand apart at all.
+fn near_levels<T: Copy + Into<i32>>(x: &Array3<T>, y: &Array3<T>, levels: i32) -> bool {
+    if x.dim() != y.dim() {
+        return false;
+    }
+    let diff: Vec<i32> = x
+        .iter()
+        .zip(y)
+        .map(|(a, b)| ((*a).into() - (*b).into()).abs())
+        .filter(|d| *d > 0)
+        .collect();
+    diff.iter().all(|d| *d <= levels) && diff.len() * 1000 <= x.len()
 }
