@@ -95,6 +95,16 @@ fn bench_colour(c: &mut Criterion) {
             });
         }
     }
+    // 8-bit samples taken as linear RGB, back to sRGB (the table path).
+    let linear = Conversion {
+        space: "linear".parse().unwrap(),
+        preset: Preset::Default,
+        order: Order::Rgb,
+        encoding: None,
+    };
+    g.bench_function("back-linear-Default-u8", |b| {
+        b.iter(|| black_box(convert_back(ImageView::U8(img8.view()), &linear).unwrap()))
+    });
     // A 4K crop of a larger image (rows of contiguous pixels, the whole not
     // contiguous): the strided path's slabs.
     let big8 = Array3::from_shape_fn((h + 40, w + 60, 3), |(r, x, k)| {

@@ -9,7 +9,8 @@ scikit-image). Two comparisons with OpenCV: each call allocating its output
 (the usual call), and each writing into a preallocated array (OpenCV's
 `dst=`, photoform's `out=`). scikit-image is timed once (it takes
 seconds). The image is peppers.png tiled to 4K when ../shared/data is
-present, otherwise a smooth random scene.
+present, otherwise a smooth random scene. A second table times the way
+back to RGB (OpenCV's inverse codes, scikit-image's hsv2rgb and lab2rgb).
 """
 
 import argparse
@@ -78,6 +79,38 @@ def main():
         print(line)
     print("times in ms, best of --repeat; ratio = other time / photoform time (>1: photoform faster);")
     print("the scikit-image ratio is against photoform allocating")
+
+    # The way back: each space's own output (OpenCV's, so both start from
+    # the same samples) to RGB, allocating; `diff` is the largest difference
+    # of the two results (8-bit: levels).
+    def back(code, space, img, sk=None):
+        x = cv2.cvtColor(img, code[0])
+        y = None if sk is None else pf.convert(img, space, preset="skimage")
+        return (lambda: cv2.cvtColor(x, code[1]),
+                lambda: pf.convert(x, "rgb", source=space, preset="opencv"),
+                None if sk is None else (lambda: sk(y)))
+
+    inverse = [
+        ("HSV uint8", back((cv2.COLOR_RGB2HSV, cv2.COLOR_HSV2RGB), "hsv", img8)),
+        ("YCrCb uint8", back((cv2.COLOR_RGB2YCrCb, cv2.COLOR_YCrCb2RGB), "ycbcr", img8)),
+        ("HLS uint8", back((cv2.COLOR_RGB2HLS, cv2.COLOR_HLS2RGB), "hsl", img8)),
+        ("Lab uint8 (sRGB)", back((cv2.COLOR_RGB2Lab, cv2.COLOR_Lab2RGB), "lab", img8)),
+        ("HSV float32", back((cv2.COLOR_RGB2HSV, cv2.COLOR_HSV2RGB), "hsv", img32, skc.hsv2rgb)),
+        ("YCrCb float32", back((cv2.COLOR_RGB2YCrCb, cv2.COLOR_YCrCb2RGB), "ycbcr", img32)),
+        ("HLS float32", back((cv2.COLOR_RGB2HLS, cv2.COLOR_HLS2RGB), "hsl", img32)),
+        ("Lab float32 (sRGB)", back((cv2.COLOR_RGB2Lab, cv2.COLOR_Lab2RGB), "lab", img32, skc.lab2rgb)),
+    ]
+    print()
+    print(f"{'back to RGB':<20} {'OpenCV':>8} {'ours':>8} {'ratio':>7} {'diff':>8} {'skimage':>9} {'ratio':>6}")
+    for name, (cv, ours, sk) in inverse:
+        diff = np.abs(cv().astype(np.float64) - ours().astype(np.float64)).max()
+        t_cv, t_pf = best(cv, a.repeat), best(ours, a.repeat)
+        line = f"{name:<20} {t_cv * 1e3:8.2f} {t_pf * 1e3:8.2f} {t_cv / t_pf:6.2f}x {diff:8.2g}"
+        if sk is not None:
+            t_sk = best(sk, 1)
+            line += f" {t_sk * 1e3:9.0f} {t_sk / t_pf:5.0f}x"
+        print(line)
+    print("the inverse of each space's OpenCV output; ratio = OpenCV (or scikit-image) time / photoform time")
 
     # Conversions OpenCV has no call for: the numpy formula a script would
     # write (float32 throughout, as photoform computes), same image.

@@ -1329,19 +1329,19 @@ pub(super) fn task_int_to_float<T: Copy + Default + Into<f32>>(
 }
 
 /// Float RGB to 8-bit, `(x 255).round().clamp(0, 255) as u8` (NaN to 0),
-/// 24 samples per step.
+/// 32 samples per step.
 #[target_feature(enable = "avx2,fma")]
 pub(super) fn task_encode8(src: &[f32], dst: &mut [MaybeUninit<u8>]) {
     let (zero, top) = (_mm256_setzero_ps(), _mm256_set1_ps(255.0));
-    for_blocks!(src, dst, 24, 0.0f32, |blk| {
-        let v: [__m256; 3] = bytemuck::cast(*blk);
-        let q: [__m256i; 3] = std::array::from_fn(|j| {
+    for_blocks!(src, dst, 32, 0.0f32, |blk| {
+        let v: [__m256; 4] = bytemuck::cast(*blk);
+        let q: [__m256; 4] = std::array::from_fn(|j| {
             let x = round_half_away(_mm256_mul_ps(v[j], top));
             // `maxps` gives its second operand where the first is NaN.
-            _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(x, zero), top))
+            _mm256_min_ps(_mm256_max_ps(x, zero), top)
         });
-        let q: [[i32; 8]; 3] = bytemuck::cast(q);
-        std::array::from_fn::<u8, 24, _>(|i| q[i / 8][i % 8] as u8)
+        // Whole numbers in 0..255: the conversions and the packs are exact.
+        bytemuck::cast::<__m256i, [u8; 32]>(narrow(q))
     });
 }
 
