@@ -1,7 +1,7 @@
 //! The SIMD paths of the hot conversions on contiguous 8-bit, 16-bit and
 //! float32 images (HSV, HSL, Y'CbCr, opponent, the greys, normalised rgb,
 //! the sRGB decode and encode, XYZ and L*a*b*; the inverses of HSV, HSL,
-//! Y'CbCr, opponent and the float sRGB transfer), strided images through
+//! Y'CbCr, opponent, XYZ, L*a*b* and the sRGB transfer), strided images through
 //! them in slabs copied to a contiguous buffer: the kernel descriptions, the choice
 //! of level (AVX-512, AVX2, or the portable lane-blocked path), the output
 //! buffers and the parallel dispatch. The kernels themselves are in
@@ -20,7 +20,11 @@
 //! blocks as `v / 65535` exactly (or through a table of the scalar sRGB
 //! decode / encode), run through the float kernels and, where the space has
 //! a 16-bit form, encoded by the scalar path's rule: so bit-identical to the
-//! scalar path, XYZ / L*a*b* within 1e-5 as for float input.
+//! scalar path, XYZ / L*a*b* within 1e-5 as for float input. The inverses
+//! are bit-identical too, but for the vector sRGB encode that ends XYZ /
+//! L*a*b* to sRGB (float within 1e-5, integer RGB one level apart at
+//! rounding ties) and the float sRGB transfer (within 1e-6); the inverse
+//! transfer of 8- and 16-bit samples is a table of the scalar values.
 //!
 //! The `unsafe` of the colour code is confined to these modules: calling a
 //! `#[target_feature]` function after the CPU was checked at run time,
@@ -798,7 +802,8 @@ enum InverseStep {
 #[cfg(target_arch = "x86_64")]
 impl InverseStep {
     /// The step for `conv` (`None`: no inverse kernel, or no AVX2; the
-    /// sRGB transfer for float input only).
+    /// sRGB transfer for float input only, integer input taking
+    /// [`tone_back_int`]'s tables).
     fn for_conv(conv: &Conversion, float_input: bool) -> Result<Option<InverseStep>> {
         if !avx2::available() {
             return Ok(None);
