@@ -575,6 +575,80 @@ fn constancy_set(dir: &Path, count: u32) {
 }
 
 #[test]
+fn a_fold_file_names_the_dataset_of_images_that_share_a_name() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (canon, nikon) = (tmp.path().join("canon"), tmp.path().join("nikon"));
+    // Both folders hold s00..s05.
+    constancy_set(&canon, 6);
+    constancy_set(&nikon, 6);
+    let split = tmp.path().join("split.csv");
+    let mut text = String::from("file,fold\n");
+    for i in 0..6 {
+        text += &format!("canon/s{i:02}.png,{}\n", i % 2 + 1);
+        text += &format!("photos/nikon/s{i:02}.png,{}\n", (i + 1) % 2 + 1);
+    }
+    std::fs::write(&split, &text).unwrap();
+    let (model, report) = (tmp.path().join("m.pfcc"), tmp.path().join("cv.json"));
+    let train = |file: &Path| {
+        let mut c = cli();
+        c.args(["constancy", "train"])
+            .arg(&canon)
+            .arg(&nikon)
+            .arg("-o")
+            .arg(&model)
+            .args(["--bins", "32", "--bin-size", "0.0625", "--fold-file"])
+            .arg(file)
+            .arg("--report")
+            .arg(&report);
+        c
+    };
+    train(&split).assert().success();
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let per: Vec<(String, u64)> = r["per_image"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p["name"].as_str().unwrap().to_string(),
+                p["fold"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    let want: Vec<(String, u64)> = (0..12)
+        .map(|i| {
+            let (folder, k) = if i < 6 {
+                ("canon", i)
+            } else {
+                ("nikon", i - 6)
+            };
+            (
+                format!("{folder}/s{k:02}.png"),
+                ((k + u64::from(i >= 6)) % 2),
+            )
+        })
+        .collect();
+    assert_eq!(per, want);
+    // Bare names cannot tell the two apart: refused, with the way out.
+    let bare = tmp.path().join("bare.csv");
+    std::fs::write(
+        &bare,
+        (0..6)
+            .map(|i| format!("s{i:02},{}\n", i % 2))
+            .collect::<String>(),
+    )
+    .unwrap();
+    std::fs::remove_file(&model).unwrap();
+    std::fs::remove_file(&report).unwrap();
+    train(&bare).assert().code(2).stderr(
+        predicates::str::contains("bare.csv: line 1: s00 matches 2 images (canon/s00, nikon/s00)")
+            .and(predicates::str::contains("as canon/s00")),
+    );
+    assert!(!model.exists() && !report.exists());
+}
+
+#[test]
 fn constancy_train_cross_validates_over_the_folds_of_a_fold_file() {
     let tmp = tempfile::tempdir().unwrap();
     let train = tmp.path().join("train");

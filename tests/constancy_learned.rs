@@ -378,6 +378,94 @@ fn a_fold_table_gives_each_image_its_published_fold() {
 }
 
 #[test]
+fn a_fold_table_tells_two_datasets_images_of_one_name_apart() {
+    let src = Path::new("split.csv");
+    // Two cameras' folders, each with a `0001` and a `0002` (one with the
+    // cc2018 index prefix), and a name of its own.
+    let images = [
+        ("canon", "0001"),
+        ("canon", "0002"),
+        ("nikon", "1_0001"),
+        ("nikon", "0002"),
+        ("nikon", "only"),
+    ];
+    let t = ffcc::folds_from_table_in(
+        "name,fold
+canon/0001.png,1
+nikon/0001.png,2
+data/canon/0002.tiff,2
+         nikon\\0002,1
+elsewhere/only.png,1
+other/0003,2
+",
+        src,
+        &images,
+    )
+    .unwrap();
+    assert_eq!(t.fold_of, [0, 1, 1, 0, 0]);
+    assert_eq!(t.unused, 1);
+    // A bare name reaching both datasets' images is refused, with the hint.
+    let e = ffcc::folds_from_table_in(
+        "0001,1
+0002,2
+only,1
+",
+        src,
+        &images,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("line 1: 0001 matches 2 images (canon/0001, nikon/1_0001)")
+            && e.contains("name the dataset's folder before it, as canon/0001"),
+        "{e}"
+    );
+    // A dataset's row and a bare row reaching one image must agree.
+    let e = ffcc::folds_from_table_in(
+        "canon/0001,1
+nikon/0001,2
+0002,2
+canon/0002,1
+only,1
+",
+        src,
+        &images,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("line 4 puts canon/0002 in fold 1, line 3 puts it (0002) in fold 2"),
+        "{e}"
+    );
+    let e = ffcc::folds_from_table_in(
+        "canon/0001,1
+canon/0002,2
+only,1
+",
+        src,
+        &images,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("no fold for 2 of the 5 images: nikon/1_0001, nikon/0002"),
+        "{e}"
+    );
+    // Folders naming no dataset are ignored, as by `folds_from_table`.
+    let t = ffcc::folds_from_table_in(
+        "x/canon-old/0001,1
+",
+        src,
+        &[("canon", "0001"), ("canon", "b")],
+    );
+    assert!(
+        t.unwrap_err()
+            .to_string()
+            .contains("no fold for 1 of the 2 images: canon/b")
+    );
+}
+
+#[test]
 fn a_version_1_file_reads_with_a_gain_of_one_and_writes_back_unchanged() {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../fuzz/corpus/ffcc_model/small.pfcc");

@@ -483,18 +483,32 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
     let (set, groups) = load_sets(&a.datasets)?;
     let fold_table = match (&a.fold_file, &fold_text) {
         (Some(p), Some(text)) => {
-            let stems: Vec<String> = set
+            // Each image's dataset (its folder's name) and file stem: a row
+            // `DATASET/NAME` picks that dataset's image.
+            let lossy = |s: Option<&std::ffi::OsStr>| {
+                s.map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            };
+            let named: Vec<(String, String)> = set
                 .items
                 .iter()
-                .map(|it| {
-                    it.path
-                        .file_stem()
-                        .map(|s| s.to_string_lossy().into_owned())
-                        .unwrap_or_default()
+                .zip(&groups)
+                .map(|(it, g)| {
+                    // The folder's own name, also for `.` or `..`.
+                    let dir = &a.datasets[*g];
+                    let real = std::fs::canonicalize(dir).ok();
+                    let folder = real.as_deref().and_then(|r| r.file_name());
+                    (
+                        lossy(folder.or(dir.file_name())),
+                        lossy(it.path.file_stem()),
+                    )
                 })
                 .collect();
-            let stems: Vec<&str> = stems.iter().map(String::as_str).collect();
-            let t = ffcc::folds_from_table(text, p, &stems)?;
+            let named: Vec<(&str, &str)> = named
+                .iter()
+                .map(|(d, s)| (d.as_str(), s.as_str()))
+                .collect();
+            let t = ffcc::folds_from_table_in(text, p, &named)?;
             if a.folds != 0 && a.folds != t.labels.len() {
                 bail!(
                     "--folds {}: {} holds {} folds ({}) for these images",

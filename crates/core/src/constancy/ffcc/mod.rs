@@ -50,7 +50,8 @@ mod train;
 pub use features::FEATURES;
 pub use format::{FORMAT_VERSION, MAGIC};
 pub use train::{
-    FoldRule, FoldTable, Sample, TrainOptions, cross_validate, folds, folds_from_table, train,
+    FoldRule, FoldTable, Sample, TrainOptions, cross_validate, folds, folds_from_table,
+    folds_from_table_in, train,
 };
 
 use crate::constancy::EstimateOptions;

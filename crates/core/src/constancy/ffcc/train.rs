@@ -671,7 +671,41 @@ pub struct FoldTable {
 /// the images the table leaves out (every image needs a fold); for a table
 /// with no row, or when the images fall in fewer than two folds.
 pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) -> Result<FoldTable> {
+    let images: Vec<(&str, &str)> = stems.iter().map(|s| ("", *s)).collect();
+    folds_from_table_in(text, source, &images)
+}
+
+/// [`folds_from_table`] for images of several datasets: `images` holds
+/// each image's dataset (its folder's name) and stem. A row whose name has
+/// folders, one of which is a dataset's name (the last such one counts),
+/// matches that dataset's images only (`cc2018-5d/IMG_0281.tiff`); other
+/// rows match the stem in any dataset, as in [`folds_from_table`]. So two
+/// datasets holding one file name each get a row of their own. An image
+/// reached by several rows (its dataset's and a bare one, exactly and by
+/// the prefix rule) needs one fold from all of them.
+///
+/// # Errors
+/// As [`folds_from_table`]; a bare row reaching images of several datasets
+/// is refused with a hint to name the dataset.
+pub fn folds_from_table_in(
+    text: &str,
+    source: &std::path::Path,
+    images: &[(&str, &str)],
+) -> Result<FoldTable> {
     use std::collections::{BTreeMap, BTreeSet, HashMap};
+    let datasets: BTreeSet<&str> = images
+        .iter()
+        .map(|(d, _)| *d)
+        .filter(|d| !d.is_empty())
+        .collect();
+    // An image as errors name it.
+    let shown = |(d, s): (&str, &str)| {
+        if d.is_empty() {
+            s.to_string()
+        } else {
+            format!("{d}/{s}")
+        }
+    };
     let bad = |m: String| Error::format(source, m);
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     // One separator for the whole file, from its first row: a comma, else
@@ -742,8 +776,13 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
             rows.next();
         }
     }
-    // stem -> (label, line)
-    let mut table: HashMap<String, (String, usize)> = HashMap::new();
+    // (dataset named by the row's folders, stem) -> (label, line)
+    type Key = (Option<String>, String);
+    let key_text = |(d, s): &Key| match d {
+        Some(d) => format!("{d}/{s}"),
+        None => s.clone(),
+    };
+    let mut table: HashMap<Key, (String, usize)> = HashMap::new();
     for (line, row) in rows {
         let f = fields(row, line)?;
         if f.len() != width {
@@ -758,7 +797,8 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
             )));
         }
         let (name, label) = (&f[name_col], canonical(&f[fold_col]));
-        let base = name.rsplit(['/', '\\']).next().unwrap_or(name);
+        let mut parts: Vec<&str> = name.split(['/', '\\']).collect();
+        let base = parts.pop().unwrap_or(name);
         let stem = match base.rfind('.') {
             Some(i) if i > 0 => &base[..i],
             _ => base,
@@ -766,15 +806,18 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
         if stem.is_empty() || label.is_empty() {
             return Err(bad(format!("line {line}: {row:?}: an empty name or fold")));
         }
-        if let Some((was, at)) = table.get(stem) {
+        let dataset = parts.iter().rev().find(|p| datasets.contains(**p));
+        let key: Key = (dataset.map(|d| d.to_string()), stem.to_string());
+        if let Some((was, at)) = table.get(&key) {
             if *was != label {
                 return Err(bad(format!(
-                    "line {line}: {stem} is in fold {label}, but line {at} put it in fold {was}"
+                    "line {line}: {} is in fold {label}, but line {at} put it in fold {was}",
+                    key_text(&key)
                 )));
             }
             continue;
         }
-        table.insert(stem.to_string(), (label, line));
+        table.insert(key, (label, line));
     }
     if table.is_empty() {
         return Err(bad(
@@ -788,51 +831,74 @@ pub fn folds_from_table(text: &str, source: &std::path::Path, stems: &[&str]) ->
     let mut missing = Vec::new();
     let mut conflict = None;
     // row key -> the images it matched
-    let mut matched: BTreeMap<String, Vec<&str>> = BTreeMap::new();
-    let found: Vec<Option<&String>> = stems
+    let mut matched: BTreeMap<&Key, Vec<(&str, &str)>> = BTreeMap::new();
+    let found: Vec<Option<&String>> = images
         .iter()
-        .map(|s| {
-            let exact = table.get_key_value(*s);
-            let prefixed = unprefixed(s).and_then(|u| table.get_key_value(u.as_str()));
-            if let (Some((_, (a, la))), Some((k, (b, lb)))) = (exact, prefixed)
-                && a != b
-            {
+        .map(|&(d, s)| {
+            // The rows that reach this image: its dataset's, then bare, by
+            // the stem, then by the prefix rule; they must agree.
+            let u = unprefixed(s);
+            let names = std::iter::once(s).chain(u.as_deref());
+            let keys: Vec<Key> = names
+                .flat_map(|n| {
+                    let own = (!d.is_empty()).then(|| (Some(d.to_string()), n.to_string()));
+                    own.into_iter().chain([(None, n.to_string())])
+                })
+                .collect();
+            let hits: Vec<(&Key, &(String, usize))> =
+                keys.iter().filter_map(|k| table.get_key_value(k)).collect();
+            let Some(&(first, (label, la))) = hits.first() else {
+                missing.push(shown((d, s)));
+                return None;
+            };
+            if let Some((k, (b, lb))) = hits.iter().find(|(_, (b, _))| b != label) {
+                let image = shown((d, s));
+                let via = match key_text(first) {
+                    t if t == image => String::new(),
+                    t => format!(" ({t})"),
+                };
                 conflict.get_or_insert(format!(
-                    "line {la} puts {s} in fold {a}, line {lb} puts it ({k}) in fold {b}"
+                    "line {la} puts {image}{via} in fold {label}, line {lb} puts it ({}) in fold {b}",
+                    key_text(k)
                 ));
             }
-            let hit = exact.or(prefixed);
-            match hit {
-                Some((k, (label, _))) => {
-                    matched.entry(k.clone()).or_default().push(s);
-                    Some(label)
-                }
-                None => {
-                    missing.push(*s);
-                    None
-                }
-            }
+            matched.entry(first).or_default().push((d, s));
+            Some(label)
         })
         .collect();
     if let Some(c) = conflict {
         return Err(bad(c));
     }
     if let Some((k, images)) = matched.iter().find(|(_, v)| v.len() > 1) {
+        let several = images.iter().any(|(d, _)| *d != images[0].0);
         return Err(bad(format!(
-            "line {}: {k} matches {} images ({}): each image needs a row of its own",
-            table[k].1,
+            "line {}: {} matches {} images ({}): each image needs a row of its own{}",
+            table[*k].1,
+            key_text(k),
             images.len(),
-            images.join(", ")
+            images
+                .iter()
+                .map(|i| shown(*i))
+                .collect::<Vec<_>>()
+                .join(", "),
+            if several {
+                format!(
+                    " (name the dataset's folder before it, as {})",
+                    shown(images[0])
+                )
+            } else {
+                String::new()
+            }
         )));
     }
     if !missing.is_empty() {
-        let shown: Vec<&str> = missing.iter().take(5).copied().collect();
+        let few: Vec<&str> = missing.iter().take(5).map(String::as_str).collect();
         return Err(bad(format!(
             "no fold for {} of the {} images: {}{} (a row's name, without folders and extension, matches the image of that file name without extension, or `<digits>_` and that name)",
             missing.len(),
-            stems.len(),
-            shown.join(", "),
-            if missing.len() > shown.len() {
+            images.len(),
+            few.join(", "),
+            if missing.len() > few.len() {
                 ", ..."
             } else {
                 ""
