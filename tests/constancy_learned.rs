@@ -389,80 +389,51 @@ fn a_fold_table_tells_two_datasets_images_of_one_name_apart() {
         ("nikon", "0002"),
         ("nikon", "only"),
     ];
-    let t = ffcc::folds_from_table_in(
-        "name,fold
-canon/0001.png,1
-nikon/0001.png,2
-data/canon/0002.tiff,2
-         nikon\\0002,1
-elsewhere/only.png,1
-other/0003,2
-",
-        src,
-        &images,
+    let table = |text: &str| ffcc::folds_from_table_in(text, src, &images);
+    let err = |text: &str| table(text).unwrap_err().to_string();
+    // Folders before the dataset's, a Windows separator, a folder naming no
+    // dataset (ignored), a row for no image here.
+    let t = table(
+        "name,fold\ncanon/0001.png,1\nnikon/0001.png,2\ndata/canon/0002.tiff,2\n\
+         nikon\\0002,1\nelsewhere/only.png,1\nother/0003,2\n",
     )
     .unwrap();
-    assert_eq!(t.fold_of, [0, 1, 1, 0, 0]);
-    assert_eq!(t.unused, 1);
+    assert_eq!((t.fold_of, t.unused), (vec![0, 1, 1, 0, 0], 1));
+    // A row that agrees with an image's own row is not "unused" (`0001`
+    // reaches both datasets' images, which their own rows put in its fold).
+    let t =
+        table("canon/0001,1\n0001,1\ncanon/0002,2\nnikon/0001,1\nnikon/0002,1\nonly,2\nnone,1\n")
+            .unwrap();
+    assert_eq!((t.fold_of, t.unused), (vec![0, 1, 0, 0, 1], 1));
     // A bare name reaching both datasets' images is refused, with the hint.
-    let e = ffcc::folds_from_table_in(
-        "0001,1
-0002,2
-only,1
-",
-        src,
-        &images,
-    )
-    .unwrap_err()
-    .to_string();
+    let e = err("0001,1\n0002,2\nonly,1\n");
     assert!(
         e.contains("line 1: 0001 matches 2 images (canon/0001, nikon/1_0001)")
             && e.contains("name the dataset's folder before it, as canon/0001"),
         "{e}"
     );
     // A dataset's row and a bare row reaching one image must agree.
-    let e = ffcc::folds_from_table_in(
-        "canon/0001,1
-nikon/0001,2
-0002,2
-canon/0002,1
-only,1
-",
-        src,
-        &images,
-    )
-    .unwrap_err()
-    .to_string();
+    let e = err("canon/0001,1\nnikon/0001,2\n0002,2\ncanon/0002,1\nonly,1\n");
     assert!(
         e.contains("line 4 puts canon/0002 in fold 1, line 3 puts it (0002) in fold 2"),
         "{e}"
     );
+    let e = err("canon/0001,1\ncanon/0002,2\nonly,1\n");
+    assert!(
+        e.contains("no fold for 2 of the 5 images: nikon/1_0001, nikon/0002")
+            && e.contains("a folder named as a dataset's keeps the row to that dataset"),
+        "{e}"
+    );
+    // One dataset: folders naming no dataset are ignored, as by
+    // `folds_from_table`, and its images are named without it.
     let e = ffcc::folds_from_table_in(
-        "canon/0001,1
-canon/0002,2
-only,1
-",
+        "x/canon-old/0001,1\n",
         src,
-        &images,
+        &[("canon", "0001"), ("canon", "b")],
     )
     .unwrap_err()
     .to_string();
-    assert!(
-        e.contains("no fold for 2 of the 5 images: nikon/1_0001, nikon/0002"),
-        "{e}"
-    );
-    // Folders naming no dataset are ignored, as by `folds_from_table`.
-    let t = ffcc::folds_from_table_in(
-        "x/canon-old/0001,1
-",
-        src,
-        &[("canon", "0001"), ("canon", "b")],
-    );
-    assert!(
-        t.unwrap_err()
-            .to_string()
-            .contains("no fold for 1 of the 2 images: canon/b")
-    );
+    assert!(e.contains("no fold for 1 of the 2 images: b ("), "{e}");
 }
 
 #[test]

@@ -489,20 +489,26 @@ pub(crate) fn run_train(a: &ConstancyTrainArgs, quiet: bool, force: bool) -> Res
                 s.map(|s| s.to_string_lossy().into_owned())
                     .unwrap_or_default()
             };
+            // The folder's name as given (a link's own name), or for `.` and
+            // `..` the real one.
+            let folders: Vec<String> = a
+                .datasets
+                .iter()
+                .map(|d| match d.file_name() {
+                    Some(n) => lossy(Some(n)),
+                    None => lossy(
+                        std::fs::canonicalize(d)
+                            .ok()
+                            .as_deref()
+                            .and_then(|r| r.file_name()),
+                    ),
+                })
+                .collect();
             let named: Vec<(String, String)> = set
                 .items
                 .iter()
                 .zip(&groups)
-                .map(|(it, g)| {
-                    // The folder's own name, also for `.` or `..`.
-                    let dir = &a.datasets[*g];
-                    let real = std::fs::canonicalize(dir).ok();
-                    let folder = real.as_deref().and_then(|r| r.file_name());
-                    (
-                        lossy(folder.or(dir.file_name())),
-                        lossy(it.path.file_stem()),
-                    )
-                })
+                .map(|(it, g)| (folders[*g].clone(), lossy(it.path.file_stem())))
                 .collect();
             let named: Vec<(&str, &str)> = named
                 .iter()

@@ -1361,7 +1361,9 @@ pub(super) struct LabInverse {
 /// [`LabInverse`] on two steps of eight pixels, `[L, a, b, L, a, b]` (or
 /// X Y Z): `scalar::xyz_from_lab` and the matrix with the scalar path's
 /// operations in its order (its divisions too), so bit-identical to it up
-/// to the sRGB encode, which is [`srgb_encode`]'s (within 1e-6).
+/// to the sRGB encode, which is [`srgb_encode`]'s (within 1e-5 of the
+/// scalar path's result, tested; 8- and 16-bit RGB one level apart at
+/// rounding ties).
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 fn kernel_lab_inverse(k: &LabInverse, px: V) -> V {

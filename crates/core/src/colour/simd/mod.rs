@@ -864,8 +864,10 @@ impl InverseStep {
 /// The inverse conversion of a contiguous image on the vector kernels
 /// (`None`: no fast path): the scalar path's operations (integer input
 /// read as `(v - offset) / scale`, or `v / top`; integer output
-/// `(x top).round()` clamped), so its values bit for bit, the float sRGB
-/// transfer within 1e-6 as forward.
+/// `(x top).round()` clamped), so its values bit for bit, but for the
+/// vector sRGB transfer: the float inverse of `linear` / `srgb` within
+/// 1e-6 as forward, XYZ / L*a*b* to sRGB within 1e-5 (integer RGB one
+/// level apart at rounding ties).
 pub(super) fn convert_back(image: &ImageView<'_>, conv: &Conversion) -> Result<Option<Image>> {
     #[cfg(target_arch = "x86_64")]
     {

@@ -806,7 +806,8 @@ fn inverse_fast_path_agrees_with_the_scalar_path() {
     ];
     // `levels`: integer samples may differ by that many levels (at rounding
     // ties of the vector sRGB encode); at most one sample in a thousand may
-    // (seen: 133 of 196,839 8-bit samples, 9 of 1,908,189 16-bit).
+    // (seen: 9 of 1,908,189 8-bit samples, 133 of 196,839 16-bit; the
+    // AVX2 kernel on any processor, so the same counts everywhere).
     let same = |a: &Image, b: &Image, tol: f32, levels: i32| match (a, b) {
         (Image::U8(x), Image::U8(y)) => near_levels(x, y, levels),
         (Image::U16(x), Image::U16(y)) => near_levels(x, y, levels),

@@ -698,9 +698,10 @@ pub fn folds_from_table_in(
         .map(|(d, _)| *d)
         .filter(|d| !d.is_empty())
         .collect();
-    // An image as errors name it.
+    // An image as errors name it (with its dataset when there are several).
+    let several = datasets.len() > 1;
     let shown = |(d, s): (&str, &str)| {
-        if d.is_empty() {
+        if d.is_empty() || !several {
             s.to_string()
         } else {
             format!("{d}/{s}")
@@ -832,6 +833,9 @@ pub fn folds_from_table_in(
     let mut conflict = None;
     // row key -> the images it matched
     let mut matched: BTreeMap<&Key, Vec<(&str, &str)>> = BTreeMap::new();
+    // Every row some image reached (the first of an image's rows is its
+    // own; the others agree with it).
+    let mut touched: BTreeSet<&Key> = BTreeSet::new();
     let found: Vec<Option<&String>> = images
         .iter()
         .map(|&(d, s)| {
@@ -847,6 +851,7 @@ pub fn folds_from_table_in(
                 .collect();
             let hits: Vec<(&Key, &(String, usize))> =
                 keys.iter().filter_map(|k| table.get_key_value(k)).collect();
+            touched.extend(hits.iter().map(|(k, _)| *k));
             let Some(&(first, (label, la))) = hits.first() else {
                 missing.push(shown((d, s)));
                 return None;
@@ -870,7 +875,7 @@ pub fn folds_from_table_in(
         return Err(bad(c));
     }
     if let Some((k, images)) = matched.iter().find(|(_, v)| v.len() > 1) {
-        let several = images.iter().any(|(d, _)| *d != images[0].0);
+        let several = images.iter().any(|(d, _)| *d != images[0].0) && !images[0].0.is_empty();
         return Err(bad(format!(
             "line {}: {} matches {} images ({}): each image needs a row of its own{}",
             table[*k].1,
@@ -894,12 +899,17 @@ pub fn folds_from_table_in(
     if !missing.is_empty() {
         let few: Vec<&str> = missing.iter().take(5).map(String::as_str).collect();
         return Err(bad(format!(
-            "no fold for {} of the {} images: {}{} (a row's name, without folders and extension, matches the image of that file name without extension, or `<digits>_` and that name)",
+            "no fold for {} of the {} images: {}{} (a row's name, without folders and extension, matches the image of that file name without extension, or `<digits>_` and that name{})",
             missing.len(),
             images.len(),
             few.join(", "),
             if missing.len() > few.len() {
                 ", ..."
+            } else {
+                ""
+            },
+            if several {
+                "; a folder named as a dataset's keeps the row to that dataset"
             } else {
                 ""
             }
@@ -931,7 +941,7 @@ pub fn folds_from_table_in(
             .iter()
             .map(|l| index[l.expect("checked").as_str()])
             .collect(),
-        unused: table.len() - matched.len(),
+        unused: table.len() - touched.len(),
         labels,
     })
 }
