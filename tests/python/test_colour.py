@@ -71,6 +71,14 @@ def test_opencv_8bit(images, name):
     ycc = cv2.cvtColor(img, cv2.COLOR_RGB2YCrCb)
     back = pf.convert(ycc, "rgb", source="ycbcr", preset="opencv")
     assert np.abs(back.astype(int) - cv2.cvtColor(ycc, cv2.COLOR_YCrCb2RGB).astype(int)).max() <= 1
+    hls = cv2.cvtColor(img, cv2.COLOR_RGB2HLS)
+    check8(pf.convert(hls, "rgb", source="hsl", preset="opencv"), cv2.cvtColor(hls, cv2.COLOR_HLS2RGB))
+    # OpenCV's 8-bit Lab (L 255/100, a and b + 128) back to sRGB; photoform's
+    # contiguous and strided (reversed columns) views both within a level.
+    lab = cv2.cvtColor(img, cv2.COLOR_RGB2Lab)
+    check8(pf.convert(lab, "rgb", source="lab", preset="opencv"), cv2.cvtColor(lab, cv2.COLOR_Lab2RGB))
+    check8(pf.convert(lab[:, ::-1], "rgb", source="lab", preset="opencv"),
+           cv2.cvtColor(np.ascontiguousarray(lab[:, ::-1]), cv2.COLOR_Lab2RGB))
 
 
 @pytest.mark.parametrize("name", ["random", "peppers"])
@@ -88,6 +96,17 @@ def test_opencv_float(images, name):
     checkf(pf.convert(f, "lab", preset="opencv", encoding="linear"), lab_cv, [100, 100, 100], tol=2e-5)
     hsv = cv2.cvtColor(f, cv2.COLOR_RGB2HSV)
     checkf(pf.convert(hsv, "rgb", source="hsv", preset="opencv"), cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB), [1, 1, 1])
+    hls = cv2.cvtColor(f, cv2.COLOR_RGB2HLS)
+    checkf(pf.convert(hls, "rgb", source="hsl", preset="opencv"), cv2.cvtColor(hls, cv2.COLOR_HLS2RGB), [1, 1, 1])
+    xyz = cv2.cvtColor(f, cv2.COLOR_RGB2XYZ)
+    checkf(pf.convert(xyz, "rgb", source="xyz", preset="opencv"), cv2.cvtColor(xyz, cv2.COLOR_XYZ2RGB), [1, 1, 1])
+    # OpenCV's float inverses of Y'CrCb and Lab use rounded coefficients and
+    # its own sRGB curve: 2.7e-4 and 6.2e-4 seen (exact vs scikit-image below).
+    ycc = cv2.cvtColor(f, cv2.COLOR_RGB2YCrCb)
+    back = pf.convert(ycc, "rgb", source="ycbcr", preset="opencv")
+    checkf(back, cv2.cvtColor(ycc, cv2.COLOR_YCrCb2RGB), [1, 1, 1], tol=5e-4)
+    lab = cv2.cvtColor(f, cv2.COLOR_RGB2Lab)
+    checkf(pf.convert(lab, "rgb", source="lab", preset="opencv"), cv2.cvtColor(lab, cv2.COLOR_Lab2RGB), [1, 1, 1], tol=1e-3)
 
 
 @pytest.mark.parametrize("name", ["random", "peppers"])
@@ -106,6 +125,11 @@ def test_skimage(images, name):
     checkf(pf.convert(hsv, "rgb", source="hsv", preset="skimage"), skc.hsv2rgb(hsv), [1, 1, 1])
     lab = skc.rgb2lab(f).astype(np.float32)
     checkf(pf.convert(lab, "rgb", source="lab", preset="skimage"), skc.lab2rgb(lab), [1, 1, 1])
+    xyz = skc.rgb2xyz(f).astype(np.float32)
+    checkf(pf.convert(xyz, "rgb", source="xyz", preset="skimage"), skc.xyz2rgb(xyz), [1, 1, 1])
+    # The same through a strided view (its contiguous copy on the fast path).
+    checkf(pf.convert(lab[::-1, ::2], "rgb", source="lab", preset="skimage"),
+           skc.lab2rgb(lab[::-1, ::2]), [1, 1, 1])
 
 
 def test_formulas_against_numpy(images):

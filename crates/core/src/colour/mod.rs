@@ -141,6 +141,9 @@ pub fn convert_back(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
     if let Some(out) = simd::convert_back(&image, conv)? {
         return Ok(out);
     }
+    if let Some(out) = simd::convert_back_strided(&image, conv)? {
+        return Ok(out);
+    }
     convert_back_scalar(image, conv)
 }
 
@@ -247,25 +250,39 @@ mod tests {
                     order,
                     encoding: None,
                 };
+                let same = |a: &Image, b: &Image| match (a, b) {
+                    (Image::U8(x), Image::U8(y)) => x == y,
+                    (Image::U16(x), Image::U16(y)) => x == y,
+                    (Image::F32(x), Image::F32(y)) => {
+                        x.dim() == y.dim()
+                            && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
+                    }
+                    _ => false,
+                };
                 let check = |view: ImageView<'_>, copy: ImageView<'_>, what: &str| {
                     // On AVX2 every one of these has a fast path, which the
-                    // strided view must take too.
+                    // strided view must take too (forward, and back for the
+                    // spaces with an inverse).
+                    let back = conv.space.invertible();
                     #[cfg(target_arch = "x86_64")]
                     if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
                         let fast = simd::convert_strided(&view, &conv).unwrap();
                         assert!(fast.is_some(), "{conv:?} {what}: no strided fast path");
+                        if back {
+                            let fast = simd::convert_back_strided(&view, &conv).unwrap();
+                            assert!(
+                                fast.is_some(),
+                                "{conv:?} {what}: no strided inverse fast path"
+                            );
+                        }
                     }
                     let (a, b) = (convert(view, &conv).unwrap(), convert(copy, &conv).unwrap());
-                    let same = match (&a, &b) {
-                        (Image::U8(x), Image::U8(y)) => x == y,
-                        (Image::U16(x), Image::U16(y)) => x == y,
-                        (Image::F32(x), Image::F32(y)) => {
-                            x.dim() == y.dim()
-                                && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
-                        }
-                        _ => false,
-                    };
-                    assert!(same, "{conv:?} {what}");
+                    assert!(same(&a, &b), "{conv:?} {what}");
+                    if back {
+                        let a = convert_back(view, &conv).unwrap();
+                        let b = convert_back(copy, &conv).unwrap();
+                        assert!(same(&a, &b), "{conv:?} {what} back");
+                    }
                 };
                 for (what, v) in layouts(&b) {
                     let c = v.as_standard_layout();

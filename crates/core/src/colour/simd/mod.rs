@@ -978,6 +978,49 @@ fn looked_up<T: Copy + Send + Sync + Into<usize>>(src: &[T], table: &[T], bgr: b
     })
 }
 
+/// [`convert_back`] of a strided (not contiguous) image: a contiguous copy
+/// on the fast path, when one-pixel probe shows it has one (`None`:
+/// contiguous, empty, or no fast path). The copy costs a fraction of the
+/// per-pixel path, and the results are those of the copy, bit for bit.
+pub(super) fn convert_back_strided(
+    image: &ImageView<'_>,
+    conv: &Conversion,
+) -> Result<Option<Image>> {
+    fn copied<T: Copy>(
+        a: &ArrayView3<'_, T>,
+        wrap: for<'x> fn(ArrayView3<'x, T>) -> ImageView<'x>,
+        conv: &Conversion,
+    ) -> Result<Option<Image>> {
+        let (h, w, _) = a.dim();
+        if a.as_slice().is_some() || h == 0 || w == 0 {
+            return Ok(None);
+        }
+        let pixel = a
+            .slice(ndarray::s![..1, ..1, ..])
+            .as_standard_layout()
+            .into_owned();
+        if convert_back(&wrap(pixel.view()), conv)?.is_none() {
+            return Ok(None);
+        }
+        // Rows of contiguous pixels (a crop) copied as slices.
+        let mut buf: Vec<T> = Vec::with_capacity(a.len());
+        for row in a.outer_iter() {
+            match row.as_slice() {
+                Some(r) => buf.extend_from_slice(r),
+                None => buf.extend(row.iter().copied()),
+            }
+        }
+        let copy = ArrayView3::from_shape(a.dim(), &buf[..])
+            .unwrap_or_else(|_| unreachable!("the image's own shape"));
+        convert_back(&wrap(copy), conv)
+    }
+    match image {
+        ImageView::U8(a) => copied(a, |v| ImageView::U8(v), conv),
+        ImageView::U16(a) => copied(a, |v| ImageView::U16(v), conv),
+        ImageView::F32(a) => copied(a, |v| ImageView::F32(v), conv),
+    }
+}
+
 /// Integer `src` through `step` into `dst`, in blocks: the float form, the
 /// inverse, then `encode`.
 #[cfg(target_arch = "x86_64")]
