@@ -1049,6 +1049,50 @@ fn colour_convert_writes_outputs_and_round_trips() {
         .map(|(a, b)| (a - b).abs())
         .fold(0.0f32, f32::max);
     assert!(err <= 1.0 / 255.0, "{err}");
+    // The 16-bit files of spaces without an integer form (their float form
+    // in [0, 1]) go back too: linear, and scikit-image's HSV (hue 0..1).
+    for (space, preset) in [
+        ("linear", "default"),
+        ("srgb", "default"),
+        ("hsv", "skimage"),
+    ] {
+        let (fwd, bk) = (
+            tmp.path().join(format!("f-{space}")),
+            tmp.path().join(format!("b-{space}")),
+        );
+        cli()
+            .args(["colour", "convert"])
+            .arg(&good)
+            .args(["--to", space, "--preset", preset, "--no-sheet", "-o"])
+            .arg(&fwd)
+            .assert()
+            .success();
+        let file = fwd.join(format!("pic_{space}.png"));
+        assert_eq!(
+            read_image(&file, &ReadOptions::default()).unwrap().bits,
+            16,
+            "{space}"
+        );
+        cli()
+            .args(["colour", "convert"])
+            .arg(&file)
+            .args(["--from", space, "--preset", preset, "--to", "rgb", "-o"])
+            .arg(&bk)
+            .assert()
+            .success();
+        let rgb = read_image(
+            &bk.join(format!("pic_{space}_rgb.png")),
+            &ReadOptions::default(),
+        )
+        .unwrap();
+        let err = rgb
+            .data
+            .iter()
+            .zip(orig.data.iter())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(rgb.bits == 16 && err <= 1.0 / 255.0, "{space}: {err}");
+    }
     // Signed spaces go to EXR; the grey variants side by side.
     cli()
         .args(["colour", "convert"])

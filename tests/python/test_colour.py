@@ -188,6 +188,21 @@ def test_8bit_round_trips(images):
     assert errors[("ycbcr", "default")] <= 2
 
 
+def test_integer_lab_needs_its_integer_form():
+    # OpenCV's 8-bit L*a*b* goes back; other integer L*a*b* has no integer
+    # form (L runs to 100, a and b are signed): refused, not read as v / 255.
+    lab8 = np.array([[[255, 128, 128]]], np.uint8)
+    assert pf.convert(lab8, "rgb", source="lab", preset="opencv").tolist() == [[[255, 255, 255]]]
+    for x, preset in [(lab8, "default"), (lab8, "skimage"), (lab8.astype(np.uint16) * 257, "opencv")]:
+        with pytest.raises(pf.DTypeError, match="has no integer form"):
+            pf.convert(x, "rgb", source="lab", preset=preset)
+    # Spaces whose float form lies in [0, 1] read integers as v / top.
+    lin = np.array([[[0, 128, 255]]], np.uint8)
+    back = pf.convert(lin, "rgb", source="linear")
+    want = pf.convert(lin.astype(np.float32) / 255, "rgb", source="linear")
+    assert back.dtype == np.uint8 and np.abs(back.astype(float) - np.round(want * 255)).max() == 0
+
+
 def test_edge_cases():
     special = np.array([[[0, 0, 0], [1, 1, 1], [0.5, 0.5, 0.5], [-0.5, 0.2, 1.5], [2.0, -1.0, 0.0]]], np.float32)
     for space in SPACES + ["normalised-rgb", "grey", "grey-lightness"]:

@@ -516,7 +516,8 @@ pub struct ColourConvertArgs {
     #[arg(long)]
     pub to: String,
     /// What the images hold: rgb, or a space to convert back from (integer
-    /// files hold the integer form this command writes).
+    /// files hold the integer form this command writes, or for linear,
+    /// srgb and the skimage preset's HSV / HSL the float form in [0, 1]).
     #[arg(long, default_value = "rgb")]
     pub from: String,
     /// Output folder.

@@ -276,15 +276,18 @@ fn convert_back_one(
             data.dim().2
         );
     }
-    // Integer files hold the integer representation `convert` writes.
+    // Integer files hold the integer representation `convert` writes, or
+    // (a bounded space without one) its float form in [0, 1], which the
+    // inverse reads as `v / top`.
+    let integer = conv.integer_form(bits) || bounded(conv);
     let back = match bits {
-        8 if conv.integer_form(8) => convert_back(
+        8 if integer => convert_back(
             ImageView::U8(data.mapv(|v| (v * 255.0).round() as u8).view()),
             conv,
         )?,
-        16 if conv.integer_form(16) => convert_back(ImageView::U16(as_u16(data).view()), conv)?,
+        16 if integer => convert_back(ImageView::U16(as_u16(data).view()), conv)?,
         8 | 16 => bail!(
-            "{}-bit file, but {} with the {} preset has no integer form; expected an EXR (float) file",
+            "{}-bit file, but {} with the {} preset has no integer form (its values leave [0, 1]); expected an EXR (float) file",
             bits,
             conv.space,
             conv.preset

@@ -138,6 +138,22 @@ pub fn convert_back(image: ImageView<'_>, conv: &Conversion) -> Result<Image> {
         ));
     }
     check(&image, 3, &format!("{} image", conv.space))?;
+    // Integer samples of a space without an integer form are read as
+    // `v / top`, its float form in [0, 1]; L*a*b* (L to 100, a and b
+    // signed) has none there but OpenCV's 8-bit one.
+    if let (Space::Lab, Some(top)) = (conv.space, image.top())
+        && conv.integer_scale(top).is_none()
+    {
+        return Err(Error::DType {
+            what: "image".into(),
+            message: format!(
+                "{}-bit L*a*b* with the {} preset: it has no integer form (L runs to 100, a and b are signed); \
+                 expected float32 values, or 8-bit with the opencv preset (L 255/100, a and b + 128)",
+                if top == 255.0 { 8 } else { 16 },
+                conv.preset
+            ),
+        });
+    }
     if let Some(out) = simd::convert_back(&image, conv)? {
         return Ok(out);
     }
@@ -263,7 +279,14 @@ mod tests {
                     // On AVX2 every one of these has a fast path, which the
                     // strided view must take too (forward, and back for the
                     // spaces with an inverse).
-                    let back = conv.space.invertible();
+                    // (Integer L*a*b* but OpenCV's 8-bit is refused, both ways.)
+                    let refused = convert_back(copy, &conv).is_err();
+                    assert_eq!(
+                        convert_back(view, &conv).is_err(),
+                        refused,
+                        "{conv:?} {what}"
+                    );
+                    let back = conv.space.invertible() && !refused;
                     #[cfg(target_arch = "x86_64")]
                     if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
                         let fast = simd::convert_strided(&view, &conv).unwrap();
@@ -455,6 +478,23 @@ mod tests {
         };
         assert_eq!(o.dim(), (4, 5, 1));
         assert!(convert_back(ImageView::F32(img().view()), &g).is_err());
+        // Integer L*a*b* exists only as OpenCV's 8-bit form.
+        let b = img().mapv(|v| (v * 255.0) as u8);
+        let w = b.mapv(u16::from);
+        for preset in [Preset::Default, Preset::OpenCv, Preset::Skimage] {
+            let lab = Conversion {
+                preset,
+                ..Conversion::to(Space::Lab)
+            };
+            let e8 = convert_back(ImageView::U8(b.view()), &lab);
+            assert_eq!(e8.is_ok(), preset == Preset::OpenCv, "{preset:?}");
+            let e16 = convert_back(ImageView::U16(w.view()), &lab).unwrap_err();
+            assert!(
+                matches!(e16, Error::DType { .. }) && e16.to_string().contains("16-bit L*a*b*"),
+                "{e16}"
+            );
+            assert!(convert_back(ImageView::F32(img().view()), &lab).is_ok());
+        }
         assert!("cmyk".parse::<Space>().is_err());
         assert!("matlab".parse::<Preset>().is_err());
     }
