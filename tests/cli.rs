@@ -646,6 +646,24 @@ fn a_fold_file_names_the_dataset_of_images_that_share_a_name() {
             .and(predicates::str::contains("as canon/s00")),
     );
     assert!(!model.exists() && !report.exists());
+    // A pipe or a device as the fold file: refused at once (reading would
+    // wait for a writer, or never end).
+    let fifo = tmp.path().join("split.fifo");
+    assert!(
+        std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    for file in [fifo.as_path(), Path::new("/dev/zero")] {
+        train(file)
+            .timeout(std::time::Duration::from_secs(60))
+            .assert()
+            .code(2)
+            .stderr(predicates::str::contains("not a regular file"));
+        assert!(!model.exists() && !report.exists());
+    }
 }
 
 #[test]

@@ -29,8 +29,20 @@ pub use write::{colourmap, write_colourmapped, write_exr, write_exr_depth, write
 ///
 /// # Errors
 /// [`crate::Error::Io`] if it cannot be read; [`crate::Error::Format`]
-/// naming the line and byte of the first bytes that are not UTF-8.
+/// for a folder, pipe or device, or naming the line and byte of the first
+/// bytes that are not UTF-8; [`crate::Error::TooLarge`] for a file larger
+/// than the memory limit.
 pub fn read_text(path: &std::path::Path) -> crate::Result<String> {
+    // Regular files only: a pipe would wait for a writer forever and a
+    // device may never end (`/dev/zero`).
+    let meta = std::fs::metadata(path).map_err(|e| crate::Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(crate::Error::format(
+            path,
+            "not a regular file (a folder, pipe or device); expected a text file",
+        ));
+    }
+    crate::limits::check_memory(&path.display().to_string(), u128::from(meta.len()))?;
     let bytes = std::fs::read(path).map_err(|e| crate::Error::io(path, e))?;
     String::from_utf8(bytes).map_err(|e| {
         let at = e.utf8_error().valid_up_to();
