@@ -995,21 +995,11 @@ pub(super) fn convert_back_strided(
         if a.as_slice().is_some() || h == 0 || w == 0 {
             return Ok(None);
         }
-        let pixel = a
-            .slice(ndarray::s![..1, ..1, ..])
-            .as_standard_layout()
-            .into_owned();
-        if convert_back(&wrap(pixel.view()), conv)?.is_none() {
+        if convert_back(&wrap(first_pixel(a).view()), conv)?.is_none() {
             return Ok(None);
         }
-        // Rows of contiguous pixels (a crop) copied as slices.
         let mut buf: Vec<T> = Vec::with_capacity(a.len());
-        for row in a.outer_iter() {
-            match row.as_slice() {
-                Some(r) => buf.extend_from_slice(r),
-                None => buf.extend(row.iter().copied()),
-            }
-        }
+        gather_rows(a, &mut buf);
         let copy = ArrayView3::from_shape(a.dim(), &buf[..])
             .unwrap_or_else(|_| unreachable!("the image's own shape"));
         convert_back(&wrap(copy), conv)
@@ -1060,6 +1050,26 @@ pub(super) fn convert_strided(image: &ImageView<'_>, conv: &Conversion) -> Resul
     }
 }
 
+/// The first pixel of `a` as a contiguous `(1, 1, c)` image: the strided
+/// paths' probe (`as_standard_layout`: `to_owned` would keep a reversed
+/// stride).
+fn first_pixel<T: Copy>(a: &ArrayView3<'_, T>) -> Array3<T> {
+    a.slice(ndarray::s![..1, ..1, ..])
+        .as_standard_layout()
+        .into_owned()
+}
+
+/// `a`'s samples appended to `buf` in row-major order, rows of contiguous
+/// pixels (a crop) copied as slices.
+fn gather_rows<T: Copy>(a: &ArrayView3<'_, T>, buf: &mut Vec<T>) {
+    for row in a.outer_iter() {
+        match row.as_slice() {
+            Some(r) => buf.extend_from_slice(r),
+            None => buf.extend(row.iter().copied()),
+        }
+    }
+}
+
 /// Pixels per slab of [`convert_strided`] (about one kernel task).
 const SLAB: usize = 32 * 1024;
 
@@ -1072,11 +1082,8 @@ fn strided<T: Copy + Send + Sync>(
     if a.as_slice().is_some() || h == 0 || w == 0 {
         return Ok(None);
     }
-    // The output's type and channels: the fast path's on one pixel
-    // (`as_standard_layout`: `to_owned` would keep a reversed stride).
-    let pixel = a.slice(ndarray::s![..1, ..1, ..]);
-    let pixel = pixel.as_standard_layout();
-    let Some(probe) = convert(&wrap(pixel.view()), conv)? else {
+    // The output's type and channels: the fast path's on one pixel.
+    let Some(probe) = convert(&wrap(first_pixel(a).view()), conv)? else {
         return Ok(None);
     };
     let slabs = Slabs {
@@ -1126,13 +1133,7 @@ impl<T: Copy + Send + Sync> Slabs<'_, '_, T> {
             )
             .map_init(Vec::new, |buf: &mut Vec<T>, (d, s)| {
                 buf.clear();
-                // Rows of contiguous pixels (a crop) are copied as slices.
-                for row in s.outer_iter() {
-                    match row.as_slice() {
-                        Some(r) => buf.extend_from_slice(r),
-                        None => buf.extend(row.iter().copied()),
-                    }
-                }
+                gather_rows(&s, buf);
                 let src = ArrayView3::from_shape(s.dim(), &buf[..])
                     .unwrap_or_else(|_| unreachable!("the slab's own shape"));
                 // The slab's rows of the output, initialised first (in

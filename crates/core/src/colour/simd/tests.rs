@@ -778,7 +778,9 @@ fn u16_path_agrees_with_the_scalar_path() {
 /// 16-bit input (the spaces' integer forms, or `v / top`) to integer RGB
 /// equal; float input (forward outputs plus hues outside [0, 360), NaN,
 /// infinities, negative and large values, which take the per-pixel
-/// formula) bit-identical, the sRGB transfer within 1e-6.
+/// formula) bit-identical; but the vector sRGB transfer: the float inverse
+/// of `linear` / `srgb` within 1e-6, XYZ / L*a*b* to sRGB within 1e-5 and
+/// integer RGB one level apart at rounding ties.
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn inverse_fast_path_agrees_with_the_scalar_path() {
