@@ -26,6 +26,8 @@ mod f8;
 mod kernels;
 mod lobes;
 mod lowrank;
+#[cfg(target_arch = "x86_64")]
+mod ls_x86;
 mod plan;
 mod ranks;
 mod robust;

@@ -767,10 +767,83 @@ fn dense_group<S: Source + ?Sized, const G: usize>(
             }
         };
     }
+    // Eight float32 rows: the x86 kernel (a software prefetch in the loop).
+    #[cfg(target_arch = "x86_64")]
+    if let Some(level) = super::ls_x86::Level::best()
+        && let Some(s8) = f32_rows(&rows, len)
+        && let (Ok(f8), Ok(c8)) = (
+            <[f32; 8]>::try_from(&f[..]),
+            <[[f64; 4]; 8]>::try_from(&c[..]),
+        )
+    {
+        accumulate8_f32(level, s8, f8, plan.clip, &c8, acc);
+        return true;
+    }
     typed!(F32, f32);
     typed!(U16, u16);
     typed!(U8, u8);
     false
+}
+
+/// [`ls_accumulate_group`] of eight float32 rows: the x86 kernel `level`,
+/// the scalar body for the pixels it leaves (the same bits).
+#[cfg(target_arch = "x86_64")]
+fn accumulate8_f32(
+    level: super::ls_x86::Level,
+    src: [&[f32]; 8],
+    factor: [f32; 8],
+    clip: f32,
+    c: &[[f64; 4]; 8],
+    acc: &mut (&mut [f64], &mut [f64], &mut [f64], &mut [f64]),
+) {
+    let len = acc
+        .0
+        .len()
+        .min(acc.1.len())
+        .min(acc.2.len())
+        .min(acc.3.len());
+    let len = src.iter().fold(len, |l, s| l.min(s.len()));
+    let (start, end) = super::ls_x86::accumulate8(
+        level,
+        src,
+        factor,
+        clip,
+        c,
+        (&mut *acc.0, &mut *acc.1, &mut *acc.2, &mut *acc.3),
+    );
+    for (a, b) in [(0, start), (end, len)] {
+        if b > a {
+            ls_accumulate_group(
+                &src.map(|x| &x[a..b]),
+                &factor,
+                clip,
+                c,
+                &mut (
+                    &mut acc.0[a..b],
+                    &mut acc.1[a..b],
+                    &mut acc.2[a..b],
+                    &mut acc.3[a..b],
+                ),
+            );
+        }
+    }
+}
+
+/// The first `len` samples of eight float32 rows, if all of `rows` are
+/// float32 rows and there are eight.
+#[cfg(target_arch = "x86_64")]
+fn f32_rows<'a, const G: usize>(rows: &[Row<'a>; G], len: usize) -> Option<[&'a [f32]; 8]> {
+    let mut out: [&[f32]; 8] = [&[]; 8];
+    if G != 8 {
+        return None;
+    }
+    for (o, r) in out.iter_mut().zip(rows) {
+        match r {
+            Row::F32(x) => *o = x.get(..len)?,
+            _ => return None,
+        }
+    }
+    Some(out)
 }
 
 /// [`ls_accumulate`] of a group of images at once (eight or four; any
@@ -855,5 +928,113 @@ fn ls_accumulate<T: Sample>(
         *a1 = c[1].mul_add(x, *a1);
         *a2 = c[2].mul_add(x, *a2);
         *a3 = x.mul_add(x, *a3);
+    }
+}
+
+#[cfg(all(test, target_arch = "x86_64"))]
+mod tests {
+    use super::super::ls_x86::Level;
+    use super::*;
+
+    /// The x86 kernels give the scalar body's bits: every start offset in a
+    /// cache line, lengths around the 16-pixel step, rows that share their
+    /// alignment and rows that do not, and the samples the clamp must pass
+    /// as the scalar code does (NaN, -0, negatives, above the clip, ±inf,
+    /// subnormals).
+    #[test]
+    fn the_x86_kernels_give_the_scalar_bits() {
+        let levels: Vec<Level> = [Level::Avx512, Level::Avx2]
+            .into_iter()
+            .filter(|l| l.available())
+            .collect();
+        eprintln!("x86 least-squares kernels tested here: {levels:?}");
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        let special = [
+            f32::NAN,
+            -0.0,
+            -0.25,
+            3.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            1e-40,
+        ];
+        let stride = 4096 + 16;
+        let data: Vec<f32> = (0..9 * stride)
+            .map(|i| {
+                let u = rnd();
+                if i % 37 == 0 {
+                    special[(i / 37) % special.len()]
+                } else {
+                    1.2 * u
+                }
+            })
+            .collect();
+        let factor = [1.0, 0.5, 2.0, 1.25, 0.8, 1.0, 3.0, 0.9];
+        let c: [[f64; 4]; 8] = std::array::from_fn(|q| {
+            [
+                0.1 * q as f64 - 0.3,
+                0.37 - 0.05 * q as f64,
+                0.6 + 0.01 * q as f64,
+                1.0,
+            ]
+        });
+        let mut checked = 0;
+        for &level in &levels {
+            for clip in [f32::INFINITY, 0.9] {
+                for offset in 0..17 {
+                    for len in [0, 1, 15, 16, 17, 31, 33, 200, 612, 2048] {
+                        for skew in [0, 1] {
+                            // Row q starts at q * stride (+ q * skew: not a
+                            // shared alignment).
+                            let src: [&[f32]; 8] = std::array::from_fn(|q| {
+                                let at = q * stride + offset + q * skew;
+                                &data[at..at + len]
+                            });
+                            let init: Vec<f64> = (0..4 * len).map(|i| i as f64 * 0.125).collect();
+                            let mut want = init.clone();
+                            let mut got = init.clone();
+                            {
+                                let (a0, r) = want.split_at_mut(len);
+                                let (a1, r) = r.split_at_mut(len);
+                                let (a2, a3) = r.split_at_mut(len);
+                                ls_accumulate_group(&src, &factor, clip, &c, &mut (a0, a1, a2, a3));
+                            }
+                            {
+                                let (a0, r) = got.split_at_mut(len);
+                                let (a1, r) = r.split_at_mut(len);
+                                let (a2, a3) = r.split_at_mut(len);
+                                accumulate8_f32(
+                                    level,
+                                    src,
+                                    factor,
+                                    clip,
+                                    &c,
+                                    &mut (a0, a1, a2, a3),
+                                );
+                            }
+                            for (i, (w, g)) in want.iter().zip(&got).enumerate() {
+                                assert_eq!(
+                                    w.to_bits(),
+                                    g.to_bits(),
+                                    "{level:?} clip {clip} offset {offset} len {len} skew {skew} \
+                                     accumulator {} pixel {}: {w} vs {g}",
+                                    i / len.max(1),
+                                    i % len.max(1)
+                                );
+                            }
+                            checked += 1;
+                        }
+                    }
+                }
+            }
+        }
+        // On x86-64 without AVX2 there is no kernel to compare.
+        assert!(levels.is_empty() || checked > 0);
     }
 }

@@ -1,0 +1,212 @@
+//! The least-squares accumulation of eight float32 images at once with x86
+//! intrinsics (AVX-512 or AVX2 + FMA): `ls_accumulate_body` of
+//! [`super::plan`] for eight images of `f32`, the same operations in the
+//! same order (the same bits), sixteen pixels a step, with a software
+//! prefetch of every image's row [`AHEAD`] samples on.
+//!
+//! Why: the loop streams eight rows at once, and with only the hardware
+//! prefetcher it waited on their loads (most of its samples sat on the
+//! instructions after them). The autovectorised loop has no place for a
+//! prefetch: blocking it to make one cost more than the prefetch gave.
+//! Measured on a 2-core Zen 5 (criterion, 512x612x96, medians of five or
+//! six alternated runs): AVX-512 4.6 -> 4.0 ms in a quiet spell, 8.9 -> 8.1
+//! in a loaded one; AVX2 (both sides built without AVX-512) 7.9 -> 6.7 ms.
+//! The same kernels without the prefetch were slower than the
+//! autovectorised loop.
+//!
+//! The `unsafe` here: the loads and stores through raw pointers (each step
+//! within the slices' common length, computed here), the prefetches (hints:
+//! they read nothing and cannot fault, whatever the address) and the calls
+//! of the target-feature kernels after the CPU was checked.
+#![allow(unsafe_code)]
+
+use std::arch::x86_64::*;
+
+/// Samples ahead of the current step that each row's prefetch asks for
+/// (1.5 KB of float32; 256 and 512 did no better in alternated runs, 128
+/// worse).
+const AHEAD: usize = 384;
+
+/// A kernel: AVX-512 or AVX2 + FMA.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Level {
+    Avx512,
+    Avx2,
+}
+
+impl Level {
+    /// Whether this processor runs the kernel.
+    pub(super) fn available(self) -> bool {
+        match self {
+            Level::Avx512 => is_x86_feature_detected!("avx512f"),
+            Level::Avx2 => is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"),
+        }
+    }
+
+    /// The widest kernel this processor runs.
+    pub(super) fn best() -> Option<Level> {
+        [Level::Avx512, Level::Avx2]
+            .into_iter()
+            .find(|l| l.available())
+    }
+}
+
+/// `a_r += c_qr · x_q` (r < 3) and `a_3 += x_q²` per pixel, for the eight
+/// images `q` in order, `x = clamp(v · factor, 0, clip)` (NaN kept), over
+/// the pixels `start..end` it returns: whole steps of 16, starting where
+/// the rows reach a cache line (when all eight share their alignment, as a
+/// stack's images do) so that no load straddles two lines. The caller does
+/// the pixels outside with the scalar body. `(0, 0)` where the processor
+/// lacks `level`'s features.
+pub(super) fn accumulate8(
+    level: Level,
+    src: [&[f32]; 8],
+    factor: [f32; 8],
+    clip: f32,
+    c: &[[f64; 4]; 8],
+    acc: (&mut [f64], &mut [f64], &mut [f64], &mut [f64]),
+) -> (usize, usize) {
+    if !level.available() {
+        return (0, 0);
+    }
+    let len = acc
+        .0
+        .len()
+        .min(acc.1.len())
+        .min(acc.2.len())
+        .min(acc.3.len());
+    let len = src.iter().fold(len, |l, s| l.min(s.len()));
+    let offset = src[0].as_ptr() as usize % 64;
+    let shared = src.iter().all(|s| s.as_ptr() as usize % 64 == offset);
+    let start = if shared {
+        ((64 - offset) % 64 / 4).min(len)
+    } else {
+        0
+    };
+    let steps = (len - start) / 16;
+    if steps == 0 {
+        return (0, 0);
+    }
+    let end = start + 16 * steps;
+    let src = src.map(|s| s[start..end].as_ptr());
+    let a = [
+        acc.0[start..end].as_mut_ptr(),
+        acc.1[start..end].as_mut_ptr(),
+        acc.2[start..end].as_mut_ptr(),
+        acc.3[start..end].as_mut_ptr(),
+    ];
+    // SAFETY: the features were checked above; every pointer is valid for
+    // the `16 * steps` elements of its subslice.
+    unsafe {
+        match level {
+            Level::Avx512 => kernel512(src, factor, clip, c, a, steps),
+            Level::Avx2 => kernel256(src, factor, clip, c, a, steps),
+        }
+    }
+    (start, end)
+}
+
+/// Asks for the line `AHEAD` samples past step `t` of every row.
+#[inline(always)]
+fn prefetch(src: &[*const f32; 8], t: usize) {
+    for p in src {
+        // SAFETY: a prefetch is a hint; it reads no memory and cannot fault.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(t + AHEAD).cast::<i8>()) };
+    }
+}
+
+/// Sixteen pixels a step in two halves of eight f64 lanes.
+#[target_feature(enable = "avx512f")]
+unsafe fn kernel512(
+    src: [*const f32; 8],
+    factor: [f32; 8],
+    clip: f32,
+    c: &[[f64; 4]; 8],
+    a: [*mut f64; 4],
+    steps: usize,
+) {
+    let zero = _mm512_setzero_ps();
+    let top = _mm512_set1_ps(clip);
+    let f = factor.map(|v| _mm512_set1_ps(v));
+    for t in (0..16 * steps).step_by(16) {
+        prefetch(&src, t);
+        // SAFETY (this block): `t + 16 <= 16 * steps`, within every slice.
+        unsafe {
+            let mut lo = [_mm512_setzero_pd(); 4];
+            let mut hi = [_mm512_setzero_pd(); 4];
+            for r in 0..4 {
+                lo[r] = _mm512_loadu_pd(a[r].add(t));
+                hi[r] = _mm512_loadu_pd(a[r].add(t + 8));
+            }
+            for q in 0..8 {
+                let v = _mm512_mul_ps(_mm512_loadu_ps(src[q].add(t)), f[q]);
+                // max(0, v) then min(clip, v): both return their second
+                // operand for a NaN and for equal values, which is the
+                // scalar clamp's answer (NaN and -0 pass through).
+                let v = _mm512_min_ps(top, _mm512_max_ps(zero, v));
+                let xl = _mm512_cvtps_pd(_mm512_castps512_ps256(v));
+                let xh = _mm512_cvtps_pd(_mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(
+                    _mm512_castps_pd(v),
+                )));
+                for r in 0..3 {
+                    let cr = _mm512_set1_pd(c[q][r]);
+                    lo[r] = _mm512_fmadd_pd(cr, xl, lo[r]);
+                    hi[r] = _mm512_fmadd_pd(cr, xh, hi[r]);
+                }
+                lo[3] = _mm512_fmadd_pd(xl, xl, lo[3]);
+                hi[3] = _mm512_fmadd_pd(xh, xh, hi[3]);
+            }
+            for r in 0..4 {
+                _mm512_storeu_pd(a[r].add(t), lo[r]);
+                _mm512_storeu_pd(a[r].add(t + 8), hi[r]);
+            }
+        }
+    }
+}
+
+/// Sixteen pixels a step in two halves of eight, each as two vectors of
+/// four f64 lanes.
+#[target_feature(enable = "avx2,fma")]
+unsafe fn kernel256(
+    src: [*const f32; 8],
+    factor: [f32; 8],
+    clip: f32,
+    c: &[[f64; 4]; 8],
+    a: [*mut f64; 4],
+    steps: usize,
+) {
+    let zero = _mm256_setzero_ps();
+    let top = _mm256_set1_ps(clip);
+    for t in (0..16 * steps).step_by(16) {
+        prefetch(&src, t);
+        for h in [t, t + 8] {
+            // SAFETY (this block): `h + 8 <= 16 * steps`, within every slice.
+            unsafe {
+                let mut lo = [_mm256_setzero_pd(); 4];
+                let mut hi = [_mm256_setzero_pd(); 4];
+                for r in 0..4 {
+                    lo[r] = _mm256_loadu_pd(a[r].add(h));
+                    hi[r] = _mm256_loadu_pd(a[r].add(h + 4));
+                }
+                for q in 0..8 {
+                    let v =
+                        _mm256_mul_ps(_mm256_loadu_ps(src[q].add(h)), _mm256_set1_ps(factor[q]));
+                    let v = _mm256_min_ps(top, _mm256_max_ps(zero, v));
+                    let xl = _mm256_cvtps_pd(_mm256_castps256_ps128(v));
+                    let xh = _mm256_cvtps_pd(_mm256_extractf128_ps::<1>(v));
+                    for r in 0..3 {
+                        let cr = _mm256_set1_pd(c[q][r]);
+                        lo[r] = _mm256_fmadd_pd(cr, xl, lo[r]);
+                        hi[r] = _mm256_fmadd_pd(cr, xh, hi[r]);
+                    }
+                    lo[3] = _mm256_fmadd_pd(xl, xl, lo[3]);
+                    hi[3] = _mm256_fmadd_pd(xh, xh, hi[3]);
+                }
+                for r in 0..4 {
+                    _mm256_storeu_pd(a[r].add(h), lo[r]);
+                    _mm256_storeu_pd(a[r].add(h + 4), hi[r]);
+                }
+            }
+        }
+    }
+}
