@@ -1,6 +1,6 @@
-//! The least-squares accumulation of eight float32 images at once with x86
+//! The least-squares accumulation of up to eight float32 images at once with x86
 //! intrinsics (AVX-512 or AVX2 + FMA): `ls_accumulate_body` of
-//! [`super::plan`] for eight images of `f32`, the same operations in the
+//! [`super::plan`] for `G` images of `f32`, the same operations in the
 //! same order (the same bits), sixteen pixels a step, with a software
 //! prefetch of every image's row [`AHEAD`] samples on.
 //!
@@ -51,19 +51,19 @@ impl Level {
     }
 }
 
-/// `a_r += c_qr · x_q` (r < 3) and `a_3 += x_q²` per pixel, for the eight
+/// `a_r += c_qr · x_q` (r < 3) and `a_3 += x_q²` per pixel, for the `G`
 /// images `q` in order, `x = clamp(v · factor, 0, clip)` (NaN kept), over
 /// the pixels `start..end` it returns: whole steps of 16, starting where
-/// the rows reach a cache line (when all eight share their alignment, as a
+/// the rows reach a cache line (when all of them share their alignment, as a
 /// stack's images do) so that no load straddles two lines. The caller does
 /// the pixels outside with the scalar body. `(0, 0)` where the processor
 /// lacks `level`'s features.
-pub(super) fn accumulate8(
+pub(super) fn accumulate<const G: usize>(
     level: Level,
-    src: [&[f32]; 8],
-    factor: [f32; 8],
+    src: [&[f32]; G],
+    factor: [f32; G],
     clip: f32,
-    c: &[[f64; 4]; 8],
+    c: &[[f64; 4]; G],
     acc: (&mut [f64], &mut [f64], &mut [f64], &mut [f64]),
 ) -> (usize, usize) {
     if !level.available() {
@@ -108,7 +108,7 @@ pub(super) fn accumulate8(
 
 /// Asks for the line `AHEAD` samples past step `t` of every row.
 #[inline(always)]
-fn prefetch(src: &[*const f32; 8], t: usize) {
+fn prefetch<const G: usize>(src: &[*const f32; G], t: usize) {
     for p in src {
         // SAFETY: a prefetch is a hint; it reads no memory and cannot fault.
         unsafe { _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(t + AHEAD).cast::<i8>()) };
@@ -117,11 +117,11 @@ fn prefetch(src: &[*const f32; 8], t: usize) {
 
 /// Sixteen pixels a step in two halves of eight f64 lanes.
 #[target_feature(enable = "avx512f")]
-unsafe fn kernel512(
-    src: [*const f32; 8],
-    factor: [f32; 8],
+unsafe fn kernel512<const G: usize>(
+    src: [*const f32; G],
+    factor: [f32; G],
     clip: f32,
-    c: &[[f64; 4]; 8],
+    c: &[[f64; 4]; G],
     a: [*mut f64; 4],
     steps: usize,
 ) {
@@ -138,7 +138,7 @@ unsafe fn kernel512(
                 lo[r] = _mm512_loadu_pd(a[r].add(t));
                 hi[r] = _mm512_loadu_pd(a[r].add(t + 8));
             }
-            for q in 0..8 {
+            for q in 0..G {
                 let v = _mm512_mul_ps(_mm512_loadu_ps(src[q].add(t)), f[q]);
                 // max(0, v) then min(clip, v): both return their second
                 // operand for a NaN and for equal values, which is the
@@ -167,11 +167,11 @@ unsafe fn kernel512(
 /// Sixteen pixels a step in two halves of eight, each as two vectors of
 /// four f64 lanes.
 #[target_feature(enable = "avx2,fma")]
-unsafe fn kernel256(
-    src: [*const f32; 8],
-    factor: [f32; 8],
+unsafe fn kernel256<const G: usize>(
+    src: [*const f32; G],
+    factor: [f32; G],
     clip: f32,
-    c: &[[f64; 4]; 8],
+    c: &[[f64; 4]; G],
     a: [*mut f64; 4],
     steps: usize,
 ) {
@@ -188,7 +188,7 @@ unsafe fn kernel256(
                     lo[r] = _mm256_loadu_pd(a[r].add(h));
                     hi[r] = _mm256_loadu_pd(a[r].add(h + 4));
                 }
-                for q in 0..8 {
+                for q in 0..G {
                     let v =
                         _mm256_mul_ps(_mm256_loadu_ps(src[q].add(h)), _mm256_set1_ps(factor[q]));
                     let v = _mm256_min_ps(top, _mm256_max_ps(zero, v));

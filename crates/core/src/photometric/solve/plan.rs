@@ -583,14 +583,18 @@ pub(super) fn least_squares_direct<S: Source + ?Sized>(
     let (a1, rest) = rest.split_at_mut(mp);
     let (a2, a3) = rest.split_at_mut(mp);
     let mut tmp: Vec<f32> = Vec::new();
-    // Eight images per pass over a span (then four, then one at a time):
+    // Eight images per pass over a span (then four, then the last one to three):
     // the accumulators are read and written once per eight observations,
     // and eight rows stream at once (the FMAs stay in image order, so the
     // bits do not depend on the grouping). Eight against four, alternated
     // criterion runs: 0.3-1.2 ms faster in 7 of 9 pairs at 512x612x96.
     let mut k = 0;
     while k < n {
-        let group = if n - k >= 8 { 8 } else { (n - k).min(4) };
+        let group = match n - k {
+            8.. => 8,
+            4..=7 => 4,
+            r => r,
+        };
         for &(r, j0, j1, full) in &s.spans {
             let len = j1 - j0;
             let cols = &s.pixels[j0..j1];
@@ -601,11 +605,13 @@ pub(super) fn least_squares_direct<S: Source + ?Sized>(
                 &mut a3[j0..j1],
             );
             let dense = full || packed;
-            if dense && (group == 4 || group == 8) {
-                let done = if group == 8 {
-                    dense_group::<S, 8>(plan, images, k, r, len, &mut acc)
-                } else {
-                    dense_group::<S, 4>(plan, images, k, r, len, &mut acc)
+            if dense {
+                let done = match group {
+                    8 => dense_group::<S, 8>(plan, images, k, r, len, &mut acc),
+                    4 => dense_group::<S, 4>(plan, images, k, r, len, &mut acc),
+                    3 => dense_group::<S, 3>(plan, images, k, r, len, &mut acc),
+                    2 => dense_group::<S, 2>(plan, images, k, r, len, &mut acc),
+                    _ => dense_group::<S, 1>(plan, images, k, r, len, &mut acc),
                 };
                 if done {
                     continue;
@@ -767,16 +773,12 @@ fn dense_group<S: Source + ?Sized, const G: usize>(
             }
         };
     }
-    // Eight float32 rows: the x86 kernel (a software prefetch in the loop).
+    // Float32 rows: the x86 kernel (a software prefetch in the loop).
     #[cfg(target_arch = "x86_64")]
     if let Some(level) = super::ls_x86::Level::best()
-        && let Some(s8) = f32_rows(&rows, len)
-        && let (Ok(f8), Ok(c8)) = (
-            <[f32; 8]>::try_from(&f[..]),
-            <[[f64; 4]; 8]>::try_from(&c[..]),
-        )
+        && let Some(src) = f32_rows(&rows, len)
     {
-        accumulate8_f32(level, s8, f8, plan.clip, &c8, acc);
+        accumulate_f32(level, src, f, plan.clip, &c, acc);
         return true;
     }
     typed!(F32, f32);
@@ -785,15 +787,15 @@ fn dense_group<S: Source + ?Sized, const G: usize>(
     false
 }
 
-/// [`ls_accumulate_group`] of eight float32 rows: the x86 kernel `level`,
-/// the scalar body for the pixels it leaves (the same bits).
+/// [`ls_accumulate_group`] of float32 rows: the x86 kernel `level`, the
+/// scalar body for the pixels it leaves (the same bits).
 #[cfg(target_arch = "x86_64")]
-fn accumulate8_f32(
+fn accumulate_f32<const G: usize>(
     level: super::ls_x86::Level,
-    src: [&[f32]; 8],
-    factor: [f32; 8],
+    src: [&[f32]; G],
+    factor: [f32; G],
     clip: f32,
-    c: &[[f64; 4]; 8],
+    c: &[[f64; 4]; G],
     acc: &mut (&mut [f64], &mut [f64], &mut [f64], &mut [f64]),
 ) {
     let len = acc
@@ -803,7 +805,7 @@ fn accumulate8_f32(
         .min(acc.2.len())
         .min(acc.3.len());
     let len = src.iter().fold(len, |l, s| l.min(s.len()));
-    let (start, end) = super::ls_x86::accumulate8(
+    let (start, end) = super::ls_x86::accumulate(
         level,
         src,
         factor,
@@ -829,14 +831,10 @@ fn accumulate8_f32(
     }
 }
 
-/// The first `len` samples of eight float32 rows, if all of `rows` are
-/// float32 rows and there are eight.
+/// The first `len` samples of the rows, if all of them are float32 rows.
 #[cfg(target_arch = "x86_64")]
-fn f32_rows<'a, const G: usize>(rows: &[Row<'a>; G], len: usize) -> Option<[&'a [f32]; 8]> {
-    let mut out: [&[f32]; 8] = [&[]; 8];
-    if G != 8 {
-        return None;
-    }
+fn f32_rows<'a, const G: usize>(rows: &[Row<'a>; G], len: usize) -> Option<[&'a [f32]; G]> {
+    let mut out: [&[f32]; G] = [&[]; G];
     for (o, r) in out.iter_mut().zip(rows) {
         match r {
             Row::F32(x) => *o = x.get(..len)?,
@@ -936,11 +934,11 @@ mod tests {
     use super::super::ls_x86::Level;
     use super::*;
 
-    /// The x86 kernels give the scalar body's bits: every start offset in a
-    /// cache line, lengths around the 16-pixel step, rows that share their
-    /// alignment and rows that do not, and the samples the clamp must pass
-    /// as the scalar code does (NaN, -0, negatives, above the clip, ±inf,
-    /// subnormals).
+    /// The x86 kernels give the scalar body's bits: groups of 8, 4, 3 and 1
+    /// rows, every start offset in a cache line, lengths around the
+    /// 16-pixel step, rows that share their alignment and rows that do
+    /// not, and the samples the clamp must pass as the scalar code does
+    /// (NaN, -0, negatives, above the clip, ±inf, subnormals).
     #[test]
     fn the_x86_kernels_give_the_scalar_bits() {
         let levels: Vec<Level> = [Level::Avx512, Level::Avx2]
@@ -964,8 +962,7 @@ mod tests {
             f32::NEG_INFINITY,
             1e-40,
         ];
-        let stride = 4096 + 16;
-        let data: Vec<f32> = (0..9 * stride)
+        let data: Vec<f32> = (0..9 * STRIDE)
             .map(|i| {
                 let u = rnd();
                 if i % 37 == 0 {
@@ -975,8 +972,26 @@ mod tests {
                 }
             })
             .collect();
-        let factor = [1.0, 0.5, 2.0, 1.25, 0.8, 1.0, 3.0, 0.9];
-        let c: [[f64; 4]; 8] = std::array::from_fn(|q| {
+        let mut checked = 0;
+        for &level in &levels {
+            checked += check_group::<8>(level, &data);
+            checked += check_group::<4>(level, &data);
+            checked += check_group::<3>(level, &data);
+            checked += check_group::<1>(level, &data);
+        }
+        // On x86-64 without AVX2 there is no kernel to compare.
+        assert!(levels.is_empty() || checked == levels.len() * 4 * 2 * 17 * 10 * 2);
+    }
+
+    /// Floats between the test's rows.
+    const STRIDE: usize = 4096 + 16;
+
+    /// [`the_x86_kernels_give_the_scalar_bits`] for groups of `G` rows:
+    /// the number of cases compared.
+    fn check_group<const G: usize>(level: Level, data: &[f32]) -> usize {
+        let factor: [f32; G] =
+            std::array::from_fn(|q| [1.0, 0.5, 2.0, 1.25, 0.8, 1.0, 3.0, 0.9][q]);
+        let c: [[f64; 4]; G] = std::array::from_fn(|q| {
             [
                 0.1 * q as f64 - 0.3,
                 0.37 - 0.05 * q as f64,
@@ -985,56 +1000,46 @@ mod tests {
             ]
         });
         let mut checked = 0;
-        for &level in &levels {
-            for clip in [f32::INFINITY, 0.9] {
-                for offset in 0..17 {
-                    for len in [0, 1, 15, 16, 17, 31, 33, 200, 612, 2048] {
-                        for skew in [0, 1] {
-                            // Row q starts at q * stride (+ q * skew: not a
-                            // shared alignment).
-                            let src: [&[f32]; 8] = std::array::from_fn(|q| {
-                                let at = q * stride + offset + q * skew;
-                                &data[at..at + len]
-                            });
-                            let init: Vec<f64> = (0..4 * len).map(|i| i as f64 * 0.125).collect();
-                            let mut want = init.clone();
-                            let mut got = init.clone();
-                            {
-                                let (a0, r) = want.split_at_mut(len);
-                                let (a1, r) = r.split_at_mut(len);
-                                let (a2, a3) = r.split_at_mut(len);
-                                ls_accumulate_group(&src, &factor, clip, &c, &mut (a0, a1, a2, a3));
-                            }
-                            {
-                                let (a0, r) = got.split_at_mut(len);
-                                let (a1, r) = r.split_at_mut(len);
-                                let (a2, a3) = r.split_at_mut(len);
-                                accumulate8_f32(
-                                    level,
-                                    src,
-                                    factor,
-                                    clip,
-                                    &c,
-                                    &mut (a0, a1, a2, a3),
-                                );
-                            }
-                            for (i, (w, g)) in want.iter().zip(&got).enumerate() {
-                                assert_eq!(
-                                    w.to_bits(),
-                                    g.to_bits(),
-                                    "{level:?} clip {clip} offset {offset} len {len} skew {skew} \
-                                     accumulator {} pixel {}: {w} vs {g}",
-                                    i / len.max(1),
-                                    i % len.max(1)
-                                );
-                            }
-                            checked += 1;
+        for clip in [f32::INFINITY, 0.9] {
+            for offset in 0..17 {
+                for len in [0, 1, 15, 16, 17, 31, 33, 200, 612, 2048] {
+                    for skew in [0, 1] {
+                        // Row q starts at q * STRIDE (+ q * skew: not a
+                        // shared alignment).
+                        let src: [&[f32]; G] = std::array::from_fn(|q| {
+                            let at = q * STRIDE + offset + q * skew;
+                            &data[at..at + len]
+                        });
+                        let init: Vec<f64> = (0..4 * len).map(|i| i as f64 * 0.125).collect();
+                        let mut want = init.clone();
+                        let mut got = init;
+                        {
+                            let (a0, r) = want.split_at_mut(len);
+                            let (a1, r) = r.split_at_mut(len);
+                            let (a2, a3) = r.split_at_mut(len);
+                            ls_accumulate_group(&src, &factor, clip, &c, &mut (a0, a1, a2, a3));
                         }
+                        {
+                            let (a0, r) = got.split_at_mut(len);
+                            let (a1, r) = r.split_at_mut(len);
+                            let (a2, a3) = r.split_at_mut(len);
+                            accumulate_f32(level, src, factor, clip, &c, &mut (a0, a1, a2, a3));
+                        }
+                        for (i, (w, g)) in want.iter().zip(&got).enumerate() {
+                            assert_eq!(
+                                w.to_bits(),
+                                g.to_bits(),
+                                "{level:?} G {G} clip {clip} offset {offset} len {len} skew {skew} \
+                                 accumulator {} pixel {}: {w} vs {g}",
+                                i / len.max(1),
+                                i % len.max(1)
+                            );
+                        }
+                        checked += 1;
                     }
                 }
             }
         }
-        // On x86-64 without AVX2 there is no kernel to compare.
-        assert!(levels.is_empty() || checked > 0);
+        checked
     }
 }
