@@ -10,7 +10,7 @@
 //! prefetch: blocking it to make one cost more than the prefetch gave.
 //! Measured on a 2-core Zen 5 (criterion, 512x612x96, medians of five or
 //! six alternated runs): AVX-512 4.6 -> 4.0 ms in a quiet spell, 8.9 -> 8.1
-//! in a loaded one; AVX2 (both sides built without AVX-512) 7.9 -> 6.7 ms.
+//! and 7.8 -> 7.1 in two loaded ones; AVX2 (both sides built without AVX-512) 7.9 -> 6.7 ms.
 //! The same kernels without the prefetch were slower than the
 //! autovectorised loop.
 //!
@@ -53,11 +53,12 @@ impl Level {
 
 /// `a_r += c_qr · x_q` (r < 3) and `a_3 += x_q²` per pixel, for the `G`
 /// images `q` in order, `x = clamp(v · factor, 0, clip)` (NaN kept), over
-/// the pixels `start..end` it returns: whole steps of 16, starting where
-/// the rows reach a cache line (when all of them share their alignment, as a
-/// stack's images do) so that no load straddles two lines. The caller does
-/// the pixels outside with the scalar body. `(0, 0)` where the processor
-/// lacks `level`'s features.
+/// the pixels `start..end` it returns: whole steps of 16. When all rows
+/// share their offset in a cache line (a stack's images do when
+/// `h * w` is a multiple of 16), `start` is where they reach the next line,
+/// so that no sample load straddles two lines. The caller does the pixels
+/// outside with the scalar body. `(0, 0)` where the processor lacks
+/// `level`'s features or fewer than 16 pixels follow `start`.
 pub(super) fn accumulate<const G: usize>(
     level: Level,
     src: [&[f32]; G],

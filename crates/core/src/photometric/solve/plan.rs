@@ -846,7 +846,9 @@ fn f32_rows<'a, const G: usize>(rows: &[Row<'a>; G], len: usize) -> Option<[&'a 
 
 /// [`ls_accumulate`] of a group of images at once (eight or four; any
 /// other count one at a time), in image order. AVX-512 (eight f64 lanes)
-/// where present: this loop is the least-squares solve.
+/// where present. On x86-64 with AVX2, float32 rows go through the kernels
+/// of `ls_x86` instead, which give these bits; this loop does their head
+/// and tail and the 8- and 16-bit rows.
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
     "x86_64+avx2+fma",
@@ -977,10 +979,16 @@ mod tests {
             checked += check_group::<8>(level, &data);
             checked += check_group::<4>(level, &data);
             checked += check_group::<3>(level, &data);
+            checked += check_group::<2>(level, &data);
             checked += check_group::<1>(level, &data);
         }
-        // On x86-64 without AVX2 there is no kernel to compare.
-        assert!(levels.is_empty() || checked == levels.len() * 4 * 2 * 17 * 10 * 2);
+        // On x86-64 without AVX2 there is no kernel to compare; CI's
+        // machines have had AVX2 at least, so there the test must not pass
+        // on nothing.
+        if std::env::var_os("CI").is_some() {
+            assert!(!levels.is_empty(), "no x86 least-squares kernel runs here");
+        }
+        assert_eq!(checked, levels.len() * 5 * 2 * 17 * 10 * 2);
     }
 
     /// Floats between the test's rows.
@@ -1010,6 +1018,39 @@ mod tests {
                             let at = q * STRIDE + offset + q * skew;
                             &data[at..at + len]
                         });
+                        // The kernel must have run on all whole steps after
+                        // the head (else the scalar path alone would pass).
+                        let shared = skew == 0 || G == 1;
+                        let line = src[0].as_ptr() as usize % 64;
+                        let head = if shared {
+                            ((64 - line) % 64 / 4).min(len)
+                        } else {
+                            0
+                        };
+                        let want_steps = (len - head) / 16;
+                        let (a, b) = {
+                            let mut z = vec![0.0f64; 4 * len];
+                            let (a0, r) = z.split_at_mut(len);
+                            let (a1, r) = r.split_at_mut(len);
+                            let (a2, a3) = r.split_at_mut(len);
+                            super::super::ls_x86::accumulate(
+                                level,
+                                src,
+                                factor,
+                                clip,
+                                &c,
+                                (a0, a1, a2, a3),
+                            )
+                        };
+                        if want_steps > 0 {
+                            assert_eq!(
+                                (a, b),
+                                (head, head + 16 * want_steps),
+                                "{level:?} G {G} offset {offset} len {len} skew {skew}"
+                            );
+                        } else {
+                            assert_eq!((a, b), (0, 0));
+                        }
                         let init: Vec<f64> = (0..4 * len).map(|i| i as f64 * 0.125).collect();
                         let mut want = init.clone();
                         let mut got = init;
