@@ -70,13 +70,7 @@ pub(super) fn accumulate<const G: usize>(
     if !level.available() {
         return (0, 0);
     }
-    let len = acc
-        .0
-        .len()
-        .min(acc.1.len())
-        .min(acc.2.len())
-        .min(acc.3.len());
-    let len = src.iter().fold(len, |l, s| l.min(s.len()));
+    let len = super::plan::common_len(&src, [&*acc.0, &*acc.1, &*acc.2, &*acc.3]);
     let offset = src[0].as_ptr() as usize % 64;
     let shared = src.iter().all(|s| s.as_ptr() as usize % 64 == offset);
     let start = if shared {

@@ -798,13 +798,7 @@ fn accumulate_f32<const G: usize>(
     c: &[[f64; 4]; G],
     acc: &mut (&mut [f64], &mut [f64], &mut [f64], &mut [f64]),
 ) {
-    let len = acc
-        .0
-        .len()
-        .min(acc.1.len())
-        .min(acc.2.len())
-        .min(acc.3.len());
-    let len = src.iter().fold(len, |l, s| l.min(s.len()));
+    let len = common_len(&src, [&*acc.0, &*acc.1, &*acc.2, &*acc.3]);
     let (start, end) = super::ls_x86::accumulate(
         level,
         src,
@@ -829,6 +823,13 @@ fn accumulate_f32<const G: usize>(
             );
         }
     }
+}
+
+/// The pixels a group's accumulation covers: the shortest of its rows and
+/// its four accumulators.
+pub(super) fn common_len<T>(src: &[&[T]], acc: [&[f64]; 4]) -> usize {
+    let len = acc.iter().map(|a| a.len()).min().unwrap_or(0);
+    src.iter().fold(len, |l, s| l.min(s.len()))
 }
 
 /// The first `len` samples of the rows, if all of them are float32 rows.
@@ -885,8 +886,7 @@ fn ls_accumulate_body<T: Sample, const G: usize>(
     acc: &mut (&mut [f64], &mut [f64], &mut [f64], &mut [f64]),
 ) {
     let (a0, a1, a2, a3) = (&mut *acc.0, &mut *acc.1, &mut *acc.2, &mut *acc.3);
-    let len = a0.len().min(a1.len()).min(a2.len()).min(a3.len());
-    let len = src.iter().fold(len, |l, s| l.min(s.len()));
+    let len = common_len(&src, [&*a0, &*a1, &*a2, &*a3]);
     let src = src.map(|s| &s[..len]);
     let (a0, a1, a2, a3) = (
         &mut a0[..len],
