@@ -170,6 +170,14 @@ pub trait Source: Sync {
     /// The stored samples of row `r` of image `k`: every pixel of the row,
     /// or only the masked ones (in column order) when [`Source::packed`].
     fn row(&self, k: usize, r: usize) -> Row<'_>;
+    /// The stored samples of rows `r0..r1` of image `k` as one contiguous
+    /// run (the rows' [`Source::row`]s, in order), if the source holds them
+    /// so; `None` otherwise (a strided view). The solve then streams a chunk
+    /// of rows as one span rather than row by row.
+    fn rows(&self, k: usize, r0: usize, r1: usize) -> Option<Row<'_>> {
+        let _ = (k, r0, r1);
+        None
+    }
     /// The mask whose pixels alone are stored, if any.
     fn packed(&self) -> Option<&Array2<bool>>;
     /// The intensity of image `k` at `(r, col)`, channel `ch` (0 outside a
@@ -188,6 +196,22 @@ impl Source for ArrayView4<'_, f32> {
             Some(s) => Row::F32(s),
             None => Row::View(row),
         }
+    }
+
+    fn rows(&self, k: usize, r0: usize, r1: usize) -> Option<Row<'_>> {
+        // A standard-layout view (numpy's C order): offsets, no slicing (the
+        // solve asks once per image and chunk; slicing was 10 % of a
+        // least-squares solve). Otherwise the image's rows, if contiguous.
+        let (_, h, w, c) = self.dim();
+        if let Some(all) = self.as_slice() {
+            return all
+                .get((k * h + r0) * w * c..(k * h + r1) * w * c)
+                .map(Row::F32);
+        }
+        let rows = self
+            .index_axis(Axis(0), k)
+            .slice_move(ndarray::s![r0..r1, .., ..]);
+        rows.to_slice().map(Row::F32)
     }
 
     fn packed(&self) -> Option<&Array2<bool>> {
@@ -226,6 +250,13 @@ impl<T: Sample> Source for StoredView<'_, T> {
         let (_, h, w, c) = self.dims;
         let start = (k * h + r) * w * c;
         T::row(self.data.get(start..start + w * c).unwrap_or(&[]))
+    }
+
+    fn rows(&self, k: usize, r0: usize, r1: usize) -> Option<Row<'_>> {
+        let (_, h, w, c) = self.dims;
+        let start = (k * h + r0) * w * c;
+        let end = (k * h + r1) * w * c;
+        self.data.get(start..end).map(T::row)
     }
 
     fn packed(&self) -> Option<&Array2<bool>> {
@@ -609,6 +640,12 @@ impl Source for Stack {
         let base = k * self.pixels();
         let (a, b) = (self.row_start[r], self.row_start[r + 1]);
         self.store.slice((base + a) * self.c..(base + b) * self.c)
+    }
+
+    fn rows(&self, k: usize, r0: usize, r1: usize) -> Option<Row<'_>> {
+        let base = k * self.pixels();
+        let (a, b) = (*self.row_start.get(r0)?, *self.row_start.get(r1)?);
+        Some(self.store.slice((base + a) * self.c..(base + b) * self.c))
     }
 
     fn packed(&self) -> Option<&Array2<bool>> {

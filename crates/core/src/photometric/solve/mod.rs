@@ -785,6 +785,75 @@ mod tests {
         assert_eq!(out.pixels_unsolved, 2);
     }
 
+    /// A chunk of whole rows solved as one span (no mask, a contiguous
+    /// source) gives the bits of the row-by-row spans that an all-true mask
+    /// makes, and of a strided view (no contiguous rows): 13 images (groups
+    /// of 8, 4 and 1), widths whose chunks hold 1, 3 and 6 rows, odd values
+    /// (negatives, above the clip, NaN, ±inf), float32 and 16-bit samples.
+    #[test]
+    fn merged_rows_give_the_row_by_row_bits() {
+        let dirs: Vec<[f64; 3]> = (0..13)
+            .map(|k| {
+                let a = k as f64 * 0.48;
+                [0.6 * a.cos(), 0.6 * a.sin(), 1.0]
+            })
+            .collect();
+        let lights = Lights::new(&dirs).unwrap();
+        let bits = |out: &NormalMap| {
+            let f = |v: &f32| v.to_bits();
+            (
+                out.normals.iter().map(f).collect::<Vec<_>>(),
+                out.albedo.iter().map(f).collect::<Vec<_>>(),
+                out.residual.iter().map(f).collect::<Vec<_>>(),
+                out.mask.clone(),
+                out.lights_used.clone(),
+            )
+        };
+        for (h, w) in [(3, 2100), (7, 612), (13, 300), (2, 5)] {
+            let value = |k: usize, r: usize, c: usize| {
+                let i = (k * 7919 + r * 104_729 + c * 15_485_863) % 1000;
+                match i {
+                    0 => f32::NAN,
+                    1 => f32::INFINITY,
+                    2 => -3.0,
+                    3..=9 => 1.5,
+                    _ => i as f32 / 1000.0,
+                }
+            };
+            let images = Array4::from_shape_fn((13, h, w, 1), |(k, r, c, _)| value(k, r, c));
+            let all = ndarray::Array2::from_elem((h, w), true);
+            for clip in [None, Some(0.9)] {
+                let opts = SolveOptions {
+                    clip,
+                    ..Default::default()
+                };
+                let at = format!("{h}x{w}, clip {clip:?}");
+                let merged = solve(images.view(), &lights, None, &opts).unwrap();
+                let rows = solve(images.view(), &lights, Some(all.view()), &opts).unwrap();
+                assert_eq!(bits(&merged), bits(&rows), "{at}");
+                assert!(merged.pixels_solved > 0, "{at}");
+                // Columns reversed twice: a strided view, read row by row.
+                let mut flipped = images.clone();
+                flipped.invert_axis(ndarray::Axis(2));
+                let mut view = flipped.view();
+                view.invert_axis(ndarray::Axis(2));
+                let strided = solve(view, &lights, None, &opts).unwrap();
+                assert_eq!(bits(&merged), bits(&strided), "{at}, strided");
+                // 16-bit samples, merged and row by row.
+                let u16s: Vec<u16> = images
+                    .iter()
+                    .map(|&v| (v.clamp(0.0, 1.0) * 65535.0).round() as u16)
+                    .collect();
+                let stored =
+                    StoredView::new(ndarray::ArrayView4::from_shape((13, h, w, 1), &u16s).unwrap())
+                        .unwrap();
+                let merged = solve_stored(&stored, &lights, None, &opts).unwrap();
+                let rows = solve_stored(&stored, &lights, Some(all.view()), &opts).unwrap();
+                assert_eq!(bits(&merged), bits(&rows), "{at}, 16-bit");
+            }
+        }
+    }
+
     #[test]
     fn intensities_divide_the_images() {
         let lights = lights5();

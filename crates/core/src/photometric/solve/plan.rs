@@ -4,6 +4,7 @@
 
 use super::kernels::*;
 use super::*;
+use std::array::from_fn;
 
 /// Everything about the lights and options the kernels need, precomputed.
 pub(super) struct Plan {
@@ -160,6 +161,9 @@ pub(super) struct Scratch {
     pub(super) r0: usize,
     /// Runs of active pixels on one image row: (absolute row, first j, end j, whole row).
     pub(super) spans: Vec<(usize, usize, usize, bool)>,
+    /// Image rows per span of the grey least squares: 1, or the chunk's
+    /// rows when [`merge_rows`] made them one span.
+    pub(super) span_rows: usize,
     /// Grey intensities after the light-intensity division, blocked layout.
     pub(super) grey: Vec<f32>,
     /// 0/1 weights for `threshold`, blocked layout.
@@ -229,7 +233,21 @@ pub(super) fn solve_chunk<S: Source + ?Sized>(
 ) {
     s.pixels.clear();
     s.spans.clear();
+    s.span_rows = 1;
     s.r0 = r0;
+    if plan.method == Method::LeastSquares
+        && !plan.per_channel
+        && plan.channels == 1
+        && mask.is_none()
+        && merge_rows(plan, images, r0, r1, w, s)
+    {
+        // Grey least squares of whole rows held contiguously: one span of
+        // the chunk's pixels in output order (no pixel list).
+        let mp = (r1 - r0) * w;
+        least_squares_direct(plan, images, s, mp);
+        least_squares_write(plan, s, mp, w, out);
+        return;
+    }
     for r in r0..r1 {
         // Every row starts a new block; the padding lanes carry no pixel.
         let j0 = s.pixels.len();
@@ -563,6 +581,39 @@ pub(super) fn fill_span(
     }
 }
 
+/// Makes the chunk's whole rows `r0..r1` one span (`s.span_rows` rows,
+/// accumulators indexed by the output pixel, no padding between rows) if
+/// the source holds every image's rows contiguously and unpacked; `false`
+/// (nothing changed) otherwise. One span instead of one per row: the x86
+/// kernels' scalar head and tail (up to a cache line's alignment, the last
+/// partial step) and the answers' last partial block run once a chunk, not
+/// once a row. At 612 pixels a row, 2.5 % of the pixels went through the
+/// scalar body: 8 % of a 512x612x96 solve's time. Nor is the chunk's
+/// pixel list built (4 % of the time).
+fn merge_rows<S: Source + ?Sized>(
+    plan: &Plan,
+    images: &S,
+    r0: usize,
+    r1: usize,
+    w: usize,
+    s: &mut Scratch,
+) -> bool {
+    let len = (r1 - r0) * w;
+    let whole = |k: usize| match images.rows(k, r0, r1) {
+        Some(Row::F32(x)) => x.len() == len,
+        Some(Row::U16(x)) => x.len() == len,
+        Some(Row::U8(x)) => x.len() == len,
+        _ => false,
+    };
+    if images.packed().is_some() || r1 <= r0 || !(0..plan.n()).all(whole) {
+        return false;
+    }
+    s.spans.clear();
+    s.spans.push((r0, 0, len, true));
+    s.span_rows = r1 - r0;
+    true
+}
+
 /// Grey least squares straight from the rows: for each image, its row
 /// spans are read once, in order, and `b = Vᵀ i` and `Σ i²` accumulated per
 /// pixel in f64 (`acc64[q * mp + j]`, as [`least_squares_kernel`] leaves
@@ -595,9 +646,16 @@ pub(super) fn least_squares_direct<S: Source + ?Sized>(
             4..=7 => 4,
             r => r,
         };
+        let rows = s.span_rows;
+        let row_of = |kk: usize, r: usize| match rows {
+            1 => images.row(kk, r),
+            // `merge_rows` checked that every image has them, whole.
+            _ => images.rows(kk, r, r + rows).unwrap_or(Row::F32(&[])),
+        };
         for &(r, j0, j1, full) in &s.spans {
             let len = j1 - j0;
-            let cols = &s.pixels[j0..j1];
+            // (A merged span has no pixel list; it is dense.)
+            let cols = s.pixels.get(j0..j1).unwrap_or(&[]);
             let mut acc = (
                 &mut a0[j0..j1],
                 &mut a1[j0..j1],
@@ -607,11 +665,11 @@ pub(super) fn least_squares_direct<S: Source + ?Sized>(
             let dense = full || packed;
             if dense {
                 let done = match group {
-                    8 => dense_group::<S, 8>(plan, images, k, r, len, &mut acc),
-                    4 => dense_group::<S, 4>(plan, images, k, r, len, &mut acc),
-                    3 => dense_group::<S, 3>(plan, images, k, r, len, &mut acc),
-                    2 => dense_group::<S, 2>(plan, images, k, r, len, &mut acc),
-                    _ => dense_group::<S, 1>(plan, images, k, r, len, &mut acc),
+                    8 => dense_group::<8>(plan, from_fn(|q| row_of(k + q, r)), k, len, &mut acc),
+                    4 => dense_group::<4>(plan, from_fn(|q| row_of(k + q, r)), k, len, &mut acc),
+                    3 => dense_group::<3>(plan, from_fn(|q| row_of(k + q, r)), k, len, &mut acc),
+                    2 => dense_group::<2>(plan, from_fn(|q| row_of(k + q, r)), k, len, &mut acc),
+                    _ => dense_group::<1>(plan, from_fn(|q| row_of(k + q, r)), k, len, &mut acc),
                 };
                 if done {
                     continue;
@@ -621,7 +679,7 @@ pub(super) fn least_squares_direct<S: Source + ?Sized>(
                 let c = plan.coef64[kk];
                 let factor = plan.inv_grey[kk];
                 let acc = (&mut *acc.0, &mut *acc.1, &mut *acc.2, &mut *acc.3);
-                match images.row(kk, r) {
+                match row_of(kk, r) {
                     Row::F32(sl) if dense => ls_accumulate(&sl[..len], factor, plan.clip, c, acc),
                     Row::U16(sl) if dense => ls_accumulate(&sl[..len], factor, plan.clip, c, acc),
                     Row::U8(sl) if dense => ls_accumulate(&sl[..len], factor, plan.clip, c, acc),
@@ -711,8 +769,16 @@ fn least_squares_write(plan: &Plan, s: &Scratch, mp: usize, w: usize, out: Chunk
         for b0 in (j0..j1).step_by(ANSWER_BLOCK) {
             let len = (j1 - b0).min(ANSWER_BLOCK);
             for (q, dst) in block.iter_mut().enumerate() {
-                dst[..len].copy_from_slice(&acc[q * mp + b0..q * mp + b0 + len]);
-                dst[len..].fill(0.0);
+                let src = &acc[q * mp + b0..q * mp + b0 + len];
+                // A whole block as a fixed-size copy (a `memcpy` call per
+                // block and accumulator otherwise: 2 % of the solve).
+                match <&[f64; ANSWER_BLOCK]>::try_from(src) {
+                    Ok(whole) => *dst = *whole,
+                    Err(_) => {
+                        dst[..len].copy_from_slice(src);
+                        dst[len..].fill(0.0);
+                    }
+                }
             }
             ls_answers(&m, nf, &block, &mut ans);
             if full && len == ANSWER_BLOCK {
@@ -748,17 +814,16 @@ fn least_squares_write(plan: &Plan, s: &Scratch, mp: usize, w: usize, out: Chunk
     }
 }
 
-/// [`ls_accumulate_group`] of images `k..k + G` on row `r` when their rows are
-/// contiguous and of one sample type; `false` (nothing done) otherwise.
-fn dense_group<S: Source + ?Sized, const G: usize>(
+/// [`ls_accumulate_group`] of images `k..k + G` over their spans `rows`
+/// when these are contiguous and of one sample type; `false` (nothing done)
+/// otherwise.
+fn dense_group<const G: usize>(
     plan: &Plan,
-    images: &S,
+    rows: [Row<'_>; G],
     k: usize,
-    r: usize,
     len: usize,
     acc: &mut (&mut [f64], &mut [f64], &mut [f64], &mut [f64]),
 ) -> bool {
-    let rows: [Row<'_>; G] = std::array::from_fn(|q| images.row(k + q, r));
     let c: [[f64; 4]; G] = std::array::from_fn(|q| plan.coef64[k + q]);
     let f: [f32; G] = std::array::from_fn(|q| plan.inv_grey[k + q]);
     macro_rules! typed {
