@@ -12,10 +12,16 @@
 //! six alternated runs): AVX-512 4.6 -> 4.0 ms in a quiet spell, 8.9 -> 8.1
 //! and 7.8 -> 7.1 in two loaded ones; AVX2 (both sides built without AVX-512) 7.9 -> 6.7 ms.
 //! The same kernels without the prefetch were slower than the
-//! autovectorised loop.
+//! autovectorised loop. AVX-512 does a span's first and last pixels in
+//! masked steps, AVX2 leaves them to the scalar body: 4 % of the solve's
+//! time went there (with a chunk's rows as one span), and the criterion
+//! figure went from 5.2-6.3 to 4.3-4.9 ms with the merged span and the
+//! masked steps (four alternated runs).
 //!
 //! The `unsafe` here: the loads and stores through raw pointers (each step
-//! within the slices' common length, computed here), the prefetches (hints:
+//! within the slices' common length, computed here; a masked step touches
+//! only its lanes inside it, and a masked-off lane's load does not fault),
+//! the prefetches (hints:
 //! they read nothing and cannot fault, whatever the address) and the calls
 //! of the target-feature kernels after the CPU was checked.
 #![allow(unsafe_code)]
@@ -53,12 +59,14 @@ impl Level {
 
 /// `a_r += c_qr · x_q` (r < 3) and `a_3 += x_q²` per pixel, for the `G`
 /// images `q` in order, `x = clamp(v · factor, 0, clip)` (NaN kept), over
-/// the pixels `start..end` it returns: whole steps of 16. When all rows
-/// share their offset in a cache line (a stack's images do when
-/// `h * w` is a multiple of 16), `start` is where they reach the next line,
-/// so that no sample load straddles two lines. The caller does the pixels
-/// outside with the scalar body. `(0, 0)` where the processor lacks
-/// `level`'s features or fewer than 16 pixels follow `start`.
+/// the pixels `start..end` it returns, sixteen a step. When all rows share
+/// their offset in a cache line (a stack's images do when `h * w` is a
+/// multiple of 16), the whole steps start where the rows reach the next
+/// line, so that no sample load straddles two lines. AVX-512 does the
+/// pixels before and after them in masked steps (it returns `(0, len)`);
+/// AVX2 leaves them, and fewer than 16 after the head, to the caller's
+/// scalar body (`(0, 0)` when no whole step fits). `(0, 0)` also where the
+/// processor lacks `level`'s features.
 pub(super) fn accumulate<const G: usize>(
     level: Level,
     src: [&[f32]; G],
@@ -73,16 +81,17 @@ pub(super) fn accumulate<const G: usize>(
     let len = super::plan::common_len(&src, [&*acc.0, &*acc.1, &*acc.2, &*acc.3]);
     let offset = src[0].as_ptr() as usize % 64;
     let shared = src.iter().all(|s| s.as_ptr() as usize % 64 == offset);
-    let start = if shared {
+    let head = if shared {
         ((64 - offset) % 64 / 4).min(len)
     } else {
         0
     };
-    let steps = (len - start) / 16;
-    if steps == 0 {
-        return (0, 0);
-    }
-    let end = start + 16 * steps;
+    let steps = (len - head) / 16;
+    let (start, end) = match level {
+        Level::Avx512 if len > 0 => (0, len),
+        _ if steps == 0 => return (0, 0),
+        _ => (head, head + 16 * steps),
+    };
     let src = src.map(|s| s[start..end].as_ptr());
     let a = [
         acc.0[start..end].as_mut_ptr(),
@@ -91,10 +100,11 @@ pub(super) fn accumulate<const G: usize>(
         acc.3[start..end].as_mut_ptr(),
     ];
     // SAFETY: the features were checked above; every pointer is valid for
-    // the `16 * steps` elements of its subslice.
+    // the `end - start` elements of its subslice, which hold `head + 16 *
+    // steps` (AVX2) or `len` (AVX-512) pixels.
     unsafe {
         match level {
-            Level::Avx512 => kernel512(src, factor, clip, c, a, steps),
+            Level::Avx512 => kernel512(src, factor, clip, c, a, head, len),
             Level::Avx2 => kernel256(src, factor, clip, c, a, steps),
         }
     }
@@ -110,7 +120,9 @@ fn prefetch<const G: usize>(src: &[*const f32; G], t: usize) {
     }
 }
 
-/// Sixteen pixels a step in two halves of eight f64 lanes.
+/// Pixels `0..len` sixteen a step in two halves of eight f64 lanes: a
+/// masked step for the `head` pixels before the first whole step (if
+/// any), whole steps, a masked step for the rest.
 #[target_feature(enable = "avx512f")]
 unsafe fn kernel512<const G: usize>(
     src: [*const f32; G],
@@ -118,33 +130,86 @@ unsafe fn kernel512<const G: usize>(
     clip: f32,
     c: &[[f64; 4]; G],
     a: [*mut f64; 4],
-    steps: usize,
+    head: usize,
+    len: usize,
 ) {
-    let zero = _mm512_setzero_ps();
-    let top = _mm512_set1_ps(clip);
-    let f = factor.map(|v| _mm512_set1_ps(v));
-    for t in (0..16 * steps).step_by(16) {
-        prefetch(&src, t);
-        // SAFETY (this block): `t + 16 <= 16 * steps`, within every slice.
+    let k = Kernel512 {
+        src,
+        f: factor.map(|v| _mm512_set1_ps(v)),
+        top: _mm512_set1_ps(clip),
+        c,
+        a,
+    };
+    let mut t = 0;
+    if head > 0 {
+        // SAFETY: the lanes of `0..head` (head < 16, <= len) alone are read
+        // and written; a masked-off lane's load does not fault.
+        unsafe { k.step::<true>(0, ((1u32 << head) - 1) as u16) };
+        t = head;
+    }
+    while t + 16 <= len {
+        prefetch(&k.src, t);
+        // SAFETY: `t + 16 <= len`, within every slice.
+        unsafe { k.step::<false>(t, u16::MAX) };
+        t += 16;
+    }
+    if t < len {
+        // SAFETY: the lanes of `t..len` (fewer than 16) alone.
+        unsafe { k.step::<true>(t, ((1u32 << (len - t)) - 1) as u16) };
+    }
+}
+
+/// The operands of [`kernel512`].
+struct Kernel512<'a, const G: usize> {
+    src: [*const f32; G],
+    f: [__m512; G],
+    top: __m512,
+    c: &'a [[f64; 4]; G],
+    a: [*mut f64; 4],
+}
+
+impl<const G: usize> Kernel512<'_, G> {
+    /// The sixteen pixels `t..t + 16`, or (`MASKED`) those of `mask`'s lanes.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn step<const MASKED: bool>(&self, t: usize, mask: u16) {
+        let (ml, mh) = (mask as u8, (mask >> 8) as u8);
+        // SAFETY (this block): the caller's; masked lanes are neither read
+        // nor written.
         unsafe {
             let mut lo = [_mm512_setzero_pd(); 4];
             let mut hi = [_mm512_setzero_pd(); 4];
+            // (`wrapping_add`: a masked step's upper half may start past
+            // the slices' end; none of its lanes is then touched.)
             for r in 0..4 {
-                lo[r] = _mm512_loadu_pd(a[r].add(t));
-                hi[r] = _mm512_loadu_pd(a[r].add(t + 8));
+                let p = self.a[r].wrapping_add(t);
+                if MASKED {
+                    lo[r] = _mm512_maskz_loadu_pd(ml, p);
+                    hi[r] = _mm512_maskz_loadu_pd(mh, p.wrapping_add(8));
+                } else {
+                    lo[r] = _mm512_loadu_pd(p);
+                    hi[r] = _mm512_loadu_pd(p.wrapping_add(8));
+                }
             }
+            let zero = _mm512_setzero_ps();
             for q in 0..G {
-                let v = _mm512_mul_ps(_mm512_loadu_ps(src[q].add(t)), f[q]);
+                let p = self.src[q].wrapping_add(t);
+                let v = if MASKED {
+                    _mm512_maskz_loadu_ps(mask, p)
+                } else {
+                    _mm512_loadu_ps(p)
+                };
+                let v = _mm512_mul_ps(v, self.f[q]);
                 // max(0, v) then min(clip, v): both return their second
                 // operand for a NaN and for equal values, which is the
                 // scalar clamp's answer (NaN and -0 pass through).
-                let v = _mm512_min_ps(top, _mm512_max_ps(zero, v));
+                let v = _mm512_min_ps(self.top, _mm512_max_ps(zero, v));
                 let xl = _mm512_cvtps_pd(_mm512_castps512_ps256(v));
                 let xh = _mm512_cvtps_pd(_mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(
                     _mm512_castps_pd(v),
                 )));
                 for r in 0..3 {
-                    let cr = _mm512_set1_pd(c[q][r]);
+                    let cr = _mm512_set1_pd(self.c[q][r]);
                     lo[r] = _mm512_fmadd_pd(cr, xl, lo[r]);
                     hi[r] = _mm512_fmadd_pd(cr, xh, hi[r]);
                 }
@@ -152,8 +217,14 @@ unsafe fn kernel512<const G: usize>(
                 hi[3] = _mm512_fmadd_pd(xh, xh, hi[3]);
             }
             for r in 0..4 {
-                _mm512_storeu_pd(a[r].add(t), lo[r]);
-                _mm512_storeu_pd(a[r].add(t + 8), hi[r]);
+                let p = self.a[r].wrapping_add(t);
+                if MASKED {
+                    _mm512_mask_storeu_pd(p, ml, lo[r]);
+                    _mm512_mask_storeu_pd(p.wrapping_add(8), mh, hi[r]);
+                } else {
+                    _mm512_storeu_pd(p, lo[r]);
+                    _mm512_storeu_pd(p.wrapping_add(8), hi[r]);
+                }
             }
         }
     }

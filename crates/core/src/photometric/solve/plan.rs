@@ -1107,7 +1107,14 @@ mod tests {
                                 (a0, a1, a2, a3),
                             )
                         };
-                        if want_steps > 0 {
+                        if level == Level::Avx512 && len > 0 {
+                            // Masked steps do the head and the tail too.
+                            assert_eq!(
+                                (a, b),
+                                (0, len),
+                                "{level:?} G {G} offset {offset} len {len} skew {skew}"
+                            );
+                        } else if level == Level::Avx2 && want_steps > 0 {
                             assert_eq!(
                                 (a, b),
                                 (head, head + 16 * want_steps),
