@@ -725,6 +725,12 @@ struct Answers {
     "aarch64+neon"
 ))]
 fn ls_answers(m: &[[f64; 3]; 3], nf: f64, acc: &[[f64; ANSWER_BLOCK]; 4], out: &mut Answers) {
+    ls_answers_body(m, nf, acc, out);
+}
+
+/// The body of [`ls_answers`], inlined into its callers' target features.
+#[inline(always)]
+fn ls_answers_body(m: &[[f64; 3]; 3], nf: f64, acc: &[[f64; ANSWER_BLOCK]; 4], out: &mut Answers) {
     for t in 0..ANSWER_BLOCK {
         let b = [acc[0][t], acc[1][t], acc[2][t]];
         let g = [
@@ -750,7 +756,9 @@ fn ls_answers(m: &[[f64; 3]; 3], nf: f64, acc: &[[f64; ANSWER_BLOCK]; 4], out: &
 
 /// The least-squares answers (grey albedo) of a chunk, from the
 /// accumulators `acc64` straight into the outputs (as a scalar loop through the
-/// per-pixel buffers this was a fifth of the solve).
+/// per-pixel buffers this was a fifth of the solve): a whole row, or a
+/// chunk of whole rows, through [`ls_write_run`]; the masked pixels of a
+/// partial row block by block, scattered to their columns.
 fn least_squares_write(plan: &Plan, s: &Scratch, mp: usize, w: usize, out: ChunkOut<'_>) {
     let n = plan.n();
     let used = n.min(u16::MAX as usize) as u16;
@@ -766,42 +774,31 @@ fn least_squares_write(plan: &Plan, s: &Scratch, mp: usize, w: usize, out: Chunk
     let mut ans = Answers::default();
     for &(r, j0, j1, full) in &s.spans {
         let row = (r - s.r0) * w;
+        if full {
+            let (p0, p1) = (row, row + j1 - j0);
+            ls_write_run(
+                &m,
+                nf,
+                used,
+                from_fn(|q| &acc[q * mp + j0..q * mp + j1]),
+                ChunkOut {
+                    normals: &mut out.normals[p0 * 3..p1 * 3],
+                    albedo: &mut out.albedo[p0..p1],
+                    solved: &mut out.solved[p0..p1],
+                    used: &mut out.used[p0..p1],
+                    residual: &mut out.residual[p0..p1],
+                },
+            );
+            continue;
+        }
         for b0 in (j0..j1).step_by(ANSWER_BLOCK) {
             let len = (j1 - b0).min(ANSWER_BLOCK);
             for (q, dst) in block.iter_mut().enumerate() {
-                let src = &acc[q * mp + b0..q * mp + b0 + len];
-                // A whole block as a fixed-size copy (a `memcpy` call per
-                // block and accumulator otherwise: 2 % of the solve).
-                match <&[f64; ANSWER_BLOCK]>::try_from(src) {
-                    Ok(whole) => *dst = *whole,
-                    Err(_) => {
-                        dst[..len].copy_from_slice(src);
-                        dst[len..].fill(0.0);
-                    }
-                }
+                load_block(dst, &acc[q * mp + b0..q * mp + b0 + len]);
             }
             ls_answers(&m, nf, &block, &mut ans);
-            if full && len == ANSWER_BLOCK {
-                // A whole block of one row: contiguous outputs.
-                let p = row + b0 - j0;
-                let nrm = &mut out.normals[p * 3..(p + ANSWER_BLOCK) * 3];
-                for (t, v) in nrm.chunks_exact_mut(3).enumerate() {
-                    v[0] = ans.n[0][t];
-                    v[1] = ans.n[1][t];
-                    v[2] = ans.n[2][t];
-                }
-                out.albedo[p..p + ANSWER_BLOCK].copy_from_slice(&ans.rho);
-                out.residual[p..p + ANSWER_BLOCK].copy_from_slice(&ans.rms);
-                out.solved[p..p + ANSWER_BLOCK].copy_from_slice(&ans.ok);
-                out.used[p..p + ANSWER_BLOCK].fill(used);
-                continue;
-            }
             for t in 0..len {
-                let p = if full {
-                    row + b0 - j0 + t
-                } else {
-                    row + s.pixels[b0 + t].1
-                };
+                let p = row + s.pixels[b0 + t].1;
                 out.used[p] = used;
                 out.normals[p * 3] = ans.n[0][t];
                 out.normals[p * 3 + 1] = ans.n[1][t];
@@ -811,6 +808,91 @@ fn least_squares_write(plan: &Plan, s: &Scratch, mp: usize, w: usize, out: Chunk
                 out.solved[p] = ans.ok[t];
             }
         }
+    }
+}
+
+/// A block of accumulators from `src` (at most [`ANSWER_BLOCK`]; zeros
+/// past its end). A whole block is a fixed-size copy (a `memcpy` call per
+/// block and accumulator otherwise: 2 % of the solve).
+#[inline(always)]
+fn load_block(dst: &mut [f64; ANSWER_BLOCK], src: &[f64]) {
+    match <&[f64; ANSWER_BLOCK]>::try_from(src) {
+        Ok(whole) => *dst = *whole,
+        Err(_) => {
+            let len = src.len().min(ANSWER_BLOCK);
+            dst[..len].copy_from_slice(&src[..len]);
+            dst[len..].fill(0.0);
+        }
+    }
+}
+
+/// `dst` from the first `dst.len()` (at most [`ANSWER_BLOCK`]) of `src`;
+/// a whole block as a fixed-size copy.
+#[inline(always)]
+fn put_block<T: Copy>(dst: &mut [T], src: &[T; ANSWER_BLOCK]) {
+    match <&mut [T; ANSWER_BLOCK]>::try_from(&mut *dst) {
+        Ok(whole) => *whole = *src,
+        Err(_) => {
+            let len = dst.len().min(ANSWER_BLOCK);
+            dst[..len].copy_from_slice(&src[..len]);
+        }
+    }
+}
+
+/// The least-squares answers of a run of pixels whose outputs are
+/// contiguous (a whole row, or a chunk of whole rows), from its
+/// accumulators `acc` (`[b0 b1 b2 Σi²]`), block by block in place. One
+/// compiled loop for the run, at the processor's widest instructions (a
+/// call of the dispatched [`ls_answers`] per block of 16, with the writes
+/// compiled for the baseline, were 15 % of a 512x612x96 solve).
+#[multiversion::multiversion(targets(
+    "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
+    "x86_64+avx2+fma",
+    "x86_64+sse4.1",
+    "aarch64+neon"
+))]
+fn ls_write_run<'a>(
+    m: &[[f64; 3]; 3],
+    nf: f64,
+    used: u16,
+    acc: [&[f64]; 4],
+    out: ChunkOut<'a>,
+) {
+    let len = acc
+        .iter()
+        .map(|a| a.len())
+        .chain([
+            out.normals.len() / 3,
+            out.albedo.len(),
+            out.solved.len(),
+            out.used.len(),
+            out.residual.len(),
+        ])
+        .min()
+        .unwrap_or(0);
+    let mut block = [[0.0f64; ANSWER_BLOCK]; 4];
+    let mut ans = Answers::default();
+    for b0 in (0..len).step_by(ANSWER_BLOCK) {
+        let b1 = (b0 + ANSWER_BLOCK).min(len);
+        for (dst, a) in block.iter_mut().zip(&acc) {
+            load_block(dst, &a[b0..b1]);
+        }
+        ls_answers_body(m, nf, &block, &mut ans);
+        let mut nrm = [0.0f32; 3 * ANSWER_BLOCK];
+        for (t, v) in nrm.chunks_exact_mut(3).enumerate() {
+            v[0] = ans.n[0][t];
+            v[1] = ans.n[1][t];
+            v[2] = ans.n[2][t];
+        }
+        let dst = &mut out.normals[b0 * 3..b1 * 3];
+        match <&mut [f32; 3 * ANSWER_BLOCK]>::try_from(&mut *dst) {
+            Ok(whole) => *whole = nrm,
+            Err(_) => dst.copy_from_slice(&nrm[..(b1 - b0) * 3]),
+        }
+        put_block(&mut out.albedo[b0..b1], &ans.rho);
+        put_block(&mut out.residual[b0..b1], &ans.rms);
+        put_block(&mut out.solved[b0..b1], &ans.ok);
+        out.used[b0..b1].fill(used);
     }
 }
 
