@@ -851,13 +851,7 @@ fn put_block<T: Copy>(dst: &mut [T], src: &[T; ANSWER_BLOCK]) {
     "x86_64+sse4.1",
     "aarch64+neon"
 ))]
-fn ls_write_run<'a>(
-    m: &[[f64; 3]; 3],
-    nf: f64,
-    used: u16,
-    acc: [&[f64]; 4],
-    out: ChunkOut<'a>,
-) {
+fn ls_write_run<'a>(m: &[[f64; 3]; 3], nf: f64, used: u16, acc: [&[f64]; 4], out: ChunkOut<'a>) {
     let len = acc
         .iter()
         .map(|a| a.len())
