@@ -202,7 +202,10 @@ impl Source for ArrayView4<'_, f32> {
         // A standard-layout view (numpy's C order): offsets, no slicing (the
         // solve asks once per image and chunk; slicing was 10 % of a
         // least-squares solve). Otherwise the image's rows, if contiguous.
-        let (_, h, w, c) = self.dim();
+        let (n, h, w, c) = self.dim();
+        if k >= n || r0 > r1 || r1 > h {
+            return None;
+        }
         if let Some(all) = self.as_slice() {
             return all
                 .get((k * h + r0) * w * c..(k * h + r1) * w * c)

@@ -100,8 +100,8 @@ pub(super) fn accumulate<const G: usize>(
         acc.3[start..end].as_mut_ptr(),
     ];
     // SAFETY: the features were checked above; every pointer is valid for
-    // the `end - start` elements of its subslice, which hold `head + 16 *
-    // steps` (AVX2) or `len` (AVX-512) pixels.
+    // the `end - start` elements of its subslice: `16 * steps` pixels from
+    // `head` (AVX2), or `len` from 0 (AVX-512).
     unsafe {
         match level {
             Level::Avx512 => kernel512(src, factor, clip, c, a, head, len),

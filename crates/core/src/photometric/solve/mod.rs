@@ -832,14 +832,25 @@ mod tests {
                 let rows = solve(images.view(), &lights, Some(all.view()), &opts).unwrap();
                 assert_eq!(bits(&merged), bits(&rows), "{at}");
                 assert!(merged.pixels_solved > 0, "{at}");
-                // Columns reversed twice: a strided view, read row by row.
-                let mut flipped = images.clone();
-                flipped.invert_axis(ndarray::Axis(2));
-                let mut view = flipped.view();
+                // Columns stored reversed: a view with a negative column
+                // stride, read row by row.
+                let reversed =
+                    Array4::from_shape_fn((13, h, w, 1), |(k, r, c, _)| value(k, r, w - 1 - c));
+                let mut view = reversed.view();
                 view.invert_axis(ndarray::Axis(2));
+                assert!(view.as_slice().is_none() || w == 1);
                 let strided = solve(view, &lights, None, &opts).unwrap();
                 assert_eq!(bits(&merged), bits(&strided), "{at}, strided");
-                // 16-bit samples, merged and row by row.
+                // Every other image of a larger array: each image
+                // contiguous, the stack not (its rows merge image by image).
+                let spaced = Array4::from_shape_fn((26, h, w, 1), |(k, r, c, _)| {
+                    if k % 2 == 0 { value(k / 2, r, c) } else { -1.0 }
+                });
+                let every = spaced.slice(s![..;2, .., .., ..]);
+                assert!(every.as_slice().is_none());
+                let spaced = solve(every, &lights, None, &opts).unwrap();
+                assert_eq!(bits(&merged), bits(&spaced), "{at}, spaced images");
+                // 16-bit samples, merged and row by row, borrowed and owned.
                 let u16s: Vec<u16> = images
                     .iter()
                     .map(|&v| (v.clamp(0.0, 1.0) * 65535.0).round() as u16)
@@ -849,6 +860,15 @@ mod tests {
                         .unwrap();
                 let merged = solve_stored(&stored, &lights, None, &opts).unwrap();
                 let rows = solve_stored(&stored, &lights, Some(all.view()), &opts).unwrap();
+                let store = crate::photometric::stack::Store::U16(u16s.clone());
+                let owned = solve_stack(
+                    &Stack::new((13, h, w, 1), store).unwrap(),
+                    &lights,
+                    None,
+                    &opts,
+                )
+                .unwrap();
+                assert_eq!(bits(&merged), bits(&owned), "{at}, 16-bit stack");
                 assert_eq!(bits(&merged), bits(&rows), "{at}, 16-bit");
             }
         }

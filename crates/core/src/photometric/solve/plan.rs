@@ -155,11 +155,14 @@ pub(super) fn at(n: usize, k: usize, j: usize) -> usize {
 /// Per-thread buffers, sized for one chunk, reused across chunks.
 #[derive(Default)]
 pub(super) struct Scratch {
-    /// Active pixel positions of the chunk: (row offset, column).
+    /// Active pixel positions of the chunk: (row offset, column). Empty
+    /// for a span [`merge_rows`] made (its pixels are the output's, in order).
     pub(super) pixels: Vec<(usize, usize)>,
     /// The chunk's first row.
     pub(super) r0: usize,
-    /// Runs of active pixels on one image row: (absolute row, first j, end j, whole row).
+    /// Runs of active pixels on one image row: (absolute row, first j, end j,
+    /// whole row); or the one span of [`merge_rows`], `span_rows` whole rows
+    /// from the row given.
     pub(super) spans: Vec<(usize, usize, usize, bool)>,
     /// Image rows per span of the grey least squares: 1, or the chunk's
     /// rows when [`merge_rows`] made them one span.
@@ -598,6 +601,9 @@ fn merge_rows<S: Source + ?Sized>(
     w: usize,
     s: &mut Scratch,
 ) -> bool {
+    if r1 <= r0 || images.packed().is_some() {
+        return false;
+    }
     let len = (r1 - r0) * w;
     let whole = |k: usize| match images.rows(k, r0, r1) {
         Some(Row::F32(x)) => x.len() == len,
@@ -605,7 +611,7 @@ fn merge_rows<S: Source + ?Sized>(
         Some(Row::U8(x)) => x.len() == len,
         _ => false,
     };
-    if images.packed().is_some() || r1 <= r0 || !(0..plan.n()).all(whole) {
+    if !(0..plan.n()).all(whole) {
         return false;
     }
     s.spans.clear();
@@ -619,7 +625,9 @@ fn merge_rows<S: Source + ?Sized>(
 /// pixel in f64 (`acc64[q * mp + j]`, as [`least_squares_kernel`] leaves
 /// them, with the same operations in the same order: the same bits). No
 /// blocked copy of the chunk is made, so the stack is read once from
-/// memory, at its stored precision.
+/// memory, at its stored precision. After [`merge_rows`] the one span is
+/// the chunk's whole rows and `j` the pixel's place in them (no padding
+/// between rows, `mp` the chunk's pixels).
 pub(super) fn least_squares_direct<S: Source + ?Sized>(
     plan: &Plan,
     images: &S,
@@ -648,13 +656,15 @@ pub(super) fn least_squares_direct<S: Source + ?Sized>(
         };
         let rows = s.span_rows;
         let row_of = |kk: usize, r: usize| match rows {
-            1 => images.row(kk, r),
+            0 | 1 => images.row(kk, r),
             // `merge_rows` checked that every image has them, whole.
             _ => images.rows(kk, r, r + rows).unwrap_or(Row::F32(&[])),
         };
         for &(r, j0, j1, full) in &s.spans {
             let len = j1 - j0;
-            // (A merged span has no pixel list; it is dense.)
+            // (A merged span has no pixel list; it is dense, and the
+            // columns are read only for a sparse one.)
+            debug_assert!(rows > 1 || s.pixels.len() >= j1);
             let cols = s.pixels.get(j0..j1).unwrap_or(&[]);
             let mut acc = (
                 &mut a0[j0..j1],
@@ -989,8 +999,9 @@ fn f32_rows<'a, const G: usize>(rows: &[Row<'a>; G], len: usize) -> Option<[&'a 
 /// [`ls_accumulate`] of a group of images at once (eight or four; any
 /// other count one at a time), in image order. AVX-512 (eight f64 lanes)
 /// where present. On x86-64 with AVX2, float32 rows go through the kernels
-/// of `ls_x86` instead, which give these bits; this loop does their head
-/// and tail and the 8- and 16-bit rows.
+/// of `ls_x86` instead, which give these bits; this loop does the AVX2
+/// kernel's head and tail (AVX-512's does its own) and the 8- and 16-bit
+/// rows.
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512bw+avx512vl+avx512dq+avx2+fma+bmi1+bmi2+lzcnt+popcnt",
     "x86_64+avx2+fma",
