@@ -674,12 +674,13 @@ pub(super) fn least_squares_direct<S: Source + ?Sized>(
             );
             let dense = full || packed;
             if dense {
+                let rows = |q| row_of(k + q, r);
                 let done = match group {
-                    8 => dense_group::<8>(plan, from_fn(|q| row_of(k + q, r)), k, len, &mut acc),
-                    4 => dense_group::<4>(plan, from_fn(|q| row_of(k + q, r)), k, len, &mut acc),
-                    3 => dense_group::<3>(plan, from_fn(|q| row_of(k + q, r)), k, len, &mut acc),
-                    2 => dense_group::<2>(plan, from_fn(|q| row_of(k + q, r)), k, len, &mut acc),
-                    _ => dense_group::<1>(plan, from_fn(|q| row_of(k + q, r)), k, len, &mut acc),
+                    8 => dense_group::<8>(plan, from_fn(rows), k, len, &mut acc),
+                    4 => dense_group::<4>(plan, from_fn(rows), k, len, &mut acc),
+                    3 => dense_group::<3>(plan, from_fn(rows), k, len, &mut acc),
+                    2 => dense_group::<2>(plan, from_fn(rows), k, len, &mut acc),
+                    _ => dense_group::<1>(plan, from_fn(rows), k, len, &mut acc),
                 };
                 if done {
                     continue;
